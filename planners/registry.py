@@ -1,0 +1,84 @@
+"""Planners by name: ``plan(name, scenario, seed) -> PlanOutcome``.
+
+Each entry imports its planner lazily, so a slow or heavy planner costs nothing until used.
+A planner returns positions (N, H, 2), or ``None`` when it found nothing it would vouch for.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from pdmsim.errors import InputError
+from pdmsim.scenario import Scenario
+
+ALL_METHODS = ("pdm", "dm", "gdm", "pp", "scp", "straight")
+
+
+@dataclass
+class PlanOutcome:
+    trajectories: np.ndarray | None  # (N, H, 2), or None when the planner failed
+    info: dict = field(default_factory=dict)
+
+
+def _straight(scn: Scenario, seed: int) -> PlanOutcome:
+    return PlanOutcome(scn.straight_line(), {})
+
+
+def _scp(scn: Scenario, seed: int) -> PlanOutcome:
+    from planners.projection import project
+
+    res = project(scn, scn.straight_line(), method="scp", seed=seed)
+    return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
+
+
+def _pp(scn: Scenario, seed: int) -> PlanOutcome:
+    from planners.classical.prioritized import plan_prioritized
+
+    res = plan_prioritized(scn, seed=seed)
+    return PlanOutcome(res.trajectories if res.solved else None, dict(res.stats))
+
+
+def _diffusion(name: str) -> Callable[[Scenario, int], PlanOutcome]:
+    def run(scn: Scenario, seed: int) -> PlanOutcome:
+        raise InputError(f"--method {name}: the diffusion planners are not built yet (no trained "
+                         f"checkpoint in assets/); use pp, scp or straight")
+    return run
+
+
+_PLANNERS: dict[str, Callable[[Scenario, int], PlanOutcome]] = {
+    "straight": _straight,
+    "scp": _scp,
+    "pp": _pp,
+    "pdm": _diffusion("pdm"),
+    "dm": _diffusion("dm"),
+    "gdm": _diffusion("gdm"),
+}
+
+
+def available(name: str) -> bool:
+    """Whether ``name`` can run in this checkout (its module imports)."""
+    modules = {"scp": "planners.projection", "pp": "planners.classical.prioritized", "straight": None}
+    if name not in modules:
+        return False
+    if modules[name] is None:
+        return True
+    import importlib
+
+    try:
+        importlib.import_module(modules[name])
+        return True
+    except ImportError:
+        return False
+
+
+def plan(name: str, scn: Scenario, seed: int = 0) -> PlanOutcome:
+    """Run planner ``name``; ``info`` gains ``seed`` and ``time_s``."""
+    if name not in _PLANNERS:
+        raise InputError(f"--method: unknown method {name!r}; choose from {', '.join(ALL_METHODS)}")
+    t0 = time.perf_counter()
+    out = _PLANNERS[name](scn, seed)
+    out.info = {"seed": seed, "time_s": round(time.perf_counter() - t0, 4), **out.info}
+    return out
