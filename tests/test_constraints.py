@@ -1,0 +1,125 @@
+"""`check` against hand-computed cases: each constraint class, and collisions between waypoints."""
+import numpy as np
+import pytest
+
+from pdmsim.constraints import (check, closest_approach, continuous_penetrations, near_agent_pairs,
+                                near_obstacle_pairs, pair_indices, path_length)
+from pdmsim.scenario import Scenario
+from conftest import scenario_dict
+
+
+def scn(**over):
+    return Scenario.from_dict(scenario_dict(**over))
+
+
+def test_closest_approach_cases():
+    d, t = closest_approach(np.array([-1.0, 1.0]), np.array([1.0, 1.0]))
+    assert d == pytest.approx(1.0) and t == pytest.approx(0.5)
+    d, t = closest_approach(np.array([2.0, 0.0]), np.array([3.0, 0.0]))
+    assert d == pytest.approx(2.0) and t == 0.0
+    d, _ = closest_approach(np.array([0.3, 0.4]), np.array([0.3, 0.4]))  # no relative motion
+    assert d == pytest.approx(0.5)
+
+
+def test_feasible_plan_passes_and_counts():
+    s = scn(obstacles=[], agents=[dict(a, vmax=3.0) for a in scenario_dict()["agents"]])
+    P = s.straight_line()
+    P[0, 1:-1, 1] = 0.3   # agent 0 detours low, agent 1 high: 0.4 apart > 0.1
+    P[1, 1:-1, 1] = 0.7
+    P[:, 1, 0] = P[:, 0, 0]  # first and last steps are pure sideways moves of 0.2 m
+    P[:, -2, 0] = P[:, -1, 0]
+    r = check(s, P)
+    N, H = 2, 21
+    assert r.constraints == {"endpoints": 2 * N, "velocity": N * (H - 1), "agent_agent": H,
+                             "agent_obstacle": 0, "workspace": N * H}
+    assert r.feasible, r.details
+    assert r.violation_rate == 0 and r.max_violation == 0 and r.continuous_collisions == 0
+    assert r.path_length == pytest.approx(float(path_length(P)))
+
+
+def test_head_on_swap_is_caught():
+    s = scn(obstacles=[])
+    r = check(s, s.straight_line())
+    assert not r.feasible
+    # waypoint 10 puts both at (0.5, 0.5); waypoints 9 and 11 are 0.08 apart (< 0.1)
+    assert r.violations["agent_agent"] == 3
+    assert r.max_violation == pytest.approx(0.1)
+    assert r.continuous_collisions == 1
+    assert r.violation_rate == pytest.approx(100 * 3 / (4 + 40 + 21 + 0 + 42))
+
+
+def test_collision_only_between_waypoints():
+    # Two agents cross an X; at waypoints they are far apart, mid-segment they meet.
+    s = scn(horizon=2, dt=1.0, obstacles=[], agents=[
+        {"start": [0.2, 0.2], "goal": [0.8, 0.8], "radius": 0.05, "vmax": 1.0},
+        {"start": [0.8, 0.2], "goal": [0.2, 0.8], "radius": 0.05, "vmax": 1.0}])
+    r = check(s, s.straight_line())
+    assert sum(r.violations.values()) == 0
+    assert r.continuous_collisions == 1 and not r.feasible
+    aa, _ = continuous_penetrations(s, s.straight_line())
+    assert aa[0] == pytest.approx(0.1)
+
+
+def test_obstacle_corner_cut_between_waypoints():
+    # The agent's waypoints clear the obstacle but the straight segment passes through it.
+    s = scn(horizon=3, dt=1.0, obstacles=[{"center": [0.5, 0.5], "radius": 0.1}], agents=[
+        {"start": [0.2, 0.5], "goal": [0.8, 0.5], "radius": 0.05, "vmax": 1.0}])
+    P = np.array([[[0.2, 0.5], [0.5, 0.36], [0.8, 0.5]]])  # waypoint 1 is 0.14 from the centre
+    r = check(s, P)
+    assert r.violations["agent_obstacle"] == 1  # 0.14 < 0.15
+    P[0, 1] = [0.5, 0.34]   # 0.16 from the centre: the waypoints clear it, the segments do not
+    r = check(s, P)
+    assert r.violations["agent_obstacle"] == 0 and r.continuous_collisions == 1 and not r.feasible
+    P[0, 1] = [0.5, 0.2]    # a wide berth: segments clear too
+    assert check(s, P).feasible
+
+
+def test_endpoint_velocity_workspace_violations():
+    s = scn(obstacles=[], agents=[dict(a, vmax=3.0) for a in scenario_dict()["agents"]])
+    P = s.straight_line()
+    P[1, 1:-1, 1] = 0.7
+    P[0, 1:-1, 1] = 0.3
+    P[:, 1, 0] = P[:, 0, 0]
+    P[:, -2, 0] = P[:, -1, 0]
+    P[0, 0] += [0.0, 0.01]       # start missed by 1 cm
+    P[1, 5] = [0.97, 0.4]        # outside the wall (x + r = 1.02) and a long jump
+    r = check(s, P)
+    assert r.violations["endpoints"] == 1
+    assert r.violations["workspace"] == 1
+    assert r.violations["velocity"] == 2  # into and out of waypoint 5
+    jump = max(np.linalg.norm(P[1, 5] - P[1, 4]), np.linalg.norm(P[1, 6] - P[1, 5])) - 0.3
+    assert r.max_violation == pytest.approx(max(0.01, jump))
+    assert not r.feasible
+    assert any("start missed" in d for d in r.details)
+
+
+def test_violation_within_tolerance_is_not_counted():
+    s = scn(obstacles=[])
+    P = s.straight_line()
+    P[0, 1:-1, 1] = 0.5 - 0.05 + 0.5e-6
+    P[1, 1:-1, 1] = 0.5 + 0.05
+    P[:, 1, 0] = P[:, 0, 0]
+    P[:, -2, 0] = P[:, -1, 0]
+    P[0, 1, 1] = P[1, 1, 1] = 0.5  # keep the first sideways step small: 0.05 m
+    P[0, 1, 1] = 0.45
+    P[1, 1, 1] = 0.55
+    r = check(s, P)
+    assert r.violations["agent_agent"] == 0 and r.continuous_collisions == 0
+
+
+def test_active_sets_match_brute_force():
+    rng = np.random.default_rng(3)
+    P = rng.random((12, 9, 2))
+    radii = rng.uniform(0.01, 0.04, 12)
+    h, i, j = near_agent_pairs(P, radii, 0.02)
+    I, J = pair_indices(12)
+    rel = P[I] - P[J]
+    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
+    bf = {(hh, I[p], J[p]) for p, hh in zip(*np.nonzero(d < (radii[I] + radii[J])[:, None] + 0.02))}
+    assert set(zip(h, i, j)) == bf and len(bf) > 0
+    centers, orad = rng.random((5, 2)), rng.uniform(0.02, 0.1, 5)
+    h, i, k = near_obstacle_pairs(P, radii, centers, orad, 0.01)
+    rel = P[:, :, None, :] - centers
+    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
+    bf = {(hh, ii, kk) for ii, hh, kk in zip(*np.nonzero(d < radii[:, None, None] + orad + 0.01))}
+    assert set(zip(h, i, k)) == bf and len(bf) > 0

@@ -1,0 +1,75 @@
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from pdmsim.errors import InputError
+from pdmsim.scenario import Scenario, load_scenario, save_scenario
+from conftest import scenario_dict
+
+
+def test_round_trip(tmp_path):
+    s = Scenario.from_dict(scenario_dict())
+    save_scenario(s, tmp_path / "s.json")
+    s2 = load_scenario(tmp_path / "s.json")
+    assert s2.to_dict() == s.to_dict()
+    assert s2.starts.shape == (2, 2) and s2.obstacle_radii.shape == (1,)
+    line = s.straight_line()
+    assert line.shape == (2, 21, 2)
+    np.testing.assert_allclose(line[:, 0], s.starts)
+    np.testing.assert_allclose(line[:, -1], s.goals)
+
+
+def _with_agent(i, **over):
+    d = scenario_dict()
+    d["agents"][i].update(over)
+    return d
+
+
+BAD = [
+    ("wrong format", scenario_dict(format="pdmsim.scenario/2"), "format"),
+    ("unknown key", {**scenario_dict(), "extra": 1}, "unknown key 'extra'"),
+    ("missing key", {k: v for k, v in scenario_dict().items() if k != "dt"}, "missing key 'dt'"),
+    ("unknown agent key", _with_agent(1, speed=1.0), "agent 1: unknown key 'speed'"),
+    ("zero radius", _with_agent(0, radius=0.0), "agent 0: radius"),
+    ("negative vmax", _with_agent(1, vmax=-1.0), "agent 1: vmax"),
+    ("zero dt", scenario_dict(dt=0), "dt"),
+    ("horizon 1", scenario_dict(horizon=1), "horizon"),
+    ("float horizon", scenario_dict(horizon=10.5), "horizon"),
+    ("string number", _with_agent(0, radius="0.1"), "agent 0: radius"),
+    ("overlapping starts", _with_agent(1, start=[0.15, 0.5]), "agent 0: start overlaps the start of agent 1"),
+    ("overlapping goals", _with_agent(1, goal=[0.85, 0.5]), "goal overlaps the goal of agent 1"),
+    ("start in obstacle", _with_agent(1, start=[0.5, 0.8]), "agent 1: start overlaps obstacle 0"),
+    ("goal outside", _with_agent(0, goal=[0.98, 0.5]), "agent 0: goal"),
+    ("goal too far", _with_agent(0, vmax=0.1), "agent 0: goal is"),
+    ("bad obstacle", scenario_dict(obstacles=[{"center": [0.5, 0.8]}]), "obstacle 0: missing key 'radius'"),
+    ("bad workspace", scenario_dict(workspace=[[0, 0], [0, 1]]), "workspace"),
+]
+
+
+@pytest.mark.parametrize("label,d,needle", BAD, ids=[b[0] for b in BAD])
+def test_refuses_bad_input(label, d, needle):
+    with pytest.raises(InputError) as err:
+        Scenario.from_dict(d, source="s.json")
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith("s.json")
+    assert needle in msg
+
+
+def test_refuses_nan_and_malformed_json(write_json):
+    text = json.dumps(scenario_dict()).replace("0.05,", "NaN,", 1)
+    with pytest.raises(InputError, match="non-finite"):
+        load_scenario(write_json(text))
+    with pytest.raises(InputError, match="malformed JSON"):
+        load_scenario(write_json('{"format": '))
+    with pytest.raises(InputError, match="no such file"):
+        load_scenario("/nonexistent/s.json")
+
+
+def test_validate_catches_scenarios_built_in_code():
+    s = Scenario.from_dict(scenario_dict())
+    bad = copy.copy(s)
+    object.__setattr__(bad, "radii", np.array([0.05, -1.0]))
+    with pytest.raises(InputError, match="agent 1: radius"):
+        bad.validate()
