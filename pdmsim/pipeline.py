@@ -74,8 +74,6 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
     plot_plan(scn, traj, out_dir / "plan.png", title=f"{scn.name} - {used}")
     ex = simulate_and_render(scn, traj, video=str(out_dir / "run.mp4"))
     sim = ex.to_json()
-    import json
-
     from .fileio import write_json_atomic
 
     write_json_atomic(out_dir / "check.json", report.to_json())
