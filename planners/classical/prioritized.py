@@ -1,0 +1,155 @@
+"""Prioritized planning on timed roadmaps (after CTRM's data routine, Okumura et al. 2022).
+
+Agents are planned one at a time in a priority order; each one by a space-time A* on a
+roadmap of its own class (radius + margin, step ``vmax * dt``) that avoids every
+higher-priority agent in continuous time (``spacetime.search``). When an agent finds no path
+the attempt restarts in a new random order, with the agent that failed moved to the front,
+until the time limit. The result lives on the scenario's own grid (H waypoints, ``dt``) and is
+returned as solved only after ``pdmsim.constraints.check`` finds it feasible with every radius
+inflated by the margin (discrete and continuous); anything else is reported as a failure.
+
+Margins: agent-agent centres keep r_i + r_j + 2m apart, agent-obstacle r_i + rho_k + m, and
+each disc stays m inside the workspace walls.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pdmsim.constraints import check
+from pdmsim.errors import InputError
+from pdmsim.scenario import Scenario
+
+from .roadmap import build_roadmap, free_points
+from .spacetime import Obstacles, search
+
+FALLBACK_MARGIN = 0.003  # metres; used until controllers.tracker exposes its error bound
+
+
+def default_margin(scn: Scenario) -> float:
+    """The tracker's error bound [m]: ``controllers.tracker`` if it says, else ``FALLBACK_MARGIN``."""
+    try:
+        from controllers import tracker
+    except ImportError:
+        return FALLBACK_MARGIN
+    fn = getattr(tracker, "tracking_error_bound", None)
+    if callable(fn):
+        try:
+            return float(fn(scn))
+        except TypeError:
+            return float(fn())
+    return float(getattr(tracker, "TRACKING_ERROR_BOUND", FALLBACK_MARGIN))
+
+
+@dataclass
+class PPResult:
+    """``trajectories`` (N, H, 2) when solved, else None; ``stats`` JSON-ready numbers and strings."""
+
+    trajectories: np.ndarray | None
+    solved: bool
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def info(self) -> dict:
+        return self.stats
+
+
+def inflate(scn: Scenario, margin: float) -> Scenario:
+    """The scenario with every agent radius grown by ``margin`` (the referee for the margin)."""
+    return dataclasses.replace(scn, radii=scn.radii + margin)
+
+
+def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
+                     margin: float | None = None, density: float = 3.0,
+                     max_restarts: int | None = None) -> PPResult:
+    """Plan every agent of ``scn``; see the module docstring.
+
+    ``seed`` fixes the lattice offset and the priority orders; ``time_limit`` [s] bounds the
+    whole call; ``margin`` [m] (None: the tracker's error bound); ``density`` lattice points
+    per step length; ``max_restarts`` caps the restarts (None: until the time limit).
+    ``stats``: restarts, expanded (A* expansions, all attempts), time_s, roadmap_vertices,
+    margin, and ``reason`` when unsolved.
+    """
+    t0 = time.perf_counter()
+    deadline = t0 + float(time_limit)
+    m = default_margin(scn) if margin is None else float(margin)
+    if not np.isfinite(m) or m < 0:
+        raise InputError(f"margin: must be a non-negative number, got {m!r}")
+    rng = np.random.default_rng(seed)
+    n, H = scn.n_agents, scn.horizon
+    stats = {"restarts": 0, "expanded": 0, "margin": m, "roadmap_vertices": 0}
+
+    def fail(reason: str) -> PPResult:
+        stats.update(reason=reason, time_s=round(time.perf_counter() - t0, 4))
+        return PPResult(None, False, stats)
+
+    big = inflate(scn, m)
+    clear = big.radii
+    for which, pts in (("start", scn.starts), ("goal", scn.goals)):
+        bad = np.flatnonzero(~np.array([free_points(p[None], scn.workspace, scn.obstacle_centers,
+                                                    scn.obstacle_radii, c)[0] for p, c in zip(pts, clear)]))
+        if bad.size:
+            return fail(f"agent {bad[0]}: {which} is within the margin of an obstacle or wall")
+        gap = np.linalg.norm(pts[:, None] - pts[None], axis=-1) - (clear[:, None] + clear[None])
+        np.fill_diagonal(gap, np.inf)
+        if np.any(gap < 0):
+            i, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
+            return fail(f"agents {min(i, j)} and {max(i, j)}: {which}s are closer than the margin allows")
+
+    # One roadmap per agent class; every start and goal is a vertex of its class's roadmap.
+    step = scn.step_limits
+    classes: dict[tuple[float, float], list[int]] = {}
+    for i in range(n):
+        classes.setdefault((float(clear[i]), float(step[i])), []).append(i)
+    roadmap_of, start_v, goal_v = {}, np.zeros(n, int), np.zeros(n, int)
+    for (c, s), members in classes.items():
+        special = np.concatenate([scn.starts[members], scn.goals[members]])
+        rm = build_roadmap(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, c, s, special,
+                           density=density, rng=rng)
+        stats["roadmap_vertices"] += rm.n_vertices
+        for k, i in enumerate(members):
+            roadmap_of[i] = rm
+            start_v[i] = rm.special[k]
+            goal_v[i] = rm.special[len(members) + k]
+    fields = {}
+    for i in range(n):
+        fields[i] = roadmap_of[i].distance_fields(goal_v[i])
+        if not np.isfinite(fields[i][0][start_v[i]]) or fields[i][1][start_v[i]] > H - 1:
+            return fail(f"agent {i}: goal not reachable on the roadmap within the horizon")
+    if time.perf_counter() > deadline:
+        return fail("time limit")
+
+    order = rng.permutation(n)
+    while True:
+        traj = np.zeros((n, H, 2))
+        done: list[int] = []
+        failed = None
+        for i in order:
+            rm = roadmap_of[i]
+            fixed = Obstacles.build(traj[done], clear[i] + clear[done], float(step[i]))
+            res = search(rm, int(start_v[i]), int(goal_v[i]), H, fixed, *fields[i],
+                         wait_cost=0.1 * rm.spacing, deadline=deadline)
+            stats["expanded"] += res.expanded
+            if res.vertices is None:
+                failed = (int(i), res.reason)
+                break
+            traj[i] = rm.xy[res.vertices]
+            done.append(int(i))
+        if failed is None:
+            if check(big, traj).feasible:
+                stats["time_s"] = round(time.perf_counter() - t0, 4)
+                return PPResult(traj, True, stats)
+            return fail("internal: the assembled plan does not pass check")
+        i, reason = failed
+        if not done:  # nobody in the way: another order cannot help
+            return fail(f"agent {i}: {reason}")
+        if reason == "time limit" or time.perf_counter() > deadline:
+            return fail(f"time limit (agent {i} unplanned after {stats['restarts']} restarts)")
+        if max_restarts is not None and stats["restarts"] >= max_restarts:
+            return fail(f"agent {i}: {reason} (after {stats['restarts']} restarts)")
+        stats["restarts"] += 1
+        rest = rng.permutation([j for j in range(n) if j != i])
+        order = np.concatenate(([i], rest)).astype(int)
