@@ -1,0 +1,202 @@
+"""Is one agent, alone in the scenario, able to reach its goal within its speed budget?
+
+The check ignores the other agents: it asks whether a free path exists from start to goal
+for the agent's disc among the static obstacles and inside the workspace, and whether that
+path is no longer than the speed budget ``(H-1) * vmax * dt`` [m].
+
+Method: an occupancy grid of the configuration space (obstacles inflated by the agent
+radius, the workspace shrunk by it), cell size at most ``r/3`` so that a corridor a few
+radii wide still spans several cells; Dijkstra (scipy.sparse.csgraph) on the 8-connected
+grid without corner cutting; then greedy string pulling with exact segment-versus-disc
+tests, so the length reported is close to the true any-angle shortest length (an 8-connected
+path alone overestimates it by up to 8 %).
+
+Accuracy: occupancy is sampled at cell centres, so a gap that is within about one cell of
+the agent's diameter may be judged wrongly (either way). Every segment of a returned path
+except, rarely, a grid edge kept when string pulling cannot skip it is checked exactly.
+If the straight line from start to goal is free it is returned at once (exact and fast).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from .constraints import closest_approach
+from .scenario import TOL, Scenario
+
+CELL_FRACTION = 1.0 / 3.0  # cell size as a fraction of the agent radius
+_CONNECT = 2  # start/goal connect to free cells within this many cells (a 5x5 block)
+
+
+def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.ndarray,
+                  centers: np.ndarray, orad: np.ndarray) -> np.ndarray:
+    """(K,) bool: the disc of ``radius`` sweeping straight from p[k] to q[k] stays free.
+
+    p, q (K, 2) [m]; workspace (2, 2); centers (M, 2), orad (M,) obstacle discs. The
+    workspace shrunk by the radius is convex, so checking both ends covers the segment.
+    """
+    p = np.atleast_2d(np.asarray(p, float))
+    q = np.atleast_2d(np.asarray(q, float))
+    lo, hi = workspace[0] + radius - TOL, workspace[1] - radius + TOL
+    ok = np.all((p >= lo) & (p <= hi) & (q >= lo) & (q <= hi), axis=1)
+    if len(orad):
+        d, _ = closest_approach(p[:, None, :] - centers, q[:, None, :] - centers)  # (K, M)
+        ok &= np.all(d >= radius + orad - TOL, axis=1)
+    return ok
+
+
+def polyline_length(path: np.ndarray) -> float:
+    """Length [m] of a (K, 2) polyline."""
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+def occupancy(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
+              cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Configuration-space grid for a disc of ``radius``.
+
+    Returns (xs (nx,), ys (ny,), free (nx, ny) bool): cell-centre coordinates [m] and
+    whether the disc centred there is inside the workspace and clear of every obstacle.
+    Cells are at most ``cell`` [m] wide.
+    """
+    lo, hi = workspace
+    nx, ny = (int(math.ceil((hi[k] - lo[k]) / cell)) for k in (0, 1))
+    xs = lo[0] + (np.arange(nx) + 0.5) * (hi[0] - lo[0]) / nx
+    ys = lo[1] + (np.arange(ny) + 0.5) * (hi[1] - lo[1]) / ny
+    free = (((xs >= lo[0] + radius) & (xs <= hi[0] - radius))[:, None]
+            & ((ys >= lo[1] + radius) & (ys <= hi[1] - radius))[None, :])
+    # One small block per obstacle (its bounding box), not an (nx, ny, M) array.
+    for (cx, cy), rho in zip(centers, orad):
+        R = radius + rho
+        i0, i1 = np.searchsorted(xs, [cx - R, cx + R])
+        j0, j1 = np.searchsorted(ys, [cy - R, cy + R])
+        if i0 < i1 and j0 < j1:
+            d2 = (xs[i0:i1, None] - cx) ** 2 + (ys[None, j0:j1] - cy) ** 2
+            free[i0:i1, j0:j1] &= d2 >= R * R
+    return xs, ys, free
+
+
+def free_path(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
+              start: np.ndarray, goal: np.ndarray, limit: float | None = None,
+              cell: float | None = None) -> np.ndarray | None:
+    """Shortest free path (K, 2) [m] from ``start`` to ``goal`` for one disc, or None.
+
+    ``limit`` [m]: give up on grid paths longer than this (faster; None = no limit).
+    ``cell`` [m]: grid cell size, default ``radius / 3``. The path starts at ``start``
+    and ends at ``goal`` exactly.
+    """
+    workspace = np.asarray(workspace, float)
+    centers = np.asarray(centers, float).reshape(-1, 2)
+    orad = np.asarray(orad, float).reshape(-1)
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    ends_ok = segments_free(np.stack([start, goal]), np.stack([start, goal]), radius, workspace, centers, orad)
+    if not ends_ok.all():
+        return None
+    if segments_free(start, goal, radius, workspace, centers, orad)[0]:
+        return np.stack([start, goal])
+    xs, ys, free = occupancy(workspace, centers, orad, radius, cell or radius * CELL_FRACTION)
+    nodes = _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit)
+    if nodes is None:
+        return None
+    return _string_pull(nodes, radius, workspace, centers, orad)
+
+
+def single_agent_path(scn: Scenario, i: int, limit: float | None = None) -> np.ndarray | None:
+    """Shortest free path (K, 2) [m] of agent ``i`` alone among the obstacles, or None.
+
+    The path ignores the speed budget unless ``limit`` [m] is given (then grid paths longer
+    than ``limit`` are not searched and None is returned).
+    """
+    return free_path(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, float(scn.radii[i]),
+                     scn.starts[i], scn.goals[i], limit=limit)
+
+
+def single_agent_solvable(scn: Scenario, i: int) -> bool:
+    """Agent ``i`` alone has a free path no longer than ``(H-1) * vmax_i * dt``."""
+    budget = float((scn.horizon - 1) * scn.vmax[i] * scn.dt)
+    # The grid path may be ~8 % longer than the pulled one; search a little past the budget.
+    path = single_agent_path(scn, i, limit=1.15 * budget + 4 * scn.radii[i])
+    return path is not None and polyline_length(path) <= budget + TOL
+
+
+# ------------------------------------------------------------------ internals
+
+
+def _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit):
+    """Dijkstra over free cells plus two extra nodes for start and goal; (K, 2) or None."""
+    nx, ny = free.shape
+    ids = np.full((nx, ny), -1, dtype=np.int64)
+    n_free = int(free.sum())
+    ids[free] = np.arange(n_free)
+    S, G = n_free, n_free + 1
+    hx, hy = xs[1] - xs[0] if nx > 1 else 1.0, ys[1] - ys[0] if ny > 1 else 1.0
+    rows, cols, wts = [], [], []
+    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        a = _shift(free, 0, 0, dx, dy) & _shift(free, dx, dy, dx, dy)
+        if dx and dy:  # no corner cutting: both orthogonal neighbours must be free too
+            a &= _shift(free, dx, 0, dx, dy) & _shift(free, 0, dy, dx, dy)
+        src = _shift(ids, 0, 0, dx, dy)[a]
+        dst = _shift(ids, dx, dy, dx, dy)[a]
+        rows += [src, dst]
+        cols += [dst, src]
+        wts += [np.full(2 * len(src), math.hypot(dx * hx, dy * hy))]
+    for node, p in ((S, start), (G, goal)):
+        cand, dist = _connections(xs, ys, free, ids, p, radius, workspace, centers, orad)
+        if len(cand) == 0:
+            return None
+        rows += [np.full(len(cand), node), cand]
+        cols += [cand, np.full(len(cand), node)]
+        wts += [dist, dist]
+    graph = csr_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(n_free + 2, n_free + 2))
+    dist, pred = dijkstra(graph, directed=True, indices=S, return_predecessors=True,
+                          limit=np.inf if limit is None else float(limit))
+    if not np.isfinite(dist[G]):
+        return None
+    chain = []
+    node = pred[G]
+    while node != S:
+        chain.append(node)
+        node = pred[node]
+    fi, fj = np.nonzero(free)  # same order as ids
+    chain = np.array(chain[::-1], dtype=np.int64)
+    return np.concatenate([start[None], np.stack([xs[fi[chain]], ys[fj[chain]]], axis=1), goal[None]])
+
+
+def _shift(arr, ox, oy, dx, dy):
+    """View of ``arr`` at offset (ox, oy) over the cells whose (dx, dy) neighbour exists."""
+    nx, ny = arr.shape
+    y0 = max(0, -dy)
+    return arr[ox:nx - dx + ox, y0 + oy:ny - max(0, dy) + oy]
+
+
+def _connections(xs, ys, free, ids, p, radius, workspace, centers, orad):
+    """Free cells near point p reachable from it in a straight free line: (ids (K,), lengths (K,))."""
+    nx, ny = free.shape
+    ci = int(np.clip(np.searchsorted(xs, p[0]), 0, nx - 1))
+    cj = int(np.clip(np.searchsorted(ys, p[1]), 0, ny - 1))
+    i0, i1 = max(ci - _CONNECT - 1, 0), min(ci + _CONNECT + 1, nx)
+    j0, j1 = max(cj - _CONNECT - 1, 0), min(cj + _CONNECT + 1, ny)
+    bi, bj = np.nonzero(free[i0:i1, j0:j1])
+    bi, bj = bi + i0, bj + j0
+    q = np.stack([xs[bi], ys[bj]], axis=1)
+    if len(q) == 0:
+        return np.zeros(0, np.int64), np.zeros(0)
+    ok = segments_free(np.broadcast_to(p, q.shape), q, radius, workspace, centers, orad)
+    d = np.maximum(np.linalg.norm(q - p, axis=1), 1e-12)  # csgraph drops explicit zeros
+    return ids[bi[ok], bj[ok]], d[ok]
+
+
+def _string_pull(nodes, radius, workspace, centers, orad):
+    """Greedy any-angle shortcut: from each kept vertex jump to the farthest visible one."""
+    out = [nodes[0]]
+    a, K = 0, len(nodes)
+    while a < K - 1:
+        later = nodes[a + 1:]
+        vis = np.flatnonzero(segments_free(np.broadcast_to(nodes[a], later.shape), later,
+                                           radius, workspace, centers, orad))
+        a = a + 1 + (int(vis[-1]) if vis.size else 0)
+        out.append(nodes[a])
+    return np.array(out)

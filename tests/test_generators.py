@@ -1,0 +1,228 @@
+"""Scenario generators, the single-agent solvability check and the shipped instances."""
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pdmsim.constraints import check
+from pdmsim.errors import InputError
+from pdmsim.generators import FAMILIES, corridor_obstacles, corridor_width, generate
+from pdmsim.scenario import Scenario, load_scenario
+from pdmsim.solvability import (free_path, polyline_length, segments_free, single_agent_path,
+                                single_agent_solvable)
+
+ROOT = Path(__file__).resolve().parents[1]
+UNIT = np.array([[0.0, 0.0], [1.0, 1.0]])
+
+
+def _assert_valid_and_solvable(scn: Scenario, family: str) -> None:
+    again = Scenario.from_dict(scn.to_dict())  # the loader's validation accepts it
+    assert again.to_dict() == scn.to_dict()
+    assert scn.family == family
+    lo, hi = scn.workspace
+    # cylinders lie inside the arena (the MuJoCo world puts walls on its border)
+    assert np.all(scn.obstacle_centers - scn.obstacle_radii[:, None] >= lo - 1e-9)
+    assert np.all(scn.obstacle_centers + scn.obstacle_radii[:, None] <= hi + 1e-9)
+    budget = (scn.horizon - 1) * scn.vmax * scn.dt
+    assert np.all(1.5 * np.linalg.norm(scn.goals - scn.starts, axis=1) <= budget + 1e-9)
+    for i in range(scn.n_agents):
+        assert single_agent_solvable(scn, i), f"{scn.name}: agent {i} alone cannot reach its goal"
+
+
+@settings(max_examples=25, deadline=None)
+@given(family=st.sampled_from(FAMILIES), seed=st.integers(0, 10_000))
+def test_generated_instances_are_valid_and_solvable(family, seed):
+    _assert_valid_and_solvable(generate(family, seed), family)
+
+
+@pytest.mark.parametrize("family,n,m", [
+    ("narrow-corridor", 6, None), ("obstacle-dense", 8, 30), ("agent-dense", 64, None),
+    ("agent-dense", 40, 2), ("circle-swap", 24, 4), ("obstacle-dense", 1, 0),
+])
+def test_counts_are_honoured(family, n, m):
+    scn = generate(family, seed=7, n_agents=n, n_obstacles=m)
+    assert scn.n_agents == n
+    if m is not None:
+        assert scn.n_obstacles == m
+    _assert_valid_and_solvable(scn, family)
+
+
+def test_defaults_and_names():
+    nc, od, ad, cs = (generate(f, seed=3) for f in FAMILIES)
+    assert (nc.n_agents, od.n_agents, od.n_obstacles, ad.n_agents, ad.n_obstacles) == (2, 4, 20, 16, 4)
+    assert (cs.n_agents, cs.n_obstacles) == (8, 0)
+    assert [s.name for s in (nc, od, ad, cs)] == ["nc-0003", "od-0003", "ad-0003", "cs-0003"]
+    assert generate("circle-swap", seed=3, name="mine").name == "mine"
+    for s in (nc, od, ad, cs):
+        assert (s.horizon, s.dt) == (64, 0.1)
+        np.testing.assert_array_equal(s.workspace, UNIT)
+
+
+def test_agent_dense_keeps_density_constant():
+    big = generate("agent-dense", seed=0, n_agents=64)
+    np.testing.assert_allclose(big.workspace[1] - big.workspace[0], [2.0, 2.0])
+    assert big.n_obstacles == 0  # none by default above 32 agents
+    assert np.ptp(big.radii) > 0  # heterogeneous radii
+    assert np.all((big.radii >= 0.02) & (big.radii <= 0.03))
+
+
+def test_circle_swap_goes_to_antipodes():
+    scn = generate("circle-swap", seed=5, n_agents=12)
+    mid = scn.workspace.mean(axis=0)
+    np.testing.assert_allclose(scn.starts + scn.goals, 2 * mid[None].repeat(12, 0), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(scn.starts - mid, axis=1), 0.4)
+
+
+def test_same_seed_same_instance_different_seed_different():
+    for family in FAMILIES:
+        assert generate(family, seed=11).to_dict() == generate(family, seed=11).to_dict()
+        a, b = generate(family, seed=11).to_dict(), generate(family, seed=12).to_dict()
+        assert a["agents"] != b["agents"]
+
+
+@pytest.mark.parametrize("kwargs,field", [
+    (dict(family="maze"), "family"),
+    (dict(family="obstacle-dense", n_agents=0), "n_agents"),
+    (dict(family="obstacle-dense", n_agents=2.5), "n_agents"),
+    (dict(family="agent-dense", n_agents=True), "n_agents"),
+    (dict(family="agent-dense", n_obstacles=-1), "n_obstacles"),
+    (dict(family="narrow-corridor", n_agents=3), "n_agents"),
+    (dict(family="narrow-corridor", n_agents=10), "n_agents"),
+    (dict(family="narrow-corridor", n_obstacles=5), "n_obstacles"),
+    (dict(family="circle-swap", seed=-1), "seed"),
+])
+def test_bad_input_names_the_field(kwargs, field):
+    with pytest.raises(InputError, match=field):
+        generate(**kwargs)
+
+
+def test_dense_requests_still_give_solvable_instances():
+    scn = generate("obstacle-dense", seed=0, n_agents=16, n_obstacles=60)
+    _assert_valid_and_solvable(scn, "obstacle-dense")
+
+
+def test_running_out_of_draws_raises(monkeypatch):
+    import pdmsim.generators as gen
+    monkeypatch.setattr(gen, "PAIR_TRIES", 0)  # no agent can ever be placed
+    with pytest.raises(InputError, match="no solvable instance"):
+        generate("obstacle-dense", seed=0)
+
+
+# ---------------------------------------------------------------- narrow corridor
+
+
+def test_narrow_corridor_straight_line_collides():
+    for seed in range(4):
+        scn = generate("narrow-corridor", seed=seed, n_agents=4)
+        rep = check(scn, scn.straight_line())
+        assert not rep.feasible
+        assert rep.continuous_collisions > 0  # head-on swaps and/or the walls
+
+
+def test_corridor_fits_two_discs_side_by_side_but_is_the_only_way():
+    r = 0.025
+    w = corridor_width(r)
+    assert w >= 4 * r + 4 * 0.003 + 1e-3 and w <= 5 * r
+    for angle in (0.0, 0.7, math.pi / 2, 2.4):
+        center = np.array([0.5, 0.5])
+        u = np.array([math.cos(angle), math.sin(angle)])
+        nrm = np.array([-u[1], u[0]])
+        oc, orad = corridor_obstacles(UNIT, center, angle, 0.35, w)
+        assert np.all(oc - orad[:, None] >= -1e-9) and np.all(oc + orad[:, None] <= 1 + 1e-9)
+        # two discs abreast in the middle of the corridor touch nothing
+        pair = center + np.array([-1, 1])[:, None] * (r + 0.25 * (w - 4 * r)) * nrm
+        assert segments_free(pair, pair, r, UNIT, oc, orad).all()
+        # one agent passes from one end to the other...
+        a, b = center - 0.3 * u, center + 0.3 * u
+        assert free_path(UNIT, oc, orad, r, a, b) is not None
+        # ...but a disc a little wider than the corridor cannot get across at all
+        big = w / 2 + 0.003
+        assert segments_free(np.stack([a, b]), np.stack([a, b]), big, UNIT, oc, orad).all()
+        assert free_path(UNIT, oc, orad, big, a, b) is None
+
+
+# ---------------------------------------------------------------- solvability
+
+
+def _scenario(starts, goals, centers, radii, vmax=0.5, r=0.025, horizon=64):
+    n = len(starts)
+    return Scenario(name="t", family="test", workspace=UNIT, horizon=horizon, dt=0.1,
+                    starts=np.array(starts, float), goals=np.array(goals, float),
+                    radii=np.full(n, r), vmax=np.full(n, vmax),
+                    obstacle_centers=np.array(centers, float).reshape(-1, 2),
+                    obstacle_radii=np.array(radii, float)).validate()
+
+
+def _ring(center, R, rho, k):
+    ang = 2 * np.pi * np.arange(k) / k
+    return np.asarray(center) + R * np.stack([np.cos(ang), np.sin(ang)], axis=1), np.full(k, rho)
+
+
+def test_walled_in_goal_is_unsolvable():
+    # 12 cylinders of radius 0.04 on a ring of radius 0.15: gaps of ~0.0, far below 2r
+    oc, orad = _ring([0.7, 0.7], 0.15, 0.04, 12)
+    scn = _scenario([[0.1, 0.1]], [[0.7, 0.7]], oc, orad)
+    assert not single_agent_solvable(scn, 0)
+    assert single_agent_path(scn, 0) is None
+    # open the ring (drop two neighbouring cylinders): solvable again
+    keep = np.arange(12) > 1
+    opened = _scenario([[0.1, 0.1]], [[0.7, 0.7]], oc[keep], orad[keep])
+    assert single_agent_solvable(opened, 0)
+
+
+def test_gap_just_narrower_than_the_disc_blocks():
+    # a wall across the square with one gap; the agent's diameter is 0.05 (a gap within
+    # about one grid cell, r/3, of the diameter is resolution-limited and not tested)
+    def wall(gap):
+        left = np.stack([np.linspace(0.02, 0.5 - gap / 2 - 0.02, 12), np.full(12, 0.5)], 1)
+        right = np.stack([np.linspace(0.5 + gap / 2 + 0.02, 0.98, 12), np.full(12, 0.5)], 1)
+        return np.concatenate([left, right]), np.full(24, 0.02)
+    for gap, ok in ((0.046, False), (0.064, True)):
+        oc, orad = wall(gap)
+        scn = _scenario([[0.5, 0.15]], [[0.5, 0.85]], oc, orad)
+        assert single_agent_solvable(scn, 0) is ok, gap
+
+
+def test_path_is_free_short_and_within_budget():
+    scn = _scenario([[0.1, 0.5]], [[0.9, 0.5]], [[0.5, 0.5]], [0.2])
+    path = single_agent_path(scn, 0)
+    np.testing.assert_array_equal(path[0], scn.starts[0])
+    np.testing.assert_array_equal(path[-1], scn.goals[0])
+    assert segments_free(path[:-1], path[1:], 0.025, UNIT, scn.obstacle_centers, scn.obstacle_radii).all()
+    R, d = 0.225, 0.4  # exact shortest length around the inflated disc: two tangents and an arc
+    exact = 2 * math.sqrt(d * d - R * R) + 2 * R * (math.pi / 2 - math.acos(R / d))
+    assert exact <= polyline_length(path) <= 1.03 * exact
+    assert single_agent_solvable(scn, 0)
+    # the same geometry with a budget shorter than the detour (but longer than the line)
+    tight = _scenario([[0.1, 0.5]], [[0.9, 0.5]], [[0.5, 0.5]], [0.2], vmax=0.9 / 6.3)
+    assert not single_agent_solvable(tight, 0)
+
+
+def test_straight_line_when_nothing_is_in_the_way():
+    scn = _scenario([[0.1, 0.1]], [[0.9, 0.3]], [[0.5, 0.8]], [0.1])
+    np.testing.assert_array_equal(single_agent_path(scn, 0), np.stack([scn.starts[0], scn.goals[0]]))
+
+
+# ---------------------------------------------------------------- shipped assets
+
+
+def _make_assets():
+    spec = importlib.util.spec_from_file_location("make_assets", ROOT / "scripts" / "make_assets.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_shipped_assets_equal_what_the_script_generates():
+    built = _make_assets().build_assets()
+    assert sorted(built) == ["AS1", "AS2", "NC1", "NC2", "OD1", "OD2"]
+    counts = {"NC1": 2, "NC2": 4, "OD1": 4, "OD2": 4, "AS1": 16, "AS2": 24}
+    for name, scn in built.items():
+        shipped = load_scenario(ROOT / "assets" / "scenarios" / f"{name}.json")
+        assert shipped.name == name and shipped.n_agents == counts[name]
+        assert shipped.to_dict() == scn.to_dict(), f"{name}.json is stale: run scripts/make_assets.py"
