@@ -74,7 +74,7 @@ def generate(family: str, seed: int = 0, n_agents: int | None = None,
     if family == "narrow-corridor":
         if n % 2:
             raise InputError(f"n_agents: narrow-corridor needs an even number (pairs swap), got {n}")
-        if n_obstacles is not None:
+        if n_obstacles not in (None, 0):
             raise InputError("n_obstacles: narrow-corridor builds its own walls; leave it unset")
         m = 0
     else:

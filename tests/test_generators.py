@@ -34,7 +34,7 @@ def _assert_valid_and_solvable(scn: Scenario, family: str) -> None:
         assert single_agent_solvable(scn, i), f"{scn.name}: agent {i} alone cannot reach its goal"
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(family=st.sampled_from(FAMILIES), seed=st.integers(0, 10_000))
 def test_generated_instances_are_valid_and_solvable(family, seed):
     _assert_valid_and_solvable(generate(family, seed), family)
