@@ -121,25 +121,51 @@ _PROBE_ERRORS: dict[str, str] = {}
 
 def _choose() -> tuple[str | None, str]:
     """(backend, how it was chosen). Sets MUJOCO_GL / PYOPENGL_PLATFORM when it chooses."""
-    if "mujoco" in sys.modules:
-        # Too late to choose: report what mujoco actually loaded.
-        return _loaded_backend(), "mujoco was imported before pdmsim.gl"
-    user = os.environ.get("MUJOCO_GL", "").strip().lower()
-    if user:
-        if user in ("egl", "osmesa"):
-            os.environ.setdefault("PYOPENGL_PLATFORM", user)
-        return user, "MUJOCO_GL set by the user"
+    late = "mujoco" in sys.modules
+    if late:
+        loaded = _loaded_backend()
+        if loaded in ("egl", "osmesa") or os.environ.get("MUJOCO_GL", "").strip():
+            return loaded, "mujoco was imported before pdmsim.gl"
+        if "OpenGL" in sys.modules:  # PyOpenGL's platform is fixed: nothing can be rebound
+            return loaded, "mujoco and OpenGL were imported before pdmsim.gl"
+    else:
+        user = os.environ.get("MUJOCO_GL", "").strip().lower()
+        if user:
+            if user in ("egl", "osmesa"):
+                os.environ.setdefault("PYOPENGL_PLATFORM", user)
+            return user, "MUJOCO_GL set by the user"
     if importlib.util.find_spec("OpenGL") is None:
         _PROBE_ERRORS["pyopengl"] = "PyOpenGL is not installed (pip install PyOpenGL)"
-        return None, "PyOpenGL missing"
+        return (_loaded_backend() if late else None), "PyOpenGL missing"
     for name in ("egl", "osmesa"):
         err = _safe_probe(name)
         if err is None:
             os.environ["MUJOCO_GL"] = name
             os.environ["PYOPENGL_PLATFORM"] = name
+            if late:
+                return _rebind(name)
             return name, "probed"
         _PROBE_ERRORS[name] = err
-    return None, "probed"
+    return (_loaded_backend() if late else None), "probed"
+
+
+def _rebind(name: str) -> tuple[str | None, str]:
+    """mujoco was imported first (and bound GLFW, which needs a display) but PyOpenGL was not:
+    point mujoco's ``GLContext`` at the headless backend. ``mujoco.Renderer`` looks the class
+    up on ``mujoco.rendering.classic.gl_context`` each time it is built, so this takes."""
+    import importlib
+
+    import mujoco
+    from mujoco.rendering.classic import gl_context
+
+    try:
+        cls = importlib.import_module(f"mujoco.{name}").GLContext
+    except Exception as err:
+        _PROBE_ERRORS[name] = f"importing mujoco.{name} failed: {type(err).__name__}: {err}"
+        return _loaded_backend(), "mujoco was imported before pdmsim.gl"
+    gl_context.GLContext = cls
+    mujoco.GLContext = cls
+    return name, "rebound after mujoco was imported before pdmsim.gl"
 
 
 def _loaded_backend() -> str | None:

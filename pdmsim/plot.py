@@ -1,0 +1,101 @@
+"""A picture of a plan (like the paper's figures), drawn with matplotlib's Agg canvas.
+
+``plot_plan`` draws the workspace box, obstacles as filled grey discs, and for each agent its
+start (dashed circle of its radius), its goal (solid circle) and its path (a line), all in the
+agent's colour: the palette of :func:`pdmsim.world.agent_color`, the same as in the videos.
+No display and no pyplot state: a ``Figure`` is drawn on its own Agg canvas.
+"""
+from __future__ import annotations
+
+import colorsys
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .fileio import atomic_path
+from .scenario import Scenario
+
+IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
+OBSTACLE_GREY = "0.55"
+
+
+def plot_plan(scn: Scenario, trajectories: np.ndarray, path: str | Path, *,
+              title: str | None = None, dpi: int = 150, size_in: float = 5.0) -> Path:
+    """Draw ``trajectories`` (N, H, 2) [m] of ``scn`` into ``path`` (.png, or .pdf / .svg).
+
+    The figure is ``size_in`` inches on its longer side at ``dpi``; equal aspect, so distances
+    read true. Written atomically; returns ``path``. Bad shapes, non-finite positions or an
+    unsupported suffix raise :class:`InputError`, and no file is left behind.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Rectangle
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise InputError(f"{path}: unsupported image format {path.suffix or '(no suffix)'!r}; "
+                         "use .png, .pdf or .svg")
+    traj = _check_trajectories(scn, trajectories, path)
+
+    (xmin, ymin), (xmax, ymax) = scn.workspace
+    w, h = xmax - xmin, ymax - ymin
+    scale = size_in / max(w, h)
+    fig = Figure(figsize=(max(w * scale, 2.0), max(h * scale, 2.0) + (0.3 if title else 0)),
+                 dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.add_patch(Rectangle((xmin, ymin), w, h, fill=False, edgecolor="black", linewidth=1.2))
+    for c, r in zip(scn.obstacle_centers, scn.obstacle_radii):
+        ax.add_patch(Circle(c, r, facecolor=OBSTACLE_GREY, edgecolor="0.35", linewidth=0.6))
+    lw = 1.2
+    for i in range(scn.n_agents):
+        color = agent_color(i)
+        r = float(scn.radii[i])
+        ax.add_patch(Circle(scn.starts[i], r, fill=False, edgecolor=color, linestyle="--",
+                            linewidth=lw))
+        ax.add_patch(Circle(scn.goals[i], r, facecolor=color[:3] + (0.25,), edgecolor=color,
+                            linewidth=lw))
+        ax.plot(traj[i, :, 0], traj[i, :, 1], color=color, linewidth=lw, solid_capstyle="round")
+    pad = 0.03 * max(w, h)
+    ax.set_xlim(xmin - pad, xmax + pad)
+    ax.set_ylim(ymin - pad, ymax + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.tick_params(labelsize=7)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=suffix[1:])
+    except OSError as err:
+        raise InputError(f"{path}: cannot write image: {err.strerror or err}") from None
+    return path
+
+
+def agent_color(i: int) -> tuple[float, float, float, float]:
+    """Agent ``i``'s rgba in 0..1: :func:`pdmsim.world.agent_color` when world.py imports."""
+    try:
+        from .world import agent_color as world_color
+    except ImportError:  # world.py needs mujoco/dm_control; keep plots working without them
+        return _fallback_color(i)
+    return tuple(float(c) for c in world_color(i))
+
+
+def _fallback_color(i: int) -> tuple[float, float, float, float]:
+    r, g, b = colorsys.hsv_to_rgb((i * 0.618033988749895) % 1.0, 0.65, 0.9)
+    return (r, g, b, 1.0)
+
+
+def _check_trajectories(scn: Scenario, trajectories, path: Path) -> np.ndarray:
+    t = np.asarray(trajectories, dtype=float)
+    if t.ndim != 3 or t.shape[0] != scn.n_agents or t.shape[2] != 2 or t.shape[1] < 1:
+        raise InputError(f"{path}: trajectories must have shape (N = {scn.n_agents}, H, 2), "
+                         f"got {t.shape}")
+    bad = ~np.isfinite(t).all(axis=(1, 2))
+    if bad.any():
+        raise InputError(f"{path}: agent {int(np.flatnonzero(bad)[0])}: trajectory is not finite")
+    return t

@@ -1,0 +1,298 @@
+"""Off-screen rendering and video files, on a small hand-written MJCF model.
+
+Two disc agents (red ``agent_0``, blue ``agent_1``) on slide joints over a light floor, seen by
+an orthographic ``top`` camera whose view is 1 m tall, centred on (0.5, 0.5): a world point
+(x, y) then lands on pixel column W/2 + (x - 0.5) H and row H/2 - (y - 0.5) H.
+"""
+import types
+
+import pdmsim  # noqa: F401  (first: it picks the GL backend before mujoco is imported)
+import imageio.v2 as iio2
+import imageio.v3 as iio
+import mujoco
+import numpy as np
+import pytest
+
+from pdmsim import gl, render
+from pdmsim.errors import InputError
+
+W, H = 160, 120
+
+XML = """
+<mujoco>
+  <visual><global offwidth="640" offheight="480"/></visual>
+  <worldbody>
+    <light pos="0.5 0.5 3" dir="0 0 -1" directional="true"/>
+    <geom name="floor" type="plane" pos="0.5 0.5 0" size="1 1 0.1" rgba="0.9 0.9 0.9 1"/>
+    <camera name="top" pos="0.5 0.5 2" projection="orthographic" fovy="1"/>
+    <camera name="side" pos="0.5 -1.5 1" xyaxes="1 0 0 0 0.5 1"/>
+    <body name="agent_0">
+      <joint name="agent_0_x" type="slide" axis="1 0 0"/>
+      <joint name="agent_0_y" type="slide" axis="0 1 0"/>
+      <geom name="agent_0" type="cylinder" size="0.05 0.02" pos="0 0 0.03" rgba="0.9 0.1 0.1 1"/>
+    </body>
+    <body name="agent_1">
+      <joint name="agent_1_x" type="slide" axis="1 0 0"/>
+      <joint name="agent_1_y" type="slide" axis="0 1 0"/>
+      <geom name="agent_1" type="cylinder" size="0.05 0.02" pos="0 0 0.03" rgba="0.1 0.2 0.9 1"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.fixture(scope="module")
+def model():
+    return mujoco.MjModel.from_xml_string(XML)
+
+
+@pytest.fixture(scope="module")
+def gl_ok():
+    """Skip only where no backend exists at all; a chosen backend that fails is a failure."""
+    if gl.gl_backend() is None:
+        with pytest.raises(gl.RenderUnavailable) as err:
+            gl.require_gl()
+        pytest.skip(f"no GL backend: {err.value}")
+    gl.require_gl()
+
+
+def pixel(x, y):
+    """(row, col) of world point (x, y) in the top camera's W x H image."""
+    return int(round(H / 2 - (y - 0.5) * H)), int(round(W / 2 + (x - 0.5) * H))
+
+
+def qpos_of(xy):
+    """(F, 4) qpos from agent positions (F, 2, 2)."""
+    return np.asarray(xy, dtype=float).reshape(len(xy), 4)
+
+
+def moving_xy(n_frames):
+    """(F, 2, 2): agent 0 goes left to right along y = 0.3, agent 1 right to left at y = 0.7."""
+    s = np.linspace(0.0, 1.0, n_frames)
+    a0 = np.stack([0.2 + 0.6 * s, np.full_like(s, 0.3)], axis=1)
+    a1 = np.stack([0.8 - 0.6 * s, np.full_like(s, 0.7)], axis=1)
+    return np.stack([a0, a1], axis=1)
+
+
+def is_red(px):
+    r, g, b = (int(v) for v in px)
+    return r > g + 60 and r > b + 60
+
+
+def is_blue(px):
+    r, g, b = (int(v) for v in px)
+    return b > r + 60 and b > g + 40
+
+
+# ----------------------------------------------------------------------------- backend
+
+def test_backend_is_chosen_and_works(gl_ok):
+    assert gl.gl_backend() in ("egl", "osmesa")
+    assert gl.require_gl() == gl.gl_backend()
+
+
+def test_missing_backend_names_the_fix(monkeypatch):
+    monkeypatch.setattr(gl, "_BACKEND", None)
+    monkeypatch.setattr(gl, "_VERIFIED", None)
+    monkeypatch.setattr(gl, "_PROBE_ERRORS", {"egl": "libEGL.so.1 not found"})
+    with pytest.raises(gl.RenderUnavailable) as err:
+        gl.require_gl()
+    msg = str(err.value)
+    assert "\n" not in msg and "libEGL.so.1 not found" in msg
+    assert "libegl1" in msg and "libosmesa6" in msg and "MUJOCO_GL" in msg
+    assert isinstance(err.value, InputError)  # the command turns it into one line, exit 2
+
+
+# ----------------------------------------------------------------------------- frames
+
+def test_frames_show_the_agents_where_they_are(model, gl_ok):
+    xy = moving_xy(3)
+    frames = render.render_frames(model, qpos_of(xy), width=W, height=H)
+    assert frames.shape == (3, H, W, 3) and frames.dtype == np.uint8
+    assert frames.std() > 10
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1  # they moved
+    for f in (0, 2):
+        (x0, y0), (x1, y1) = xy[f]
+        assert is_red(frames[f][pixel(x0, y0)]), frames[f][pixel(x0, y0)]
+        assert is_blue(frames[f][pixel(x1, y1)]), frames[f][pixel(x1, y1)]
+    # where agent 0 was at the start, frame 2 shows floor: neither red nor blue
+    floor = frames[2][pixel(*xy[0, 0])]
+    assert not is_red(floor) and not is_blue(floor) and floor.min() > 150
+
+
+def test_trails_follow_the_paths(model, gl_ok):
+    xy = moving_xy(5)
+    plain = render.render_frames(model, qpos_of(xy), width=W, height=H)
+    trailed = render.render_frames(model, qpos_of(xy), width=W, height=H, trails=xy,
+                                   trail_width=0.01)
+    mid0 = pixel(0.5, 0.3)  # halfway along agent 0's path, which it left two frames ago
+    mid1 = pixel(0.5, 0.7)
+    assert not is_red(plain[-1][mid0]) and is_red(trailed[-1][mid0])
+    assert not is_blue(plain[-1][mid1]) and is_blue(trailed[-1][mid1])
+    assert not is_red(trailed[0][mid0])  # frame 0 has no trail yet
+    far = pixel(0.5, 0.1)  # away from both paths: untouched
+    assert np.array_equal(plain[-1][far], trailed[-1][far])
+
+
+def test_trail_colors_override(model, gl_ok):
+    xy = moving_xy(3)
+    green = np.array([[0.1, 0.9, 0.1], [0.1, 0.9, 0.1]])
+    frames = render.render_frames(model, qpos_of(xy), width=W, height=H, trails=xy,
+                                  trail_colors=green, trail_width=0.01)
+    r, g, b = (int(v) for v in frames[-1][pixel(0.35, 0.3)])
+    assert g > r + 60 and g > b + 60
+
+
+def test_trails_stay_within_maxgeom(model):
+    scene = mujoco.MjvScene(model, maxgeom=30)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    mujoco.mjv_updateScene(model, data, mujoco.MjvOption(), None, mujoco.MjvCamera(),
+                           mujoco.mjtCatBit.mjCAT_ALL, scene)
+    before = scene.ngeom
+    rng = np.random.default_rng(0)
+    path = rng.uniform(0, 1, size=(500, 2, 2))
+    render._add_trails(scene, path, np.ones((2, 4)), 0.01, 0.02, max_segments=1000)
+    assert before < scene.ngeom <= scene.maxgeom
+    scene.ngeom = before
+    render._add_trails(scene, path, np.ones((2, 4)), 0.01, 0.02, max_segments=5)
+    assert scene.ngeom == before + 2 * 5
+    # the newest point is always a knot: the last capsule of agent 0 ends at path[-1, 0]
+    last = scene.geoms[before + 4]
+    half = last.mat.reshape(3, 3)[:, 2] * last.size[2]
+    ends = np.array([last.pos - half, last.pos + half])[:, :2]
+    assert np.min(np.linalg.norm(ends - path[-1, 0], axis=1)) < 1e-6
+
+
+def test_other_camera_renders(model, gl_ok):
+    frames = render.render_frames(model, qpos_of(moving_xy(1)), camera="side", width=W, height=H)
+    assert frames.shape == (1, H, W, 3) and frames.std() > 10
+
+
+def test_bad_render_input_is_one_clear_line(model):
+    q = qpos_of(moving_xy(2))
+    with pytest.raises(InputError, match=r"nq = 4"):
+        render.render_frames(model, q[:, :3])
+    with pytest.raises(InputError, match=r"camera 'nope' is not in the model \(cameras: top, side\)"):
+        render.render_frames(model, q, camera="nope")
+    with pytest.raises(InputError, match=r"offwidth"):
+        render.render_frames(model, q, width=1000, height=240)
+    with pytest.raises(InputError, match=r"trails must have shape"):
+        render.render_frames(model, q, trails=np.zeros((3, 2, 2)))
+    bad = q.copy()
+    bad[1, 0] = np.nan
+    with pytest.raises(InputError, match=r"qpos frame 1 is not finite"):
+        render.render_frames(model, bad)
+
+
+# ----------------------------------------------------------------------------- video files
+
+def distinct_frames(n, h=H, w=W):
+    """(n, h, w, 3) uint8: a bright square that moves, so every frame differs."""
+    frames = np.full((n, h, w, 3), 40, dtype=np.uint8)
+    for k in range(n):
+        frames[k, 20:60, 10 + 10 * k: 50 + 10 * k] = (230, 200, 30)
+    return frames
+
+
+def test_mp4_reads_back(tmp_path):
+    frames = distinct_frames(6)
+    out = render.write_video(frames, tmp_path / "run.mp4", fps=12.5)
+    assert out == tmp_path / "run.mp4"
+    reader = iio2.get_reader(out, format="FFMPEG")
+    try:
+        meta = reader.get_meta_data()
+        back = np.stack([f for f in reader])
+    finally:
+        reader.close()
+    assert back.shape == (6, H, W, 3)
+    assert meta["fps"] == pytest.approx(12.5, rel=1e-3)
+    assert np.abs(back.astype(int) - frames.astype(int)).mean() < 4  # lossy, but close
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mp4"]  # no temp file left
+
+
+def test_mp4_odd_size_is_padded_to_even(tmp_path):
+    frames = distinct_frames(3, h=61, w=81)
+    out = render.write_video(iter(list(frames)), tmp_path / "odd.mp4", fps=10)
+    reader = iio2.get_reader(out, format="FFMPEG")
+    try:
+        back = np.stack([f for f in reader])
+    finally:
+        reader.close()
+    assert back.shape == (3, 62, 82, 3)
+
+
+def test_gif_reads_back(tmp_path):
+    frames = distinct_frames(5)
+    out = render.write_video(frames, tmp_path / "run.gif", fps=20)
+    back = iio.imread(out, index=None)
+    assert back.shape[:3] == (5, H, W)
+    assert np.abs(back[..., :3].astype(int) - frames.astype(int)).max() < 30
+    assert iio.immeta(out, index=0)["duration"] == pytest.approx(50, abs=10)  # ms per frame
+
+
+@pytest.mark.parametrize("name", ["run.avi", "run", "run.MP4.txt"])
+def test_bad_video_suffix(tmp_path, name):
+    with pytest.raises(InputError, match=r"use \.mp4 or \.gif"):
+        render.write_video(distinct_frames(2), tmp_path / name, fps=10)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unwritable_video_path(tmp_path):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("not a folder")
+    with pytest.raises(InputError, match=r"cannot write video") as err:
+        render.write_video(distinct_frames(2), blocker / "run.mp4", fps=10)
+    assert "\n" not in str(err.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".gif"])
+def test_failure_mid_video_leaves_no_file(tmp_path, suffix):
+    good = list(distinct_frames(3))
+    frames = good + [np.zeros((10, 10, 3), dtype=np.uint8)]  # wrong size, after three good ones
+    target = tmp_path / f"run{suffix}"
+    target_old = tmp_path / f"old{suffix}"
+    with pytest.raises(InputError, match=r"frame 3 must be a uint8 array of shape"):
+        render.write_video(frames, target, fps=10)
+    assert list(tmp_path.iterdir()) == []
+    # an existing file is kept as it was
+    target_old.write_bytes(b"old")
+    with pytest.raises(InputError):
+        render.write_video(frames, target_old, fps=10)
+    assert target_old.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [target_old.name]
+
+
+def test_bad_fps_and_empty(tmp_path):
+    with pytest.raises(InputError, match=r"fps must be a positive number"):
+        render.write_video(distinct_frames(2), tmp_path / "a.mp4", fps=0)
+    with pytest.raises(InputError, match=r"no frames"):
+        render.write_video([], tmp_path / "a.mp4", fps=10)
+    assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------- executions
+
+def test_execution_fps_is_real_time():
+    assert render.execution_fps(np.arange(10) * 0.04) == pytest.approx(25.0)
+    assert render.execution_fps([0.0]) == 25.0
+    with pytest.raises(InputError, match=r"frame times must increase"):
+        render.execution_fps([0.0, 0.0, 0.0])
+
+
+def test_render_execution_writes_a_real_time_video(model, gl_ok, tmp_path):
+    xy = moving_xy(4)
+    execution = types.SimpleNamespace(frames_qpos=qpos_of(xy), frame_times=np.arange(4) * 0.1,
+                                      frame_xy=xy)
+    world = types.SimpleNamespace(model=model)
+    out = render.render_execution(world, execution, tmp_path / "run.mp4", width=W, height=H)
+    reader = iio2.get_reader(out, format="FFMPEG")
+    try:
+        meta = reader.get_meta_data()
+        back = np.stack([f for f in reader])
+    finally:
+        reader.close()
+    assert back.shape == (4, H, W, 3)
+    assert meta["fps"] == pytest.approx(10.0, rel=1e-3)
+    assert is_red(back[-1][pixel(*xy[-1, 0])])
