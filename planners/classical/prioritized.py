@@ -8,12 +8,14 @@ until the time limit. The result lives on the scenario's own grid (H waypoints, 
 returned as solved only after ``pdmsim.constraints.check`` finds it feasible with every radius
 inflated by the margin (discrete and continuous); anything else is reported as a failure.
 
-Margins: agent-agent centres keep r_i + r_j + 2m apart, agent-obstacle r_i + rho_k + m, and
-each disc stays m inside the workspace walls.
+Margins (m_i per agent, the tracker's error bound by default): agent-agent centres keep
+r_i + m_i + r_j + m_j apart, agent-obstacle r_i + m_i + rho_k, and each disc stays m_i inside
+the workspace walls.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -29,19 +31,13 @@ from .spacetime import Obstacles, search
 FALLBACK_MARGIN = 0.003  # metres; used until controllers.tracker exposes its error bound
 
 
-def default_margin(scn: Scenario) -> float:
-    """The tracker's error bound [m]: ``controllers.tracker`` if it says, else ``FALLBACK_MARGIN``."""
+def default_margin(scn: Scenario) -> np.ndarray:
+    """(N,) the tracker's error bound per agent [m] (``controllers.tracker``), else ``FALLBACK_MARGIN``."""
     try:
-        from controllers import tracker
+        from controllers.tracker import tracking_error_bound
     except ImportError:
-        return FALLBACK_MARGIN
-    fn = getattr(tracker, "tracking_error_bound", None)
-    if callable(fn):
-        try:
-            return float(fn(scn))
-        except TypeError:
-            return float(fn())
-    return float(getattr(tracker, "TRACKING_ERROR_BOUND", FALLBACK_MARGIN))
+        return np.full(scn.n_agents, FALLBACK_MARGIN)
+    return np.broadcast_to(np.asarray(tracking_error_bound(scn.vmax, scn.dt), float), (scn.n_agents,)).copy()
 
 
 @dataclass
@@ -57,8 +53,8 @@ class PPResult:
         return self.stats
 
 
-def inflate(scn: Scenario, margin: float) -> Scenario:
-    """The scenario with every agent radius grown by ``margin`` (the referee for the margin)."""
+def inflate(scn: Scenario, margin) -> Scenario:
+    """The scenario with agent radii grown by ``margin`` (scalar or (N,)): the referee for the margin."""
     return dataclasses.replace(scn, radii=scn.radii + margin)
 
 
@@ -68,19 +64,21 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     """Plan every agent of ``scn``; see the module docstring.
 
     ``seed`` fixes the lattice offset and the priority orders; ``time_limit`` [s] bounds the
-    whole call; ``margin`` [m] (None: the tracker's error bound); ``density`` lattice points
+    whole call; ``margin`` [m], a number or (N,) per agent (None: the tracker's error bound
+    ``controllers.tracker.tracking_error_bound(vmax, dt)``); ``density`` lattice points
     per step length; ``max_restarts`` caps the restarts (None: until the time limit).
     ``stats``: restarts, expanded (A* expansions, all attempts), time_s, roadmap_vertices,
     margin, and ``reason`` when unsolved.
     """
     t0 = time.perf_counter()
     deadline = t0 + float(time_limit)
-    m = default_margin(scn) if margin is None else float(margin)
-    if not np.isfinite(m) or m < 0:
-        raise InputError(f"margin: must be a non-negative number, got {m!r}")
+    m = default_margin(scn) if margin is None else np.asarray(margin, float)
+    if m.shape not in ((), (scn.n_agents,)) or not np.all(np.isfinite(m)) or np.any(m < 0):
+        raise InputError(f"margin: must be a non-negative number or one per agent, got {margin!r}")
+    m = np.broadcast_to(m, (scn.n_agents,)).copy()
     rng = np.random.default_rng(seed)
     n, H = scn.n_agents, scn.horizon
-    stats = {"restarts": 0, "expanded": 0, "margin": m, "roadmap_vertices": 0}
+    stats = {"restarts": 0, "expanded": 0, "margin": float(m.max()), "roadmap_vertices": 0}
 
     def fail(reason: str) -> PPResult:
         stats.update(reason=reason, time_s=round(time.perf_counter() - t0, 4))
@@ -123,6 +121,7 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
         return fail("time limit")
 
     order = rng.permutation(n)
+    tried: set[tuple] = set()
     while True:
         traj = np.zeros((n, H, 2))
         done: list[int] = []
@@ -150,6 +149,20 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
             return fail(f"time limit (agent {i} unplanned after {stats['restarts']} restarts)")
         if max_restarts is not None and stats["restarts"] >= max_restarts:
             return fail(f"agent {i}: {reason} (after {stats['restarts']} restarts)")
+        tried.add(tuple(order.tolist()))
+        if len(tried) >= math.factorial(n):
+            return fail(f"agent {i}: {reason} (every one of the {len(tried)} priority orders failed)")
         stats["restarts"] += 1
-        rest = rng.permutation([j for j in range(n) if j != i])
-        order = np.concatenate(([i], rest)).astype(int)
+        order = _next_order(rng, n, i, tried)
+
+
+def _next_order(rng: np.random.Generator, n: int, first: int, tried: set) -> np.ndarray:
+    """A random order not tried yet, preferably with the agent that failed (``first``) in front."""
+    for attempt in range(64):
+        if attempt < 32:
+            order = np.concatenate(([first], rng.permutation([j for j in range(n) if j != first])))
+        else:
+            order = rng.permutation(n)
+        if tuple(order.astype(int).tolist()) not in tried:
+            break
+    return order.astype(int)
