@@ -112,3 +112,18 @@ def test_entry_point_runs_as_a_process(write_json):
     p = subprocess.run([sys.executable, "-m", "pdmsim", "check", str(scn), str(scn)],
                        capture_output=True, text=True)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
+
+
+def test_generate_is_reproducible_and_valid(tmp_path, capsys):
+    from pdmsim.scenario import load_scenario
+
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    for f in (a, b):
+        code, *_ = run(capsys, "generate", "circle-swap", "--seed", 4, "--agents", 6, "-o", f)
+        assert code == 0
+    assert a.read_text() == b.read_text()
+    s = load_scenario(a)
+    assert s.n_agents == 6 and s.family == "circle-swap"
+    code, _, err = run(capsys, "generate", "no-such-family", "-o", tmp_path / "c.json")
+    assert_one_line_error(code, err, "no-such-family")
+    assert not (tmp_path / "c.json").exists()
