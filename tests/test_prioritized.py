@@ -1,0 +1,178 @@
+"""The prioritized planner: every returned plan is feasible with the margin, waiting, failures."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from pdmsim.constraints import check, closest_approach
+from pdmsim.errors import InputError
+from pdmsim.scenario import Scenario
+from planners.classical.prioritized import inflate, plan_prioritized
+from planners.classical.roadmap import build_roadmap
+from planners.classical.spacetime import segment_clear
+
+UNIT = np.array([[0.0, 0.0], [1.0, 1.0]])
+
+
+def scenario(starts, goals, radii, vmax, oc=(), orad=(), H=64, dt=0.1, name="t") -> Scenario:
+    starts = np.asarray(starts, float)
+    n = len(starts)
+    return Scenario(name, "test", UNIT.copy(), H, dt, starts, np.asarray(goals, float),
+                    np.broadcast_to(np.asarray(radii, float), (n,)).copy(),
+                    np.broadcast_to(np.asarray(vmax, float), (n,)).copy(),
+                    np.asarray(oc, float).reshape(-1, 2), np.asarray(orad, float).reshape(-1)).validate()
+
+
+def gap_swap(H=64) -> Scenario:
+    """Two agents swap through a gap in a wall that lets one disc through at a time."""
+    R, gap = 0.25, 0.09  # a 0.09 m gap: one disc of 0.03 m fits (0.06 + margins), two do not
+    oc = [[0.5, 0.5 + gap / 2 + R], [0.5, 0.5 - gap / 2 - R]]
+    return scenario([[0.3, 0.5], [0.7, 0.5]], [[0.7, 0.5], [0.3, 0.5]], 0.03, 0.5, oc, [R, R], H=H)
+
+
+def random_scenario(seed: int, n: int, m: int) -> Scenario:
+    """Random discs of two sizes among random cylinders, rejection-sampled apart."""
+    rng = np.random.default_rng(seed)
+    radii = rng.choice([0.02, 0.03], n)
+    oc = rng.uniform(0.15, 0.85, (m, 2))
+    orad = rng.uniform(0.03, 0.06, m)
+
+    def place():
+        pts = []
+        while len(pts) < n:
+            r = radii[len(pts)]
+            p = rng.uniform(r + 0.01, 1 - r - 0.01, 2)
+            if m and np.any(np.linalg.norm(oc - p, axis=1) < orad + r + 0.01):
+                continue
+            if any(np.linalg.norm(q - p) < r + radii[j] + 0.01 for j, q in enumerate(pts)):
+                continue
+            pts.append(p)
+        return np.array(pts)
+
+    return scenario(place(), place(), radii, rng.choice([0.4, 0.5], n), oc, orad, name=f"r{seed}")
+
+
+def assert_feasible_with_margin(scn, res, margin):
+    assert res.solved and res.trajectories.shape == (scn.n_agents, scn.horizon, 2)
+    assert check(scn, res.trajectories).feasible
+    assert check(inflate(scn, margin), res.trajectories).feasible
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_plans_pass_check_with_margin(seed):
+    scn = random_scenario(seed, n=6, m=6)
+    res = plan_prioritized(scn, seed=seed, time_limit=20, margin=0.004)
+    assert_feasible_with_margin(scn, res, 0.004)
+    # Endpoints are exact and the goal is held to the end.
+    np.testing.assert_array_equal(res.trajectories[:, 0], scn.starts)
+    np.testing.assert_array_equal(res.trajectories[:, -1], scn.goals)
+
+
+@pytest.mark.parametrize("family", ["obstacle-dense", "narrow-corridor", "circle-swap"])
+def test_generated_families_pass_check(family):
+    generators = pytest.importorskip("pdmsim.generators")
+    scn = generators.generate(family, seed=3)
+    res = plan_prioritized(scn, seed=3, time_limit=20)  # the tracker's margin
+    assert res.solved, res.stats
+    from planners.classical.prioritized import default_margin
+
+    assert_feasible_with_margin(scn, res, default_margin(scn))
+
+
+def test_gap_swap_needs_waiting_and_is_solved():
+    scn = gap_swap()
+    # Straight lines would meet head-on in the gap: the instance is not trivial.
+    assert not check(scn, scn.straight_line()).feasible
+    res = plan_prioritized(scn, seed=0, time_limit=20, margin=0.002)
+    assert_feasible_with_margin(scn, res, 0.002)
+    # Some agent stands still for a while before it sets off: it lets the other one pass.
+    steps = np.linalg.norm(np.diff(res.trajectories, axis=1), axis=-1)  # (N, H-1)
+    last_move = [np.flatnonzero(s > 0).max() for s in steps]
+    waits = [np.count_nonzero(s[:lm] == 0) for s, lm in zip(steps, last_move)]
+    assert max(waits) >= 2
+
+
+def test_horizon_too_short_for_the_swap_fails_quickly():
+    # Each agent alone could cross in 12 waypoints, but not one after the other.
+    scn = gap_swap(H=12)
+    t0 = time.perf_counter()
+    res = plan_prioritized(scn, seed=0, time_limit=5.0, margin=0.002)
+    assert not res.solved and res.trajectories is None
+    assert time.perf_counter() - t0 < 5.0 + 1.0
+    assert "priority orders failed" in res.stats["reason"]
+
+
+def test_walled_in_goal_is_reported_failed_within_the_time_limit():
+    ring = 0.12
+    ang = np.linspace(0, 2 * np.pi, 14, endpoint=False)
+    oc = np.array([0.7, 0.7]) + ring * np.c_[np.cos(ang), np.sin(ang)]  # overlapping discs: closed
+    scn = scenario([[0.2, 0.2], [0.2, 0.8]], [[0.7, 0.7], [0.8, 0.2]], 0.02, 0.5, oc,
+                   np.full(14, 0.04))
+    t0 = time.perf_counter()
+    res = plan_prioritized(scn, seed=0, time_limit=2.0, margin=0.002)
+    assert time.perf_counter() - t0 < 2.0 + 1.0
+    assert not res.solved and res.trajectories is None
+    assert "agent 0" in res.stats["reason"]
+
+
+def test_time_limit_is_respected_on_a_hard_instance():
+    # Many agents, a tiny time budget: it must give up on time and say so.
+    scn = random_scenario(7, n=12, m=6)
+    t0 = time.perf_counter()
+    res = plan_prioritized(scn, seed=0, time_limit=0.05, margin=0.004)
+    assert time.perf_counter() - t0 < 0.05 + 1.5  # roadmap construction is not interruptible
+    if not res.solved:
+        assert "time limit" in res.stats["reason"]
+    else:
+        assert_feasible_with_margin(scn, res, 0.004)
+
+
+def test_same_seed_same_plan():
+    scn = random_scenario(1, n=6, m=6)
+    a = plan_prioritized(scn, seed=5, margin=0.003)
+    b = plan_prioritized(scn, seed=5, margin=0.003)
+    assert a.solved and b.solved
+    np.testing.assert_array_equal(a.trajectories, b.trajectories)
+
+
+def test_start_inside_margin_is_a_failure_not_a_plan():
+    # Starts 0.001 m apart (surface to surface): feasible as given, not with a 0.003 m margin.
+    scn = scenario([[0.3, 0.5], [0.341, 0.5]], [[0.7, 0.3], [0.7, 0.7]], 0.02, 0.5)
+    res = plan_prioritized(scn, seed=0, margin=0.003)
+    assert not res.solved and "closer than the margin" in res.stats["reason"]
+
+
+def test_bad_margin_is_input_error():
+    with pytest.raises(InputError, match="margin"):
+        plan_prioritized(gap_swap(), margin=-0.1)
+
+
+def test_segment_clear_matches_dense_sampling():
+    rng = np.random.default_rng(0)
+    p0, p1, q0, q1 = (rng.uniform(0, 1, (500, 2)) for _ in range(4))
+    sep = rng.uniform(0.05, 0.6, 500)
+    s = np.linspace(0, 1, 2001)[:, None, None]
+    rel = (p0 - q0) * (1 - s) + (p1 - q1) * s
+    dense = np.linalg.norm(rel, axis=-1).min(axis=0)
+    got = segment_clear(p0, p1, q0, q1, sep)
+    exact, _ = closest_approach(p0 - q0, p1 - q1)
+    assert np.all(exact <= dense + 1e-12)
+    # Away from the boundary the answer must agree with the sampled one.
+    clear_cut = np.abs(dense - sep) > 1e-3
+    np.testing.assert_array_equal(got[clear_cut], (dense >= sep)[clear_cut])
+
+
+def test_roadmap_edges_are_short_and_free():
+    scn = random_scenario(2, n=2, m=8)
+    c, step = 0.025, 0.05
+    rm = build_roadmap(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, c, step,
+                       np.concatenate([scn.starts, scn.goals]), rng=np.random.default_rng(0))
+    np.testing.assert_allclose(rm.xy[rm.special], np.concatenate([scn.starts, scn.goals]))
+    src = np.repeat(np.arange(rm.n_vertices), np.diff(rm.indptr))
+    a, b = rm.xy[src], rm.xy[rm.indices]
+    assert np.all(np.linalg.norm(b - a, axis=1) <= step)
+    d, _ = closest_approach(a[:, None] - scn.obstacle_centers, b[:, None] - scn.obstacle_centers)
+    assert np.all(d >= c + scn.obstacle_radii - 1e-9)
+    assert np.all((rm.xy >= c - 1e-9) & (rm.xy <= 1 - c + 1e-9))
