@@ -1,0 +1,277 @@
+"""The MuJoCo world of a scenario, built with dm_control's ``mjcf``: ``build_world(scn) -> World``.
+
+What is in it (names are the contract with ``execute.py`` and ``render.py``):
+
+- ``agent_{i}``: a body and its cylinder geom (the disc robot, radius r_i, height r_i), with
+  slide joints ``agent_{i}_x``, ``agent_{i}_y`` and force motors ``agent_{i}_fx``,
+  ``agent_{i}_fy`` (ctrlrange = the tracker's force limit, :func:`controllers.tracker.force_limit`).
+  The body floats ``LIFT`` above the floor; it has no z or rotational freedom, so gravity does
+  nothing and is switched off.
+- ``obstacle_{k}``: a static cylinder, ``OBSTACLE_HEIGHT_RADII`` agent radii tall.
+- ``wall_{left,right,bottom,top}``: boxes just outside the workspace border: their inner faces
+  lie on the border, so a disc touching the border touches the wall.
+- ``floor``: a plane; ``start_{i}``, ``goal_{i}``: flat marker discs in the agent's colour.
+- cameras ``top`` (orthographic, straight down, framing the workspace) and ``tilted``
+  (perspective, 45 degrees down from the -y side).
+
+Collision filtering (contype / conaffinity bits): agents are 1/1, obstacles and walls 0/1, the
+floor and markers 0/0. A pair collides when ``(ct1 & ca2) | (ct2 & ca1)``, so exactly
+agent-agent, agent-obstacle and agent-wall pairs are tested; nothing touches the floor and the
+static geoms never meet each other.
+
+Clearance is measured by MuJoCo itself. In MuJoCo 4 a geom's ``margin`` inflates it (contact
+force starts at dist < margin) and its ``gap`` is a detection-only buffer: a pair whose
+surfaces are closer than the sum of the two gaps is reported as a contact with its signed
+distance ``dist`` but excluded from the solver (``exclude = 1``, no force). Every collidable
+geom gets ``margin = 0`` and ``gap = CLEARANCE_MARGIN / 2``, so every agent pair,
+agent-obstacle and agent-wall pair closer than ``CLEARANCE_MARGIN`` is reported, and contact
+force starts exactly at touching. (``mj_geomDistance`` would be the alternative; the gap costs
+nothing beyond the collision pass the step runs anyway, whereas calling ``mj_geomDistance``
+from Python for every near pair every step would dominate the step time.)
+The convex (GJK/EPA) tolerance is tightened to ``CCD_TOLERANCE``: with MuJoCo's default 1e-6
+the penetration depth between two equal-height cylinders is off by up to 0.4 mm (a touching
+pair reads +0.4 mm); at 1e-10 it is exact to 1e-7 m.
+
+Timestep ``TIMESTEP = 2 ms`` (semi-implicit Euler): the tracker's gains put its closed loop
+at omega*h = 0.2, well inside the stability limit (~2), contacts stay stable at MuJoCo's default
+solref time constant (0.02 s = 10 steps), an agent at 1 m/s moves 2 mm per step (less than a
+tenth of a 25 mm radius, so no contact is stepped over), and the Python loop runs at
+~2.5 k steps per simulated second rather than 10 k at 0.5 ms.
+"""
+from __future__ import annotations
+
+import colorsys
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from controllers.tracker import force_limit
+from .scenario import Scenario
+
+TIMESTEP = 0.002                 # s
+CLEARANCE_MARGIN = 0.05          # m: pairs closer than this are reported with their distance
+CCD_TOLERANCE = 1e-10            # see the module docstring
+CCD_ITERATIONS = 200
+LIFT = 0.001                     # m: agents float this far above the floor (no contact anyway)
+OBSTACLE_HEIGHT_RADII = 4.0      # obstacle height in (largest) agent radii
+WALL_THICKNESS_RADII = 1.0       # wall thickness in (largest) agent radii
+REFERENCE_RADIUS = 0.025         # m: an agent of this radius weighs REFERENCE_MASS
+REFERENCE_MASS = 1.0             # kg
+MARKER_HALF_HEIGHT = 0.0005      # m
+WALL_SIDES = ("left", "right", "bottom", "top")
+
+# geom kinds in World.geom_kind
+KIND_OTHER, KIND_AGENT, KIND_OBSTACLE, KIND_WALL = -1, 0, 1, 2
+
+_TAB10 = ((0.122, 0.467, 0.706), (1.000, 0.498, 0.055), (0.173, 0.627, 0.173),
+          (0.839, 0.153, 0.157), (0.580, 0.404, 0.741), (0.549, 0.337, 0.294),
+          (0.890, 0.467, 0.761), (0.498, 0.498, 0.498), (0.737, 0.741, 0.133),
+          (0.090, 0.745, 0.812))
+
+
+def agent_color(i: int, alpha: float = 1.0) -> tuple[float, float, float, float]:
+    """The fixed colour of agent ``i`` as (r, g, b, a) in [0, 1].
+
+    The first ten are matplotlib's tab10; after that hues step by the golden ratio, so
+    neighbouring indices stay distinguishable for any N.
+    """
+    if i < len(_TAB10):
+        r, g, b = _TAB10[i]
+    else:
+        r, g, b = colorsys.hsv_to_rgb((i * 0.618033988749895) % 1.0, 0.65, 0.9)
+    return (float(r), float(g), float(b), float(alpha))
+
+
+def agent_mass(radii: np.ndarray) -> np.ndarray:
+    """(N,) agent masses [kg]: constant areal density, REFERENCE_MASS at REFERENCE_RADIUS."""
+    return REFERENCE_MASS * (np.asarray(radii, dtype=float) / REFERENCE_RADIUS) ** 2
+
+
+@dataclass(eq=False)
+class World:
+    """A scenario's MJCF model, its compiled ``MjModel`` and the index maps execution needs.
+
+    Index arrays (ids into the compiled model):
+
+    - ``qadr`` (N, 2) qpos addresses of the x and y slide joints; ``dofadr`` (N, 2) their dofs;
+      ``actuator`` (N, 2) the fx, fy motors. They are laid out contiguously
+      (``qadr == arange(2N).reshape(N, 2)``, the same for dofs and actuators), so
+      ``data.qpos.reshape(N, 2)`` is a view of all agent positions (``contiguous`` says so).
+    - ``agent_geom`` (N,), ``obstacle_geom`` (M,), ``wall_geom`` (4,) in ``WALL_SIDES`` order;
+      ``geom_kind`` (ngeom,) one of KIND_AGENT / KIND_OBSTACLE / KIND_WALL / KIND_OTHER.
+    - ``mass`` (N,) kg, ``force_limit`` (N,) N per axis (the motors' ctrlrange).
+
+    Agent i's world position is ``(x0_i + qpos[qadr[i, 0]], y0_i + qpos[qadr[i, 1]])`` with the
+    body placed at the origin, so simply ``qpos[qadr[i]]``: the joints measure world x, y.
+    """
+
+    scenario: Scenario
+    mjcf_model: mjcf.RootElement
+    mass: np.ndarray
+    force_limit: np.ndarray
+    _model: mujoco.MjModel | None = field(default=None, repr=False)
+
+    # ------------------------------------------------------------------ compiled model
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The compiled model (compiled on first use, then cached)."""
+        if self._model is None:
+            self.compile()
+        return self._model
+
+    def compile(self) -> mujoco.MjModel:
+        """Compile the MJCF model (again) and rebuild the index maps."""
+        xml = self.mjcf_model.to_xml_string()
+        self._model = mujoco.MjModel.from_xml_string(xml, assets=self.mjcf_model.get_assets())
+        self._index(self._model)
+        return self._model
+
+    def _index(self, m: mujoco.MjModel) -> None:
+        n, k = self.scenario.n_agents, self.scenario.n_obstacles
+
+        def ids(obj, names):
+            out = np.array([mujoco.mj_name2id(m, obj, s) for s in names], dtype=np.int64)
+            assert np.all(out >= 0), names
+            return out
+
+        jnt = ids(mujoco.mjtObj.mjOBJ_JOINT, [f"agent_{i}_{a}" for i in range(n) for a in "xy"])
+        self.qadr = m.jnt_qposadr[jnt].reshape(n, 2)
+        self.dofadr = m.jnt_dofadr[jnt].reshape(n, 2)
+        self.actuator = ids(mujoco.mjtObj.mjOBJ_ACTUATOR,
+                            [f"agent_{i}_f{a}" for i in range(n) for a in "xy"]).reshape(n, 2)
+        g = mujoco.mjtObj.mjOBJ_GEOM
+        self.agent_geom = ids(g, [f"agent_{i}" for i in range(n)])
+        self.obstacle_geom = ids(g, [f"obstacle_{j}" for j in range(k)])
+        self.wall_geom = ids(g, [f"wall_{s}" for s in WALL_SIDES])
+        kind = np.full(m.ngeom, KIND_OTHER, dtype=np.int64)
+        kind[self.agent_geom] = KIND_AGENT
+        kind[self.obstacle_geom] = KIND_OBSTACLE
+        kind[self.wall_geom] = KIND_WALL
+        self.geom_kind = kind
+        flat = np.arange(2 * n)
+        self.contiguous = bool(np.array_equal(self.qadr.ravel(), flat)
+                               and np.array_equal(self.dofadr.ravel(), flat)
+                               and np.array_equal(self.actuator.ravel(), flat)
+                               and m.nq == 2 * n and m.nv == 2 * n and m.nu == 2 * n)
+
+    def geom_name(self, gid: int) -> str:
+        return mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, int(gid))
+
+    def initial_qpos(self) -> np.ndarray:
+        """(nq,) qpos with every agent at its start."""
+        q = np.zeros(self.model.nq)
+        q[self.qadr] = self.scenario.starts
+        return q
+
+    def agent_xy(self, qpos: np.ndarray) -> np.ndarray:
+        """Agent positions (..., N, 2) [m] from qpos (..., nq)."""
+        return np.asarray(qpos)[..., self.qadr]
+
+
+def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
+    """Build (and compile) the MuJoCo world of ``scn``.
+
+    ``fmax``: per-axis force limit [N], scalar or (N,); default
+    ``controllers.tracker.force_limit(mass, vmax)``, enough for the tracker to follow any plan
+    that keeps the speed limit.
+    """
+    n = scn.n_agents
+    mass = agent_mass(scn.radii)
+    flim = force_limit(mass, scn.vmax) if fmax is None else np.broadcast_to(
+        np.asarray(fmax, dtype=float), (n,)).copy()
+    (xmin, ymin), (xmax, ymax) = scn.workspace
+    cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+    w, h = xmax - xmin, ymax - ymin
+    rmax = float(scn.radii.max())
+
+    root = mjcf.RootElement(model=scn.name or "pdmsim")
+    root.compiler.angle = "radian"
+    root.option.timestep = TIMESTEP
+    root.option.gravity = [0.0, 0.0, 0.0]
+    root.option.ccd_tolerance = CCD_TOLERANCE
+    root.option.ccd_iterations = CCD_ITERATIONS
+    # off-screen buffer large enough for 1080p video; the renderer picks its own size within it
+    vis_global = getattr(root.visual, "global")  # 'global' is a Python keyword
+    vis_global.offwidth, vis_global.offheight = 1920, 1080
+    root.visual.quality.shadowsize = 4096
+    root.asset.add("texture", name="grid", type="2d", builtin="checker", width=512, height=512,
+                   rgb1=[0.93, 0.93, 0.93], rgb2=[0.86, 0.86, 0.86])
+    root.asset.add("material", name="floor", texture="grid",
+                   texrepeat=[max(w, h) / 0.1, max(w, h) / 0.1], reflectance=0.0)
+    root.default.geom.contype = 0
+    root.default.geom.conaffinity = 0
+
+    wb = root.worldbody
+    wb.add("light", name="sun", pos=[cx, cy, 3 * max(w, h)], dir=[0, 0, -1], directional=True,
+           diffuse=[0.7, 0.7, 0.7], castshadow=True)
+    wb.add("geom", name="floor", type="plane", pos=[cx, cy, 0], size=[w, h, 0.1],
+           material="floor")
+    _cameras(wb, cx, cy, w, h)
+    _walls(wb, scn.workspace, WALL_THICKNESS_RADII * rmax, OBSTACLE_HEIGHT_RADII * rmax)
+    for k, (c, r) in enumerate(zip(scn.obstacle_centers, scn.obstacle_radii)):
+        hz = OBSTACLE_HEIGHT_RADII * rmax / 2
+        wb.add("geom", name=f"obstacle_{k}", type="cylinder", size=[r, hz], pos=[c[0], c[1], hz],
+               conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2, rgba=[0.35, 0.37, 0.42, 1.0])
+    for i in range(n):
+        _markers(wb, i, scn.starts[i], scn.goals[i], scn.radii[i])
+    for i in range(n):  # agents last and in order: qpos, qvel and ctrl are then (N, 2) blocks
+        _agent(root, i, scn.radii[i], mass[i], flim[i])
+
+    world = World(scenario=scn, mjcf_model=root, mass=mass, force_limit=flim)
+    world.compile()
+    return world
+
+
+# ---------------------------------------------------------------------------- parts
+
+
+def _agent(root, i: int, r: float, m: float, fmax: float) -> None:
+    hz = r / 2
+    body = root.worldbody.add("body", name=f"agent_{i}", pos=[0, 0, LIFT + hz])
+    body.add("joint", name=f"agent_{i}_x", type="slide", axis=[1, 0, 0], damping=0.0)
+    body.add("joint", name=f"agent_{i}_y", type="slide", axis=[0, 1, 0], damping=0.0)
+    # joint damping 0: the tracker is the only damping, so its feedforward is exact
+    body.add("geom", name=f"agent_{i}", type="cylinder", size=[r, hz], mass=m,
+             contype=1, conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2,
+             rgba=list(agent_color(i)))
+    for a in "xy":
+        root.actuator.add("motor", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],
+                          ctrllimited=True, ctrlrange=[-fmax, fmax])
+
+
+def _markers(wb, i: int, start, goal, r: float) -> None:
+    z = MARKER_HALF_HEIGHT
+    wb.add("geom", name=f"start_{i}", type="cylinder", size=[r, z], pos=[start[0], start[1], z],
+           rgba=list(agent_color(i, 0.25)))
+    # the goal is a little wider and stronger: an agent sitting on it leaves a coloured rim
+    wb.add("geom", name=f"goal_{i}", type="cylinder", size=[1.25 * r, z],
+           pos=[goal[0], goal[1], z], rgba=list(agent_color(i, 0.7)))
+
+
+def _walls(wb, workspace: np.ndarray, t: float, height: float) -> None:
+    (xmin, ymin), (xmax, ymax) = workspace
+    cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+    hx, hy, hz = (xmax - xmin) / 2 + t, (ymax - ymin) / 2 + t, height / 2
+    boxes = {  # side: (centre, half sizes); inner faces exactly on the border
+        "left": ([xmin - t / 2, cy], [t / 2, hy]),
+        "right": ([xmax + t / 2, cy], [t / 2, hy]),
+        "bottom": ([cx, ymin - t / 2], [hx, t / 2]),
+        "top": ([cx, ymax + t / 2], [hx, t / 2]),
+    }
+    for side in WALL_SIDES:
+        (px, py), (sx, sy) = boxes[side]
+        wb.add("geom", name=f"wall_{side}", type="box", size=[sx, sy, hz], pos=[px, py, hz],
+               conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2, rgba=[0.55, 0.57, 0.62, 1.0])
+
+
+def _cameras(wb, cx: float, cy: float, w: float, h: float) -> None:
+    span = 1.1 * max(w, h)  # 5 % border on each side of the larger extent
+    # orthographic: fovy is the vertical extent of the view in metres
+    wb.add("camera", name="top", pos=[cx, cy, 2.0 * span], projection="orthographic", fovy=span)
+    fovy = 45.0
+    dist = 1.25 * span / (2 * np.tan(np.radians(fovy / 2)))
+    s = np.sqrt(0.5)
+    wb.add("camera", name="tilted", pos=[cx, cy - s * dist, s * dist], fovy=fovy,
+           xyaxes=[1, 0, 0, 0, s, s])
