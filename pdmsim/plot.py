@@ -18,46 +18,67 @@ from .scenario import Scenario
 
 IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
 OBSTACLE_GREY = "0.55"
+OBSTACLE_EDGE = "0.35"
+LINE_WIDTH = 1.2        # points
+GOAL_FILL_ALPHA = 0.25
 
 
 def plot_plan(scn: Scenario, trajectories: np.ndarray, path: str | Path, *,
               title: str | None = None, dpi: int = 150, size_in: float = 5.0) -> Path:
     """Draw ``trajectories`` (N, H, 2) [m] of ``scn`` into ``path`` (.png, or .pdf / .svg).
 
-    The figure is ``size_in`` inches on its longer side at ``dpi``; equal aspect, so distances
-    read true. Written atomically; returns ``path``. Bad shapes, non-finite positions or an
-    unsupported suffix raise :class:`InputError`, and no file is left behind.
+    See :func:`plan_figure` for what is drawn. Written atomically; returns ``path``. Bad
+    shapes, non-finite positions or an unsupported suffix raise :class:`InputError`, and no
+    file is left behind.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Circle, Rectangle
-
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in IMAGE_SUFFIXES:
         raise InputError(f"{path}: unsupported image format {path.suffix or '(no suffix)'!r}; "
                          "use .png, .pdf or .svg")
-    traj = _check_trajectories(scn, trajectories, path)
+    fig = plan_figure(scn, _check_trajectories(scn, trajectories, path), title=title, dpi=dpi,
+                      size_in=size_in)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=suffix[1:])
+    except OSError as err:
+        raise InputError(f"{path}: cannot write image: {err.strerror or err}") from None
+    return path
 
+
+def plan_figure(scn: Scenario, trajectories: np.ndarray, *, title: str | None = None,
+                dpi: int = 150, size_in: float = 5.0):
+    """A matplotlib ``Figure`` (on an Agg canvas) of ``trajectories`` (N, H, 2) in ``scn``.
+
+    Workspace box; obstacles as filled grey discs; per agent, in its colour, the start as a
+    dashed circle of its radius, the goal as a solid circle (lightly filled) and the path as
+    a line. Equal aspect; the longer side of the workspace spans about ``size_in`` inches.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Rectangle
+
+    traj = _check_trajectories(scn, trajectories, "plot")
     (xmin, ymin), (xmax, ymax) = scn.workspace
     w, h = xmax - xmin, ymax - ymin
     scale = size_in / max(w, h)
-    fig = Figure(figsize=(max(w * scale, 2.0), max(h * scale, 2.0) + (0.3 if title else 0)),
+    fig = Figure(figsize=(max(w * scale, 2.0), max(h * scale, 2.0) + (0.3 if title else 0.0)),
                  dpi=dpi)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     ax.add_patch(Rectangle((xmin, ymin), w, h, fill=False, edgecolor="black", linewidth=1.2))
     for c, r in zip(scn.obstacle_centers, scn.obstacle_radii):
-        ax.add_patch(Circle(c, r, facecolor=OBSTACLE_GREY, edgecolor="0.35", linewidth=0.6))
-    lw = 1.2
+        ax.add_patch(Circle(c, r, facecolor=OBSTACLE_GREY, edgecolor=OBSTACLE_EDGE,
+                            linewidth=0.6))
     for i in range(scn.n_agents):
         color = agent_color(i)
         r = float(scn.radii[i])
         ax.add_patch(Circle(scn.starts[i], r, fill=False, edgecolor=color, linestyle="--",
-                            linewidth=lw))
-        ax.add_patch(Circle(scn.goals[i], r, facecolor=color[:3] + (0.25,), edgecolor=color,
-                            linewidth=lw))
-        ax.plot(traj[i, :, 0], traj[i, :, 1], color=color, linewidth=lw, solid_capstyle="round")
+                            linewidth=LINE_WIDTH))
+        ax.add_patch(Circle(scn.goals[i], r, facecolor=color[:3] + (GOAL_FILL_ALPHA,),
+                            edgecolor=color, linewidth=LINE_WIDTH))
+        ax.plot(traj[i, :, 0], traj[i, :, 1], color=color, linewidth=LINE_WIDTH,
+                solid_capstyle="round")
     pad = 0.03 * max(w, h)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)
@@ -68,12 +89,7 @@ def plot_plan(scn: Scenario, trajectories: np.ndarray, path: str | Path, *,
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=suffix[1:])
-    except OSError as err:
-        raise InputError(f"{path}: cannot write image: {err.strerror or err}") from None
-    return path
+    return fig
 
 
 def agent_color(i: int) -> tuple[float, float, float, float]:
@@ -90,7 +106,7 @@ def _fallback_color(i: int) -> tuple[float, float, float, float]:
     return (r, g, b, 1.0)
 
 
-def _check_trajectories(scn: Scenario, trajectories, path: Path) -> np.ndarray:
+def _check_trajectories(scn: Scenario, trajectories, path) -> np.ndarray:
     t = np.asarray(trajectories, dtype=float)
     if t.ndim != 3 or t.shape[0] != scn.n_agents or t.shape[2] != 2 or t.shape[1] < 1:
         raise InputError(f"{path}: trajectories must have shape (N = {scn.n_agents}, H, 2), "
