@@ -95,46 +95,53 @@ class Tracker:
         self.kp = col(self.mass[:, 0] * OMEGA**2 if kp is None else kp)
         self.kd = col(2 * ZETA * self.mass[:, 0] * OMEGA if kd is None else kd)
         self.fmax = col(fmax)
-        # polyline pieces: segment velocities (N, H-1, 2) and the antiderivative at knots (N, H, 2)
-        self._vseg = np.diff(ref, axis=1) / self.dt
-        area = 0.5 * self.dt * (ref[:, 1:] + ref[:, :-1])
-        self._cum = np.concatenate([np.zeros((n, 1, 2)), np.cumsum(area, axis=1)], axis=1)
+        # polyline pieces, time-major so that indexing by segment gives (K, N, 2) directly:
+        # waypoints (H, N, 2), segment velocities (H-1, N, 2), antiderivative at knots (H, N, 2)
+        self._w = np.ascontiguousarray(np.swapaxes(ref, 0, 1))
+        self._vseg = np.diff(self._w, axis=0) / self.dt
+        area = 0.5 * self.dt * (self._w[1:] + self._w[:-1])
+        self._cum = np.concatenate([np.zeros((1, n, 2)), np.cumsum(area, axis=0)], axis=0)
 
     # ------------------------------------------------------------------ the plan's polyline
     def _piece(self, t: np.ndarray):
-        """Segment index (K,) and time into it (K,) clipped to [0, dt], for times t (K,)."""
+        """Segment index (K,) and time into it (K, 1, 1) clipped to [0, dt], for times t (K,)."""
         idx = np.clip(np.floor(t / self.dt).astype(np.int64), 0, self.horizon - 2)
         u = np.clip(t - idx * self.dt, 0.0, self.dt)
-        return idx, u
+        return idx, u[:, None, None]
 
     def polyline(self, t) -> np.ndarray:
         """p_lin at times t: (N, 2) for a scalar t, (K, N, 2) for t of shape (K,)."""
-        t1 = np.atleast_1d(np.asarray(t, dtype=float))
+        return self._shape(self._polyline(np.atleast_1d(np.asarray(t, dtype=float))), t)
+
+    def _polyline(self, t1: np.ndarray) -> np.ndarray:
         idx, u = self._piece(t1)
-        p = self.ref[:, idx] + u[None, :, None] * self._vseg[:, idx]
-        return self._shape(np.swapaxes(p, 0, 1), t)
+        return self._w[idx] + u * self._vseg[idx]
 
     def _velocity_lin(self, t1: np.ndarray) -> np.ndarray:
         idx, _ = self._piece(t1)
-        inside = ((t1 >= 0) & (t1 < self.duration))[None, :, None]
-        return np.swapaxes(np.where(inside, self._vseg[:, idx], 0.0), 0, 1)
+        inside = ((t1 >= 0) & (t1 < self.duration))[:, None, None]
+        return np.where(inside, self._vseg[idx], 0.0)
 
     def _antiderivative(self, s: np.ndarray) -> np.ndarray:
-        """(K, N, 2) integral of p_lin from 0 to s (s may be < 0 or > T)."""
+        """(K, N, 2) integral of p_lin from 0 to s (K,) (s may be < 0 or > T)."""
         idx, u = self._piece(s)
-        u3 = u[None, :, None]
-        S = self._cum[:, idx] + self.ref[:, idx] * u3 + 0.5 * self._vseg[:, idx] * u3**2
-        S = S + self.ref[:, :1] * np.minimum(s, 0.0)[None, :, None]
-        S = S + self.ref[:, -1:] * np.maximum(s - self.duration, 0.0)[None, :, None]
-        return np.swapaxes(S, 0, 1)
+        S = self._cum[idx] + u * (self._w[idx] + 0.5 * u * self._vseg[idx])
+        S += self._w[0] * np.minimum(s, 0.0)[:, None, None]
+        S += self._w[-1] * np.maximum(s - self.duration, 0.0)[:, None, None]
+        return S
+
+    def _position(self, t1: np.ndarray) -> np.ndarray:
+        """(K, N, 2) blended reference position at times t1 (K,)."""
+        tau = self.blend
+        return (self._antiderivative(t1 + tau / 2) - self._antiderivative(t1 - tau / 2)) / tau
 
     # ------------------------------------------------------------------ the blended reference
     def reference(self, t):
         """(p, v, a) of the blended reference at t: each (N, 2), or (K, N, 2) for t (K,)."""
         t1 = np.atleast_1d(np.asarray(t, dtype=float))
         tau = self.blend
-        p = (self._antiderivative(t1 + tau / 2) - self._antiderivative(t1 - tau / 2)) / tau
-        v = (self.polyline(t1 + tau / 2) - self.polyline(t1 - tau / 2)) / tau
+        p = self._position(t1)
+        v = (self._polyline(t1 + tau / 2) - self._polyline(t1 - tau / 2)) / tau
         a = (self._velocity_lin(t1 + tau / 2) - self._velocity_lin(t1 - tau / 2)) / tau
         return self._shape(p, t), self._shape(v, t), self._shape(a, t)
 
@@ -145,7 +152,7 @@ class Tracker:
             p, v, a = self.reference(t1)
         else:
             h = self.sim_dt
-            p_prev, p, p_next = (self.reference(t1 + s)[0] for s in (-h, 0.0, h))
+            p_prev, p, p_next = (self._position(t1 + s) for s in (-h, 0.0, h))
             v = (p - p_prev) / h
             a = (p_next - 2 * p + p_prev) / h**2
         if not self.feedforward:
@@ -157,7 +164,10 @@ class Tracker:
 
         Lets a simulation loop precompute everything that does not depend on the state.
         """
-        p, v, a = self.schedule(t)
+        return self.bias_from(*self.schedule(t))
+
+    def bias_from(self, p: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """F0 from a :meth:`schedule` result (p, v, a), each (..., N, 2)."""
         return self.mass * a + self.kp * p + self.kd * v
 
     def control(self, t: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -129,7 +129,8 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
     t0 = -tracker.blend / 2           # the reference is at rest at the start until here
     steps = int(math.ceil((tracker.duration - t0 + settle_s) / h - 1e-9))
     times = t0 + h * np.arange(steps)  # state k (before step k) is at times[k]
-    F0 = tracker.bias(times)           # (K, N, 2)
+    sched = tracker.schedule(times)    # p_ref, v_ref, a_ff, each (K, N, 2)
+    F0 = tracker.bias_from(*sched)     # (K, N, 2)
     kp, kd = tracker.kp, tracker.kd    # (N, 1)
 
     d = mujoco.MjData(m)
@@ -161,7 +162,7 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
     acc = _account(world, times, steps_arr, geoms, dists)
 
     p_lin = tracker.polyline(times)
-    p_ref = tracker.schedule(times)[0]
+    p_ref = sched[0]
     ex = Execution(
         n_agents=n,
         contacts=acc["contacts"],

@@ -195,7 +195,6 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     # off-screen buffer large enough for 1080p video; the renderer picks its own size within it
     vis_global = getattr(root.visual, "global")  # 'global' is a Python keyword
     vis_global.offwidth, vis_global.offheight = 1920, 1080
-    root.visual.quality.shadowsize = 4096
     root.asset.add("texture", name="grid", type="2d", builtin="checker", width=512, height=512,
                    rgb1=[0.93, 0.93, 0.93], rgb2=[0.86, 0.86, 0.86])
     root.asset.add("material", name="floor", texture="grid",
@@ -205,7 +204,7 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
 
     wb = root.worldbody
     wb.add("light", name="sun", pos=[cx, cy, 3 * max(w, h)], dir=[0, 0, -1], directional=True,
-           diffuse=[0.7, 0.7, 0.7], castshadow=True)
+           diffuse=[0.7, 0.7, 0.7], castshadow=False)  # shadows cost 6x per frame on llvmpipe
     wb.add("geom", name="floor", type="plane", pos=[cx, cy, 0], size=[w, h, 0.1],
            material="floor")
     _cameras(wb, cx, cy, w, h)
