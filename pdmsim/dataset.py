@@ -233,8 +233,8 @@ def load_dataset(path: str | Path) -> list[Instance]:
         z = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
-    except (OSError, ValueError) as err:
-        raise InputError(f"{path}: not a readable npz dataset: {err}") from None
+    except (OSError, ValueError):
+        raise InputError(f"{path}: not a readable npz file") from None
     with z:
         if "format" not in z.files or str(z["format"]) != FORMAT:
             raise InputError(f"{path}: format: expected {FORMAT!r}")
