@@ -2,7 +2,7 @@
 
 - :func:`iter_frames` / :func:`render_frames`: qpos frames (F, nq) -> RGB images
   (F, height, width, 3) uint8 from a named camera, with optional agent trails drawn as extra
-  scene geoms (capsules between recorded xy positions).
+  scene geoms (lines through the recorded xy positions).
 - :func:`write_video`: frames -> ``.mp4`` (libx264, yuv420p) or ``.gif``, chosen by the
   suffix, written atomically.
 - :func:`render_execution`: an ``Execution`` of a ``World`` -> a real-time video file.
@@ -29,6 +29,7 @@ from .gl import require_gl
 VIDEO_SUFFIXES = (".mp4", ".gif")
 MP4_QUALITY = 7          # imageio-ffmpeg's 0..10 scale; 7 -> x264 crf 15: sharp lines, small files
 MAX_TRAIL_SEGMENTS = 64  # per agent and frame: trails stay cheap and far under scene.maxgeom
+TRAIL_Z = 0.005          # m: above the floor markers (~1.5 mm), below agent tops
 
 
 # --------------------------------------------------------------------------------------------
@@ -59,26 +60,20 @@ def _agent_geoms(model: mujoco.MjModel, n_agents: int) -> list[int]:
     return out
 
 
-def _default_trail_width(model: mujoco.MjModel, n_agents: int) -> float:
-    gids = [g for g in _agent_geoms(model, n_agents) if g >= 0]
-    if gids:
-        return 0.2 * float(model.geom_size[gids, 0].min())
-    return 0.002 * float(model.stat.extent)
-
-
 def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str | int = "top",
                 width: int = 320, height: int = 240, trails: np.ndarray | None = None,
-                trail_colors: np.ndarray | None = None, trail_width: float | None = None,
+                trail_colors: np.ndarray | None = None, trail_px: float | None = None,
                 trail_z: float | None = None,
                 max_trail_segments: int = MAX_TRAIL_SEGMENTS) -> Iterator[np.ndarray]:
     """Yield one (height, width, 3) uint8 RGB image per row of ``qpos_frames`` (F, nq).
 
     ``trails`` (F, N, 2) are the agents' xy positions [m] at the frames; frame f draws each
-    agent's path over frames 0..f as capsules of radius ``trail_width`` [m] (default a fifth
-    of the smallest ``agent_{i}`` geom's radius) at height ``trail_z`` [m] (default just above z = 0), in
-    ``trail_colors`` (N, 3 or 4) rgba in 0..1 (default: the ``agent_{i}`` geoms' colours).
-    Long trails are subsampled to ``max_trail_segments`` per agent, so the scene never
-    overflows ``maxgeom``.
+    agent's path over frames 0..f as a polyline ``trail_px`` pixels wide (default height/100,
+    at least 1.5) at height ``trail_z`` [m] (default 5 mm, above the floor and its markers,
+    below the agents), in ``trail_colors`` (N, 3 or 4) rgba in 0..1 (default: the
+    ``agent_{i}`` geoms' colours). Long trails are subsampled to ``max_trail_segments`` per
+    agent, so the scene never overflows ``maxgeom``. (GL lines, not capsules: on a software
+    renderer a 64-agent trail of capsules costs more than the rest of the frame.)
     """
     qpos = _check_qpos(model, qpos_frames)
     width, height = _check_size(model, width, height)
@@ -88,17 +83,17 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
         trails = _check_trails(trails, len(qpos))
         n = trails.shape[1]
         colors = agent_rgba(model, n) if trail_colors is None else _check_colors(trail_colors, n)
-        if trail_width is None:
-            trail_width = _default_trail_width(model, n)
+        if trail_px is None:
+            trail_px = max(1.5, height / 100)
         if trail_z is None:
-            trail_z = trail_width + 2e-3  # clear of the floor and its flat markers at z ~ 0
+            trail_z = TRAIL_Z
     require_gl()
     return _frames(model, qpos, cam_id, width, height, trails,
-                   colors, trail_width, trail_z,
+                   colors, trail_px, trail_z,
                    int(max_trail_segments))
 
 
-def _frames(model, qpos, cam_id, width, height, trails, colors, trail_width, trail_z,
+def _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_z,
             max_segments) -> Iterator[np.ndarray]:
     data = mujoco.MjData(model)
     try:
@@ -114,7 +109,7 @@ def _frames(model, qpos, cam_id, width, height, trails, colors, trail_width, tra
             mujoco.mj_fwdPosition(model, data)
             renderer.update_scene(data, camera=cam_id)
             if trails is not None:
-                _add_trails(renderer.scene, trails[: f + 1], colors, trail_width, trail_z,
+                _add_trails(renderer.scene, trails[: f + 1], colors, trail_px, trail_z,
                             max_segments)
             yield renderer.render()
 
@@ -125,9 +120,10 @@ def render_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, **kwargs) -> n
     return np.stack(list(frames))
 
 
-def _add_trails(scene: mujoco.MjvScene, path: np.ndarray, colors: np.ndarray, width: float,
+def _add_trails(scene: mujoco.MjvScene, path: np.ndarray, colors: np.ndarray, px: float,
                 z: float, max_segments: int) -> None:
-    """Append capsules along ``path`` (f+1, N, 2) to ``scene``, at most the free geom slots."""
+    """Append line segments (``px`` pixels wide) along ``path`` (f+1, N, 2) at height ``z``
+    to ``scene``, using at most its free geom slots."""
     n_points, n_agents = path.shape[:2]
     if n_points < 2:
         return
@@ -146,9 +142,9 @@ def _add_trails(scene: mujoco.MjvScene, path: np.ndarray, colors: np.ndarray, wi
         rgba = colors[i].astype(np.float32)
         for k in np.flatnonzero(moving[:, i]):
             geom = scene.geoms[scene.ngeom]
-            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, size, seg_from[k, i],
+            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_LINE, size, seg_from[k, i],
                                 identity, rgba)
-            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, width, seg_from[k, i],
+            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, px, seg_from[k, i],
                                  seg_to[k, i])
             scene.ngeom += 1
 
@@ -313,6 +309,9 @@ def render_execution(world, execution, path: str | Path, *, camera: str = "top",
     Frames stream into the encoder, so long runs do not have to fit in memory.
     """
     model = _world_model(world)
+    if getattr(execution, "frames_qpos", None) is None:
+        raise InputError("render: the execution recorded no frames; simulate it with "
+                         "record_every=k to render it")
     if fps is None:
         fps = execution_fps(execution.frame_times)
     frames = iter_frames(model, execution.frames_qpos, camera=camera, width=width,

@@ -4,6 +4,7 @@ Two disc agents (red ``agent_0``, blue ``agent_1``) on slide joints over a light
 an orthographic ``top`` camera whose view is 1 m tall, centred on (0.5, 0.5): a world point
 (x, y) then lands on pixel column W/2 + (x - 0.5) H and row H/2 - (y - 0.5) H.
 """
+import colorsys
 import types
 
 import pdmsim  # noqa: F401  (first: it picks the GL backend before mujoco is imported)
@@ -124,7 +125,7 @@ def test_trails_follow_the_paths(model, gl_ok):
     xy = moving_xy(5)
     plain = render.render_frames(model, qpos_of(xy), width=W, height=H)
     trailed = render.render_frames(model, qpos_of(xy), width=W, height=H, trails=xy,
-                                   trail_width=0.01)
+                                   trail_px=3)
     mid0 = pixel(0.5, 0.3)  # halfway along agent 0's path, which it left two frames ago
     mid1 = pixel(0.5, 0.7)
     assert not is_red(plain[-1][mid0]) and is_red(trailed[-1][mid0])
@@ -138,7 +139,7 @@ def test_trail_colors_override(model, gl_ok):
     xy = moving_xy(3)
     green = np.array([[0.1, 0.9, 0.1], [0.1, 0.9, 0.1]])
     frames = render.render_frames(model, qpos_of(xy), width=W, height=H, trails=xy,
-                                  trail_colors=green, trail_width=0.01)
+                                  trail_colors=green, trail_px=3)
     r, g, b = (int(v) for v in frames[-1][pixel(0.35, 0.3)])
     assert g > r + 60 and g > b + 60
 
@@ -152,16 +153,17 @@ def test_trails_stay_within_maxgeom(model):
     before = scene.ngeom
     rng = np.random.default_rng(0)
     path = rng.uniform(0, 1, size=(500, 2, 2))
-    render._add_trails(scene, path, np.ones((2, 4)), 0.01, 0.02, max_segments=1000)
+    render._add_trails(scene, path, np.ones((2, 4)), 2.0, 0.02, max_segments=1000)
     assert before < scene.ngeom <= scene.maxgeom
     scene.ngeom = before
-    render._add_trails(scene, path, np.ones((2, 4)), 0.01, 0.02, max_segments=5)
+    render._add_trails(scene, path, np.ones((2, 4)), 2.0, 0.02, max_segments=5)
     assert scene.ngeom == before + 2 * 5
-    # the newest point is always a knot: the last capsule of agent 0 ends at path[-1, 0]
-    last = scene.geoms[before + 4]
-    half = last.mat.reshape(3, 3)[:, 2] * last.size[2]
-    ends = np.array([last.pos - half, last.pos + half])[:, :2]
-    assert np.min(np.linalg.norm(ends - path[-1, 0], axis=1)) < 1e-6
+    # the first and the newest points are knots: agent 0's trail runs from path[0] to path[-1]
+    first, last = scene.geoms[before], scene.geoms[before + 4]
+    assert first.type == mujoco.mjtGeom.mjGEOM_LINE
+    assert np.allclose(first.pos[:2], path[0, 0])
+    end = last.pos + last.mat.reshape(3, 3)[:, 2] * last.size[2]  # a line runs along its z axis
+    assert np.allclose(end, [*path[-1, 0], 0.02])
 
 
 def test_other_camera_renders(model, gl_ok):
@@ -296,3 +298,40 @@ def test_render_execution_writes_a_real_time_video(model, gl_ok, tmp_path):
     assert back.shape == (4, H, W, 3)
     assert meta["fps"] == pytest.approx(10.0, rel=1e-3)
     assert is_red(back[-1][pixel(*xy[-1, 0])])
+
+
+def test_render_execution_of_a_simulated_plan(gl_ok, tmp_path):
+    """The real chain: scenario -> world.py -> execute.py -> render.py -> mp4."""
+    from conftest import scenario_dict
+
+    from pdmsim.execute import simulate
+    from pdmsim.scenario import Scenario
+    from pdmsim.world import agent_color, build_world
+
+    scn = Scenario.from_dict(scenario_dict(agents=[
+        {"start": [0.2, 0.3], "goal": [0.8, 0.3], "radius": 0.05, "vmax": 0.8},
+        {"start": [0.8, 0.7], "goal": [0.2, 0.7], "radius": 0.05, "vmax": 0.8}]))
+    world = build_world(scn)
+    every = int(round(0.4 / world.model.opt.timestep))  # a frame per 0.4 s of sim time
+    ex = simulate(scn, scn.straight_line(), world=world, record_every=every)
+    out = render.render_execution(world, ex, tmp_path / "run.gif", width=W, height=H)
+    back = iio.imread(out, index=None)[..., :3]
+    assert back.shape[1:3] == (H, W) and 2 <= len(back) <= len(ex.frame_times)
+    assert iio.immeta(out, index=0)["duration"] == pytest.approx(400, abs=10)  # real time
+    # world.py's top camera frames the workspace with a 5 % border: 1.1 m tall, centre 0.5
+    span = 1.1
+    last = back[-1]
+    hues = [colorsys.rgb_to_hsv(*agent_color(i)[:3])[0] for i in range(2)]
+    for i in range(2):
+        x, y = ex.frame_xy[-1, i]
+        row = int(round(H / 2 - (y - 0.5) * H / span))
+        col = int(round(W / 2 + (x - 0.5) * H / span))
+        h, sat, _ = colorsys.rgb_to_hsv(*(last[row, col] / 255.0))
+        assert sat > 0.3, (i, last[row, col])  # coloured, not the grey floor
+        # lighting shifts the shade; the hue stays nearest the agent's own palette entry
+        dist = [min(abs(h - hk), 1 - abs(h - hk)) for hk in hues]
+        assert int(np.argmin(dist)) == i, (i, last[row, col], hues)
+    with pytest.raises(InputError, match=r"record_every"):
+        render.render_execution(world, simulate(scn, scn.straight_line(), world=world),
+                                tmp_path / "none.mp4")
+    assert not (tmp_path / "none.mp4").exists()
