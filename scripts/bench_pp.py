@@ -1,0 +1,134 @@
+"""Benchmark of the prioritized planner (issue 4 targets) and the dataset builder's throughput.
+
+    python scripts/bench_pp.py            # the full run (tens of minutes on 2 loaded cores)
+    python scripts/bench_pp.py --quick    # a few minutes
+    python scripts/bench_pp.py --json out.json
+
+Suites (seeded, so every run plans the same instances):
+
+- obstacle-dense: ``generate("obstacle-dense", seed)`` (4 agents, 20 cylinders); % solved,
+  median time, mean over solved instances of total path length / sum of straight-line
+  start-goal distances (the lower bound).
+- ctrm: CTRM's own setting, built here by ``ctrm_instance`` (21-29 agents in the unit square,
+  radii 0.0156/0.0195/0.0234 m with per-step speeds 0.03125/0.039/0.047 m, 10 cylinders of
+  radius 0.025-0.04 m, H = 64, dt = 0.1 s).
+- narrow-corridor: ``generate("narrow-corridor", seed)`` pairs swapping through a corridor.
+- throughput: ``build_dataset("obstacle-dense", K, workers=2)``, instances/hour, and the
+  hours a 10 000-instance build would take at that rate.
+
+Every solved plan is re-checked here with ``pdmsim.constraints.check`` (margin-inflated radii).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pdmsim.constraints import check, path_length  # noqa: E402
+from pdmsim.scenario import Scenario  # noqa: E402
+from planners.classical.prioritized import default_margin, inflate, plan_prioritized  # noqa: E402
+
+CTRM_RADII = np.array([0.0156, 0.0195, 0.0234])  # m
+CTRM_STEPS = np.array([0.03125, 0.039, 0.047])  # m per step
+CTRM_DT = 0.1  # s
+
+
+def ctrm_instance(seed: int, gap: float = 0.005) -> Scenario:
+    """One instance of CTRM's agent-dense setting; starts (and goals) keep ``gap`` [m] plus the
+    tracker's margin between discs, obstacles and walls."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(21, 30))
+    cls = rng.integers(0, 3, n)
+    radii, vmax = CTRM_RADII[cls], CTRM_STEPS[cls] / CTRM_DT
+    orad = rng.uniform(0.025, 0.04, 10)
+    oc = rng.uniform(0.0, 1.0, (10, 2))
+    from controllers.tracker import tracking_error_bound
+
+    pad = np.asarray(tracking_error_bound(vmax, CTRM_DT), float) + gap  # (N,)
+
+    def place() -> np.ndarray:
+        pts: list[np.ndarray] = []
+        while len(pts) < n:
+            i = len(pts)
+            r = radii[i] + pad[i]
+            p = rng.uniform(r, 1.0 - r, 2)
+            if np.any(np.linalg.norm(oc - p, axis=1) < orad + r):
+                continue
+            if any(np.linalg.norm(q - p) < r + radii[j] + pad[j] for j, q in enumerate(pts)):
+                continue
+            pts.append(p)
+        return np.array(pts)
+
+    starts, goals = place(), place()
+    return Scenario(f"ctrm-{seed:04d}", "ctrm", np.array([[0.0, 0.0], [1.0, 1.0]]), 64, CTRM_DT,
+                    starts, goals, radii, vmax, oc, orad).validate()
+
+
+def run_suite(name: str, make, seeds, time_limit: float) -> dict:
+    times, ratios, solved, reasons = [], [], 0, {}
+    for s in seeds:
+        scn = make(s)
+        t0 = time.perf_counter()
+        res = plan_prioritized(scn, seed=s, time_limit=time_limit)
+        times.append(time.perf_counter() - t0)
+        if res.solved:
+            assert check(inflate(scn, default_margin(scn)), res.trajectories).feasible
+            solved += 1
+            lower = np.linalg.norm(scn.goals - scn.starts, axis=1).sum()
+            ratios.append(path_length(res.trajectories) / lower)
+        else:
+            key = res.stats["reason"].split(" (")[0].split(": ", 1)[-1]
+            reasons[key] = reasons.get(key, 0) + 1
+        print(f"  {name} seed {s}: {scn.n_agents} agents, {'solved' if res.solved else 'FAILED'} "
+              f"in {times[-1]:.2f} s", file=sys.stderr)
+    return {"suite": name, "instances": len(times), "solved_pct": 100.0 * solved / len(times),
+            "median_time_s": float(np.median(times)), "max_time_s": float(np.max(times)),
+            "mean_length_ratio": float(np.mean(ratios)) if ratios else None,
+            "time_limit_s": time_limit, "failures": reasons}
+
+
+def throughput(count: int, workers: int) -> dict:
+    from pdmsim.dataset import build_dataset
+
+    with tempfile.TemporaryDirectory() as d:
+        s = build_dataset("obstacle-dense", count, Path(d) / "od.npz", seed=1000, workers=workers,
+                          progress=False)
+    rate = s["attempted"] / s["time_s"] * 3600.0
+    return {"suite": "throughput", "instances": s["attempted"], "workers": workers,
+            "solved_pct": 100.0 * s["solved_fraction"], "time_s": s["time_s"],
+            "instances_per_hour": rate, "hours_for_10000": 10000.0 / rate}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer instances (a few minutes)")
+    ap.add_argument("--json", default=None, help="also write the results to this file")
+    ap.add_argument("--workers", type=int, default=2, help="processes for the throughput run")
+    a = ap.parse_args(argv)
+    from pdmsim.generators import generate
+
+    n_od, n_ctrm, n_nc, n_tp = (20, 5, 20, 20) if a.quick else (100, 30, 100, 100)
+    results = [
+        run_suite("obstacle-dense", lambda s: generate("obstacle-dense", seed=s), range(n_od), 30.0),
+        run_suite("ctrm", ctrm_instance, range(n_ctrm), 60.0),
+        run_suite("narrow-corridor", lambda s: generate("narrow-corridor", seed=s), range(n_nc), 30.0),
+        run_suite("narrow-corridor-4", lambda s: generate("narrow-corridor", seed=s, n_agents=4),
+                  range(n_nc), 30.0),
+        throughput(n_tp, a.workers),
+    ]
+    for r in results:
+        print(json.dumps(r))
+    if a.json:
+        Path(a.json).write_text(json.dumps(results, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
