@@ -1,0 +1,161 @@
+"""The MuJoCo world: names, collision filtering, wall placement, clearance reporting, layout."""
+import itertools
+
+import mujoco
+import numpy as np
+import pytest
+
+from controllers.tracker import force_limit
+from pdmsim.scenario import Scenario
+from pdmsim.world import (CLEARANCE_MARGIN, KIND_AGENT, KIND_OBSTACLE, KIND_OTHER, KIND_WALL,
+                          WALL_SIDES, agent_color, agent_mass, build_world)
+
+
+def make_scenario(starts, goals=None, r=0.025, vmax=1.0, obstacles=(), orad=(), ws=((0, 0), (1, 1))):
+    starts = np.array(starts, float)
+    n = len(starts)
+    return Scenario(name="w", family="test", workspace=np.array(ws, float), horizon=11, dt=0.1,
+                    starts=starts, goals=starts.copy() if goals is None else np.array(goals, float),
+                    radii=np.broadcast_to(np.asarray(r, float), (n,)).copy(), vmax=np.full(n, vmax),
+                    obstacle_centers=np.array(obstacles, float).reshape(-1, 2),
+                    obstacle_radii=np.array(orad, float))
+
+
+@pytest.fixture(scope="module")
+def world():
+    scn = make_scenario([[0.2, 0.2], [0.5, 0.5], [0.8, 0.2]], [[0.8, 0.8], [0.2, 0.8], [0.5, 0.2]],
+                        r=[0.025, 0.03, 0.02], obstacles=[[0.5, 0.8], [0.3, 0.6]], orad=[0.06, 0.04])
+    return build_world(scn)
+
+
+def contacts_at(world, xy):
+    """MuJoCo's contacts [(name_a, name_b, dist)] with the agents placed at xy (N, 2)."""
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[world.qadr] = xy
+    mujoco.mj_forward(m, d)
+    return [(world.geom_name(c.geom1), world.geom_name(c.geom2), float(c.dist)) for c in d.contact]
+
+
+def test_named_elements_exist(world):
+    m = world.model
+    obj = mujoco.mjtObj
+    for i in range(3):
+        for kind, name in [(obj.mjOBJ_BODY, f"agent_{i}"), (obj.mjOBJ_GEOM, f"agent_{i}"),
+                           (obj.mjOBJ_JOINT, f"agent_{i}_x"), (obj.mjOBJ_JOINT, f"agent_{i}_y"),
+                           (obj.mjOBJ_ACTUATOR, f"agent_{i}_fx"), (obj.mjOBJ_ACTUATOR, f"agent_{i}_fy"),
+                           (obj.mjOBJ_GEOM, f"start_{i}"), (obj.mjOBJ_GEOM, f"goal_{i}")]:
+            assert mujoco.mj_name2id(m, kind, name) >= 0, name
+    for name in ["obstacle_0", "obstacle_1", "floor"] + [f"wall_{s}" for s in WALL_SIDES]:
+        assert mujoco.mj_name2id(m, obj.mjOBJ_GEOM, name) >= 0, name
+    assert mujoco.mj_name2id(m, obj.mjOBJ_GEOM, "obstacle_2") < 0
+
+
+def test_cameras(world):
+    m = world.model
+    top = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "top")
+    tilted = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "tilted")
+    assert top >= 0 and tilted >= 0
+    assert m.cam_projection[top] == mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC
+    assert m.cam_projection[tilted] == mujoco.mjtProjection.mjPROJ_PERSPECTIVE
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    look = -d.cam_xmat.reshape(-1, 3, 3)[:, :, 2]  # cameras look along their -z axis
+    np.testing.assert_allclose(look[top], [0, 0, -1], atol=1e-12)
+    np.testing.assert_allclose(d.cam_xpos[top][:2], [0.5, 0.5])
+    assert m.cam_fovy[top] >= 1.0  # orthographic extent [m] covers the 1 m workspace
+    assert np.degrees(np.arccos(-look[tilted][2])) == pytest.approx(45.0)
+
+
+def test_collision_filter_allows_exactly_agent_pairs(world):
+    m = world.model
+    kind = world.geom_kind
+    for g1, g2 in itertools.combinations(range(m.ngeom), 2):
+        collide = bool((m.geom_contype[g1] & m.geom_conaffinity[g2])
+                       | (m.geom_contype[g2] & m.geom_conaffinity[g1]))
+        k = (kind[g1], kind[g2])
+        expected = KIND_AGENT in k and KIND_OTHER not in k  # agent with agent, obstacle or wall
+        assert collide == expected, (world.geom_name(g1), world.geom_name(g2))
+    names = {world.geom_name(g) for g in np.flatnonzero(kind == KIND_OTHER)}
+    assert {"floor", "start_0", "goal_2"} <= names
+
+
+def test_markers_and_floor_never_reported(world):
+    # agents sitting exactly on their start and goal markers, on the floor
+    scn = world.scenario
+    for xy in (scn.starts, scn.goals):
+        for a, b, _ in contacts_at(world, xy):
+            assert not any(s.startswith(("start_", "goal_", "floor")) for s in (a, b)), (a, b)
+
+
+def test_marker_colours_match_agents(world):
+    m = world.model
+    for i in range(3):
+        agent = m.geom_rgba[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"agent_{i}")]
+        goal = m.geom_rgba[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"goal_{i}")]
+        np.testing.assert_allclose(agent[:3], agent_color(i)[:3], atol=1e-6)
+        np.testing.assert_allclose(goal[:3], agent[:3], atol=1e-6)
+
+
+def test_agent_color_fixed_and_distinct():
+    cols = np.array([agent_color(i) for i in range(64)])
+    assert cols.shape == (64, 4) and np.all((0 <= cols) & (cols <= 1))
+    assert agent_color(5) == agent_color(5)
+    dist = np.linalg.norm(cols[:, None, :3] - cols[None, :, :3], axis=-1)
+    assert dist[np.triu_indices(64, 1)].min() > 0.01
+
+
+def test_layout_and_limits(world):
+    m = world.model
+    n = 3
+    assert world.contiguous
+    np.testing.assert_array_equal(world.qadr.ravel(), np.arange(2 * n))
+    assert m.nq == m.nv == m.nu == 2 * n
+    np.testing.assert_allclose(world.mass, agent_mass([0.025, 0.03, 0.02]))
+    assert world.mass[0] == pytest.approx(1.0)
+    body = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"agent_{i}") for i in range(n)]
+    np.testing.assert_allclose(m.body_mass[body], world.mass)
+    flim = force_limit(world.mass, world.scenario.vmax)
+    np.testing.assert_allclose(m.actuator_ctrlrange[world.actuator.ravel()],
+                               np.repeat(np.stack([-flim, flim], 1), 2, axis=0))
+    assert np.all(m.actuator_ctrllimited[world.actuator.ravel()])
+    np.testing.assert_allclose(m.dof_damping, 0.0)
+    np.testing.assert_allclose(world.agent_xy(world.initial_qpos()), world.scenario.starts)
+
+
+def test_walls_sit_on_the_border():
+    world = build_world(make_scenario([[0.5, 0.5]]))
+    for x, expect in [(0.025, 0.0), (0.026, 0.001), (0.0249, -0.0001)]:
+        hits = [dd for a, b, dd in contacts_at(world, [[x, 0.5]]) if "wall_left" in (a, b)]
+        assert hits and min(hits) == pytest.approx(expect, abs=1e-9)
+    hits = [dd for a, b, dd in contacts_at(world, [[0.5, 0.975]]) if "wall_top" in (a, b)]
+    assert min(hits) == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("sep,reported", [(0.045, True), (0.0001, True), (-0.0001, True),
+                                          (0.055, False)])
+def test_clearance_reported_within_margin(sep, reported):
+    """Agent pairs and agent-obstacle pairs closer than CLEARANCE_MARGIN come with their distance."""
+    assert 0.045 < CLEARANCE_MARGIN < 0.055
+    world = build_world(make_scenario([[0.2, 0.2], [0.5, 0.2]], obstacles=[[0.5, 0.7]], orad=[0.06]))
+    u = np.array([np.cos(0.7), np.sin(0.7)])
+    xy = [[0.2, 0.2], np.array([0.2, 0.2]) + (0.05 + sep) * u]
+    aa = [dd for a, b, dd in contacts_at(world, xy) if {a, b} == {"agent_0", "agent_1"}]
+    xy = [np.array([0.5, 0.7]) + (0.085 + sep) * u, [0.8, 0.2]]
+    ao = [dd for a, b, dd in contacts_at(world, xy) if {a, b} == {"agent_0", "obstacle_0"}]
+    for hits in (aa, ao):
+        assert bool(hits) == reported
+        if reported:  # exact to 1e-7 m, penetration included (the tightened CCD tolerance)
+            assert min(hits) == pytest.approx(sep, abs=1e-7)
+
+
+def test_no_force_inside_the_gap():
+    """Agents 1 mm apart stay put: the gap reports them but makes no force."""
+    world = build_world(make_scenario([[0.3, 0.5], [0.351, 0.5]]))
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = world.initial_qpos()
+    for _ in range(50):
+        mujoco.mj_step(m, d)
+    assert d.ncon == 1 and d.contact.exclude[0] == 1
+    np.testing.assert_allclose(world.agent_xy(d.qpos), world.scenario.starts, atol=1e-12)
