@@ -12,7 +12,7 @@ The GL backend is chosen by :mod:`pdmsim.gl` before mujoco is imported.
 """
 from __future__ import annotations
 
-from . import gl  # noqa: F401  (first: sets MUJOCO_GL before mujoco is imported)
+from . import gl  # first: it sets MUJOCO_GL before mujoco is imported
 
 import math
 import time
@@ -24,7 +24,6 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import atomic_path
-from .gl import require_gl
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 MP4_QUALITY = 7          # imageio-ffmpeg's 0..10 scale; 7 -> x264 crf 15: sharp lines, small files
@@ -87,9 +86,8 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
             trail_px = max(1.5, height / 100)
         if trail_z is None:
             trail_z = TRAIL_Z
-    require_gl()
-    return _frames(model, qpos, cam_id, width, height, trails,
-                   colors, trail_px, trail_z,
+    gl.require_gl()
+    return _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_z,
                    int(max_trail_segments))
 
 
@@ -114,10 +112,19 @@ def _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_
             yield renderer.render()
 
 
-def render_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, **kwargs) -> np.ndarray:
-    """(F, height, width, 3) uint8: every frame of :func:`iter_frames` (same keywords)."""
-    frames = iter_frames(model, qpos_frames, **kwargs)
-    return np.stack(list(frames))
+def render_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str | int = "top",
+                  width: int = 320, height: int = 240, trails: np.ndarray | None = None,
+                  trail_colors: np.ndarray | None = None, trail_px: float | None = None,
+                  trail_z: float | None = None,
+                  max_trail_segments: int = MAX_TRAIL_SEGMENTS) -> np.ndarray:
+    """(F, height, width, 3) uint8: all the frames of :func:`iter_frames` (same arguments)."""
+    frames = iter_frames(model, qpos_frames, camera=camera, width=width, height=height,
+                         trails=trails, trail_colors=trail_colors, trail_px=trail_px,
+                         trail_z=trail_z, max_trail_segments=max_trail_segments)
+    out = np.empty((len(qpos_frames), height, width, 3), dtype=np.uint8)
+    for k, frame in enumerate(frames):
+        out[k] = frame
+    return out
 
 
 def _add_trails(scene: mujoco.MjvScene, path: np.ndarray, colors: np.ndarray, px: float,
