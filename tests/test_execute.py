@@ -1,0 +1,174 @@
+"""Executing plans in MuJoCo: contact events, clearances, goals, frames, the JSON object."""
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from pdmsim.errors import InputError
+from pdmsim.execute import TOUCH_TOL, simulate
+from pdmsim.scenario import Scenario
+from pdmsim.world import KIND_AGENT, KIND_OTHER, TIMESTEP, build_world
+
+R = 0.025
+
+
+def make(starts, goals, *, horizon=21, dt=0.1, vmax=1.0, obstacles=(), orad=()):
+    starts, goals = np.array(starts, float), np.array(goals, float)
+    n = len(starts)
+    return Scenario(name="x", family="test", workspace=np.array([[0.0, 0.0], [1.0, 1.0]]),
+                    horizon=horizon, dt=dt, starts=starts, goals=goals, radii=np.full(n, R),
+                    vmax=np.full(n, vmax), obstacle_centers=np.array(obstacles, float).reshape(-1, 2),
+                    obstacle_radii=np.array(orad, float))
+
+
+def lines(points, horizon):
+    """(N, horizon, 2) piecewise-linear constant-speed paths through each agent's ``points``."""
+    out = []
+    for pts in points:
+        pts = np.asarray(pts, float)
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        s = np.concatenate([[0], np.cumsum(seg)])
+        q = np.linspace(0, s[-1], horizon)
+        out.append(np.stack([np.interp(q, s, pts[:, 0]), np.interp(q, s, pts[:, 1])], 1))
+    return np.array(out)
+
+
+def test_head_on_records_an_agent_agent_contact():
+    scn = make([[0.1, 0.5], [0.9, 0.5]], [[0.9, 0.5], [0.1, 0.5]], vmax=0.5)
+    ex = simulate(scn, scn.straight_line())
+    assert ex.contacts >= 1 and ex.contact_steps > 0
+    first = ex.pairs[0]
+    assert first["kind"] == "agent_agent" and first["geoms"] == ["agent_0", "agent_1"]
+    # centres 0.8 apart closing at 2 * 0.4 m/s touch at |gap| = 2R: t = (0.8 - 0.05) / 0.8
+    assert first["start_s"] == pytest.approx(0.75 / 0.8, abs=3 * TIMESTEP)
+    assert first["end_s"] >= first["start_s"]
+    assert ex.min_clearance["agent_agent"] < 0
+    assert ex.goals_reached == 0 and not ex.ok
+
+
+def test_passing_apart_records_nothing_and_clearance_matches_geometry():
+    # lanes 0.08 apart: surfaces 0.08 - 2R = 0.03 apart when the agents pass
+    scn = make([[0.1, 0.46], [0.9, 0.54]], [[0.9, 0.46], [0.1, 0.54]], vmax=0.5,
+               obstacles=[[0.5, 0.66]], orad=[0.05])
+    ex = simulate(scn, scn.straight_line())
+    assert ex.contacts == 0 and ex.contact_steps == 0 and ex.pairs == [] and ex.ok
+    assert ex.min_clearance["agent_agent"] == pytest.approx(0.03, abs=1e-6)
+    # agent 1 passes the obstacle at 0.12 between centres: 0.12 - 0.05 - R
+    assert ex.min_clearance["agent_obstacle"] == pytest.approx(0.045, abs=1e-6)
+    assert ex.goals_reached == 2
+
+
+def test_far_apart_clearance_is_null():
+    scn = make([[0.1, 0.2], [0.9, 0.8]], [[0.9, 0.2], [0.1, 0.8]], vmax=0.5)
+    out = simulate(scn, scn.straight_line()).to_json()
+    assert out["min_clearance"] == {"agent_agent": None, "agent_obstacle": None}
+    json.dumps(out, allow_nan=False)
+
+
+def test_driving_into_a_cylinder_records_an_agent_obstacle_contact():
+    scn = make([[0.2, 0.5]], [[0.7, 0.5]], obstacles=[[0.5, 0.5]], orad=[0.06])
+    P = lines([[[0.2, 0.5], [0.7, 0.5]]], scn.horizon)
+    ex = simulate(scn, P)
+    kinds = {(tuple(p["geoms"]), p["kind"]) for p in ex.pairs}
+    assert (("agent_0", "obstacle_0"), "agent_obstacle") in kinds
+    assert ex.min_clearance["agent_obstacle"] < -TOUCH_TOL
+    assert ex.goals_reached == 0
+
+
+def test_a_held_wall_contact_is_one_event():
+    # drive through the right wall and stay there: one long contact, many steps
+    scn = make([[0.5, 0.5]], [[0.5, 0.5]], horizon=11)
+    P = lines([[[0.5, 0.5], [1.2, 0.5]]], 11)
+    ex = simulate(scn, P)
+    assert ex.contacts == 1
+    (ev,) = ex.pairs
+    assert ev["geoms"] == ["agent_0", "wall_right"] and ev["kind"] == "agent_wall"
+    assert ex.contact_steps > 200
+    assert ev["end_s"] - ev["start_s"] == pytest.approx((ex.contact_steps - 1) * TIMESTEP, abs=1e-9)
+
+
+def test_touching_twice_is_two_events():
+    scn = make([[0.5, 0.5]], [[0.5, 0.5]], horizon=21)
+    P = lines([[[0.5, 0.5], [1.1, 0.5], [0.5, 0.5], [1.1, 0.5], [0.5, 0.5]]], 21)
+    ex = simulate(scn, P, tracker_kwargs={"fmax": np.inf})
+    assert ex.contacts == 2
+    assert [p["geoms"][1] for p in ex.pairs] == ["wall_right", "wall_right"]
+    assert ex.pairs[0]["end_s"] < ex.pairs[1]["start_s"]
+
+
+def test_resting_exactly_on_the_border_is_not_contact():
+    scn = make([[R, 0.5]], [[1 - R, 0.5]])
+    ex = simulate(scn, scn.straight_line())
+    assert ex.contacts == 0 and ex.goals_reached == 1
+
+
+def test_no_floor_or_marker_contacts_ever():
+    """Every contact MuJoCo reports during a run is an agent with an agent, obstacle or wall."""
+    scn = make([[0.2, 0.2], [0.8, 0.2], [0.5, 0.8]], [[0.8, 0.2], [0.2, 0.2], [0.5, 0.2]],
+               obstacles=[[0.5, 0.5]], orad=[0.05])
+    world = build_world(scn)
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = world.initial_qpos()
+    P = scn.straight_line()
+    kinds = set()
+    for k in range(400):  # drive straight across each other's markers and the obstacle
+        t = k * TIMESTEP * 5
+        target = np.array([np.interp(t / 2.0, [0, 1], [a, b]) for a, b in zip(P[:, 0].ravel(), P[:, -1].ravel())])
+        d.ctrl[:] = 200 * (target - d.qpos) - 20 * d.qvel
+        mujoco.mj_step(m, d)
+        for g1, g2 in d.contact.geom:
+            kinds.add(tuple(sorted((world.geom_kind[g1], world.geom_kind[g2]))))
+            assert KIND_OTHER not in (world.geom_kind[g1], world.geom_kind[g2])
+            assert KIND_AGENT in (world.geom_kind[g1], world.geom_kind[g2])
+    assert kinds  # the agents did meet something, so the check above was exercised
+
+
+def test_feasible_plan_reaches_every_goal_without_contact():
+    starts = [[0.1, 0.15 + 0.1 * i] for i in range(6)]
+    goals = [[0.9, 0.15 + 0.1 * i] for i in range(6)]
+    scn = make(starts, goals, vmax=0.5)
+    ex = simulate(scn, scn.straight_line())
+    assert ex.goals_reached == 6 and ex.contacts == 0
+    np.testing.assert_allclose(ex.final_xy, scn.goals, atol=1e-6)
+    assert ex.sim_time_s == pytest.approx(2.0 + 0.5 + 0.004, abs=TIMESTEP)
+
+
+def test_to_json_has_the_design_keys():
+    scn = make([[0.1, 0.5], [0.9, 0.5]], [[0.9, 0.5], [0.1, 0.5]], vmax=0.5)
+    out = simulate(scn, scn.straight_line()).to_json()
+    design = {"contacts", "contact_steps", "pairs", "min_clearance", "max_tracking_error",
+              "goals_reached", "sim_time_s"}
+    assert design <= set(out) and set(out) - design <= {"n_agents", "wall_time_s", "max_servo_error",
+                                                        "clearance_margin"}
+    assert set(out["min_clearance"]) == {"agent_agent", "agent_obstacle"}
+    assert set(out["pairs"][0]) == {"geoms", "kind", "start_s", "end_s"}
+    assert isinstance(out["contacts"], int) and isinstance(out["sim_time_s"], float)
+    json.dumps(out, allow_nan=False)
+
+
+def test_frames_for_the_renderer():
+    scn = make([[0.1, 0.3], [0.9, 0.7]], [[0.9, 0.3], [0.1, 0.7]], vmax=0.5)
+    ex = simulate(scn, scn.straight_line(), record_every=10)
+    f = len(ex.frame_times)
+    assert ex.frames_qpos.shape == (f, ex.world.model.nq) and ex.frame_xy.shape == (f, 2, 2)
+    np.testing.assert_allclose(np.diff(ex.frame_times), 10 * TIMESTEP)
+    np.testing.assert_allclose(ex.frame_xy, ex.world.agent_xy(ex.frames_qpos))
+    np.testing.assert_allclose(ex.frame_xy[0], scn.starts)
+    assert f == int(np.ceil(ex.sim_time_s / TIMESTEP / 10 - 1e-9))
+    assert simulate(scn, scn.straight_line()).frames_qpos is None
+
+
+@pytest.mark.parametrize("bad", [np.zeros((3, 21, 2)), np.zeros((2, 21)), np.full((2, 21, 2), np.nan),
+                                 np.zeros((2, 1, 2))])
+def test_bad_trajectories_raise_input_error(bad):
+    scn = make([[0.1, 0.5], [0.9, 0.5]], [[0.9, 0.5], [0.1, 0.5]])
+    with pytest.raises(InputError):
+        simulate(scn, bad)
+
+
+def test_bad_record_every():
+    scn = make([[0.1, 0.5]], [[0.9, 0.5]])
+    with pytest.raises(InputError, match="record_every"):
+        simulate(scn, scn.straight_line(), record_every=0)
