@@ -88,8 +88,12 @@ def is_blue(px):
 # ----------------------------------------------------------------------------- backend
 
 def test_backend_is_chosen_and_works(gl_ok):
-    assert gl.gl_backend() in ("egl", "osmesa")
-    assert gl.require_gl() == gl.gl_backend()
+    import os
+
+    backend = gl.gl_backend()
+    assert backend is not None and gl.require_gl() == backend
+    if backend in ("egl", "osmesa"):  # headless: PyOpenGL must agree with MuJoCo
+        assert os.environ["MUJOCO_GL"] == os.environ["PYOPENGL_PLATFORM"] == backend
 
 
 def test_missing_backend_names_the_fix(monkeypatch):
