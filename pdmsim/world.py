@@ -195,6 +195,12 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     # off-screen buffer large enough for 1080p video; the renderer picks its own size within it
     vis_global = getattr(root.visual, "global")  # 'global' is a Python keyword
     vis_global.offwidth, vis_global.offheight = 1920, 1080
+    # soft, not saturating: the top camera looks straight along the light onto flat faces
+    root.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    root.visual.headlight.diffuse = [0.25, 0.25, 0.25]
+    root.visual.headlight.specular = [0.0, 0.0, 0.0]
+    root.asset.add("texture", name="sky", type="skybox", builtin="gradient", width=256, height=256,
+                   rgb1=[0.85, 0.9, 0.97], rgb2=[0.55, 0.62, 0.72])
     root.asset.add("texture", name="grid", type="2d", builtin="checker", width=512, height=512,
                    rgb1=[0.93, 0.93, 0.93], rgb2=[0.86, 0.86, 0.86])
     root.asset.add("material", name="floor", texture="grid",
@@ -203,8 +209,8 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     root.default.geom.conaffinity = 0
 
     wb = root.worldbody
-    wb.add("light", name="sun", pos=[cx, cy, 3 * max(w, h)], dir=[0, 0, -1], directional=True,
-           diffuse=[0.7, 0.7, 0.7], castshadow=False)  # shadows cost 6x per frame on llvmpipe
+    wb.add("light", name="sun", pos=[cx, cy, 3 * max(w, h)], dir=[0.3, 0.4, -1], directional=True,
+           diffuse=[0.45, 0.45, 0.45], specular=[0.1, 0.1, 0.1], castshadow=False)  # shadows cost 6x per frame on llvmpipe
     wb.add("geom", name="floor", type="plane", pos=[cx, cy, 0], size=[w, h, 0.1],
            material="floor")
     _cameras(wb, cx, cy, w, h)
@@ -243,10 +249,10 @@ def _agent(root, i: int, r: float, m: float, fmax: float) -> None:
 def _markers(wb, i: int, start, goal, r: float) -> None:
     z = MARKER_HALF_HEIGHT
     wb.add("geom", name=f"start_{i}", type="cylinder", size=[r, z], pos=[start[0], start[1], z],
-           rgba=list(agent_color(i, 0.25)))
+           rgba=list(agent_color(i, 0.15)))
     # the goal is a little wider and stronger: an agent sitting on it leaves a coloured rim
     wb.add("geom", name=f"goal_{i}", type="cylinder", size=[1.25 * r, z],
-           pos=[goal[0], goal[1], z], rgba=list(agent_color(i, 0.7)))
+           pos=[goal[0], goal[1], z], rgba=list(agent_color(i, 0.4)))
 
 
 def _walls(wb, workspace: np.ndarray, t: float, height: float) -> None:
