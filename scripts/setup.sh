@@ -9,7 +9,7 @@ if command -v apt-get >/dev/null; then
   $SUDO apt-get update -qq
   # EGL through Mesa (llvmpipe works without a GPU); OSMesa as the fallback backend.
   $SUDO apt-get install -y -qq --no-install-recommends \
-    libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libgles2 libglx-mesa0 >/dev/null
+    libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1 >/dev/null
   # Newer Mesa drops OSMesa; it is only the fallback, so its absence is not an error.
   $SUDO apt-get install -y -qq --no-install-recommends libosmesa6 >/dev/null 2>&1 \
     || echo "note: libosmesa6 not available; rendering will use EGL only"
