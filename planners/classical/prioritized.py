@@ -104,6 +104,8 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
         classes.setdefault((float(clear[i]), float(step[i])), []).append(i)
     roadmap_of, start_v, goal_v = {}, np.zeros(n, int), np.zeros(n, int)
     for (c, s), members in classes.items():
+        if time.perf_counter() > deadline:
+            return fail("time limit (building roadmaps)")
         special = np.concatenate([scn.starts[members], scn.goals[members]])
         rm = build_roadmap(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, c, s, special,
                            density=density, rng=rng)
