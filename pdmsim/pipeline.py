@@ -29,7 +29,7 @@ def simulate_and_render(scn: Scenario, trajectories: np.ndarray, *, video: str |
         return simulate(scn, trajectories, world=world)
     from .render import render_execution
 
-    every = max(1, int(round(1.0 / (VIDEO_FPS * world.timestep))))
+    every = max(1, int(round(1.0 / (VIDEO_FPS * world.model.opt.timestep))))
     ex = simulate(scn, trajectories, world=world, record_every=every)
     render_execution(world, ex, video, camera=camera, width=width, height=height)
     return ex
