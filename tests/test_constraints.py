@@ -96,13 +96,10 @@ def test_endpoint_velocity_workspace_violations():
 def test_violation_within_tolerance_is_not_counted():
     s = scn(obstacles=[])
     P = s.straight_line()
-    P[0, 1:-1, 1] = 0.5 - 0.05 + 0.5e-6
+    P[0, 1:-1, 1] = 0.5 - 0.05 + 0.5e-6  # lanes 0.1 - 0.5e-6 apart: inside the tolerance
     P[1, 1:-1, 1] = 0.5 + 0.05
     P[:, 1, 0] = P[:, 0, 0]
     P[:, -2, 0] = P[:, -1, 0]
-    P[0, 1, 1] = P[1, 1, 1] = 0.5  # keep the first sideways step small: 0.05 m
-    P[0, 1, 1] = 0.45
-    P[1, 1, 1] = 0.55
     r = check(s, P)
     assert r.violations["agent_agent"] == 0 and r.continuous_collisions == 0
 
