@@ -2,7 +2,10 @@
 
 What is in it (names are the contract with ``execute.py`` and ``render.py``):
 
-- ``agent_{i}``: a body and its cylinder geom (the disc robot, radius r_i, height r_i), with
+- ``agent_{i}``: a body and its cylinder geom (the disc robot, radius r_i, height
+  ``AGENT_HEIGHT_RADII`` x the largest radius: taller than any two radii together, so the
+  least-penetration direction MuJoCo's EPA picks between two overlapping agents is always
+  horizontal, never cap-to-cap, which would push along z where they cannot move), with
   slide joints ``agent_{i}_x``, ``agent_{i}_y`` and force motors ``agent_{i}_fx``,
   ``agent_{i}_fy`` (ctrlrange = the tracker's force limit, :func:`controllers.tracker.force_limit`).
   The body floats ``LIFT`` above the floor; it has no z or rotational freedom, so gravity does
@@ -32,6 +35,11 @@ The convex (GJK/EPA) tolerance is tightened to ``CCD_TOLERANCE``: with MuJoCo's 
 the penetration depth between two equal-height cylinders is off by up to 0.4 mm (a touching
 pair reads +0.4 mm); at 1e-10 it is exact to 1e-7 m.
 
+Contacts are stiffer than MuJoCo's default (solref time constant 5 ms instead of 20 ms, the
+stiffest MuJoCo allows at this step is 2 h = 4 ms): an agent pressed by its full motor force
+(up to ~190 m/s^2 at vmax = 0.5 m/s) then sinks ~16x less deep into what it hits, and the walls
+(``WALL_THICKNESS_RADII`` agent radii thick) hold even a plan that drives through them.
+
 Timestep ``TIMESTEP = 2 ms`` (semi-implicit Euler): the tracker's gains put its closed loop
 at omega*h = 0.2, well inside the stability limit (~2), contacts stay stable at MuJoCo's default
 solref time constant (0.02 s = 10 steps), an agent at 1 m/s moves 2 mm per step (less than a
@@ -55,8 +63,10 @@ CLEARANCE_MARGIN = 0.05          # m: pairs closer than this are reported with t
 CCD_TOLERANCE = 1e-10            # see the module docstring
 CCD_ITERATIONS = 200
 LIFT = 0.001                     # m: agents float this far above the floor (no contact anyway)
+AGENT_HEIGHT_RADII = 2.5         # agent height in (largest) agent radii: see below
 OBSTACLE_HEIGHT_RADII = 4.0      # obstacle height in (largest) agent radii
-WALL_THICKNESS_RADII = 1.0       # wall thickness in (largest) agent radii
+WALL_THICKNESS_RADII = 4.0       # wall thickness in (largest) agent radii (no tunnelling)
+CONTACT_SOLREF = (2.5 * TIMESTEP, 1.0)  # (time constant [s], damping ratio): module docstring
 REFERENCE_RADIUS = 0.025         # m: an agent of this radius weighs REFERENCE_MASS
 REFERENCE_MASS = 1.0             # kg
 MARKER_HALF_HEIGHT = 0.0005      # m
@@ -207,6 +217,7 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
                    texrepeat=[max(w, h) / 0.1, max(w, h) / 0.1], reflectance=0.0)
     root.default.geom.contype = 0
     root.default.geom.conaffinity = 0
+    root.default.geom.solref = list(CONTACT_SOLREF)
 
     wb = root.worldbody
     wb.add("light", name="sun", pos=[cx, cy, 3 * max(w, h)], dir=[0.3, 0.4, -1], directional=True,
@@ -222,7 +233,7 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     for i in range(n):
         _markers(wb, i, scn.starts[i], scn.goals[i], scn.radii[i])
     for i in range(n):  # agents last and in order: qpos, qvel and ctrl are then (N, 2) blocks
-        _agent(root, i, scn.radii[i], mass[i], flim[i])
+        _agent(root, i, scn.radii[i], AGENT_HEIGHT_RADII * rmax / 2, mass[i], flim[i])
 
     world = World(scenario=scn, mjcf_model=root, mass=mass, force_limit=flim)
     world.compile()
@@ -232,8 +243,7 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
 # ---------------------------------------------------------------------------- parts
 
 
-def _agent(root, i: int, r: float, m: float, fmax: float) -> None:
-    hz = r / 2
+def _agent(root, i: int, r: float, hz: float, m: float, fmax: float) -> None:
     body = root.worldbody.add("body", name=f"agent_{i}", pos=[0, 0, LIFT + hz])
     body.add("joint", name=f"agent_{i}_x", type="slide", axis=[1, 0, 0], damping=0.0)
     body.add("joint", name=f"agent_{i}_y", type="slide", axis=[0, 1, 0], damping=0.0)

@@ -45,6 +45,17 @@ def test_head_on_records_an_agent_agent_contact():
     assert first["end_s"] >= first["start_s"]
     assert ex.min_clearance["agent_agent"] < 0
     assert ex.goals_reached == 0 and not ex.ok
+    # they block each other: the contact pushes sideways in the plane, not cap to cap
+    assert ex.final_xy[0, 0] < ex.final_xy[1, 0]
+    assert ex.min_clearance["agent_agent"] > -0.01
+
+
+def test_walls_hold_a_plan_that_drives_through_them():
+    scn = make([[0.5, 0.5]], [[0.5, 0.5]], horizon=11)
+    P = lines([[[0.5, 0.5], [3.0, 0.5]]], 11)  # 25 m/s, far beyond the motor's reach
+    ex = simulate(scn, P)
+    assert ex.final_xy[0, 0] <= 1 - R + 0.005
+    assert [p["geoms"] for p in ex.pairs] == [["agent_0", "wall_right"]]
 
 
 def test_passing_apart_records_nothing_and_clearance_matches_geometry():
