@@ -106,8 +106,9 @@ def cmd_plan(a) -> int:
     scn = load_scenario(a.scenario)
     out = plan(a.method, scn, seed=a.seed)
     if out.trajectories is None:
-        print(f"pdmsim plan: {a.method} found no feasible plan for {a.scenario}; nothing written",
-              file=sys.stderr)
+        why = out.info.get("reason")
+        print(f"pdmsim plan: {a.method} found no feasible plan for {a.scenario}"
+              f"{f' ({why})' if why else ''}; nothing written", file=sys.stderr)
         return 1
     report = check(scn, out.trajectories)
     info = {**out.info, "feasible": report.feasible}
@@ -198,7 +199,7 @@ def cmd_dataset(a) -> int:
     summary = build_dataset(a.family, a.count, a.out, seed=a.seed, workers=a.workers,
                             n_agents=a.agents, n_obstacles=a.obstacles, **kw)
     print(json.dumps(summary))
-    return 0
+    return 130 if summary.get("interrupted") else 0
 
 
 COMMANDS = {"generate": cmd_generate, "plan": cmd_plan, "check": cmd_check, "project": cmd_project,

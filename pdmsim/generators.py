@@ -258,10 +258,14 @@ def _clear(c, r, oc, orad, ws):
 
 
 def _budget_ok(ws, oc, orad, r, reach, s, g):
-    """The budget ``reach`` [m] covers the straight line and the free path with slack."""
+    """The budget ``reach`` [m] covers the straight line and the free path with slack.
+
+    The path is searched for the disc inflated by the tracking margin, so the instance stays
+    solvable for planners that keep that margin.
+    """
     if SLACK_STRAIGHT * np.linalg.norm(g - s) > reach:
         return False
-    path = free_path(ws, oc, orad, r, s, g, limit=1.15 * reach / SLACK_PATH)
+    path = free_path(ws, oc, orad, r + TRACKING_MARGIN, s, g, limit=1.15 * reach / SLACK_PATH)
     return path is not None and SLACK_PATH * polyline_length(path) <= reach
 
 
