@@ -41,10 +41,10 @@ stiffest MuJoCo allows at this step is 2 h = 4 ms): an agent pressed by its full
 (``WALL_THICKNESS_RADII`` agent radii thick) hold even a plan that drives through them.
 
 Timestep ``TIMESTEP = 2 ms`` (semi-implicit Euler): the tracker's gains put its closed loop
-at omega*h = 0.2, well inside the stability limit (~2), contacts stay stable at MuJoCo's default
-solref time constant (0.02 s = 10 steps), an agent at 1 m/s moves 2 mm per step (less than a
-tenth of a 25 mm radius, so no contact is stepped over), and the Python loop runs at
-~2.5 k steps per simulated second rather than 10 k at 0.5 ms.
+at omega h = 0.2, well inside the stability limit (~2); the contact time constant is 2.5 steps
+(MuJoCo's floor is 2); an agent at 1 m/s moves 2 mm per step (under a tenth of a 25 mm radius,
+so no contact is stepped over); and one simulated second costs 500 Python-loop steps rather
+than 2000 at 0.5 ms, which is what keeps 64 agents faster than real time.
 """
 from __future__ import annotations
 
@@ -113,8 +113,8 @@ class World:
       ``geom_kind`` (ngeom,) one of KIND_AGENT / KIND_OBSTACLE / KIND_WALL / KIND_OTHER.
     - ``mass`` (N,) kg, ``force_limit`` (N,) N per axis (the motors' ctrlrange).
 
-    Agent i's world position is ``(x0_i + qpos[qadr[i, 0]], y0_i + qpos[qadr[i, 1]])`` with the
-    body placed at the origin, so simply ``qpos[qadr[i]]``: the joints measure world x, y.
+    Agent bodies sit at the world origin (in x, y), so ``qpos[qadr[i]]`` is agent i's world
+    position [m] and ``qvel[dofadr[i]]`` its velocity [m/s].
     """
 
     scenario: Scenario
