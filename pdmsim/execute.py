@@ -104,7 +104,9 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
 
     ``record_every``: keep every k-th step's state as a frame (for the renderer).
     ``tracker_kwargs``: passed to :class:`controllers.tracker.Tracker` (kp, kd, blend_s,
-    feedforward, fmax); mass and sim_dt come from the world.
+    feedforward, fmax); mass and sim_dt come from the world. The motors' ctrlrange clamps
+    the force whatever ``fmax`` says: build the world with ``build_world(scn, fmax=...)`` to
+    change that hard limit.
     ``world``: reuse a world built by :func:`build_world` for this scenario.
     """
     traj = np.asarray(trajectories, dtype=float)

@@ -102,7 +102,7 @@ def test_a_held_wall_contact_is_one_event():
 def test_touching_twice_is_two_events():
     scn = make([[0.5, 0.5]], [[0.5, 0.5]], horizon=21)
     P = lines([[[0.5, 0.5], [1.1, 0.5], [0.5, 0.5], [1.1, 0.5], [0.5, 0.5]]], 21)
-    ex = simulate(scn, P, tracker_kwargs={"fmax": np.inf})
+    ex = simulate(scn, P)
     assert ex.contacts == 2
     assert [p["geoms"][1] for p in ex.pairs] == ["wall_right", "wall_right"]
     assert ex.pairs[0]["end_s"] < ex.pairs[1]["start_s"]
