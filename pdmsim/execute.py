@@ -19,8 +19,10 @@ Definitions (``Execution.to_json``, DESIGN.md's ``simulate --json``):
 - ``contact_steps``: steps with at least one touching pair.
 - ``min_clearance``: the smallest surface-to-surface distance [m] MuJoCo reported, per kind
   (negative: penetration depth). MuJoCo reports only pairs closer than the geom margin
-  (``world.CLEARANCE_MARGIN`` = 0.05 m); a kind never that close is ``null`` in JSON (and
-  ``clearance_margin`` says how far that is).
+  (``world.CLEARANCE_MARGIN`` = 0.05 m); for a kind never that close the distance is taken
+  from the simulated disc centres (surface distance of upright cylinders = centre distance
+  minus both radii), so it is still a number. It is ``null`` only when the kind has no pair
+  (one agent; no obstacles).
 - ``max_tracking_error``: max over agents and steps of |p - p_lin|, the distance from the
   plan's constant-speed polyline (the thing ``check`` verified), blending included.
 - ``goals_reached``: agents within ``goal_tolerance(r) = max(GOAL_TOL_RADII r, GOAL_TOL_MIN)``
@@ -162,6 +164,9 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
     geoms = np.concatenate(rec_geom) if rec_geom else np.zeros((0, 2), np.int64)
     dists = np.concatenate(rec_dist) if rec_dist else np.zeros(0)
     acc = _account(world, times, steps_arr, geoms, dists)
+    for name, value in _far_clearance(scn, Q).items():
+        if acc["min_clearance"][name] is None:
+            acc["min_clearance"][name] = value
 
     p_lin = tracker.polyline(times)
     p_ref = sched[0]
@@ -187,6 +192,27 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
         ex.frames_qpos = Q[sel].reshape(len(sel), -1).copy()  # nq == 2N, (N, 2) blocks
     ex.wall_time_s = time.perf_counter() - wall0
     return ex
+
+
+def _far_clearance(scn: Scenario, Q: np.ndarray, chunk: int = 256) -> dict:
+    """Smallest surface distance [m] per kind from the simulated centres Q (K, N, 2).
+
+    Used only for kinds MuJoCo never reported within its gap; ``None`` where a kind has no pair.
+    """
+    out = {"agent_agent": None, "agent_obstacle": None}
+    n = scn.n_agents
+    if n >= 2:
+        i, j = np.triu_indices(n, 1)
+        rsum = scn.radii[i] + scn.radii[j]
+        out["agent_agent"] = float(min(
+            (np.linalg.norm(Q[k:k + chunk, i] - Q[k:k + chunk, j], axis=-1) - rsum).min()
+            for k in range(0, len(Q), chunk)))
+    if scn.n_obstacles:
+        rsum = scn.radii[:, None] + scn.obstacle_radii
+        out["agent_obstacle"] = float(min(
+            (np.linalg.norm(Q[k:k + chunk, :, None] - scn.obstacle_centers, axis=-1) - rsum).min()
+            for k in range(0, len(Q), chunk)))
+    return out
 
 
 def _account(world: World, times: np.ndarray, steps: np.ndarray, geoms: np.ndarray,

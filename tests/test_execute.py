@@ -70,10 +70,12 @@ def test_passing_apart_records_nothing_and_clearance_matches_geometry():
     assert ex.goals_reached == 2
 
 
-def test_far_apart_clearance_is_null():
+def test_far_apart_clearance_comes_from_the_simulated_centres():
     scn = make([[0.1, 0.2], [0.9, 0.8]], [[0.9, 0.2], [0.1, 0.8]], vmax=0.5)
     out = simulate(scn, scn.straight_line()).to_json()
-    assert out["min_clearance"] == {"agent_agent": None, "agent_obstacle": None}
+    # beyond MuJoCo's gap: the lanes cross x = 0.5 together, 0.6 apart centre to centre
+    assert out["min_clearance"]["agent_agent"] == pytest.approx(0.6 - 2 * scn.radii[0], abs=1e-4)
+    assert out["min_clearance"]["agent_obstacle"] is None   # no obstacles: no such pair
     json.dumps(out, allow_nan=False)
 
 
