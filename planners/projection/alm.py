@@ -1,0 +1,49 @@
+"""The paper's augmented Lagrangian projection (section 5.2), in the distance form.
+
+The non-convex collision constraints ``c = R - n . rel <= 0`` (one normal per segment, at
+both of its waypoints) are relaxed into the augmented Lagrangian
+``sum rho/2 max(0, c + lambda/rho)^2``, written as a QP with a slack per row:
+``t >= c + lambda/rho, t >= 0, rho/2 t^2`` -- so every Gauss-Newton step is one QP over the
+convex set Omega_c (start/goal, inscribed speed polygon, workspace box: hard rows). After an
+accepted step the multipliers become ``lambda = rho t`` (= max(0, lambda + rho c)); the penalty
+doubles while the worst penetration fails to halve, capped below where ProxQP degrades.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .iterate import Linearisation, State
+
+RHO0 = 10.0
+RHO_MAX = 1e4  # ProxQP reported infeasibility on feasible QPs above ~3e4
+
+
+class ALM:
+    name = "alm"
+    form = "penalty"
+    mu_min = 1e-3
+
+    def __init__(self, rho0: float = RHO0, rho_max: float = RHO_MAX):
+        self.rho0, self.rho_max = rho0, rho_max
+
+    def initial_rho(self) -> float:
+        return self.rho0
+
+    def slack_weights(self, st: State) -> tuple[float, float]:
+        return st.rho, 0.0
+
+    def shift(self, st: State):
+        def f(e, h, i, j, kind):
+            lam = st.lam_aa if kind == "aa" else st.lam_ao
+            return lam[e, h, i, j] / st.rho
+        return f
+
+    def update(self, st: State, lin: Linearisation, t: np.ndarray, pen_new: float, pen_old: float) -> None:
+        t = np.maximum(t, 0.0)
+        ka = len(lin.h_a)
+        st.lam_aa = np.zeros_like(st.lam_aa)  # rows that left the active set drop their multiplier
+        st.lam_ao = np.zeros_like(st.lam_ao)
+        st.lam_aa[lin.e_a, lin.h_a, lin.i_a, lin.j_a] = st.rho * t[:ka]
+        st.lam_ao[lin.e_o, lin.h_o, lin.i_o, lin.k_o] = st.rho * t[ka:]
+        if pen_new > 0.5 * pen_old and pen_new > 0:
+            st.rho = min(2.0 * st.rho, self.rho_max)

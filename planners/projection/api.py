@@ -1,0 +1,142 @@
+"""``project``: method dispatch, margins, batches, warm starts and certificates."""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from pdmsim.constraints import check, continuous_penetrations, violation_amounts
+from pdmsim.errors import InputError
+from pdmsim.scenario import Scenario
+
+from .problem import Problem, effective_margins, inflated, tracker_margin
+
+METHODS = ("alm", "scp", "ipopt")
+DEFAULT_METHOD = "scp"
+DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
+
+
+@dataclass
+class Certificate:
+    """What one projection achieved. Lengths in metres, time in seconds."""
+
+    method: str
+    converged: bool
+    feasible: bool
+    max_violation: float  # worst violation of the margin-inflated constraints, continuous included
+    outer_iterations: int
+    inner_iterations: int  # QP solves (ALM/SCP) or IPOPT iterations
+    time_s: float
+    margin: float  # requested
+    margin_applied: float  # smallest per-agent margin actually used (capped at the endpoints)
+    distance: float  # |Y - X| (Frobenius) [m]
+    reason: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class ProjectionResult:
+    """positions: same shape as the input; certificate: one Certificate, or a list for a batch."""
+
+    positions: np.ndarray
+    certificate: Certificate | list
+    feasible: bool
+    states: list = field(default_factory=list, repr=False)  # per-sample warm-start state
+
+
+def _violation(scn: Scenario, P: np.ndarray) -> float:
+    amounts = violation_amounts(scn, P)
+    aa, ao = continuous_penetrations(scn, P)
+    vals = [float(v.max()) for v in list(amounts.values()) + [aa, ao] if v.size]
+    return max(max(vals, default=0.0), 0.0)
+
+
+def certify(scn: Scenario, margins: np.ndarray, P: np.ndarray) -> tuple[bool, float]:
+    """(feasible with inflated radii and as given, worst inflated violation [m]) for P (N, H, 2)."""
+    big = inflated(scn, margins)
+    return bool(check(big, P).feasible and check(scn, P).feasible), _violation(big, P)
+
+
+def _validate(scn: Scenario, X) -> np.ndarray:
+    X = np.asarray(X, dtype=float)
+    shape = (scn.n_agents, scn.horizon, 2)
+    if X.shape[-3:] != shape or X.ndim not in (3, 4):
+        raise InputError(f"plan: expected trajectories of shape {shape} (or a batch of them), got {X.shape}")
+    if not np.all(np.isfinite(X)):
+        raise InputError("plan: trajectories contain non-finite numbers")
+    return X
+
+
+def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | None = None,
+            warm: ProjectionResult | None = None, seed: int = 0,
+            time_limit: float = DEFAULT_TIME_LIMIT, **options) -> ProjectionResult:
+    """Project X (N, H, 2) or (K, N, H, 2) [m] onto the feasible set of ``scn``.
+
+    margin: metres added to every agent radius (None: the tracker's error bound; capped per
+    agent by the clearance of its own start and goal). warm: a previous result for the same
+    scenario (and batch size) whose iterates, multipliers, kept sides and lazy rows are reused.
+    time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
+    """
+    if method not in METHODS:
+        raise InputError(f"--method: unknown projection method {method!r}; expected one of {', '.join(METHODS)}")
+    X = _validate(scn, X)
+    margin = tracker_margin() if margin is None else float(margin)
+    if margin < 0 or not np.isfinite(margin):
+        raise InputError(f"--margin: must be a finite number >= 0, got {margin:g}")
+    batch = X.ndim == 4
+    Xs = X if batch else X[None]
+    margins = effective_margins(scn, margin)
+    prob = Problem(scn, margins)
+    warm_states = list(warm.states) if warm is not None and len(warm.states) == len(Xs) else [None] * len(Xs)
+    out, certs, states = np.empty_like(Xs), [], []
+    for k, Xk in enumerate(Xs):
+        t0 = time.perf_counter()
+        P, info, state = _solve_one(prob, Xk, method, warm_states[k], t0 + time_limit, options)
+        P[:, 0], P[:, -1] = scn.starts, scn.goals  # exact endpoints, no round-off
+        feas, viol = certify(scn, margins, P)
+        certs.append(Certificate(
+            method=method, converged=bool(info.pop("converged") and feas), feasible=feas,
+            max_violation=viol, outer_iterations=info.pop("outer"), inner_iterations=info.pop("inner"),
+            time_s=time.perf_counter() - t0, margin=margin, margin_applied=float(margins.min(initial=margin)),
+            distance=float(np.linalg.norm(P - Xk)), reason=info.pop("reason", ""), extra={"seed": seed, **info}))
+        out[k] = P
+        states.append(state)
+    return ProjectionResult(out if batch else out[0], certs if batch else certs[0],
+                            all(c.feasible for c in certs), states)
+
+
+def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: float, options: dict):
+    """(positions [m] (N, H, 2), info dict, warm-start state) for one sample."""
+    Xs = prob.pin(prob.to_scaled(X))
+    if warm_state is None:
+        feas, _ = certify(prob.scn, prob.margins, prob.to_metres(Xs))
+        if feas:  # the projection of a feasible point is the point itself
+            return prob.to_metres(Xs), {"converged": True, "outer": 0, "inner": 0, "reason": "input feasible"}, None
+    if method == "ipopt":
+        from .ipopt import solve_ipopt
+
+        Y, info = solve_ipopt(prob, Xs, deadline, **options)
+        return prob.to_metres(Y), info, None
+    from .alm import ALM
+    from .iterate import State, run
+    from .qp import QPSolver
+    from .scp import SCP
+
+    meth = ALM() if method == "alm" else SCP()
+    solver = options.get("solver") or QPSolver(guard=options.get("guard", True))
+    if warm_state is not None and warm_state.compatible(prob):
+        st = warm_state
+        st.mu = max(st.mu, 1.0)
+    else:
+        st = State.fresh(prob, Xs, meth.initial_rho(), 1.0)
+    best, last, stats = run(prob, Xs, st, meth, solver, deadline, max_outer=options.get("max_outer", 80))
+    Y = best if best is not None else last
+    st.Y = Y.copy()
+    info = {"converged": stats.converged, "outer": stats.outer, "inner": stats.qp_solves, "reason": stats.reason,
+            "qp_iterations": stats.qp_iters, "qp_time_s": stats.qp_time, "rejected_steps": stats.rejected,
+            "qp_solvers": stats.solvers, "rho": st.rho}
+    return prob.to_metres(Y), info, st

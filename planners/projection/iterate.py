@@ -1,0 +1,292 @@
+"""The Gauss-Newton / sequential-QP loop shared by the ALM and SCP projections.
+
+One iteration, at the current iterate Y (scaled, (N, H, 2)):
+
+1. active sets: segments where a pair (or agent-obstacle) comes within ``Problem.reach``;
+2. one unit normal per active segment (``problem.normals``, consistent side while
+   penetrating), imposed at both of its waypoints: ``n . rel + t >= R + shift`` with a slack
+   ``t >= 0`` per row -- the linearisation of ``g = R - |rel|`` is exactly this half-plane;
+3. one QP: ``|y - x|^2 + mu |y - y_k|^2 + sum(rho_t / 2 t^2 + w_t t)`` over the convex set
+   (inscribed speed polygon, workspace box: hard rows, added lazily and verified against the
+   true constraints after each solve);
+4. the step is accepted when it lowers the merit ``|Y - X|^2 + W * sum(penetration)``
+   (true continuous-time penetrations); the proximal weight mu grows on rejection and shrinks
+   on acceptance. The best feasible iterate is kept.
+
+The method object (``alm.ALM``, ``scp.SCP``) decides the slack weights and row shifts and
+updates its multipliers/penalty after an accepted step. Stopping: feasible and the merit no
+longer improving (iterates may oscillate without meeting a step tolerance).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from pdmsim.constraints import TOL
+
+from .problem import ROW_EPS, Problem, Rows, normals
+from .qp import QPSolver
+
+MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any multiplier seen)
+
+
+@dataclass
+class State:
+    """Everything a warm start reuses, for one sample (scaled units)."""
+
+    Y: np.ndarray  # (N, H, 2) last iterate
+    lam_aa: np.ndarray  # (2, H-1, N, N) multipliers of the agent rows, [end, h, i, j]
+    lam_ao: np.ndarray  # (2, H-1, N, M)
+    side_aa: np.ndarray  # (N, N) int, kept side per pair while penetrating
+    side_ao: np.ndarray  # (N, M)
+    full: np.ndarray  # (N, H-1) bool: segments that carry every polygon face
+    sticky: np.ndarray  # (n_y,) bool: coordinates that carry their box rows
+    rho: float
+    mu: float
+
+    @staticmethod
+    def fresh(prob: Problem, Y: np.ndarray, rho: float, mu: float) -> "State":
+        N, H, M = prob.N, prob.H, len(prob.orad)
+        return State(Y.copy(), np.zeros((2, H - 1, N, N)), np.zeros((2, H - 1, N, M)),
+                     np.zeros((N, N), int), np.zeros((N, M), int), np.zeros((N, H - 1), bool),
+                     np.zeros(prob.n_y, bool), rho, mu)
+
+    def compatible(self, prob: Problem) -> bool:
+        return self.Y.shape == (prob.N, prob.H, 2) and self.lam_ao.shape[-1] == len(prob.orad)
+
+
+@dataclass
+class Stats:
+    outer: int = 0
+    qp_solves: int = 0
+    qp_iters: int = 0
+    qp_time: float = 0.0
+    rejected: int = 0
+    converged: bool = False
+    reason: str = ""
+    solvers: dict = field(default_factory=dict)
+
+
+@dataclass
+class Linearisation:
+    """The collision rows of one iteration: which (end, h, i, j|k) each row stands for."""
+
+    rows: Rows
+    e_a: np.ndarray
+    h_a: np.ndarray
+    i_a: np.ndarray
+    j_a: np.ndarray
+    e_o: np.ndarray
+    h_o: np.ndarray
+    i_o: np.ndarray
+    k_o: np.ndarray
+
+
+def _pair_sides(stored, key_i, key_j, dist, R, natural):
+    """Per pair: stored side, else the natural side of its deepest penetrating segment."""
+    s = stored[key_i, key_j].copy()
+    pen = dist < R
+    new = pen & (s == 0)
+    if new.any():
+        idx = np.flatnonzero(new)
+        order = idx[np.argsort(dist[idx] - R[idx])[::-1]]  # deepest last, so it wins
+        stored_new = stored.copy()
+        stored_new[key_i[order], key_j[order]] = natural[order]
+        s = stored_new[key_i, key_j]
+    return s
+
+
+def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn) -> Linearisation:
+    """Collision rows at Y; updates the kept sides in ``st``. shift_fn(e, h, i, j, kind) -> (K,)."""
+    (h, i, j), (ho, io, ko) = prob.near(Y, prob.reach)
+    # agent pairs
+    R = prob.r[i] + prob.r[j] + ROW_EPS
+    rel0, rel1 = Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1]
+    _, dist, nat = normals(rel0, rel1, R, np.zeros(len(h), int))
+    side = _pair_sides(st.side_aa, i, j, dist, R, nat)
+    n, dist, side = normals(rel0, rel1, R, side)
+    st.side_aa = np.zeros_like(st.side_aa)  # an episode ends when the pair stops penetrating
+    st.side_aa[i[dist < R], j[dist < R]] = side[dist < R]
+    # obstacles
+    Ro = prob.r[io] + prob.orad[ko] + ROW_EPS
+    c = prob.centers[ko]
+    r0, r1 = Y[io, ho] - c, Y[io, ho + 1] - c
+    _, disto, nato = normals(r0, r1, Ro, np.zeros(len(ho), int))
+    sideo = _pair_sides(st.side_ao, io, ko, disto, Ro, nato)
+    no, disto, sideo = normals(r0, r1, Ro, sideo)
+    st.side_ao = np.zeros_like(st.side_ao)
+    st.side_ao[io[disto < Ro], ko[disto < Ro]] = sideo[disto < Ro]
+
+    e_a = np.repeat([0, 1], len(h))
+    h_a, i_a, j_a, na, Ra = np.tile(h, 2), np.tile(i, 2), np.tile(j, 2), np.tile(n, (2, 1)), np.tile(R, 2)
+    e_o = np.repeat([0, 1], len(ho))
+    h_o, i_o, k_o, nob, Rob = np.tile(ho, 2), np.tile(io, 2), np.tile(ko, 2), np.tile(no, (2, 1)), np.tile(Ro, 2)
+    wa, wo = h_a + e_a, h_o + e_o
+    lo = np.concatenate([Ra + shift_fn(e_a, h_a, i_a, j_a, "aa"),
+                         Rob + np.einsum("kc,kc->k", nob, prob.centers[k_o]) + shift_fn(e_o, h_o, i_o, k_o, "ao")])
+    ka, ko_ = len(h_a), len(h_o)
+    ii = np.concatenate([i_a, i_o])
+    ww = np.concatenate([wa, wo])
+    aa = np.concatenate([na, nob])
+    # the j-terms only exist for agent rows: pad obstacle rows with a zero coefficient on i
+    rows = prob.linear_rows(
+        [(ii, ww, aa, 1.0),
+         (np.concatenate([j_a, i_o]), ww, aa, np.concatenate([-np.ones(ka), np.zeros(ko_)]))],
+        lo, np.full(ka + ko_, np.inf))
+    keep = rows.val != 0
+    rows = Rows(rows.row[keep], rows.col[keep], rows.val[keep], rows.lo, rows.hi)
+    return Linearisation(rows, e_a, h_a, i_a, j_a, e_o, h_o, i_o, k_o)
+
+
+def _stack(blocks: list[Rows], n_cols: int):
+    off, r, c, v, lo, hi = 0, [], [], [], [], []
+    for b in blocks:
+        r.append(b.row + off), c.append(b.col), v.append(b.val), lo.append(b.lo), hi.append(b.hi)
+        off += b.n
+    A = sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(off, n_cols))
+    return A, np.concatenate(lo), np.concatenate(hi)
+
+
+def merit(prob: Problem, Y: np.ndarray, X: np.ndarray) -> tuple[float, float, float]:
+    """(merit, objective |Y - X|^2, max penetration) in scaled units; convex rows assumed."""
+    (_, _, _, pa), (_, _, _, po) = prob.penetrations(Y)
+    pen = np.concatenate([pa, po])
+    obj = float(np.sum((Y - X) ** 2))
+    return obj + MERIT_W * float(pen.sum()), obj, float(pen.max(initial=0.0))
+
+
+class _QPStep:
+    """Builds and solves the QP of one linearisation, in one of the two forms.
+
+    ``rows`` (SCP): collision rows are QP rows with a slack ``t >= 0`` priced
+    ``rho_t/2 t^2 + w_t t``. ``penalty`` (ALM): the hinge ``rho/2 max(0, lo - a.y)^2`` of each
+    row goes into the objective (H += rho a a', g -= rho lo a) for the rows active at the
+    current guess, and a semismooth loop re-solves until the active set settles; the QP then
+    holds only the convex rows (ten times fewer rows for ProxQP than the slack form). Both give
+    the same minimiser; ``t`` (the hinge values) feeds the multiplier update.
+    """
+
+    def __init__(self, prob: Problem, lin: Linearisation, st: State, method, solver: QPSolver, x, stats: Stats):
+        self.prob, self.lin, self.st, self.method, self.solver, self.x, self.stats = prob, lin, st, method, solver, x, stats
+        n_y = prob.n_y
+        r = lin.rows
+        self.J = sp.csr_matrix((r.val, (r.row, r.col)), shape=(r.n, n_y))
+        self.lo = r.lo
+
+    def _solve(self, H, g, A, lo, hi):
+        key = (A.shape, H.nnz, hash(A.indices.tobytes()), hash(A.indptr.tobytes()), hash(H.indices.tobytes()))
+        res = self.solver.solve(H, g, A, lo, hi, key=key)
+        self.stats.qp_solves += 1
+        self.stats.qp_iters += res.iters
+        self.stats.qp_time += res.time_s
+        self.stats.solvers[res.solver] = self.stats.solvers.get(res.solver, 0) + 1
+        return res
+
+    def solve(self, convex: list[Rows], yk: np.ndarray):
+        """(y (n_y,) or None, hinge values t (rows,)) of the QP at proximal centre yk."""
+        prob, st, n_y = self.prob, self.st, self.prob.n_y
+        D = np.full(n_y, 2.0 * (1.0 + st.mu))
+        g0 = -2.0 * self.x - 2.0 * st.mu * yk
+        n_t = self.lin.rows.n
+        if self.method.form == "rows":
+            rho_t, w_t = self.method.slack_weights(st)
+            r = self.lin.rows
+            coll = Rows(np.concatenate([r.row, np.arange(n_t)]), np.concatenate([r.col, n_y + np.arange(n_t)]),
+                        np.concatenate([r.val, np.ones(n_t)]), r.lo, r.hi)
+            slack = Rows(np.arange(n_t), n_y + np.arange(n_t), np.ones(n_t), np.zeros(n_t), np.full(n_t, np.inf))
+            A, lo, hi = _stack(convex + [coll, slack], n_y + n_t)
+            H = sp.diags(np.concatenate([D, np.full(n_t, rho_t)]), format="csc")
+            res = self._solve(H, np.concatenate([g0, np.full(n_t, w_t)]), A, lo, hi)
+            if not res.ok:
+                return None, None
+            return res.x[:n_y], np.maximum(res.x[n_y:], 0.0)
+        rho = st.rho
+        A, lo, hi = _stack(convex, n_y)
+        if A.shape[0] == 0:  # ProxQP needs at least one row
+            A, lo, hi = sp.csc_matrix((np.zeros(1), ([0], [0])), shape=(1, n_y)), np.array([-np.inf]), np.array([np.inf])
+        act = self.lo - self.J @ yk > 0.0
+        y = None
+        for _ in range(6):
+            # inactive rows keep a negligible weight so the Hessian's pattern (and ProxQP's
+            # persistent object) stays the same through the loop
+            w = np.where(act, rho, 1e-12 * rho)
+            H = (sp.diags(D) + self.J.T @ sp.diags(w) @ self.J).tocsc()
+            g = g0 - self.J.T @ (w * self.lo)
+            res = self._solve(H, g, A, lo, hi)
+            if not res.ok:
+                return None, None
+            y = res.x
+            new = self.lo - self.J @ y > 0.0
+            if np.array_equal(new, act):
+                break
+            act = new | act if _ == 3 else new  # from the 4th pass on, only grow (no cycling)
+        return y, np.maximum(self.lo - self.J @ y, 0.0)
+
+
+def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadline: float,
+        max_outer: int = 80, tol_improve: float = 1e-4) -> tuple[np.ndarray | None, np.ndarray, Stats]:
+    """Iterate from ``st.Y`` towards the projection of X (scaled, pinned (N, H, 2)).
+
+    Returns (best feasible iterate or None, last iterate, Stats); ``st`` is left ready for a
+    warm start. ``deadline`` is a ``time.perf_counter()`` value.
+    """
+    stats = Stats()
+    tol = 0.5 * TOL / prob.L
+    Y = prob.pin(st.Y)
+    phi, obj, pmax = merit(prob, Y, X)
+    best, best_obj = (Y.copy(), obj) if pmax <= tol else (None, np.inf)
+    x = prob.flat(X)
+    if prob.n_y == 0:
+        stats.converged, stats.reason = best is not None, "no free waypoints"
+        return best, Y, stats
+    while stats.outer < max_outer:
+        if time.perf_counter() > deadline:
+            stats.reason = "time limit"
+            break
+        stats.outer += 1
+        lin = linearise(prob, Y, st, method.shift(st))
+        step = _QPStep(prob, lin, st, method, solver, x, stats)
+        yk = prob.flat(Y)
+        accepted = False
+        for _attempt in range(8):
+            for _lazy in range(4):  # add convex rows the last solution broke, then re-solve
+                y, t = step.solve([prob.speed_rows(Y, st.full), prob.box_rows(Y, st.sticky)], yk)
+                if y is None:
+                    break
+                Yn = prob.unflat(y)
+                sv, bv = prob.convex_violations(Yn)
+                bad_s, bad_b = sv > tol, bv > tol
+                if not (bad_s.any() or bad_b.any()):
+                    break
+                st.full |= bad_s
+                st.sticky |= bad_b
+            if y is None or bad_s.any() or bad_b.any():
+                st.mu = max(4.0 * st.mu, 1e-2)
+                stats.rejected += 1
+                continue
+            phin, objn, pmaxn = merit(prob, Yn, X)
+            if phin <= phi * (1 + 1e-12) + 1e-15 or (pmaxn <= tol and objn < obj):
+                accepted = True
+                break
+            st.mu = max(4.0 * st.mu, 1e-2)
+            stats.rejected += 1
+        if not accepted:
+            stats.reason = "no acceptable step"
+            break
+        method.update(st, lin, t, pmaxn, pmax)
+        improve = phi - phin
+        Y, phi, obj, pmax = Yn, phin, objn, pmaxn
+        st.Y = Y
+        st.mu = max(st.mu / 3.0, method.mu_min)
+        if pmax <= tol:
+            if obj < best_obj:
+                best, best_obj = Y.copy(), obj
+            if improve <= tol_improve * max(phi, 1e-12):
+                stats.converged, stats.reason = True, "feasible, no further improvement"
+                break
+    else:
+        stats.reason = "iteration limit"
+    return best, Y, stats

@@ -1,0 +1,275 @@
+"""The projection problem P_Omega set up once per scenario: variables, convex rows, collision rows.
+
+Everything here works in *scaled* units (metres divided by the workspace's longest side ``L``)
+so that the QPs are well conditioned whatever the arena size; ``Problem.to_metres`` undoes it.
+
+Variables: the free waypoints Y[i, h] for 1 <= h <= H-2 (start and goal are fixed, hence
+exact), ordered *time-major*: ``var(i, h, c) = ((h - 1) * N + i) * 2 + c``. Time-major keeps
+the KKT bandwidth per time step (agent-major ordering made ProxQP's sparse solver hang).
+
+Rows are built as COO triplets ``(row, col, val)`` plus a constant, so that a row of waypoint
+positions ``sum a . Y[i, h]`` with fixed endpoints folds those into its bound.
+
+Continuous-time safety: for a segment h -> h+1 of a pair with unit normal n, the two rows
+``n . rel(h) >= R`` and ``n . rel(h+1) >= R`` put the whole relative segment (a convex
+combination of its ends) in the half-plane ``n . p >= R``, hence ``|p| >= R`` between the
+waypoints as well.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pdmsim import constraints as C
+from pdmsim.scenario import Scenario
+
+N_FACES = 16  # inscribed polygon of the speed disc; its faces lie at cos(pi/16) = 0.981 of vmax*dt
+FACE_GAMMA = 0.35  # a face enters the QP once the current step reaches this share of its offset
+ROW_EPS = 1e-7  # scaled units: rows aim this far inside so round-off never crosses TOL
+
+
+def tracker_margin() -> float:
+    """The tracker's error bound [m], imported lazily (controllers.tracker); 0.0 if absent."""
+    try:
+        from controllers import tracker  # noqa: WPS433 (lazy: written by another engineer)
+    except Exception:  # pragma: no cover - depends on the other module's state
+        return 0.0
+    if hasattr(tracker, "TRACKING_ERROR_BOUND"):
+        return float(tracker.TRACKING_ERROR_BOUND)
+    if hasattr(tracker, "tracking_error_bound"):
+        try:
+            return float(tracker.tracking_error_bound())
+        except TypeError:
+            return 0.0
+    return 0.0
+
+
+def effective_margins(scn: Scenario, margin: float) -> np.ndarray:
+    """(N,) per-agent radius inflation [m]: ``margin``, capped so the fixed endpoints keep it.
+
+    A start or goal closer than ``margin`` to a wall, an obstacle or another agent's endpoint
+    would make the inflated problem infeasible at a point the projection may not move; that
+    agent's inflation is reduced to the clearance its endpoints have.
+    """
+    m = np.full(scn.n_agents, float(margin))
+    if margin <= 0:
+        return np.maximum(m, 0.0)
+    lo, hi = scn.workspace
+    r = scn.radii
+    for pts in (scn.starts, scn.goals):
+        wall = np.minimum(pts - lo, hi - pts).min(axis=1) - r
+        m = np.minimum(m, wall)
+        if scn.n_obstacles:
+            gap = np.linalg.norm(pts[:, None] - scn.obstacle_centers[None], axis=-1) - scn.obstacle_radii - r[:, None]
+            m = np.minimum(m, gap.min(axis=1))
+        if scn.n_agents > 1:
+            gap = np.linalg.norm(pts[:, None] - pts[None], axis=-1) - (r[:, None] + r[None])
+            np.fill_diagonal(gap, np.inf)
+            m = np.minimum(m, 0.5 * gap.min(axis=1))
+    return np.maximum(m, 0.0)
+
+
+def inflated(scn: Scenario, m: np.ndarray) -> Scenario:
+    """The scenario with every agent radius grown by m (N,) [m]; obstacles unchanged."""
+    from dataclasses import replace
+
+    return replace(scn, radii=scn.radii + m)
+
+
+@dataclass
+class Rows:
+    """A block of linear rows ``l <= A z <= u`` in COO form (columns index the variables)."""
+
+    row: np.ndarray
+    col: np.ndarray
+    val: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.lo)
+
+    @staticmethod
+    def empty() -> "Rows":
+        z = np.zeros(0)
+        return Rows(z.astype(int), z.astype(int), z, z, z)
+
+
+class Problem:
+    """Scaled data of one projection: ``scn`` with radii inflated by ``margins`` (N,) [m]."""
+
+    def __init__(self, scn: Scenario, margins: np.ndarray):
+        self.scn = scn
+        self.margins = np.asarray(margins, float)
+        ws = scn.workspace
+        self.L = float(np.max(ws[1] - ws[0]))
+        self.origin = ws[0].copy()
+        self.N, self.H = scn.n_agents, scn.horizon
+        self.r = (scn.radii + self.margins) / self.L  # inflated radii, scaled
+        self.step = scn.step_limits / self.L  # (N,) vmax*dt, scaled
+        self.lo = np.zeros(2)
+        self.hi = (ws[1] - ws[0]) / self.L
+        self.start = (scn.starts - self.origin) / self.L
+        self.goal = (scn.goals - self.origin) / self.L
+        self.centers = (scn.obstacle_centers - self.origin) / self.L
+        self.orad = scn.obstacle_radii / self.L
+        self.n_y = self.N * max(self.H - 2, 0) * 2
+        self.reach = 1.0 * self.step.max() + 2.0 * self.r.max()  # active-set margin
+
+    # ---------------------------------------------------------------- conversions
+
+    def to_scaled(self, P: np.ndarray) -> np.ndarray:
+        return (np.asarray(P, float) - self.origin) / self.L
+
+    def to_metres(self, Y: np.ndarray) -> np.ndarray:
+        return Y * self.L + self.origin
+
+    def pin(self, Y: np.ndarray) -> np.ndarray:
+        """Copy of Y (N, H, 2) with the exact start and goal."""
+        Y = np.array(Y, float)
+        Y[:, 0], Y[:, -1] = self.start, self.goal
+        return Y
+
+    def flat(self, Y: np.ndarray) -> np.ndarray:
+        """(n_y,) free variables of Y (N, H, 2), time-major."""
+        return np.ascontiguousarray(Y[:, 1:-1].transpose(1, 0, 2)).reshape(-1)
+
+    def unflat(self, y: np.ndarray) -> np.ndarray:
+        Y = np.empty((self.N, self.H, 2))
+        Y[:, 0], Y[:, -1] = self.start, self.goal
+        Y[:, 1:-1] = y.reshape(self.H - 2, self.N, 2).transpose(1, 0, 2)
+        return Y
+
+    def var(self, i: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Column of coordinate x of waypoint (i, h) (y is +1); only valid for free h."""
+        return ((h - 1) * self.N + i) * 2
+
+    # ------------------------------------------------------------------ row terms
+
+    def _terms(self, rows, i, h, a, sign):
+        """COO of ``sign * a . Y[i, h]`` for each row, plus the constant from fixed waypoints.
+
+        rows, i, h: (K,) ints; a: (K, 2); sign: scalar or (K,). Returns (r, c, v), const (K,).
+        """
+        sign = np.broadcast_to(np.asarray(sign, float), rows.shape)
+        free = (h >= 1) & (h <= self.H - 2)
+        const = np.zeros(len(rows))
+        fix0, fix1 = h == 0, h == self.H - 1
+        const[fix0] = sign[fix0] * np.einsum("kc,kc->k", a[fix0], self.start[i[fix0]])
+        const[fix1] = sign[fix1] * np.einsum("kc,kc->k", a[fix1], self.goal[i[fix1]])
+        col = self.var(i[free], h[free])
+        r = np.repeat(rows[free], 2)
+        c = np.stack([col, col + 1], axis=1).reshape(-1)
+        v = (sign[free, None] * a[free]).reshape(-1)
+        return (r, c, v), const
+
+    def linear_rows(self, terms: list, lo: np.ndarray, hi: np.ndarray) -> Rows:
+        """Rows ``lo <= sum_terms sign * a . Y[i, h] <= hi``; terms = [(i, h, a, sign), ...]."""
+        k = len(lo)
+        rows = np.arange(k)
+        rr, cc, vv, const = [], [], [], np.zeros(k)
+        for i, h, a, sign in terms:
+            (r, c, v), cst = self._terms(rows, i, h, a, sign)
+            rr.append(r), cc.append(c), vv.append(v)
+            const += cst
+        cat = (lambda x: np.concatenate(x)) if rr else (lambda x: np.zeros(0))
+        return Rows(cat(rr).astype(int), cat(cc).astype(int), cat(vv), lo - const, hi - const)
+
+    # ---------------------------------------------------------------- convex rows
+
+    def speed_rows(self, Y: np.ndarray, full: np.ndarray) -> Rows:
+        """Faces of the inscribed N_FACES-gon of each speed disc, chosen lazily.
+
+        The polygon of segment (i, h) has a vertex on the current step direction, so the current
+        step is inside whenever it is within vmax*dt. A face is included when the current step
+        reaches FACE_GAMMA of its offset, or every face where ``full`` (N, H-1) bool says so
+        (a segment whose QP step once left the disc). Each face implies the true constraint.
+        """
+        d = np.diff(Y, axis=1)  # (N, H-1, 2)
+        theta0 = np.arctan2(d[..., 1], d[..., 0])
+        ang = theta0[..., None] + np.pi / N_FACES * (2 * np.arange(N_FACES) + 1)
+        a = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (N, H-1, F, 2)
+        off = (self.step * np.cos(np.pi / N_FACES))[:, None, None] * (1 - 1e-9) - ROW_EPS
+        proj = np.einsum("nhfc,nhc->nhf", a, d)
+        use = (proj >= FACE_GAMMA * off) | full[..., None]
+        i, h, f = np.nonzero(use)
+        af = a[i, h, f]
+        return self.linear_rows([(i, h + 1, af, 1.0), (i, h, af, -1.0)],
+                                np.full(len(i), -np.inf), off[i, 0, 0])
+
+    def box_rows(self, Y: np.ndarray, sticky: np.ndarray) -> Rows:
+        """Workspace bounds lo + r <= y <= hi - r on free coordinates near a wall (or ``sticky``).
+
+        sticky: (n_y,) bool. A coordinate within ``reach`` of its bound gets a row.
+        """
+        y = self.flat(Y)
+        rr = np.tile(np.repeat(self.r, 2), self.H - 2)
+        lo = np.tile(self.lo, self.N * (self.H - 2)) + rr + ROW_EPS
+        hi = np.tile(self.hi, self.N * (self.H - 2)) - rr - ROW_EPS
+        near = (y - lo < self.reach) | (hi - y < self.reach) | sticky
+        idx = np.flatnonzero(near)
+        return Rows(np.arange(len(idx)), idx, np.ones(len(idx)), lo[idx], hi[idx])
+
+    def convex_violations(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True (not polygonal) speed and box violations, scaled: (N, H-1) and (n_y,)."""
+        step = np.linalg.norm(np.diff(Y, axis=1), axis=-1) - self.step[:, None]
+        y = self.flat(Y)
+        rr = np.tile(np.repeat(self.r, 2), self.H - 2)
+        lo = np.tile(self.lo, self.N * (self.H - 2)) + rr
+        hi = np.tile(self.hi, self.N * (self.H - 2)) - rr
+        return step, np.maximum(lo - y, y - hi)
+
+    # ------------------------------------------------------------- collision rows
+
+    def near(self, Y: np.ndarray, margin: float):
+        """Active sets (h, i, j) agent pairs and (h, i, k) agent-obstacle over segments h->h+1."""
+        aa = C.near_agent_pairs(Y, self.r, margin)
+        ao = C.near_obstacle_pairs(Y, self.r, self.centers, self.orad, margin)
+        return aa, ao
+
+    def penetrations(self, Y: np.ndarray):
+        """Continuous-time penetrations of the inflated problem over near segments (scaled).
+
+        Returns (aa (h, i, j, pen), ao (h, i, k, pen)) with pen > 0 only.
+        """
+        (h, i, j), (ho, io, ko) = self.near(Y, 0.0)
+        d, _ = C.closest_approach(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1])
+        pa = self.r[i] + self.r[j] - d
+        do, _ = C.closest_approach(Y[io, ho] - self.centers[ko], Y[io, ho + 1] - self.centers[ko])
+        po = self.r[io] + self.orad[ko] - do
+        return (h, i, j, pa), (ho, io, ko, po)
+
+
+def normals(rel0: np.ndarray, rel1: np.ndarray, R: np.ndarray, side: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit normals of the segment half-planes ``n . p >= R`` for relative segments rel0->rel1.
+
+    rel0, rel1: (K, 2); R: (K,) required distance; side: (K,) in {-1, 0, +1}, the side of the
+    relative motion d = rel1 - rel0 the pair keeps while penetrating (+1: rel on the left of d).
+    Away from contact the normal points at the closest point (the SCP half-plane, tangent to
+    the disc). While penetrating, a normal on the wrong side of d (or a dead-centre pair)
+    is replaced by the perpendicular of d on the kept side, so that pairs that meet head-on
+    turn the same way instead of pushing straight back. Returns (n (K, 2), dist (K,),
+    side (K,)): the kept side, where a new penetration episode picks the side it is on,
+    "keep right" (-1) at dead centre.
+    """
+    dist, t = C.closest_approach(rel0, rel1)
+    c = rel0 + t[:, None] * (rel1 - rel0)
+    d = rel1 - rel0
+    dn = np.linalg.norm(d, axis=1)
+    cross = d[:, 0] * c[:, 1] - d[:, 1] * c[:, 0]
+    dead = np.abs(cross) <= 1e-3 * np.maximum(dn * R, 1e-12)
+    natural = np.where(dead, -1, np.sign(cross)).astype(int)
+    safe = np.maximum(dist, 1e-12)[:, None]
+    n = np.where(dist[:, None] > 1e-9, c / safe, 0.0)
+    left = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(dn, 1e-12)[:, None]
+    pen = dist < R
+    side = np.where(pen & (side == 0), natural, side)  # a new episode picks its side once
+    wrong = pen & (side != 0) & (dn > 1e-9) & ((natural != side) | dead)
+    n = np.where(wrong[:, None], side[:, None] * left, n)
+    # Degenerate: no motion and no separation; any fixed direction is a valid half-plane.
+    deg = np.linalg.norm(n, axis=1) < 0.5
+    n[deg] = np.where(dn[deg, None] > 1e-9, -left[deg], np.array([1.0, 0.0]))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return n, dist, side

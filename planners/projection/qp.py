@@ -1,0 +1,218 @@
+"""Guarded ProxQP: ``min 1/2 z'Hz + g'z  s.t.  l <= C z <= u``, with a watchdog and a fallback.
+
+ProxQP 0.8's sparse solver has been seen to hang (ignoring ``max_iter``, not interruptible
+from Python). So by default every solve runs in one persistent worker *process* (started
+with ``spawn``, safe beside torch threads); the caller waits at most ``time_budget`` seconds,
+then kills the worker and re-solves in-process with a second solver through qpsolvers
+(Clarabel, which honours a time limit). The worker keeps one ProxQP object per sparsity
+pattern (``key``): a repeated pattern is ``update``-d in place and warm-started from its
+previous result instead of being set up again. Tiny problems use the dense backend, the
+rest the sparse one (the dense one is 50x slower at ~800 variables).
+"""
+from __future__ import annotations
+
+import atexit
+import multiprocessing as mp
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+BIG = 1e20  # ProxQP's "no bound"
+DENSE_MAX_VARS = 120
+CACHE_SIZE = 8
+
+
+@dataclass
+class QPResult:
+    """x (n,), z (m,) row duals, status in {'solved', 'inaccurate', 'infeasible', 'failed',
+    'timeout'}, iterations, wall time [s], solver name."""
+
+    x: np.ndarray | None
+    z: np.ndarray | None
+    status: str
+    iters: int
+    time_s: float
+    solver: str
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("solved", "inaccurate") and self.x is not None and np.all(np.isfinite(self.x))
+
+
+# ------------------------------------------------------------------ ProxQP core
+
+
+def _settings(qp, eps: float, max_iter: int, warm: bool) -> None:
+    from proxsuite import proxqp
+
+    s = qp.settings
+    s.eps_abs, s.eps_rel = eps, 0.0
+    s.max_iter, s.max_iter_in = max_iter, 1500
+    s.verbose = False
+    s.initial_guess = (proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT if warm
+                       else proxqp.InitialGuess.NO_INITIAL_GUESS)
+
+
+def _proxqp_solve(cache: OrderedDict, key, H, g, C, l, u, eps: float, max_iter: int, warm: bool):
+    """Solve with a cached ProxQP object for ``key`` (None: no reuse). Returns a tuple."""
+    from proxsuite import proxqp
+
+    t0 = time.perf_counter()
+    n, m = len(g), len(l)
+    l, u = np.clip(l, -BIG, BIG), np.clip(u, -BIG, BIG)
+    dense = n <= DENSE_MAX_VARS
+    qp = cache.get(key) if key is not None else None
+    if qp is not None:
+        cache.move_to_end(key)
+        _settings(qp, eps, max_iter, warm)
+        if dense:
+            qp.update(H=H.toarray(), g=g, C=C.toarray(), l=l, u=u)
+        else:
+            qp.update(H=H, g=g, C=C, l=l, u=u)
+    else:
+        qp = proxqp.dense.QP(n, 0, m) if dense else proxqp.sparse.QP(n, 0, m)
+        _settings(qp, eps, max_iter, False)
+        if dense:
+            qp.init(H.toarray(), g, None, None, C.toarray(), l, u)
+        else:
+            qp.init(H, g, None, None, C, l, u)
+        if key is not None:
+            cache[key] = qp
+            while len(cache) > CACHE_SIZE:
+                cache.popitem(last=False)
+    qp.solve()
+    st = qp.results.info.status
+    S = proxqp.QPSolverOutput
+    status = {S.PROXQP_SOLVED: "solved", S.PROXQP_MAX_ITER_REACHED: "inaccurate",
+              S.PROXQP_PRIMAL_INFEASIBLE: "infeasible"}.get(st, "failed")
+    return (np.array(qp.results.x), np.array(qp.results.z), status,
+            int(qp.results.info.iter), time.perf_counter() - t0, "proxqp-" + ("dense" if dense else "sparse"))
+
+
+def _worker(conn) -> None:  # pragma: no cover - runs in the child process
+    cache: OrderedDict = OrderedDict()
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        try:
+            conn.send(_proxqp_solve(cache, *msg))
+        except Exception as e:  # report, never die silently
+            conn.send((None, None, "failed", 0, 0.0, f"proxqp error: {e!r}"))
+
+
+class _Worker:
+    """The one guard process shared by all solvers of this Python process."""
+
+    proc = None
+    conn = None
+
+    @classmethod
+    def ensure(cls):
+        if cls.proc is None or not cls.proc.is_alive():
+            ctx = mp.get_context("spawn")
+            cls.conn, child = ctx.Pipe()
+            cls.proc = ctx.Process(target=_worker, args=(child,), daemon=True)
+            cls.proc.start()
+            child.close()
+        return cls.conn
+
+    @classmethod
+    def kill(cls):
+        if cls.proc is not None:
+            cls.proc.kill()
+            cls.proc.join(5)
+        cls.proc = cls.conn = None
+
+    @classmethod
+    def stop(cls):
+        if cls.proc is not None and cls.proc.is_alive():
+            try:
+                cls.conn.send(None)
+                cls.proc.join(2)
+            except Exception:
+                pass
+            if cls.proc.is_alive():
+                cls.proc.kill()
+        cls.proc = cls.conn = None
+
+
+atexit.register(_Worker.stop)
+
+
+# ------------------------------------------------------------------- fallback
+
+
+def solve_qpsolvers(H, g, C, l, u, solver: str = "clarabel", time_limit: float = 10.0) -> QPResult:
+    """The same QP through qpsolvers (rows split into one-sided G z <= h)."""
+    import qpsolvers
+
+    t0 = time.perf_counter()
+    C = sp.csr_matrix(C)
+    fu, fl = np.isfinite(u) & (u < BIG), np.isfinite(l) & (l > -BIG)
+    G = sp.vstack([C[fu], -C[fl]]).tocsc()
+    h = np.concatenate([u[fu], -l[fl]])
+    opts = {"time_limit": time_limit} if solver == "clarabel" else {"time_limit": time_limit, "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000, "polish": True}
+    try:
+        prob = qpsolvers.Problem(sp.csc_matrix(H), g, G, h)
+        sol = qpsolvers.solve_problem(prob, solver=solver, **opts)
+    except Exception as e:  # noqa: BLE001 - a failed fallback is a failed step, not a crash
+        return QPResult(None, None, "failed", 0, time.perf_counter() - t0, f"{solver}: {e!r}")
+    ok = sol.found and sol.x is not None
+    z = None
+    if ok and sol.z is not None:
+        z = np.zeros(len(l))
+        z[np.flatnonzero(fu)] += sol.z[: fu.sum()]
+        z[np.flatnonzero(fl)] -= sol.z[fu.sum():]
+    return QPResult(sol.x if ok else None, z, "solved" if ok else "failed", 0, time.perf_counter() - t0, solver)
+
+
+# -------------------------------------------------------------------- facade
+
+
+class QPSolver:
+    """ProxQP with a watchdog (``guard``), one persistent object per pattern, and a fallback.
+
+    ``time_budget`` [s] bounds one solve in the worker; past it the worker is killed and the
+    problem goes to ``fallback`` (a qpsolvers name). ``eps`` is ProxQP's absolute tolerance.
+    """
+
+    def __init__(self, guard: bool = True, time_budget: float = 10.0, eps: float = 1e-9,
+                 max_iter: int = 4000, fallback: str = "clarabel", warm: bool = True):
+        self.guard, self.time_budget, self.eps, self.max_iter = guard, time_budget, eps, max_iter
+        self.fallback, self.warm = fallback, warm
+        self._cache: OrderedDict = OrderedDict()
+        self.n_solves = self.n_timeouts = self.n_fallbacks = 0
+
+    def solve(self, H, g, C, l, u, key=None) -> QPResult:
+        """H (n, n) csc, g (n,), C (m, n) csc, l, u (m,); ``key`` names the sparsity pattern."""
+        self.n_solves += 1
+        H, C = sp.csc_matrix(H), sp.csc_matrix(C)
+        args = (key, H, np.asarray(g, float), C, np.asarray(l, float), np.asarray(u, float),
+                self.eps, self.max_iter, self.warm)
+        if not self.guard:
+            res = QPResult(*_proxqp_solve(self._cache, *args))
+        else:
+            conn = _Worker.ensure()
+            t0 = time.perf_counter()
+            conn.send(args)
+            if conn.poll(self.time_budget):
+                res = QPResult(*conn.recv())
+            else:
+                _Worker.kill()
+                self.n_timeouts += 1
+                res = QPResult(None, None, "timeout", 0, time.perf_counter() - t0, "proxqp")
+        if res.ok:
+            return res
+        # every QP built here is feasible (the current iterate satisfies its rows), so a
+        # reported infeasibility is ProxQP's mistake: ask the second solver
+        self.n_fallbacks += 1
+        fb = solve_qpsolvers(H, args[2], C, args[4], args[5], self.fallback, self.time_budget)
+        fb.time_s += res.time_s
+        return fb
