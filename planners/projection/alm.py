@@ -12,9 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from pdmsim.constraints import closest_approach
+
 from .iterate import Linearisation, State
 
 RHO0 = 10.0
+BUFFER = 1e-5  # scaled: rows aim this far outside contact, so approximate satisfaction is exact
 RHO_MAX = 1e4  # ProxQP reported infeasibility on feasible QPs above ~3e4
 
 
@@ -22,6 +25,15 @@ class ALM:
     name = "alm"
     form = "penalty"
     mu_min = 1e-3
+    buffer = BUFFER
+
+    def on_stall(self, st: State) -> bool:
+        """No step lowers the merit: raise the penalty (and reset the proximal weight)."""
+        if st.rho >= self.rho_max:
+            return False
+        st.rho = min(4.0 * st.rho, self.rho_max)
+        st.mu = 1.0
+        return True
 
     def __init__(self, rho0: float = RHO0, rho_max: float = RHO_MAX):
         self.rho0, self.rho_max = rho0, rho_max
@@ -31,6 +43,26 @@ class ALM:
 
     def slack_weights(self, st: State) -> tuple[float, float]:
         return st.rho, 0.0
+
+    def merit(self, prob, Y: np.ndarray, X: np.ndarray, st: State) -> tuple[float, float, float]:
+        """The augmented Lagrangian itself, with true continuous-time constraints per segment.
+
+        ``|Y - X|^2 + sum_seg rho/2 max(0, R - dist_seg + lam_seg/rho)^2`` where dist_seg is the
+        closest approach over the segment and lam_seg the sum of its two rows' multipliers.
+        Returns (merit, objective, max penetration) in scaled units.
+        """
+        shift = self.buffer + max(float(st.lam_aa.max(initial=0.0)), float(st.lam_ao.max(initial=0.0))) * 2 / st.rho
+        (h, i, j), (ho, io, ko) = prob.near(Y, shift)
+        d, _ = closest_approach(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1])
+        ga = prob.r[i] + prob.r[j] + self.buffer - d
+        la = st.lam_aa[0, h, i, j] + st.lam_aa[1, h, i, j]
+        do, _ = closest_approach(Y[io, ho] - prob.centers[ko], Y[io, ho + 1] - prob.centers[ko])
+        go = prob.r[io] + prob.orad[ko] + self.buffer - do
+        lo = st.lam_ao[0, ho, io, ko] + st.lam_ao[1, ho, io, ko]
+        g, lam = np.concatenate([ga, go]), np.concatenate([la, lo])
+        obj = float(np.sum((Y - X) ** 2))
+        phi = obj + 0.5 * st.rho * float(np.sum(np.maximum(0.0, g + lam / st.rho) ** 2))
+        return phi, obj, max(float(g.max(initial=0.0)) - self.buffer, 0.0)
 
     def shift(self, st: State):
         def f(e, h, i, j, kind):

@@ -13,7 +13,7 @@ from pdmsim.scenario import Scenario
 from .problem import Problem, effective_margins, inflated, tracker_margin
 
 METHODS = ("alm", "scp", "ipopt")
-DEFAULT_METHOD = "scp"
+DEFAULT_METHOD = "alm"
 DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
 
 

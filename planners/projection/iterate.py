@@ -99,11 +99,15 @@ def _pair_sides(stored, key_i, key_j, dist, R, natural):
     return s
 
 
-def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn) -> Linearisation:
-    """Collision rows at Y; updates the kept sides in ``st``. shift_fn(e, h, i, j, kind) -> (K,)."""
+def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn, buffer: float = 0.0) -> Linearisation:
+    """Collision rows at Y; updates the kept sides in ``st``. shift_fn(e, h, i, j, kind) -> (K,).
+
+    ``buffer`` (scaled) is added to every required distance (the ALM only meets its rows in
+    the limit, so it aims a hair outside).
+    """
     (h, i, j), (ho, io, ko) = prob.near(Y, prob.reach)
     # agent pairs
-    R = prob.r[i] + prob.r[j] + ROW_EPS
+    R = prob.r[i] + prob.r[j] + ROW_EPS + buffer
     rel0, rel1 = Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1]
     _, dist, nat = normals(rel0, rel1, R, np.zeros(len(h), int))
     side = _pair_sides(st.side_aa, i, j, dist, R, nat)
@@ -111,7 +115,7 @@ def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn) -> Linearisatio
     st.side_aa = np.zeros_like(st.side_aa)  # an episode ends when the pair stops penetrating
     st.side_aa[i[dist < R], j[dist < R]] = side[dist < R]
     # obstacles
-    Ro = prob.r[io] + prob.orad[ko] + ROW_EPS
+    Ro = prob.r[io] + prob.orad[ko] + ROW_EPS + buffer
     c = prob.centers[ko]
     r0, r1 = Y[io, ho] - c, Y[io, ho + 1] - c
     _, disto, nato = normals(r0, r1, Ro, np.zeros(len(ho), int))
@@ -151,7 +155,8 @@ def _stack(blocks: list[Rows], n_cols: int):
 
 
 def merit(prob: Problem, Y: np.ndarray, X: np.ndarray) -> tuple[float, float, float]:
-    """(merit, objective |Y - X|^2, max penetration) in scaled units; convex rows assumed."""
+    """Exact-penalty merit: (|Y - X|^2 + W sum(penetration), objective |Y - X|^2, max
+    penetration), scaled units, true continuous-time penetrations; convex rows assumed."""
     (_, _, _, pa), (_, _, _, po) = prob.penetrations(Y)
     pen = np.concatenate([pa, po])
     obj = float(np.sum((Y - X) ** 2))
@@ -236,7 +241,7 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
     stats = Stats()
     tol = 0.5 * TOL / prob.L
     Y = prob.pin(st.Y)
-    phi, obj, pmax = merit(prob, Y, X)
+    phi, obj, pmax = method.merit(prob, Y, X, st)
     best, best_obj = (Y.copy(), obj) if pmax <= tol else (None, np.inf)
     x = prob.flat(X)
     if prob.n_y == 0:
@@ -247,7 +252,8 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
             stats.reason = "time limit"
             break
         stats.outer += 1
-        lin = linearise(prob, Y, st, method.shift(st))
+        phi, obj, pmax = method.merit(prob, Y, X, st)  # the multipliers may have moved
+        lin = linearise(prob, Y, st, method.shift(st), method.buffer)
         step = _QPStep(prob, lin, st, method, solver, x, stats)
         yk = prob.flat(Y)
         accepted = False
@@ -267,24 +273,26 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
                 st.mu = max(4.0 * st.mu, 1e-2)
                 stats.rejected += 1
                 continue
-            phin, objn, pmaxn = merit(prob, Yn, X)
+            phin, objn, pmaxn = method.merit(prob, Yn, X, st)
             if phin <= phi * (1 + 1e-12) + 1e-15 or (pmaxn <= tol and objn < obj):
                 accepted = True
                 break
             st.mu = max(4.0 * st.mu, 1e-2)
             stats.rejected += 1
         if not accepted:
+            if method.on_stall(st):  # e.g. the ALM raises its penalty and tries again
+                continue
             stats.reason = "no acceptable step"
             break
         method.update(st, lin, t, pmaxn, pmax)
-        improve = phi - phin
+        improve = abs(obj - objn)
         Y, phi, obj, pmax = Yn, phin, objn, pmaxn
         st.Y = Y
         st.mu = max(st.mu / 3.0, method.mu_min)
         if pmax <= tol:
             if obj < best_obj:
                 best, best_obj = Y.copy(), obj
-            if improve <= tol_improve * max(phi, 1e-12):
+            if improve <= tol_improve * max(obj, 1e-12):
                 stats.converged, stats.reason = True, "feasible, no further improvement"
                 break
     else:

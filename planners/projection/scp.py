@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .iterate import MERIT_W, Linearisation, State
+from .iterate import MERIT_W, Linearisation, State, merit
 
 SLACK_HESS = 10.0
 
@@ -20,12 +20,19 @@ class SCP:
     name = "scp"
     form = "rows"
     mu_min = 1e-3
+    buffer = 0.0
+
+    def on_stall(self, st: State) -> bool:
+        return False
 
     def initial_rho(self) -> float:
         return SLACK_HESS
 
     def slack_weights(self, st: State) -> tuple[float, float]:
         return SLACK_HESS, 0.5 * MERIT_W
+
+    def merit(self, prob, Y, X, st: State):
+        return merit(prob, Y, X)
 
     def shift(self, st: State):
         return lambda e, h, i, j, kind: np.zeros(len(e))
