@@ -78,7 +78,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
 
     margin: metres added to every agent radius (None: the tracker's error bound; capped per
     agent by the clearance of its own start and goal). warm: a previous result for the same
-    scenario (and batch size) whose iterates, multipliers, kept sides and lazy rows are reused.
+    scenario (and batch size) whose iterates, multipliers, penalty and lazy rows are reused.
     time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
     """
     if method not in METHODS:

@@ -3,8 +3,8 @@
 One iteration, at the current iterate Y (scaled, (N, H, 2)):
 
 1. active sets: segments where a pair (or agent-obstacle) comes within ``Problem.reach``;
-2. one unit normal per active segment (``problem.normals``, consistent side while
-   penetrating), imposed at both of its waypoints: ``n . rel + t >= R + shift`` with a slack
+2. one unit normal per active segment (``problem.normals``: towards the closest point,
+   "keep right" for dead-centre pairs), imposed at both of its waypoints: ``n . rel + t >= R + shift`` with a slack
    ``t >= 0`` per row -- the linearisation of ``g = R - |rel|`` is exactly this half-plane;
 3. one QP: ``|y - x|^2 + mu |y - y_k|^2 + sum(rho_t / 2 t^2 + w_t t)`` over the convex set
    (inscribed speed polygon, workspace box: hard rows, added lazily and verified against the
@@ -40,8 +40,6 @@ class State:
     Y: np.ndarray  # (N, H, 2) last iterate
     lam_aa: np.ndarray  # (2, H-1, N, N) multipliers of the agent rows, [end, h, i, j]
     lam_ao: np.ndarray  # (2, H-1, N, M)
-    side_aa: np.ndarray  # (N, N) int, kept side per pair while penetrating
-    side_ao: np.ndarray  # (N, M)
     full: np.ndarray  # (N, H-1) bool: segments that carry every polygon face
     sticky: np.ndarray  # (n_y,) bool: coordinates that carry their box rows
     rho: float
@@ -51,7 +49,7 @@ class State:
     def fresh(prob: Problem, Y: np.ndarray, rho: float, mu: float) -> "State":
         N, H, M = prob.N, prob.H, len(prob.orad)
         return State(Y.copy(), np.zeros((2, H - 1, N, N)), np.zeros((2, H - 1, N, M)),
-                     np.zeros((N, N), int), np.zeros((N, M), int), np.zeros((N, H - 1), bool),
+                     np.zeros((N, H - 1), bool),
                      np.zeros(prob.n_y, bool), rho, mu)
 
     def compatible(self, prob: Problem) -> bool:
@@ -85,22 +83,8 @@ class Linearisation:
     k_o: np.ndarray
 
 
-def _pair_sides(stored, key_i, key_j, dist, R, natural):
-    """Per pair: stored side, else the natural side of its deepest penetrating segment."""
-    s = stored[key_i, key_j].copy()
-    pen = dist < R
-    new = pen & (s == 0)
-    if new.any():
-        idx = np.flatnonzero(new)
-        order = idx[np.argsort(dist[idx] - R[idx])[::-1]]  # deepest last, so it wins
-        stored_new = stored.copy()
-        stored_new[key_i[order], key_j[order]] = natural[order]
-        s = stored_new[key_i, key_j]
-    return s
-
-
 def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn, buffer: float = 0.0) -> Linearisation:
-    """Collision rows at Y; updates the kept sides in ``st``. shift_fn(e, h, i, j, kind) -> (K,).
+    """Collision rows at Y (one normal per active segment, at both ends). shift_fn(e, h, i, j, kind) -> (K,).
 
     ``buffer`` (scaled) is added to every required distance (the ALM only meets its rows in
     the limit, so it aims a hair outside).
@@ -108,21 +92,11 @@ def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn, buffer: float =
     (h, i, j), (ho, io, ko) = prob.near(Y, prob.reach)
     # agent pairs
     R = prob.r[i] + prob.r[j] + ROW_EPS + buffer
-    rel0, rel1 = Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1]
-    _, dist, nat = normals(rel0, rel1, R, np.zeros(len(h), int))
-    side = _pair_sides(st.side_aa, i, j, dist, R, nat)
-    n, dist, side = normals(rel0, rel1, R, side)
-    st.side_aa = np.zeros_like(st.side_aa)  # an episode ends when the pair stops penetrating
-    st.side_aa[i[dist < R], j[dist < R]] = side[dist < R]
+    n, _ = normals(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1], R)
     # obstacles
     Ro = prob.r[io] + prob.orad[ko] + ROW_EPS + buffer
     c = prob.centers[ko]
-    r0, r1 = Y[io, ho] - c, Y[io, ho + 1] - c
-    _, disto, nato = normals(r0, r1, Ro, np.zeros(len(ho), int))
-    sideo = _pair_sides(st.side_ao, io, ko, disto, Ro, nato)
-    no, disto, sideo = normals(r0, r1, Ro, sideo)
-    st.side_ao = np.zeros_like(st.side_ao)
-    st.side_ao[io[disto < Ro], ko[disto < Ro]] = sideo[disto < Ro]
+    no, _ = normals(Y[io, ho] - c, Y[io, ho + 1] - c, Ro)
 
     e_a = np.repeat([0, 1], len(h))
     h_a, i_a, j_a, na, Ra = np.tile(h, 2), np.tile(i, 2), np.tile(j, 2), np.tile(n, (2, 1)), np.tile(R, 2)
@@ -190,6 +164,19 @@ class _QPStep:
         self.stats.solvers[res.solver] = self.stats.solvers.get(res.solver, 0) + 1
         return res
 
+    def penalty_objective(self, yk: np.ndarray, act: np.ndarray):
+        """(H csc (n_y, n_y), g (n_y,)) of the penalty form with the hinge rows ``act`` on.
+
+        Inactive rows keep a negligible weight so that the Hessian's pattern (and ProxQP's
+        persistent object) stays the same through the semismooth loop.
+        """
+        st, n_y = self.st, self.prob.n_y
+        D = np.full(n_y, 2.0 * (1.0 + st.mu))
+        w = np.where(act, st.rho, 1e-12 * st.rho)
+        H = (sp.diags(D) + self.J.T @ sp.diags(w) @ self.J).tocsc()
+        g = -2.0 * self.x - 2.0 * st.mu * yk - self.J.T @ (w * self.lo)
+        return H, g
+
     def solve(self, convex: list[Rows], yk: np.ndarray):
         """(y (n_y,) or None, hinge values t (rows,)) of the QP at proximal centre yk."""
         prob, st, n_y = self.prob, self.st, self.prob.n_y
@@ -208,18 +195,13 @@ class _QPStep:
             if not res.ok:
                 return None, None
             return res.x[:n_y], np.maximum(res.x[n_y:], 0.0)
-        rho = st.rho
         A, lo, hi = _stack(convex, n_y)
         if A.shape[0] == 0:  # ProxQP needs at least one row
             A, lo, hi = sp.csc_matrix((np.zeros(1), ([0], [0])), shape=(1, n_y)), np.array([-np.inf]), np.array([np.inf])
         act = self.lo - self.J @ yk > 0.0
         y = None
         for _ in range(6):
-            # inactive rows keep a negligible weight so the Hessian's pattern (and ProxQP's
-            # persistent object) stays the same through the loop
-            w = np.where(act, rho, 1e-12 * rho)
-            H = (sp.diags(D) + self.J.T @ sp.diags(w) @ self.J).tocsc()
-            g = g0 - self.J.T @ (w * self.lo)
+            H, g = self.penalty_objective(yk, act)
             res = self._solve(H, g, A, lo, hi)
             if not res.ok:
                 return None, None
@@ -227,7 +209,7 @@ class _QPStep:
             new = self.lo - self.J @ y > 0.0
             if np.array_equal(new, act):
                 break
-            act = new | act if _ == 3 else new  # from the 4th pass on, only grow (no cycling)
+            act = new | act if _ >= 3 else new  # from the 4th pass on, only grow (no cycling)
         return y, np.maximum(self.lo - self.J @ y, 0.0)
 
 
@@ -282,6 +264,9 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
         if not accepted:
             if method.on_stall(st):  # e.g. the ALM raises its penalty and tries again
                 continue
+            # even tiny proximal steps no longer lower the merit: a stationary point; it
+            # counts as converged when the best iterate is feasible
+            stats.converged = best is not None
             stats.reason = "no acceptable step"
             break
         method.update(st, lin, t, pmaxn, pmax)

@@ -242,34 +242,28 @@ class Problem:
         return (h, i, j, pa), (ho, io, ko, po)
 
 
-def normals(rel0: np.ndarray, rel1: np.ndarray, R: np.ndarray, side: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def normals(rel0: np.ndarray, rel1: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals of the segment half-planes ``n . p >= R`` for relative segments rel0->rel1.
 
-    rel0, rel1: (K, 2); R: (K,) required distance; side: (K,) in {-1, 0, +1}, the side of the
-    relative motion d = rel1 - rel0 the pair keeps while penetrating (+1: rel on the left of d).
-    Away from contact the normal points at the closest point (the SCP half-plane, tangent to
-    the disc). While penetrating, a normal on the wrong side of d (or a dead-centre pair)
-    is replaced by the perpendicular of d on the kept side, so that pairs that meet head-on
-    turn the same way instead of pushing straight back. Returns (n (K, 2), dist (K,),
-    side (K,)): the kept side, where a new penetration episode picks the side it is on,
-    "keep right" (-1) at dead centre.
+    rel0, rel1: (K, 2); R: (K,) required distance. The normal points at the segment's closest
+    point to the origin (the SCP half-plane, tangent to the disc there; the whole segment lies
+    in ``n . p >= dist``). A penetrating pair whose relative motion d = rel1 - rel0 runs
+    through the origin (dead centre) takes the perpendicular on the right of d instead:
+    pairs that meet head-on both keep right and pass like a roundabout instead of pushing
+    straight back. (A side kept per pair for a whole penetration episode was tried too: on
+    noisy inputs it forced segments across obstacles and stalled, so sides follow the
+    geometry.) Returns (n (K, 2), dist (K,)).
     """
     dist, t = C.closest_approach(rel0, rel1)
-    c = rel0 + t[:, None] * (rel1 - rel0)
     d = rel1 - rel0
+    c = rel0 + t[:, None] * d
     dn = np.linalg.norm(d, axis=1)
     cross = d[:, 0] * c[:, 1] - d[:, 1] * c[:, 0]
-    dead = np.abs(cross) <= 1e-3 * np.maximum(dn * R, 1e-12)
-    natural = np.where(dead, -1, np.sign(cross)).astype(int)
-    safe = np.maximum(dist, 1e-12)[:, None]
-    n = np.where(dist[:, None] > 1e-9, c / safe, 0.0)
-    left = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(dn, 1e-12)[:, None]
-    pen = dist < R
-    side = np.where(pen & (side == 0), natural, side)  # a new episode picks its side once
-    wrong = pen & (side != 0) & (dn > 1e-9) & ((natural != side) | dead)
-    n = np.where(wrong[:, None], side[:, None] * left, n)
+    dead = (np.abs(cross) <= 1e-3 * np.maximum(dn * R, 1e-12)) & (dist < R) & (dn > 1e-9)
+    n = np.where(dist[:, None] > 1e-12, c / np.maximum(dist, 1e-12)[:, None], 0.0)
+    right = np.stack([d[:, 1], -d[:, 0]], axis=1) / np.maximum(dn, 1e-12)[:, None]
+    n[dead] = right[dead]
     # Degenerate: no motion and no separation; any fixed direction is a valid half-plane.
     deg = np.linalg.norm(n, axis=1) < 0.5
-    n[deg] = np.where(dn[deg, None] > 1e-9, -left[deg], np.array([1.0, 0.0]))
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    return n, dist, side
+    n[deg] = np.array([1.0, 0.0])
+    return n / np.linalg.norm(n, axis=1, keepdims=True), dist

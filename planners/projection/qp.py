@@ -1,9 +1,9 @@
 """Guarded ProxQP: ``min 1/2 z'Hz + g'z  s.t.  l <= C z <= u``, with a watchdog and a fallback.
 
 ProxQP 0.8's sparse solver has been seen to hang (ignoring ``max_iter``, not interruptible
-from Python). So by default every solve runs in one persistent worker *process* (started
-with ``spawn``, safe beside torch threads); the caller waits at most ``time_budget`` seconds,
-then kills the worker and re-solves in-process with a second solver through qpsolvers
+from Python). So by default every solve runs in one persistent worker *process* (a plain
+subprocess speaking pickles over pipes, safe beside torch threads); the caller waits at most
+``time_budget`` seconds, then kills the worker and re-solves in-process with a second solver through qpsolvers
 (Clarabel, which honours a time limit). The worker keeps one ProxQP object per sparsity
 pattern (``key``): a repeated pattern is ``update``-d in place and warm-started from its
 previous result instead of being set up again. Tiny problems use the dense backend, the
@@ -12,7 +12,12 @@ rest the sparse one (the dense one is 50x slower at ~800 variables).
 from __future__ import annotations
 
 import atexit
-import multiprocessing as mp
+import os
+import pickle
+import select
+import struct
+import subprocess
+import sys
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -92,55 +97,97 @@ def _proxqp_solve(cache: OrderedDict, key, H, g, C, l, u, eps: float, max_iter: 
             int(qp.results.info.iter), time.perf_counter() - t0, "proxqp-" + ("dense" if dense else "sparse"))
 
 
-def _worker(conn) -> None:  # pragma: no cover - runs in the child process
+def _send(stream, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(struct.pack("<Q", len(data)) + data)
+    stream.flush()
+
+
+def _read_exact(stream, n: int) -> bytes:
+    buf = b""
+    while len(buf) < n:
+        chunk = stream.read(n - len(buf))
+        if not chunk:
+            raise EOFError("QP worker closed its pipe")
+        buf += chunk
+    return buf
+
+
+def _recv(stream):
+    (n,) = struct.unpack("<Q", _read_exact(stream, 8))
+    return pickle.loads(_read_exact(stream, n))
+
+
+def worker_main() -> None:  # pragma: no cover - runs in the child process
+    """Serve solves over stdin/stdout (``python -m planners.projection.qp``)."""
     cache: OrderedDict = OrderedDict()
+    inp, out = sys.stdin.buffer, sys.stdout.buffer
+    sys.stdout = sys.stderr  # nothing but replies may reach the pipe
     while True:
         try:
-            msg = conn.recv()
+            msg = _recv(inp)
         except EOFError:
             return
         if msg is None:
             return
         try:
-            conn.send(_proxqp_solve(cache, *msg))
+            reply = _proxqp_solve(cache, *msg)
         except Exception as e:  # report, never die silently
-            conn.send((None, None, "failed", 0, 0.0, f"proxqp error: {e!r}"))
+            reply = (None, None, "failed", 0, 0.0, f"proxqp error: {e!r}")
+        _send(out, reply)
 
 
 class _Worker:
-    """The one guard process shared by all solvers of this Python process."""
+    """The one guard process shared by all solvers of this Python process.
+
+    A plain subprocess (not multiprocessing), so it neither re-imports the caller's main
+    module nor inherits torch's threads.
+    """
 
     proc = None
-    conn = None
 
     @classmethod
     def ensure(cls):
-        if cls.proc is None or not cls.proc.is_alive():
-            ctx = mp.get_context("spawn")
-            cls.conn, child = ctx.Pipe()
-            cls.proc = ctx.Process(target=_worker, args=(child,), daemon=True)
-            cls.proc.start()
-            child.close()
-        return cls.conn
+        if cls.proc is None or cls.proc.poll() is not None:
+            root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+            env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
+                       OMP_NUM_THREADS="1")
+            cls.proc = subprocess.Popen([sys.executable, "-m", "planners.projection.qp"], stdin=subprocess.PIPE,
+                                        stdout=subprocess.PIPE, env=env, cwd=root)
+        return cls.proc
+
+    @classmethod
+    def call(cls, msg, timeout: float):
+        """The worker's reply, or None after ``timeout`` seconds (the worker is then killed)."""
+        proc = cls.ensure()
+        try:
+            _send(proc.stdin, msg)
+            ready, _, _ = select.select([proc.stdout], [], [], timeout)
+            if ready:
+                return _recv(proc.stdout)
+        except (OSError, EOFError, pickle.PickleError):
+            pass
+        cls.kill()
+        return None
 
     @classmethod
     def kill(cls):
         if cls.proc is not None:
             cls.proc.kill()
-            cls.proc.join(5)
-        cls.proc = cls.conn = None
+            cls.proc.wait(5)
+        cls.proc = None
 
     @classmethod
     def stop(cls):
-        if cls.proc is not None and cls.proc.is_alive():
+        if cls.proc is not None and cls.proc.poll() is None:
             try:
-                cls.conn.send(None)
-                cls.proc.join(2)
+                _send(cls.proc.stdin, None)
+                cls.proc.wait(2)
             except Exception:
                 pass
-            if cls.proc.is_alive():
+            if cls.proc.poll() is None:
                 cls.proc.kill()
-        cls.proc = cls.conn = None
+        cls.proc = None
 
 
 atexit.register(_Worker.stop)
@@ -158,7 +205,7 @@ def solve_qpsolvers(H, g, C, l, u, solver: str = "clarabel", time_limit: float =
     fu, fl = np.isfinite(u) & (u < BIG), np.isfinite(l) & (l > -BIG)
     G = sp.vstack([C[fu], -C[fl]]).tocsc()
     h = np.concatenate([u[fu], -l[fl]])
-    opts = {"time_limit": time_limit} if solver == "clarabel" else {"time_limit": time_limit, "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000, "polish": True}
+    opts = {"time_limit": time_limit} if solver == "clarabel" else {"time_limit": time_limit, "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000, "polishing": True}
     try:
         prob = qpsolvers.Problem(sp.csc_matrix(H), g, G, h)
         sol = qpsolvers.solve_problem(prob, solver=solver, **opts)
@@ -199,13 +246,11 @@ class QPSolver:
         if not self.guard:
             res = QPResult(*_proxqp_solve(self._cache, *args))
         else:
-            conn = _Worker.ensure()
             t0 = time.perf_counter()
-            conn.send(args)
-            if conn.poll(self.time_budget):
-                res = QPResult(*conn.recv())
+            reply = _Worker.call(args, self.time_budget)
+            if reply is not None:
+                res = QPResult(*reply)
             else:
-                _Worker.kill()
                 self.n_timeouts += 1
                 res = QPResult(None, None, "timeout", 0, time.perf_counter() - t0, "proxqp")
         if res.ok:
@@ -216,3 +261,7 @@ class QPSolver:
         fb = solve_qpsolvers(H, args[2], C, args[4], args[5], self.fallback, self.time_budget)
         fb.time_s += res.time_s
         return fb
+
+
+if __name__ == "__main__":  # pragma: no cover
+    worker_main()

@@ -1,0 +1,183 @@
+"""The projection P_Omega: outputs pass the referee (continuous time included), start and goal
+are exact, feasible inputs are fixed points, infeasibility is reported, and ProxQP agrees with a
+second QP solver on an inner QP."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pdmsim.constraints import check
+from pdmsim.errors import InputError
+from pdmsim.scenario import Scenario
+from planners.projection import METHODS, Certificate, ProjectionResult, project
+from planners.projection.alm import ALM
+from planners.projection.iterate import State, _QPStep, _stack, linearise, Stats
+from planners.projection.problem import Problem, effective_margins, inflated
+from planners.projection.qp import QPSolver, solve_qpsolvers
+
+UNIT = np.array([[0.0, 0.0], [1.0, 1.0]])
+
+
+def random_scenario(seed: int, n: int = 3, m: int = 4, H: int = 16) -> Scenario:
+    """n agents with random starts/goals among m cylinders in the unit square, reachable."""
+    rng = np.random.default_rng(seed)
+    centers: list = []
+    while len(centers) < m:
+        c = rng.uniform(0.2, 0.8, 2)
+        if all(np.linalg.norm(c - d) > 0.16 for d in centers):
+            centers.append(c)
+    centers = np.array(centers).reshape(-1, 2)
+    pts: list = []
+    while len(pts) < 2 * n:
+        p = rng.uniform(0.06, 0.94, 2)
+        if (not m or np.min(np.linalg.norm(centers - p, axis=1)) > 0.1) and all(np.linalg.norm(p - q) > 0.1 for q in pts):
+            pts.append(p)
+    pts = np.array(pts)
+    return Scenario(f"rand-{seed}", "test", UNIT, H, 0.1, pts[:n], pts[n:], np.full(n, 0.03), np.full(n, 1.2),
+                    centers, np.full(m, 0.05)).validate()
+
+
+def circle_swap(n: int = 4, H: int = 24) -> Scenario:
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    s = 0.5 + 0.38 * np.stack([np.cos(ang), np.sin(ang)], 1)
+    return Scenario("swap", "circle-swap", UNIT, H, 0.1, s, 1.0 - s, np.full(n, 0.05), np.full(n, 0.6)).validate()
+
+
+def assert_feasible(scn: Scenario, res: ProjectionResult, X: np.ndarray) -> None:
+    P = res.positions
+    assert P.shape == X.shape
+    rep = check(scn, P)
+    assert rep.feasible, rep.details
+    assert rep.continuous_collisions == 0
+    np.testing.assert_array_equal(P[:, 0], scn.starts)  # exact, not to tolerance
+    np.testing.assert_array_equal(P[:, -1], scn.goals)
+    assert res.feasible and res.certificate.feasible and res.certificate.converged
+    assert res.certificate.max_violation <= 1e-6
+
+
+@pytest.mark.parametrize("method", ["alm", "scp"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noisy_random_instances_become_feasible(method, seed):
+    scn = random_scenario(seed)
+    X = scn.straight_line() + np.random.default_rng(seed).normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
+    assert not check(scn, X).feasible  # noisy endpoints at least
+    res = project(scn, X, method=method, margin=0.0, time_limit=30)
+    assert_feasible(scn, res, X)
+
+
+def test_circle_swap_from_the_straight_line():
+    scn = circle_swap(4)
+    X = scn.straight_line()
+    assert check(scn, X).violations["agent_agent"] > 0
+    res = project(scn, X, margin=0.0)
+    assert_feasible(scn, res, X)
+    assert isinstance(res.certificate, Certificate) and res.certificate.method == "alm"
+    assert set(res.certificate.to_dict()) >= {"converged", "max_violation", "outer_iterations", "inner_iterations", "time_s", "method", "margin"}
+
+
+def test_feasible_input_comes_back_unchanged():
+    scn = Scenario("apart", "test", UNIT, 12, 0.1, np.array([[0.1, 0.1], [0.1, 0.9]]),
+                   np.array([[0.9, 0.1], [0.9, 0.9]]), np.full(2, 0.05), np.full(2, 1.0)).validate()
+    X = scn.straight_line() + 0.01 * np.sin(np.arange(12))[None, :, None] * np.array([0.0, 1.0])
+    X[:, 0], X[:, -1] = scn.starts, scn.goals
+    assert check(scn, X).feasible
+    for method in METHODS:
+        res = project(scn, X, method=method, margin=0.0)
+        np.testing.assert_allclose(res.positions, X, atol=1e-9)
+        assert res.feasible
+
+
+def test_collision_only_between_waypoints_is_repaired():
+    # Two agents cross at the centre at t = 1.5 dt: every waypoint pair is apart, the middle
+    # segments are not -- only the continuous-time check sees it.
+    a = 0.2
+    scn = Scenario("cross", "test", UNIT, 4, 0.1, np.array([[0.5 - 1.5 * a, 0.5], [0.5, 0.5 - 1.5 * a]]),
+                   np.array([[0.5 + 1.5 * a, 0.5], [0.5, 0.5 + 1.5 * a]]), np.full(2, 0.04), np.full(2, 3.0)).validate()
+    X = scn.straight_line()
+    rep = check(scn, X)
+    assert sum(rep.violations.values()) == 0 and rep.continuous_collisions == 1
+    for method in ("alm", "scp"):
+        assert_feasible(scn, project(scn, X, method=method, margin=0.0), X)
+
+
+def test_walled_in_goal_is_reported_infeasible():
+    goal = np.array([0.7, 0.5])
+    ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+    ring = goal + 0.16 * np.stack([np.cos(ang), np.sin(ang)], 1)  # 12 cylinders that overlap
+    scn = Scenario("walled", "test", UNIT, 16, 0.1, np.array([[0.15, 0.5]]), goal[None], np.array([0.03]),
+                   np.array([1.0]), ring, np.full(12, 0.05)).validate()
+    for method in ("alm", "scp"):
+        res = project(scn, scn.straight_line(), method=method, margin=0.0, time_limit=8)
+        assert not res.feasible
+        assert not res.certificate.converged
+        assert res.certificate.max_violation > 1e-6
+        assert not check(scn, res.positions).feasible
+
+
+def test_margin_inflates_agent_radii():
+    scn = circle_swap(4)
+    m = 0.01
+    res = project(scn, scn.straight_line(), margin=m)
+    assert res.feasible
+    assert res.certificate.margin == m and res.certificate.margin_applied == pytest.approx(m)
+    assert check(inflated(scn, effective_margins(scn, m)), res.positions).feasible
+    d = np.linalg.norm(res.positions[0] - res.positions[2], axis=-1).min()
+    assert d >= 2 * (0.05 + m) - 1e-6
+
+
+def test_margin_is_capped_by_the_endpoints_clearance():
+    scn = Scenario("wall", "test", UNIT, 8, 0.1, np.array([[0.05, 0.5]]), np.array([[0.5, 0.5]]),
+                   np.array([0.04]), np.array([1.0])).validate()
+    np.testing.assert_allclose(effective_margins(scn, 0.05), [0.01])
+
+
+def test_batch_and_warm_start():
+    scn = circle_swap(4)
+    rng = np.random.default_rng(3)
+    X = scn.straight_line()[None] + rng.normal(0, 0.02, (2, scn.n_agents, scn.horizon, 2))
+    res = project(scn, X, margin=0.0)
+    assert res.positions.shape == X.shape and len(res.certificate) == 2 and res.feasible
+    for k in range(2):
+        assert check(scn, res.positions[k]).feasible
+    X2 = res.positions + rng.normal(0, 0.01, X.shape)
+    again = project(scn, X2, margin=0.0, warm=res)
+    assert again.feasible
+    for k in range(2):
+        assert check(scn, again.positions[k]).feasible
+
+
+def test_ipopt_certificate_matches_the_check():
+    scn = circle_swap(2, H=16)
+    res = project(scn, scn.straight_line(), method="ipopt", margin=0.0)
+    assert res.feasible == check(scn, res.positions).feasible
+    assert res.certificate.method == "ipopt"
+
+
+def test_proxqp_and_a_second_solver_agree_on_an_inner_qp():
+    scn = circle_swap(4)
+    prob = Problem(scn, np.zeros(4))
+    X = prob.pin(prob.to_scaled(scn.straight_line()))
+    st = State.fresh(prob, X, 50.0, 1.0)
+    meth = ALM()
+    lin = linearise(prob, X, st, meth.shift(st), meth.buffer)
+    step = _QPStep(prob, lin, st, meth, QPSolver(guard=False), prob.flat(X), Stats())
+    A, lo, hi = _stack([prob.speed_rows(X, st.full), prob.box_rows(X, st.sticky)], prob.n_y)
+    H, g = step.penalty_objective(prob.flat(X), np.ones(lin.rows.n, bool))
+    ours = QPSolver(guard=True).solve(H, g, A, lo, hi)
+    assert ours.status == "solved" and ours.solver.startswith("proxqp")
+    for other in ("osqp", "clarabel"):
+        ref = solve_qpsolvers(H, g, A, lo, hi, solver=other)
+        assert ref.ok
+        np.testing.assert_allclose(ours.x, ref.x, atol=2e-5)
+    # the QP is not trivial: its solution moves the waypoints and meets speed faces
+    assert np.abs(ours.x - prob.flat(X)).max() > 1e-2
+
+
+def test_bad_input_raises_input_error():
+    scn = circle_swap(2, H=16)
+    with pytest.raises(InputError):
+        project(scn, np.zeros((3, 16, 2)))
+    with pytest.raises(InputError):
+        project(scn, scn.straight_line(), method="nope")
+    with pytest.raises(InputError):
+        project(scn, scn.straight_line(), margin=-1.0)
