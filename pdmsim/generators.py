@@ -13,8 +13,9 @@ radius 0.025 m, vmax 0.5 m/s (a 3.15 m budget). Families:
 
 - ``narrow-corridor``: a wall of cylinders across the workspace whose only opening is a
   corridor of length 0.25-0.45 m, just wide enough for two discs side by side
-  (``corridor_width``). Agents come in pairs that swap places between the two rooms, so
-  every agent crosses and opposite-moving agents must pass each other inside it. Corridor
+  (``corridor_width``). Agents come in pairs that swap ends of the corridor: each starts
+  just outside one mouth, near the axis, so its straight line runs through the corridor and
+  opposite-moving agents must pass each other inside it. Corridor
   centre, length and orientation vary with the seed. 2 agents (even, up to 8).
 - ``obstacle-dense``: 20 cylinders of radius 0.04-0.08 m placed at random (they may overlap),
   4 agents with start-goal distance >= 0.5 m.
@@ -36,7 +37,7 @@ import numpy as np
 
 from .errors import InputError
 from .scenario import Scenario
-from .solvability import free_path, polyline_length
+from .solvability import free_path, polyline_length, segments_free
 
 FAMILIES = ("narrow-corridor", "obstacle-dense", "agent-dense", "circle-swap")
 PREFIX = {"narrow-corridor": "nc", "obstacle-dense": "od", "agent-dense": "ad", "circle-swap": "cs"}
@@ -47,6 +48,8 @@ RADIUS = 0.025  # m
 VMAX = 0.5  # m/s
 MARGIN = 0.01  # m: free space kept around every start/goal (discs, obstacles, walls)
 TRACKING_MARGIN = 0.003  # m per agent: what the projection keeps for the tracker
+END_DEPTH = 0.35  # m: narrow-corridor starts lie at most this far beyond a mouth ...
+END_SPREAD = 0.12  # m: ... and at most this far off the corridor's axis
 SLACK_STRAIGHT = 1.5  # budget >= this x straight-line distance
 SLACK_PATH = 1.3  # budget >= this x shortest free path
 MAX_ATTEMPTS = 40  # whole-instance redraws before giving up
@@ -142,17 +145,26 @@ def _narrow_corridor(rng, n, m):
     oc, orad = corridor_obstacles(ws, center, angle, length, width)
     u = np.array([math.cos(angle), math.sin(angle)])
     reach = (HORIZON - 1) * VMAX * DT
+    v = np.array([-u[1], u[0]])
     pts: list[np.ndarray] = []  # the goals are the partners' starts: one set of points
+
+    def near_mouth(sign):
+        # Outside one mouth, near the corridor's axis: partners swap *ends* of the corridor,
+        # so their straight line runs through it (the swap, not the way, is the hard part).
+        def accept(c):
+            axial, lateral = (c - center) @ u * sign, (c - center) @ v
+            return (axial >= length / 2 + 0.04) & (axial <= length / 2 + END_DEPTH) & \
+                (np.abs(lateral) <= END_SPREAD)
+        return accept
+
     for _ in range(n // 2):
         for _ in range(PAIR_TRIES):
-            # Rooms: beyond either corridor mouth (the wings cut the workspace at axial 0).
-            a = _sample_point(rng, ws, r, oc, orad, pts, r,
-                              accept=lambda c: (c - center) @ u <= -(length / 2 + 0.05))
+            a = _sample_point(rng, ws, r, oc, orad, pts, r, accept=near_mouth(-1))
             if a is None:
                 continue
-            b = _sample_point(rng, ws, r, oc, orad, pts + [a], r,
-                              accept=lambda c: (c - center) @ u >= length / 2 + 0.05)
-            if b is not None and _budget_ok(ws, oc, orad, r, reach, a, b):
+            b = _sample_point(rng, ws, r, oc, orad, pts + [a], r, accept=near_mouth(+1))
+            if (b is not None and segments_free(a, b, r + TRACKING_MARGIN, ws, oc, orad)[0]
+                    and _budget_ok(ws, oc, orad, r, reach, a, b)):
                 pts += [a, b]
                 break
         else:
