@@ -12,11 +12,10 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import read_json, write_json_atomic
-from .scenario import Scenario
+from .scenario import Scenario, check_keys
 
 FORMAT = "pdmsim.plan/1"
-_KEYS = {"format", "scenario", "method", "dt", "trajectories", "info"}
-_REQUIRED = _KEYS - {"info"}
+_REQUIRED = {"format", "scenario", "method", "dt", "trajectories"}
 
 
 @dataclass(eq=False)
@@ -40,14 +39,7 @@ class Plan:
     @classmethod
     def from_dict(cls, d, source: str = "plan", scenario: Scenario | None = None) -> "Plan":
         """Validate the format; with ``scenario``, also that N, H and dt match it."""
-        if not isinstance(d, dict):
-            raise InputError(f"{source}: expected an object")
-        unknown = sorted(set(d) - _KEYS)
-        if unknown:
-            raise InputError(f"{source}: unknown key {unknown[0]!r}")
-        missing = sorted(_REQUIRED - set(d))
-        if missing:
-            raise InputError(f"{source}: missing key {missing[0]!r}")
+        check_keys(d, _REQUIRED, source, optional={"info"})
         if d["format"] != FORMAT:
             raise InputError(f"{source}: format: expected {FORMAT!r}, got {d['format']!r}")
         for key in ("scenario", "method"):

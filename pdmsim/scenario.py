@@ -99,10 +99,11 @@ def save_scenario(scenario: Scenario, path: str | Path) -> None:
 # ---------------------------------------------------------------- validation
 
 
-def _keys(obj, required: set, where: str) -> None:
+def check_keys(obj, required: set, where: str, optional: set = frozenset()) -> None:
+    """Refuse a non-object, an unknown key or a missing required key, naming ``where``."""
     if not isinstance(obj, dict):
         raise InputError(f"{where}: expected an object")
-    unknown = sorted(set(obj) - required)
+    unknown = sorted(set(obj) - required - optional)
     if unknown:
         raise InputError(f"{where}: unknown key {unknown[0]!r}")
     missing = sorted(required - set(obj))
@@ -132,7 +133,7 @@ def _point(x, where: str) -> np.ndarray:
 
 
 def _parse(d, src: str) -> Scenario:
-    _keys(d, _TOP_KEYS, src)
+    check_keys(d, _TOP_KEYS, src)
     if d["format"] != FORMAT:
         raise InputError(f"{src}: format: expected {FORMAT!r}, got {d['format']!r}")
     for key in ("name", "family"):
@@ -156,7 +157,7 @@ def _parse(d, src: str) -> Scenario:
     starts, goals, radii, vmax = [], [], [], []
     for i, a in enumerate(d["agents"]):
         w = f"{src}: agent {i}"
-        _keys(a, _AGENT_KEYS, w)
+        check_keys(a, _AGENT_KEYS, w)
         starts.append(_point(a["start"], f"{w}: start"))
         goals.append(_point(a["goal"], f"{w}: goal"))
         radii.append(_positive(a["radius"], f"{w}: radius"))
@@ -166,7 +167,7 @@ def _parse(d, src: str) -> Scenario:
     centers, orad = [], []
     for k, o in enumerate(d["obstacles"]):
         w = f"{src}: obstacle {k}"
-        _keys(o, _OBSTACLE_KEYS, w)
+        check_keys(o, _OBSTACLE_KEYS, w)
         centers.append(_point(o["center"], f"{w}: center"))
         orad.append(_positive(o["radius"], f"{w}: radius"))
 
