@@ -18,7 +18,7 @@ from .iterate import Linearisation, State
 
 RHO0 = 10.0
 BUFFER = 1e-5  # scaled: rows aim this far outside contact, so approximate satisfaction is exact
-RHO_MAX = 1e4  # ProxQP reported infeasibility on feasible QPs above ~3e4
+RHO_MAX = 2e3  # ProxQP misreported infeasibility and ran to max_iter at 1e4 (scaled units)
 
 
 class ALM:

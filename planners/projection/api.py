@@ -11,6 +11,7 @@ from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
 
 from .problem import Problem, effective_margins, inflated, tracker_margin
+from .reroute import reroute, stuck_agents
 
 METHODS = ("alm", "scp", "ipopt")
 DEFAULT_METHOD = "alm"
@@ -128,15 +129,41 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
 
     meth = ALM() if method == "alm" else SCP()
     solver = options.get("solver") or QPSolver(guard=options.get("guard", True))
+    max_outer = options.get("max_outer", 80)
     if warm_state is not None and warm_state.compatible(prob):
         st = warm_state
         st.mu = max(st.mu, 1.0)
     else:
         st = State.fresh(prob, Xs, meth.initial_rho(), 1.0)
-    best, last, stats = run(prob, Xs, st, meth, solver, deadline, max_outer=options.get("max_outer", 80))
+    # Stage 1 from the input (or the warm iterate); stage 2, if some agent is still inside a
+    # cylinder, from free paths for those agents (see ``reroute``).
+    t_start = time.perf_counter()
+    stage_deadline = deadline if not options.get("reroute", True) else t_start + 0.5 * (deadline - t_start)
+    best, last, stats = run(prob, Xs, st, meth, solver, stage_deadline, max_outer=max_outer)
+    stages = 1
+    if best is None and options.get("reroute", True) and prob.scn.n_obstacles:
+        stuck = stuck_agents(prob, last)
+        if len(stuck):
+            Y0 = reroute(prob, last, stuck)
+            st = State.fresh(prob, Y0, meth.initial_rho(), 1.0)
+            best, last, s2 = run(prob, Xs, st, meth, solver, deadline, max_outer=max_outer)
+            stats = _merge(stats, s2)
+            stages = 2
     Y = best if best is not None else last
     st.Y = Y.copy()
     info = {"converged": stats.converged, "outer": stats.outer, "inner": stats.qp_solves, "reason": stats.reason,
             "qp_iterations": stats.qp_iters, "qp_time_s": stats.qp_time, "rejected_steps": stats.rejected,
-            "qp_solvers": stats.solvers, "rho": st.rho}
+            "qp_solvers": stats.solvers, "rho": st.rho, "stages": stages}
     return prob.to_metres(Y), info, st
+
+
+def _merge(a, b):
+    """Stats of two stages: counts add up, the verdict is the last stage's."""
+    b.outer += a.outer
+    b.qp_solves += a.qp_solves
+    b.qp_iters += a.qp_iters
+    b.qp_time += a.qp_time
+    b.rejected += a.rejected
+    for k, v in a.solvers.items():
+        b.solvers[k] = b.solvers.get(k, 0) + v
+    return b

@@ -30,6 +30,8 @@ from pdmsim.constraints import TOL
 from .problem import ROW_EPS, Problem, Rows, normals
 from .qp import QPSolver
 
+SS_PASSES = 6  # semismooth passes per step (hinge active set re-guessed from the last solution)
+SS_GROW_FROM = 4  # from this pass on the active set only grows
 MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any multiplier seen)
 
 
@@ -200,7 +202,7 @@ class _QPStep:
             A, lo, hi = sp.csc_matrix((np.zeros(1), ([0], [0])), shape=(1, n_y)), np.array([-np.inf]), np.array([np.inf])
         act = self.lo - self.J @ yk > 0.0
         y = None
-        for _ in range(6):
+        for _ in range(SS_PASSES):
             H, g = self.penalty_objective(yk, act)
             res = self._solve(H, g, A, lo, hi)
             if not res.ok:
@@ -209,7 +211,7 @@ class _QPStep:
             new = self.lo - self.J @ y > 0.0
             if np.array_equal(new, act):
                 break
-            act = new | act if _ >= 3 else new  # from the 4th pass on, only grow (no cycling)
+            act = new | act if _ + 1 >= SS_GROW_FROM else new  # later passes only grow (no cycling)
         return y, np.maximum(self.lo - self.J @ y, 0.0)
 
 
@@ -239,7 +241,7 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
         step = _QPStep(prob, lin, st, method, solver, x, stats)
         yk = prob.flat(Y)
         accepted = False
-        for _attempt in range(8):
+        for _attempt in range(6):
             for _lazy in range(4):  # add convex rows the last solution broke, then re-solve
                 y, t = step.solve([prob.speed_rows(Y, st.full), prob.box_rows(Y, st.sticky)], yk)
                 if y is None:

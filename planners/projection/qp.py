@@ -231,7 +231,7 @@ class QPSolver:
     """
 
     def __init__(self, guard: bool = True, time_budget: float = 10.0, eps: float = 1e-9,
-                 max_iter: int = 4000, fallback: str = "clarabel", warm: bool = True):
+                 max_iter: int = 4000, fallback: str = "clarabel", warm: bool = False):
         self.guard, self.time_budget, self.eps, self.max_iter = guard, time_budget, eps, max_iter
         self.fallback, self.warm = fallback, warm
         self._cache: OrderedDict = OrderedDict()
