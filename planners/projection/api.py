@@ -16,6 +16,7 @@ from .reroute import reroute, stuck_agents
 METHODS = ("alm", "scp", "ipopt")
 DEFAULT_METHOD = "alm"
 DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
+TOL_IMPROVE = 1e-3  # stop once feasible and |Y - X|^2 changes by less than this share
 
 
 @dataclass
@@ -139,14 +140,19 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
     # cylinder, from free paths for those agents (see ``reroute``).
     t_start = time.perf_counter()
     stage_deadline = deadline if not options.get("reroute", True) else t_start + 0.5 * (deadline - t_start)
-    best, last, stats = run(prob, Xs, st, meth, solver, stage_deadline, max_outer=max_outer)
+    tol = options.get("tol_improve", TOL_IMPROVE)
+    if warm_state is None and options.get("reroute", True) and prob.scn.n_obstacles:
+        deep = stuck_agents(prob, Xs, depth=prob.r.min())  # the centre itself is inside a cylinder
+        if len(deep):
+            st.Y = reroute(prob, Xs, deep)
+    best, last, stats = run(prob, Xs, st, meth, solver, stage_deadline, max_outer=max_outer, tol_improve=tol)
     stages = 1
     if best is None and options.get("reroute", True) and prob.scn.n_obstacles:
         stuck = stuck_agents(prob, last)
         if len(stuck):
             Y0 = reroute(prob, last, stuck)
             st = State.fresh(prob, Y0, meth.initial_rho(), 1.0)
-            best, last, s2 = run(prob, Xs, st, meth, solver, deadline, max_outer=max_outer)
+            best, last, s2 = run(prob, Xs, st, meth, solver, deadline, max_outer=max_outer, tol_improve=tol)
             stats = _merge(stats, s2)
             stages = 2
     Y = best if best is not None else last

@@ -32,6 +32,7 @@ from .qp import QPSolver
 
 SS_PASSES = 6  # semismooth passes per step (hinge active set re-guessed from the last solution)
 SS_GROW_FROM = 4  # from this pass on the active set only grows
+SS_SETTLED = 0.0  # the active set has settled when at most this share of rows changed (looser stalls the ALM)
 MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any multiplier seen)
 
 
@@ -209,7 +210,7 @@ class _QPStep:
                 return None, None
             y = res.x
             new = self.lo - self.J @ y > 0.0
-            if np.array_equal(new, act):
+            if np.count_nonzero(new != act) <= SS_SETTLED * len(act):
                 break
             act = new | act if _ + 1 >= SS_GROW_FROM else new  # later passes only grow (no cycling)
         return y, np.maximum(self.lo - self.J @ y, 0.0)
