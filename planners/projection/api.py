@@ -136,25 +136,36 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
         st.mu = max(st.mu, 1.0)
     else:
         st = State.fresh(prob, Xs, meth.initial_rho(), 1.0)
-    # Stage 1 from the input (or the warm iterate); stage 2, if some agent is still inside a
-    # cylinder, from free paths for those agents (see ``reroute``).
-    t_start = time.perf_counter()
-    stage_deadline = deadline if not options.get("reroute", True) else t_start + 0.5 * (deadline - t_start)
+    # Starting points, tried in turn until one ends feasible (each may use a share of the time
+    # left): the input (or the warm iterate), with agents whose centre lies inside a cylinder
+    # re-routed along free paths; the plain input, if that differed; then free paths for
+    # the agents the last attempt left inside a cylinder (see ``reroute``).
     tol = options.get("tol_improve", TOL_IMPROVE)
-    if warm_state is None and options.get("reroute", True) and prob.scn.n_obstacles:
-        deep = stuck_agents(prob, Xs, depth=prob.r.min())  # the centre itself is inside a cylinder
+    use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
+    starts = [st.Y]
+    if warm_state is None and use_reroute:
+        deep = stuck_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
-            st.Y = reroute(prob, Xs, deep)
-    best, last, stats = run(prob, Xs, st, meth, solver, stage_deadline, max_outer=max_outer, tol_improve=tol)
-    stages = 1
-    if best is None and options.get("reroute", True) and prob.scn.n_obstacles:
-        stuck = stuck_agents(prob, last)
-        if len(stuck):
-            Y0 = reroute(prob, last, stuck)
-            st = State.fresh(prob, Y0, meth.initial_rho(), 1.0)
-            best, last, s2 = run(prob, Xs, st, meth, solver, deadline, max_outer=max_outer, tol_improve=tol)
-            stats = _merge(stats, s2)
-            stages = 2
+            starts = [reroute(prob, Xs, deep), Xs]
+    stats, stages, best, last = None, 0, None, st.Y
+    for k in range(len(starts) + (1 if use_reroute else 0)):
+        if k == len(starts):  # the last resort: re-route what is still stuck
+            stuck = stuck_agents(prob, last)
+            if not len(stuck):
+                break
+            starts.append(reroute(prob, last, stuck))
+        if k > 0:
+            st = State.fresh(prob, starts[k], meth.initial_rho(), 1.0)
+        st.Y = starts[k]
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            break
+        share = deadline if k == len(starts) - 1 and not use_reroute else time.perf_counter() + 0.5 * left
+        best, last, s = run(prob, Xs, st, meth, solver, min(share, deadline), max_outer=max_outer, tol_improve=tol)
+        stats = s if stats is None else _merge(stats, s)
+        stages += 1
+        if best is not None:
+            break
     Y = best if best is not None else last
     st.Y = Y.copy()
     info = {"converged": stats.converged, "outer": stats.outer, "inner": stats.qp_solves, "reason": stats.reason,
