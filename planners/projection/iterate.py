@@ -30,9 +30,8 @@ from pdmsim.constraints import TOL
 from .problem import ROW_EPS, Problem, Rows, normals
 from .qp import QPSolver
 
-SS_PASSES = 6  # semismooth passes per step (hinge active set re-guessed from the last solution)
-SS_GROW_FROM = 4  # from this pass on the active set only grows
-SS_SETTLED = 0.0  # the active set has settled when at most this share of rows changed (looser stalls the ALM)
+SS_PASSES = 6  # semismooth passes per step (hinge active set re-guessed, cycling rows made exact)
+SS_KINK = 1e-6  # scaled: rows this close to their kink count as settled either way
 MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any multiplier seen)
 
 
@@ -202,17 +201,35 @@ class _QPStep:
         if A.shape[0] == 0:  # ProxQP needs at least one row
             A, lo, hi = sp.csc_matrix((np.zeros(1), ([0], [0])), shape=(1, n_y)), np.array([-np.inf]), np.array([np.inf])
         act = self.lo - self.J @ yk > 0.0
+        exact = np.zeros(len(act), bool)  # rows that flipped: modelled exactly with a slack
         y = None
-        for _ in range(SS_PASSES):
-            H, g = self.penalty_objective(yk, act)
-            res = self._solve(H, g, A, lo, hi)
+        for p in range(SS_PASSES):
+            H, g = self.penalty_objective(yk, act & ~exact)
+            k = int(exact.sum())
+            if k:
+                # t >= lo - a.y, t >= 0, rho/2 t^2: the hinge itself, for the few rows that cycle
+                idx = np.flatnonzero(exact)
+                Jx = self.J[idx]
+                A2 = sp.bmat([[A, None], [Jx, sp.identity(k)], [None, sp.identity(k)]], format="csc")
+                lo2 = np.concatenate([lo, self.lo[idx], np.zeros(k)])
+                hi2 = np.concatenate([hi, np.full(2 * k, np.inf)])
+                H2 = sp.block_diag([H, sp.identity(k) * st.rho], format="csc")
+                res = self._solve(H2, np.concatenate([g, np.zeros(k)]), A2, lo2, hi2)
+            else:
+                res = self._solve(H, g, A, lo, hi)
             if not res.ok:
                 return None, None
-            y = res.x
-            new = self.lo - self.J @ y > 0.0
-            if np.count_nonzero(new != act) <= SS_SETTLED * len(act):
+            y = res.x[:n_y]
+            s = self.lo - self.J @ y
+            new = s > 0.0
+            # a row at the kink (|s| tiny) may sit on either side: the hinge is C^1 there
+            flip = (new != act) & ~exact & (np.abs(s) > SS_KINK)
+            if not flip.any():
                 break
-            act = new | act if _ + 1 >= SS_GROW_FROM else new  # later passes only grow (no cycling)
+            if p == 0:
+                act = new  # one plain re-guess of the active set
+            else:
+                exact |= flip  # rows that keep flipping get the exact (slack) form
         return y, np.maximum(self.lo - self.J @ y, 0.0)
 
 
@@ -243,6 +260,8 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
         yk = prob.flat(Y)
         accepted = False
         for _attempt in range(6):
+            if time.perf_counter() > deadline:
+                break
             for _lazy in range(4):  # add convex rows the last solution broke, then re-solve
                 y, t = step.solve([prob.speed_rows(Y, st.full), prob.box_rows(Y, st.sticky)], yk)
                 if y is None:
@@ -264,6 +283,9 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
                 break
             st.mu = max(4.0 * st.mu, 1e-2)
             stats.rejected += 1
+        if not accepted and time.perf_counter() > deadline:
+            stats.reason = "time limit"
+            break
         if not accepted:
             if method.on_stall(st):  # e.g. the ALM raises its penalty and tries again
                 continue
