@@ -59,6 +59,11 @@ BAD_SCENARIOS = {
 }
 
 
+from test_scenario import BAD  # noqa: E402  every refused class, reused through the command
+
+BAD_SCENARIOS.update({label: (json.dumps(d), needle) for label, d, needle in BAD})
+
+
 @pytest.mark.parametrize("case", sorted(BAD_SCENARIOS))
 def test_bad_scenario_exit_2_no_output(case, tmp_path, capsys, write_json):
     text, needle = BAD_SCENARIOS[case]
