@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from pdmsim.constraints import check
 from pdmsim.errors import InputError
@@ -13,7 +14,7 @@ from planners.projection import METHODS, Certificate, ProjectionResult, project
 from planners.projection.alm import ALM
 from planners.projection.iterate import State, _QPStep, _stack, linearise, Stats
 from planners.projection.problem import Problem, effective_margins, inflated
-from planners.projection.qp import QPSolver, solve_qpsolvers
+from planners.projection.qp import QPSolver, _Worker, solve_qpsolvers
 
 UNIT = np.array([[0.0, 0.0], [1.0, 1.0]])
 
@@ -181,3 +182,19 @@ def test_bad_input_raises_input_error():
         project(scn, scn.straight_line(), method="nope")
     with pytest.raises(InputError):
         project(scn, scn.straight_line(), margin=-1.0)
+
+
+def test_watchdog_kills_a_slow_solve_and_falls_back():
+    # A budget no solve can meet (a fresh worker needs far longer than 10 ms just to start
+    # Python): the worker is killed and the second solver answers.
+    _Worker.kill()
+    H = sp.diags(np.full(4, 2.0), format="csc")
+    g = -2.0 * np.array([1.0, 2.0, 3.0, 4.0])
+    C = sp.csc_matrix(np.eye(4))
+    solver = QPSolver(guard=True, time_budget=0.01)
+    res = solver.solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))
+    assert solver.n_timeouts == 1 and solver.n_fallbacks == 1 and res.solver == "clarabel"
+    np.testing.assert_allclose(res.x, [1.0, 2.0, 2.5, 2.5], atol=1e-6)
+    again = QPSolver(guard=True).solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))  # a fresh worker
+    assert again.solver.startswith("proxqp")
+    np.testing.assert_allclose(again.x, [1.0, 2.0, 2.5, 2.5], atol=1e-6)

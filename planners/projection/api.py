@@ -114,17 +114,18 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
 def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: float, options: dict):
     """(positions [m] (N, H, 2), info dict, warm-start state) for one sample."""
     Xs = prob.pin(prob.to_scaled(X))
-    if warm_state is None:
-        feas, _ = certify(prob.scn, prob.margins, prob.to_metres(Xs))
-        if feas:  # the projection of a feasible point is the point itself
-            return prob.to_metres(Xs), {"converged": True, "outer": 0, "inner": 0, "reason": "input feasible"}, None
+    feas, _ = certify(prob.scn, prob.margins, prob.to_metres(Xs))
+    if feas:  # the projection of a feasible point is the point itself
+        if warm_state is not None and warm_state.compatible(prob):
+            warm_state.Y = Xs.copy()
+        return prob.to_metres(Xs), {"converged": True, "outer": 0, "inner": 0, "reason": "input feasible"}, warm_state
     if method == "ipopt":
         from .ipopt import solve_ipopt
 
         Y, info = solve_ipopt(prob, Xs, deadline, **options)
         return prob.to_metres(Y), info, None
     from .alm import ALM
-    from .iterate import State, run
+    from .iterate import State, Stats, run
     from .qp import QPSolver
     from .scp import SCP
 
@@ -147,8 +148,9 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
         deep = stuck_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
             starts = [reroute(prob, Xs, deep), Xs]
-    stats, stages, best, last = None, 0, None, st.Y
-    for k in range(len(starts) + (1 if use_reroute else 0)):
+    stats, stages, best, last = Stats(reason="time limit"), 0, None, st.Y
+    n_stages = len(starts) + (1 if use_reroute else 0)
+    for k in range(n_stages):
         if k == len(starts):  # the last resort: re-route what is still stuck
             stuck = stuck_agents(prob, last)
             if not len(stuck):
@@ -160,9 +162,9 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
         left = deadline - time.perf_counter()
         if left <= 0:
             break
-        share = deadline if k == len(starts) - 1 and not use_reroute else time.perf_counter() + 0.5 * left
-        best, last, s = run(prob, Xs, st, meth, solver, min(share, deadline), max_outer=max_outer, tol_improve=tol)
-        stats = s if stats is None else _merge(stats, s)
+        share = deadline if k == n_stages - 1 else time.perf_counter() + 0.5 * left
+        best, last, s = run(prob, Xs, st, meth, solver, share, max_outer=max_outer, tol_improve=tol)
+        stats = _merge(stats, s)
         stages += 1
         if best is not None:
             break
