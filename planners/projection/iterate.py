@@ -158,7 +158,8 @@ class _QPStep:
         self.lo = r.lo
 
     def _solve(self, H, g, A, lo, hi):
-        key = (A.shape, H.nnz, hash(A.indices.tobytes()), hash(A.indptr.tobytes()), hash(H.indices.tobytes()))
+        key = (A.shape, H.nnz, hash(A.indices.tobytes()), hash(A.indptr.tobytes()),
+               hash(H.indices.tobytes()), hash(H.indptr.tobytes()))
         res = self.solver.solve(H, g, A, lo, hi, key=key)
         self.stats.qp_solves += 1
         self.stats.qp_iters += res.iters
