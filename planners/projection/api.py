@@ -166,14 +166,46 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
         best, last, s = run(prob, Xs, st, meth, solver, share, max_outer=max_outer, tol_improve=tol)
         stats = _merge(stats, s)
         stages += 1
+        if best is None and method == "alm" and time.perf_counter() < deadline:
+            best, last = _polish(prob, Xs, last, solver, deadline, stats)
         if best is not None:
             break
     Y = best if best is not None else last
     st.Y = Y.copy()
     info = {"converged": stats.converged, "outer": stats.outer, "inner": stats.qp_solves, "reason": stats.reason,
             "qp_iterations": stats.qp_iters, "qp_time_s": stats.qp_time, "rejected_steps": stats.rejected,
-            "qp_solvers": stats.solvers, "rho": st.rho, "stages": stages}
+            "qp_solvers": stats.solvers, "rho": st.rho, "stages": stages,
+            "scp_polish": stats.polished}
     return prob.to_metres(Y), info, st
+
+
+POLISH_DEPTH = 0.2  # share of the smallest radius: ALM iterates this close get an SCP polish
+POLISH_OUTER = 15
+
+
+def _polish(prob: Problem, Xs: np.ndarray, last: np.ndarray, solver, deadline: float, stats):
+    """SCP's hard half-planes from an ALM iterate that stalled just short of feasibility.
+
+    The ALM meets its rows only in the limit; near the end, with the penalty capped, it can
+    stall a few micrometres short. A few SCP steps from there (linearised rows as hard QP
+    rows) finish the job. Returns (best feasible or None, last iterate); ``stats`` absorbs
+    the counts.
+    """
+    from .iterate import State, run
+    from .scp import SCP
+
+    (_, _, _, pa), (_, _, _, po) = prob.penetrations(last)
+    depth = max(float(pa.max(initial=0.0)), float(po.max(initial=0.0)))
+    if depth > POLISH_DEPTH * prob.r.min():
+        return None, last
+    scp = SCP()
+    st = State.fresh(prob, last, scp.initial_rho(), 1.0)
+    best, new_last, s = run(prob, Xs, st, scp, solver, deadline, max_outer=POLISH_OUTER)
+    _merge(s, stats)
+    stats.polished = True
+    if best is not None:
+        stats.converged, stats.reason = s.converged, f"after an SCP polish: {s.reason}"
+    return best, (best if best is not None else last)
 
 
 def _merge(a, b):

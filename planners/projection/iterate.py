@@ -30,7 +30,8 @@ from pdmsim.constraints import TOL
 from .problem import ROW_EPS, Problem, Rows, normals
 from .qp import QPSolver
 
-SS_PASSES = 6  # semismooth passes per step (hinge active set re-guessed, cycling rows made exact)
+SS_PASSES = 6  # semismooth passes per step (hinge active set re-guessed from the last solution)
+SS_GROW_FROM = 4  # from this pass on the active set only grows
 SS_KINK = 1e-6  # scaled: rows this close to their kink count as settled either way
 MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any multiplier seen)
 
@@ -68,6 +69,7 @@ class Stats:
     converged: bool = False
     reason: str = ""
     solvers: dict = field(default_factory=dict)
+    polished: bool = False
 
 
 @dataclass
@@ -202,35 +204,21 @@ class _QPStep:
         if A.shape[0] == 0:  # ProxQP needs at least one row
             A, lo, hi = sp.csc_matrix((np.zeros(1), ([0], [0])), shape=(1, n_y)), np.array([-np.inf]), np.array([np.inf])
         act = self.lo - self.J @ yk > 0.0
-        exact = np.zeros(len(act), bool)  # rows that flipped: modelled exactly with a slack
         y = None
         for p in range(SS_PASSES):
-            H, g = self.penalty_objective(yk, act & ~exact)
-            k = int(exact.sum())
-            if k:
-                # t >= lo - a.y, t >= 0, rho/2 t^2: the hinge itself, for the few rows that cycle
-                idx = np.flatnonzero(exact)
-                Jx = self.J[idx]
-                A2 = sp.bmat([[A, None], [Jx, sp.identity(k)], [None, sp.identity(k)]], format="csc")
-                lo2 = np.concatenate([lo, self.lo[idx], np.zeros(k)])
-                hi2 = np.concatenate([hi, np.full(2 * k, np.inf)])
-                H2 = sp.block_diag([H, sp.identity(k) * st.rho], format="csc")
-                res = self._solve(H2, np.concatenate([g, np.zeros(k)]), A2, lo2, hi2)
-            else:
-                res = self._solve(H, g, A, lo, hi)
+            H, g = self.penalty_objective(yk, act)
+            res = self._solve(H, g, A, lo, hi)
             if not res.ok:
                 return None, None
-            y = res.x[:n_y]
+            y = res.x
             s = self.lo - self.J @ y
             new = s > 0.0
             # a row at the kink (|s| tiny) may sit on either side: the hinge is C^1 there
-            flip = (new != act) & ~exact & (np.abs(s) > SS_KINK)
-            if not flip.any():
+            if not np.any((new != act) & (np.abs(s) > SS_KINK)):
                 break
-            if p == 0:
-                act = new  # one plain re-guess of the active set
-            else:
-                exact |= flip  # rows that keep flipping get the exact (slack) form
+            act = new | act if p + 1 >= SS_GROW_FROM else new  # later passes only grow (no cycling)
+        # (Giving the rows that cycle an exact slack form cut the QP count by half but made
+        # ProxQP's sparse solver hang on some of those QPs, so the active set just grows.)
         return y, np.maximum(self.lo - self.J @ y, 0.0)
 
 

@@ -28,6 +28,7 @@ import scipy.sparse as sp
 BIG = 1e20  # ProxQP's "no bound"
 DENSE_MAX_VARS = 120
 CACHE_SIZE = 8
+MAX_TIMEOUTS = 3  # after this many hung solves a solver sends everything to its fallback
 
 
 @dataclass
@@ -226,8 +227,9 @@ def solve_qpsolvers(H, g, C, l, u, solver: str = "clarabel", time_limit: float =
 class QPSolver:
     """ProxQP with a watchdog (``guard``), one persistent object per pattern, and a fallback.
 
-    ``time_budget`` [s] bounds one solve in the worker; past it the worker is killed and the
-    problem goes to ``fallback`` (a qpsolvers name). ``eps`` is ProxQP's absolute tolerance.
+    ``time_budget`` [s] bounds one solve in the worker (less once typical solve times are
+    known, see ``budget``); past it the worker is killed and the problem goes to
+    ``fallback`` (a qpsolvers name). ``eps`` is ProxQP's absolute tolerance.
     """
 
     def __init__(self, guard: bool = True, time_budget: float = 10.0, eps: float = 1e-9,
@@ -235,25 +237,43 @@ class QPSolver:
         self.guard, self.time_budget, self.eps, self.max_iter = guard, time_budget, eps, max_iter
         self.fallback, self.warm = fallback, warm
         self._cache: OrderedDict = OrderedDict()
+        self._times: list = []
+        self._nnz = 0
         self.n_solves = self.n_timeouts = self.n_fallbacks = 0
+
+    def budget(self) -> float:
+        """Seconds this solve may take: ``time_budget``, or far less once typical times are known.
+
+        A hung ProxQP never returns, so waiting the full budget each time is costly; a solve
+        that takes 30x the median of this solver's recent solves (and over 0.5 s) is treated
+        as hung.
+        """
+        if len(self._times) < 5:
+            return min(self.time_budget, 0.5 + 2e-5 * self._nnz)
+        return min(self.time_budget, max(0.5, 30.0 * float(np.median(self._times[-50:]))))
 
     def solve(self, H, g, C, l, u, key=None) -> QPResult:
         """H (n, n) csc, g (n,), C (m, n) csc, l, u (m,); ``key`` names the sparsity pattern."""
         self.n_solves += 1
         H, C = sp.csc_matrix(H), sp.csc_matrix(C)
+        self._nnz = H.nnz + C.nnz
+        if self.n_timeouts >= MAX_TIMEOUTS:  # ProxQP keeps hanging on this problem: stop asking
+            self.n_fallbacks += 1
+            return solve_qpsolvers(H, g, C, l, u, self.fallback, self.time_budget)
         args = (key, H, np.asarray(g, float), C, np.asarray(l, float), np.asarray(u, float),
                 self.eps, self.max_iter, self.warm)
         if not self.guard:
             res = QPResult(*_proxqp_solve(self._cache, *args))
         else:
             t0 = time.perf_counter()
-            reply = _Worker.call(args, self.time_budget)
+            reply = _Worker.call(args, self.budget())
             if reply is not None:
                 res = QPResult(*reply)
             else:
                 self.n_timeouts += 1
                 res = QPResult(None, None, "timeout", 0, time.perf_counter() - t0, "proxqp")
         if res.ok:
+            self._times.append(res.time_s)
             return res
         # every QP built here is feasible (the current iterate satisfies its rows), so a
         # reported infeasibility is ProxQP's mistake: ask the second solver
