@@ -119,8 +119,21 @@ def _recv(stream):
     return pickle.loads(_read_exact(stream, n))
 
 
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this worker when its parent dies (a hung solve holds the GIL, so
+    no Python-level check could run)."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except Exception:  # pragma: no cover - not Linux
+        pass
+
+
 def worker_main() -> None:  # pragma: no cover - runs in the child process
     """Serve solves over stdin/stdout (``python -m planners.projection.qp``)."""
+    _die_with_parent()
     cache: OrderedDict = OrderedDict()
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing but replies may reach the pipe
