@@ -9,7 +9,8 @@ import pytest
 from pdmsim.constraints import check, closest_approach
 from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
-from planners.classical.prioritized import inflate, plan_prioritized
+from pdmsim.margins import inflated, resolve_margins
+from planners.classical.prioritized import plan_prioritized
 from planners.classical.roadmap import build_roadmap
 from planners.classical.spacetime import segment_clear
 
@@ -57,7 +58,7 @@ def random_scenario(seed: int, n: int, m: int) -> Scenario:
 def assert_feasible_with_margin(scn, res, margin):
     assert res.solved and res.trajectories.shape == (scn.n_agents, scn.horizon, 2)
     assert check(scn, res.trajectories).feasible
-    assert check(inflate(scn, margin), res.trajectories).feasible
+    assert check(inflated(scn, margin), res.trajectories).feasible
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -76,9 +77,8 @@ def test_generated_families_pass_check(family):
     scn = generators.generate(family, seed=3)
     res = plan_prioritized(scn, seed=3, time_limit=20)  # the tracker's margin
     assert res.solved, res.stats
-    from planners.classical.prioritized import default_margin
 
-    assert_feasible_with_margin(scn, res, default_margin(scn))
+    assert_feasible_with_margin(scn, res, resolve_margins(scn))
 
 
 def test_gap_swap_needs_waiting_and_is_solved():
@@ -137,11 +137,15 @@ def test_same_seed_same_plan():
     np.testing.assert_array_equal(a.trajectories, b.trajectories)
 
 
-def test_start_inside_margin_is_a_failure_not_a_plan():
+def test_margin_is_capped_where_a_start_cannot_keep_it():
     # Starts 0.001 m apart (surface to surface): feasible as given, not with a 0.003 m margin.
+    # Endpoints are fixed (the robot rests there), so that agent's margin shrinks to fit.
     scn = scenario([[0.3, 0.5], [0.341, 0.5]], [[0.7, 0.3], [0.7, 0.7]], 0.02, 0.5)
     res = plan_prioritized(scn, seed=0, margin=0.003)
-    assert not res.solved and "closer than the margin" in res.stats["reason"]
+    capped = resolve_margins(scn, 0.003)
+    np.testing.assert_allclose(capped, [0.0005, 0.0005])
+    assert res.solved
+    assert_feasible_with_margin(scn, res, capped)
 
 
 def test_bad_margin_is_input_error():

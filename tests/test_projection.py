@@ -13,7 +13,8 @@ from pdmsim.scenario import Scenario
 from planners.projection import METHODS, Certificate, ProjectionResult, project
 from planners.projection.alm import ALM
 from planners.projection.iterate import State, _QPStep, _stack, linearise, Stats
-from planners.projection.problem import Problem, effective_margins, inflated
+from pdmsim.margins import endpoint_capped, inflated
+from planners.projection.problem import Problem
 from planners.projection.qp import QPSolver, _Worker, solve_qpsolvers
 
 UNIT = np.array([[0.0, 0.0], [1.0, 1.0]])
@@ -121,7 +122,7 @@ def test_margin_inflates_agent_radii():
     res = project(scn, scn.straight_line(), margin=m)
     assert res.feasible
     assert res.certificate.margin == m and res.certificate.margin_applied == pytest.approx(m)
-    assert check(inflated(scn, effective_margins(scn, m)), res.positions).feasible
+    assert check(inflated(scn, endpoint_capped(scn, np.full(scn.n_agents, m))), res.positions).feasible
     d = np.linalg.norm(res.positions[0] - res.positions[2], axis=-1).min()
     assert d >= 2 * (0.05 + m) - 1e-6
 
@@ -129,7 +130,7 @@ def test_margin_inflates_agent_radii():
 def test_margin_is_capped_by_the_endpoints_clearance():
     scn = Scenario("wall", "test", UNIT, 8, 0.1, np.array([[0.05, 0.5]]), np.array([[0.5, 0.5]]),
                    np.array([0.04]), np.array([1.0])).validate()
-    np.testing.assert_allclose(effective_margins(scn, 0.05), [0.01])
+    np.testing.assert_allclose(endpoint_capped(scn, np.full(scn.n_agents, 0.05)), [0.01])
 
 
 def test_batch_and_warm_start():

@@ -8,9 +8,9 @@ until the time limit. The result lives on the scenario's own grid (H waypoints, 
 returned as solved only after ``pdmsim.constraints.check`` finds it feasible with every radius
 inflated by the margin (discrete and continuous); anything else is reported as a failure.
 
-Margins (m_i per agent, the tracker's error bound by default): agent-agent centres keep
-r_i + m_i + r_j + m_j apart, agent-obstacle r_i + m_i + rho_k, and each disc stays m_i inside
-the workspace walls.
+Margins (m_i per agent, ``pdmsim.margins``: the tracker's error bound by default, capped where
+a start or goal cannot keep it): agent-agent centres keep r_i + m_i + r_j + m_j apart,
+agent-obstacle r_i + m_i + rho_k, and each disc stays m_i inside the workspace walls.
 """
 from __future__ import annotations
 
@@ -22,22 +22,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pdmsim.constraints import check
-from pdmsim.errors import InputError
+from pdmsim.margins import inflated, resolve_margins
 from pdmsim.scenario import Scenario
 
-from .roadmap import build_roadmap, free_points
+from .roadmap import build_roadmap
 from .spacetime import Obstacles, search
 
-FALLBACK_MARGIN = 0.003  # metres; used until controllers.tracker exposes its error bound
-
-
-def default_margin(scn: Scenario) -> np.ndarray:
-    """(N,) the tracker's error bound per agent [m] (``controllers.tracker``), else ``FALLBACK_MARGIN``."""
-    try:
-        from controllers.tracker import tracking_error_bound
-    except ImportError:
-        return np.full(scn.n_agents, FALLBACK_MARGIN)
-    return np.broadcast_to(np.asarray(tracking_error_bound(scn.vmax, scn.dt), float), (scn.n_agents,)).copy()
 
 
 @dataclass
@@ -51,11 +41,6 @@ class PPResult:
     @property
     def info(self) -> dict:
         return self.stats
-
-
-def inflate(scn: Scenario, margin) -> Scenario:
-    """The scenario with agent radii grown by ``margin`` (scalar or (N,)): the referee for the margin."""
-    return dataclasses.replace(scn, radii=scn.radii + margin)
 
 
 def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
@@ -72,10 +57,7 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     """
     t0 = time.perf_counter()
     deadline = t0 + float(time_limit)
-    m = default_margin(scn) if margin is None else np.asarray(margin, float)
-    if m.shape not in ((), (scn.n_agents,)) or not np.all(np.isfinite(m)) or np.any(m < 0):
-        raise InputError(f"margin: must be a non-negative number or one per agent, got {margin!r}")
-    m = np.broadcast_to(m, (scn.n_agents,)).copy()
+    m = resolve_margins(scn, margin)
     rng = np.random.default_rng(seed)
     n, H = scn.n_agents, scn.horizon
     stats = {"restarts": 0, "expanded": 0, "margin": float(m.max()), "roadmap_vertices": 0}
@@ -84,18 +66,8 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
         stats.update(reason=reason, time_s=round(time.perf_counter() - t0, 4))
         return PPResult(None, False, stats)
 
-    big = inflate(scn, m)
+    big = inflated(scn, m)
     clear = big.radii
-    for which, pts in (("start", scn.starts), ("goal", scn.goals)):
-        bad = np.flatnonzero(~np.array([free_points(p[None], scn.workspace, scn.obstacle_centers,
-                                                    scn.obstacle_radii, c)[0] for p, c in zip(pts, clear)]))
-        if bad.size:
-            return fail(f"agent {bad[0]}: {which} is within the margin of an obstacle or wall")
-        gap = np.linalg.norm(pts[:, None] - pts[None], axis=-1) - (clear[:, None] + clear[None])
-        np.fill_diagonal(gap, np.inf)
-        if np.any(gap < 0):
-            i, j = np.unravel_index(int(np.argmin(gap)), gap.shape)
-            return fail(f"agents {min(i, j)} and {max(i, j)}: {which}s are closer than the margin allows")
 
     # One roadmap per agent class; every start and goal is a vertex of its class's roadmap.
     step = scn.step_limits

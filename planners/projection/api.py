@@ -10,7 +10,9 @@ from pdmsim.constraints import check, continuous_penetrations, violation_amounts
 from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
 
-from .problem import Problem, effective_margins, inflated, tracker_margin
+from pdmsim.margins import inflated, resolve_margins
+
+from .problem import Problem
 from .reroute import reroute, stuck_agents
 
 METHODS = ("alm", "scp", "ipopt")
@@ -78,20 +80,20 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
             time_limit: float = DEFAULT_TIME_LIMIT, **options) -> ProjectionResult:
     """Project X (N, H, 2) or (K, N, H, 2) [m] onto the feasible set of ``scn``.
 
-    margin: metres added to every agent radius (None: the tracker's error bound; capped per
-    agent by the clearance of its own start and goal). warm: a previous result for the same
+    margin: metres added to every agent radius (None: the tracker's error bound for each
+    agent's speed; capped per agent by the clearance of its own start and goal). warm: a previous result for the same
     scenario (and batch size) whose iterates, multipliers, penalty and lazy rows are reused.
     time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
     """
     if method not in METHODS:
         raise InputError(f"--method: unknown projection method {method!r}; expected one of {', '.join(METHODS)}")
     X = _validate(scn, X)
-    margin = tracker_margin() if margin is None else float(margin)
-    if margin < 0 or not np.isfinite(margin):
+    if margin is not None and not (np.isfinite(margin) and margin >= 0):
         raise InputError(f"--margin: must be a finite number >= 0, got {margin:g}")
+    margins = resolve_margins(scn, margin)
+    margin = float(margins.max(initial=0.0)) if margin is None else float(margin)
     batch = X.ndim == 4
     Xs = X if batch else X[None]
-    margins = effective_margins(scn, margin)
     prob = Problem(scn, margins)
     warm_states = list(warm.states) if warm is not None and len(warm.states) == len(Xs) else [None] * len(Xs)
     out, certs, states = np.empty_like(Xs), [], []

@@ -22,59 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from pdmsim import constraints as C
+from pdmsim.margins import inflated
 from pdmsim.scenario import Scenario
 
 N_FACES = 16  # inscribed polygon of the speed disc; its faces lie at cos(pi/16) = 0.981 of vmax*dt
 FACE_GAMMA = 0.35  # a face enters the QP once the current step reaches this share of its offset
 ROW_EPS = 1e-7  # scaled units: rows aim this far inside so round-off never crosses TOL
-
-
-def tracker_margin() -> float:
-    """The tracker's error bound [m], imported lazily (controllers.tracker); 0.0 if absent."""
-    try:
-        from controllers import tracker  # noqa: WPS433 (lazy: written by another engineer)
-    except Exception:  # pragma: no cover - depends on the other module's state
-        return 0.0
-    if hasattr(tracker, "TRACKING_ERROR_BOUND"):
-        return float(tracker.TRACKING_ERROR_BOUND)
-    if hasattr(tracker, "tracking_error_bound"):
-        try:
-            return float(tracker.tracking_error_bound())
-        except TypeError:
-            return 0.0
-    return 0.0
-
-
-def effective_margins(scn: Scenario, margin: float) -> np.ndarray:
-    """(N,) per-agent radius inflation [m]: ``margin``, capped so the fixed endpoints keep it.
-
-    A start or goal closer than ``margin`` to a wall, an obstacle or another agent's endpoint
-    would make the inflated problem infeasible at a point the projection may not move; that
-    agent's inflation is reduced to the clearance its endpoints have.
-    """
-    m = np.full(scn.n_agents, float(margin))
-    if margin <= 0:
-        return np.maximum(m, 0.0)
-    lo, hi = scn.workspace
-    r = scn.radii
-    for pts in (scn.starts, scn.goals):
-        wall = np.minimum(pts - lo, hi - pts).min(axis=1) - r
-        m = np.minimum(m, wall)
-        if scn.n_obstacles:
-            gap = np.linalg.norm(pts[:, None] - scn.obstacle_centers[None], axis=-1) - scn.obstacle_radii - r[:, None]
-            m = np.minimum(m, gap.min(axis=1))
-        if scn.n_agents > 1:
-            gap = np.linalg.norm(pts[:, None] - pts[None], axis=-1) - (r[:, None] + r[None])
-            np.fill_diagonal(gap, np.inf)
-            m = np.minimum(m, 0.5 * gap.min(axis=1))
-    return np.maximum(m, 0.0)
-
-
-def inflated(scn: Scenario, m: np.ndarray) -> Scenario:
-    """The scenario with every agent radius grown by m (N,) [m]; obstacles unchanged."""
-    from dataclasses import replace
-
-    return replace(scn, radii=scn.radii + m)
 
 
 @dataclass
