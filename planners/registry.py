@@ -15,6 +15,7 @@ from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
 
 ALL_METHODS = ("pdm", "dm", "gdm", "pp", "scp", "straight")
+TIME_LIMIT_S = 60.0  # per plan: a planner that needs longer reports failure
 
 
 @dataclass
@@ -30,14 +31,14 @@ def _straight(scn: Scenario, seed: int) -> PlanOutcome:
 def _scp(scn: Scenario, seed: int) -> PlanOutcome:
     from planners.projection import project
 
-    res = project(scn, scn.straight_line(), method="scp", seed=seed)
+    res = project(scn, scn.straight_line(), method="scp", seed=seed, time_limit=TIME_LIMIT_S)
     return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
 
 
 def _pp(scn: Scenario, seed: int) -> PlanOutcome:
     from planners.classical.prioritized import plan_prioritized
 
-    res = plan_prioritized(scn, seed=seed)
+    res = plan_prioritized(scn, seed=seed, time_limit=TIME_LIMIT_S)
     return PlanOutcome(res.trajectories if res.solved else None, dict(res.stats))
 
 
