@@ -27,7 +27,11 @@ def _add_common_out(p, required=True):
 def build_parser() -> argparse.ArgumentParser:
     from planners.registry import ALL_METHODS
 
-    ap = _Parser(prog="pdmsim", description=__doc__.splitlines()[0])
+    ap = _Parser(prog="pdmsim",
+                 description="Plan collision-free trajectories for teams of disc robots and prove "
+                             "them in MuJoCo.",
+                 epilog="Exit status: 0 success (check: feasible; simulate: no contact), 1 the plan "
+                        "is infeasible or made contact, 2 bad input or usage.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("generate", help="generate a scenario of a family")
