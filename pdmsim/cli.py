@@ -71,9 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="generate, plan, check, simulate and render into a folder")
     p.add_argument("--out", default="demo_out", help="folder for the outputs (default: demo_out)")
-    p.add_argument("--scenario", default=None, help="scenario file (default: the shipped OD1)")
+    p.add_argument("--scenario", default=None, help="scenario file (default: generate one)")
+    p.add_argument("--family", default="obstacle-dense", help="family to generate (default: obstacle-dense)")
     p.add_argument("--method", default=None, help="planner (default: the best one present)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed for the generator and the planner")
 
     p = sub.add_parser("dataset", help="build a training dataset with the prioritized planner")
     p.add_argument("family")
@@ -191,7 +192,8 @@ def cmd_simulate(a) -> int:
 def cmd_demo(a) -> int:
     from .pipeline import run_demo
 
-    return run_demo(out_dir=Path(a.out), scenario_path=a.scenario, method=a.method, seed=a.seed)
+    return run_demo(out_dir=Path(a.out), scenario_path=a.scenario, method=a.method, seed=a.seed,
+                    family=a.family)
 
 
 def cmd_dataset(a) -> int:
@@ -218,6 +220,9 @@ def main(argv=None) -> int:
         msg = str(err)
         print(msg if msg.startswith("pdmsim") else f"pdmsim: error: {msg}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # stdout closed early (e.g. piped into head): stop quietly
+        sys.stderr.close()
+        return 141
     except OSError as err:  # e.g. an output folder that cannot be written
         where = err.filename or "output"
         print(f"pdmsim: error: {where}: {err.strerror or err}", file=sys.stderr)

@@ -9,7 +9,7 @@ import numpy as np
 from .scenario import Scenario
 
 VIDEO_FPS = 25.0
-DEMO_SCENARIO = Path(__file__).resolve().parent.parent / "assets" / "scenarios" / "OD1.json"
+DEMO_FAMILY = "obstacle-dense"
 # Best first: the first method present that returns a feasible plan is used by the demo.
 DEMO_METHODS = ("pdm", "pp", "scp", "straight")
 
@@ -36,10 +36,11 @@ def simulate_and_render(scn: Scenario, trajectories: np.ndarray, *, video: str |
 
 
 def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None = None,
-             seed: int = 0) -> int:
-    """Plan -> check -> simulate -> video + PNG into ``out_dir``; print where they are.
+             seed: int = 0, family: str = DEMO_FAMILY) -> int:
+    """Generate (or load) -> plan -> check -> simulate -> video + PNG into ``out_dir``.
 
-    Returns the exit status: 0 when the plan is feasible and the run made no contact.
+    Prints where the outputs are. Returns the exit status: 0 when the plan is feasible and
+    the run made no contact.
     """
     from planners.registry import available, plan
 
@@ -48,10 +49,15 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
     from .plot import plot_plan
     from .scenario import load_scenario, save_scenario
 
-    scn = load_scenario(scenario_path or DEMO_SCENARIO)
+    if scenario_path is None:
+        from .generators import generate
+
+        scn = generate(family, seed=seed)
+    else:
+        scn = load_scenario(scenario_path)
     out_dir.mkdir(parents=True, exist_ok=True)
     save_scenario(scn, out_dir / "scenario.json")
-    print(f"scenario {scn.name}: {scn.n_agents} agents, {scn.n_obstacles} obstacles, H={scn.horizon}")
+    print(f"scenario {scn.name} ({scn.family}): {scn.n_agents} agents, {scn.n_obstacles} obstacles, H={scn.horizon}")
 
     outcome, used = None, None
     for name in ([method] if method else [m for m in DEMO_METHODS if available(m)]):
