@@ -199,3 +199,24 @@ def test_watchdog_kills_a_slow_solve_and_falls_back():
     again = QPSolver(guard=True).solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))  # a fresh worker
     assert again.solver.startswith("proxqp")
     np.testing.assert_allclose(again.x, [1.0, 2.0, 2.5, 2.5], atol=1e-6)
+
+
+def test_ipopt_is_continuous_time_safe_with_inflated_radii():
+    # The crossing that only the continuous check sees (waypoints apart, middle segments not),
+    # plus a noisy random instance with cylinders: a converged IPOPT solution must pass the
+    # referee with the margin-inflated radii, between waypoints included (its separating-normal
+    # rows are exact, not a waypoint/midpoint surrogate).
+    a, m = 0.2, 0.01
+    cross = Scenario("cross", "test", UNIT, 4, 0.1, np.array([[0.5 - 1.5 * a, 0.5], [0.5, 0.5 - 1.5 * a]]),
+                     np.array([[0.5 + 1.5 * a, 0.5], [0.5, 0.5 + 1.5 * a]]), np.full(2, 0.04), np.full(2, 3.0)).validate()
+    rand = random_scenario(1)  # (seed 0 with this margin: IPOPT reports local infeasibility)
+    X_rand = rand.straight_line() + np.random.default_rng(1).normal(0, 0.02, (rand.n_agents, rand.horizon, 2))
+    for scn, X in ((cross, cross.straight_line()), (rand, X_rand)):
+        res = project(scn, X, method="ipopt", margin=m, time_limit=30)
+        assert res.certificate.converged, res.certificate.reason
+        big = inflated(scn, endpoint_capped(scn, np.full(scn.n_agents, m)))
+        rep = check(big, res.positions)
+        assert rep.feasible and rep.continuous_collisions == 0, rep.details
+        assert check(scn, res.positions).feasible
+        np.testing.assert_array_equal(res.positions[:, 0], scn.starts)
+        np.testing.assert_array_equal(res.positions[:, -1], scn.goals)

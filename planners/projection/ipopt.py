@@ -1,90 +1,198 @@
 """The reference peer: the exact non-convex projection solved by IPOPT through CasADi.
 
-``min |Y - X|^2`` over the free waypoints with the true constraints in squared form:
-``|Y[i,h+1] - Y[i,h]|^2 <= (vmax dt)^2``, the workspace as variable bounds, and
-``|rel|^2 >= R^2`` for agent pairs and agent-obstacle pairs at every waypoint *and* at every
-segment midpoint (the continuous-time check is non-smooth; the midpoint rows are the usual
-smooth surrogate, so a result may still fail the continuous check -- the benchmark counts it
-as a failure). Pairs that stay far apart in the input are left out when the problem is large
-(a fixed candidate set: IPOPT cannot add rows on the way).
+``min |Y - X|^2`` over the free waypoints (the same objective as ALM/SCP, so distances are
+comparable) subject to the true speed discs ``|Y[i,h+1] - Y[i,h]|^2 <= (vmax dt)^2``, the
+workspace as variable bounds, and *continuous-time* collision avoidance in its exact smooth
+form: one separating normal ``n`` (2 extra variables, ``|n|^2 <= 1``) per near segment pair,
+with ``n . rel(h) >= R`` and ``n . rel(h+1) >= R`` at both ends of the segment h -> h+1.
+
+Why this is exact (not a surrogate): over one segment the relative motion ``rel(t)`` of two
+agents (or of an agent and a cylinder centre) is a line segment, and a line segment keeps a
+distance >= R from the origin iff some |n| <= 1 has ``n . p >= R`` at both of its ends (the
+half-plane contains the segment, a convex combination of its ends; conversely the unit vector
+to the segment's closest point is such an n). So a point satisfying these rows passes the
+referee's continuous check, waypoints included -- no sampling, no sagitta bound needed.
+
+Rows exist only for segment pairs near in the initial iterate (``near_agent_pairs`` /
+``near_obstacle_pairs`` with a generous margin). A solution can still bring a pair that had
+no rows into contact; those pairs are then added and IPOPT re-solves from its last solution
+(a few rounds, within the deadline), so a returned "converged" solution has rows for every
+segment pair that touches.
 """
 from __future__ import annotations
 
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
-from pdmsim.constraints import pair_indices
+from .problem import ROW_EPS, Problem, normals
 
-from .problem import ROW_EPS, Problem
-
-FAR = 0.35  # scaled: pairs farther apart than this everywhere in the input are dropped (large N)
-
-
-def _candidates(prob: Problem, X: np.ndarray):
-    """Agent pairs (i, j) and agent-obstacle pairs (i, k) that the projection may bring together."""
-    i, j = pair_indices(prob.N)
-    if len(i) * prob.H > 20000:
-        d = np.linalg.norm(X[i] - X[j], axis=-1).min(axis=1) - prob.r[i] - prob.r[j]
-        i, j = i[d < FAR], j[d < FAR]
-    M = len(prob.orad)
-    io, ko = np.repeat(np.arange(prob.N), M), np.tile(np.arange(M), prob.N)
-    if M and prob.N * M * prob.H > 20000:
-        d = np.linalg.norm(X[io] - prob.centers[ko][:, None], axis=-1).min(axis=1) - prob.r[io] - prob.orad[ko]
-        io, ko = io[d < FAR], ko[d < FAR]
-    return i, j, io, ko
+CAND_FACTOR = 2.0  # candidate margin = CAND_FACTOR * prob.reach (scaled): pairs this near get rows
+MAX_ROUNDS = 6  # re-solves after adding pairs the previous solution brought into contact
 
 
-def solve_ipopt(prob: Problem, X: np.ndarray, deadline: float, **_ignored) -> tuple[np.ndarray, dict]:
-    """IPOPT from the input X (scaled, pinned (N, H, 2)). Returns (Y scaled, info)."""
+def _selector(prob: Problem, i: np.ndarray, h: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Affine map ``y -> positions`` of waypoints (i, h): (2K, n_y) matrix S and (2K,) constant b.
+
+    Row 2k + c is coordinate c of waypoint (i[k], h[k]); fixed endpoints go into b.
+    """
+    K = len(i)
+    rows, cols = [], []
+    b = np.zeros((K, 2))
+    free = (h >= 1) & (h <= prob.H - 2)
+    k = np.flatnonzero(free)
+    col = prob.var(i[k], h[k])
+    for c in range(2):
+        rows.append(2 * k + c), cols.append(col + c)
+    s0, s1 = h == 0, h == prob.H - 1
+    b[s0], b[s1] = prob.start[i[s0]], prob.goal[i[s1]]
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    S = sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(2 * K, prob.n_y))
+    return S, b.reshape(-1)
+
+
+def _casadi_sparse(S: sp.spmatrix):
+    import casadi as ca
+
+    S = S.tocsc()
+    S.sort_indices()
+    sp_ = ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist())
+    return ca.DM(sp_, S.data.tolist())
+
+
+class _PairSet:
+    """Segment pairs with rows: agent-agent (h, i, j) and agent-obstacle (h, i, k), deduplicated."""
+
+    def __init__(self, prob: Problem):
+        self.prob = prob
+        self.aa: set = set()
+        self.ao: set = set()
+
+    def add(self, Y: np.ndarray, margin: float) -> int:
+        """Add segment pairs within ``margin`` (scaled) in Y; returns how many were new."""
+        (h, i, j), (ho, io, ko) = self.prob.near(Y, margin)
+        new_aa = set(zip(h.tolist(), i.tolist(), j.tolist())) - self.aa
+        new_ao = set(zip(ho.tolist(), io.tolist(), ko.tolist())) - self.ao
+        self.aa |= new_aa
+        self.ao |= new_ao
+        return len(new_aa) + len(new_ao)
+
+    def arrays(self):
+        aa = np.array(sorted(self.aa), int).reshape(-1, 3)
+        ao = np.array(sorted(self.ao), int).reshape(-1, 3)
+        return aa, ao
+
+
+def _relative_maps(prob: Problem, aa: np.ndarray, ao: np.ndarray):
+    """Affine maps of the relative positions at both segment ends, rows of all pairs stacked.
+
+    Returns (D0, c0, D1, c1, R, rel0, rel1) where ``D_e y + c_e`` (2K,) is rel at end e
+    (e = 0: waypoint h, 1: h+1) for the K = len(aa) + len(ao) pairs, R (K,) their required
+    distance (inflated radii, scaled, plus ROW_EPS).
+    """
+    maps = []
+    for e in (0, 1):
+        Si, bi = _selector(prob, aa[:, 1], aa[:, 0] + e)
+        Sj, bj = _selector(prob, aa[:, 2], aa[:, 0] + e)
+        So, bo = _selector(prob, ao[:, 1], ao[:, 0] + e)
+        D = sp.vstack([Si - Sj, So]).tocsr()
+        c = np.concatenate([bi - bj, bo - prob.centers[ao[:, 2]].reshape(-1)])
+        maps.append((D, c))
+    R = np.concatenate([prob.r[aa[:, 1]] + prob.r[aa[:, 2]], prob.r[ao[:, 1]] + prob.orad[ao[:, 2]]]) + ROW_EPS
+    return maps, R
+
+
+def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, ao: np.ndarray,
+                 n_prev: dict, budget: float):
+    """One IPOPT solve with rows for the given pairs, from y0. Returns (y, normals dict, stats)."""
     import casadi as ca
 
     N, H = prob.N, prob.H
-    if prob.n_y == 0:
-        return X.copy(), {"converged": True, "outer": 0, "inner": 0, "reason": "no free waypoints"}
+    K = len(aa) + len(ao)
     y = ca.SX.sym("y", prob.n_y)
-    coords = []
-    for c in range(2):
-        free = ca.reshape(y[c::2], N, H - 2)  # column h-1 holds waypoint h of every agent
-        coords.append(ca.horzcat(ca.DM(prob.start[:, c]), free, ca.DM(prob.goal[:, c])))
-    Px, Py = coords
+    nv = ca.SX.sym("n", 2 * K)
     g, lbg, ubg = [], [], []
-    # speed discs
-    dx, dy = Px[:, 1:] - Px[:, :-1], Py[:, 1:] - Py[:, :-1]
-    g.append(ca.vec(dx ** 2 + dy ** 2))
-    s2 = np.repeat((prob.step * (1 - 1e-9)) ** 2, 1)[:, None] * np.ones((1, H - 1))
-    ubg.append(s2.reshape(-1, order="F"))
+    # speed discs, exact (squared form is smooth and convex)
+    i_all = np.repeat(np.arange(N), H - 1)
+    h_all = np.tile(np.arange(H - 1), N)
+    S0, b0 = _selector(prob, i_all, h_all)
+    S1, b1 = _selector(prob, i_all, h_all + 1)
+    dstep = ca.mtimes(_casadi_sparse((S1 - S0).tocsr()), y) + ca.DM(b1 - b0)
+    g.append(dstep[0::2] ** 2 + dstep[1::2] ** 2)
+    ubg.append(np.repeat((prob.step * (1 - 1e-9)) ** 2, H - 1))
     lbg.append(np.full(N * (H - 1), -np.inf))
-    i, j, io, ko = _candidates(prob, X)
-    mx, my = 0.5 * (Px[:, 1:] + Px[:, :-1]), 0.5 * (Py[:, 1:] + Py[:, :-1])
-    if len(i):
-        ii, jj = i.tolist(), j.tolist()
-        R2 = ((prob.r[i] + prob.r[j] + ROW_EPS) ** 2)[:, None]
-        for ax, ay, w in ((Px, Py, H), (mx, my, H - 1)):
-            ex, ey = ax[ii, :] - ax[jj, :], ay[ii, :] - ay[jj, :]
-            g.append(ca.vec(ex ** 2 + ey ** 2))
-            lbg.append((R2 * np.ones((1, w))).reshape(-1, order="F"))
-            ubg.append(np.full(len(i) * w, np.inf))
-    if len(io):
-        R2 = ((prob.r[io] + prob.orad[ko] + ROW_EPS) ** 2)[:, None]
-        cx, cy = prob.centers[ko, 0][:, None], prob.centers[ko, 1][:, None]
-        iol = io.tolist()
-        for ax, ay, w in ((Px, Py, H), (mx, my, H - 1)):
-            ex, ey = ax[iol, :] - ca.repmat(ca.DM(cx), 1, w), ay[iol, :] - ca.repmat(ca.DM(cy), 1, w)
-            g.append(ca.vec(ex ** 2 + ey ** 2))
-            lbg.append((R2 * np.ones((1, w))).reshape(-1, order="F"))
-            ubg.append(np.full(len(io) * w, np.inf))
-    x = prob.flat(X)
+    keys = [("a",) + tuple(r) for r in aa.tolist()] + [("o",) + tuple(r) for r in ao.tolist()]
+    n0 = np.zeros((K, 2))
+    if K:
+        maps, R = _relative_maps(prob, aa, ao)
+        rel = []
+        for D, c in maps:
+            rel.append(ca.mtimes(_casadi_sparse(D), y) + ca.DM(c))
+        nx, ny = nv[0::2], nv[1::2]
+        for r in rel:  # n . rel(end) >= R at both ends of each segment
+            g.append(nx * r[0::2] + ny * r[1::2])
+            lbg.append(R)
+            ubg.append(np.full(K, np.inf))
+        g.append(nx ** 2 + ny ** 2)
+        lbg.append(np.full(K, -np.inf))
+        ubg.append(np.ones(K))
+        # initial normals: kept from the previous round, else from the geometry of y0
+        r0 = (maps[0][0] @ y0 + maps[0][1]).reshape(-1, 2)
+        r1 = (maps[1][0] @ y0 + maps[1][1]).reshape(-1, 2)
+        geo, _ = normals(r0, r1, R)
+        n0 = np.array([n_prev.get(k, geo[q]) for q, k in enumerate(keys)]).reshape(K, 2)
     f = ca.sumsqr(y - ca.DM(x))
     rr = np.tile(np.repeat(prob.r, 2), H - 2)
-    lbx = np.tile(prob.lo, N * (H - 2)) + rr + ROW_EPS
-    ubx = np.tile(prob.hi, N * (H - 2)) - rr - ROW_EPS
-    budget = max(deadline - time.perf_counter(), 1.0)
+    lbx = np.concatenate([np.tile(prob.lo, N * (H - 2)) + rr + ROW_EPS, np.full(2 * K, -1.0)])
+    ubx = np.concatenate([np.tile(prob.hi, N * (H - 2)) - rr - ROW_EPS, np.full(2 * K, 1.0)])
     opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_cpu_time": budget,
             "ipopt.max_iter": 3000, "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-10}
-    solver = ca.nlpsol("proj", "ipopt", {"x": y, "f": f, "g": ca.vertcat(*g)}, opts)
-    sol = solver(x0=np.clip(x, lbx, ubx), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
-    st = solver.stats()
-    Y = prob.unflat(np.asarray(sol["x"]).reshape(-1))
-    return Y, {"converged": bool(st.get("success", False)), "outer": int(st.get("iter_count", 0)),
-               "inner": int(st.get("iter_count", 0)), "reason": str(st.get("return_status", ""))}
+    w = ca.vertcat(y, nv)
+    solver = ca.nlpsol("proj", "ipopt", {"x": w, "f": f, "g": ca.vertcat(*g)}, opts)
+    w0 = np.clip(np.concatenate([y0, n0.reshape(-1)]), lbx, ubx)
+    sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+    wsol = np.asarray(sol["x"]).reshape(-1)
+    nsol = wsol[prob.n_y:].reshape(K, 2)
+    return wsol[:prob.n_y], {k: nsol[q] for q, k in enumerate(keys)}, solver.stats()
+
+
+def solve_ipopt(prob: Problem, X: np.ndarray, deadline: float, **_ignored) -> tuple[np.ndarray, dict]:
+    """IPOPT from the input X (scaled, pinned (N, H, 2)). Returns (Y scaled, info).
+
+    info: converged (IPOPT succeeded and no segment pair without rows touches), outer (solve
+    rounds), inner (IPOPT iterations, all rounds), reason, rows (segment pairs with rows).
+    """
+    if prob.n_y == 0:
+        return X.copy(), {"converged": True, "outer": 0, "inner": 0, "reason": "no free waypoints"}
+    x = prob.flat(X)
+    pairs = _PairSet(prob)
+    pairs.add(X, CAND_FACTOR * prob.reach)
+    y, n_prev, iters, rounds, status, ok = x.copy(), {}, 0, 0, "time limit", False
+    while rounds < MAX_ROUNDS:
+        budget = deadline - time.perf_counter()
+        if budget <= 0.05:
+            break
+        aa, ao = pairs.arrays()
+        y, n_prev, st = _solve_round(prob, x, y, aa, ao, n_prev, max(budget, 0.1))
+        rounds += 1
+        iters += int(st.get("iter_count", 0))
+        status, ok = str(st.get("return_status", "")), bool(st.get("success", False))
+        # pairs the solution brought within touching distance but that had no rows yet
+        if pairs.add(prob.unflat(y), CAND_FACTOR * prob.reach) and _touching_unrowed(prob, y, pairs):
+            ok, status = False, f"{status}; new near pairs added"
+            continue
+        break
+    return prob.unflat(y), {"converged": ok, "outer": rounds, "inner": iters, "reason": status,
+                            "rows": len(pairs.aa) + len(pairs.ao)}
+
+
+def _touching_unrowed(prob: Problem, y: np.ndarray, pairs: _PairSet) -> bool:
+    """Whether any segment pair of y penetrates (margin ROW_EPS) -- a re-solve is needed then.
+
+    Called after the new near pairs were added to ``pairs``; a penetration means a pair that
+    had no rows in the last solve (pairs with rows meet them when IPOPT succeeded) or a failed
+    solve, and in both cases solving again with the enlarged row set is the remedy.
+    """
+    (h, i, j), (ho, io, ko) = prob.near(prob.unflat(y), -ROW_EPS)
+    return bool(len(h) or len(ho))
