@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -35,16 +36,24 @@ def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.nda
                   centers: np.ndarray, orad: np.ndarray) -> np.ndarray:
     """(K,) bool: the disc of ``radius`` sweeping straight from p[k] to q[k] stays free.
 
-    p, q (K, 2) [m]; workspace (2, 2); centers (M, 2), orad (M,) obstacle discs. The
-    workspace shrunk by the radius is convex, so checking both ends covers the segment.
+    p, q (K, 2) [m] (p = q tests points); workspace (2, 2); centers (M, 2), orad (M,)
+    obstacle discs. The workspace shrunk by the radius is convex, so checking both ends
+    covers the segment. Obstacles are tested only against segments near them (a KD-tree over
+    the midpoints), so many short segments cost little.
     """
     p = np.atleast_2d(np.asarray(p, float))
     q = np.atleast_2d(np.asarray(q, float))
     lo, hi = workspace[0] + radius - TOL, workspace[1] - radius + TOL
     ok = np.all((p >= lo) & (p <= hi) & (q >= lo) & (q <= hi), axis=1)
-    if len(orad):
-        d, _ = closest_approach(p[:, None, :] - centers, q[:, None, :] - centers)  # (K, M)
-        ok &= np.all(d >= radius + orad - TOL, axis=1)
+    if len(orad) and len(p):
+        mid = 0.5 * (p + q)
+        reach = radius + 0.5 * float(np.linalg.norm(q - p, axis=1).max()) + TOL
+        tree = cKDTree(mid)
+        for c, rho in zip(centers, orad):
+            idx = np.asarray(tree.query_ball_point(c, rho + reach), dtype=int)
+            if idx.size:
+                d, _ = closest_approach(p[idx] - c, q[idx] - c)
+                ok[idx[d < radius + rho - TOL]] = False
     return ok
 
 

@@ -21,10 +21,10 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from pdmsim.constraints import closest_approach
+from pdmsim.solvability import segments_free
 
 MAX_VERTICES = 20000  # lattice budget; the spacing is coarsened (down to one step) beyond it
-_EPS = 1e-9  # metres of extra clearance so that free-space tests survive rounding
+_EPS = 2e-6  # metres: more than segments_free's tolerance, so free means strictly free
 
 
 @dataclass(frozen=True)
@@ -67,20 +67,6 @@ class Roadmap:
         length = dijkstra(m, directed=False, indices=target)
         hops = dijkstra(m, directed=False, indices=target, unweighted=True)
         return length, hops
-
-
-def free_points(p: np.ndarray, workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray,
-                clearance: float) -> np.ndarray:
-    """(K,) bool: a disc of radius ``clearance`` at each p (K, 2) is inside the workspace and off every obstacle."""
-    lo, hi = workspace
-    ok = np.all((p >= lo + clearance - _EPS) & (p <= hi - clearance + _EPS), axis=1)
-    if len(orad) and len(p):
-        near = cKDTree(centers).query_ball_point(p, orad.max() + clearance)
-        for idx in np.flatnonzero(ok):
-            ks = near[idx]
-            if ks and np.any(np.linalg.norm(centers[ks] - p[idx], axis=1) < orad[ks] + clearance + _EPS):
-                ok[idx] = False
-    return ok
 
 
 def _lattice(workspace: np.ndarray, spacing: float, offset: np.ndarray) -> np.ndarray:
@@ -134,22 +120,6 @@ def _gap_points(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, cl
     return np.concatenate(out) if out else np.zeros((0, 2))
 
 
-def _edges_free(a: np.ndarray, b: np.ndarray, centers: np.ndarray, orad: np.ndarray,
-                clearance: float, step: float) -> np.ndarray:
-    """(E,) bool: the segment a -> b (E, 2 each) keeps ``clearance`` from every obstacle."""
-    ok = np.ones(len(a), bool)
-    if not len(orad) or not len(a):
-        return ok
-    mid = 0.5 * (a + b)
-    tree = cKDTree(mid)
-    for k in range(len(orad)):
-        idx = np.asarray(tree.query_ball_point(centers[k], orad[k] + clearance + 0.5 * step + _EPS), int)
-        if idx.size:
-            d, _ = closest_approach(a[idx] - centers[k], b[idx] - centers[k])
-            ok[idx[d < orad[k] + clearance + _EPS]] = False
-    return ok
-
-
 def build_roadmap(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, clearance: float,
                   step: float, special: np.ndarray, *, density: float = 3.0,
                   rng: np.random.Generator | None = None) -> Roadmap:
@@ -172,13 +142,13 @@ def build_roadmap(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, 
     pts = _lattice(workspace, spacing, offset)
     gaps = _gap_points(workspace, centers, orad, clearance, spacing, reach=1.5 * step)
     cand = np.concatenate([pts, gaps])
-    cand = cand[free_points(cand, workspace, centers, orad, clearance)]
+    cand = cand[segments_free(cand, cand, clearance + _EPS, workspace, centers, orad)]
     # Special points first so their indices are known; identical special points share a vertex.
     sp_unique, sp_index = np.unique(special, axis=0, return_inverse=True)
     xy = np.concatenate([sp_unique, cand])
     pairs = cKDTree(xy).query_pairs(step * (1 - 1e-9), output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
-    keep = _edges_free(xy[a], xy[b], centers, orad, clearance, step)
+    keep = segments_free(xy[a], xy[b], clearance + _EPS, workspace, centers, orad)
     a, b = a[keep], b[keep]
     length = np.linalg.norm(xy[a] - xy[b], axis=1)
     n = len(xy)
