@@ -10,6 +10,7 @@ sigma = 0.01 perturbation of the result. Prints one markdown table.
 
     python scripts/bench_projection.py --quick          # a few minutes: N <= 16
     python scripts/bench_projection.py                  # the full table (long)
+    python scripts/bench_projection.py --cases agent-dense:32,agent-dense:64 --methods alm --seeds 2
 """
 from __future__ import annotations
 
@@ -86,8 +87,13 @@ def main(argv=None) -> None:
     ap.add_argument("--sigmas", default="0.02,0.05")
     ap.add_argument("--time-limit", type=float, default=None, help="seconds per projection (default 20 quick, 120 full)")
     ap.add_argument("--margin", type=float, default=0.0, help="radius inflation [m] (default 0)")
+    ap.add_argument("--cases", default=None,
+                    help="comma list of FAMILY:N[:M] replacing the preset, e.g. agent-dense:32,agent-dense:64")
     a = ap.parse_args(argv)
     cases = QUICK if a.quick else FULL
+    if a.cases:
+        cases = [(f, int(n), int(m[0]) if m else None)
+                 for f, n, *m in (c.split(":") for c in a.cases.split(","))]
     seeds = range(a.seeds if a.seeds is not None else (1 if a.quick else 5))
     limit = a.time_limit or (20.0 if a.quick else 120.0)
     methods = a.methods.split(",")
