@@ -57,7 +57,7 @@ def assert_feasible(scn: Scenario, res: ProjectionResult, X: np.ndarray) -> None
     assert res.certificate.max_violation <= 1e-6
 
 
-@pytest.mark.parametrize("method", ["alm", "scp"])
+@pytest.mark.parametrize("method", ["alm", "scp", "hybrid"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_noisy_random_instances_become_feasible(method, seed):
     scn = random_scenario(seed)

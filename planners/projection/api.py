@@ -15,7 +15,7 @@ from pdmsim.margins import inflated, resolve_margins
 from .problem import Problem
 from .reroute import reroute, stuck_agents
 
-METHODS = ("alm", "scp", "ipopt")
+METHODS = ("alm", "scp", "ipopt", "hybrid")
 DEFAULT_METHOD = "alm"
 DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
 TOL_IMPROVE = 1e-3  # stop once feasible and |Y - X|^2 changes by less than this share
@@ -121,6 +121,8 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
         if warm_state is not None and warm_state.compatible(prob):
             warm_state.Y = Xs.copy()
         return prob.to_metres(Xs), {"converged": True, "outer": 0, "inner": 0, "reason": "input feasible"}, warm_state
+    if method == "hybrid":
+        return _solve_hybrid(prob, X, warm_state, deadline, options)
     if method == "ipopt":
         from .ipopt import solve_ipopt
 
@@ -179,6 +181,28 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
             "qp_solvers": stats.solvers, "rho": st.rho, "stages": stages,
             "scp_polish": stats.polished}
     return prob.to_metres(Y), info, st
+
+
+HYBRID_ALM_SHARE = 0.35  # of the time left: the ALM's budget before IPOPT takes over
+
+
+def _solve_hybrid(prob: Problem, X: np.ndarray, warm_state, deadline: float, options: dict):
+    """The paper's ALM first (fast where it converges, warm-startable); where it has not
+    reached feasibility within its share of the time, IPOPT on the exact problem with the
+    rest. The two fail on different inputs (ALM on symmetric swaps, IPOPT on deep obstacle
+    penetrations), so the pair succeeds where either does."""
+    now = time.perf_counter()
+    P, info, state = _solve_one(prob, X, "alm", warm_state, now + HYBRID_ALM_SHARE * (deadline - now), options)
+    if certify(prob.scn, prob.margins, P)[0] or time.perf_counter() >= deadline:
+        return P, {**info, "stage": "alm"}, state
+    Q, qinfo, _ = _solve_one(prob, X, "ipopt", None, deadline, options)
+    if not certify(prob.scn, prob.margins, Q)[0]:
+        return P, {**info, "stage": "alm", "ipopt_reason": qinfo.get("reason", "")}, state
+    if state is not None:  # a warm re-projection starts from the solution found
+        state.Y = prob.pin(prob.to_scaled(Q))
+    qinfo["outer"] += info["outer"]
+    qinfo["inner"] += info["inner"]
+    return Q, {**qinfo, "stage": "ipopt", "alm_reason": info.get("reason", "")}, state
 
 
 POLISH_DEPTH = 0.2  # share of the smallest radius: ALM iterates this close get an SCP polish

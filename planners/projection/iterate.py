@@ -152,6 +152,8 @@ class _QPStep:
     the same minimiser; ``t`` (the hinge values) feeds the multiplier update.
     """
 
+    deadline = float("inf")  # perf_counter() value: semismooth passes stop past it
+
     def __init__(self, prob: Problem, lin: Linearisation, st: State, method, solver: QPSolver, x, stats: Stats):
         self.prob, self.lin, self.st, self.method, self.solver, self.x, self.stats = prob, lin, st, method, solver, x, stats
         n_y = prob.n_y
@@ -206,6 +208,8 @@ class _QPStep:
         act = self.lo - self.J @ yk > 0.0
         y = None
         for p in range(SS_PASSES):
+            if p and time.perf_counter() > self.deadline:  # keep the last pass's solution
+                break
             H, g = self.penalty_objective(yk, act)
             res = self._solve(H, g, A, lo, hi)
             if not res.ok:
@@ -246,12 +250,15 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
         phi, obj, pmax = method.merit(prob, Y, X, st)  # the multipliers may have moved
         lin = linearise(prob, Y, st, method.shift(st), method.buffer)
         step = _QPStep(prob, lin, st, method, solver, x, stats)
+        step.deadline = deadline
         yk = prob.flat(Y)
         accepted = False
         for _attempt in range(6):
             if time.perf_counter() > deadline:
                 break
             for _lazy in range(4):  # add convex rows the last solution broke, then re-solve
+                if _lazy and time.perf_counter() > deadline:
+                    break
                 y, t = step.solve([prob.speed_rows(Y, st.full), prob.box_rows(Y, st.sticky)], yk)
                 if y is None:
                     break
