@@ -71,7 +71,7 @@ def test_circle_swap_from_the_straight_line():
     scn = circle_swap(4)
     X = scn.straight_line()
     assert check(scn, X).violations["agent_agent"] > 0
-    res = project(scn, X, margin=0.0)
+    res = project(scn, X, method="alm", margin=0.0)   # the paper's ALM alone
     assert_feasible(scn, res, X)
     assert isinstance(res.certificate, Certificate) and res.certificate.method == "alm"
     assert set(res.certificate.to_dict()) >= {"converged", "max_violation", "outer_iterations", "inner_iterations", "time_s", "method", "margin"}

@@ -16,7 +16,7 @@ from .problem import Problem
 from .reroute import reroute, stuck_agents
 
 METHODS = ("alm", "scp", "ipopt", "hybrid")
-DEFAULT_METHOD = "alm"
+DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (README)
 DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
 TOL_IMPROVE = 1e-3  # stop once feasible and |Y - X|^2 changes by less than this share
 
