@@ -201,16 +201,20 @@ def distinct_frames(n, h=H, w=W):
     return frames
 
 
+def read_mp4(path):
+    """(frames (F, H, W, 3), ffmpeg metadata) of an mp4 file."""
+    reader = iio2.get_reader(path, format="FFMPEG")
+    try:
+        return np.stack([f for f in reader]), reader.get_meta_data()
+    finally:
+        reader.close()
+
+
 def test_mp4_reads_back(tmp_path):
     frames = distinct_frames(6)
     out = render.write_video(frames, tmp_path / "run.mp4", fps=12.5)
     assert out == tmp_path / "run.mp4"
-    reader = iio2.get_reader(out, format="FFMPEG")
-    try:
-        meta = reader.get_meta_data()
-        back = np.stack([f for f in reader])
-    finally:
-        reader.close()
+    back, meta = read_mp4(out)
     assert back.shape == (6, H, W, 3)
     assert meta["fps"] == pytest.approx(12.5, rel=1e-3)
     assert np.abs(back.astype(int) - frames.astype(int)).mean() < 4  # lossy, but close
@@ -293,12 +297,7 @@ def test_render_execution_writes_a_real_time_video(model, gl_ok, tmp_path):
                                       frame_xy=xy)
     world = types.SimpleNamespace(model=model)
     out = render.render_execution(world, execution, tmp_path / "run.mp4", width=W, height=H)
-    reader = iio2.get_reader(out, format="FFMPEG")
-    try:
-        meta = reader.get_meta_data()
-        back = np.stack([f for f in reader])
-    finally:
-        reader.close()
+    back, meta = read_mp4(out)
     assert back.shape == (4, H, W, 3)
     assert meta["fps"] == pytest.approx(10.0, rel=1e-3)
     assert is_red(back[-1][pixel(*xy[-1, 0])])
