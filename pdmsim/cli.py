@@ -179,7 +179,7 @@ def cmd_simulate(a) -> int:
     if a.json:
         print(json.dumps(out))
     else:
-        mc = out["min_clearance"]
+        mc = {k: "n/a" if v is None else f"{v:.4g} m" for k, v in out["min_clearance"].items()}
         print(f"{out['contacts']} contact events ({out['contact_steps']} steps), "
               f"goals reached {out['goals_reached']}/{scn.n_agents}, "
               f"min clearance agent-agent {mc['agent_agent']}, agent-obstacle {mc['agent_obstacle']}, "
