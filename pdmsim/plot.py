@@ -2,18 +2,18 @@
 
 ``plot_plan`` draws the workspace box, obstacles as filled grey discs, and for each agent its
 start (dashed circle of its radius), its goal (solid circle) and its path (a line), all in the
-agent's colour: the palette of :func:`pdmsim.world.agent_color`, the same as in the videos.
+agent's colour: :func:`pdmsim.palette.agent_color`, the same as in the videos.
 No display and no pyplot state: a ``Figure`` is drawn on its own Agg canvas.
 """
 from __future__ import annotations
 
-import colorsys
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
 from .fileio import atomic_path
+from .palette import agent_color
 from .scenario import Scenario
 
 IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
@@ -90,20 +90,6 @@ def plan_figure(scn: Scenario, trajectories: np.ndarray, *, title: str | None = 
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
     return fig
-
-
-def agent_color(i: int) -> tuple[float, float, float, float]:
-    """Agent ``i``'s rgba in 0..1: :func:`pdmsim.world.agent_color` when world.py imports."""
-    try:
-        from .world import agent_color as world_color
-    except ImportError:  # world.py needs mujoco/dm_control; keep plots working without them
-        return _fallback_color(i)
-    return tuple(float(c) for c in world_color(i))
-
-
-def _fallback_color(i: int) -> tuple[float, float, float, float]:
-    r, g, b = colorsys.hsv_to_rgb((i * 0.618033988749895) % 1.0, 0.65, 0.9)
-    return (r, g, b, 1.0)
 
 
 def _check_trajectories(scn: Scenario, trajectories, path) -> np.ndarray:
