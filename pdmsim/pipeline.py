@@ -59,18 +59,17 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
     save_scenario(scn, out_dir / "scenario.json")
     print(f"scenario {scn.name} ({scn.family}): {scn.n_agents} agents, {scn.n_obstacles} obstacles, H={scn.horizon}")
 
-    outcome, used = None, None
+    outcome, used, report = None, None, None
     for name in ([method] if method else [m for m in DEMO_METHODS if available(m)]):
-        outcome = plan(name, scn, seed=seed)
-        used = name
-        if outcome.trajectories is not None and check(scn, outcome.trajectories).feasible:
+        outcome, used = plan(name, scn, seed=seed), name
+        report = None if outcome.trajectories is None else check(scn, outcome.trajectories)
+        if report is not None and report.feasible:
             break
         print(f"  {name}: no feasible plan, trying the next method", file=sys.stderr)
-    if outcome is None or outcome.trajectories is None:
+    if report is None:
         print(f"pdmsim demo: no planner produced a plan for {scn.name}", file=sys.stderr)
         return 1
     traj = outcome.trajectories
-    report = check(scn, traj)
     save_plan(Plan(scn.name, used, scn.dt, traj, {**outcome.info, "feasible": report.feasible}),
               out_dir / "plan.json")
     print(f"plan ({used}, {outcome.info.get('time_s', 0):.2f} s): "

@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from pdmsim.constraints import check, continuous_penetrations, violation_amounts
+from pdmsim.constraints import TOL, continuous_penetrations, violation_amounts
 from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
 
@@ -52,17 +52,18 @@ class ProjectionResult:
     states: list = field(default_factory=list, repr=False)  # per-sample warm-start state
 
 
-def _violation(scn: Scenario, P: np.ndarray) -> float:
-    amounts = violation_amounts(scn, P)
-    aa, ao = continuous_penetrations(scn, P)
-    vals = [float(v.max()) for v in list(amounts.values()) + [aa, ao] if v.size]
-    return max(max(vals, default=0.0), 0.0)
-
-
 def certify(scn: Scenario, margins: np.ndarray, P: np.ndarray) -> tuple[bool, float]:
-    """(feasible with inflated radii and as given, worst inflated violation [m]) for P (N, H, 2)."""
+    """(feasible with radii inflated by ``margins`` (N,) >= 0, worst violation [m]) for P (N, H, 2).
+
+    The referee's definition: feasible when no constraint, continuous time included, fails by
+    more than TOL. Inflating radii only tightens constraints, so this implies the plain check.
+    """
     big = inflated(scn, margins)
-    return bool(check(big, P).feasible and check(scn, P).feasible), _violation(big, P)
+    amounts = violation_amounts(big, P)
+    aa, ao = continuous_penetrations(big, P)
+    vals = [float(v.max()) for v in list(amounts.values()) + [aa, ao] if v.size]
+    worst = max(max(vals, default=0.0), 0.0)
+    return worst <= TOL, worst
 
 
 def _validate(scn: Scenario, X) -> np.ndarray:
