@@ -15,7 +15,7 @@ from pdmsim.margins import inflated, resolve_margins
 from .problem import Problem
 from .reroute import reroute, stuck_agents
 
-METHODS = ("alm", "scp", "ipopt", "hybrid")
+METHODS = ("newton", "alm", "scp", "ipopt", "hybrid")
 DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (README)
 DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
 TOL_IMPROVE = 1e-3  # stop once feasible and |Y - X|^2 changes by less than this share
@@ -120,10 +120,12 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
     feas, _ = certify(prob.scn, prob.margins, prob.to_metres(Xs))
     if feas:  # the projection of a feasible point is the point itself
         if warm_state is not None and warm_state.compatible(prob):
-            warm_state.Y = Xs.copy()
+            warm_state.Y = Xs.reshape(warm_state.Y.shape).copy()
         return prob.to_metres(Xs), {"converged": True, "outer": 0, "inner": 0, "reason": "input feasible"}, warm_state
     if method == "hybrid":
         return _solve_hybrid(prob, X, warm_state, deadline, options)
+    if method == "newton":
+        return _solve_newton(prob, Xs, warm_state, deadline, options)
     if method == "ipopt":
         from .ipopt import solve_ipopt
 
@@ -137,7 +139,7 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
     meth = ALM() if method == "alm" else SCP()
     solver = options.get("solver") or QPSolver(guard=options.get("guard", True))
     max_outer = options.get("max_outer", 80)
-    if warm_state is not None and warm_state.compatible(prob):
+    if isinstance(warm_state, State) and warm_state.compatible(prob):
         st = warm_state
         st.mu = max(st.mu, 1.0)
     else:
@@ -184,26 +186,65 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
     return prob.to_metres(Y), info, st
 
 
-HYBRID_ALM_SHARE = 0.35  # of the time left: the ALM's budget before IPOPT takes over
+NEWTON_FIRST_SHARE = 0.6  # of the time: the first start's budget when a re-routed start may follow
+
+
+def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, options: dict):
+    """The Newton ALM (``newton.py``) on one sample: Xs (N, H, 2) scaled and pinned.
+
+    Starts: the input (or the warm iterate), with agents whose centre lies inside a cylinder
+    re-routed; then, if that stalls with agents still inside a cylinder cluster (a path
+    threading a gap too narrow), the same with those agents re-routed (``reroute``).
+    """
+    from .newton import NewtonState, solve_newton
+
+    def cf(_b, Yb):
+        return certify(prob.scn, prob.margins, prob.to_metres(Yb))[0]
+
+    warm = warm_state if isinstance(warm_state, NewtonState) and warm_state.compatible(prob) else None
+    use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
+    Y0 = warm.Y[0] if warm is not None else Xs
+    if warm is None and use_reroute:
+        deep = stuck_agents(prob, Xs, depth=prob.r.min())
+        if len(deep):
+            Y0 = reroute(prob, Xs, deep)
+    now = time.perf_counter()
+    first = deadline if not use_reroute else now + NEWTON_FIRST_SHARE * (deadline - now)
+    max_outer = options.get("max_outer", 100)
+    Y, ok, st, state = solve_newton(prob, Xs[None], Y0[None], first, cf, warm, max_outer=max_outer)
+    info = {"outer": st.outer, "inner": st.newton, "factor_time_s": st.factor_time, "stages": 1}
+    if not ok[0] and use_reroute and time.perf_counter() < deadline:
+        stuck = stuck_agents(prob, Y[0])
+        if len(stuck):
+            Y2, ok2, st2, state2 = solve_newton(prob, Xs[None], reroute(prob, Y[0], stuck)[None], deadline, cf,
+                                                max_outer=max_outer)
+            info = {"outer": st.outer + st2.outer, "inner": st.newton + st2.newton,
+                    "factor_time_s": st.factor_time + st2.factor_time, "stages": 2}
+            if ok2[0] or not ok[0]:
+                Y, ok, st, state = Y2, ok2, st2, state2
+    info.update(converged=bool(st.converged[0]), reason=st.reason[0])
+    return prob.to_metres(Y[0]), info, state
+
+
+HYBRID_FIRST_SHARE = 0.5  # of the time left: the Newton ALM's budget before IPOPT takes over
 
 
 def _solve_hybrid(prob: Problem, X: np.ndarray, warm_state, deadline: float, options: dict):
-    """The paper's ALM first (fast where it converges, warm-startable); where it has not
+    """The Newton ALM first (fast where it converges, warm-startable); where it has not
     reached feasibility within its share of the time, IPOPT on the exact problem with the
-    rest. The two fail on different inputs (ALM on symmetric swaps, IPOPT on deep obstacle
-    penetrations), so the pair succeeds where either does."""
+    rest. They fail on different inputs, so the pair succeeds where either does."""
     now = time.perf_counter()
-    P, info, state = _solve_one(prob, X, "alm", warm_state, now + HYBRID_ALM_SHARE * (deadline - now), options)
+    P, info, state = _solve_one(prob, X, "newton", warm_state, now + HYBRID_FIRST_SHARE * (deadline - now), options)
     if certify(prob.scn, prob.margins, P)[0] or time.perf_counter() >= deadline:
-        return P, {**info, "stage": "alm"}, state
+        return P, {**info, "stage": "newton"}, state
     Q, qinfo, _ = _solve_one(prob, X, "ipopt", None, deadline, options)
     if not certify(prob.scn, prob.margins, Q)[0]:
-        return P, {**info, "stage": "alm", "ipopt_reason": qinfo.get("reason", "")}, state
+        return P, {**info, "stage": "newton", "ipopt_reason": qinfo.get("reason", "")}, state
     if state is not None:  # a warm re-projection starts from the solution found
-        state.Y = prob.pin(prob.to_scaled(Q))
+        state.Y = prob.pin(prob.to_scaled(Q))[None]
     qinfo["outer"] += info["outer"]
     qinfo["inner"] += info["inner"]
-    return Q, {**qinfo, "stage": "ipopt", "alm_reason": info.get("reason", "")}, state
+    return Q, {**qinfo, "stage": "ipopt", "newton_reason": info.get("reason", "")}, state
 
 
 POLISH_DEPTH = 0.2  # share of the smallest radius: ALM iterates this close get an SCP polish

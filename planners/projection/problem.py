@@ -39,6 +39,7 @@ class Rows:
     val: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    key: np.ndarray | None = None  # (n,) int identity of each row where the builder gives one
 
     @property
     def n(self) -> int:
@@ -149,8 +150,10 @@ class Problem:
         use = (proj >= FACE_GAMMA * off) | full[..., None]
         i, h, f = np.nonzero(use)
         af = a[i, h, f]
-        return self.linear_rows([(i, h + 1, af, 1.0), (i, h, af, -1.0)],
+        rows = self.linear_rows([(i, h + 1, af, 1.0), (i, h, af, -1.0)],
                                 np.full(len(i), -np.inf), off[i, 0, 0])
+        rows.key = (i * (self.H - 1) + h) * N_FACES + f
+        return rows
 
     def box_rows(self, Y: np.ndarray, sticky: np.ndarray) -> Rows:
         """Workspace bounds lo + r <= y <= hi - r on free coordinates near a wall (or ``sticky``).
@@ -163,7 +166,7 @@ class Problem:
         hi = np.tile(self.hi, self.N * (self.H - 2)) - rr - ROW_EPS
         near = (y - lo < self.reach) | (hi - y < self.reach) | sticky
         idx = np.flatnonzero(near)
-        return Rows(np.arange(len(idx)), idx, np.ones(len(idx)), lo[idx], hi[idx])
+        return Rows(np.arange(len(idx)), idx, np.ones(len(idx)), lo[idx], hi[idx], key=idx)
 
     def convex_violations(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """True (not polygonal) speed and box violations, scaled: (N, H-1) and (n_y,)."""
