@@ -41,6 +41,10 @@ RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
 DEBUG = False
 STALL_WINDOW = 12
+LAM_PROGRESS = 0.9
+MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
+MAX_RESTARTS = 3
+RESTART_NOISE = 0.5
 KINDS = 4  # row families in the keys: speed, box, agent pairs, obstacles
 
 
@@ -207,6 +211,8 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     done = np.zeros(B, bool)
     prev_viol = np.full(B, np.inf)
     hist = [[] for _ in range(B)]
+    restarts = np.zeros(B, int)
+    mu = np.zeros(B)
     for _ in range(max_outer):
         if time.perf_counter() >= deadline or done.all():
             break
@@ -216,12 +222,19 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
         lam = np.where(keys[pos] == rows.key, lams[pos], 0.0) if len(keys) else np.zeros(len(rows.key))
         rho_r = rho[rows.sample]
         y0 = np.concatenate([prob.flat(Yb) for Yb in Y])
-        y = _inner(rows, lam, rho_r, x, np.ones_like(x), y0, deadline, stats)
+        # A proximal weight damps the step where the last one raised the violation (the rows
+        # are linearised, so a long step at a large penalty can overshoot): objective
+        # 1/2 |y - x|^2 + mu/2 |y - y0|^2 = (1 + mu)/2 |y - (x + mu y0)/(1 + mu)|^2 + const.
+        wv = np.repeat(1.0 + mu, prob.n_y)
+        y = _inner(rows, lam, rho_r, (x + (wv - 1.0) * y0) / wv, wv, y0, deadline, stats)
         g = rows.J @ y + rows.c
-        lam = np.maximum(0.0, lam + rho_r * g)
         Y = np.stack([prob.unflat(y[b * prob.n_y:(b + 1) * prob.n_y]) for b in range(B)])
         viol = np.zeros(B)
         np.maximum.at(viol, rows.sample, np.maximum(g, 0.0))
+        # Multipliers move only for samples that made progress (a safeguarded first-order
+        # update): on a stalled linearisation they would grow without bound.
+        progress = (viol <= LAM_PROGRESS * prev_viol)[rows.sample]
+        lam = np.where(progress, np.maximum(0.0, lam + rho_r * g), lam)
         order = np.argsort(rows.key)
         keys, lams = rows.key[order], lam[order]
         if DEBUG:
@@ -242,13 +255,24 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
                     best[b], best_d[b] = Y[b].copy(), dist
                 if not improving or viol[b] <= 1e-3 * delta:
                     done[b], stats.converged[b], stats.reason[b] = True, True, "feasible and stationary"
-            if viol[b] > 0.25 * prev_viol[b]:
-                rho[b] = min(rho[b] * RHO_GROW, RHO_MAX)
+            if viol[b] > prev_viol[b]:
+                mu[b] = min(MU_GROW * mu[b] + MU_STEP, MU_MAX)
+            else:
+                mu[b] = mu[b] * MU_SHRINK if mu[b] > MU_STEP else 0.0
+                if viol[b] > 0.25 * prev_viol[b]:
+                    rho[b] = min(rho[b] * RHO_GROW, RHO_MAX)
             prev_viol[b] = viol[b]
             if rho[b] >= RHO_MAX:
                 hist[b].append(viol[b])
             if not done[b] and best[b] is None and _stalled(hist[b], rho[b]):
-                done[b], stats.reason[b] = True, "stalled: violation no longer falling at the largest penalty"
+                if restarts[b] < MAX_RESTARTS:
+                    restarts[b] += 1
+                    hist[b], prev_viol[b], rho[b], mu[b] = [], np.inf, RHO0, 0.0
+                    mine = rows.sample == b
+                    lam[mine] = 0.0
+                    lams = lam[order]
+                else:
+                    done[b], stats.reason[b] = True, "stalled: violation no longer falling at the largest penalty"
     feasible = np.array([bb is not None for bb in best])
     out = np.stack([best[b] if feasible[b] else Y[b] for b in range(B)])
     for b in np.flatnonzero(~feasible):
