@@ -35,7 +35,7 @@ from .iterate import linearise
 from .problem import Problem, Rows
 
 DELTA_M = 2e-5  # metres: every row aims this far inside its bound
-RHO0 = 10.0  # scaled units (lengths / the workspace's longest side)
+RHO0 = 10.0
 RHO_MAX = 1e4
 RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
@@ -151,28 +151,62 @@ def _exact_step(r0: np.ndarray, d: np.ndarray, wd: np.ndarray, z: np.ndarray, rh
     return float(-cs0[k] / cs1[k])
 
 
+class _Gram:
+    """The Hessians ``diag(w) + J^T diag(q) J`` of one linearisation, pattern computed once.
+
+    Rows of J have at most 4 entries, so J^T diag(q) J is the sum of at most 16 products per
+    row; their positions in a CSC pattern (the diagonal included) are found once, and each
+    Newton step only sums weighted products into it (``np.bincount``), instead of building
+    sparse products anew.
+    """
+
+    def __init__(self, J: sp.csr_matrix):
+        n = J.shape[1]
+        lens = np.diff(J.indptr)
+        row = np.repeat(np.arange(J.shape[0]), lens)
+        pos = np.arange(J.nnz) - J.indptr[row]  # slot of each entry within its row
+        m = int(lens.max(initial=0))
+        cols = np.full((J.shape[0], m), -1)
+        vals = np.zeros((J.shape[0], m))
+        cols[row, pos], vals[row, pos] = J.indices, J.data
+        a, b = np.nonzero(np.ones((m, m), bool))
+        ok = (cols[:, a] >= 0) & (cols[:, b] >= 0)
+        self.t_row = np.nonzero(ok)[0]
+        ca, cb = cols[:, a][ok], cols[:, b][ok]
+        self.t_val = (vals[:, a] * vals[:, b])[ok]
+        lin = np.concatenate([cb * n + ca, np.arange(n) * (n + 1)])  # column-major: CSC order
+        uniq, self.t_pos = np.unique(lin, return_inverse=True)
+        self.indices = (uniq % n).astype(np.int32)
+        self.indptr = np.searchsorted(uniq // n, np.arange(n + 1)).astype(np.int32)
+        self.n, self.nnz, self.n_t = n, len(uniq), len(self.t_val)
+
+    def matrix(self, w: np.ndarray, q: np.ndarray) -> sp.csc_matrix:
+        weights = np.concatenate([self.t_val * q[self.t_row], w])
+        data = np.bincount(self.t_pos, weights=weights, minlength=self.nnz)
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+
 def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.ndarray, y: np.ndarray,
-           deadline: float, stats: NewtonStats, tol: float = 1e-10) -> np.ndarray:
+           deadline: float, stats: NewtonStats, tol: float = 1e-8) -> np.ndarray:
     """The minimiser of phi (module docstring, with ``1/2 sum w (y - x)^2`` as the objective)
     from y, by semismooth Newton with exact steps."""
     J, c = rows.J, rows.c
-    eye = sp.diags(w, format="csc")
+    JT = J.T.tocsr()
+    gram = _Gram(J)
     for _ in range(MAX_NEWTON):
         z = lam + rho * (J @ y + c)
-        act = np.flatnonzero(z > 0)
-        Ja = J[act]
-        grad = w * (y - x) + Ja.T @ z[act]
+        za = np.maximum(z, 0.0)
+        grad = w * (y - x) + JT @ za
         if np.abs(grad).max(initial=0.0) <= tol or time.perf_counter() >= deadline:
             break
         t0 = time.perf_counter()
-        Hm = (eye + Ja.T @ sp.diags(rho[act]) @ Ja).tocsc()
-        d = splu(Hm, permc_spec="MMD_AT_PLUS_A").solve(-grad)
+        d = splu(gram.matrix(w, np.where(z > 0, rho, 0.0)), permc_spec="MMD_AT_PLUS_A").solve(-grad)
         stats.factor_time += time.perf_counter() - t0
         stats.newton += 1
         alpha = _exact_step(w * (y - x), d, w * d, z, rho, J @ d)
         y = y + alpha * d
         if DEBUG:
-            print(f"    newton |grad|={np.abs(grad).max():.2e} alpha={alpha:.3g} |d|={np.abs(d).max():.2e} act={len(act)}")
+            print(f"    newton |grad|={np.abs(grad).max():.2e} alpha={alpha:.3g} |d|={np.abs(d).max():.2e}")
         if alpha * np.abs(d).max(initial=0.0) < 1e-13:
             break
     return y
