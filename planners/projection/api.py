@@ -203,7 +203,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
 
     warm = warm_state if isinstance(warm_state, NewtonState) and warm_state.compatible(prob) else None
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
-    Y0 = warm.Y[0] if warm is not None else Xs
+    Y0 = Xs
     if warm is None and use_reroute:
         deep = stuck_agents(prob, Xs, depth=prob.r.min())
         if len(deep):

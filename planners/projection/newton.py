@@ -10,7 +10,7 @@ convex rows as hard QP constraints, every row ``g = J y + c <= 0`` sits in
 
 a strictly convex, piecewise quadratic function (as in QPALM). Its minimiser is found by
 semismooth Newton: on the current active set the Hessian ``I + J_a^T diag(rho) J_a`` is sparse
-and positive definite (one SuperLU factorisation), and the step length is the *exact*
+and positive definite (one sparse LDL^T factorisation by QDLDL, refactorised numerically on a fixed pattern), and the step length is the *exact*
 minimiser of phi along the direction (a sort of the rows' breakpoints), so no line-search
 parameter is tuned and a few steps reach the exact minimiser. Then ``lam <- max(0, lam + rho
 g)``, the rows are re-linearised at the new iterate (normals, polygon orientation, active
@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
+import qdldl
 
 from .iterate import linearise
 from .problem import Problem, Rows
@@ -39,7 +39,6 @@ RHO0 = 10.0
 RHO_MAX = 1e4
 RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
-DEBUG = False
 STALL_WINDOW = 12
 LAM_PROGRESS = 0.9
 MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
@@ -104,24 +103,47 @@ def _rows_at(prob: Problem, Y: np.ndarray, delta: float):
 
 
 class _Rows:
-    """The rows of a batch at one linearisation: g = J y + c (y all samples' free variables)."""
+    """The rows of some samples at one linearisation: g = J y + c, y their free variables
+    stacked; keys are unique over the whole batch (``key * B + sample``)."""
 
-    def __init__(self, prob: Problem, Ys: np.ndarray, delta: float):
-        B = len(Ys)
+    def __init__(self, prob: Problem, Ys: np.ndarray, samples: np.ndarray, B: int, delta: float):
         rr, cc, vv, consts, keys, samp = [], [], [], [], [], []
         n0 = 0
-        for b in range(B):
-            for r, c, v, const, key in _rows_at(prob, Ys[b], delta):
-                rr.append(r + n0), cc.append(c + b * prob.n_y), vv.append(v)
-                consts.append(const), keys.append(key * B + b), samp.append(np.full(len(const), b))
+        for pos, b in enumerate(samples):
+            for r, c, v, const, key in _rows_at(prob, Ys[pos], delta):
+                rr.append(r + n0), cc.append(c + pos * prob.n_y), vv.append(v)
+                consts.append(const), keys.append(key * B + b), samp.append(np.full(len(const), pos))
                 n0 += len(const)
         cat = (lambda x, dt=float: np.concatenate(x) if x else np.zeros(0, dt))  # noqa: E731
-        J = sp.csr_matrix((cat(vv), (cat(rr, int), cat(cc, int))), shape=(n0, B * prob.n_y))
+        J = sp.csr_matrix((cat(vv), (cat(rr, int), cat(cc, int))), shape=(n0, len(samples) * prob.n_y))
         has = np.diff(J.indptr) > 0  # rows on fixed waypoints only are constants: drop them
         self.J = J[np.flatnonzero(has)]
         self.c = cat(consts)[has]
         self.key = cat(keys, np.int64)[has]
-        self.sample = cat(samp, int)[has]
+        self.sample = cat(samp, int)[has]  # position in ``samples``
+
+
+class _Multipliers:
+    """Multipliers of a batch by row key (rows come and go between linearisations)."""
+
+    def __init__(self, B: int, keys=None, lams=None):
+        self.B = B
+        self.keys = np.zeros(0, np.int64) if keys is None else keys
+        self.lams = np.zeros(0) if lams is None else lams
+
+    def get(self, keys: np.ndarray) -> np.ndarray:
+        if not len(self.keys):
+            return np.zeros(len(keys))
+        pos = np.clip(np.searchsorted(self.keys, keys), 0, len(self.keys) - 1)
+        return np.where(self.keys[pos] == keys, self.lams[pos], 0.0)
+
+    def put(self, samples: np.ndarray, keys: np.ndarray, lams: np.ndarray) -> None:
+        """Replace the multipliers of ``samples`` by (keys, lams)."""
+        keep = ~np.isin(self.keys % self.B, samples)
+        k = np.concatenate([self.keys[keep], keys])
+        v = np.concatenate([self.lams[keep], lams])
+        order = np.argsort(k)
+        self.keys, self.lams = k[order], v[order]
 
 
 def _exact_step(r0: np.ndarray, d: np.ndarray, wd: np.ndarray, z: np.ndarray, rho: np.ndarray,
@@ -155,9 +177,9 @@ class _Gram:
     """The Hessians ``diag(w) + J^T diag(q) J`` of one linearisation, pattern computed once.
 
     Rows of J have at most 4 entries, so J^T diag(q) J is the sum of at most 16 products per
-    row; their positions in a CSC pattern (the diagonal included) are found once, and each
-    Newton step only sums weighted products into it (``np.bincount``), instead of building
-    sparse products anew.
+    row; their positions in the CSC pattern of the upper triangle (diagonal included) are
+    found once, and each Newton step only sums weighted products into it (``np.bincount``).
+    The pattern is fixed, so the LDL^T factorisation (QDLDL) is only refactorised numerically.
     """
 
     def __init__(self, J: sp.csr_matrix):
@@ -170,7 +192,7 @@ class _Gram:
         vals = np.zeros((J.shape[0], m))
         cols[row, pos], vals[row, pos] = J.indices, J.data
         a, b = np.nonzero(np.ones((m, m), bool))
-        ok = (cols[:, a] >= 0) & (cols[:, b] >= 0)
+        ok = (cols[:, a] >= 0) & (cols[:, a] <= cols[:, b])  # the upper triangle (row <= column)
         self.t_row = np.nonzero(ok)[0]
         ca, cb = cols[:, a][ok], cols[:, b][ok]
         self.t_val = (vals[:, a] * vals[:, b])[ok]
@@ -180,7 +202,8 @@ class _Gram:
         self.indptr = np.searchsorted(uniq // n, np.arange(n + 1)).astype(np.int32)
         self.n, self.nnz, self.n_t = n, len(uniq), len(self.t_val)
 
-    def matrix(self, w: np.ndarray, q: np.ndarray) -> sp.csc_matrix:
+    def upper(self, w: np.ndarray, q: np.ndarray) -> sp.csc_matrix:
+        """The upper triangle (CSC) of diag(w) + J^T diag(q) J."""
         weights = np.concatenate([self.t_val * q[self.t_row], w])
         data = np.bincount(self.t_pos, weights=weights, minlength=self.nnz)
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
@@ -193,6 +216,7 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
     J, c = rows.J, rows.c
     JT = J.T.tocsr()
     gram = _Gram(J)
+    solver = None
     for _ in range(MAX_NEWTON):
         z = lam + rho * (J @ y + c)
         za = np.maximum(z, 0.0)
@@ -200,35 +224,41 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
         if np.abs(grad).max(initial=0.0) <= tol or time.perf_counter() >= deadline:
             break
         t0 = time.perf_counter()
-        d = splu(gram.matrix(w, np.where(z > 0, rho, 0.0)), permc_spec="MMD_AT_PLUS_A").solve(-grad)
+        Hu = gram.upper(w, np.where(z > 0, rho, 0.0))
+        if solver is None:
+            solver = qdldl.Solver(Hu, upper=True)
+        else:
+            solver.update(Hu, upper=True)
+        d = solver.solve(-grad)
         stats.factor_time += time.perf_counter() - t0
         stats.newton += 1
         alpha = _exact_step(w * (y - x), d, w * d, z, rho, J @ d)
         y = y + alpha * d
-        if DEBUG:
-            print(f"    newton |grad|={np.abs(grad).max():.2e} alpha={alpha:.3g} |d|={np.abs(d).max():.2e}")
         if alpha * np.abs(d).max(initial=0.0) < 1e-13:
             break
     return y
 
 
-def _stalled(hist: list, rho: float) -> bool:
+def _stalled(hist: list) -> bool:
     """No halving of the violation over the last STALL_WINDOW outer iterations at RHO_MAX: a
     local infeasibility of the linearisations (jammed agents, a path threading a gap too
-    narrow) that more iterations do not cure; the caller's fallback gets the time instead."""
+    narrow) that more iterations at that penalty do not cure."""
     if len(hist) <= STALL_WINDOW:
         return False
     return min(hist[-STALL_WINDOW:]) > 0.5 * hist[-STALL_WINDOW - 1]
 
 
 def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, certify_fn,
-                 state: NewtonState | None = None, max_outer: int = 100, tol_improve: float = 1e-3):
+                 state: NewtonState | None = None, max_outer: int = 100):
     """Project B samples at once.
 
     prob: ``problem.Problem``; X, Y0: (B, N, H, 2) scaled and pinned (target and start).
     certify_fn(b, Y (N, H, 2) scaled) -> bool: the referee's verdict for sample b.
-    Returns (Y (B, N, H, 2): per sample the best feasible iterate, else the last one;
-    feasible (B,) bool; NewtonStats; NewtonState for a warm start).
+    A sample is done at its first iterate that the referee passes (the iterates approach
+    the feasible set from outside, so that is the nearest one found), or when it stalls
+    after MAX_RESTARTS restarts; done samples leave the stacked problem.
+    Returns (Y (B, N, H, 2): per sample the feasible iterate, else the last one; feasible
+    (B,) bool; NewtonStats; NewtonState for a warm start).
     """
     B = len(X)
     delta = DELTA_M / prob.L
@@ -236,80 +266,61 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     Y = np.array(Y0, float)
     if prob.H <= 2:
         return Y, np.zeros(B, bool), stats, None
-    x = np.concatenate([prob.flat(Xb) for Xb in X])
     if state is not None and state.compatible(prob, B):
-        keys, lams, rho = state.keys, state.lam, state.rho.copy()
+        mult, rho = _Multipliers(B, state.keys, state.lam), state.rho.copy()
     else:
-        keys, lams, rho = np.zeros(0, np.int64), np.zeros(0), np.full(B, RHO0)
-    best, best_d = [None] * B, np.full(B, np.inf)
-    done = np.zeros(B, bool)
-    prev_viol = np.full(B, np.inf)
+        mult, rho = _Multipliers(B), np.full(B, RHO0)
+    feasible, done = np.zeros(B, bool), np.zeros(B, bool)
+    prev_viol, mu = np.full(B, np.inf), np.zeros(B)
     hist = [[] for _ in range(B)]
     restarts = np.zeros(B, int)
-    mu = np.zeros(B)
     for _ in range(max_outer):
-        if time.perf_counter() >= deadline or done.all():
+        act = np.flatnonzero(~done)
+        if time.perf_counter() >= deadline or not len(act):
             break
         stats.outer += 1
-        rows = _Rows(prob, Y, delta)
-        pos = np.clip(np.searchsorted(keys, rows.key), 0, max(len(keys) - 1, 0))
-        lam = np.where(keys[pos] == rows.key, lams[pos], 0.0) if len(keys) else np.zeros(len(rows.key))
-        rho_r = rho[rows.sample]
-        y0 = np.concatenate([prob.flat(Yb) for Yb in Y])
+        rows = _Rows(prob, Y[act], act, B, delta)
+        lam = mult.get(rows.key)
+        rho_r = rho[act][rows.sample]
+        x = np.concatenate([prob.flat(X[b]) for b in act])
+        y0 = np.concatenate([prob.flat(Y[b]) for b in act])
         # A proximal weight damps the step where the last one raised the violation (the rows
         # are linearised, so a long step at a large penalty can overshoot): objective
         # 1/2 |y - x|^2 + mu/2 |y - y0|^2 = (1 + mu)/2 |y - (x + mu y0)/(1 + mu)|^2 + const.
-        wv = np.repeat(1.0 + mu, prob.n_y)
+        wv = np.repeat(1.0 + mu[act], prob.n_y)
         y = _inner(rows, lam, rho_r, (x + (wv - 1.0) * y0) / wv, wv, y0, deadline, stats)
         g = rows.J @ y + rows.c
-        Y = np.stack([prob.unflat(y[b * prob.n_y:(b + 1) * prob.n_y]) for b in range(B)])
-        viol = np.zeros(B)
-        np.maximum.at(viol, rows.sample, np.maximum(g, 0.0))
+        viol_a = np.zeros(len(act))
+        np.maximum.at(viol_a, rows.sample, np.maximum(g, 0.0))
         # Multipliers move only for samples that made progress (a safeguarded first-order
         # update): on a stalled linearisation they would grow without bound.
-        progress = (viol <= LAM_PROGRESS * prev_viol)[rows.sample]
+        progress = (viol_a <= LAM_PROGRESS * prev_viol[act])[rows.sample]
         lam = np.where(progress, np.maximum(0.0, lam + rho_r * g), lam)
-        order = np.argsort(rows.key)
-        keys, lams = rows.key[order], lam[order]
-        if DEBUG:
-            w = np.argsort(-g)[:6]
-            print("   worst rows kind", (rows.key[w] // B) % KINDS, "g", g[w].round(4), "lam", lam[w].round(1))
-            loc = rows.key[w] // B // KINDS // 2
-            M = max(len(prob.orad), 1)
-            k_, rest = loc % M, loc // M
-            i_, rest = rest % prob.N, rest // prob.N
-            h_, e_ = rest % (prob.H - 1), rest // (prob.H - 1)
-            print("    e h i k", np.c_[e_, h_, i_, k_][:3].tolist(), "J row", rows.J[w[0]].toarray().ravel()[rows.J[w[0]].indices], rows.J[w[0]].indices, rows.c[w[0]])
-            print(f"  outer viol={viol} rho={rho} newton={stats.newton} rows={len(g)} dist={np.sum((Y - X) ** 2):.4f}")
-        for b in np.flatnonzero(~done):
-            if viol[b] <= delta and certify_fn(b, Y[b]):
-                dist = float(np.sum((Y[b] - X[b]) ** 2))
-                improving = dist < best_d[b] * (1 - tol_improve)
-                if dist < best_d[b]:
-                    best[b], best_d[b] = Y[b].copy(), dist
-                if not improving or viol[b] <= 1e-3 * delta:
-                    done[b], stats.converged[b], stats.reason[b] = True, True, "feasible and stationary"
-            if viol[b] > prev_viol[b]:
+        for pos, b in enumerate(act):
+            Y[b] = prob.unflat(y[pos * prob.n_y:(pos + 1) * prob.n_y])
+            v = viol_a[pos]
+            if v <= delta and certify_fn(b, Y[b]):
+                feasible[b] = done[b] = stats.converged[b] = True
+                stats.reason[b] = "feasible"
+                continue
+            if v > prev_viol[b]:
                 mu[b] = min(MU_GROW * mu[b] + MU_STEP, MU_MAX)
             else:
                 mu[b] = mu[b] * MU_SHRINK if mu[b] > MU_STEP else 0.0
-                if viol[b] > 0.25 * prev_viol[b]:
+                if v > 0.25 * prev_viol[b]:
                     rho[b] = min(rho[b] * RHO_GROW, RHO_MAX)
-            prev_viol[b] = viol[b]
+            prev_viol[b] = v
             if rho[b] >= RHO_MAX:
-                hist[b].append(viol[b])
-            if not done[b] and best[b] is None and _stalled(hist[b], rho[b]):
-                if restarts[b] < MAX_RESTARTS:
+                hist[b].append(v)
+            if _stalled(hist[b]):
+                if restarts[b] < MAX_RESTARTS:  # from here, with a fresh penalty and multipliers
                     restarts[b] += 1
                     hist[b], prev_viol[b], rho[b], mu[b] = [], np.inf, RHO0, 0.0
-                    mine = rows.sample == b
-                    lam[mine] = 0.0
-                    lams = lam[order]
+                    lam[rows.sample == pos] = 0.0
                 else:
                     done[b], stats.reason[b] = True, "stalled: violation no longer falling at the largest penalty"
-    feasible = np.array([bb is not None for bb in best])
-    out = np.stack([best[b] if feasible[b] else Y[b] for b in range(B)])
+        mult.put(act, rows.key, lam)
     for b in np.flatnonzero(~feasible):
         if stats.reason[b] == "time limit" and time.perf_counter() < deadline:
             stats.reason[b] = "outer iteration limit"
-    return out, feasible, stats, NewtonState(out.copy(), keys, lams, np.maximum(rho / RHO_GROW, RHO0))
+    return Y, feasible, stats, NewtonState(Y.copy(), mult.keys, mult.lams, np.maximum(rho / RHO_GROW, RHO0))
