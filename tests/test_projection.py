@@ -186,13 +186,13 @@ def test_bad_input_raises_input_error():
 
 
 def test_watchdog_kills_a_slow_solve_and_falls_back():
-    # A budget no solve can meet (a fresh worker needs far longer than 10 ms just to start
-    # Python): the worker is killed and the second solver answers.
+    # A budget no solve can meet (zero seconds): the worker is killed and the second solver
+    # answers; a fresh worker then serves the next solve.
     _Worker.kill()
     H = sp.diags(np.full(4, 2.0), format="csc")
     g = -2.0 * np.array([1.0, 2.0, 3.0, 4.0])
     C = sp.csc_matrix(np.eye(4))
-    solver = QPSolver(guard=True, time_budget=0.01)
+    solver = QPSolver(guard=True, time_budget=0.0)
     res = solver.solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))
     assert solver.n_timeouts == 1 and solver.n_fallbacks == 1 and res.solver == "clarabel"
     np.testing.assert_allclose(res.x, [1.0, 2.0, 2.5, 2.5], atol=1e-6)

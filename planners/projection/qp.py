@@ -28,6 +28,7 @@ import scipy.sparse as sp
 BIG = 1e20  # ProxQP's "no bound"
 DENSE_MAX_VARS = 120
 CACHE_SIZE = 8
+STARTUP_TIMEOUT = 120.0  # seconds for the worker's imports (not counted in any solve's budget)
 MAX_TIMEOUTS = 3  # after this many hung solves a solver sends everything to its fallback
 
 
@@ -137,6 +138,7 @@ def worker_main() -> None:  # pragma: no cover - runs in the child process
     cache: OrderedDict = OrderedDict()
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing but replies may reach the pipe
+    _send(out, "ready")  # imports done: from here on only solves count against a budget
     while True:
         try:
             msg = _recv(inp)
@@ -168,12 +170,21 @@ class _Worker:
                        OMP_NUM_THREADS="1")
             cls.proc = subprocess.Popen([sys.executable, "-m", "planners.projection.qp"], stdin=subprocess.PIPE,
                                         stdout=subprocess.PIPE, env=env, cwd=root)
+            # Wait for the worker's imports outside any solve's budget (seconds on a loaded machine).
+            ready, _, _ = select.select([cls.proc.stdout], [], [], STARTUP_TIMEOUT)
+            try:
+                if not ready or _recv(cls.proc.stdout) != "ready":
+                    raise EOFError
+            except (OSError, EOFError, pickle.PickleError):
+                cls.kill()  # no worker: the caller falls back
         return cls.proc
 
     @classmethod
     def call(cls, msg, timeout: float):
         """The worker's reply, or None after ``timeout`` seconds (the worker is then killed)."""
         proc = cls.ensure()
+        if proc is None:
+            return None
         try:
             _send(proc.stdin, msg)
             ready, _, _ = select.select([proc.stdout], [], [], timeout)
@@ -242,12 +253,15 @@ class QPSolver:
 
     ``time_budget`` [s] bounds one solve in the worker (less once typical solve times are
     known, see ``budget``); past it the worker is killed and the problem goes to
-    ``fallback`` (a qpsolvers name). ``eps`` is ProxQP's absolute tolerance.
+    ``fallback`` (a qpsolvers name, given ``fallback_time`` seconds). ``eps`` is ProxQP's
+    absolute tolerance.
     """
 
     def __init__(self, guard: bool = True, time_budget: float = 10.0, eps: float = 1e-9,
-                 max_iter: int = 4000, fallback: str = "clarabel", warm: bool = False):
+                 max_iter: int = 4000, fallback: str = "clarabel", warm: bool = False,
+                 fallback_time: float = 10.0):
         self.guard, self.time_budget, self.eps, self.max_iter = guard, time_budget, eps, max_iter
+        self.fallback_time = fallback_time
         self.fallback, self.warm = fallback, warm
         self._cache: OrderedDict = OrderedDict()
         self._times: list = []
@@ -272,7 +286,7 @@ class QPSolver:
         self._nnz = H.nnz + C.nnz
         if self.n_timeouts >= MAX_TIMEOUTS:  # ProxQP keeps hanging on this problem: stop asking
             self.n_fallbacks += 1
-            return solve_qpsolvers(H, g, C, l, u, self.fallback, self.time_budget)
+            return solve_qpsolvers(H, g, C, l, u, self.fallback, self.fallback_time)
         args = (key, H, np.asarray(g, float), C, np.asarray(l, float), np.asarray(u, float),
                 self.eps, self.max_iter, self.warm)
         if not self.guard:
@@ -291,7 +305,7 @@ class QPSolver:
         # every QP built here is feasible (the current iterate satisfies its rows), so a
         # reported infeasibility is ProxQP's mistake: ask the second solver
         self.n_fallbacks += 1
-        fb = solve_qpsolvers(H, args[2], C, args[4], args[5], self.fallback, self.time_budget)
+        fb = solve_qpsolvers(H, args[2], C, args[4], args[5], self.fallback, self.fallback_time)
         fb.time_s += res.time_s
         return fb
 
