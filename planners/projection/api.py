@@ -13,7 +13,7 @@ from pdmsim.scenario import Scenario
 from pdmsim.margins import inflated, resolve_margins
 
 from .problem import Problem
-from .reroute import reroute, stuck_agents
+from .reroute import clustered_agents, reroute, stuck_agents
 
 METHODS = ("newton", "alm", "scp", "ipopt", "hybrid")
 DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (README)
@@ -205,7 +205,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     Y0 = Xs
     if warm is None and use_reroute:
-        deep = stuck_agents(prob, Xs, depth=prob.r.min())
+        deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
             Y0 = reroute(prob, Xs, deep)
     now = time.perf_counter()

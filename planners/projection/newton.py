@@ -40,6 +40,8 @@ RHO_MAX = 1e4
 RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
 STALL_WINDOW = 12
+TOL_IMPROVE = 1e-3
+POLISH_DEBUG = False
 LAM_PROGRESS = 0.9
 MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
 MAX_RESTARTS = 3
@@ -271,6 +273,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     else:
         mult, rho = _Multipliers(B), np.full(B, RHO0)
     feasible, done = np.zeros(B, bool), np.zeros(B, bool)
+    best, best_d = [None] * B, np.full(B, np.inf)
     prev_viol, mu = np.full(B, np.inf), np.zeros(B)
     hist = [[] for _ in range(B)]
     restarts = np.zeros(B, int)
@@ -300,9 +303,18 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
             Y[b] = prob.unflat(y[pos * prob.n_y:(pos + 1) * prob.n_y])
             v = viol_a[pos]
             if v <= delta and certify_fn(b, Y[b]):
-                feasible[b] = done[b] = stats.converged[b] = True
-                stats.reason[b] = "feasible"
-                continue
+                d2 = float(np.sum((Y[b] - X[b]) ** 2))
+                if POLISH_DEBUG:
+                    print("  certified", b, np.sqrt(d2) * prob.L, "rho", rho[b], "mu", mu[b])
+                if d2 < best_d[b]:
+                    best[b] = Y[b].copy()
+                if d2 > best_d[b] * (1 - TOL_IMPROVE):
+                    feasible[b] = done[b] = stats.converged[b] = True
+                    stats.reason[b] = "feasible"
+                    Y[b] = best[b]
+                    continue
+                best_d[b] = min(best_d[b], d2)
+                feasible[b] = True
             if v > prev_viol[b]:
                 mu[b] = min(MU_GROW * mu[b] + MU_STEP, MU_MAX)
             else:

@@ -34,6 +34,22 @@ def stuck_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.ndarray
     return np.unique(io[po > depth])
 
 
+def clustered_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.ndarray:
+    """Agents (of scaled Y) that penetrate, by more than ``depth``, a cylinder with a neighbour
+    closer than the agent's diameter: a gap the agent cannot pass, where the projection's
+    pushes from the two cylinders cancel. An isolated cylinder is left to the projection,
+    which passes it on the near side."""
+    _, (_, io, ko, po) = prob.penetrations(Y)
+    hit = po > depth
+    io, ko = io[hit], ko[hit]
+    if not len(io):
+        return io
+    gap = np.linalg.norm(prob.centers[:, None] - prob.centers[None], axis=-1) - prob.orad[:, None] - prob.orad[None]
+    np.fill_diagonal(gap, np.inf)
+    tight = gap[ko].min(axis=1) < 2 * prob.r[io]
+    return np.unique(io[tight])
+
+
 def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray) -> np.ndarray:
     """Copy of Y (scaled) with ``agents`` moved onto constant-speed free paths where one exists."""
     Y = Y.copy()
