@@ -89,12 +89,15 @@ def occupancy(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radi
 
 def free_path(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
               start: np.ndarray, goal: np.ndarray, limit: float | None = None,
-              cell: float | None = None) -> np.ndarray | None:
+              cell: float | None = None, near: np.ndarray | None = None,
+              near_weight: float = 0.5) -> np.ndarray | None:
     """Shortest free path (K, 2) [m] from ``start`` to ``goal`` for one disc, or None.
 
     ``limit`` [m]: give up on grid paths longer than this (faster; None = no limit).
     ``cell`` [m]: grid cell size, default ``radius / 3``. The path starts at ``start``
-    and ends at ``goal`` exactly.
+    and ends at ``goal`` exactly. ``near`` (P, 2) [m]: a polyline to keep close to; each
+    grid step then costs ``length * (1 + near_weight * d / radius)`` with d its distance
+    from the polyline, so the path passes obstacles on the polyline's side.
     """
     workspace = np.asarray(workspace, float)
     centers = np.asarray(centers, float).reshape(-1, 2)
@@ -105,8 +108,15 @@ def free_path(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radi
         return None
     if segments_free(start, goal, radius, workspace, centers, orad)[0]:
         return np.stack([start, goal])
-    xs, ys, free = occupancy(workspace, centers, orad, radius, cell or radius * CELL_FRACTION)
-    nodes = _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit)
+    cell = cell or radius * CELL_FRACTION
+    xs, ys, free = occupancy(workspace, centers, orad, radius, cell)
+    cost = None
+    if near is not None:
+        pts = _densify(np.asarray(near, float).reshape(-1, 2), 0.5 * cell)
+        fi, fj = np.nonzero(free)
+        d, _ = cKDTree(pts).query(np.stack([xs[fi], ys[fj]], axis=1))
+        cost = 1.0 + near_weight * d / radius
+    nodes = _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit, cost)
     if nodes is None:
         return None
     return _string_pull(nodes, radius, workspace, centers, orad)
@@ -133,8 +143,20 @@ def single_agent_solvable(scn: Scenario, i: int) -> bool:
 # ------------------------------------------------------------------ internals
 
 
-def _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit):
-    """Dijkstra over free cells plus two extra nodes for start and goal; (K, 2) or None."""
+def _densify(path: np.ndarray, step: float) -> np.ndarray:
+    """The polyline's vertices plus points every ``step`` [m] along its segments."""
+    out = [path[:1]]
+    for a, b in zip(path[:-1], path[1:]):
+        k = max(int(np.ceil(np.linalg.norm(b - a) / step)), 1)
+        out.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
+    return np.concatenate(out)
+
+
+def _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit, cost=None):
+    """Dijkstra over free cells plus two extra nodes for start and goal; (K, 2) or None.
+
+    cost: (n_free,) per-cell factor on the length of the steps touching a cell (None: 1).
+    """
     nx, ny = free.shape
     ids = np.full((nx, ny), -1, dtype=np.int64)
     n_free = int(free.sum())
@@ -150,7 +172,10 @@ def _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limi
         dst = _shift(ids, dx, dy, dx, dy)[a]
         rows += [src, dst]
         cols += [dst, src]
-        wts += [np.full(2 * len(src), math.hypot(dx * hx, dy * hy))]
+        w = np.full(len(src), math.hypot(dx * hx, dy * hy))
+        if cost is not None:
+            w = w * 0.5 * (cost[src] + cost[dst])
+        wts += [w, w]
     for node, p in ((S, start), (G, goal)):
         cand, dist = _connections(xs, ys, free, ids, p, radius, workspace, centers, orad)
         if len(cand) == 0:

@@ -216,7 +216,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     if not ok[0] and use_reroute and time.perf_counter() < deadline:
         stuck = stuck_agents(prob, Y[0])
         if len(stuck):
-            Y2, ok2, st2, state2 = solve_newton(prob, Xs[None], reroute(prob, Y[0], stuck)[None], deadline, cf,
+            Y2, ok2, st2, state2 = solve_newton(prob, Xs[None], reroute(prob, Y[0], stuck, Xs)[None], deadline, cf,
                                                 max_outer=max_outer)
             info = {"outer": st.outer + st2.outer, "inner": st.newton + st2.newton,
                     "factor_time_s": st.factor_time + st2.factor_time, "stages": 2}

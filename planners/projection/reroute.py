@@ -3,9 +3,9 @@
 A projection that starts from a path through a cluster of cylinders can stall there: the
 half-planes of neighbouring cylinders point different ways and the speed bound keeps the path
 from stretching around (a local minimum; IPOPT stalls too). Such agents are re-routed along
-their shortest free path (``pdmsim.solvability.free_path``, discs inflated a little beyond
-the projection's radius) at constant speed, and the projection restarts from there, still
-minimising the distance to the *input*.
+a free path (``pdmsim.solvability.free_path``, discs inflated a little beyond the projection's
+radius) that keeps to the side of the cylinders their input path is on, at constant speed,
+and the projection restarts from there, still minimising the distance to the *input*.
 """
 from __future__ import annotations
 
@@ -16,16 +16,6 @@ from pdmsim.solvability import free_path
 from .problem import Problem
 
 CLEARANCE = 0.25  # extra radius share kept from the cylinders by the re-routed path
-
-
-def resample(path: np.ndarray, H: int) -> np.ndarray:
-    """(H, 2) points at equal arc length along the polyline ``path`` (K, 2), ends included."""
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 0:
-        return np.repeat(path[:1], H, axis=0)
-    q = np.linspace(0.0, s[-1], H)
-    return np.stack([np.interp(q, s, path[:, c]) for c in range(2)], axis=1)
 
 
 def stuck_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.ndarray:
@@ -50,20 +40,37 @@ def clustered_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.nda
     return np.unique(io[tight])
 
 
-def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray) -> np.ndarray:
-    """Copy of Y (scaled) with ``agents`` moved onto constant-speed free paths where one exists."""
+def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
+    """Copy of Y (scaled) with ``agents`` moved onto free paths where one exists.
+
+    Each path keeps close to the agent's path in ``target`` (scaled; default Y): it passes the
+    cylinders on that path's side (``free_path(near=...)``), at constant speed. The
+    projection then starts from there.
+    """
     Y = Y.copy()
+    T = Y if target is None else target
     scn = prob.scn
     for i in agents:
         r = scn.radii[i] + prob.margins[i]
         budget = (prob.H - 1) * scn.step_limits[i]
+        near = prob.to_metres(T[i])
         path = None
         for grow in (CLEARANCE, 0.1, 0.0):
             path = free_path(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, r * (1 + grow),
-                             scn.starts[i], scn.goals[i], limit=budget)
+                             scn.starts[i], scn.goals[i], near=near)
             if path is not None and np.linalg.norm(np.diff(path, axis=0), axis=1).sum() <= budget:
                 break
             path = None
         if path is not None:
             Y[i] = prob.to_scaled(resample(path, prob.H))
     return prob.pin(Y)
+
+
+def resample(path: np.ndarray, H: int) -> np.ndarray:
+    """(H, 2) points at equal arc length along the polyline ``path`` (K, 2), ends included."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return np.repeat(path[:1], H, axis=0)
+    q = np.linspace(0.0, s[-1], H)
+    return np.stack([np.interp(q, s, path[:, c]) for c in range(2)], axis=1)
