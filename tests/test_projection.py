@@ -57,7 +57,7 @@ def assert_feasible(scn: Scenario, res: ProjectionResult, X: np.ndarray) -> None
     assert res.certificate.max_violation <= 1e-6
 
 
-@pytest.mark.parametrize("method", ["alm", "scp", "hybrid"])
+@pytest.mark.parametrize("method", ["newton", "alm", "scp", "hybrid"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_noisy_random_instances_become_feasible(method, seed):
     scn = random_scenario(seed)
@@ -98,7 +98,7 @@ def test_collision_only_between_waypoints_is_repaired():
     X = scn.straight_line()
     rep = check(scn, X)
     assert sum(rep.violations.values()) == 0 and rep.continuous_collisions == 1
-    for method in ("alm", "scp"):
+    for method in ("newton", "alm", "scp"):
         assert_feasible(scn, project(scn, X, method=method, margin=0.0), X)
 
 
@@ -108,7 +108,7 @@ def test_walled_in_goal_is_reported_infeasible():
     ring = goal + 0.16 * np.stack([np.cos(ang), np.sin(ang)], 1)  # 12 cylinders that overlap
     scn = Scenario("walled", "test", UNIT, 16, 0.1, np.array([[0.15, 0.5]]), goal[None], np.array([0.03]),
                    np.array([1.0]), ring, np.full(12, 0.05)).validate()
-    for method in ("alm", "scp"):
+    for method in ("newton", "alm", "scp"):
         res = project(scn, scn.straight_line(), method=method, margin=0.0, time_limit=8)
         assert not res.feasible
         assert not res.certificate.converged

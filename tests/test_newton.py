@@ -1,0 +1,81 @@
+"""The Newton ALM's parts: the exact line search, the Gram matrices, warm starts, stalls."""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from pdmsim.constraints import check
+from pdmsim.generators import generate
+from pdmsim.margins import resolve_margins
+from planners.projection import project
+from planners.projection.api import certify
+from planners.projection.newton import _exact_step, _Gram, _Rows, solve_newton
+from planners.projection.problem import Problem
+
+
+def _phi(y, x, lam, rho, J, c):
+    g = J @ y + c
+    return 0.5 * np.sum((y - x) ** 2) + np.sum((np.maximum(0, lam + rho * g) ** 2 - lam ** 2) / (2 * rho))
+
+
+def test_exact_step_is_the_minimiser_along_the_direction():
+    rng = np.random.default_rng(0)
+    n, m = 12, 40
+    J = sp.random(m, n, density=0.3, random_state=1, format="csr")
+    c, x, y = rng.normal(size=m), rng.normal(size=n), rng.normal(size=n)
+    lam, rho = np.abs(rng.normal(size=m)) * (rng.random(m) < 0.5), rng.uniform(1, 50, m)
+    z = lam + rho * (J @ y + c)
+    grad = (y - x) + J.T @ np.maximum(z, 0)
+    d = -grad  # any descent direction
+    alpha = _exact_step(y - x, d, d, z, rho, J @ d)
+    grid = np.linspace(0, 2 * max(alpha, 1e-3), 20001)
+    vals = [_phi(y + a * d, x, lam, rho, J, c) for a in grid]
+    assert alpha > 0
+    assert _phi(y + alpha * d, x, lam, rho, J, c) <= min(vals) + 1e-9
+
+
+def test_gram_pattern_sums_to_the_explicit_product():
+    scn = generate("obstacle-dense", 0, n_agents=4, n_obstacles=20)
+    prob = Problem(scn, resolve_margins(scn, 0.0))
+    Y = prob.pin(prob.to_scaled(scn.straight_line() + np.random.default_rng(0).normal(0, 0.02, (4, scn.horizon, 2))))
+    rows = _Rows(prob, Y[None], np.array([0]), 1, 1e-5)
+    gram = _Gram(rows.J)
+    rng = np.random.default_rng(1)
+    w, q = rng.uniform(1, 2, gram.n), np.where(rng.random(rows.J.shape[0]) < 0.5, rng.uniform(1, 100, rows.J.shape[0]), 0.0)
+    full = (sp.diags(w) + rows.J.T @ sp.diags(q) @ rows.J).toarray()
+    np.testing.assert_allclose(gram.upper(w, q).toarray(), np.triu(full), rtol=1e-12, atol=1e-12)
+
+
+def test_warm_start_reuses_multipliers_and_stays_feasible():
+    scn = generate("agent-dense", 0, n_agents=16)
+    rng = np.random.default_rng(2)
+    X = scn.straight_line() + rng.normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
+    cold = project(scn, X, method="newton", margin=0.0)
+    assert cold.feasible and check(scn, cold.positions).feasible
+    X2 = cold.positions + rng.normal(0, 0.01, X.shape)
+    warm = project(scn, X2, method="newton", margin=0.0, warm=cold)
+    again = project(scn, X2, method="newton", margin=0.0)
+    assert warm.feasible and check(scn, warm.positions).feasible
+    assert warm.certificate.outer_iterations <= again.certificate.outer_iterations
+    assert warm.certificate.distance <= 1.05 * again.certificate.distance
+
+
+def test_a_batch_solved_jointly_matches_the_referee():
+    scn = generate("circle-swap", 0, n_agents=4, n_obstacles=0)
+    margins = resolve_margins(scn, 0.0)
+    prob = Problem(scn, margins)
+    rng = np.random.default_rng(3)
+    X = np.stack([prob.pin(prob.to_scaled(scn.straight_line() + rng.normal(0, 0.02, (4, scn.horizon, 2))))
+                  for _ in range(3)])
+    verdicts = []
+
+    def cf(b, Yb):
+        verdicts.append(b)
+        return certify(scn, margins, prob.to_metres(Yb))[0]
+
+    import time
+    Y, ok, stats, state = solve_newton(prob, X, X, time.perf_counter() + 60, cf)
+    assert ok.all() and sorted(set(verdicts)) == [0, 1, 2]
+    for b in range(3):
+        assert check(scn, prob.to_metres(Y[b])).feasible
+    assert state.Y.shape == X.shape and len(state.rho) == 3
