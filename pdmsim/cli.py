@@ -56,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("project", help="repair a plan: the nearest feasible one")
     p.add_argument("scenario")
     p.add_argument("plan")
-    p.add_argument("--method", default=None, help="alm, scp, ipopt or hybrid (default: hybrid, the best measured)")
+    p.add_argument("--method", default=None,
+                   help="newton, alm, scp, ipopt or hybrid (default: hybrid = newton, then ipopt where it fails)")
     p.add_argument("--margin", type=float, default=None,
                    help="metres added to every agent radius (default: the tracker's error bound)")
     p.add_argument("--seed", type=int, default=0)

@@ -5,9 +5,11 @@
 ``feasible`` -- True only when every sample passes ``pdmsim.constraints.check`` both with
 the agent radii inflated by the (effective) margin and as given, continuous time included.
 
-Methods: ``alm`` (the paper's augmented Lagrangian, ProxQP inner QPs), ``scp`` (sequential
-convex programming, the same QPs with hard half-planes), ``ipopt`` (the exact non-convex
-problem through CasADi/IPOPT, the reference peer).
+Methods: ``newton`` (an augmented Lagrangian over every row, inner problems by semismooth
+Newton on a sparse LDL^T: the fast one), ``alm`` (the paper's augmented Lagrangian, ProxQP
+inner QPs), ``scp`` (sequential convex programming, the same QPs with hard half-planes),
+``ipopt`` (the exact non-convex problem through CasADi/IPOPT, the reference peer), and
+``hybrid`` (the default: ``newton``, then ``ipopt`` with the time left where it fails).
 """
 from __future__ import annotations
 
