@@ -1,16 +1,20 @@
-"""Benchmark of the projection P_Omega: ALM (ProxQP) vs SCP (ProxQP) vs IPOPT, one run.
+"""Benchmark of the projection P_Omega: Newton ALM vs the paper's ALM (ProxQP) vs IPOPT (and SCP), one run.
 
 Inputs: straight lines plus Gaussian noise (sigma 0.02 and 0.05 m) on generated instances
 (``pdmsim.generators``): obstacle-dense (20 cylinders) for N = 4, 8; agent-dense (4 cylinders
 up to 32 agents, none above; workspace side grows with sqrt(N)) for N = 16, 32, 64; plus
 circle swaps and narrow corridors. Per method: success (feasible by ``pdmsim.constraints.check``,
 continuous time included), median wall time, worst violation, median distance |Y - X|, the
-time ratio against IPOPT on the same inputs, and the warm re-projection time after a
-sigma = 0.01 perturbation of the result. Prints one markdown table.
+time ratio against IPOPT on the same inputs, the median distance ratio against IPOPT where
+both succeed, and the warm re-projection after a sigma = 0.01 perturbation of the result:
+its time, that time over the first (cold) projection's, and over a cold projection of the
+same perturbed input. With agent-dense rows at N = 16 and 64 it also prints each method's
+growth exponent log(t64 / t16) / log 4 (constant density: the side grows with sqrt(N)).
+Prints markdown tables.
 
     python scripts/bench_projection.py --quick          # a few minutes: N <= 16
     python scripts/bench_projection.py                  # the full table (long)
-    python scripts/bench_projection.py --cases agent-dense:32,agent-dense:64 --methods alm --seeds 2
+    python scripts/bench_projection.py --cases agent-dense:16,agent-dense:32,agent-dense:64 --methods newton
 """
 from __future__ import annotations
 
@@ -25,14 +29,14 @@ from planners.projection import project
 
 FULL = [("obstacle-dense", 4, 20), ("obstacle-dense", 8, 20), ("agent-dense", 16, None), ("agent-dense", 32, None),
         ("agent-dense", 64, None), ("circle-swap", 8, 0), ("circle-swap", 16, 0), ("narrow-corridor", 4, None)]
-QUICK = [("obstacle-dense", 4, 20), ("obstacle-dense", 8, 20), ("circle-swap", 8, 0), ("narrow-corridor", 4, None),
-         ("agent-dense", 16, None)]
+QUICK = [("obstacle-dense", 4, 20), ("obstacle-dense", 8, 20), ("circle-swap", 8, 0), ("circle-swap", 16, 0),
+         ("narrow-corridor", 4, None), ("agent-dense", 16, None)]
 
 
 def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
     rows = []
     for sigma in sigmas:
-        res = {meth: {"t": [], "ok": [], "viol": [], "dist": [], "warm": []} for meth in methods}
+        res = {meth: {"t": [], "ok": [], "viol": [], "dist": [], "warm": [], "warm_same": []} for meth in methods}
         for seed in seeds:
             scn = generate(family, seed, n_agents=n, n_obstacles=m)
             rng = np.random.default_rng(1000 + seed)
@@ -46,36 +50,57 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
                 d["t"].append(dt), d["ok"].append(ok), d["viol"].append(r.certificate.max_violation)
                 d["dist"].append(float(np.linalg.norm(r.positions - X)))
                 if ok and meth != "ipopt":
-                    X2 = r.positions + rng.normal(0.0, 0.01, X.shape)
+                    X2 = r.positions + np.random.default_rng(2000 + seed).normal(0.0, 0.01, X.shape)
                     t1 = time.perf_counter()
                     r2 = project(scn, X2, method=meth, margin=margin, warm=r, time_limit=time_limit)
-                    d["warm"].append((time.perf_counter() - t1, bool(r2.feasible)))
+                    t_warm = time.perf_counter() - t1
+                    t1 = time.perf_counter()
+                    project(scn, X2, method=meth, margin=margin, time_limit=time_limit)
+                    d["warm"].append((t_warm, bool(r2.feasible), dt))
+                    d["warm_same"].append(t_warm / (time.perf_counter() - t1))
                 print(f"  {family} N={n} sigma={sigma} seed={seed} {meth}: ok={ok} {dt:.2f}s "
                       f"viol={r.certificate.max_violation:.1e} {r.certificate.reason}", flush=True)
         t_ipopt = np.median(res["ipopt"]["t"]) if "ipopt" in res else np.nan
         for meth in methods:
             d = res[meth]
-            warm = [w for w, _ in d["warm"]]
+            warm = [w for w, _, _ in d["warm"]]
+            both = [a / b for a, b, oa, ob in zip(d["dist"], res["ipopt"]["dist"], d["ok"], res["ipopt"]["ok"])
+                    if oa and ob] if "ipopt" in res else []
             rows.append({
                 "family": family, "N": n, "M": scn.n_obstacles, "sigma": sigma, "method": meth,
                 "success": 100.0 * np.mean(d["ok"]), "time": float(np.median(d["t"])),
                 "viol": float(np.max(d["viol"])), "dist": float(np.median(d["dist"])),
                 "ratio": float(np.median(d["t"]) / t_ipopt) if np.isfinite(t_ipopt) else np.nan,
+                "dist_ratio": float(np.median(both)) if both else np.nan,
                 "warm": float(np.median(warm)) if warm else np.nan,
-                "warm_ok": 100.0 * np.mean([ok for _, ok in d["warm"]]) if warm else np.nan,
+                "warm_cold": float(np.median([w / c for w, _, c in d["warm"]])) if warm else np.nan,
+                "warm_same": float(np.median(d["warm_same"])) if warm else np.nan,
+                "warm_ok": 100.0 * np.mean([ok for _, ok, _ in d["warm"]]) if warm else np.nan,
             })
     return rows
 
 
 def table(rows) -> str:
     head = ("| family | N | M | sigma | method | success % | median time [s] | max viol [m] | median dist [m] "
-            "| time / IPOPT | warm re-proj [s] | warm / cold | warm success % |")
-    out = [head, "|" + "---|" * 13]
+            "| time / IPOPT | dist / IPOPT | warm re-proj [s] | warm / cold | warm / cold same input | warm success % |")
+    out = [head, "|" + "---|" * 15]
     for r in rows:
-        wc = r["warm"] / r["time"] if np.isfinite(r["warm"]) else np.nan
         out.append(f"| {r['family']} | {r['N']} | {r['M']} | {r['sigma']} | {r['method']} | {r['success']:.0f} | "
-                   f"{r['time']:.2f} | {r['viol']:.1e} | {r['dist']:.3f} | {r['ratio']:.2f} | {r['warm']:.2f} | "
-                   f"{wc:.2f} | {r['warm_ok']:.0f} |")
+                   f"{r['time']:.2f} | {r['viol']:.1e} | {r['dist']:.3f} | {r['ratio']:.2f} | {r['dist_ratio']:.3f} | "
+                   f"{r['warm']:.2f} | {r['warm_cold']:.2f} | {r['warm_same']:.2f} | {r['warm_ok']:.0f} |")
+    return "\n".join(out)
+
+
+def growth(rows) -> str:
+    """Per method and sigma: log(t64 / t16) / log 4 on the agent-dense rows (constant density)."""
+    out = []
+    for meth in dict.fromkeys(r["method"] for r in rows):
+        for sigma in dict.fromkeys(r["sigma"] for r in rows):
+            t = {r["N"]: r["time"] for r in rows
+                 if r["family"] == "agent-dense" and r["method"] == meth and r["sigma"] == sigma}
+            if 16 in t and 64 in t:
+                out.append(f"{meth} sigma={sigma}: time grows as N^{np.log(t[64] / t[16]) / np.log(4):.2f} "
+                           f"from N=16 ({t[16]:.2f} s) to N=64 ({t[64]:.2f} s)")
     return "\n".join(out)
 
 
@@ -83,7 +108,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="few instances, N <= 16 (a few minutes)")
     ap.add_argument("--seeds", type=int, default=None, help="instances per case (default 2 quick, 5 full)")
-    ap.add_argument("--methods", default="alm,scp,ipopt")
+    ap.add_argument("--methods", default="newton,alm,ipopt,hybrid")
     ap.add_argument("--sigmas", default="0.02,0.05")
     ap.add_argument("--time-limit", type=float, default=None, help="seconds per projection (default 20 quick, 120 full)")
     ap.add_argument("--margin", type=float, default=0.0, help="radius inflation [m] (default 0)")
@@ -104,6 +129,9 @@ def main(argv=None) -> None:
         rows += run_case(family, n, m, seeds, sigmas, methods, limit, a.margin)
     print()
     print(table(rows))
+    g = growth(rows)
+    if g:
+        print("\n" + g)
     print(f"\n{len(list(seeds))} instance(s) per row; total {time.perf_counter() - t0:.0f} s on this machine "
           f"(2 shared CPU cores, loaded by other jobs: timings are pessimistic).")
 

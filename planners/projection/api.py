@@ -203,7 +203,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
 
     warm = warm_state if isinstance(warm_state, NewtonState) and warm_state.compatible(prob) else None
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
-    Y0 = Xs
+    Y0 = Xs  # a warm start reuses multipliers and penalties; starting from the last solution was slower
     if warm is None and use_reroute:
         deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
