@@ -40,8 +40,7 @@ RHO_MAX = 1e4
 RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
 STALL_WINDOW = 12
-TOL_IMPROVE = 1e-3
-POLISH_DEBUG = False
+TOL_IMPROVE = 1e-3  # once feasible, go on while |Y - X|^2 falls by more than this share
 LAM_PROGRESS = 0.9
 MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
 MAX_RESTARTS = 3
@@ -256,9 +255,9 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
 
     prob: ``problem.Problem``; X, Y0: (B, N, H, 2) scaled and pinned (target and start).
     certify_fn(b, Y (N, H, 2) scaled) -> bool: the referee's verdict for sample b.
-    A sample is done at its first iterate that the referee passes (the iterates approach
-    the feasible set from outside, so that is the nearest one found), or when it stalls
-    after MAX_RESTARTS restarts; done samples leave the stacked problem.
+    A sample is done once an iterate that the referee passes is no nearer to X than the
+    last one passed (by TOL_IMPROVE), or when it stalls after MAX_RESTARTS restarts; done
+    samples leave the stacked problem.
     Returns (Y (B, N, H, 2): per sample the feasible iterate, else the last one; feasible
     (B,) bool; NewtonStats; NewtonState for a warm start).
     """
@@ -304,8 +303,6 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
             v = viol_a[pos]
             if v <= delta and certify_fn(b, Y[b]):
                 d2 = float(np.sum((Y[b] - X[b]) ** 2))
-                if POLISH_DEBUG:
-                    print("  certified", b, np.sqrt(d2) * prob.L, "rho", rho[b], "mu", mu[b])
                 if d2 < best_d[b]:
                     best[b] = Y[b].copy()
                 if d2 > best_d[b] * (1 - TOL_IMPROVE):
@@ -325,14 +322,18 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
             if rho[b] >= RHO_MAX:
                 hist[b].append(v)
             if _stalled(hist[b]):
-                if restarts[b] < MAX_RESTARTS:  # from here, with a fresh penalty and multipliers
+                if best[b] is not None:  # feasible already: keep that
+                    Y[b], done[b], stats.converged[b], stats.reason[b] = best[b], True, True, "feasible"
+                elif restarts[b] < MAX_RESTARTS:  # from here, with a fresh penalty and multipliers
                     restarts[b] += 1
                     hist[b], prev_viol[b], rho[b], mu[b] = [], np.inf, RHO0, 0.0
                     lam[rows.sample == pos] = 0.0
                 else:
                     done[b], stats.reason[b] = True, "stalled: violation no longer falling at the largest penalty"
         mult.put(act, rows.key, lam)
-    for b in np.flatnonzero(~feasible):
-        if stats.reason[b] == "time limit" and time.perf_counter() < deadline:
+    for b in range(B):
+        if best[b] is not None:  # the nearest passed iterate, whatever came after it
+            Y[b] = best[b]
+        elif stats.reason[b] == "time limit" and time.perf_counter() < deadline:
             stats.reason[b] = "outer iteration limit"
     return Y, feasible, stats, NewtonState(Y.copy(), mult.keys, mult.lams, np.maximum(rho / RHO_GROW, RHO0))
