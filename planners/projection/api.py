@@ -186,6 +186,18 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
     return prob.to_metres(Y), info, st
 
 
+SMOOTH_START = True
+
+
+def _smoothed(Y: np.ndarray, passes: int = 3) -> np.ndarray:
+    """Y (N, H, 2) with its free waypoints averaged with their neighbours (1/4, 1/2, 1/4),
+    ``passes`` times; start and goal kept."""
+    Y = Y.copy()
+    for _ in range(passes):
+        Y[:, 1:-1] = 0.25 * Y[:, :-2] + 0.5 * Y[:, 1:-1] + 0.25 * Y[:, 2:]
+    return Y
+
+
 NEWTON_FIRST_SHARE = 0.6  # of the time: the first start's budget when a re-routed start may follow
 
 
@@ -203,11 +215,11 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
 
     warm = warm_state if isinstance(warm_state, NewtonState) and warm_state.compatible(prob) else None
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
-    Y0 = Xs  # a warm start reuses multipliers and penalties; starting from the last solution was slower
+    Y0 = _smoothed(Xs) if SMOOTH_START else Xs  # a warm start reuses multipliers and penalties; starting from the last solution was slower
     if warm is None and use_reroute:
         deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
-            Y0 = reroute(prob, Xs, deep)
+            Y0 = reroute(prob, Y0, deep, Xs)
     now = time.perf_counter()
     first = deadline if not use_reroute else now + NEWTON_FIRST_SHARE * (deadline - now)
     max_outer = options.get("max_outer", 100)
