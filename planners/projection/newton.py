@@ -175,12 +175,13 @@ def _exact_step(r0: np.ndarray, d: np.ndarray, wd: np.ndarray, z: np.ndarray, rh
 
 
 class _Gram:
-    """The Hessians ``diag(w) + J^T diag(q) J`` of one linearisation, pattern computed once.
+    """The matrices ``diag(w) + J^T diag(q) J`` for one J, its pattern computed once.
 
     Rows of J have at most 4 entries, so J^T diag(q) J is the sum of at most 16 products per
     row; their positions in the CSC pattern of the upper triangle (diagonal included) are
-    found once, and each Newton step only sums weighted products into it (``np.bincount``).
-    The pattern is fixed, so the LDL^T factorisation (QDLDL) is only refactorised numerically.
+    found once (``np.unique``) and the values are summed into it (``np.bincount``), with no
+    sparse products. Built on the active rows only: with all rows the pattern (and QDLDL's
+    fill) was several times denser, 21 ms a factorisation at N = 64 against 3.5 ms.
     """
 
     def __init__(self, J: sp.csr_matrix):
@@ -216,8 +217,7 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
     from y, by semismooth Newton with exact steps."""
     J, c = rows.J, rows.c
     JT = J.T.tocsr()
-    gram = _Gram(J)
-    solver = None
+    solver, active = None, None
     for _ in range(MAX_NEWTON):
         z = lam + rho * (J @ y + c)
         za = np.maximum(z, 0.0)
@@ -225,11 +225,12 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
         if np.abs(grad).max(initial=0.0) <= tol or time.perf_counter() >= deadline:
             break
         t0 = time.perf_counter()
-        Hu = gram.upper(w, np.where(z > 0, rho, 0.0))
-        if solver is None:
-            solver = qdldl.Solver(Hu, upper=True)
-        else:
-            solver.update(Hu, upper=True)
+        # The Hessian only has the active rows: a new pattern (and symbolic factorisation)
+        # when they change, a numeric refactorisation when they do not (w changes nothing).
+        act = np.flatnonzero(z > 0)
+        if solver is None or not np.array_equal(act, active):
+            active, gram = act, _Gram(J[act])
+            solver = qdldl.Solver(gram.upper(w, rho[act]), upper=True)
         d = solver.solve(-grad)
         stats.factor_time += time.perf_counter() - t0
         stats.newton += 1
