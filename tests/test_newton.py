@@ -79,3 +79,18 @@ def test_a_batch_solved_jointly_matches_the_referee():
     for b in range(3):
         assert check(scn, prob.to_metres(Y[b])).feasible
     assert state.Y.shape == X.shape and len(state.rho) == 3
+
+
+def test_projected_plans_execute_without_contact_and_the_straight_line_does_not():
+    # The product's promise end to end: the default projection (tracking margin included) of a
+    # colliding plan runs in MuJoCo with no contact, while the plan it repaired makes contact.
+    from pdmsim.execute import simulate
+
+    for scn in (generate("circle-swap", 0, n_agents=6, n_obstacles=0),
+                generate("obstacle-dense", 1, n_agents=4, n_obstacles=20)):
+        X = scn.straight_line()
+        assert simulate(scn, X).contacts > 0
+        res = project(scn, X)
+        assert res.feasible and check(scn, res.positions).feasible
+        ex = simulate(scn, res.positions)
+        assert ex.contacts == 0 and ex.goals_reached == scn.n_agents
