@@ -238,8 +238,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
                                                 max_outer=max_outer)
             info = {"outer": st.outer + st2.outer, "inner": st.newton + st2.newton,
                     "factor_time_s": st.factor_time + st2.factor_time, "stages": 2}
-            if ok2[0] or not ok[0]:
-                Y, ok, st, state = Y2, ok2, st2, state2
+            Y, ok, st, state = Y2, ok2, st2, state2
     info.update(converged=bool(st.converged[0]), reason=st.reason[0])
     return prob.to_metres(Y[0]), info, state
 

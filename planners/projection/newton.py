@@ -35,16 +35,15 @@ from .iterate import linearise
 from .problem import Problem, Rows
 
 DELTA_M = 2e-5  # metres: every row aims this far inside its bound
-RHO0 = 10.0
+RHO0 = 10.0  # penalty, scaled units (lengths / the workspace's longest side)
 RHO_MAX = 1e4
 RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
-STALL_WINDOW = 12
+STALL_WINDOW = 12  # outer iterations at RHO_MAX without halving the violation: a stall
 TOL_IMPROVE = 1e-3  # once feasible, go on while |Y - X|^2 falls by more than this share
-LAM_PROGRESS = 0.9
+LAM_PROGRESS = 0.9  # multipliers move only where the violation fell at least this much
 MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
-MAX_RESTARTS = 3
-RESTART_NOISE = 0.5
+MAX_RESTARTS = 3  # after a stall: fresh multipliers and penalty, from where it stalled
 KINDS = 4  # row families in the keys: speed, box, agent pairs, obstacles
 
 
