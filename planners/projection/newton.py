@@ -10,17 +10,19 @@ convex rows as hard QP constraints, every row ``g = J y + c <= 0`` sits in
 
 a strictly convex, piecewise quadratic function (as in QPALM). Its minimiser is found by
 semismooth Newton: on the current active set the Hessian ``I + J_a^T diag(rho) J_a`` is sparse
-and positive definite (one sparse LDL^T factorisation by QDLDL, refactorised numerically on a fixed pattern), and the step length is the *exact*
-minimiser of phi along the direction (a sort of the rows' breakpoints), so no line-search
-parameter is tuned and a few steps reach the exact minimiser. Then ``lam <- max(0, lam + rho
-g)``, the rows are re-linearised at the new iterate (normals, polygon orientation, active
+and positive definite (a sparse LDL^T factorisation by QDLDL on the active rows' pattern),
+and the step length is the *exact* minimiser of phi along the direction (a sort of the
+rows' breakpoints), so no line-search parameter is tuned and a few steps reach the exact
+minimiser. Then ``lam <- max(0, lam + rho g)``, the rows are re-linearised at the new iterate (normals, polygon orientation, active
 segments; multipliers follow each row's identity), and the penalty of a sample grows while
-its violation does not fall fast enough.
+its violation does not fall fast enough (see ``solve_newton`` for the safeguards).
 
 Every row is tightened by ``DELTA_M`` so that the ALM's asymptotic feasibility arrives in
 finitely many steps with room for the referee's 1e-6 m; a sample is declared feasible only
-by the referee's check (``certify_fn``). A batch of samples is one block-diagonal problem: one
-factorisation per Newton step for all of them, each sample with its own penalty and test.
+by the referee's check (``certify_fn``). ``solve_newton`` also takes a batch as one
+block-diagonal problem (each sample with its own penalty and test, finished samples leaving
+it); ``api.project`` solves a batch's samples one by one, which was faster here (8 samples
+at N = 4: 0.92 s against 1.42 s stacked).
 """
 from __future__ import annotations
 
