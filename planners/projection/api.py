@@ -196,8 +196,8 @@ def _smoothed(Y: np.ndarray, passes: int = 3) -> np.ndarray:
     return Y
 
 
-NEWTON_FIRST_SHARE = 0.6
-RHO0_WARM = 10.0  # of the time: the first start's budget when a re-routed start may follow
+NEWTON_FIRST_SHARE = 0.6  # of the time: the first start's budget when a re-routed start may follow
+RHO0_WARM = 10.0  # the penalty a warm start begins with (scaled units, as newton.RHO0)
 
 
 def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, options: dict):
