@@ -1,7 +1,6 @@
 """``project``: method dispatch, margins, batches, warm starts and certificates."""
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -197,7 +196,6 @@ def _smoothed(Y: np.ndarray, passes: int = 3) -> np.ndarray:
 
 
 NEWTON_FIRST_SHARE = 0.6  # of the time: the first start's budget when a re-routed start may follow
-RHO0_WARM = 10.0  # the penalty a warm start begins with (scaled units, as newton.RHO0)
 
 
 def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, options: dict):
@@ -217,11 +215,10 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     Y0 = _smoothed(Xs)
     if warm is not None:
-        # From the previous solution with its multipliers, the penalty restarting low: on
-        # sigma = 0.01 re-projections this cost about what a cold start on the same input does
-        # (2200 Newton steps against 2093 over 20 inputs), keeping the penalty twice that.
+        # From the previous solution with its multipliers (the state's penalty is low): on
+        # sigma = 0.01 re-projections this cost about what a cold start on the same input
+        # does (2200 Newton steps against 2093 over 20 inputs).
         Y0 = warm.Y[0]
-        warm = dataclasses.replace(warm, rho=np.full_like(warm.rho, RHO0_WARM))
     if warm is None and use_reroute:
         deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):

@@ -203,7 +203,7 @@ class _Gram:
         uniq, self.t_pos = np.unique(lin, return_inverse=True)
         self.indices = (uniq % n).astype(np.int32)
         self.indptr = np.searchsorted(uniq // n, np.arange(n + 1)).astype(np.int32)
-        self.n, self.nnz, self.n_t = n, len(uniq), len(self.t_val)
+        self.n, self.nnz = n, len(uniq)
 
     def upper(self, w: np.ndarray, q: np.ndarray) -> sp.csc_matrix:
         """The upper triangle (CSC) of diag(w) + J^T diag(q) J."""
@@ -273,7 +273,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
         mult, rho = _Multipliers(B, state.keys, state.lam), state.rho.copy()
     else:
         mult, rho = _Multipliers(B), np.full(B, RHO0)
-    feasible, done = np.zeros(B, bool), np.zeros(B, bool)
+    done = np.zeros(B, bool)
     best, best_d = [None] * B, np.full(B, np.inf)
     prev_viol, mu = np.full(B, np.inf), np.zeros(B)
     hist = [[] for _ in range(B)]
@@ -308,12 +308,10 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
                 if d2 < best_d[b]:
                     best[b] = Y[b].copy()
                 if d2 > best_d[b] * (1 - TOL_IMPROVE):
-                    feasible[b] = done[b] = stats.converged[b] = True
+                    done[b] = stats.converged[b] = True
                     stats.reason[b] = "feasible"
-                    Y[b] = best[b]
                     continue
                 best_d[b] = min(best_d[b], d2)
-                feasible[b] = True
             if v > prev_viol[b]:
                 mu[b] = min(MU_GROW * mu[b] + MU_STEP, MU_MAX)
             else:
@@ -325,7 +323,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
                 hist[b].append(v)
             if _stalled(hist[b]):
                 if best[b] is not None:  # feasible already: keep that
-                    Y[b], done[b], stats.converged[b], stats.reason[b] = best[b], True, True, "feasible"
+                    done[b], stats.converged[b], stats.reason[b] = True, True, "feasible"
                 elif restarts[b] < MAX_RESTARTS:  # from here, with a fresh penalty and multipliers
                     restarts[b] += 1
                     hist[b], prev_viol[b], rho[b], mu[b] = [], np.inf, RHO0, 0.0
@@ -333,9 +331,12 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
                 else:
                     done[b], stats.reason[b] = True, "stalled: violation no longer falling at the largest penalty"
         mult.put(act, rows.key, lam)
+    feasible = np.array([bb is not None for bb in best])
     for b in range(B):
-        if best[b] is not None:  # the nearest passed iterate, whatever came after it
+        if feasible[b]:  # the nearest passed iterate, whatever came after it
             Y[b] = best[b]
         elif stats.reason[b] == "time limit" and time.perf_counter() < deadline:
             stats.reason[b] = "outer iteration limit"
-    return Y, feasible, stats, NewtonState(Y.copy(), mult.keys, mult.lams, np.maximum(rho / RHO_GROW, RHO0))
+    # A warm start begins at the lowest penalty: keeping this one's cost twice the Newton
+    # steps on sigma = 0.01 re-projections (4125 against 2200 over 20 inputs).
+    return Y, feasible, stats, NewtonState(Y.copy(), mult.keys, mult.lams, np.full(B, RHO0))
