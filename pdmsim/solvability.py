@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.ndimage import distance_transform_edt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -29,6 +30,7 @@ from .constraints import closest_approach
 from .scenario import TOL, Scenario
 
 CELL_FRACTION = 1.0 / 3.0  # cell size as a fraction of the agent radius
+DENSE_PAIRS = 50_000  # segment-obstacle pairs tested densely; a KD-tree above that
 _CONNECT = 2  # start/goal connect to free cells within this many cells (a 5x5 block)
 
 
@@ -45,7 +47,10 @@ def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.nda
     q = np.atleast_2d(np.asarray(q, float))
     lo, hi = workspace[0] + radius - TOL, workspace[1] - radius + TOL
     ok = np.all((p >= lo) & (p <= hi) & (q >= lo) & (q <= hi), axis=1)
-    if len(orad) and len(p):
+    if len(orad) and len(p) * len(orad) <= DENSE_PAIRS:  # every pair at once: no tree, no loop
+        d, _ = closest_approach(p[:, None] - centers[None], q[:, None] - centers[None])
+        ok &= np.all(d >= radius + orad[None] - TOL, axis=1)
+    elif len(orad) and len(p):
         mid = 0.5 * (p + q)
         reach = radius + 0.5 * float(np.linalg.norm(q - p, axis=1).max()) + TOL
         tree = cKDTree(mid)
@@ -112,10 +117,8 @@ def free_path(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radi
     xs, ys, free = occupancy(workspace, centers, orad, radius, cell)
     cost = None
     if near is not None:
-        pts = _densify(np.asarray(near, float).reshape(-1, 2), 0.5 * cell)
-        fi, fj = np.nonzero(free)
-        d, _ = cKDTree(pts).query(np.stack([xs[fi], ys[fj]], axis=1))
-        cost = 1.0 + near_weight * d / radius
+        d = _distance_to(_densify(np.asarray(near, float).reshape(-1, 2), 0.5 * cell), xs, ys)
+        cost = 1.0 + near_weight * d[free] / radius
     nodes = _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit, cost)
     if nodes is None:
         return None
@@ -143,13 +146,25 @@ def single_agent_solvable(scn: Scenario, i: int) -> bool:
 # ------------------------------------------------------------------ internals
 
 
+def _distance_to(pts: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """(nx, ny) distance [m] from each cell centre to the nearest cell holding one of ``pts``
+    (K, 2) [m]: a Euclidean distance transform, exact to within a cell."""
+    hx = xs[1] - xs[0] if len(xs) > 1 else 1.0
+    hy = ys[1] - ys[0] if len(ys) > 1 else 1.0
+    ix = np.clip(np.rint((pts[:, 0] - xs[0]) / hx).astype(int), 0, len(xs) - 1)
+    iy = np.clip(np.rint((pts[:, 1] - ys[0]) / hy).astype(int), 0, len(ys) - 1)
+    empty = np.ones((len(xs), len(ys)), bool)
+    empty[ix, iy] = False
+    return distance_transform_edt(empty, sampling=(hx, hy))
+
+
 def _densify(path: np.ndarray, step: float) -> np.ndarray:
     """The polyline's vertices plus points every ``step`` [m] along its segments."""
-    out = [path[:1]]
-    for a, b in zip(path[:-1], path[1:]):
-        k = max(int(np.ceil(np.linalg.norm(b - a) / step)), 1)
-        out.append(a + (b - a) * (np.arange(1, k + 1) / k)[:, None])
-    return np.concatenate(out)
+    seg = np.diff(path, axis=0)
+    k = np.maximum(np.ceil(np.linalg.norm(seg, axis=1) / step).astype(int), 1)
+    which = np.repeat(np.arange(len(seg)), k)
+    frac = (np.arange(len(which)) - np.repeat(np.cumsum(k) - k, k) + 1) / k[which]
+    return np.concatenate([path[:1], path[which] + seg[which] * frac[:, None]])
 
 
 def _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit, cost=None):

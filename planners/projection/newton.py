@@ -46,6 +46,8 @@ TOL_IMPROVE = 1e-3  # once feasible, go on while |Y - X|^2 falls by more than th
 LAM_PROGRESS = 0.9  # multipliers move only where the violation fell at least this much
 MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
 MAX_RESTARTS = 3  # after a stall: fresh multipliers and penalty, from where it stalled
+NEAR_ACTIVE = 0.5  # of the smallest radius: rows this close to active join the Hessian's pattern
+FIRST_BREAKS = 64  # breakpoints sorted first by the exact line search (all of them if needed)
 KINDS = 4  # row families in the keys: speed, box, agent pairs, obstacles
 
 
@@ -156,23 +158,36 @@ def _exact_step(r0: np.ndarray, d: np.ndarray, wd: np.ndarray, z: np.ndarray, rh
     increasing: ``r0.d + alpha d.wd + sum_r a_r max(0, z_r + alpha rho_r a_r)``; walk its breakpoints.
     """
     act = (z > 0) | ((z == 0) & (a > 0))
-    s0 = float(r0 @ d + np.sum(a[act] * z[act]))
-    s1 = float(d @ wd + np.sum(rho[act] * a[act] ** 2))
+    aa, za = a[act], z[act]
+    s0 = float(r0 @ d + aa @ za)
+    s1 = float(d @ wd + rho[act] @ (aa * aa))
     if s0 >= 0:
         return 0.0
-    nz = a != 0
-    beta = np.full(len(z), -1.0)
-    beta[nz] = -z[nz] / (rho[nz] * a[nz])
-    tog = np.flatnonzero(nz & (beta > 0) & (act != (a > 0)))  # rows entering (a > 0) or leaving
+    tog = np.flatnonzero(np.where(act, a < 0, a > 0))  # rows leaving (a < 0) or entering
     if len(tog) == 0:
         return -s0 / s1
-    tog = tog[np.argsort(beta[tog])]
-    sgn = np.where(a[tog] > 0, 1.0, -1.0)
-    cs0 = s0 + np.concatenate([[0.0], np.cumsum(sgn * a[tog] * z[tog])])
-    cs1 = s1 + np.concatenate([[0.0], np.cumsum(sgn * rho[tog] * a[tog] ** 2)])
-    k = np.flatnonzero(cs0[:-1] + beta[tog] * cs1[:-1] >= 0)
-    k = k[0] if len(k) else len(tog)
-    return float(-cs0[k] / cs1[k])
+    at, zt, rt = a[tog], z[tog], rho[tog]
+    beta = -zt / (rt * at)  # > 0: where each row's term switches
+    if len(tog) > FIRST_BREAKS:  # the minimiser is usually among the first few: sort those only
+        first = np.argpartition(beta, FIRST_BREAKS - 1)[:FIRST_BREAKS]
+        alpha = _walk(s0, s1, at[first], zt[first], rt[first], beta[first], False)
+        if alpha is not None:
+            return alpha
+    return _walk(s0, s1, at, zt, rt, beta, True)
+
+
+def _walk(s0: float, s1: float, at, zt, rt, beta, complete: bool) -> float | None:
+    """The root of phi' (``_exact_step``) given breakpoints ``beta``; with an incomplete set
+    (the smallest ones only), None where the root lies beyond the last of them."""
+    order = np.argsort(beta)
+    at, zt, rt, beta = at[order], zt[order], rt[order], beta[order]
+    sgn = np.sign(at)
+    cs0 = s0 + np.concatenate([[0.0], np.cumsum(sgn * at * zt)])
+    cs1 = s1 + np.concatenate([[0.0], np.cumsum(sgn * rt * at * at)])
+    k = np.flatnonzero(cs0[:-1] + beta * cs1[:-1] >= 0)
+    if len(k):
+        return float(-cs0[k[0]] / cs1[k[0]])
+    return float(-cs0[-1] / cs1[-1]) if complete else None
 
 
 class _Gram:
@@ -204,34 +219,50 @@ class _Gram:
         self.indices = (uniq % n).astype(np.int32)
         self.indptr = np.searchsorted(uniq // n, np.arange(n + 1)).astype(np.int32)
         self.n, self.nnz = n, len(uniq)
+        self.matrix = None
 
     def upper(self, w: np.ndarray, q: np.ndarray) -> sp.csc_matrix:
-        """The upper triangle (CSC) of diag(w) + J^T diag(q) J."""
+        """The upper triangle (CSC) of diag(w) + J^T diag(q) J (one matrix, refilled: scipy's
+        constructor cost more than the sums)."""
         weights = np.concatenate([self.t_val * q[self.t_row], w])
         data = np.bincount(self.t_pos, weights=weights, minlength=self.nnz)
-        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+        if self.matrix is None:
+            self.matrix = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+        else:
+            self.matrix.data[:] = data
+        return self.matrix
 
 
 def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.ndarray, y: np.ndarray,
-           deadline: float, stats: NewtonStats, tol: float = 1e-8) -> np.ndarray:
+           deadline: float, stats: NewtonStats, near: float, tol: float = 1e-8) -> np.ndarray:
     """The minimiser of phi (module docstring, with ``1/2 sum w (y - x)^2`` as the objective)
-    from y, by semismooth Newton with exact steps."""
+    from y, by semismooth Newton with exact steps.
+
+    The Hessian's sparsity pattern holds the active rows and those within ``near`` (scaled)
+    of their bound; inactive rows enter it with zero weight. A step whose active set stays
+    inside the pattern is a numeric refactorisation only (``qdldl.Solver.update``); one that
+    leaves it widens the pattern (a new symbolic factorisation). Active rows change by a few
+    each step (the steps are those of a primal active-set method), so most steps reuse it.
+    """
     J, c = rows.J, rows.c
     JT = J.T.tocsr()
-    solver, active = None, None
+    solver, pattern = None, np.zeros(len(c), bool)
     for _ in range(MAX_NEWTON):
-        z = lam + rho * (J @ y + c)
+        g = J @ y + c
+        z = lam + rho * g
         za = np.maximum(z, 0.0)
         grad = w * (y - x) + JT @ za
         if np.abs(grad).max(initial=0.0) <= tol or time.perf_counter() >= deadline:
             break
         t0 = time.perf_counter()
-        # The Hessian only has the active rows: a new pattern (and symbolic factorisation)
-        # when they change, a numeric refactorisation when they do not (w changes nothing).
-        act = np.flatnonzero(z > 0)
-        if solver is None or not np.array_equal(act, active):
-            active, gram = act, _Gram(J[act])
-            solver = qdldl.Solver(gram.upper(w, rho[act]), upper=True)
+        active = z > 0
+        if solver is None or np.any(active & ~pattern):
+            pattern |= active | (g > -near)
+            sub = np.flatnonzero(pattern)
+            gram = _Gram(J[sub])
+            solver = qdldl.Solver(gram.upper(w, rho[sub] * active[sub]), upper=True)
+        else:
+            solver.update(gram.upper(w, rho[sub] * active[sub]), upper=True)
         d = solver.solve(-grad)
         stats.factor_time += time.perf_counter() - t0
         stats.newton += 1
@@ -265,6 +296,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     """
     B = len(X)
     delta = DELTA_M / prob.L
+    near = NEAR_ACTIVE * float(prob.r.min(initial=1.0))
     stats = NewtonStats(converged=[False] * B, reason=["time limit"] * B)
     Y = np.array(Y0, float)
     if prob.H <= 2:
@@ -292,7 +324,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
         # are linearised, so a long step at a large penalty can overshoot): objective
         # 1/2 |y - x|^2 + mu/2 |y - y0|^2 = (1 + mu)/2 |y - (x + mu y0)/(1 + mu)|^2 + const.
         wv = np.repeat(1.0 + mu[act], prob.n_y)
-        y = _inner(rows, lam, rho_r, (x + (wv - 1.0) * y0) / wv, wv, y0, deadline, stats)
+        y = _inner(rows, lam, rho_r, (x + (wv - 1.0) * y0) / wv, wv, y0, deadline, stats, near)
         g = rows.J @ y + rows.c
         viol_a = np.zeros(len(act))
         np.maximum.at(viol_a, rows.sample, np.maximum(g, 0.0))
