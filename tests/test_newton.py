@@ -46,7 +46,7 @@ def test_gram_pattern_sums_to_the_explicit_product():
     np.testing.assert_allclose(gram.upper(w, q).toarray(), np.triu(full), rtol=1e-12, atol=1e-12)
 
 
-def test_warm_start_reuses_multipliers_and_stays_feasible():
+def test_warm_start_from_the_previous_solution_stays_feasible_and_near():
     scn = generate("agent-dense", 0, n_agents=16)
     rng = np.random.default_rng(2)
     X = scn.straight_line() + rng.normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
@@ -56,7 +56,7 @@ def test_warm_start_reuses_multipliers_and_stays_feasible():
     warm = project(scn, X2, method="newton", margin=0.0, warm=cold)
     again = project(scn, X2, method="newton", margin=0.0)
     assert warm.feasible and check(scn, warm.positions).feasible
-    assert len(cold.states[0].lam) > 0  # the multipliers travel with the result
+    assert cold.states[0].Y.shape == (1, scn.n_agents, scn.horizon, 2)  # the solution travels with it
     assert warm.certificate.distance <= 1.05 * again.certificate.distance
 
 

@@ -83,7 +83,9 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
 
     margin: metres added to every agent radius (None: the tracker's error bound for each
     agent's speed; capped per agent by the clearance of its own start and goal). warm: a previous result for the same
-    scenario (and batch size) whose iterates, multipliers, penalty and lazy rows are reused.
+    scenario (and batch size) whose state is reused: for ``newton`` and ``hybrid`` its
+    solution at a high penalty (multipliers reset, ``newton.solve_newton`` says why); for
+    ``alm``/``scp`` its iterate, multipliers, penalty and lazy rows.
     time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
     """
     if method not in METHODS:
@@ -215,10 +217,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     Y0 = _smoothed(Xs)
     if warm is not None:
-        # From the previous solution with its multipliers (the state's penalty is low): on
-        # sigma = 0.01 re-projections this cost about what a cold start on the same input
-        # does (2200 Newton steps against 2093 over 20 inputs).
-        Y0 = warm.Y[0]
+        Y0 = warm.Y[0]  # the previous solution; the state sets the penalty
     if warm is None and use_reroute:
         deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):

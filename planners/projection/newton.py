@@ -42,7 +42,8 @@ RHO_MAX = 1e4
 RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
 STALL_WINDOW = 12  # outer iterations at RHO_MAX without halving the violation: a stall
-TOL_IMPROVE = 1e-3  # once feasible, go on while |Y - X|^2 falls by more than this share
+TOL_IMPROVE = 1e-2  # once feasible, go on while |Y - X|^2 falls by more than this share
+RHO_WARM = 1e3  # a warm start's penalty (its multipliers start at zero: see ``solve_newton``)
 LAM_PROGRESS = 0.9  # multipliers move only where the violation fell at least this much
 MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
 MAX_RESTARTS = 3  # after a stall: fresh multipliers and penalty, from where it stalled
@@ -53,7 +54,8 @@ KINDS = 4  # row families in the keys: speed, box, agent pairs, obstacles
 
 @dataclass
 class NewtonState:
-    """A warm start: iterate (B, N, H, 2) scaled, multipliers by row key, penalties (B,)."""
+    """A warm start: iterate (B, N, H, 2) scaled, multipliers by row key (sorted; may be
+    empty), penalties (B,)."""
 
     Y: np.ndarray
     keys: np.ndarray
@@ -369,6 +371,10 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
             Y[b] = best[b]
         elif stats.reason[b] == "time limit" and time.perf_counter() < deadline:
             stats.reason[b] = "outer iteration limit"
-    # A warm start begins at the lowest penalty: keeping this one's cost twice the Newton
-    # steps on sigma = 0.01 re-projections (4125 against 2200 over 20 inputs).
-    return Y, feasible, stats, NewtonState(Y.copy(), mult.keys, mult.lams, np.full(B, RHO0))
+    # The warm start: this solution at a high penalty, without its multipliers. A nearby
+    # target (a small perturbation of this solution, a Langevin step) needs small multipliers;
+    # this projection's, sized by its own |Y - X|, pushed the next iterate far off. Over 18
+    # sigma = 0.01 re-projections: 1724 Newton steps, against 2592 with the multipliers at
+    # penalty RHO0, 4043 without them at 1e4, and 2126 cold on the same inputs.
+    empty = np.zeros(0, np.int64)
+    return Y, feasible, stats, NewtonState(Y.copy(), empty, np.zeros(0), np.full(B, RHO_WARM))
