@@ -19,6 +19,7 @@ Prints markdown tables.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -133,7 +134,7 @@ def main(argv=None) -> None:
     if g:
         print("\n" + g)
     print(f"\n{len(list(seeds))} instance(s) per row; total {time.perf_counter() - t0:.0f} s on this machine "
-          f"(2 shared CPU cores, loaded by other jobs: timings are pessimistic).")
+          f"({os.cpu_count()} CPU cores; run it with nothing else on the machine, timings are wall times).")
 
 
 if __name__ == "__main__":
