@@ -16,6 +16,7 @@ from scipy.spatial import cKDTree
 from .scenario import Scenario
 
 TOL = 1e-6  # metres
+DENSE_PAIRS = 20_000  # active-set queries test this many segment pairs at once; a KD-tree above
 KINDS = ("endpoints", "velocity", "agent_agent", "agent_obstacle", "workspace")
 
 
@@ -171,6 +172,12 @@ def near_agent_pairs(P: np.ndarray, radii: np.ndarray, margin: float) -> tuple[n
     n, H, _ = P.shape
     if n < 2 or H < 2:
         return (np.zeros(0, int),) * 3
+    if n * (n - 1) // 2 * (H - 1) <= DENSE_PAIRS:  # few pairs: all at once beats a tree
+        ii, jj = pair_indices(n)
+        dist, _ = closest_approach(P[ii, :-1] - P[jj, :-1], P[ii, 1:] - P[jj, 1:])  # (pairs, H-1)
+        p, h = np.nonzero(dist < (radii[ii] + radii[jj] + margin)[:, None])
+        order = np.lexsort((p, h))  # by h, then (i, j) in triu order: as the tree branch sorts
+        return h[order], ii[p[order]], jj[p[order]]
     mid = 0.5 * (P[:, 1:] + P[:, :-1])  # (N, H-1, 2)
     half = 0.5 * np.linalg.norm(P[:, 1:] - P[:, :-1], axis=-1)
     reach = 2 * radii.max() + margin + 2 * half.max()
@@ -202,6 +209,10 @@ def near_obstacle_pairs(P: np.ndarray, radii: np.ndarray, centers: np.ndarray, o
     n, H, _ = P.shape
     if len(orad) == 0 or H < 2:
         return (np.zeros(0, int),) * 3
+    if n * (H - 1) * len(orad) <= DENSE_PAIRS:
+        dist, _ = closest_approach(P[:, :-1, None] - centers, P[:, 1:, None] - centers)  # (N, H-1, M)
+        i, h, k = np.nonzero(dist < radii[:, None, None] + orad + margin)
+        return h, i, k
     mid = 0.5 * (P[:, 1:] + P[:, :-1]).reshape(-1, 2)
     half = 0.5 * np.linalg.norm(P[:, 1:] - P[:, :-1], axis=-1).reshape(-1)
     rad = np.repeat(radii, H - 1) + orad.max() + margin + half

@@ -120,3 +120,22 @@ def test_active_sets_match_brute_force():
     d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
     bf = {(hh, ii, kk) for ii, hh, kk in zip(*np.nonzero(d < radii[:, None, None] + orad + 0.01))}
     assert set(zip(h, i, k)) == bf and len(bf) > 0
+
+
+def test_active_set_queries_agree_between_the_dense_and_the_tree_branch(monkeypatch):
+    """Small problems are tested all pairs at once, large ones through a KD-tree: same pairs."""
+    import pdmsim.constraints as C
+
+    rng = np.random.default_rng(5)
+    n, H, M = 12, 30, 15
+    P = rng.uniform(0, 1, (n, 1, 2)) + np.cumsum(rng.normal(0, 0.03, (n, H, 2)), axis=1)
+    radii, centers, orad = rng.uniform(0.02, 0.05, n), rng.uniform(0, 1, (M, 2)), rng.uniform(0.03, 0.08, M)
+    out = {}
+    for name, limit in (("dense", 10**9), ("tree", 0)):
+        monkeypatch.setattr(C, "DENSE_PAIRS", limit)
+        out[name] = (C.near_agent_pairs(P, radii, 0.05), C.near_obstacle_pairs(P, radii, centers, orad, 0.05))
+    (a_d, o_d), (a_t, o_t) = out["dense"], out["tree"]
+    assert len(a_d[0]) > 10 and len(o_d[0]) > 10  # the case is not empty
+    for x, y in zip(a_d, a_t):
+        np.testing.assert_array_equal(x, y)
+    assert set(zip(*(v.tolist() for v in o_d))) == set(zip(*(v.tolist() for v in o_t)))
