@@ -48,7 +48,7 @@ LAM_PROGRESS = 0.9  # multipliers move only where the violation fell at least th
 MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
 MAX_RESTARTS = 3  # after a stall: fresh multipliers and penalty, from where it stalled
 NEAR_ACTIVE = 0.5  # of the smallest radius: rows this close to active join the Hessian's pattern
-FIRST_BREAKS = 64  # breakpoints sorted first by the exact line search (all of them if needed)
+RHO_PROGRESS = 0.25  # the penalty grows unless the violation fell below this share of the last
 KINDS = 4  # row families in the keys: speed, box, agent pairs, obstacles
 
 
@@ -95,7 +95,7 @@ def _rows_at(prob: Problem, Y: np.ndarray, delta: float):
     N, H = prob.N, prob.H
     full = np.zeros((N, H - 1), bool)
     speed = prob.speed_rows(Y, full)
-    box = prob.box_rows(Y, np.ones(prob.n_y, bool))
+    box = prob.box_rows(Y, np.zeros(prob.n_y, bool))  # coordinates near a wall only
     lin = linearise(prob, Y, None, lambda e, h, i, j, kind: 0.0, delta)
     ka = len(lin.h_a)
     key_a = ((lin.e_a * (H - 1) + lin.h_a) * N + lin.i_a) * N + lin.j_a
@@ -121,9 +121,10 @@ class _Rows:
                 consts.append(const), keys.append(key * B + b), samp.append(np.full(len(const), pos))
                 n0 += len(const)
         cat = (lambda x, dt=float: np.concatenate(x) if x else np.zeros(0, dt))  # noqa: E731
-        J = sp.csr_matrix((cat(vv), (cat(rr, int), cat(cc, int))), shape=(n0, len(samples) * prob.n_y))
-        has = np.diff(J.indptr) > 0  # rows on fixed waypoints only are constants: drop them
-        self.J = J[np.flatnonzero(has)]
+        rr = cat(rr, int)
+        has = np.bincount(rr, minlength=n0) > 0  # rows on fixed waypoints only are constants: drop them
+        renum = np.cumsum(has) - 1
+        self.J = sp.csr_matrix((cat(vv), (renum[rr], cat(cc, int))), shape=(int(has.sum()), len(samples) * prob.n_y))
         self.c = cat(consts)[has]
         self.key = cat(keys, np.int64)[has]
         self.sample = cat(samp, int)[has]  # position in ``samples``
@@ -160,36 +161,26 @@ def _exact_step(r0: np.ndarray, d: np.ndarray, wd: np.ndarray, z: np.ndarray, rh
     increasing: ``r0.d + alpha d.wd + sum_r a_r max(0, z_r + alpha rho_r a_r)``; walk its breakpoints.
     """
     act = (z > 0) | ((z == 0) & (a > 0))
-    aa, za = a[act], z[act]
+    aa, za, ra = a[act], z[act], rho[act]
     s0 = float(r0 @ d + aa @ za)
-    s1 = float(d @ wd + rho[act] @ (aa * aa))
+    curv = ra * aa * aa
+    s1 = float(d @ wd + curv.sum())
     if s0 >= 0:
         return 0.0
-    tog = np.flatnonzero(np.where(act, a < 0, a > 0))  # rows leaving (a < 0) or entering
-    if len(tog) == 0:
-        return -s0 / s1
-    at, zt, rt = a[tog], z[tog], rho[tog]
-    beta = -zt / (rt * at)  # > 0: where each row's term switches
-    if len(tog) > FIRST_BREAKS:  # the minimiser is usually among the first few: sort those only
-        first = np.argpartition(beta, FIRST_BREAKS - 1)[:FIRST_BREAKS]
-        alpha = _walk(s0, s1, at[first], zt[first], rt[first], beta[first], False)
-        if alpha is not None:
-            return alpha
-    return _walk(s0, s1, at, zt, rt, beta, True)
-
-
-def _walk(s0: float, s1: float, at, zt, rt, beta, complete: bool) -> float | None:
-    """The root of phi' (``_exact_step``) given breakpoints ``beta``; with an incomplete set
-    (the smallest ones only), None where the root lies beyond the last of them."""
-    order = np.argsort(beta)
-    at, zt, rt, beta = at[order], zt[order], rt[order], beta[order]
-    sgn = np.sign(at)
+    # A leaving row's term a max(0, z + alpha rho a) is >= a z, so phi' >= s0 + alpha s1 with
+    # the leaving rows' curvature left out: the root lies before alpha_max, and only rows
+    # that switch before alpha_max matter (usually a few of thousands).
+    alpha_max = -s0 / (s1 - float(curv[aa < 0].sum()))
+    tog = np.flatnonzero(act != (z + alpha_max * rho * a > 0))
+    order = tog[np.argsort(-z[tog] / (rho[tog] * a[tog]))]
+    at, zt, rt = a[order], z[order], rho[order]
+    beta = -zt / (rt * at)  # > 0: where each row's term switches, ascending
+    sgn = np.sign(at)  # +1 entering, -1 leaving
     cs0 = s0 + np.concatenate([[0.0], np.cumsum(sgn * at * zt)])
     cs1 = s1 + np.concatenate([[0.0], np.cumsum(sgn * rt * at * at)])
     k = np.flatnonzero(cs0[:-1] + beta * cs1[:-1] >= 0)
-    if len(k):
-        return float(-cs0[k[0]] / cs1[k[0]])
-    return float(-cs0[-1] / cs1[-1]) if complete else None
+    k = k[0] if len(k) else len(order)
+    return float(-cs0[k] / cs1[k])
 
 
 class _Gram:
@@ -249,11 +240,11 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
     J, c = rows.J, rows.c
     JT = J.T.tocsr()
     solver, pattern = None, np.zeros(len(c), bool)
+    g = J @ y + c
+    r = w * (y - x)
     for _ in range(MAX_NEWTON):
-        g = J @ y + c
         z = lam + rho * g
-        za = np.maximum(z, 0.0)
-        grad = w * (y - x) + JT @ za
+        grad = r + JT @ np.maximum(z, 0.0)
         if np.abs(grad).max(initial=0.0) <= tol or time.perf_counter() >= deadline:
             break
         t0 = time.perf_counter()
@@ -261,15 +252,17 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
         if solver is None or np.any(active & ~pattern):
             pattern |= active | (g > -near)
             sub = np.flatnonzero(pattern)
-            gram = _Gram(J[sub])
-            solver = qdldl.Solver(gram.upper(w, rho[sub] * active[sub]), upper=True)
+            gram, rho_sub = _Gram(J[sub]), rho[sub]
+            solver = qdldl.Solver(gram.upper(w, rho_sub * active[sub]), upper=True)
         else:
-            solver.update(gram.upper(w, rho[sub] * active[sub]), upper=True)
+            solver.update(gram.upper(w, rho_sub * active[sub]), upper=True)
         d = solver.solve(-grad)
         stats.factor_time += time.perf_counter() - t0
         stats.newton += 1
-        alpha = _exact_step(w * (y - x), d, w * d, z, rho, J @ d)
-        y = y + alpha * d
+        a, wd = J @ d, w * d
+        alpha = _exact_step(r, d, wd, z, rho, a)
+        # g and r are linear in y: update them along the step instead of recomputing
+        y, g, r = y + alpha * d, g + alpha * a, r + alpha * wd
         if alpha * np.abs(d).max(initial=0.0) < 1e-13:
             break
     return y
@@ -350,7 +343,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
                 mu[b] = min(MU_GROW * mu[b] + MU_STEP, MU_MAX)
             else:
                 mu[b] = mu[b] * MU_SHRINK if mu[b] > MU_STEP else 0.0
-                if v > 0.25 * prev_viol[b]:
+                if v > RHO_PROGRESS * prev_viol[b]:
                     rho[b] = min(rho[b] * RHO_GROW, RHO_MAX)
             prev_viol[b] = v
             if rho[b] >= RHO_MAX:
