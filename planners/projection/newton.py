@@ -189,8 +189,9 @@ class _Gram:
     Rows of J have at most 4 entries, so J^T diag(q) J is the sum of at most 16 products per
     row; their positions in the CSC pattern of the upper triangle (diagonal included) are
     found once (``np.unique``) and the values are summed into it (``np.bincount``), with no
-    sparse products. Built on the active rows only: with all rows the pattern (and QDLDL's
-    fill) was several times denser, 21 ms a factorisation at N = 64 against 3.5 ms.
+    sparse products. Built on the rows that are active or near it (``_inner``), not on all
+    rows: with all rows the pattern (and QDLDL's fill) was several times denser, 21 ms a
+    factorisation at N = 64 against 3.5 ms.
     """
 
     def __init__(self, J: sp.csr_matrix):
