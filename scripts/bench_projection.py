@@ -59,7 +59,7 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
                     project(scn, X2, method=meth, margin=margin, time_limit=time_limit)
                     d["warm"].append((t_warm, bool(r2.feasible), dt))
                     d["warm_same"].append(t_warm / (time.perf_counter() - t1))
-                print(f"  {family} N={n} sigma={sigma} seed={seed} {meth}: ok={ok} {dt:.2f}s "
+                print(f"  {family} N={n} sigma={sigma} seed={seed} {meth}: ok={ok} {dt:.3f}s "
                       f"viol={r.certificate.max_violation:.1e} {r.certificate.reason}", flush=True)
         t_ipopt = np.median(res["ipopt"]["t"]) if "ipopt" in res else np.nan
         for meth in methods:
@@ -87,8 +87,8 @@ def table(rows) -> str:
     out = [head, "|" + "---|" * 15]
     for r in rows:
         out.append(f"| {r['family']} | {r['N']} | {r['M']} | {r['sigma']} | {r['method']} | {r['success']:.0f} | "
-                   f"{r['time']:.2f} | {r['viol']:.1e} | {r['dist']:.3f} | {r['ratio']:.2f} | {r['dist_ratio']:.3f} | "
-                   f"{r['warm']:.2f} | {r['warm_cold']:.2f} | {r['warm_same']:.2f} | {r['warm_ok']:.0f} |")
+                   f"{r['time']:.3f} | {r['viol']:.1e} | {r['dist']:.3f} | {r['ratio']:.3f} | {r['dist_ratio']:.3f} | "
+                   f"{r['warm']:.3f} | {r['warm_cold']:.2f} | {r['warm_same']:.2f} | {r['warm_ok']:.0f} |")
     return "\n".join(out)
 
 
