@@ -78,7 +78,7 @@ def test_a_batch_solved_jointly_matches_the_referee():
     assert ok.all() and sorted(set(verdicts)) == [0, 1, 2]
     for b in range(3):
         assert check(scn, prob.to_metres(Y[b])).feasible
-    assert state.Y.shape == X.shape and len(state.rho) == 3
+    assert state.Y.shape == X.shape
 
 
 def test_projected_plans_execute_without_contact_and_the_straight_line_does_not():

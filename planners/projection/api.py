@@ -84,7 +84,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     margin: metres added to every agent radius (None: the tracker's error bound for each
     agent's speed; capped per agent by the clearance of its own start and goal). warm: a previous result for the same
     scenario (and batch size) whose state is reused: for ``newton`` and ``hybrid`` its
-    solution at a high penalty (multipliers reset, ``newton.solve_newton`` says why); for
+    solution as the start, with fresh multipliers (``newton.NewtonState`` says why); for
     ``alm``/``scp`` its iterate, multipliers, penalty and lazy rows.
     time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
     """
@@ -217,7 +217,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     Y0 = _smoothed(Xs)
     if warm is not None:
-        Y0 = warm.Y[0]  # the previous solution; the state sets the penalty
+        Y0 = warm.Y[0]  # the previous solution
     if warm is None and use_reroute:
         deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
@@ -225,7 +225,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     now = time.perf_counter()
     first = deadline if not use_reroute else now + NEWTON_FIRST_SHARE * (deadline - now)
     max_outer = options.get("max_outer", 100)
-    Y, ok, st, state = solve_newton(prob, Xs[None], Y0[None], first, cf, warm, max_outer=max_outer)
+    Y, ok, st, state = solve_newton(prob, Xs[None], Y0[None], first, cf, max_outer=max_outer)
     info = {"outer": st.outer, "inner": st.newton, "factor_time_s": st.factor_time, "stages": 1}
     if not ok[0] and use_reroute and time.perf_counter() < deadline:
         stuck = stuck_agents(prob, Y[0])

@@ -43,7 +43,6 @@ RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
 STALL_WINDOW = 12  # outer iterations at RHO_MAX without halving the violation: a stall
 TOL_IMPROVE = 1e-2  # once feasible, go on while |Y - X|^2 falls by more than this share
-RHO_WARM = 1e3  # a warm start's penalty (its multipliers start at zero: see ``solve_newton``)
 LAM_PROGRESS = 0.9  # multipliers move only where the violation fell at least this much
 MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight's schedule
 MAX_RESTARTS = 3  # after a stall: fresh multipliers and penalty, from where it stalled
@@ -54,13 +53,15 @@ KINDS = 4  # row families in the keys: speed, box, agent pairs, obstacles
 
 @dataclass
 class NewtonState:
-    """A warm start: iterate (B, N, H, 2) scaled, multipliers by row key (sorted; may be
-    empty), penalties (B,)."""
+    """A warm start: the solution Y (B, N, H, 2), scaled. The next projection starts there,
+    with fresh multipliers and the initial penalty: a nearby target (a small perturbation,
+    a Langevin step) needs small multipliers, and this projection's, sized by its own
+    |Y - X|, pushed the next iterate far off. Over 36 sigma = 0.01 re-projections of the
+    benchmark's quick results: 2278 Newton steps, 2.4 s, summed distance 6.04; with the
+    multipliers carried 4605, 4.4 s, 6.45; with a penalty of 1e3 instead of RHO0 4562, 3.4 s,
+    6.08; cold projections of the same inputs 3361, 3.3 s, 6.26."""
 
     Y: np.ndarray
-    keys: np.ndarray
-    lam: np.ndarray
-    rho: np.ndarray
 
     def compatible(self, prob: Problem, batch: int = 1) -> bool:
         return self.Y.shape == (batch, prob.N, prob.H, 2)
@@ -133,10 +134,10 @@ class _Rows:
 class _Multipliers:
     """Multipliers of a batch by row key (rows come and go between linearisations)."""
 
-    def __init__(self, B: int, keys=None, lams=None):
+    def __init__(self, B: int):
         self.B = B
-        self.keys = np.zeros(0, np.int64) if keys is None else keys
-        self.lams = np.zeros(0) if lams is None else lams
+        self.keys = np.zeros(0, np.int64)
+        self.lams = np.zeros(0)
 
     def get(self, keys: np.ndarray) -> np.ndarray:
         if not len(self.keys):
@@ -279,7 +280,7 @@ def _stalled(hist: list) -> bool:
 
 
 def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, certify_fn,
-                 state: NewtonState | None = None, max_outer: int = 100):
+                 max_outer: int = 100):
     """Project B samples at once.
 
     prob: ``problem.Problem``; X, Y0: (B, N, H, 2) scaled and pinned (target and start).
@@ -297,10 +298,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     Y = np.array(Y0, float)
     if prob.H <= 2:
         return Y, np.zeros(B, bool), stats, None
-    if state is not None and state.compatible(prob, B):
-        mult, rho = _Multipliers(B, state.keys, state.lam), state.rho.copy()
-    else:
-        mult, rho = _Multipliers(B), np.full(B, RHO0)
+    mult, rho = _Multipliers(B), np.full(B, RHO0)
     done = np.zeros(B, bool)
     best, best_d = [None] * B, np.full(B, np.inf)
     prev_viol, mu = np.full(B, np.inf), np.zeros(B)
@@ -365,10 +363,4 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
             Y[b] = best[b]
         elif stats.reason[b] == "time limit" and time.perf_counter() < deadline:
             stats.reason[b] = "outer iteration limit"
-    # The warm start: this solution at a high penalty, without its multipliers. A nearby
-    # target (a small perturbation of this solution, a Langevin step) needs small multipliers;
-    # this projection's, sized by its own |Y - X|, pushed the next iterate far off. Over 18
-    # sigma = 0.01 re-projections: 1724 Newton steps, against 2592 with the multipliers at
-    # penalty RHO0, 4043 without them at 1e4, and 2126 cold on the same inputs.
-    empty = np.zeros(0, np.int64)
-    return Y, feasible, stats, NewtonState(Y.copy(), empty, np.zeros(0), np.full(B, RHO_WARM))
+    return Y, feasible, stats, NewtonState(Y.copy())
