@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from .scenario import Scenario
 
 TOL = 1e-6  # metres
-DENSE_PAIRS = 20_000  # active-set queries test this many segment pairs at once; a KD-tree above
+DENSE_PAIRS = 20_000  # segment pairs tested all at once (active sets, free-path tests); a KD-tree above
 KINDS = ("endpoints", "velocity", "agent_agent", "agent_obstacle", "workspace")
 
 

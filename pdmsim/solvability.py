@@ -26,11 +26,10 @@ from scipy.ndimage import distance_transform_edt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .constraints import closest_approach
+from .constraints import DENSE_PAIRS, closest_approach
 from .scenario import TOL, Scenario
 
 CELL_FRACTION = 1.0 / 3.0  # cell size as a fraction of the agent radius
-DENSE_PAIRS = 50_000  # segment-obstacle pairs tested densely; a KD-tree above that
 _CONNECT = 2  # start/goal connect to free cells within this many cells (a 5x5 block)
 
 

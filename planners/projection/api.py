@@ -215,9 +215,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
 
     warm = warm_state if isinstance(warm_state, NewtonState) and warm_state.compatible(prob) else None
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
-    Y0 = _smoothed(Xs)
-    if warm is not None:
-        Y0 = warm.Y[0]  # the previous solution
+    Y0 = warm.Y[0] if warm is not None else _smoothed(Xs)  # the previous solution, or the smoothed input
     if warm is None and use_reroute:
         deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
