@@ -162,16 +162,15 @@ def _exact_step(r0: np.ndarray, d: np.ndarray, wd: np.ndarray, z: np.ndarray, rh
     increasing: ``r0.d + alpha d.wd + sum_r a_r max(0, z_r + alpha rho_r a_r)``; walk its breakpoints.
     """
     act = (z > 0) | ((z == 0) & (a > 0))
-    aa, za, ra = a[act], z[act], rho[act]
-    s0 = float(r0 @ d + aa @ za)
-    curv = ra * aa * aa
-    s1 = float(d @ wd + curv.sum())
+    curv = rho * a * a
+    s0 = float(r0 @ d + a @ np.maximum(z, 0.0))  # inactive rows have z <= 0: no term
     if s0 >= 0:
         return 0.0
+    s1 = float(d @ wd + curv @ act)
     # A leaving row's term a max(0, z + alpha rho a) is >= a z, so phi' >= s0 + alpha s1 with
     # the leaving rows' curvature left out: the root lies before alpha_max, and only rows
     # that switch before alpha_max matter (usually a few of thousands).
-    alpha_max = -s0 / (s1 - float(curv[aa < 0].sum()))
+    alpha_max = -s0 / (s1 - float(curv @ (act & (a < 0))))
     tog = np.flatnonzero(act != (z + alpha_max * rho * a > 0))
     order = tog[np.argsort(-z[tog] / (rho[tog] * a[tog]))]
     at, zt, rt = a[order], z[order], rho[order]
