@@ -94,3 +94,14 @@ def test_projected_plans_execute_without_contact_and_the_straight_line_does_not(
         assert res.feasible and check(scn, res.positions).feasible
         ex = simulate(scn, res.positions)
         assert ex.contacts == 0 and ex.goals_reached == scn.n_agents
+
+
+def test_a_path_stalled_on_its_input_side_is_rerouted_by_the_shortest_free_path():
+    # Obstacle-dense seed 9: two agents' noisy inputs thread a cylinder cluster. Re-routed on
+    # their input's side they still stall (this instance failed before the third start
+    # existed); the shortest free path takes another side and the projection succeeds.
+    scn = generate("obstacle-dense", 9, n_agents=4, n_obstacles=20)
+    X = scn.straight_line() + np.random.default_rng(1009).normal(0.0, 0.02, (scn.n_agents, scn.horizon, 2))
+    res = project(scn, X, method="newton", margin=0.0)
+    assert res.certificate.extra["stages"] == 3
+    assert res.feasible and check(scn, res.positions).feasible

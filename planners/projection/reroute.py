@@ -40,12 +40,14 @@ def clustered_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.nda
     return np.unique(io[tight])
 
 
-def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
+def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray | None = None,
+            keep_side: bool = True) -> np.ndarray:
     """Copy of Y (scaled) with ``agents`` moved onto free paths where one exists.
 
     Each path keeps close to the agent's path in ``target`` (scaled; default Y): it passes the
-    cylinders on that path's side (``free_path(near=...)``), at constant speed. The
-    projection then starts from there.
+    cylinders on that path's side (``free_path(near=...)``), at constant speed. With
+    ``keep_side=False`` it is the shortest free path instead, whichever side that takes (a
+    last resort once the target's side has stalled). The projection then starts from there.
     """
     Y = Y.copy()
     T = Y if target is None else target
@@ -53,7 +55,7 @@ def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray
     for i in agents:
         r = scn.radii[i] + prob.margins[i]
         budget = (prob.H - 1) * scn.step_limits[i]
-        near = prob.to_metres(T[i])
+        near = prob.to_metres(T[i]) if keep_side else None
         path = None
         for grow in (CLEARANCE, 0.1, 0.0):
             path = free_path(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, r * (1 + grow),
