@@ -6,14 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from hypothesis import given, settings, strategies as st
 
 from pdmsim.constraints import check
 from pdmsim.errors import InputError
+from pdmsim.generators import generate
 from pdmsim.scenario import Scenario
 from planners.projection import METHODS, Certificate, ProjectionResult, project
 from planners.projection.alm import ALM
 from planners.projection.iterate import State, _QPStep, _stack, linearise, Stats
-from pdmsim.margins import endpoint_capped, inflated
+from pdmsim.margins import endpoint_capped, inflated, resolve_margins
 from planners.projection.problem import Problem
 from planners.projection.qp import QPSolver, _Worker, solve_qpsolvers
 
@@ -65,6 +67,40 @@ def test_noisy_random_instances_become_feasible(method, seed):
     assert not check(scn, X).feasible  # noisy endpoints at least
     res = project(scn, X, method=method, margin=0.0, time_limit=30)
     assert_feasible(scn, res, X)
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10 ** 6), n=st.integers(2, 4), m=st.integers(0, 5), sigma=st.sampled_from([0.0, 0.02, 0.05]),
+       margin=st.sampled_from([0.0, 0.01]))
+def test_the_default_projection_is_feasible_and_its_certificate_is_the_referees(seed, n, m, sigma, margin):
+    # Random instances, the straight line or noise on it: the default method's output passes
+    # the referee with the margin-inflated radii, continuous time included, and its verdict
+    # is exactly the referee's (it may never call an infeasible plan feasible).
+    scn = random_scenario(seed, n=n, m=m)
+    X = scn.straight_line() + np.random.default_rng(seed).normal(0, sigma, (n, scn.horizon, 2))
+    res = project(scn, X, margin=margin, time_limit=30)
+    big = inflated(scn, resolve_margins(scn, margin))
+    rep = check(big, res.positions)
+    assert res.feasible == (rep.feasible and rep.continuous_collisions == 0)
+    assert res.feasible, (res.certificate.reason, rep.details)
+    np.testing.assert_array_equal(res.positions[:, 0], scn.starts)
+    np.testing.assert_array_equal(res.positions[:, -1], scn.goals)
+
+
+@settings(derandomize=True, max_examples=20, deadline=None)
+@given(family=st.sampled_from(["obstacle-dense", "circle-swap", "narrow-corridor", "agent-dense"]),
+       seed=st.integers(0, 10 ** 6), n=st.sampled_from([2, 4, 6]), sigma=st.sampled_from([0.0, 0.03]))
+def test_newton_certificate_is_the_referees_verdict_on_generated_instances(family, seed, n, sigma):
+    # Unseen generated instances, hard ones included: whatever the outcome, the Newton ALM's
+    # verdict is the referee's (margin 0: the plain check, continuous time included).
+    scn = generate(family, seed, n_agents=n if family != "agent-dense" else 2 * n)
+    X = scn.straight_line() + np.random.default_rng(seed).normal(0, sigma, (scn.n_agents, scn.horizon, 2))
+    res = project(scn, X, method="newton", margin=0.0, time_limit=10)
+    rep = check(scn, res.positions)
+    assert res.feasible == (rep.feasible and rep.continuous_collisions == 0)
+    assert res.certificate.feasible == res.feasible and res.certificate.converged <= res.feasible
+    np.testing.assert_array_equal(res.positions[:, 0], scn.starts)
+    np.testing.assert_array_equal(res.positions[:, -1], scn.goals)
 
 
 def test_circle_swap_from_the_straight_line():
