@@ -8,7 +8,9 @@ continuous time included), median wall time, worst violation, median distance |Y
 time ratio against IPOPT on the same inputs, the median distance ratio against IPOPT where
 both succeed, and the warm re-projection after a sigma = 0.01 perturbation of the result:
 its time, that time over the first (cold) projection's, and over a cold projection of the
-same perturbed input. With agent-dense rows at N = 16 and 64 it also prints each method's
+same perturbed input; for ``newton`` and ``hybrid`` also the real-time iteration from the
+same start (``project(..., real_time=True)``): its time over the first projection's and its
+distance |Y - X| over the exact warm start's. With agent-dense rows at N = 16 and 64 it also prints each method's
 growth exponent log(t64 / t16) / log 4 (constant density: the side grows with sqrt(N)).
 Prints markdown tables.
 
@@ -37,7 +39,7 @@ QUICK = [("obstacle-dense", 4, 20), ("obstacle-dense", 8, 20), ("circle-swap", 8
 def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
     rows = []
     for sigma in sigmas:
-        res = {meth: {"t": [], "ok": [], "viol": [], "dist": [], "warm": [], "warm_same": []} for meth in methods}
+        res = {meth: {"t": [], "ok": [], "viol": [], "dist": [], "warm": [], "warm_same": [], "rt": []} for meth in methods}
         for seed in seeds:
             scn = generate(family, seed, n_agents=n, n_obstacles=m)
             rng = np.random.default_rng(1000 + seed)
@@ -59,6 +61,11 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
                     project(scn, X2, method=meth, margin=margin, time_limit=time_limit)
                     d["warm"].append((t_warm, bool(r2.feasible), dt))
                     d["warm_same"].append(t_warm / (time.perf_counter() - t1))
+                    if meth in ("newton", "hybrid"):  # the real-time iteration from the same start
+                        t1 = time.perf_counter()
+                        r3 = project(scn, X2, method=meth, margin=margin, warm=r, real_time=True, time_limit=time_limit)
+                        d["rt"].append(((time.perf_counter() - t1) / dt, bool(r3.feasible),
+                                        np.linalg.norm(r3.positions - X2) / np.linalg.norm(r2.positions - X2)))
                 print(f"  {family} N={n} sigma={sigma} seed={seed} {meth}: ok={ok} {dt:.3f}s "
                       f"viol={r.certificate.max_violation:.1e} {r.certificate.reason}", flush=True)
         t_ipopt = np.median(res["ipopt"]["t"]) if "ipopt" in res else np.nan
@@ -77,18 +84,23 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
                 "warm_cold": float(np.median([w / c for w, _, c in d["warm"]])) if warm else np.nan,
                 "warm_same": float(np.median(d["warm_same"])) if warm else np.nan,
                 "warm_ok": 100.0 * np.mean([ok for _, ok, _ in d["warm"]]) if warm else np.nan,
+                "rt_cold": float(np.median([t for t, _, _ in d["rt"]])) if d["rt"] else np.nan,
+                "rt_dist": float(np.median([q for _, _, q in d["rt"]])) if d["rt"] else np.nan,
+                "rt_ok": 100.0 * np.mean([ok for _, ok, _ in d["rt"]]) if d["rt"] else np.nan,
             })
     return rows
 
 
 def table(rows) -> str:
     head = ("| family | N | M | sigma | method | success % | median time [s] | max viol [m] | median dist [m] "
-            "| time / IPOPT | dist / IPOPT | warm re-proj [s] | warm / cold | warm / cold same input | warm success % |")
-    out = [head, "|" + "---|" * 15]
+            "| time / IPOPT | dist / IPOPT | warm re-proj [s] | warm / cold | warm / cold same input | warm success % "
+            "| real-time / cold | real-time dist / warm dist | real-time success % |")
+    out = [head, "|" + "---|" * 18]
     for r in rows:
         out.append(f"| {r['family']} | {r['N']} | {r['M']} | {r['sigma']} | {r['method']} | {r['success']:.0f} | "
                    f"{r['time']:.3f} | {r['viol']:.1e} | {r['dist']:.3f} | {r['ratio']:.3f} | {r['dist_ratio']:.3f} | "
-                   f"{r['warm']:.3f} | {r['warm_cold']:.2f} | {r['warm_same']:.2f} | {r['warm_ok']:.0f} |")
+                   f"{r['warm']:.3f} | {r['warm_cold']:.2f} | {r['warm_same']:.2f} | {r['warm_ok']:.0f} | "
+                   f"{r['rt_cold']:.2f} | {r['rt_dist']:.3f} | {r['rt_ok']:.0f} |")
     return "\n".join(out)
 
 

@@ -2,14 +2,16 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 
 from pdmsim.constraints import check
+from pdmsim.errors import InputError
 from pdmsim.generators import generate
 from pdmsim.margins import resolve_margins
 from planners.projection import project
 from planners.projection.api import certify
-from planners.projection.newton import _exact_step, _Gram, _Rows, solve_newton
+from planners.projection.newton import _exact_step, _Gram, _Rows, solve_newton, solve_real_time
 from planners.projection.problem import Problem
 
 
@@ -105,3 +107,33 @@ def test_a_path_stalled_on_its_input_side_is_rerouted_by_the_shortest_free_path(
     res = project(scn, X, method="newton", margin=0.0)
     assert res.certificate.extra["stages"] == 3
     assert res.feasible and check(scn, res.positions).feasible
+
+
+def test_real_time_iteration_is_feasible_cheaper_and_a_little_farther():
+    scn = generate("obstacle-dense", 2, n_agents=8, n_obstacles=20)
+    X = scn.straight_line() + np.random.default_rng(4).normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
+    cold = project(scn, X, method="newton", margin=0.0)
+    X2 = cold.positions + np.random.default_rng(5).normal(0, 0.01, X.shape)
+    exact = project(scn, X2, method="newton", margin=0.0, warm=cold)
+    rt = project(scn, X2, method="newton", margin=0.0, warm=cold, real_time=True)
+    assert rt.feasible and check(scn, rt.positions).feasible and rt.certificate.extra["real_time"]
+    assert rt.certificate.inner_iterations < exact.certificate.inner_iterations
+    assert exact.certificate.distance <= rt.certificate.distance <= 1.2 * exact.certificate.distance
+    with pytest.raises(InputError, match="real_time"):
+        project(scn, X2, method="alm", warm=cold, real_time=True)
+
+
+def test_real_time_iteration_adds_every_face_where_a_step_turns_out_of_its_disc():
+    # Agent-dense N = 32: the speed faces chosen from the previous solution's and the target's
+    # steps miss a step that the coupled pushes turn (without the added faces this input ended
+    # uncertified after RT_MAX_OUTER updates, with a step 3.6 mm over its limit).
+    scn = generate("agent-dense", 0, n_agents=32)
+    X = scn.straight_line() + np.random.default_rng(1000).normal(0.0, 0.05, (scn.n_agents, scn.horizon, 2))
+    cold = project(scn, X, method="newton", margin=0.0)
+    X2 = cold.positions + np.random.default_rng(2000).normal(0.0, 0.01, X.shape)
+    prob = Problem(scn, resolve_margins(scn, 0.0))
+    Xs, Y0 = prob.pin(prob.to_scaled(X2)), prob.pin(prob.to_scaled(cold.positions))
+    import time
+    Y, ok, _ = solve_real_time(prob, Xs[None], Y0[None], time.perf_counter() + 60,
+                               lambda b, Yb: certify(scn, prob.margins, prob.to_metres(Yb))[0])
+    assert ok[0] and check(scn, prob.to_metres(Y[0])).feasible

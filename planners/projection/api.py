@@ -77,7 +77,7 @@ def _validate(scn: Scenario, X) -> np.ndarray:
 
 
 def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | None = None,
-            warm: ProjectionResult | None = None, seed: int = 0,
+            warm: ProjectionResult | None = None, real_time: bool = False, seed: int = 0,
             time_limit: float = DEFAULT_TIME_LIMIT, **options) -> ProjectionResult:
     """Project X (N, H, 2) or (K, N, H, 2) [m] onto the feasible set of ``scn``.
 
@@ -86,10 +86,17 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     scenario (and batch size) whose state is reused: for ``newton`` and ``hybrid`` its
     solution as the start, with fresh multipliers (``newton.NewtonState`` says why); for
     ``alm``/``scp`` its iterate, multipliers, penalty and lazy rows.
+    real_time: with ``warm`` and ``newton``/``hybrid``, one linearisation at the previous
+    solution, solved to the first certified point (``newton.solve_real_time``): a third to a
+    fifth of the exact warm start's time for a result 5-12 % farther from X; where it does
+    not certify, the exact warm start follows. Without ``warm`` it changes nothing.
     time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
     """
     if method not in METHODS:
         raise InputError(f"--method: unknown projection method {method!r}; expected one of {', '.join(METHODS)}")
+    if real_time and method not in ("newton", "hybrid"):
+        raise InputError(f"real_time: only for the methods newton and hybrid, not {method!r}")
+    options = {**options, "real_time": bool(real_time)}
     X = _validate(scn, X)
     if margin is not None and not (np.isfinite(margin) and margin >= 0):
         raise InputError(f"--margin: must be a finite number >= 0, got {margin:g}")
@@ -212,12 +219,18 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     Over obstacle-dense N = 4 and 8 (seeds 0-39, sigma 0.02 and 0.05) the third start
     raised success from 152 to 156 of 160.
     """
-    from .newton import NewtonState, solve_newton
+    from .newton import NewtonState, solve_newton, solve_real_time
 
     def cf(_b, Yb):
         return certify(prob.scn, prob.margins, prob.to_metres(Yb))[0]
 
     warm = warm_state if isinstance(warm_state, NewtonState) and warm_state.compatible(prob) else None
+    if warm is not None and options.get("real_time"):
+        Y, ok, st = solve_real_time(prob, Xs[None], warm.Y, deadline, cf)
+        if ok[0]:
+            info = {"outer": st.outer, "inner": st.newton, "factor_time_s": st.factor_time, "stages": 1,
+                    "real_time": True, "converged": True, "reason": st.reason[0]}
+            return prob.to_metres(Y[0]), info, NewtonState(Y.copy())
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     Y0 = warm.Y[0] if warm is not None else _smoothed(Xs)  # the previous solution, or the smoothed input
     if warm is None and use_reroute:

@@ -91,11 +91,13 @@ def _one_sided(rows: Rows, key: np.ndarray, kind: int, delta: float):
     return out
 
 
-def _rows_at(prob: Problem, Y: np.ndarray, delta: float):
-    """All linearised rows of one sample at Y (N, H, 2): COO parts and keys."""
+def _rows_at(prob: Problem, Y: np.ndarray, delta: float, also: np.ndarray | None = None,
+             full: np.ndarray | None = None):
+    """All linearised rows of one sample at Y (N, H, 2): COO parts and keys. ``also`` (N, H, 2):
+    a second plan whose steps choose speed faces too; ``full`` (N, H-1) bool: segments with
+    every face (``Problem.speed_rows``)."""
     N, H = prob.N, prob.H
-    full = np.zeros((N, H - 1), bool)
-    speed = prob.speed_rows(Y, full)
+    speed = prob.speed_rows(Y, np.zeros((N, H - 1), bool) if full is None else full, also)
     box = prob.box_rows(Y, np.zeros(prob.n_y, bool))  # coordinates near a wall only
     lin = linearise(prob, Y, None, lambda e, h, i, j, kind: 0.0, delta)
     ka = len(lin.h_a)
@@ -113,11 +115,13 @@ class _Rows:
     """The rows of some samples at one linearisation: g = J y + c, y their free variables
     stacked; keys are unique over the whole batch (``key * B + sample``)."""
 
-    def __init__(self, prob: Problem, Ys: np.ndarray, samples: np.ndarray, B: int, delta: float):
+    def __init__(self, prob: Problem, Ys: np.ndarray, samples: np.ndarray, B: int, delta: float,
+                 also: np.ndarray | None = None, full: np.ndarray | None = None):
         rr, cc, vv, consts, keys, samp = [], [], [], [], [], []
         n0 = 0
         for pos, b in enumerate(samples):
-            for r, c, v, const, key in _rows_at(prob, Ys[pos], delta):
+            parts = _rows_at(prob, Ys[pos], delta, None if also is None else also[pos], None if full is None else full[pos])
+            for r, c, v, const, key in parts:
                 rr.append(r + n0), cc.append(c + pos * prob.n_y), vv.append(v)
                 consts.append(const), keys.append(key * B + b), samp.append(np.full(len(const), pos))
                 n0 += len(const)
@@ -227,8 +231,18 @@ class _Gram:
         return self.matrix
 
 
+class _Factor:
+    """The Hessian's sparsity pattern over one set of rows and its factorisation; kept across
+    inner problems on the same rows and penalties (``solve_real_time``)."""
+
+    def __init__(self, n_rows: int):
+        self.pattern = np.zeros(n_rows, bool)
+        self.solver = self.gram = self.sub = None
+
+
 def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.ndarray, y: np.ndarray,
-           deadline: float, stats: NewtonStats, near: float, tol: float = 1e-8) -> np.ndarray:
+           deadline: float, stats: NewtonStats, near: float, tol: float = 1e-8,
+           fac: _Factor | None = None) -> np.ndarray:
     """The minimiser of phi (module docstring, with ``1/2 sum w (y - x)^2`` as the objective)
     from y, by semismooth Newton with exact steps.
 
@@ -240,7 +254,7 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
     """
     J, c = rows.J, rows.c
     JT = J.T.tocsr()
-    solver, pattern = None, np.zeros(len(c), bool)
+    fac = fac or _Factor(len(c))
     g = J @ y + c
     r = w * (y - x)
     for _ in range(MAX_NEWTON):
@@ -250,14 +264,14 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
             break
         t0 = time.perf_counter()
         active = z > 0
-        if solver is None or np.any(active & ~pattern):
-            pattern |= active | (g > -near)
-            sub = np.flatnonzero(pattern)
-            gram, rho_sub = _Gram(J[sub]), rho[sub]
-            solver = qdldl.Solver(gram.upper(w, rho_sub * active[sub]), upper=True)
+        if fac.solver is None or np.any(active & ~fac.pattern):
+            fac.pattern |= active | (g > -near)
+            fac.sub = np.flatnonzero(fac.pattern)
+            fac.gram = _Gram(J[fac.sub])
+            fac.solver = qdldl.Solver(fac.gram.upper(w, rho[fac.sub] * active[fac.sub]), upper=True)
         else:
-            solver.update(gram.upper(w, rho_sub * active[sub]), upper=True)
-        d = solver.solve(-grad)
+            fac.solver.update(fac.gram.upper(w, rho[fac.sub] * active[fac.sub]), upper=True)
+        d = fac.solver.solve(-grad)
         stats.factor_time += time.perf_counter() - t0
         stats.newton += 1
         a, wd = J @ d, w * d
@@ -363,3 +377,65 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
         elif stats.reason[b] == "time limit" and time.perf_counter() < deadline:
             stats.reason[b] = "outer iteration limit"
     return Y, feasible, stats, NewtonState(Y.copy())
+
+
+RT_RHO = 300.0  # the real-time iteration's penalty (scaled units): 1e2 left some inputs uncertified, 1e3 and up took more Newton steps
+RT_MAX_OUTER = 20
+
+
+def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, certify_fn):
+    """One linearisation at the previous solution Y0, solved to the first certified point: the
+    real-time iteration of nonlinear MPC, for a target X near Y0 (the next Langevin step).
+
+    The rows are linearised once, at Y0, with the speed faces that the steps of Y0 or of X
+    reach (faces chosen at Y0 alone missed the steps the target turns); the half-planes imply
+    the true constraints, so the convex problem's solution is feasible once its rows hold. It
+    is solved by the augmented Lagrangian at the fixed penalty RT_RHO, from X, keeping one
+    Hessian pattern, until the rows hold and the referee agrees; a step that still leaves its
+    speed disc gets every face of its polygon and the problem goes on. Not re-linearising
+    costs nearness: over the quick benchmark's sigma = 0.01 re-projections the result was 5-12 %
+    farther from X than ``solve_newton``'s from the same start, in a third to a fifth of its time.
+
+    X, Y0: (B, N, H, 2) scaled and pinned. Returns (Y (B, N, H, 2), feasible (B,) bool,
+    NewtonStats); a sample not certified within RT_MAX_OUTER multiplier updates keeps Y0.
+    """
+    B = len(X)
+    delta = DELTA_M / prob.L
+    near = NEAR_ACTIVE * float(prob.r.min(initial=1.0))
+    stats = NewtonStats(converged=[False] * B, reason=["not certified"] * B)
+    Y, feasible = np.array(Y0, float), np.zeros(B, bool)
+    if prob.H <= 2:
+        return Y, feasible, stats
+    samples = np.arange(B)
+    x = np.concatenate([prob.flat(X[b]) for b in samples])
+    y, w = x.copy(), np.ones(len(x))
+    full = np.zeros((B, prob.N, prob.H - 1), bool)
+    mult, rows = _Multipliers(B), None
+    for _ in range(RT_MAX_OUTER):
+        if time.perf_counter() >= deadline:
+            break
+        if rows is None:  # (re)build with the faces of ``full``; multipliers follow their rows
+            rows = _Rows(prob, Y0, samples, B, delta, also=X, full=full)
+            lam, rho = mult.get(rows.key), np.full(len(rows.c), RT_RHO)
+            fac = _Factor(len(rows.c))
+        stats.outer += 1
+        y = _inner(rows, lam, rho, x, w, y, deadline, stats, near, fac=fac)
+        g = rows.J @ y + rows.c
+        lam = np.maximum(0.0, lam + rho * g)
+        viol = np.zeros(B)
+        np.maximum.at(viol, rows.sample, np.maximum(g, 0.0))
+        for b in np.flatnonzero(~feasible & (viol <= delta)):
+            Yb = prob.unflat(y[b * prob.n_y:(b + 1) * prob.n_y])
+            if certify_fn(b, Yb):
+                Y[b], feasible[b] = Yb, True
+                stats.converged[b], stats.reason[b] = True, "feasible (real-time iteration)"
+                continue
+            # The rows hold but the referee disagrees: a step turned where it has no face.
+            over = prob.convex_violations(Yb)[0] > 0
+            if np.any(over & ~full[b]):
+                full[b] |= over
+                mult.put(samples, rows.key, lam)
+                rows = None
+        if feasible.all():
+            break
+    return Y, feasible, stats

@@ -133,13 +133,14 @@ class Problem:
 
     # ---------------------------------------------------------------- convex rows
 
-    def speed_rows(self, Y: np.ndarray, full: np.ndarray) -> Rows:
+    def speed_rows(self, Y: np.ndarray, full: np.ndarray, also: np.ndarray | None = None) -> Rows:
         """Faces of the inscribed N_FACES-gon of each speed disc, chosen lazily.
 
         The polygon of segment (i, h) has a vertex on the current step direction, so the current
         step is inside whenever it is within vmax*dt. A face is included when the current step
         reaches FACE_GAMMA of its offset, or every face where ``full`` (N, H-1) bool says so
-        (a segment whose QP step once left the disc). Each face implies the true constraint.
+        (a segment whose QP step once left the disc), or where the steps of ``also`` (N, H, 2,
+        another plan, e.g. the target) reach FACE_GAMMA of it. Each face implies the true constraint.
         """
         d = np.diff(Y, axis=1)  # (N, H-1, 2)
         theta0 = np.arctan2(d[..., 1], d[..., 0])
@@ -148,6 +149,8 @@ class Problem:
         off = (self.step * np.cos(np.pi / N_FACES))[:, None, None] * (1 - 1e-9) - ROW_EPS
         proj = np.einsum("nhfc,nhc->nhf", a, d)
         use = (proj >= FACE_GAMMA * off) | full[..., None]
+        if also is not None:
+            use |= np.einsum("nhfc,nhc->nhf", a, np.diff(also, axis=1)) >= FACE_GAMMA * off
         i, h, f = np.nonzero(use)
         af = a[i, h, f]
         rows = self.linear_rows([(i, h + 1, af, 1.0), (i, h, af, -1.0)],
