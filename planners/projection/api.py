@@ -88,7 +88,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     ``alm``/``scp`` its iterate, multipliers, penalty and lazy rows.
     real_time: with ``warm`` and ``newton``/``hybrid``, one linearisation at the previous
     solution, solved to the first certified point (``newton.solve_real_time``): a third to a
-    fifth of the exact warm start's time for a result 5-12 % farther from X; where it does
+    fifth of the exact warm start's time for a result 5-21 % farther from X; where it does
     not certify, the exact warm start follows. Without ``warm`` it changes nothing.
     time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
     """

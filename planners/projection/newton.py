@@ -22,7 +22,8 @@ finitely many steps with room for the referee's 1e-6 m; a sample is declared fea
 by the referee's check (``certify_fn``). ``solve_newton`` also takes a batch as one
 block-diagonal problem (each sample with its own penalty and test, finished samples leaving
 it); ``api.project`` solves a batch's samples one by one, which was faster here (8 samples
-at N = 4: 0.92 s against 1.42 s stacked).
+at N = 4: 0.92 s against 1.42 s stacked). ``solve_real_time`` is the cheap re-projection
+for a nearby target: the same rows, linearised once at the previous solution.
 """
 from __future__ import annotations
 
@@ -394,7 +395,8 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
     Hessian pattern, until the rows hold and the referee agrees; a step that still leaves its
     speed disc gets every face of its polygon and the problem goes on. Not re-linearising
     costs nearness: over the quick benchmark's sigma = 0.01 re-projections the result was 5-12 %
-    farther from X than ``solve_newton``'s from the same start, in a third to a fifth of its time.
+    farther from X than ``solve_newton``'s from the same start (up to 21 % at N = 32), in a
+    third to a fifth of its time.
 
     X, Y0: (B, N, H, 2) scaled and pinned. Returns (Y (B, N, H, 2), feasible (B,) bool,
     NewtonStats); a sample not certified within RT_MAX_OUTER multiplier updates keeps Y0.
