@@ -10,8 +10,9 @@ both succeed, and the warm re-projection after a sigma = 0.01 perturbation of th
 its time, that time over the first (cold) projection's, and over a cold projection of the
 same perturbed input; for ``newton`` and ``hybrid`` also the real-time iteration from the
 same start (``project(..., real_time=True)``): its time over the first projection's and its
-distance |Y - X| over the exact warm start's. With agent-dense rows at N = 16 and 64 it also prints each method's
-growth exponent log(t64 / t16) / log 4 (constant density: the side grows with sqrt(N)).
+distance |Y - X| over the exact warm start's. With agent-dense rows at N = 16 and 64 it also
+prints each method's growth exponent log(t64 / t16) / log 4 (constant density: the side
+grows with sqrt(N)).
 Prints markdown tables.
 
     python scripts/bench_projection.py --quick          # a few minutes: N <= 16

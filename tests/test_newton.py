@@ -137,3 +137,25 @@ def test_real_time_iteration_adds_every_face_where_a_step_turns_out_of_its_disc(
     Y, ok, _ = solve_real_time(prob, Xs[None], Y0[None], time.perf_counter() + 60,
                                lambda b, Yb: certify(scn, prob.margins, prob.to_metres(Yb))[0])
     assert ok[0] and check(scn, prob.to_metres(Y[0])).feasible
+
+
+def test_real_time_iteration_on_a_batch():
+    scn = generate("circle-swap", 1, n_agents=6, n_obstacles=0)
+    rng = np.random.default_rng(6)
+    X = np.stack([scn.straight_line() + rng.normal(0, 0.02, (scn.n_agents, scn.horizon, 2)) for _ in range(3)])
+    cold = project(scn, X, method="newton", margin=0.0)
+    X2 = cold.positions + rng.normal(0, 0.01, X.shape)
+    rt = project(scn, X2, method="newton", margin=0.0, warm=cold, real_time=True)
+    assert rt.feasible and all(c.extra["real_time"] for c in rt.certificate)
+    for k in range(3):
+        assert check(scn, rt.positions[k]).feasible
+    # the same three as one stacked problem
+    import time
+    prob = Problem(scn, resolve_margins(scn, 0.0))
+    Xs = np.stack([prob.pin(prob.to_scaled(x)) for x in X2])
+    Y0 = np.stack([prob.pin(prob.to_scaled(p)) for p in cold.positions])
+    Y, ok, _ = solve_real_time(prob, Xs, Y0, time.perf_counter() + 60,
+                               lambda b, Yb: certify(scn, prob.margins, prob.to_metres(Yb))[0])
+    assert ok.all()
+    for k in range(3):
+        assert check(scn, prob.to_metres(Y[k])).feasible

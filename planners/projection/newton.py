@@ -426,6 +426,7 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
         lam = np.maximum(0.0, lam + rho * g)
         viol = np.zeros(B)
         np.maximum.at(viol, rows.sample, np.maximum(g, 0.0))
+        grown = False
         for b in np.flatnonzero(~feasible & (viol <= delta)):
             Yb = prob.unflat(y[b * prob.n_y:(b + 1) * prob.n_y])
             if certify_fn(b, Yb):
@@ -434,10 +435,11 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
                 continue
             # The rows hold but the referee disagrees: a step turned where it has no face.
             over = prob.convex_violations(Yb)[0] > 0
-            if np.any(over & ~full[b]):
-                full[b] |= over
-                mult.put(samples, rows.key, lam)
-                rows = None
+            grown |= bool(np.any(over & ~full[b]))
+            full[b] |= over
         if feasible.all():
             break
+        if grown:
+            mult.put(samples, rows.key, lam)
+            rows = None
     return Y, feasible, stats
