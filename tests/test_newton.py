@@ -1,6 +1,8 @@
 """The Newton ALM's parts: the exact line search, the Gram matrices, warm starts, stalls."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -13,6 +15,13 @@ from planners.projection import project
 from planners.projection.api import certify
 from planners.projection.newton import _exact_step, _Gram, _Rows, solve_newton, solve_real_time
 from planners.projection.problem import Problem
+
+
+def _scaled(scn, plans):
+    """(Problem at margin 0, plans (..., N, H, 2) [m] scaled and pinned, the referee's callback)."""
+    prob = Problem(scn, resolve_margins(scn, 0.0))
+    Ys = np.stack([prob.pin(prob.to_scaled(P)) for P in np.reshape(plans, (-1,) + np.shape(plans)[-3:])])
+    return prob, Ys, lambda b, Yb: certify(scn, prob.margins, prob.to_metres(Yb))[0]
 
 
 def _phi(y, x, lam, rho, J, c):
@@ -75,7 +84,6 @@ def test_a_batch_solved_jointly_matches_the_referee():
         verdicts.append(b)
         return certify(scn, margins, prob.to_metres(Yb))[0]
 
-    import time
     Y, ok, stats, state = solve_newton(prob, X, X, time.perf_counter() + 60, cf)
     assert ok.all() and sorted(set(verdicts)) == [0, 1, 2]
     for b in range(3):
@@ -131,11 +139,8 @@ def test_real_time_iteration_adds_every_face_where_a_step_turns_out_of_its_disc(
     X = scn.straight_line() + np.random.default_rng(1000).normal(0.0, 0.05, (scn.n_agents, scn.horizon, 2))
     cold = project(scn, X, method="newton", margin=0.0)
     X2 = cold.positions + np.random.default_rng(2000).normal(0.0, 0.01, X.shape)
-    prob = Problem(scn, resolve_margins(scn, 0.0))
-    Xs, Y0 = prob.pin(prob.to_scaled(X2)), prob.pin(prob.to_scaled(cold.positions))
-    import time
-    Y, ok, _ = solve_real_time(prob, Xs[None], Y0[None], time.perf_counter() + 60,
-                               lambda b, Yb: certify(scn, prob.margins, prob.to_metres(Yb))[0])
+    prob, Xs, referee = _scaled(scn, X2)
+    Y, ok, _ = solve_real_time(prob, Xs, _scaled(scn, cold.positions)[1], time.perf_counter() + 60, referee)
     assert ok[0] and check(scn, prob.to_metres(Y[0])).feasible
 
 
@@ -150,12 +155,8 @@ def test_real_time_iteration_on_a_batch():
     for k in range(3):
         assert check(scn, rt.positions[k]).feasible
     # the same three as one stacked problem
-    import time
-    prob = Problem(scn, resolve_margins(scn, 0.0))
-    Xs = np.stack([prob.pin(prob.to_scaled(x)) for x in X2])
-    Y0 = np.stack([prob.pin(prob.to_scaled(p)) for p in cold.positions])
-    Y, ok, _ = solve_real_time(prob, Xs, Y0, time.perf_counter() + 60,
-                               lambda b, Yb: certify(scn, prob.margins, prob.to_metres(Yb))[0])
+    prob, Xs, referee = _scaled(scn, X2)
+    Y, ok, _ = solve_real_time(prob, Xs, _scaled(scn, cold.positions)[1], time.perf_counter() + 60, referee)
     assert ok.all()
     for k in range(3):
         assert check(scn, prob.to_metres(Y[k])).feasible
