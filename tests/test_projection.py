@@ -211,6 +211,31 @@ def test_proxqp_and_a_second_solver_agree_on_an_inner_qp():
     assert np.abs(ours.x - prob.flat(X)).max() > 1e-2
 
 
+def test_proxqp_warm_start_gives_the_cold_answer_in_fewer_iterations():
+    # The ALM's semismooth loop re-solves one pattern with a new Hessian and gradient: the
+    # warm-started object must land where a fresh one does, and sooner.
+    scn = generate("obstacle-dense", 1, n_agents=4, n_obstacles=20)
+    prob = Problem(scn, np.zeros(4))
+    X = prob.pin(prob.to_scaled(scn.straight_line()))
+    st = State.fresh(prob, X, 50.0, 1.0)
+    meth = ALM()
+    lin = linearise(prob, X, st, meth.shift(st), meth.buffer)
+    step = _QPStep(prob, lin, st, meth, None, prob.flat(X), Stats())
+    A, lo, hi = _stack([prob.speed_rows(X, st.full), prob.box_rows(X, st.sticky)], prob.n_y)
+    act = np.ones(lin.rows.n, bool)
+    first = step.penalty_objective(prob.flat(X), act)
+    st.rho = 200.0  # the penalty grows between solves: same pattern, new values
+    H, g = step.penalty_objective(prob.flat(X), act)
+    warm = QPSolver(guard=True, warm=True)
+    assert warm.solve(*first, A, lo, hi, key="p").ok
+    again = warm.solve(H, g, A, lo, hi, key="p")
+    cold = QPSolver(guard=True, warm=False).solve(H, g, A, lo, hi, key="p")
+    assert again.status == cold.status == "solved"
+    assert again.iters < cold.iters
+    np.testing.assert_allclose(again.x, cold.x, atol=1e-6)
+    assert np.abs(cold.x - prob.flat(X)).max() > 1e-2  # a real move, not the start
+
+
 def test_bad_input_raises_input_error():
     scn = circle_swap(2, H=16)
     with pytest.raises(InputError):

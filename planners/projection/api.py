@@ -111,6 +111,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
         t0 = time.perf_counter()
         P, info, state = _solve_one(prob, Xk, method, warm_states[k], t0 + time_limit, options)
         P[:, 0], P[:, -1] = scn.starts, scn.goals  # exact endpoints, no round-off
+        info.pop("certified", None)  # the solver's own verdict; the referee's follows
         feas, viol = certify(scn, margins, P)
         certs.append(Certificate(
             method=method, converged=bool(info.pop("converged") and feas), feasible=feas,
@@ -131,8 +132,13 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
         if warm_state is not None and warm_state.compatible(prob):
             warm_state.Y = Xs.reshape(warm_state.Y.shape).copy()
         return prob.to_metres(Xs), {"converged": True, "outer": 0, "inner": 0, "reason": "input feasible"}, warm_state
+    return _dispatch(prob, X, Xs, method, warm_state, deadline, options)
+
+
+def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_state, deadline: float, options: dict):
+    """``_solve_one`` past its input check: X [m] and Xs (scaled, pinned), both (N, H, 2)."""
     if method == "hybrid":
-        return _solve_hybrid(prob, X, warm_state, deadline, options)
+        return _solve_hybrid(prob, X, Xs, warm_state, deadline, options)
     if method == "newton":
         return _solve_newton(prob, Xs, warm_state, deadline, options)
     if method == "ipopt":
@@ -229,7 +235,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
         Y, ok, st = solve_real_time(prob, Xs[None], warm.Y, deadline, cf)
         if ok[0]:
             info = {"outer": st.outer, "inner": st.newton, "factor_time_s": st.factor_time, "stages": 1,
-                    "real_time": True, "converged": True, "reason": st.reason[0]}
+                    "real_time": True, "converged": True, "certified": True, "reason": st.reason[0]}
             return prob.to_metres(Y[0]), info, NewtonState(Y.copy())
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     Y0 = warm.Y[0] if warm is not None else _smoothed(Xs)  # the previous solution, or the smoothed input
@@ -250,22 +256,23 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
         if not len(stuck) or time.perf_counter() >= deadline:
             break
         Y0 = reroute(prob, Y[0], stuck, Xs, keep_side=fallbacks.pop(0))
-    info.update(converged=bool(st.converged[0]), reason=st.reason[0])
+    info.update(converged=bool(st.converged[0]), certified=bool(ok[0]), reason=st.reason[0])
     return prob.to_metres(Y[0]), info, state
 
 
 HYBRID_FIRST_SHARE = 0.5  # of the time left: the Newton ALM's budget before IPOPT takes over
 
 
-def _solve_hybrid(prob: Problem, X: np.ndarray, warm_state, deadline: float, options: dict):
+def _solve_hybrid(prob: Problem, X: np.ndarray, Xs: np.ndarray, warm_state, deadline: float, options: dict):
     """The Newton ALM first (fast where it converges, warm-startable); where it has not
     reached feasibility within its share of the time, IPOPT on the exact problem with the
-    rest. They fail on different inputs, so the pair succeeds where either does."""
+    rest. They fail on different inputs, so the pair succeeds where either does. (The
+    Newton ALM's own referee verdict on its output is reused, not recomputed.)"""
     now = time.perf_counter()
-    P, info, state = _solve_one(prob, X, "newton", warm_state, now + HYBRID_FIRST_SHARE * (deadline - now), options)
-    if certify(prob.scn, prob.margins, P)[0] or time.perf_counter() >= deadline:
+    P, info, state = _dispatch(prob, X, Xs, "newton", warm_state, now + HYBRID_FIRST_SHARE * (deadline - now), options)
+    if info["certified"] or time.perf_counter() >= deadline:
         return P, {**info, "stage": "newton"}, state
-    Q, qinfo, _ = _solve_one(prob, X, "ipopt", None, deadline, options)
+    Q, qinfo, _ = _dispatch(prob, X, Xs, "ipopt", None, deadline, options)
     if not certify(prob.scn, prob.margins, Q)[0]:
         return P, {**info, "stage": "newton", "ipopt_reason": qinfo.get("reason", "")}, state
     if state is not None:  # a warm re-projection starts from the solution found

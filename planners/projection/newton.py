@@ -410,7 +410,7 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
         return Y, feasible, stats
     samples = np.arange(B)
     x = np.concatenate([prob.flat(X[b]) for b in samples])
-    y, w = x.copy(), np.ones(len(x))
+    y, w = np.concatenate([prob.flat(Y0[b]) for b in samples]), np.ones(len(x))
     full = np.zeros((B, prob.N, prob.H - 1), bool)
     mult, rows = _Multipliers(B), None
     for _ in range(RT_MAX_OUTER):

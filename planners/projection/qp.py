@@ -6,7 +6,9 @@ subprocess speaking pickles over pipes, safe beside torch threads); the caller w
 ``time_budget`` seconds, then kills the worker and re-solves in-process with a second solver through qpsolvers
 (Clarabel, which honours a time limit). The worker keeps one ProxQP object per sparsity
 pattern (``key``): a repeated pattern is ``update``-d in place and warm-started from its
-previous result instead of being set up again. Tiny problems use the dense backend, the
+previous result instead of being set up again (``warm``, the default: over 12 of the paper's
+ALM projections, obstacle-dense N = 4 and 8, it cut ProxQP's iterations 2.2-2.7x and the
+time 1.5-2.6x; the hang seen before came from ``solve(x0, None, None)``, another mode). Tiny problems use the dense backend, the
 rest the sparse one (the dense one is 50x slower at ~800 variables).
 """
 from __future__ import annotations
@@ -258,7 +260,7 @@ class QPSolver:
     """
 
     def __init__(self, guard: bool = True, time_budget: float = 10.0, eps: float = 1e-9,
-                 max_iter: int = 4000, fallback: str = "clarabel", warm: bool = False,
+                 max_iter: int = 4000, fallback: str = "clarabel", warm: bool = True,
                  fallback_time: float = 10.0):
         self.guard, self.time_budget, self.eps, self.max_iter = guard, time_budget, eps, max_iter
         self.fallback_time = fallback_time
