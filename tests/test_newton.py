@@ -117,6 +117,23 @@ def test_a_path_stalled_on_its_input_side_is_rerouted_by_the_shortest_free_path(
     assert res.feasible and check(scn, res.positions).feasible
 
 
+def test_where_every_local_start_stalls_a_prioritized_plan_is_the_last_start():
+    # Obstacle-dense seed 36: a maze of clusters whose gaps are narrower than an agent. Every
+    # start derived from the input stalls; without the prioritized start the projection fails,
+    # with it the result is feasible and nearer the input than the prioritized plan alone.
+    from planners.classical.prioritized import plan_prioritized
+
+    scn = generate("obstacle-dense", 36, n_agents=4, n_obstacles=20)
+    X = scn.straight_line() + np.random.default_rng(1036).normal(0.0, 0.02, (scn.n_agents, scn.horizon, 2))
+    local = project(scn, X, method="newton", margin=0.0, prioritized=False)
+    assert not local.feasible and not check(scn, local.positions).feasible
+    res = project(scn, X, method="newton", margin=0.0)
+    assert res.feasible and check(scn, res.positions).feasible
+    assert res.certificate.extra["stages"] == local.certificate.extra["stages"] + 1
+    plan = plan_prioritized(scn, margin=0.0).trajectories
+    assert np.linalg.norm(res.positions - X) < 0.9 * np.linalg.norm(plan - X)
+
+
 def test_real_time_iteration_is_feasible_cheaper_and_a_little_farther():
     scn = generate("obstacle-dense", 2, n_agents=8, n_obstacles=20)
     X = scn.straight_line() + np.random.default_rng(4).normal(0, 0.02, (scn.n_agents, scn.horizon, 2))

@@ -13,6 +13,7 @@ from pdmsim.scenario import Scenario
 from pdmsim.margins import inflated, resolve_margins
 
 from .problem import Problem
+from .prioritized_start import prioritized_start
 from .reroute import clustered_agents, reroute, stuck_agents
 
 METHODS = ("newton", "alm", "scp", "ipopt", "hybrid")
@@ -223,7 +224,8 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     re-routed (``reroute``): first on their input's side, then by the shortest free path
     (another homotopy class). Every start but the last gets NEWTON_FIRST_SHARE of the time left.
     Over obstacle-dense N = 4 and 8 (seeds 0-39, sigma 0.02 and 0.05) the third start
-    raised success from 152 to 156 of 160.
+    raised success from 152 to 156 of 160. Where all of them stall, a prioritized plan is
+    the last start (``prioritized_start``; option ``prioritized=False`` turns it off).
     """
     from .newton import NewtonState, solve_newton, solve_real_time
 
@@ -257,6 +259,12 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
             break
         Y0 = reroute(prob, Y[0], stuck, Xs, keep_side=fallbacks.pop(0))
     info.update(converged=bool(st.converged[0]), certified=bool(ok[0]), reason=st.reason[0])
+    if not ok[0] and options.get("prioritized", True) and time.perf_counter() < deadline:
+        last = prioritized_start(prob, Xs, deadline, cf)
+        if last is not None:
+            Y, st, state, reason = last
+            info.update(outer=info["outer"] + st.outer, inner=info["inner"] + st.newton, stages=info["stages"] + 1,
+                        converged=bool(st.converged[0]), certified=True, reason=reason)
     return prob.to_metres(Y[0]), info, state
 
 

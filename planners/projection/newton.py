@@ -294,7 +294,7 @@ def _stalled(hist: list) -> bool:
 
 
 def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, certify_fn,
-                 max_outer: int = 100):
+                 max_outer: int = 100, rho0: float = RHO0):
     """Project B samples at once.
 
     prob: ``problem.Problem``; X, Y0: (B, N, H, 2) scaled and pinned (target and start).
@@ -302,6 +302,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     A sample is done once an iterate that the referee passes is no nearer to X than the
     last one passed (by TOL_IMPROVE), or when it stalls after MAX_RESTARTS restarts; done
     samples leave the stacked problem.
+    rho0: the initial penalty (a larger one keeps a feasible start's homotopy class).
     Returns (Y (B, N, H, 2): per sample the feasible iterate, else the last one; feasible
     (B,) bool; NewtonStats; NewtonState for a warm start).
     """
@@ -312,7 +313,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     Y = np.array(Y0, float)
     if prob.H <= 2:
         return Y, np.zeros(B, bool), stats, None
-    mult, rho = _Multipliers(B), np.full(B, RHO0)
+    mult, rho = _Multipliers(B), np.full(B, rho0)
     done = np.zeros(B, bool)
     best, best_d = [None] * B, np.full(B, np.inf)
     prev_viol, mu = np.full(B, np.inf), np.zeros(B)
