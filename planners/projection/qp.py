@@ -135,7 +135,8 @@ def _die_with_parent() -> None:
 
 
 def worker_main() -> None:  # pragma: no cover - runs in the child process
-    """Serve solves over stdin/stdout (``python -m planners.projection.qp``)."""
+    """Serve solves over stdin/stdout (started with ``python -c``: ``-m`` would run this module
+    a second time beside the copy the package imports, and runpy warns about that)."""
     _die_with_parent()
     cache: OrderedDict = OrderedDict()
     inp, out = sys.stdin.buffer, sys.stdout.buffer
@@ -170,7 +171,7 @@ class _Worker:
             root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
             env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
                        OMP_NUM_THREADS="1")
-            cls.proc = subprocess.Popen([sys.executable, "-m", "planners.projection.qp"], stdin=subprocess.PIPE,
+            cls.proc = subprocess.Popen([sys.executable, "-c", "from planners.projection.qp import worker_main; worker_main()"], stdin=subprocess.PIPE,
                                         stdout=subprocess.PIPE, env=env, cwd=root)
             # Wait for the worker's imports outside any solve's budget (seconds on a loaded machine).
             ready, _, _ = select.select([cls.proc.stdout], [], [], STARTUP_TIMEOUT)
@@ -311,6 +312,3 @@ class QPSolver:
         fb.time_s += res.time_s
         return fb
 
-
-if __name__ == "__main__":  # pragma: no cover
-    worker_main()
