@@ -24,6 +24,8 @@ from .newton import NewtonState, solve_newton
 from .problem import Problem
 
 PLAN_SHARE = 0.5  # of the time left: the prioritized planner's budget
+RESTARTS_PER_AGENT = 2  # new priority orders per agent before the planner gives up (an
+# instance the local starts cannot solve may be infeasible: do not spend the whole share)
 PULL_RHO0S = (3e3, 1e4)  # initial penalties of the pulls, tried in turn (scaled units)
 
 
@@ -39,7 +41,8 @@ def prioritized_start(prob: Problem, Xs: np.ndarray, deadline: float, certify_fn
     left = deadline - time.perf_counter()
     if left <= 0:
         return None
-    pp = plan_prioritized(prob.scn, margin=prob.margins, time_limit=PLAN_SHARE * left)
+    pp = plan_prioritized(prob.scn, margin=prob.margins, time_limit=PLAN_SHARE * left,
+                          max_restarts=RESTARTS_PER_AGENT * prob.N)
     if not pp.solved:
         return None
     P = prob.pin(prob.to_scaled(pp.trajectories))[None]
