@@ -18,7 +18,7 @@ from .iterate import Linearisation, State
 
 RHO0 = 10.0
 BUFFER = 1e-5  # scaled: rows aim this far outside contact, so approximate satisfaction is exact
-RHO_MAX = 2e3  # ProxQP misreported infeasibility and ran to max_iter at 1e4 (scaled units)
+RHO_MAX = 1e4  # scaled units; cold ProxQP misreported infeasibility there, warm-started it copes
 
 
 class ALM:
