@@ -2,11 +2,14 @@
 
 The non-convex collision constraints ``c = R - n . rel <= 0`` (one normal per segment, at
 both of its waypoints) are relaxed into the augmented Lagrangian
-``sum rho/2 max(0, c + lambda/rho)^2``, written as a QP with a slack per row:
-``t >= c + lambda/rho, t >= 0, rho/2 t^2`` -- so every Gauss-Newton step is one QP over the
-convex set Omega_c (start/goal, inscribed speed polygon, workspace box: hard rows). After an
-accepted step the multipliers become ``lambda = rho t`` (= max(0, lambda + rho c)); the penalty
-doubles while the worst penetration fails to halve, capped below where ProxQP degrades.
+``sum rho/2 max(0, c + lambda/rho)^2``. Every Gauss-Newton step minimises it over the convex
+set Omega_c (start/goal, inscribed speed polygon, workspace box: hard QP rows): the hinges of
+the rows active at the current guess go into the QP's objective, and the QP is re-solved until
+that active set settles (``iterate._QPStep``, "penalty" form; the exact slack form
+``t >= c + lambda/rho, t >= 0, rho/2 t^2`` needs one QP but ProxQP took 20x longer on it).
+After an accepted step the multipliers become ``lambda = rho t`` with t the hinge values
+(= max(0, lambda + rho c)); the penalty doubles while the worst penetration fails to halve,
+up to RHO_MAX.
 """
 from __future__ import annotations
 
