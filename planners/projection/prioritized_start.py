@@ -30,8 +30,9 @@ PULL_RHO0S = (3e3, 1e4)  # initial penalties of the pulls, tried in turn (scaled
 
 
 def prioritized_start(prob: Problem, Xs: np.ndarray, deadline: float, certify_fn):
-    """(Y (1, N, H, 2), NewtonStats or None, NewtonState, reason) for target Xs (N, H, 2)
-    scaled and pinned, or None when the planner finds no plan in its share of the time.
+    """(Y (1, N, H, 2), NewtonStats of the pulls, NewtonState, reason) for target Xs
+    (N, H, 2) scaled and pinned, or None when the planner finds no plan in its share of the
+    time.
 
     certify_fn(b, Y) -> bool is the referee's verdict on a scaled sample (as for
     ``solve_newton``); the returned Y always passes it.

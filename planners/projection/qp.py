@@ -8,8 +8,9 @@ subprocess speaking pickles over pipes, safe beside torch threads); the caller w
 pattern (``key``): a repeated pattern is ``update``-d in place and warm-started from its
 previous result instead of being set up again (``warm``, the default: over 12 of the paper's
 ALM projections, obstacle-dense N = 4 and 8, it cut ProxQP's iterations 2.2-2.7x and the
-time 1.5-2.6x; the hang seen before came from ``solve(x0, None, None)``, another mode). Tiny problems use the dense backend, the
-rest the sparse one (the dense one is 50x slower at ~800 variables).
+time 1.5-2.6x; the hang seen before came from ``solve(x0, None, None)``, another mode).
+Tiny problems use the dense backend, the rest the sparse one (the dense one is 50x slower
+at ~800 variables).
 """
 from __future__ import annotations
 
@@ -171,8 +172,8 @@ class _Worker:
             root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
             env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
                        OMP_NUM_THREADS="1")
-            cls.proc = subprocess.Popen([sys.executable, "-c", "from planners.projection.qp import worker_main; worker_main()"], stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, env=env, cwd=root)
+            cmd = [sys.executable, "-c", "from planners.projection.qp import worker_main; worker_main()"]
+            cls.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root)
             # Wait for the worker's imports outside any solve's budget (seconds on a loaded machine).
             ready, _, _ = select.select([cls.proc.stdout], [], [], STARTUP_TIMEOUT)
             try:
