@@ -144,15 +144,18 @@ class Problem:
         """
         d = np.diff(Y, axis=1)  # (N, H-1, 2)
         theta0 = np.arctan2(d[..., 1], d[..., 0])
-        ang = theta0[..., None] + np.pi / N_FACES * (2 * np.arange(N_FACES) + 1)
-        a = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (N, H-1, F, 2)
+        phi = np.pi / N_FACES * (2 * np.arange(N_FACES) + 1)  # face normals relative to the step
         off = (self.step * np.cos(np.pi / N_FACES))[:, None, None] * (1 - 1e-9) - ROW_EPS
-        proj = np.einsum("nhfc,nhc->nhf", a, d)
+        # the step's projection on face f is |d| cos(phi_f): no trigonometry per segment
+        proj = np.linalg.norm(d, axis=-1)[..., None] * np.cos(phi)
         use = (proj >= FACE_GAMMA * off) | full[..., None]
         if also is not None:
-            use |= np.einsum("nhfc,nhc->nhf", a, np.diff(also, axis=1)) >= FACE_GAMMA * off
+            da = np.diff(also, axis=1)
+            rel = np.arctan2(da[..., 1], da[..., 0]) - theta0
+            use |= np.linalg.norm(da, axis=-1)[..., None] * np.cos(phi - rel[..., None]) >= FACE_GAMMA * off
         i, h, f = np.nonzero(use)
-        af = a[i, h, f]
+        ang = theta0[i, h] + phi[f]
+        af = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         rows = self.linear_rows([(i, h + 1, af, 1.0), (i, h, af, -1.0)],
                                 np.full(len(i), -np.inf), off[i, 0, 0])
         rows.key = (i * (self.H - 1) + h) * N_FACES + f
