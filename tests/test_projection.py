@@ -191,16 +191,22 @@ def test_ipopt_certificate_matches_the_check():
     assert res.certificate.method == "ipopt"
 
 
-def test_proxqp_and_a_second_solver_agree_on_an_inner_qp():
-    scn = circle_swap(4)
-    prob = Problem(scn, np.zeros(4))
+def _alm_inner_qp(scn):
+    """The paper's ALM's first inner QP at the straight line of ``scn`` (margin 0, every hinge
+    on): (Problem, scaled X, State, _QPStep, convex rows A, lo, hi, all-hinges mask)."""
+    prob = Problem(scn, np.zeros(scn.n_agents))
     X = prob.pin(prob.to_scaled(scn.straight_line()))
     st = State.fresh(prob, X, 50.0, 1.0)
     meth = ALM()
     lin = linearise(prob, X, st, meth.shift(st), meth.buffer)
     step = _QPStep(prob, lin, st, meth, QPSolver(guard=False), prob.flat(X), Stats())
     A, lo, hi = _stack([prob.speed_rows(X, st.full), prob.box_rows(X, st.sticky)], prob.n_y)
-    H, g = step.penalty_objective(prob.flat(X), np.ones(lin.rows.n, bool))
+    return prob, X, st, step, A, lo, hi, np.ones(lin.rows.n, bool)
+
+
+def test_proxqp_and_a_second_solver_agree_on_an_inner_qp():
+    prob, X, st, step, A, lo, hi, act = _alm_inner_qp(circle_swap(4))
+    H, g = step.penalty_objective(prob.flat(X), act)
     ours = QPSolver(guard=True).solve(H, g, A, lo, hi)
     assert ours.status == "solved" and ours.solver.startswith("proxqp")
     for other in ("osqp", "clarabel"):
@@ -214,15 +220,7 @@ def test_proxqp_and_a_second_solver_agree_on_an_inner_qp():
 def test_proxqp_warm_start_gives_the_cold_answer_in_fewer_iterations():
     # The ALM's semismooth loop re-solves one pattern with a new Hessian and gradient: the
     # warm-started object must land where a fresh one does, and sooner.
-    scn = generate("obstacle-dense", 1, n_agents=4, n_obstacles=20)
-    prob = Problem(scn, np.zeros(4))
-    X = prob.pin(prob.to_scaled(scn.straight_line()))
-    st = State.fresh(prob, X, 50.0, 1.0)
-    meth = ALM()
-    lin = linearise(prob, X, st, meth.shift(st), meth.buffer)
-    step = _QPStep(prob, lin, st, meth, None, prob.flat(X), Stats())
-    A, lo, hi = _stack([prob.speed_rows(X, st.full), prob.box_rows(X, st.sticky)], prob.n_y)
-    act = np.ones(lin.rows.n, bool)
+    prob, X, st, step, A, lo, hi, act = _alm_inner_qp(generate("obstacle-dense", 1, n_agents=4, n_obstacles=20))
     first = step.penalty_objective(prob.flat(X), act)
     st.rho = 200.0  # the penalty grows between solves: same pattern, new values
     H, g = step.penalty_objective(prob.flat(X), act)

@@ -233,11 +233,17 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
         return certify(prob.scn, prob.margins, prob.to_metres(Yb))[0]
 
     warm = warm_state if isinstance(warm_state, NewtonState) and warm_state.compatible(prob) else None
+    info = {"outer": 0, "inner": 0, "factor_time_s": 0.0, "stages": 0}
+
+    def tally(st):  # one more stage's counts
+        info.update(outer=info["outer"] + st.outer, inner=info["inner"] + st.newton,
+                    factor_time_s=info["factor_time_s"] + st.factor_time, stages=info["stages"] + 1)
+
     if warm is not None and options.get("real_time"):
         Y, ok, st = solve_real_time(prob, Xs[None], warm.Y, deadline, cf)
         if ok[0]:
-            info = {"outer": st.outer, "inner": st.newton, "factor_time_s": st.factor_time, "stages": 1,
-                    "real_time": True, "converged": True, "certified": True, "reason": st.reason[0]}
+            tally(st)
+            info.update(real_time=True, converged=True, certified=True, reason=st.reason[0])
             return prob.to_metres(Y[0]), info, NewtonState(Y.copy())
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     Y0 = warm.Y[0] if warm is not None else _smoothed(Xs)  # the previous solution, or the smoothed input
@@ -247,13 +253,11 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
             Y0 = reroute(prob, Y0, deep, Xs)
     max_outer = options.get("max_outer", 100)
     fallbacks = [True, False] if use_reroute else []  # keep_side of each re-routed start
-    info = {"outer": 0, "inner": 0, "factor_time_s": 0.0, "stages": 0}
     while True:
         now = time.perf_counter()
         share = deadline if not fallbacks else now + NEWTON_FIRST_SHARE * (deadline - now)
         Y, ok, st, state = solve_newton(prob, Xs[None], Y0[None], share, cf, max_outer=max_outer)
-        info = {"outer": info["outer"] + st.outer, "inner": info["inner"] + st.newton,
-                "factor_time_s": info["factor_time_s"] + st.factor_time, "stages": info["stages"] + 1}
+        tally(st)
         stuck = stuck_agents(prob, Y[0]) if not ok[0] and fallbacks else []
         if not len(stuck) or time.perf_counter() >= deadline:
             break
@@ -263,8 +267,8 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
         last = prioritized_start(prob, Xs, deadline, cf)
         if last is not None:
             Y, st, state, reason = last
-            info.update(outer=info["outer"] + st.outer, inner=info["inner"] + st.newton, stages=info["stages"] + 1,
-                        converged=bool(st.converged[0]), certified=True, reason=reason)
+            tally(st)
+            info.update(converged=bool(st.converged[0]), certified=True, reason=reason)
     return prob.to_metres(Y[0]), info, state
 
 

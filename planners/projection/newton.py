@@ -395,10 +395,9 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
     is solved by the augmented Lagrangian at the fixed penalty RT_RHO, from Y0 (7 % fewer
     Newton steps than from X), keeping one Hessian pattern, until the rows hold and the
     referee agrees; a step that still leaves its speed disc gets every face of its polygon
-    and the problem goes on. Not re-linearising
-    costs nearness: over the quick benchmark's sigma = 0.01 re-projections the result was 5-12 %
-    farther from X than ``solve_newton``'s from the same start (up to 21 % at N = 32), in a
-    third to a fifth of its time.
+    and the problem goes on. Not re-linearising costs nearness: over the quick benchmark's
+    sigma = 0.01 re-projections the result was 5-12 % farther from X than ``solve_newton``'s
+    from the same start (up to 21 % at N = 32), in a third to a fifth of its time.
 
     X, Y0: (B, N, H, 2) scaled and pinned. Returns (Y (B, N, H, 2), feasible (B,) bool,
     NewtonStats); a sample not certified within RT_MAX_OUTER multiplier updates keeps Y0.
