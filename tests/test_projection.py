@@ -14,7 +14,7 @@ from pdmsim.generators import generate
 from pdmsim.scenario import Scenario
 from planners.projection import METHODS, Certificate, ProjectionResult, project
 from planners.projection.alm import ALM
-from planners.projection.iterate import State, _QPStep, _stack, linearise, Stats
+from planners.projection.iterate import State, Stats, _QPStep, _stack, convex_rows, linearise
 from pdmsim.margins import endpoint_capped, inflated, resolve_margins
 from planners.projection.problem import Problem
 from planners.projection.qp import QPSolver, _Worker, solve_qpsolvers
@@ -200,7 +200,7 @@ def _alm_inner_qp(scn):
     meth = ALM()
     lin = linearise(prob, X, st, meth.shift(st), meth.buffer)
     step = _QPStep(prob, lin, st, meth, QPSolver(guard=False), prob.flat(X), Stats())
-    A, lo, hi = _stack([prob.speed_rows(X, st.full), prob.box_rows(X, st.sticky)], prob.n_y)
+    A, lo, hi = _stack(convex_rows(prob, X, st), prob.n_y)
     return prob, X, st, step, A, lo, hi, np.ones(lin.rows.n, bool)
 
 

@@ -159,7 +159,10 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
         st = warm_state
         st.mu = max(st.mu, 1.0)
     else:
-        st = State.fresh(prob, Xs, meth.initial_rho(), 1.0)
+        # the ALM starts, like the Newton ALM, from the input smoothed along time: noise of the
+        # size of an agent tangles the first linearisation (on 12 N = 8 inputs: 12 successes
+        # against 10 from the raw input)
+        st = State.fresh(prob, _smoothed(Xs) if method == "alm" else Xs, meth.initial_rho(), 1.0)
     # Starting points, tried in turn until one ends feasible (each may use a share of the time
     # left): the input (or the warm iterate), with agents whose centre lies inside a cylinder
     # re-routed along free paths; the plain input, if that differed; then free paths for
@@ -170,7 +173,7 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
     if warm_state is None and use_reroute:
         deep = stuck_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
-            starts = [reroute(prob, Xs, deep), Xs]
+            starts = [reroute(prob, st.Y, deep, Xs), st.Y]
     stats, stages, best, last = Stats(reason="time limit"), 0, None, st.Y
     n_stages = len(starts) + (1 if use_reroute else 0)
     for k in range(n_stages):

@@ -27,13 +27,19 @@ import scipy.sparse as sp
 
 from pdmsim.constraints import TOL
 
-from .problem import ROW_EPS, Problem, Rows, normals
+from .problem import N_FACES, ROW_EPS, Problem, Rows, normals
 from .qp import QPSolver
 
 SS_PASSES = 6  # semismooth passes per step (hinge active set re-guessed from the last solution)
 SS_GROW_FROM = 4  # from this pass on the active set only grows
 SS_KINK = 1e-6  # scaled: rows this close to their kink count as settled either way
 MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any multiplier seen)
+# A speed face enters a QP once the iterate's step reaches this share of its offset; the faces
+# a solution then crosses join for the rest of that linearisation. ProxQP's time grows with
+# its row count far faster than linearly here (0.03 s at 640 rows, 0.4 s at 3 600 on one
+# N = 8 QP), and at 0.35 (``problem.FACE_GAMMA``) plus every face of a segment that had
+# left its disc the QPs held 3 000-3 700 rows, against about 1 800 now.
+QP_FACE_GAMMA = 0.9
 
 
 @dataclass
@@ -43,7 +49,6 @@ class State:
     Y: np.ndarray  # (N, H, 2) last iterate
     lam_aa: np.ndarray  # (2, H-1, N, N) multipliers of the agent rows, [end, h, i, j]
     lam_ao: np.ndarray  # (2, H-1, N, M)
-    full: np.ndarray  # (N, H-1) bool: segments that carry every polygon face
     sticky: np.ndarray  # (n_y,) bool: coordinates that carry their box rows
     rho: float
     mu: float
@@ -52,7 +57,6 @@ class State:
     def fresh(prob: Problem, Y: np.ndarray, rho: float, mu: float) -> "State":
         N, H, M = prob.N, prob.H, len(prob.orad)
         return State(Y.copy(), np.zeros((2, H - 1, N, N)), np.zeros((2, H - 1, N, M)),
-                     np.zeros((N, H - 1), bool),
                      np.zeros(prob.n_y, bool), rho, mu)
 
     def compatible(self, prob: Problem) -> bool:
@@ -130,6 +134,13 @@ def _stack(blocks: list[Rows], n_cols: int):
         off += b.n
     A = sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))), shape=(off, n_cols))
     return A, np.concatenate(lo), np.concatenate(hi)
+
+
+def convex_rows(prob: Problem, Y: np.ndarray, st: State, extra: np.ndarray | None = None) -> list[Rows]:
+    """The hard convex rows of one QP at the iterate Y: the speed polygons' faces that Y's
+    steps reach QP_FACE_GAMMA of, those ``extra`` (N, H-1, N_FACES) bool names (faces an
+    earlier solution of this linearisation crossed), and the box rows near a wall or sticky."""
+    return [prob.speed_rows(Y, gamma=QP_FACE_GAMMA, extra=extra), prob.box_rows(Y, st.sticky)]
 
 
 def merit(prob: Problem, Y: np.ndarray, X: np.ndarray) -> tuple[float, float, float]:
@@ -253,13 +264,14 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
         step.deadline = deadline
         yk = prob.flat(Y)
         accepted = False
+        extra = np.zeros((prob.N, prob.H - 1, N_FACES), bool)  # faces a solution crossed
         for _attempt in range(6):
             if time.perf_counter() > deadline:
                 break
             for _lazy in range(4):  # add convex rows the last solution broke, then re-solve
                 if _lazy and time.perf_counter() > deadline:
                     break
-                y, t = step.solve([prob.speed_rows(Y, st.full), prob.box_rows(Y, st.sticky)], yk)
+                y, t = step.solve(convex_rows(prob, Y, st, extra), yk)
                 if y is None:
                     break
                 Yn = prob.unflat(y)
@@ -267,7 +279,7 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
                 bad_s, bad_b = sv > tol, bv > tol
                 if not (bad_s.any() or bad_b.any()):
                     break
-                st.full |= bad_s
+                extra |= prob.violated_faces(Y, Yn) & bad_s[..., None]
                 st.sticky |= bad_b
             if y is None or bad_s.any() or bad_b.any():
                 st.mu = max(4.0 * st.mu, 1e-2)

@@ -133,26 +133,32 @@ class Problem:
 
     # ---------------------------------------------------------------- convex rows
 
-    def speed_rows(self, Y: np.ndarray, full: np.ndarray, also: np.ndarray | None = None) -> Rows:
+    def speed_rows(self, Y: np.ndarray, full: np.ndarray | None = None, also: np.ndarray | None = None,
+                   gamma: float = FACE_GAMMA, extra: np.ndarray | None = None) -> Rows:
         """Faces of the inscribed N_FACES-gon of each speed disc, chosen lazily.
 
         The polygon of segment (i, h) has a vertex on the current step direction, so the current
         step is inside whenever it is within vmax*dt. A face is included when the current step
-        reaches FACE_GAMMA of its offset, or every face where ``full`` (N, H-1) bool says so
-        (a segment whose QP step once left the disc), or where the steps of ``also`` (N, H, 2,
-        another plan, e.g. the target) reach FACE_GAMMA of it. Each face implies the true constraint.
+        reaches ``gamma`` of its offset, or every face where ``full`` (N, H-1) bool says so
+        (a segment whose step once left the disc), or the faces ``extra`` (N, H-1, N_FACES)
+        bool names (``violated_faces``), or where the steps of ``also`` (N, H, 2, another
+        plan, e.g. the target) reach ``gamma`` of it. Each face implies the true constraint.
         """
         d = np.diff(Y, axis=1)  # (N, H-1, 2)
         theta0 = np.arctan2(d[..., 1], d[..., 0])
-        phi = np.pi / N_FACES * (2 * np.arange(N_FACES) + 1)  # face normals relative to the step
-        off = (self.step * np.cos(np.pi / N_FACES))[:, None, None] * (1 - 1e-9) - ROW_EPS
+        phi = _face_angles()
+        off = self._face_offset()
         # the step's projection on face f is |d| cos(phi_f): no trigonometry per segment
         proj = np.linalg.norm(d, axis=-1)[..., None] * np.cos(phi)
-        use = (proj >= FACE_GAMMA * off) | full[..., None]
+        use = proj >= gamma * off
+        if full is not None:
+            use |= full[..., None]
+        if extra is not None:
+            use |= extra
         if also is not None:
             da = np.diff(also, axis=1)
             rel = np.arctan2(da[..., 1], da[..., 0]) - theta0
-            use |= np.linalg.norm(da, axis=-1)[..., None] * np.cos(phi - rel[..., None]) >= FACE_GAMMA * off
+            use |= np.linalg.norm(da, axis=-1)[..., None] * np.cos(phi - rel[..., None]) >= gamma * off
         i, h, f = np.nonzero(use)
         ang = theta0[i, h] + phi[f]
         af = np.stack([np.cos(ang), np.sin(ang)], axis=1)
@@ -160,6 +166,17 @@ class Problem:
                                 np.full(len(i), -np.inf), off[i, 0, 0])
         rows.key = (i * (self.H - 1) + h) * N_FACES + f
         return rows
+
+    def _face_offset(self) -> np.ndarray:
+        """(N, 1, 1) scaled offset of every polygon face (just inside the inscribed polygon)."""
+        return (self.step * np.cos(np.pi / N_FACES))[:, None, None] * (1 - 1e-9) - ROW_EPS
+
+    def violated_faces(self, Y: np.ndarray, Ynew: np.ndarray) -> np.ndarray:
+        """(N, H-1, N_FACES) bool: faces of the polygons oriented at Y's steps (as in
+        ``speed_rows``) that the steps of Ynew cross."""
+        d, dn = np.diff(Y, axis=1), np.diff(Ynew, axis=1)
+        rel = np.arctan2(dn[..., 1], dn[..., 0]) - np.arctan2(d[..., 1], d[..., 0])
+        return np.linalg.norm(dn, axis=-1)[..., None] * np.cos(_face_angles() - rel[..., None]) > self._face_offset()
 
     def box_rows(self, Y: np.ndarray, sticky: np.ndarray) -> Rows:
         """Workspace bounds lo + r <= y <= hi - r on free coordinates near a wall (or ``sticky``).
@@ -202,6 +219,11 @@ class Problem:
         do, _ = C.closest_approach(Y[io, ho] - self.centers[ko], Y[io, ho + 1] - self.centers[ko])
         po = self.r[io] + self.orad[ko] - do
         return (h, i, j, pa), (ho, io, ko, po)
+
+
+def _face_angles() -> np.ndarray:
+    """(N_FACES,) face normals of the speed polygon relative to the step direction [rad]."""
+    return np.pi / N_FACES * (2 * np.arange(N_FACES) + 1)
 
 
 def normals(rel0: np.ndarray, rel1: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
