@@ -164,6 +164,7 @@ class _QPStep:
     """
 
     deadline = float("inf")  # perf_counter() value: semismooth passes stop past it
+    act = None  # (rows,) bool: the hinge rows active at the last solution
 
     def __init__(self, prob: Problem, lin: Linearisation, st: State, method, solver: QPSolver, x, stats: Stats):
         self.prob, self.lin, self.st, self.method, self.solver, self.x, self.stats = prob, lin, st, method, solver, x, stats
@@ -216,7 +217,10 @@ class _QPStep:
         A, lo, hi = _stack(convex, n_y)
         if A.shape[0] == 0:  # ProxQP needs at least one row
             A, lo, hi = sp.csc_matrix((np.zeros(1), ([0], [0])), shape=(1, n_y)), np.array([-np.inf]), np.array([np.inf])
-        act = self.lo - self.J @ yk > 0.0
+        # The first guess of the hinge rows: the last solve's (an earlier lazy pass or a
+        # rejected attempt of this linearisation), else the rows violated at yk. Over 12 N = 8
+        # inputs that was 2064 QPs against 2426 from the rows at yk every time.
+        act = self.act if self.act is not None else self.lo - self.J @ yk > 0.0
         y = None
         for p in range(SS_PASSES):
             if p and time.perf_counter() > self.deadline:  # keep the last pass's solution
@@ -232,6 +236,7 @@ class _QPStep:
             if not np.any((new != act) & (np.abs(s) > SS_KINK)):
                 break
             act = new | act if p + 1 >= SS_GROW_FROM else new  # later passes only grow (no cycling)
+        self.act = new if y is not None else None
         # (Giving the rows that cycle an exact slack form cut the QP count by half but made
         # ProxQP's sparse solver hang on some of those QPs, so the active set just grows.)
         return y, np.maximum(self.lo - self.J @ y, 0.0)
