@@ -91,37 +91,64 @@ def occupancy(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radi
     return xs, ys, free
 
 
+class FreeSpace:
+    """The 8-connected grid graph of one disc's configuration space, built once and searched
+    for many start/goal pairs (every agent of one radius, say).
+
+    ``cell`` [m]: grid cell size, default ``radius / 3``. The grid, its edges and their CSR
+    order are computed on the first search that needs them; each search then only fills in
+    its own edge costs and its start and goal nodes.
+    """
+
+    def __init__(self, workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
+                 cell: float | None = None):
+        self.workspace = np.asarray(workspace, float)
+        self.centers = np.asarray(centers, float).reshape(-1, 2)
+        self.orad = np.asarray(orad, float).reshape(-1)
+        self.radius = float(radius)
+        self.cell = cell or self.radius * CELL_FRACTION
+        self._graph = None
+
+    def path(self, start: np.ndarray, goal: np.ndarray, limit: float | None = None,
+             near: np.ndarray | None = None, near_weight: float = 0.5) -> np.ndarray | None:
+        """Shortest free path (K, 2) [m] from ``start`` to ``goal``, or None.
+
+        ``limit`` [m]: give up on grid paths longer than this (faster; None = no limit).
+        The path starts at ``start`` and ends at ``goal`` exactly. ``near`` (P, 2) [m]: a
+        polyline to keep close to; each grid step then costs ``length * (1 + near_weight *
+        d / radius)`` with d its distance from the polyline, so the path passes obstacles
+        on the polyline's side.
+        """
+        ws, oc, orad, radius = self.workspace, self.centers, self.orad, self.radius
+        start, goal = np.asarray(start, float), np.asarray(goal, float)
+        ends_ok = segments_free(np.stack([start, goal]), np.stack([start, goal]), radius, ws, oc, orad)
+        if not ends_ok.all():
+            return None
+        if segments_free(start, goal, radius, ws, oc, orad)[0]:
+            return np.stack([start, goal])
+        g = self._grid()
+        cost = None
+        if near is not None:
+            d = _distance_to(_densify(np.asarray(near, float).reshape(-1, 2), 0.5 * self.cell), g.xs, g.ys)
+            cost = 1.0 + near_weight * d[g.free] / radius
+        nodes = g.search(start, goal, limit, cost, self)
+        if nodes is None:
+            return None
+        return _string_pull(nodes, radius, ws, oc, orad)
+
+    def _grid(self) -> "_Grid":
+        if self._graph is None:
+            self._graph = _Grid(*occupancy(self.workspace, self.centers, self.orad, self.radius, self.cell))
+        return self._graph
+
+
 def free_path(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
               start: np.ndarray, goal: np.ndarray, limit: float | None = None,
               cell: float | None = None, near: np.ndarray | None = None,
               near_weight: float = 0.5) -> np.ndarray | None:
-    """Shortest free path (K, 2) [m] from ``start`` to ``goal`` for one disc, or None.
-
-    ``limit`` [m]: give up on grid paths longer than this (faster; None = no limit).
-    ``cell`` [m]: grid cell size, default ``radius / 3``. The path starts at ``start``
-    and ends at ``goal`` exactly. ``near`` (P, 2) [m]: a polyline to keep close to; each
-    grid step then costs ``length * (1 + near_weight * d / radius)`` with d its distance
-    from the polyline, so the path passes obstacles on the polyline's side.
-    """
-    workspace = np.asarray(workspace, float)
-    centers = np.asarray(centers, float).reshape(-1, 2)
-    orad = np.asarray(orad, float).reshape(-1)
-    start, goal = np.asarray(start, float), np.asarray(goal, float)
-    ends_ok = segments_free(np.stack([start, goal]), np.stack([start, goal]), radius, workspace, centers, orad)
-    if not ends_ok.all():
-        return None
-    if segments_free(start, goal, radius, workspace, centers, orad)[0]:
-        return np.stack([start, goal])
-    cell = cell or radius * CELL_FRACTION
-    xs, ys, free = occupancy(workspace, centers, orad, radius, cell)
-    cost = None
-    if near is not None:
-        d = _distance_to(_densify(np.asarray(near, float).reshape(-1, 2), 0.5 * cell), xs, ys)
-        cost = 1.0 + near_weight * d[free] / radius
-    nodes = _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit, cost)
-    if nodes is None:
-        return None
-    return _string_pull(nodes, radius, workspace, centers, orad)
+    """Shortest free path (K, 2) [m] from ``start`` to ``goal`` for one disc, or None
+    (``FreeSpace.path`` on a grid used once)."""
+    return FreeSpace(workspace, centers, orad, radius, cell).path(start, goal, limit, near, near_weight)
 
 
 def single_agent_path(scn: Scenario, i: int, limit: float | None = None) -> np.ndarray | None:
@@ -166,51 +193,79 @@ def _densify(path: np.ndarray, step: float) -> np.ndarray:
     return np.concatenate([path[:1], path[which] + seg[which] * frac[:, None]])
 
 
-def _grid_path(xs, ys, free, radius, workspace, centers, orad, start, goal, limit, cost=None):
-    """Dijkstra over free cells plus two extra nodes for start and goal; (K, 2) or None.
+class _Grid:
+    """Free cells of an occupancy grid and their edges, in the CSR order of a graph whose last
+    two nodes are a search's start and goal (``search``)."""
 
-    cost: (n_free,) per-cell factor on the length of the steps touching a cell (None: 1).
-    """
-    nx, ny = free.shape
-    ids = np.full((nx, ny), -1, dtype=np.int64)
-    n_free = int(free.sum())
-    ids[free] = np.arange(n_free)
-    S, G = n_free, n_free + 1
-    hx, hy = xs[1] - xs[0] if nx > 1 else 1.0, ys[1] - ys[0] if ny > 1 else 1.0
-    rows, cols, wts = [], [], []
-    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
-        a = _shift(free, 0, 0, dx, dy) & _shift(free, dx, dy, dx, dy)
-        if dx and dy:  # no corner cutting: both orthogonal neighbours must be free too
-            a &= _shift(free, dx, 0, dx, dy) & _shift(free, 0, dy, dx, dy)
-        src = _shift(ids, 0, 0, dx, dy)[a]
-        dst = _shift(ids, dx, dy, dx, dy)[a]
-        rows += [src, dst]
-        cols += [dst, src]
-        w = np.full(len(src), math.hypot(dx * hx, dy * hy))
-        if cost is not None:
-            w = w * 0.5 * (cost[src] + cost[dst])
-        wts += [w, w]
-    for node, p in ((S, start), (G, goal)):
-        cand, dist = _connections(xs, ys, free, ids, p, radius, workspace, centers, orad)
-        if len(cand) == 0:
+    def __init__(self, xs: np.ndarray, ys: np.ndarray, free: np.ndarray):
+        self.xs, self.ys, self.free = xs, ys, free
+        nx, ny = free.shape
+        self.ids = np.full((nx, ny), -1, dtype=np.int64)
+        self.n = int(free.sum())
+        self.ids[free] = np.arange(self.n)
+        hx, hy = xs[1] - xs[0] if nx > 1 else 1.0, ys[1] - ys[0] if ny > 1 else 1.0
+        rows, cols, lens = [], [], []
+        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+            a = _shift(free, 0, 0, dx, dy) & _shift(free, dx, dy, dx, dy)
+            if dx and dy:  # no corner cutting: both orthogonal neighbours must be free too
+                a &= _shift(free, dx, 0, dx, dy) & _shift(free, 0, dy, dx, dy)
+            src = _shift(self.ids, 0, 0, dx, dy)[a]
+            dst = _shift(self.ids, dx, dy, dx, dy)[a]
+            rows += [src, dst]
+            cols += [dst, src]
+            lens += [np.full(2 * len(src), math.hypot(dx * hx, dy * hy))]
+        rows, cols, lens = np.concatenate(rows), np.concatenate(cols), np.concatenate(lens)
+        order = np.lexsort((cols, rows))  # CSR order: by row, then column
+        self.src, self.dst, self.len = rows[order], cols[order], lens[order]
+        self.row_end = np.searchsorted(self.src, np.arange(self.n), side="right")
+        self.fi, self.fj = np.nonzero(free)  # same order as ids
+
+    def search(self, start, goal, limit, cost, space: FreeSpace) -> np.ndarray | None:
+        """Dijkstra from ``start`` to ``goal`` [m] over the free cells; (K, 2) or None.
+
+        cost: (n,) per-cell factor on the length of the steps touching a cell (None: 1).
+        """
+        n = self.n
+        S, G = n, n + 1
+        w = self.len if cost is None else self.len * 0.5 * (cost[self.src] + cost[self.dst])
+        ends = []
+        for node, p in ((S, start), (G, goal)):
+            cand, dist = _connections(self.xs, self.ys, self.free, self.ids, p, space.radius,
+                                      space.workspace, space.centers, space.orad)
+            if len(cand) == 0:
+                return None
+            ends.append((node, cand, dist))
+        # The cells' edges to S and G go at the end of their rows (S and G are the largest
+        # columns); the rows of S and G come last. Same graph, same order, as built from COO.
+        cell = np.concatenate([ends[0][1], ends[1][1]])
+        col = np.concatenate([np.full(len(ends[0][1]), S), np.full(len(ends[1][1]), G)])
+        wt = np.concatenate([ends[0][2], ends[1][2]])
+        o = np.lexsort((col, cell))
+        cell, col, wt = cell[o], col[o], wt[o]
+        at = self.row_end[cell]
+        indices = np.insert(self.dst, at, col)
+        data = np.insert(w, at, wt)
+        counts = np.bincount(self.src, minlength=n) + np.bincount(cell, minlength=n)
+        tail = []
+        for node, cand, dist in ends:
+            k = np.argsort(cand, kind="stable")
+            tail.append((cand[k], dist[k]))
+        indices = np.concatenate([indices, tail[0][0], tail[1][0]])
+        data = np.concatenate([data, tail[0][1], tail[1][1]])
+        indptr = np.concatenate([[0], np.cumsum(np.concatenate([counts, [len(tail[0][0]), len(tail[1][0])]]))])
+        graph = csr_matrix((data, indices, indptr), shape=(n + 2, n + 2))
+        dist, pred = dijkstra(graph, directed=True, indices=S, return_predecessors=True,
+                              limit=np.inf if limit is None else float(limit))
+        if not np.isfinite(dist[G]):
             return None
-        rows += [np.full(len(cand), node), cand]
-        cols += [cand, np.full(len(cand), node)]
-        wts += [dist, dist]
-    graph = csr_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))),
-                       shape=(n_free + 2, n_free + 2))
-    dist, pred = dijkstra(graph, directed=True, indices=S, return_predecessors=True,
-                          limit=np.inf if limit is None else float(limit))
-    if not np.isfinite(dist[G]):
-        return None
-    chain = []
-    node = pred[G]
-    while node != S:
-        chain.append(node)
-        node = pred[node]
-    fi, fj = np.nonzero(free)  # same order as ids
-    chain = np.array(chain[::-1], dtype=np.int64)
-    return np.concatenate([start[None], np.stack([xs[fi[chain]], ys[fj[chain]]], axis=1), goal[None]])
+        chain = []
+        node = pred[G]
+        while node != S:
+            chain.append(node)
+            node = pred[node]
+        chain = np.array(chain[::-1], dtype=np.int64)
+        pts = np.stack([self.xs[self.fi[chain]], self.ys[self.fj[chain]]], axis=1)
+        return np.concatenate([start[None], pts, goal[None]])
 
 
 def _shift(arr, ox, oy, dx, dy):

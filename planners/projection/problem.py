@@ -24,6 +24,7 @@ import numpy as np
 from pdmsim import constraints as C
 from pdmsim.margins import inflated
 from pdmsim.scenario import Scenario
+from pdmsim.solvability import FreeSpace
 
 N_FACES = 16  # inscribed polygon of the speed disc; its faces lie at cos(pi/16) = 0.981 of vmax*dt
 FACE_GAMMA = 0.35  # a face enters the QP once the current step reaches this share of its offset
@@ -71,6 +72,15 @@ class Problem:
         self.orad = scn.obstacle_radii / self.L
         self.n_y = self.N * max(self.H - 2, 0) * 2
         self.reach = 1.0 * self.step.max() + 2.0 * self.r.max()  # active-set margin
+        self._spaces: dict[float, FreeSpace] = {}
+
+    def free_space(self, radius: float) -> FreeSpace:
+        """The free-space grid graph of a disc of ``radius`` [m] among the cylinders, built once
+        per radius (re-routed starts search it for every stuck agent)."""
+        if radius not in self._spaces:
+            scn = self.scn
+            self._spaces[radius] = FreeSpace(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, radius)
+        return self._spaces[radius]
 
     # ---------------------------------------------------------------- conversions
 

@@ -3,7 +3,7 @@
 A projection that starts from a path through a cluster of cylinders can stall there: the
 half-planes of neighbouring cylinders point different ways and the speed bound keeps the path
 from stretching around (a local minimum; IPOPT stalls too). Such agents are re-routed along
-a free path (``pdmsim.solvability.free_path``, discs inflated a little beyond the projection's
+a free path (``pdmsim.solvability.FreeSpace``, discs inflated a little beyond the projection's
 radius) that keeps to the side of the cylinders their input path is on, at constant speed,
 and the projection restarts from there, still minimising the distance to the *input*.
 """
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pdmsim.solvability import free_path
 
 from .problem import Problem
 
@@ -45,7 +44,7 @@ def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray
     """Copy of Y (scaled) with ``agents`` moved onto free paths where one exists.
 
     Each path keeps close to the agent's path in ``target`` (scaled; default Y): it passes the
-    cylinders on that path's side (``free_path(near=...)``), at constant speed. With
+    cylinders on that path's side (``FreeSpace.path(near=...)``), at constant speed. With
     ``keep_side=False`` it is the shortest free path instead, whichever side that takes (a
     last resort once the target's side has stalled). The projection then starts from there.
     """
@@ -58,8 +57,7 @@ def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray
         near = prob.to_metres(T[i]) if keep_side else None
         path = None
         for grow in (CLEARANCE, 0.1, 0.0):
-            path = free_path(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, r * (1 + grow),
-                             scn.starts[i], scn.goals[i], near=near)
+            path = prob.free_space(r * (1 + grow)).path(scn.starts[i], scn.goals[i], near=near)
             if path is not None and np.linalg.norm(np.diff(path, axis=0), axis=1).sum() <= budget:
                 break
             path = None
