@@ -13,7 +13,8 @@ from pdmsim.generators import generate
 from pdmsim.margins import resolve_margins
 from planners.projection import project
 from planners.projection.api import certify
-from planners.projection.newton import _exact_step, _Gram, _Rows, solve_newton, solve_real_time
+from planners.projection.gram import Gram
+from planners.projection.newton import _exact_step, _Rows, solve_newton, solve_real_time
 from planners.projection.problem import Problem
 
 
@@ -50,11 +51,12 @@ def test_gram_pattern_sums_to_the_explicit_product():
     prob = Problem(scn, resolve_margins(scn, 0.0))
     Y = prob.pin(prob.to_scaled(scn.straight_line() + np.random.default_rng(0).normal(0, 0.02, (4, scn.horizon, 2))))
     rows = _Rows(prob, Y[None], np.array([0]), 1, 1e-5)
-    gram = _Gram(rows.J)
     rng = np.random.default_rng(1)
-    w, q = rng.uniform(1, 2, gram.n), np.where(rng.random(rows.J.shape[0]) < 0.5, rng.uniform(1, 100, rows.J.shape[0]), 0.0)
+    w = rng.uniform(1, 2, rows.J.shape[1])
+    q = np.where(rng.random(rows.J.shape[0]) < 0.5, rng.uniform(1, 100, rows.J.shape[0]), 0.0)
     full = (sp.diags(w) + rows.J.T @ sp.diags(q) @ rows.J).toarray()
-    np.testing.assert_allclose(gram.upper(w, q).toarray(), np.triu(full), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Gram(rows.J).matrix(w, q).toarray(), np.triu(full), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Gram(rows.J, upper=False).matrix(w, q).toarray(), full, rtol=1e-12, atol=1e-12)
 
 
 def test_warm_start_from_the_previous_solution_stays_feasible_and_near():

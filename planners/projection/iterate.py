@@ -27,6 +27,7 @@ import scipy.sparse as sp
 
 from pdmsim.constraints import TOL
 
+from .gram import Gram
 from .problem import N_FACES, ROW_EPS, Problem, Rows, normals
 from .qp import QPSolver
 
@@ -165,6 +166,7 @@ class _QPStep:
 
     deadline = float("inf")  # perf_counter() value: semismooth passes stop past it
     act = None  # (rows,) bool: the hinge rows active at the last solution
+    gram = None
 
     def __init__(self, prob: Problem, lin: Linearisation, st: State, method, solver: QPSolver, x, stats: Stats):
         self.prob, self.lin, self.st, self.method, self.solver, self.x, self.stats = prob, lin, st, method, solver, x, stats
@@ -192,7 +194,9 @@ class _QPStep:
         st, n_y = self.st, self.prob.n_y
         D = np.full(n_y, 2.0 * (1.0 + st.mu))
         w = np.where(act, st.rho, 1e-12 * st.rho)
-        H = (sp.diags(D) + self.J.T @ sp.diags(w) @ self.J).tocsc()
+        if self.gram is None:  # one pattern for every QP of this linearisation
+            self.gram = Gram(self.J, upper=False)
+        H = self.gram.matrix(D, w).copy()
         g = -2.0 * self.x - 2.0 * st.mu * yk - self.J.T @ (w * self.lo)
         return H, g
 

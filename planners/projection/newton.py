@@ -34,6 +34,7 @@ import numpy as np
 import scipy.sparse as sp
 import qdldl
 
+from .gram import Gram
 from .iterate import linearise
 from .problem import Problem, Rows
 
@@ -188,50 +189,6 @@ def _exact_step(r0: np.ndarray, d: np.ndarray, wd: np.ndarray, z: np.ndarray, rh
     return float(-cs0[k] / cs1[k])
 
 
-class _Gram:
-    """The matrices ``diag(w) + J^T diag(q) J`` for one J, its pattern computed once.
-
-    Rows of J have at most 4 entries, so J^T diag(q) J is the sum of at most 16 products per
-    row; their positions in the CSC pattern of the upper triangle (diagonal included) are
-    found once (``np.unique``) and the values are summed into it (``np.bincount``), with no
-    sparse products. Built on the rows that are active or near it (``_inner``), not on all
-    rows: with all rows the pattern (and QDLDL's fill) was several times denser, 21 ms a
-    factorisation at N = 64 against 3.5 ms.
-    """
-
-    def __init__(self, J: sp.csr_matrix):
-        n = J.shape[1]
-        lens = np.diff(J.indptr)
-        row = np.repeat(np.arange(J.shape[0]), lens)
-        pos = np.arange(J.nnz) - J.indptr[row]  # slot of each entry within its row
-        m = int(lens.max(initial=0))
-        cols = np.full((J.shape[0], m), -1)
-        vals = np.zeros((J.shape[0], m))
-        cols[row, pos], vals[row, pos] = J.indices, J.data
-        a, b = np.nonzero(np.ones((m, m), bool))
-        ok = (cols[:, a] >= 0) & (cols[:, a] <= cols[:, b])  # the upper triangle (row <= column)
-        self.t_row = np.nonzero(ok)[0]
-        ca, cb = cols[:, a][ok], cols[:, b][ok]
-        self.t_val = (vals[:, a] * vals[:, b])[ok]
-        lin = np.concatenate([cb * n + ca, np.arange(n) * (n + 1)])  # column-major: CSC order
-        uniq, self.t_pos = np.unique(lin, return_inverse=True)
-        self.indices = (uniq % n).astype(np.int32)
-        self.indptr = np.searchsorted(uniq // n, np.arange(n + 1)).astype(np.int32)
-        self.n, self.nnz = n, len(uniq)
-        self.matrix = None
-
-    def upper(self, w: np.ndarray, q: np.ndarray) -> sp.csc_matrix:
-        """The upper triangle (CSC) of diag(w) + J^T diag(q) J (one matrix, refilled: scipy's
-        constructor cost more than the sums)."""
-        weights = np.concatenate([self.t_val * q[self.t_row], w])
-        data = np.bincount(self.t_pos, weights=weights, minlength=self.nnz)
-        if self.matrix is None:
-            self.matrix = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
-        else:
-            self.matrix.data[:] = data
-        return self.matrix
-
-
 class _Factor:
     """The Hessian's sparsity pattern over one set of rows and its factorisation; kept across
     inner problems on the same rows and penalties (``solve_real_time``)."""
@@ -268,10 +225,10 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
         if fac.solver is None or np.any(active & ~fac.pattern):
             fac.pattern |= active | (g > -near)
             fac.sub = np.flatnonzero(fac.pattern)
-            fac.gram = _Gram(J[fac.sub])
-            fac.solver = qdldl.Solver(fac.gram.upper(w, rho[fac.sub] * active[fac.sub]), upper=True)
+            fac.gram = Gram(J[fac.sub])
+            fac.solver = qdldl.Solver(fac.gram.matrix(w, rho[fac.sub] * active[fac.sub]), upper=True)
         else:
-            fac.solver.update(fac.gram.upper(w, rho[fac.sub] * active[fac.sub]), upper=True)
+            fac.solver.update(fac.gram.matrix(w, rho[fac.sub] * active[fac.sub]), upper=True)
         d = fac.solver.solve(-grad)
         stats.factor_time += time.perf_counter() - t0
         stats.newton += 1
