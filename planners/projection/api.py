@@ -6,13 +6,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from pdmsim.constraints import TOL, continuous_penetrations, violation_amounts
 from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
 
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
 
-from .problem import Problem
+from .problem import Problem, certify  # noqa: F401 - certify is part of this module's API
 from .prioritized_start import prioritized_start
 from .reroute import clustered_agents, reroute, stuck_agents
 
@@ -51,20 +50,6 @@ class ProjectionResult:
     certificate: Certificate | list
     feasible: bool
     states: list = field(default_factory=list, repr=False)  # per-sample warm-start state
-
-
-def certify(scn: Scenario, margins: np.ndarray, P: np.ndarray) -> tuple[bool, float]:
-    """(feasible with radii inflated by ``margins`` (N,) >= 0, worst violation [m]) for P (N, H, 2).
-
-    The referee's definition: feasible when no constraint, continuous time included, fails by
-    more than TOL. Inflating radii only tightens constraints, so this implies the plain check.
-    """
-    big = inflated(scn, margins)
-    amounts = violation_amounts(big, P)
-    aa, ao = continuous_penetrations(big, P)
-    vals = [float(v.max()) for v in list(amounts.values()) + [aa, ao] if v.size]
-    worst = max(max(vals, default=0.0), 0.0)
-    return worst <= TOL, worst
 
 
 def _validate(scn: Scenario, X) -> np.ndarray:
@@ -113,7 +98,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
         P, info, state = _solve_one(prob, Xk, method, warm_states[k], t0 + time_limit, options)
         P[:, 0], P[:, -1] = scn.starts, scn.goals  # exact endpoints, no round-off
         info.pop("certified", None)  # the solver's own verdict; the referee's follows
-        feas, viol = certify(scn, margins, P)
+        feas, viol = prob.verdict(P)
         certs.append(Certificate(
             method=method, converged=bool(info.pop("converged") and feas), feasible=feas,
             max_violation=viol, outer_iterations=info.pop("outer"), inner_iterations=info.pop("inner"),
@@ -128,7 +113,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
 def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: float, options: dict):
     """(positions [m] (N, H, 2), info dict, warm-start state) for one sample."""
     Xs = prob.pin(prob.to_scaled(X))
-    feas, _ = certify(prob.scn, prob.margins, prob.to_metres(Xs))
+    feas, _ = prob.verdict(prob.plan(Xs))
     if feas:  # the projection of a feasible point is the point itself
         if warm_state is not None and warm_state.compatible(prob):
             warm_state.Y = Xs.reshape(warm_state.Y.shape).copy()
@@ -233,7 +218,7 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
     from .newton import NewtonState, solve_newton, solve_real_time
 
     def cf(_b, Yb):
-        return certify(prob.scn, prob.margins, prob.to_metres(Yb))[0]
+        return prob.verdict(prob.plan(Yb))[0]
 
     warm = warm_state if isinstance(warm_state, NewtonState) and warm_state.compatible(prob) else None
     info = {"outer": 0, "inner": 0, "factor_time_s": 0.0, "stages": 0}
@@ -288,7 +273,8 @@ def _solve_hybrid(prob: Problem, X: np.ndarray, Xs: np.ndarray, warm_state, dead
     if info["certified"] or time.perf_counter() >= deadline:
         return P, {**info, "stage": "newton"}, state
     Q, qinfo, _ = _dispatch(prob, X, Xs, "ipopt", None, deadline, options)
-    if not certify(prob.scn, prob.margins, Q)[0]:
+    Q[:, 0], Q[:, -1] = prob.scn.starts, prob.scn.goals
+    if not prob.verdict(Q)[0]:
         return P, {**info, "stage": "newton", "ipopt_reason": qinfo.get("reason", "")}, state
     if state is not None:  # a warm re-projection starts from the solution found
         state.Y = prob.pin(prob.to_scaled(Q))[None]

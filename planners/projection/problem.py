@@ -17,11 +17,13 @@ waypoints as well.
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
 from pdmsim import constraints as C
+from pdmsim.constraints import TOL, continuous_penetrations, violation_amounts
 from pdmsim.margins import inflated
 from pdmsim.scenario import Scenario
 from pdmsim.solvability import FreeSpace
@@ -52,6 +54,20 @@ class Rows:
         return Rows(z.astype(int), z.astype(int), z, z, z)
 
 
+def certify(scn: Scenario, margins: np.ndarray, P: np.ndarray) -> tuple[bool, float]:
+    """(feasible with radii inflated by ``margins`` (N,) >= 0, worst violation [m]) for P (N, H, 2).
+
+    The referee's definition: feasible when no constraint, continuous time included, fails by
+    more than TOL. Inflating radii only tightens constraints, so this implies the plain check.
+    """
+    big = inflated(scn, margins)
+    amounts = violation_amounts(big, P)
+    aa, ao = continuous_penetrations(big, P)
+    vals = [float(v.max()) for v in list(amounts.values()) + [aa, ao] if v.size]
+    worst = max(max(vals, default=0.0), 0.0)
+    return worst <= TOL, worst
+
+
 class Problem:
     """Scaled data of one projection: ``scn`` with radii inflated by ``margins`` (N,) [m]."""
 
@@ -73,6 +89,24 @@ class Problem:
         self.n_y = self.N * max(self.H - 2, 0) * 2
         self.reach = 1.0 * self.step.max() + 2.0 * self.r.max()  # active-set margin
         self._spaces: dict[float, FreeSpace] = {}
+        self._verdicts: OrderedDict = OrderedDict()
+
+    def plan(self, Y: np.ndarray) -> np.ndarray:
+        """Y (N, H, 2) scaled as a plan in metres with the scenario's exact starts and goals."""
+        P = self.to_metres(Y)
+        P[:, 0], P[:, -1] = self.scn.starts, self.scn.goals
+        return P
+
+    def verdict(self, P: np.ndarray) -> tuple[bool, float]:
+        """``certify(scn, margins, P)`` for a plan P (N, H, 2) [m], remembered for the last few
+        plans: the solver's last certified iterate is the plan ``project`` returns, so the
+        final check is a lookup (a third of a real-time re-projection's checks)."""
+        key = P.tobytes()
+        if key not in self._verdicts:
+            self._verdicts[key] = certify(self.scn, self.margins, P)
+            while len(self._verdicts) > 8:
+                self._verdicts.popitem(last=False)
+        return self._verdicts[key]
 
     def free_space(self, radius: float) -> FreeSpace:
         """The free-space grid graph of a disc of ``radius`` [m] among the cylinders, built once
