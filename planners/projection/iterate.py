@@ -39,7 +39,7 @@ MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any mul
 # a solution then crosses join for the rest of that linearisation. ProxQP's time grows with
 # its row count far faster than linearly here (0.03 s at 640 rows, 0.4 s at 3 600 on one
 # N = 8 QP), and at 0.35 (``problem.FACE_GAMMA``) plus every face of a segment that had
-# left its disc the QPs held 3 000-3 700 rows, against about 1 800 now.
+# left its disc the QPs held 2 400-3 700 rows at N = 8, against 300-740 now.
 QP_FACE_GAMMA = 0.9
 
 
