@@ -217,6 +217,18 @@ def test_proxqp_and_a_second_solver_agree_on_an_inner_qp():
     assert np.abs(ours.x - prob.flat(X)).max() > 1e-2
 
 
+def test_alm_warm_start_stays_feasible_and_as_near_as_a_cold_projection():
+    scn = circle_swap(4)
+    X = scn.straight_line() + np.random.default_rng(4).normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
+    first = project(scn, X, method="alm", margin=0.0)
+    assert first.feasible and first.states[0].rho > 10.0  # the penalty grew on the way
+    X2 = first.positions + np.random.default_rng(5).normal(0, 0.01, X.shape)
+    again = project(scn, X2, method="alm", margin=0.0, warm=first)
+    assert again.feasible and check(scn, again.positions).feasible
+    cold = project(scn, X2, method="alm", margin=0.0)
+    assert np.linalg.norm(again.positions - X2) <= 1.05 * np.linalg.norm(cold.positions - X2)
+
+
 def test_proxqp_warm_start_gives_the_cold_answer_in_fewer_iterations():
     # The ALM's semismooth loop re-solves one pattern with a new Hessian and gradient: the
     # warm-started object must land where a fresh one does, and sooner.

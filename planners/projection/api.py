@@ -70,8 +70,8 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     margin: metres added to every agent radius (None: the tracker's error bound for each
     agent's speed; capped per agent by the clearance of its own start and goal). warm: a previous result for the same
     scenario (and batch size) whose state is reused: for ``newton`` and ``hybrid`` its
-    solution as the start, with fresh multipliers (``newton.NewtonState`` says why); for
-    ``alm``/``scp`` its iterate, multipliers, penalty and lazy rows.
+    solution as the start, with fresh multipliers and the initial penalty (``newton.NewtonState``
+    says why; the same holds for ``alm``/``scp``).
     real_time: with ``warm`` and ``newton``/``hybrid``, one linearisation at the previous
     solution, solved to the first certified point (``newton.solve_real_time``): a third to a
     fifth of the exact warm start's time for a result 5-21 % farther from X; where it does
@@ -141,8 +141,10 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
     solver = options.get("solver") or QPSolver(guard=options.get("guard", True))
     max_outer = options.get("max_outer", 80)
     if isinstance(warm_state, State) and warm_state.compatible(prob):
-        st = warm_state
-        st.mu = max(st.mu, 1.0)
+        # The previous solution, with fresh multipliers and penalty (as for ``newton``): over
+        # 12 sigma = 0.01 re-projections (N = 4 and 8) 5.8 s, against 11.8 s with the previous
+        # projection's multipliers, penalty and lazy rows carried, for the same distances.
+        st = State.fresh(prob, warm_state.Y, meth.initial_rho(), 1.0)
     else:
         # the ALM starts, like the Newton ALM, from the input smoothed along time: noise of the
         # size of an agent tangles the first linearisation (on 12 N = 8 inputs: 12 successes

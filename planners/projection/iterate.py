@@ -45,7 +45,7 @@ QP_FACE_GAMMA = 0.9
 
 @dataclass
 class State:
-    """Everything a warm start reuses, for one sample (scaled units)."""
+    """The working state of one sample (scaled units); a warm start reuses only its Y."""
 
     Y: np.ndarray  # (N, H, 2) last iterate
     lam_aa: np.ndarray  # (2, H-1, N, N) multipliers of the agent rows, [end, h, i, j]
