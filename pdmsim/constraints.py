@@ -48,8 +48,7 @@ def violation_amounts(s: Scenario, P: np.ndarray) -> dict[str, np.ndarray]:
     r = s.radii
     ends = np.stack([np.linalg.norm(P[..., :, 0, :] - s.starts, axis=-1),
                      np.linalg.norm(P[..., :, -1, :] - s.goals, axis=-1)], axis=-1)
-    step = np.linalg.norm(np.diff(P, axis=-2), axis=-1)
-    vel = step - s.step_limits[:, None]
+    vel = speed_excess(s, P)
     i, j = pair_indices(s.n_agents)
     dij = np.linalg.norm(P[..., i, :, :] - P[..., j, :, :], axis=-1)  # (..., P, H)
     aa = np.swapaxes((r[i] + r[j])[:, None] - dij, -1, -2)
@@ -62,6 +61,11 @@ def violation_amounts(s: Scenario, P: np.ndarray) -> dict[str, np.ndarray]:
     rr = r[:, None, None]
     ws = np.maximum((lo + rr) - P, P - (hi - rr)).max(axis=-1)
     return {"endpoints": ends, "velocity": vel, "agent_agent": aa, "agent_obstacle": ao, "workspace": ws}
+
+
+def speed_excess(s: Scenario, P: np.ndarray) -> np.ndarray:
+    """(..., N, H-1) [m]: how far each step of P (..., N, H, 2) exceeds vmax * dt."""
+    return np.linalg.norm(np.diff(np.asarray(P, dtype=float), axis=-2), axis=-1) - s.step_limits[:, None]
 
 
 def continuous_penetrations(s: Scenario, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

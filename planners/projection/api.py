@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from pdmsim.constraints import TOL, speed_excess
 from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
 
@@ -113,7 +114,10 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
 def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: float, options: dict):
     """(positions [m] (N, H, 2), info dict, warm-start state) for one sample."""
     Xs = prob.pin(prob.to_scaled(X))
-    feas, _ = prob.verdict(prob.plan(Xs))
+    P0 = prob.plan(Xs)
+    # A step over its speed limit is the cheap, exact reason most inputs fail (a noisy or
+    # Langevin-perturbed plan): only inputs without one need the full check.
+    feas = not np.any(speed_excess(prob.scn, P0) > TOL) and prob.verdict(P0)[0]
     if feas:  # the projection of a feasible point is the point itself
         if warm_state is not None and warm_state.compatible(prob):
             warm_state.Y = Xs.reshape(warm_state.Y.shape).copy()
