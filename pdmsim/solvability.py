@@ -228,31 +228,26 @@ class _Grid:
         n = self.n
         S, G = n, n + 1
         w = self.len if cost is None else self.len * 0.5 * (cost[self.src] + cost[self.dst])
-        ends = []
-        for node, p in ((S, start), (G, goal)):
+        ends = []  # (cells, lengths) of the start's and the goal's connections, by cell
+        for p in (start, goal):
             cand, dist = _connections(self.xs, self.ys, self.free, self.ids, p, space.radius,
                                       space.workspace, space.centers, space.orad)
             if len(cand) == 0:
                 return None
-            ends.append((node, cand, dist))
+            k = np.argsort(cand, kind="stable")
+            ends.append((cand[k], dist[k]))
         # The cells' edges to S and G go at the end of their rows (S and G are the largest
         # columns); the rows of S and G come last. Same graph, same order, as built from COO.
-        cell = np.concatenate([ends[0][1], ends[1][1]])
-        col = np.concatenate([np.full(len(ends[0][1]), S), np.full(len(ends[1][1]), G)])
-        wt = np.concatenate([ends[0][2], ends[1][2]])
+        cell = np.concatenate([ends[0][0], ends[1][0]])
+        col = np.concatenate([np.full(len(ends[0][0]), S), np.full(len(ends[1][0]), G)])
+        wt = np.concatenate([ends[0][1], ends[1][1]])
         o = np.lexsort((col, cell))
         cell, col, wt = cell[o], col[o], wt[o]
         at = self.row_end[cell]
-        indices = np.insert(self.dst, at, col)
-        data = np.insert(w, at, wt)
+        indices = np.concatenate([np.insert(self.dst, at, col), ends[0][0], ends[1][0]])
+        data = np.concatenate([np.insert(w, at, wt), ends[0][1], ends[1][1]])
         counts = np.bincount(self.src, minlength=n) + np.bincount(cell, minlength=n)
-        tail = []
-        for node, cand, dist in ends:
-            k = np.argsort(cand, kind="stable")
-            tail.append((cand[k], dist[k]))
-        indices = np.concatenate([indices, tail[0][0], tail[1][0]])
-        data = np.concatenate([data, tail[0][1], tail[1][1]])
-        indptr = np.concatenate([[0], np.cumsum(np.concatenate([counts, [len(tail[0][0]), len(tail[1][0])]]))])
+        indptr = np.concatenate([[0], np.cumsum(np.concatenate([counts, [len(ends[0][0]), len(ends[1][0])]]))])
         graph = csr_matrix((data, indices, indptr), shape=(n + 2, n + 2))
         dist, pred = dijkstra(graph, directed=True, indices=S, return_predecessors=True,
                               limit=np.inf if limit is None else float(limit))

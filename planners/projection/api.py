@@ -151,8 +151,8 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
         st = State.fresh(prob, warm_state.Y, meth.initial_rho(), 1.0)
     else:
         # the ALM starts, like the Newton ALM, from the input smoothed along time: noise of the
-        # size of an agent tangles the first linearisation (on 12 N = 8 inputs: 12 successes
-        # against 10 from the raw input)
+        # size of an agent tangles the first linearisation (on 12 N = 8 inputs, before the
+        # ALM's rows were thinned: 11 successes against 9 from the raw input)
         st = State.fresh(prob, _smoothed(Xs) if method == "alm" else Xs, meth.initial_rho(), 1.0)
     # Starting points, tried in turn until one ends feasible (each may use a share of the time
     # left): the input (or the warm iterate), with agents whose centre lies inside a cylinder

@@ -11,8 +11,8 @@ class Gram:
     Rows of J have at most 4 entries, so J^T diag(q) J is the sum of at most 16 products per
     row; their positions in the CSC pattern (the upper triangle with the diagonal, or with
     ``upper=False`` the whole symmetric matrix) are found once (``np.unique``) and the values
-    are summed into it (``np.bincount``), with no sparse products: a tenth of the cost of
-    scipy's ``J.T @ diag(q) @ J``. The Newton ALM builds it on the rows that are active or
+    are summed into it (``np.bincount``), with no sparse products: an eighth of the cost of
+    scipy's ``J.T @ diag(q) @ J`` on the ALM's QPs. The Newton ALM builds it on the rows that are active or
     near it, not on all rows: with all rows the pattern (and QDLDL's fill) was several times
     denser, 21 ms a factorisation at N = 64 against 3.5 ms.
     """
