@@ -23,7 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from pdmsim import constraints as C
-from pdmsim.constraints import TOL, continuous_penetrations, violation_amounts
 from pdmsim.margins import inflated
 from pdmsim.scenario import Scenario
 from pdmsim.solvability import FreeSpace
@@ -61,11 +60,11 @@ def certify(scn: Scenario, margins: np.ndarray, P: np.ndarray) -> tuple[bool, fl
     more than TOL. Inflating radii only tightens constraints, so this implies the plain check.
     """
     big = inflated(scn, margins)
-    amounts = violation_amounts(big, P)
-    aa, ao = continuous_penetrations(big, P)
+    amounts = C.violation_amounts(big, P)
+    aa, ao = C.continuous_penetrations(big, P)
     vals = [float(v.max()) for v in list(amounts.values()) + [aa, ao] if v.size]
     worst = max(max(vals, default=0.0), 0.0)
-    return worst <= TOL, worst
+    return worst <= C.TOL, worst
 
 
 class Problem:
@@ -200,9 +199,7 @@ class Problem:
         if extra is not None:
             use |= extra
         if also is not None:
-            da = np.diff(also, axis=1)
-            rel = np.arctan2(da[..., 1], da[..., 0]) - theta0
-            use |= np.linalg.norm(da, axis=-1)[..., None] * np.cos(phi - rel[..., None]) >= gamma * off
+            use |= _face_projections(theta0, np.diff(also, axis=1)) >= gamma * off
         i, h, f = np.nonzero(use)
         ang = theta0[i, h] + phi[f]
         af = np.stack([np.cos(ang), np.sin(ang)], axis=1)
@@ -218,9 +215,8 @@ class Problem:
     def violated_faces(self, Y: np.ndarray, Ynew: np.ndarray) -> np.ndarray:
         """(N, H-1, N_FACES) bool: faces of the polygons oriented at Y's steps (as in
         ``speed_rows``) that the steps of Ynew cross."""
-        d, dn = np.diff(Y, axis=1), np.diff(Ynew, axis=1)
-        rel = np.arctan2(dn[..., 1], dn[..., 0]) - np.arctan2(d[..., 1], d[..., 0])
-        return np.linalg.norm(dn, axis=-1)[..., None] * np.cos(_face_angles() - rel[..., None]) > self._face_offset()
+        d = np.diff(Y, axis=1)
+        return _face_projections(np.arctan2(d[..., 1], d[..., 0]), np.diff(Ynew, axis=1)) > self._face_offset()
 
     def box_rows(self, Y: np.ndarray, sticky: np.ndarray) -> Rows:
         """Workspace bounds lo + r <= y <= hi - r on free coordinates near a wall (or ``sticky``).
@@ -268,6 +264,13 @@ class Problem:
 def _face_angles() -> np.ndarray:
     """(N_FACES,) face normals of the speed polygon relative to the step direction [rad]."""
     return np.pi / N_FACES * (2 * np.arange(N_FACES) + 1)
+
+
+def _face_projections(theta0: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N, H-1, N_FACES): steps d (N, H-1, 2) projected on the face normals of polygons
+    oriented at step directions theta0 (N, H-1) [rad]: |d| cos(phi_f - (angle(d) - theta0))."""
+    rel = np.arctan2(d[..., 1], d[..., 0]) - theta0
+    return np.linalg.norm(d, axis=-1)[..., None] * np.cos(_face_angles() - rel[..., None])
 
 
 def normals(rel0: np.ndarray, rel1: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

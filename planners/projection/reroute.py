@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 from .problem import Problem
 
 CLEARANCE = 0.25  # extra radius share kept from the cylinders by the re-routed path
