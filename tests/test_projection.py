@@ -258,7 +258,7 @@ def test_bad_input_raises_input_error():
 
 def test_watchdog_kills_a_slow_solve_and_falls_back():
     # A budget no solve can meet (zero seconds): the worker is killed and the second solver
-    # answers; a fresh worker then serves the next solve.
+    # answers; the standby worker then serves the next solve.
     _Worker.kill()
     H = sp.diags(np.full(4, 2.0), format="csc")
     g = -2.0 * np.array([1.0, 2.0, 3.0, 4.0])
@@ -267,8 +267,11 @@ def test_watchdog_kills_a_slow_solve_and_falls_back():
     res = solver.solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))
     assert solver.n_timeouts == 1 and solver.n_fallbacks == 1 and res.solver == "clarabel"
     np.testing.assert_allclose(res.x, [1.0, 2.0, 2.5, 2.5], atol=1e-6)
-    again = QPSolver(guard=True).solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))  # a fresh worker
+    standby = _Worker.spare
+    assert standby is not None and standby.poll() is None  # importing beside the killed one
+    again = QPSolver(guard=True).solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))
     assert again.solver.startswith("proxqp")
+    assert _Worker.proc is standby and _Worker.spare is not None  # swapped in, and replaced
     np.testing.assert_allclose(again.x, [1.0, 2.0, 2.5, 2.5], atol=1e-6)
 
 

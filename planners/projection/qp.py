@@ -33,6 +33,7 @@ DENSE_MAX_VARS = 120
 CACHE_SIZE = 8
 STARTUP_TIMEOUT = 120.0  # seconds for the worker's imports (not counted in any solve's budget)
 MAX_TIMEOUTS = 3  # after this many hung solves a solver sends everything to its fallback
+HANG_FLOOR = 0.25  # seconds: no solve with a known typical time is judged hung sooner
 
 
 @dataclass
@@ -158,29 +159,45 @@ def worker_main() -> None:  # pragma: no cover - runs in the child process
 
 
 class _Worker:
-    """The one guard process shared by all solvers of this Python process.
+    """The one guard process shared by all solvers of this Python process, and a standby.
 
     A plain subprocess (not multiprocessing), so it neither re-imports the caller's main
-    module nor inherits torch's threads.
+    module nor inherits torch's threads. A standby worker imports in the background beside
+    it: a fresh worker's imports take about 0.5 s, as long as a hang's budget itself, and
+    ProxQP's hangs come in runs (three in a row on one N = 8 projection), so a kill swaps the
+    standby in at once.
     """
 
     proc = None
+    spare = None
+
+    @staticmethod
+    def _spawn():
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
+                   OMP_NUM_THREADS="1")
+        cmd = [sys.executable, "-c", "from planners.projection.qp import worker_main; worker_main()"]
+        return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root)
+
+    @staticmethod
+    def _ready(proc) -> bool:
+        """Wait for ``proc``'s imports (outside any solve's budget: seconds on a loaded machine)."""
+        ready, _, _ = select.select([proc.stdout], [], [], STARTUP_TIMEOUT)
+        try:
+            return bool(ready) and _recv(proc.stdout) == "ready"
+        except (OSError, EOFError, pickle.PickleError):
+            return False
 
     @classmethod
     def ensure(cls):
         if cls.proc is None or cls.proc.poll() is not None:
-            root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-            env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
-                       OMP_NUM_THREADS="1")
-            cmd = [sys.executable, "-c", "from planners.projection.qp import worker_main; worker_main()"]
-            cls.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root)
-            # Wait for the worker's imports outside any solve's budget (seconds on a loaded machine).
-            ready, _, _ = select.select([cls.proc.stdout], [], [], STARTUP_TIMEOUT)
-            try:
-                if not ready or _recv(cls.proc.stdout) != "ready":
-                    raise EOFError
-            except (OSError, EOFError, pickle.PickleError):
+            standby = cls.spare is not None and cls.spare.poll() is None
+            cls.proc, cls.spare = (cls.spare if standby else cls._spawn()), None
+            if not cls._ready(cls.proc):
                 cls.kill()  # no worker: the caller falls back
+                return None
+        if cls.spare is None:
+            cls.spare = cls._spawn()
         return cls.proc
 
     @classmethod
@@ -208,15 +225,16 @@ class _Worker:
 
     @classmethod
     def stop(cls):
-        if cls.proc is not None and cls.proc.poll() is None:
-            try:
-                _send(cls.proc.stdin, None)
-                cls.proc.wait(2)
-            except Exception:
-                pass
-            if cls.proc.poll() is None:
-                cls.proc.kill()
-        cls.proc = None
+        for proc in (cls.proc, cls.spare):
+            if proc is not None and proc.poll() is None:
+                try:
+                    _send(proc.stdin, None)
+                    proc.wait(2)
+                except Exception:
+                    pass
+                if proc.poll() is None:
+                    proc.kill()
+        cls.proc = cls.spare = None
 
 
 atexit.register(_Worker.stop)
@@ -276,12 +294,12 @@ class QPSolver:
         """Seconds this solve may take: ``time_budget``, or far less once typical times are known.
 
         A hung ProxQP never returns, so waiting the full budget each time is costly; a solve
-        that takes 30x the median of this solver's recent solves (and over 0.5 s) is treated
+        that takes 30x the median of this solver's recent solves (and over HANG_FLOOR) is treated
         as hung.
         """
         if len(self._times) < 5:
             return min(self.time_budget, 0.5 + 2e-5 * self._nnz)
-        return min(self.time_budget, max(0.5, 30.0 * float(np.median(self._times[-50:]))))
+        return min(self.time_budget, max(HANG_FLOOR, 30.0 * float(np.median(self._times[-50:]))))
 
     def solve(self, H, g, C, l, u, key=None) -> QPResult:
         """H (n, n) csc, g (n,), C (m, n) csc, l, u (m,); ``key`` names the sparsity pattern."""
