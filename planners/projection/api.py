@@ -137,12 +137,12 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
         Y, info = solve_ipopt(prob, Xs, deadline, **options)
         return prob.to_metres(Y), info, None
     from .alm import ALM
-    from .iterate import State, Stats, run
+    from .iterate import State, Stats, qp_eps, run
     from .qp import QPSolver
     from .scp import SCP
 
     meth = ALM() if method == "alm" else SCP()
-    solver = options.get("solver") or QPSolver(guard=options.get("guard", True))
+    solver = options.get("solver") or QPSolver(guard=options.get("guard", True), eps=qp_eps(prob))
     max_outer = options.get("max_outer", 80)
     if isinstance(warm_state, State) and warm_state.compatible(prob):
         # The previous solution, with fresh multipliers and penalty (as for ``newton``): over

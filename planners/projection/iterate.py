@@ -41,6 +41,12 @@ MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any mul
 # N = 8 QP), and at 0.35 (``problem.FACE_GAMMA``) plus every face of a segment that had
 # left its disc the QPs held 2 400-3 700 rows at N = 8, against 300-740 now.
 QP_FACE_GAMMA = 0.9
+# ProxQP's absolute tolerance as a share of ``convex_tol``: five times finer than the check its
+# solutions must pass. Over 12 N = 8 alm projections (circle swaps and 20-cylinder maps): at
+# 1e-9 (ProxQP's setting before) 46 500 ProxQP iterations and 240 QPs sent to the fallback
+# after a hang; at 0.2 (1e-7) 34 200 and 88, the same successes and distances; at 2 (1e-6)
+# 12 % more QPs, re-solved for the rows their solutions broke.
+QP_EPS_SHARE = 0.2
 
 
 @dataclass
@@ -142,6 +148,17 @@ def convex_rows(prob: Problem, Y: np.ndarray, st: State, extra: np.ndarray | Non
     steps reach QP_FACE_GAMMA of, those ``extra`` (N, H-1, N_FACES) bool names (faces an
     earlier solution of this linearisation crossed), and the box rows near a wall or sticky."""
     return [prob.speed_rows(Y, gamma=QP_FACE_GAMMA, extra=extra), prob.box_rows(Y, st.sticky)]
+
+
+def convex_tol(prob: Problem) -> float:
+    """Scaled tolerance within which a QP solution must keep the true convex constraints (half
+    the referee's TOL, so that round-off cannot fail the final check)."""
+    return 0.5 * TOL / prob.L
+
+
+def qp_eps(prob: Problem) -> float:
+    """ProxQP's absolute tolerance for this problem's QPs (scaled units)."""
+    return QP_EPS_SHARE * convex_tol(prob)
 
 
 def merit(prob: Problem, Y: np.ndarray, X: np.ndarray) -> tuple[float, float, float]:
@@ -254,7 +271,7 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
     warm start. ``deadline`` is a ``time.perf_counter()`` value.
     """
     stats = Stats()
-    tol = 0.5 * TOL / prob.L
+    tol = convex_tol(prob)
     Y = prob.pin(st.Y)
     phi, obj, pmax = method.merit(prob, Y, X, st)
     best, best_obj = (Y.copy(), obj) if pmax <= tol else (None, np.inf)
