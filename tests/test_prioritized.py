@@ -180,3 +180,54 @@ def test_roadmap_edges_are_short_and_free():
     d, _ = closest_approach(a[:, None] - scn.obstacle_centers, b[:, None] - scn.obstacle_centers)
     assert np.all(d >= c + scn.obstacle_radii - 1e-9)
     assert np.all((rm.xy >= c - 1e-9) & (rm.xy <= 1 - c + 1e-9))
+
+
+def _path_cost(rm, path, goal, wait_cost):
+    """Length plus wait_cost per wait up to the final arrival at ``goal`` (the searches' cost)."""
+    steps = np.linalg.norm(np.diff(rm.xy[path], axis=0), axis=1)
+    away = np.flatnonzero(path != goal)
+    arrive = away[-1] + 1 if len(away) else 0
+    return float(steps.sum() + wait_cost * np.sum(np.diff(path)[:arrive] == 0))
+
+
+@pytest.mark.parametrize("make", [gap_swap, lambda: random_scenario(5, n=6, m=8)])
+def test_layered_search_matches_astar_and_keeps_clear(make, monkeypatch):
+    # Agents planned in turn around the earlier ones: the layered search finds a path exactly
+    # as cheap as A*'s (or none where A* finds none), clear of every fixed agent at all times,
+    # and ``search`` hands over to it once A*'s budget is spent.
+    from planners.classical import spacetime as st
+
+    scn = make()
+    m = np.full(scn.n_agents, 0.002)
+    clear, step = inflated(scn, m).radii, scn.step_limits
+    traj, done, found = np.zeros((scn.n_agents, scn.horizon, 2)), [], 0
+    for i in range(scn.n_agents):
+        rm = build_roadmap(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, clear[i], step[i],
+                           np.stack([scn.starts[i], scn.goals[i]]), rng=np.random.default_rng(i))
+        s, g = rm.special
+        fixed = st.Obstacles.build(traj[done], clear[i] + clear[done], float(step[i]))
+        args = (rm, int(s), int(g), scn.horizon, fixed, *rm.distance_fields(int(g)))
+        kw = dict(wait_cost=0.1 * rm.spacing, deadline=time.perf_counter() + 30)
+        a, layered = st.astar(*args, **kw), st.search_layers(*args, **kw)
+        assert (a.vertices is None) == (layered.vertices is None), (a.reason, layered.reason)
+        if a.vertices is None:
+            continue
+        found += 1
+        p = layered.vertices
+        assert p[0] == s and np.all(p[np.flatnonzero(p == g)[0]:] == g)
+        assert _path_cost(rm, p, g, kw["wait_cost"]) == pytest.approx(_path_cost(rm, a.vertices, g, kw["wait_cost"]), abs=1e-9)
+        xy = rm.xy[p]
+        assert np.all(np.linalg.norm(np.diff(xy, axis=0), axis=1) <= step[i] + 1e-12)
+        for j in done:
+            assert segment_clear(xy[:-1], xy[1:], traj[j, :-1], traj[j, 1:], clear[i] + clear[j]).all()
+        traj[i] = xy
+        done.append(i)
+    assert found >= 2
+    calls = []
+    layers = st.search_layers
+    monkeypatch.setattr(st, "search_layers", lambda *a, **k: calls.append(1) or layers(*a, **k))
+    monkeypatch.setattr(st, "ASTAR_SHARE", 0.0)
+    monkeypatch.setattr(st, "ASTAR_MIN", 0)  # no A* budget: every search is handed over
+    res = plan_prioritized(scn, seed=0, margin=0.002, time_limit=20)
+    assert_feasible_with_margin(scn, res, 0.002)
+    assert len(calls) >= scn.n_agents

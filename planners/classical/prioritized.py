@@ -1,12 +1,13 @@
 """Prioritized planning on timed roadmaps (after CTRM's data routine, Okumura et al. 2022).
 
-Agents are planned one at a time in a priority order; each one by a space-time A* on a
+Agents are planned one at a time in a priority order; each one by a space-time search on a
 roadmap of its own class (radius + margin, step ``vmax * dt``) that avoids every
-higher-priority agent in continuous time (``spacetime.search``). When an agent finds no path
-the attempt restarts in a new random order, with the agent that failed moved to the front,
-until the time limit. The result lives on the scenario's own grid (H waypoints, ``dt``) and is
-returned as solved only after ``pdmsim.constraints.check`` finds it feasible with every radius
-inflated by the margin (discrete and continuous); anything else is reported as a failure.
+higher-priority agent in continuous time (``spacetime.search``: A*, or a search over the time
+layers where A* would take long). When an agent finds no path the attempt restarts in a new
+random order, with the agent that failed moved to the front, until the time limit. The
+result lives on the scenario's own grid (H waypoints, ``dt``) and is returned as solved only
+after ``pdmsim.constraints.check`` finds it feasible with every radius inflated by the margin
+(discrete and continuous); anything else is reported as a failure.
 
 Margins (m_i per agent, ``pdmsim.margins``: the tracker's error bound by default, capped where
 a start or goal cannot keep it): agent-agent centres keep r_i + m_i + r_j + m_j apart,
@@ -52,7 +53,7 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     whole call; ``margin`` [m], a number or (N,) per agent (None: the tracker's error bound
     ``controllers.tracker.tracking_error_bound(vmax, dt)``); ``density`` lattice points
     per step length; ``max_restarts`` caps the restarts (None: until the time limit).
-    ``stats``: restarts, expanded (A* expansions, all attempts), time_s, roadmap_vertices,
+    ``stats``: restarts, expanded (search states expanded, all attempts), time_s, roadmap_vertices,
     margin, and ``reason`` when unsolved.
     """
     t0 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""Space-time A* for one agent on a roadmap, around agents whose trajectories are fixed.
+"""Space-time search for one agent on a roadmap, around agents whose trajectories are fixed.
 
 States are (vertex, waypoint index t), t = 0 .. H-1 on the scenario's own time grid: a
 transition moves along one roadmap edge (at most ``vmax * dt`` long) or waits, and takes one
@@ -8,9 +8,12 @@ motion over one step is a segment; ``pdmsim.constraints.closest_approach`` gives
 point). The search ends at the goal vertex at a time from which staying there until t = H-1
 is conflict-free, so the goal is held to the end of the horizon.
 
-Cost: path length [m] plus ``wait_cost`` per waiting step. Heuristic: the roadmap distance to
-the goal (a Dijkstra field; admissible and consistent). States that cannot reach the goal in
-the steps left (a fewest-edges field) are pruned.
+Cost: path length [m] plus ``wait_cost`` per waiting step. States that cannot reach the goal
+in the steps left (a fewest-edges field) are pruned. Two exact searches: A* (``astar``;
+heuristic: the roadmap distance to the goal, a Dijkstra field, admissible and consistent), fast
+where few states tie below the optimum, and a dynamic programme over the time layers
+(``search_layers``), whose cost is fixed; ``search`` runs the first within a budget, then
+the second.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from pdmsim.constraints import closest_approach
 
@@ -77,13 +81,38 @@ class SearchResult:
     reason: str  # "" on success, else why it failed
 
 
+# A* expansions allowed per (vertex x layer) of the roadmap before the layered search takes
+# over: an expansion cost about 65 us here and a layer about 0.6 us per vertex, so at this
+# share A*'s budget costs about what the whole layered search would.
+ASTAR_SHARE = 0.01
+ASTAR_MIN = 256  # expansions A* may always use
+
+
 def search(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
            h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float) -> SearchResult:
-    """A* in (vertex, t) from ``start`` at t=0 to ``goal`` held until t = H-1.
+    """The cheapest conflict-free path from ``start`` at t=0 to ``goal`` held until t = H-1.
 
     ``h_len``, ``h_hops`` (V,) the roadmap distance fields to ``goal``; ``deadline`` a
-    ``time.perf_counter()`` value after which the search gives up.
+    ``time.perf_counter()`` value after which the search gives up. A* first (a few
+    expansions where the way is clear), then, past ``ASTAR_SHARE`` expansions per state of the
+    (vertex, t) grid, the layered search, whose cost does not depend on how many states tie
+    (one 45-cylinder instance at H = 128: 16 s of A* for the prioritized planner).
     """
+    budget = max(ASTAR_MIN, int(ASTAR_SHARE * rm.n_vertices * horizon))
+    res = astar(rm, start, goal, horizon, fixed, h_len, h_hops, wait_cost=wait_cost, deadline=deadline,
+                max_expanded=budget)
+    if res.reason != "expansion budget":
+        return res
+    layered = search_layers(rm, start, goal, horizon, fixed, h_len, h_hops, wait_cost=wait_cost, deadline=deadline)
+    layered.expanded += res.expanded
+    return layered
+
+
+def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
+          h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float,
+          max_expanded: int | None = None) -> SearchResult:
+    """A* in (vertex, t) (arguments as ``search``); gives up with the reason "expansion
+    budget" after ``max_expanded`` expansions (None: no limit)."""
     H = horizon
     xy = rm.xy
     J = len(fixed.sep)
@@ -116,6 +145,8 @@ def search(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
         if t >= H - 1:
             continue
         expanded += 1
+        if max_expanded is not None and expanded > max_expanded:
+            return SearchResult(None, expanded - 1, "expansion budget")
         if expanded % 256 == 0 and time.perf_counter() > deadline:
             return SearchResult(None, expanded, "time limit")
         nb, ln = rm.neighbours(v)
@@ -142,3 +173,103 @@ def search(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
             counter += 1
             heapq.heappush(heap, (fu, -t1, counter, u, t1, gu))
     return SearchResult(None, expanded, "no conflict-free path within the horizon")
+
+
+class _InEdges:
+    """A roadmap's transitions grouped by the vertex they enter: for each vertex u, first its
+    wait (u -> u), then its neighbours (the roadmap is symmetric: the edges into u are those out
+    of it). ``src``, ``cost`` (E + V,); ``seg`` (V,) where u's group starts; ``out`` (E,) the
+    position here of each CSR edge v -> indices[p], and ``wait`` (V,) of each vertex's wait."""
+
+    def __init__(self, rm: Roadmap, wait_cost: float):
+        V = rm.n_vertices
+        deg = np.diff(rm.indptr)
+        self.seg = np.concatenate(([0], np.cumsum(deg + 1)[:-1]))
+        self.wait = self.seg.copy()
+        n = int(deg.sum()) + V
+        self.src = np.empty(n, np.int64)
+        self.cost = np.empty(n)
+        self.src[self.wait], self.cost[self.wait] = np.arange(V), wait_cost
+        dst = np.repeat(np.arange(V), deg)
+        slot = self.wait[dst] + 1 + (np.arange(len(dst)) - rm.indptr[dst])  # after u's wait
+        self.src[slot], self.cost[slot] = rm.indices, rm.lengths
+        # CSR edge p is v -> u with v = dst[p] (the row), u = indices[p]; it enters u's group
+        # at the slot whose source is v: find it by (u, v) keys, sorted by construction.
+        keys = dst * V + rm.indices  # (row u, source v) of each slot, in slot order
+        p_keys = rm.indices * V + dst  # (u, v) of CSR edge p, i.e. edge v=dst[p] -> u
+        self.out = slot[np.searchsorted(keys, p_keys)]
+
+
+def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
+                  h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float) -> SearchResult:
+    """The same search as ``astar`` (same transitions, cost and goal rule), by dynamic
+    programming over the time layers instead of a heap.
+
+    Every transition takes one step, so the cheapest cost of every (vertex, t) follows from
+    layer t's in one vectorised pass over the roadmap's edges; its work is fixed (V H edges),
+    where A*'s grows with how many states tie below the optimum (on a fine time grid among
+    many cylinders, hundreds of thousands of Python heap pops). Ties between paths of equal
+    cost go to the one that waits first. ``expanded`` counts the layers' vertices with a
+    finite cost.
+    """
+    H, xy, J = horizon, rm.xy, len(fixed.sep)
+    V = rm.n_vertices
+    hold_ok = fixed.goal_hold_ok(xy[goal], H)
+    if not np.isfinite(h_len[start]) or h_hops[start] > H - 1:
+        return SearchResult(None, 0, "goal not reachable on the roadmap within the horizon")
+    if J and np.any(np.linalg.norm(fixed.traj[:, 0] - xy[start], axis=-1) < fixed.sep):
+        return SearchResult(None, 0, "start overlaps a higher-priority agent")
+    E = _InEdges(rm, wait_cost)
+    tree = cKDTree(xy) if J else None
+    deg = np.diff(rm.indptr)
+    cost = np.full(V, np.inf)
+    cost[start] = 0.0
+    parent = np.full((H, V), -1, np.int32)  # the vertex each state was reached from
+    best_t, best_g, expanded = -1, np.inf, 0
+    for t in range(H):
+        expanded += int(np.isfinite(cost).sum())
+        if hold_ok[t] and cost[goal] < best_g:
+            best_t, best_g = t, float(cost[goal])
+        # costs only grow along a path: no later arrival can be cheaper than this layer's least
+        if t == H - 1 or best_g <= cost.min():
+            break
+        if time.perf_counter() > deadline:
+            return SearchResult(None, expanded, "time limit")
+        cand = cost[E.src] + E.cost
+        if J:
+            _block(cand, E, rm, tree, fixed, t, cost, deg)
+        new = np.minimum.reduceat(cand, E.seg)
+        new[h_hops > H - 2 - t] = np.inf  # cannot reach the goal in the steps left
+        hit = np.flatnonzero((cand == np.repeat(new, deg + 1)) & np.isfinite(cand))
+        u = np.searchsorted(E.seg, hit, side="right") - 1  # the vertex each transition enters
+        first = np.ones(len(u), bool)
+        first[1:] = u[1:] != u[:-1]  # its cheapest, the wait when that ties
+        parent[t + 1, u[first]] = E.src[hit[first]]
+        cost = new
+    if best_t < 0:
+        return SearchResult(None, expanded, "no conflict-free path within the horizon")
+    path = np.empty(H, np.int64)
+    path[best_t:] = goal
+    for t in range(best_t, 0, -1):
+        path[t - 1] = parent[t, path[t]]
+    return SearchResult(path, expanded, "")
+
+
+def _block(cand: np.ndarray, E: _InEdges, rm: Roadmap, tree, fixed: Obstacles, t: int,
+           cost: np.ndarray, deg: np.ndarray) -> None:
+    """Set to inf the transitions t -> t+1 that come too close to a fixed agent (in place):
+    only those out of reached vertices within a fixed agent's ``reach`` are tested."""
+    near = tree.query_ball_point(fixed.traj[:, t], fixed.reach[:, t])
+    for j, vs in enumerate(near):
+        vs = np.asarray(vs, np.int64)
+        vs = vs[np.isfinite(cost[vs])]
+        if not len(vs):
+            continue
+        # each vertex's wait, then its out-edges (CSR positions p)
+        n_out = deg[vs]
+        p = np.repeat(rm.indptr[vs] - np.cumsum(n_out) + n_out, n_out) + np.arange(int(n_out.sum()))
+        v_of = np.concatenate([vs, np.repeat(vs, n_out)])
+        u_of = np.concatenate([vs, rm.indices[p]])
+        slots = np.concatenate([E.wait[vs], E.out[p]])
+        ok = segment_clear(rm.xy[v_of], rm.xy[u_of], fixed.traj[j, t], fixed.traj[j, t + 1], fixed.sep[j])
+        cand[slots[~ok]] = np.inf
