@@ -256,7 +256,10 @@ class _QPStep:
             # a row at the kink (|s| tiny) may sit on either side: the hinge is C^1 there
             if not np.any((new != act) & (np.abs(s) > SS_KINK)):
                 break
-            act = new | act if p + 1 >= SS_GROW_FROM else new  # later passes only grow (no cycling)
+            nxt = new | act if p + 1 >= SS_GROW_FROM else new  # later passes only grow (no cycling)
+            if np.array_equal(nxt, act):  # only rows that may not leave want to: the same QP again
+                break
+            act = nxt
         self.act = new if y is not None else None
         # (Giving the rows that cycle an exact slack form cut the QP count by half but made
         # ProxQP's sparse solver hang on some of those QPs, so the active set just grows.)
