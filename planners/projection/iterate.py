@@ -97,6 +97,11 @@ class Linearisation:
     i_o: np.ndarray
     k_o: np.ndarray
 
+    def multipliers(self, st: "State") -> np.ndarray:
+        """(rows,) each row's multiplier in ``st`` (agent rows first, as in ``rows``)."""
+        return np.concatenate([st.lam_aa[self.e_a, self.h_a, self.i_a, self.j_a],
+                               st.lam_ao[self.e_o, self.h_o, self.i_o, self.k_o]])
+
 
 def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn, buffer: float = 0.0) -> Linearisation:
     """Collision rows at Y (one normal per active segment, at both ends). shift_fn(e, h, i, j, kind) -> (K,).
@@ -239,9 +244,15 @@ class _QPStep:
         if A.shape[0] == 0:  # ProxQP needs at least one row
             A, lo, hi = sp.csc_matrix((np.zeros(1), ([0], [0])), shape=(1, n_y)), np.array([-np.inf]), np.array([np.inf])
         # The first guess of the hinge rows: the last solve's (an earlier lazy pass or a
-        # rejected attempt of this linearisation), else the rows violated at yk. Over 12 N = 8
-        # inputs that was 2064 QPs against 2426 from the rows at yk every time.
-        act = self.act if self.act is not None else self.lo - self.J @ yk > 0.0
+        # rejected attempt of this linearisation), else the rows violated at yk or carrying a
+        # multiplier (active at the last accepted step, though the re-linearised row and the
+        # grown penalty may put yk just inside it). Over 12 N = 8 inputs: from the rows at yk
+        # every time 2426 QPs, from the last solve's 2064 (1838 once repeats stopped), with
+        # the multipliers' rows too 892, and 13 040 ProxQP iterations against 34 109.
+        if self.act is not None:
+            act = self.act
+        else:
+            act = (self.lo - self.J @ yk > 0.0) | (self.lin.multipliers(self.st) > 0.0)
         y = None
         for p in range(SS_PASSES):
             if p and time.perf_counter() > self.deadline:  # keep the last pass's solution
