@@ -184,7 +184,11 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
         stats = _merge(stats, s)
         stages += 1
         if best is None and method == "alm" and time.perf_counter() < deadline:
-            best, last = _polish(prob, Xs, last, solver, deadline, stats)
+            # The polish's QPs hold the collision rows and their slacks: ProxQP hung on every
+            # one of an agent-dense N = 16 polish (3.1 s each until the watchdog, against
+            # 0.13 s in Clarabel), so its own solver gives up on ProxQP after one hang.
+            polisher = options.get("solver") or QPSolver(guard=options.get("guard", True), eps=qp_eps(prob), max_timeouts=1)
+            best, last = _polish(prob, Xs, last, polisher, deadline, stats)
         if best is not None:
             break
     Y = best if best is not None else last

@@ -276,13 +276,15 @@ class QPSolver:
     ``time_budget`` [s] bounds one solve in the worker (less once typical solve times are
     known, see ``budget``); past it the worker is killed and the problem goes to
     ``fallback`` (a qpsolvers name, given ``fallback_time`` seconds). ``eps`` is ProxQP's
-    absolute tolerance.
+    absolute tolerance. After ``max_timeouts`` hung solves every later one goes straight to
+    the fallback.
     """
 
     def __init__(self, guard: bool = True, time_budget: float = 10.0, eps: float = 1e-9,
                  max_iter: int = 4000, fallback: str = "clarabel", warm: bool = True,
-                 fallback_time: float = 10.0):
+                 fallback_time: float = 10.0, max_timeouts: int = MAX_TIMEOUTS):
         self.guard, self.time_budget, self.eps, self.max_iter = guard, time_budget, eps, max_iter
+        self.max_timeouts = max_timeouts
         self.fallback_time = fallback_time
         self.fallback, self.warm = fallback, warm
         self._cache: OrderedDict = OrderedDict()
@@ -306,7 +308,7 @@ class QPSolver:
         self.n_solves += 1
         H, C = sp.csc_matrix(H), sp.csc_matrix(C)
         self._nnz = H.nnz + C.nnz
-        if self.n_timeouts >= MAX_TIMEOUTS:  # ProxQP keeps hanging on this problem: stop asking
+        if self.n_timeouts >= self.max_timeouts:  # ProxQP keeps hanging on this problem: stop asking
             self.n_fallbacks += 1
             return solve_qpsolvers(H, g, C, l, u, self.fallback, self.fallback_time)
         args = (key, H, np.asarray(g, float), C, np.asarray(l, float), np.asarray(u, float),
