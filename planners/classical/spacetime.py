@@ -108,6 +108,16 @@ def search(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
     return layered
 
 
+def _refused(rm: Roadmap, start: int, H: int, fixed: Obstacles, h_len: np.ndarray,
+             h_hops: np.ndarray) -> SearchResult | None:
+    """The failure both searches report before searching, or None."""
+    if not np.isfinite(h_len[start]) or h_hops[start] > H - 1:
+        return SearchResult(None, 0, "goal not reachable on the roadmap within the horizon")
+    if len(fixed.sep) and np.any(np.linalg.norm(fixed.traj[:, 0] - rm.xy[start], axis=-1) < fixed.sep):
+        return SearchResult(None, 0, "start overlaps a higher-priority agent")
+    return None
+
+
 def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
           h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float,
           max_expanded: int | None = None) -> SearchResult:
@@ -116,11 +126,10 @@ def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
     H = horizon
     xy = rm.xy
     J = len(fixed.sep)
+    refused = _refused(rm, start, H, fixed, h_len, h_hops)
+    if refused is not None:
+        return refused
     hold_ok = fixed.goal_hold_ok(xy[goal], H)
-    if not np.isfinite(h_len[start]) or h_hops[start] > H - 1:
-        return SearchResult(None, 0, "goal not reachable on the roadmap within the horizon")
-    if J and np.any(np.linalg.norm(fixed.traj[:, 0] - xy[start], axis=-1) < fixed.sep):
-        return SearchResult(None, 0, "start overlaps a higher-priority agent")
     g_best = {}
     parent = {}
     counter = 0
@@ -178,26 +187,27 @@ def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
 class _InEdges:
     """A roadmap's transitions grouped by the vertex they enter: for each vertex u, first its
     wait (u -> u), then its neighbours (the roadmap is symmetric: the edges into u are those out
-    of it). ``src``, ``cost`` (E + V,); ``seg`` (V,) where u's group starts; ``out`` (E,) the
-    position here of each CSR edge v -> indices[p], and ``wait`` (V,) of each vertex's wait."""
+    of it). ``src``, ``dst``, ``cost`` (E + V,); ``seg`` (V,) where u's group starts; ``out``
+    (E,) the position here of each CSR edge v -> indices[p], ``wait`` (V,) of each vertex's
+    wait; ``deg`` (V,) the roadmap's degrees."""
 
     def __init__(self, rm: Roadmap, wait_cost: float):
         V = rm.n_vertices
-        deg = np.diff(rm.indptr)
+        self.deg = deg = np.diff(rm.indptr)
         self.seg = np.concatenate(([0], np.cumsum(deg + 1)[:-1]))
+        self.dst = np.repeat(np.arange(V), deg + 1)
         self.wait = self.seg.copy()
         n = int(deg.sum()) + V
         self.src = np.empty(n, np.int64)
         self.cost = np.empty(n)
         self.src[self.wait], self.cost[self.wait] = np.arange(V), wait_cost
-        dst = np.repeat(np.arange(V), deg)
-        slot = self.wait[dst] + 1 + (np.arange(len(dst)) - rm.indptr[dst])  # after u's wait
+        row = np.repeat(np.arange(V), deg)  # the CSR row of each roadmap entry
+        slot = self.wait[row] + 1 + (np.arange(len(row)) - rm.indptr[row])  # after the row's wait
         self.src[slot], self.cost[slot] = rm.indices, rm.lengths
-        # CSR edge p is v -> u with v = dst[p] (the row), u = indices[p]; it enters u's group
-        # at the slot whose source is v: find it by (u, v) keys, sorted by construction.
-        keys = dst * V + rm.indices  # (row u, source v) of each slot, in slot order
-        p_keys = rm.indices * V + dst  # (u, v) of CSR edge p, i.e. edge v=dst[p] -> u
-        self.out = slot[np.searchsorted(keys, p_keys)]
+        # Entry p, read as the edge row[p] -> indices[p], enters indices[p]'s group at the slot
+        # whose source is row[p]: find it by (group, source) keys, sorted by construction.
+        keys = row * V + rm.indices  # (group, source) of each slot, in slot order
+        self.out = slot[np.searchsorted(keys, rm.indices * V + row)]
 
 
 def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
@@ -214,14 +224,12 @@ def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obsta
     """
     H, xy, J = horizon, rm.xy, len(fixed.sep)
     V = rm.n_vertices
+    refused = _refused(rm, start, H, fixed, h_len, h_hops)
+    if refused is not None:
+        return refused
     hold_ok = fixed.goal_hold_ok(xy[goal], H)
-    if not np.isfinite(h_len[start]) or h_hops[start] > H - 1:
-        return SearchResult(None, 0, "goal not reachable on the roadmap within the horizon")
-    if J and np.any(np.linalg.norm(fixed.traj[:, 0] - xy[start], axis=-1) < fixed.sep):
-        return SearchResult(None, 0, "start overlaps a higher-priority agent")
     E = _InEdges(rm, wait_cost)
     tree = cKDTree(xy) if J else None
-    deg = np.diff(rm.indptr)
     cost = np.full(V, np.inf)
     cost[start] = 0.0
     parent = np.full((H, V), -1, np.int32)  # the vertex each state was reached from
@@ -237,11 +245,11 @@ def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obsta
             return SearchResult(None, expanded, "time limit")
         cand = cost[E.src] + E.cost
         if J:
-            _block(cand, E, rm, tree, fixed, t, cost, deg)
+            _block(cand, E, rm, tree, fixed, t, cost)
         new = np.minimum.reduceat(cand, E.seg)
         new[h_hops > H - 2 - t] = np.inf  # cannot reach the goal in the steps left
-        hit = np.flatnonzero((cand == np.repeat(new, deg + 1)) & np.isfinite(cand))
-        u = np.searchsorted(E.seg, hit, side="right") - 1  # the vertex each transition enters
+        hit = np.flatnonzero((cand == new[E.dst]) & np.isfinite(cand))
+        u = E.dst[hit]  # the vertex each transition enters
         first = np.ones(len(u), bool)
         first[1:] = u[1:] != u[:-1]  # its cheapest, the wait when that ties
         parent[t + 1, u[first]] = E.src[hit[first]]
@@ -256,7 +264,7 @@ def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obsta
 
 
 def _block(cand: np.ndarray, E: _InEdges, rm: Roadmap, tree, fixed: Obstacles, t: int,
-           cost: np.ndarray, deg: np.ndarray) -> None:
+           cost: np.ndarray) -> None:
     """Set to inf the transitions t -> t+1 that come too close to a fixed agent (in place):
     only those out of reached vertices within a fixed agent's ``reach`` are tested."""
     near = tree.query_ball_point(fixed.traj[:, t], fixed.reach[:, t])
@@ -266,7 +274,7 @@ def _block(cand: np.ndarray, E: _InEdges, rm: Roadmap, tree, fixed: Obstacles, t
         if not len(vs):
             continue
         # each vertex's wait, then its out-edges (CSR positions p)
-        n_out = deg[vs]
+        n_out = E.deg[vs]
         p = np.repeat(rm.indptr[vs] - np.cumsum(n_out) + n_out, n_out) + np.arange(int(n_out.sum()))
         v_of = np.concatenate([vs, np.repeat(vs, n_out)])
         u_of = np.concatenate([vs, rm.indices[p]])

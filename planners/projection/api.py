@@ -142,7 +142,10 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
     from .scp import SCP
 
     meth = ALM() if method == "alm" else SCP()
-    solver = options.get("solver") or QPSolver(guard=options.get("guard", True), eps=qp_eps(prob))
+    def qp_solver(**kw) -> QPSolver:  # the caller's solver, else a guarded ProxQP for this problem
+        return options.get("solver") or QPSolver(guard=options.get("guard", True), eps=qp_eps(prob), **kw)
+
+    solver = qp_solver()
     max_outer = options.get("max_outer", 80)
     if isinstance(warm_state, State) and warm_state.compatible(prob):
         # The previous solution, with fresh multipliers and penalty (as for ``newton``): over
@@ -187,8 +190,7 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
             # The polish's QPs hold the collision rows and their slacks: ProxQP hung on every
             # one of an agent-dense N = 16 polish (3.1 s each until the watchdog, against
             # 0.13 s in Clarabel), so its own solver gives up on ProxQP after one hang.
-            polisher = options.get("solver") or QPSolver(guard=options.get("guard", True), eps=qp_eps(prob), max_timeouts=1)
-            best, last = _polish(prob, Xs, last, polisher, deadline, stats)
+            best, last = _polish(prob, Xs, last, qp_solver(max_timeouts=1), deadline, stats)
         if best is not None:
             break
     Y = best if best is not None else last
