@@ -57,6 +57,19 @@ def test_gram_pattern_sums_to_the_explicit_product():
     full = (sp.diags(w) + rows.J.T @ sp.diags(q) @ rows.J).toarray()
     np.testing.assert_allclose(Gram(rows.J).matrix(w, q).toarray(), np.triu(full), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(Gram(rows.J, upper=False).matrix(w, q).toarray(), full, rtol=1e-12, atol=1e-12)
+    # a Gram of some rows, widened twice, is the one built on all of them at once, bit for bit
+    picks = rng.random((3, rows.J.shape[0])) < 0.3
+    first, second, third = (np.flatnonzero(p & ~picks[:k].any(0)) for k, p in enumerate(picks))
+    grown = Gram(rows.J, first)
+    grown.widen(second)
+    grown.widen(third)
+    union = np.union1d(np.union1d(first, second), third)
+    once = Gram(rows.J, union)
+    a, b = grown.matrix(w, q), once.matrix(w, q)
+    assert np.array_equal(a.indptr, b.indptr) and np.array_equal(a.indices, b.indices) and np.array_equal(a.data, b.data)
+    Ju = rows.J[union]
+    np.testing.assert_allclose(a.toarray(), np.triu((sp.diags(w) + Ju.T @ sp.diags(q[union]) @ Ju).toarray()),
+                               rtol=1e-12, atol=1e-12)
 
 
 def test_warm_start_from_the_previous_solution_stays_feasible_and_near():

@@ -6,7 +6,8 @@ import scipy.sparse as sp
 
 
 class Gram:
-    """The matrices ``diag(w) + J^T diag(q) J`` for one J (n_rows, n) and many (w, q).
+    """The matrices ``diag(w) + J^T diag(q) J`` for one J (n_rows, n), or for its rows ``rows``
+    alone (the others left out), and many (w, q).
 
     Rows of J have at most 4 entries, so J^T diag(q) J is the sum of at most 16 products per
     row; their positions in the CSC pattern (the upper triangle with the diagonal, or with
@@ -14,11 +15,23 @@ class Gram:
     are summed into it (``np.bincount``), with no sparse products: an eighth of the cost of
     scipy's ``J.T @ diag(q) @ J`` on the ALM's QPs. The Newton ALM builds it on the rows that are active or
     near it, not on all rows: with all rows the pattern (and QDLDL's fill) was several times
-    denser, 21 ms a factorisation at N = 64 against 3.5 ms.
+    denser, 21 ms a factorisation at N = 64 against 3.5 ms. Rows that join later (``widen``)
+    are merged into the pattern instead of recomputing it.
     """
 
-    def __init__(self, J: sp.csr_matrix, upper: bool = True):
-        n = J.shape[1]
+    def __init__(self, J: sp.csr_matrix, rows: np.ndarray | None = None, upper: bool = True):
+        self.J, self.upper, self.n = J, upper, J.shape[1]
+        self.t_row, codes, self.t_val = self._products(J if rows is None else J[rows],
+                                                       np.arange(J.shape[0]) if rows is None else rows)
+        lin = np.concatenate([codes, np.arange(self.n) * (self.n + 1)])  # column-major: CSC order
+        self.codes, self.t_pos = np.unique(lin, return_inverse=True)
+        self._finish()
+
+    def _products(self, J: sp.csr_matrix, rows: np.ndarray):
+        """(row of the full J, CSC code ``col * n + row``, value) of every product a_c a_c' of
+        two entries of a row of ``J`` (= the full J's ``rows``, sorted), in the order of the
+        rows, then of the entry pairs."""
+        n = self.n
         lens = np.diff(J.indptr)
         row = np.repeat(np.arange(J.shape[0]), lens)
         pos = np.arange(J.nnz) - J.indptr[row]  # slot of each entry within its row
@@ -28,21 +41,43 @@ class Gram:
         cols[row, pos], vals[row, pos] = J.indices, J.data
         a, b = np.nonzero(np.ones((m, m), bool))
         ok = (cols[:, a] >= 0) & (cols[:, b] >= 0)
-        if upper:
+        if self.upper:
             ok &= cols[:, a] <= cols[:, b]  # row <= column
-        self.t_row = np.nonzero(ok)[0]
-        ca, cb = cols[:, a][ok], cols[:, b][ok]
-        self.t_val = (vals[:, a] * vals[:, b])[ok]
-        lin = np.concatenate([cb * n + ca, np.arange(n) * (n + 1)])  # column-major: CSC order
-        uniq, self.t_pos = np.unique(lin, return_inverse=True)
-        self.indices = (uniq % n).astype(np.int32)
-        self.indptr = np.searchsorted(uniq // n, np.arange(n + 1)).astype(np.int32)
-        self.n, self.nnz = n, len(uniq)
+        t_row = np.nonzero(ok)[0]
+        return rows[t_row], cols[:, b][ok] * n + cols[:, a][ok], (vals[:, a] * vals[:, b])[ok]
+
+    def _finish(self) -> None:
+        n = self.n
+        self.indices = (self.codes % n).astype(np.int32)
+        self.indptr = np.searchsorted(self.codes // n, np.arange(n + 1)).astype(np.int32)
+        self.nnz = len(self.codes)
         self._matrix = None
 
+    def widen(self, new: np.ndarray) -> None:
+        """Add the rows ``new`` (sorted, none of them in yet) in place: the same pattern,
+        products and summation order as a Gram built on all of its rows at once, at a
+        fraction of the cost (no sort of the old products)."""
+        if not len(new):
+            return
+        t_row, codes, t_val = self._products(self.J[new], new)
+        cand = np.unique(codes)
+        at = np.minimum(np.searchsorted(self.codes, cand), self.nnz - 1)
+        missing = cand[self.codes[at] != cand]
+        moved = np.arange(self.nnz) + np.searchsorted(missing, self.codes)  # old entries' new slots
+        self.codes = np.insert(self.codes, np.searchsorted(self.codes, missing), missing)
+        T = len(self.t_row)
+        # the products stay in the order of their rows: the new rows' go in between the old ones'
+        ins = np.searchsorted(self.t_row, t_row)
+        self.t_pos = np.concatenate([np.insert(moved[self.t_pos[:T]], ins, np.searchsorted(self.codes, codes)),
+                                     moved[self.t_pos[T:]]])
+        self.t_row = np.insert(self.t_row, ins, t_row)
+        self.t_val = np.insert(self.t_val, ins, t_val)
+        self._finish()
+
     def matrix(self, w: np.ndarray, q: np.ndarray) -> sp.csc_matrix:
-        """diag(w) + J^T diag(q) J (CSC; w (n,), q (n_rows,)). One matrix object, refilled on
-        every call: scipy's constructor cost more than the sums."""
+        """diag(w) + J^T diag(q) J over the Gram's rows (CSC; w (n,), q (n_rows of J,): the
+        other rows' entries are not read). One matrix object, refilled on every call: scipy's
+        constructor cost more than the sums."""
         weights = np.concatenate([self.t_val * q[self.t_row], w])
         data = np.bincount(self.t_pos, weights=weights, minlength=self.nnz)
         if self._matrix is None:

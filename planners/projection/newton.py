@@ -135,6 +135,7 @@ class _Rows:
         self.c = cat(consts)[has]
         self.key = cat(keys, np.int64)[has]
         self.sample = cat(samp, int)[has]  # position in ``samples``
+        self.JT = self.J.T.tocsr()  # for the gradients of every inner problem on these rows
 
 
 class _Multipliers:
@@ -195,7 +196,7 @@ class _Factor:
 
     def __init__(self, n_rows: int):
         self.pattern = np.zeros(n_rows, bool)
-        self.solver = self.gram = self.sub = None
+        self.solver = self.gram = None
 
 
 def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.ndarray, y: np.ndarray,
@@ -210,8 +211,7 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
     leaves it widens the pattern (a new symbolic factorisation). Active rows change by a few
     each step (the steps are those of a primal active-set method), so most steps reuse it.
     """
-    J, c = rows.J, rows.c
-    JT = J.T.tocsr()
+    J, c, JT = rows.J, rows.c, rows.JT
     fac = fac or _Factor(len(c))
     g = J @ y + c
     r = w * (y - x)
@@ -223,12 +223,15 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
         t0 = time.perf_counter()
         active = z > 0
         if fac.solver is None or np.any(active & ~fac.pattern):
-            fac.pattern |= active | (g > -near)
-            fac.sub = np.flatnonzero(fac.pattern)
-            fac.gram = Gram(J[fac.sub])
-            fac.solver = qdldl.Solver(fac.gram.matrix(w, rho[fac.sub] * active[fac.sub]), upper=True)
+            new = np.flatnonzero((active | (g > -near)) & ~fac.pattern)
+            fac.pattern[new] = True
+            if fac.gram is None:
+                fac.gram = Gram(J, new)
+            else:
+                fac.gram.widen(new)
+            fac.solver = qdldl.Solver(fac.gram.matrix(w, rho * active), upper=True)
         else:
-            fac.solver.update(fac.gram.matrix(w, rho[fac.sub] * active[fac.sub]), upper=True)
+            fac.solver.update(fac.gram.matrix(w, rho * active), upper=True)
         d = fac.solver.solve(-grad)
         stats.factor_time += time.perf_counter() - t0
         stats.newton += 1
