@@ -158,14 +158,16 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
         # ALM's rows were thinned: 11 successes against 9 from the raw input)
         st = State.fresh(prob, _smoothed(Xs) if method == "alm" else Xs, meth.initial_rho(), 1.0)
     # Starting points, tried in turn until one ends feasible (each may use a share of the time
-    # left): the input (or the warm iterate), with agents whose centre lies inside a cylinder
-    # re-routed along free paths; the plain input, if that differed; then free paths for
-    # the agents the last attempt left inside a cylinder (see ``reroute``).
+    # left): the input (or the warm iterate), with agents deep inside a clustered cylinder
+    # re-routed along free paths (the Newton ALM's rule: re-routing around isolated cylinders
+    # too, as before, left the same 56 of 60 inputs feasible but ended 6 % farther on
+    # agent-dense maps); the plain input, if that differed; then free paths for the agents
+    # the last attempt left inside a cylinder (see ``reroute``).
     tol = options.get("tol_improve", TOL_IMPROVE)
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     starts = [st.Y]
     if warm_state is None and use_reroute:
-        deep = stuck_agents(prob, Xs, depth=prob.r.min())
+        deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
             starts = [reroute(prob, st.Y, deep, Xs), st.Y]
     stats, stages, best, last = Stats(reason="time limit"), 0, None, st.Y
