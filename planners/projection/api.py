@@ -189,10 +189,11 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
         stats = _merge(stats, s)
         stages += 1
         if best is None and method == "alm" and time.perf_counter() < deadline:
-            # The polish's QPs hold the collision rows and their slacks: ProxQP hung on every
-            # one of an agent-dense N = 16 polish (3.1 s each until the watchdog, against
-            # 0.13 s in Clarabel), so its own solver gives up on ProxQP after one hang.
-            best, last = _polish(prob, Xs, last, qp_solver(max_timeouts=1), deadline, stats)
+            # The polish's QPs hold the collision rows and their slacks. ProxQP hung on the
+            # first of every polish measured (circle swaps of 8, agent-dense maps of 16: 0.8-1.4 s
+            # each until the watchdog; > 40 s offline), which Clarabel solves in 0.02-0.13 s, so
+            # the polish goes to Clarabel alone (a solver that allows no ProxQP timeout).
+            best, last = _polish(prob, Xs, last, qp_solver(max_timeouts=0), deadline, stats)
         if best is not None:
             break
     Y = best if best is not None else last
