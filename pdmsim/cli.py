@@ -60,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="newton, alm, scp, ipopt or hybrid (default: hybrid = newton, then ipopt where it fails)")
     p.add_argument("--margin", type=float, default=None,
                    help="metres added to every agent radius (default: the tracker's error bound)")
+    p.add_argument("--qp-solver", default=None,
+                   help="inner QP solver of alm and scp: proxqp (default) or clarabel")
     p.add_argument("--seed", type=int, default=0)
     _add_common_out(p)
 
@@ -159,6 +161,8 @@ def cmd_project(a) -> int:
     if a.margin is not None and a.margin < 0:
         raise InputError(f"--margin: must be >= 0, got {a.margin:g}")
     kwargs = {} if a.method is None else {"method": a.method}
+    if a.qp_solver is not None:
+        kwargs["qp_solver"] = a.qp_solver
     res = project(scn, pl.trajectories, margin=a.margin, seed=a.seed, **kwargs)
     cert = res.certificate.to_dict()
     info = {"source_method": pl.method, "feasible": bool(res.feasible), "certificate": cert}

@@ -132,3 +132,25 @@ def test_generate_is_reproducible_and_valid(tmp_path, capsys):
     code, _, err = run(capsys, "generate", "no-such-family", "-o", tmp_path / "c.json")
     assert_one_line_error(code, err, "no-such-family")
     assert not (tmp_path / "c.json").exists()
+
+
+@pytest.mark.parametrize("extra", [[], ["--method", "alm", "--qp-solver", "clarabel"]])
+def test_project_repairs_a_colliding_plan(tmp_path, capsys, write_json, extra):
+    scn = write_json(scenario_dict(), "s.json")
+    plan, out = tmp_path / "p.json", tmp_path / "q.json"
+    assert run(capsys, "plan", scn, "--method", "straight", "-o", plan)[0] == 1  # head-on swap
+    code, stdout, _ = run(capsys, "project", scn, plan, *extra, "-o", out)
+    assert code == 0 and "feasible" in stdout
+    d = json.loads(out.read_text())
+    assert d["info"]["feasible"] is True and d["info"]["certificate"]["feasible"] is True
+    code, stdout, _ = run(capsys, "check", scn, out, "--json")
+    assert code == 0 and json.loads(stdout)["feasible"] is True  # the referee agrees
+
+
+def test_project_bad_qp_solver_is_exit_2_and_writes_nothing(tmp_path, capsys, write_json):
+    scn = write_json(scenario_dict(), "s.json")
+    plan, out = tmp_path / "p.json", tmp_path / "q.json"
+    run(capsys, "plan", scn, "--method", "straight", "-o", plan)
+    code, _, err = run(capsys, "project", scn, plan, "--method", "alm", "--qp-solver", "gurobi", "-o", out)
+    assert_one_line_error(code, err, "--qp-solver")
+    assert not out.exists()

@@ -254,6 +254,21 @@ def test_bad_input_raises_input_error():
         project(scn, scn.straight_line(), method="nope")
     with pytest.raises(InputError):
         project(scn, scn.straight_line(), margin=-1.0)
+    with pytest.raises(InputError):
+        project(scn, scn.straight_line(), method="alm", qp_solver="nope")
+    with pytest.raises(InputError):
+        project(scn, scn.straight_line(), method="newton", qp_solver="clarabel")
+
+
+def test_alm_with_clarabel_as_its_inner_solver_matches_proxqp():
+    scn = random_scenario(1)
+    X = scn.straight_line() + np.random.default_rng(1).normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
+    prox = project(scn, X, method="alm", margin=0.0, time_limit=30)
+    clar = project(scn, X, method="alm", margin=0.0, time_limit=30, qp_solver="clarabel")
+    assert_feasible(scn, clar, X)
+    assert set(clar.certificate.extra["qp_solvers"]) == {"clarabel"}  # not one QP went to ProxQP
+    assert "proxqp-sparse" in prox.certificate.extra["qp_solvers"] or "proxqp-dense" in prox.certificate.extra["qp_solvers"]
+    assert abs(clar.certificate.distance - prox.certificate.distance) <= 0.02 * prox.certificate.distance
 
 
 def test_watchdog_kills_a_slow_solve_and_falls_back():

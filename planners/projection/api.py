@@ -17,6 +17,7 @@ from .prioritized_start import prioritized_start
 from .reroute import clustered_agents, reroute, stuck_agents
 
 METHODS = ("newton", "alm", "scp", "ipopt", "hybrid")
+QP_SOLVERS = ("proxqp", "clarabel")  # inner QP solvers of ``alm`` and ``scp``
 DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (README)
 DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
 TOL_IMPROVE = 1e-3  # stop once feasible and |Y - X|^2 changes by less than this share
@@ -78,11 +79,20 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     fifth of the exact warm start's time for a result 5-21 % farther from X; where it does
     not certify, the exact warm start follows. Without ``warm`` it changes nothing.
     time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
+    qp_solver (option, ``alm`` and ``scp``): "proxqp" (the paper's, the default: guarded,
+    with Clarabel where it hangs) or "clarabel" (every inner QP through qpsolvers' Clarabel;
+    on agent-dense maps of 16 at sigma = 0.05 the ``alm`` took 1.0-2.7 s against 10 s with
+    ProxQP, on circle swaps of 8 0.35-1.3 s against 0.33-3.6 s, to the same distances).
     """
     if method not in METHODS:
         raise InputError(f"--method: unknown projection method {method!r}; expected one of {', '.join(METHODS)}")
     if real_time and method not in ("newton", "hybrid"):
         raise InputError(f"real_time: only for the methods newton and hybrid, not {method!r}")
+    qp = options.get("qp_solver", "proxqp")
+    if qp not in QP_SOLVERS:
+        raise InputError(f"--qp-solver: unknown QP solver {qp!r}; expected one of {', '.join(QP_SOLVERS)}")
+    if qp != "proxqp" and method not in ("alm", "scp"):
+        raise InputError(f"--qp-solver: only for the methods alm and scp, not {method!r}")
     options = {**options, "real_time": bool(real_time)}
     X = _validate(scn, X)
     if margin is not None and not (np.isfinite(margin) and margin >= 0):
@@ -143,6 +153,8 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
 
     meth = ALM() if method == "alm" else SCP()
     def qp_solver(**kw) -> QPSolver:  # the caller's solver, else a guarded ProxQP for this problem
+        if options.get("qp_solver", "proxqp") == "clarabel":
+            kw["max_timeouts"] = 0  # no ProxQP solve at all: every QP goes to the fallback, Clarabel
         return options.get("solver") or QPSolver(guard=options.get("guard", True), eps=qp_eps(prob), **kw)
 
     solver = qp_solver()
