@@ -18,6 +18,7 @@ Prints markdown tables.
     python scripts/bench_projection.py --quick          # a few minutes: N <= 16
     python scripts/bench_projection.py                  # the full table (long)
     python scripts/bench_projection.py --cases agent-dense:16,agent-dense:32,agent-dense:64 --methods newton
+    python scripts/bench_projection.py --quick --methods alm,alm+clarabel,ipopt   # METHOD+QPSOLVER
 """
 from __future__ import annotations
 
@@ -37,6 +38,13 @@ QUICK = [("obstacle-dense", 4, 20), ("obstacle-dense", 8, 20), ("circle-swap", 8
          ("narrow-corridor", 4, None), ("agent-dense", 16, None)]
 
 
+def _method(name: str) -> tuple[str, dict]:
+    """``project``'s method and options for a benchmark name: ``alm+clarabel`` is the
+    ``alm`` with Clarabel as its inner QP solver."""
+    base, _, qp = name.partition("+")
+    return base, ({"qp_solver": qp} if qp else {})
+
+
 def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
     rows = []
     for sigma in sigmas:
@@ -46,25 +54,26 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
             rng = np.random.default_rng(1000 + seed)
             X = scn.straight_line() + rng.normal(0.0, sigma, (scn.n_agents, scn.horizon, 2))
             for meth in methods:
+                base, kw = _method(meth)
                 t0 = time.perf_counter()
-                r = project(scn, X, method=meth, margin=margin, time_limit=time_limit)
+                r = project(scn, X, method=base, margin=margin, time_limit=time_limit, **kw)
                 dt = time.perf_counter() - t0
                 ok = bool(check(scn, r.positions).feasible and r.feasible)
                 d = res[meth]
                 d["t"].append(dt), d["ok"].append(ok), d["viol"].append(r.certificate.max_violation)
                 d["dist"].append(float(np.linalg.norm(r.positions - X)))
-                if ok and meth != "ipopt":
+                if ok and base != "ipopt":
                     X2 = r.positions + np.random.default_rng(2000 + seed).normal(0.0, 0.01, X.shape)
                     t1 = time.perf_counter()
-                    r2 = project(scn, X2, method=meth, margin=margin, warm=r, time_limit=time_limit)
+                    r2 = project(scn, X2, method=base, margin=margin, warm=r, time_limit=time_limit, **kw)
                     t_warm = time.perf_counter() - t1
                     t1 = time.perf_counter()
-                    project(scn, X2, method=meth, margin=margin, time_limit=time_limit)
+                    project(scn, X2, method=base, margin=margin, time_limit=time_limit, **kw)
                     d["warm"].append((t_warm, bool(r2.feasible), dt))
                     d["warm_same"].append(t_warm / (time.perf_counter() - t1))
-                    if meth in ("newton", "hybrid"):  # the real-time iteration from the same start
+                    if base in ("newton", "hybrid"):  # the real-time iteration from the same start
                         t1 = time.perf_counter()
-                        r3 = project(scn, X2, method=meth, margin=margin, warm=r, real_time=True, time_limit=time_limit)
+                        r3 = project(scn, X2, method=base, margin=margin, warm=r, real_time=True, time_limit=time_limit)
                         d["rt"].append(((time.perf_counter() - t1) / dt, bool(r3.feasible),
                                         np.linalg.norm(r3.positions - X2) / np.linalg.norm(r2.positions - X2)))
                 print(f"  {family} N={n} sigma={sigma} seed={seed} {meth}: ok={ok} {dt:.3f}s "
