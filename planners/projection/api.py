@@ -152,7 +152,7 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
     from .scp import SCP
 
     meth = ALM() if method == "alm" else SCP()
-    def qp_solver(**kw) -> QPSolver:  # the caller's solver, else a guarded ProxQP for this problem
+    def qp_solver(**kw) -> QPSolver:  # the caller's solver, else a guarded ProxQP (or Clarabel alone) for this problem
         if options.get("qp_solver", "proxqp") == "clarabel":
             kw["max_timeouts"] = 0  # no ProxQP solve at all: every QP goes to the fallback, Clarabel
         return options.get("solver") or QPSolver(guard=options.get("guard", True), eps=qp_eps(prob), **kw)
