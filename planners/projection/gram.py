@@ -21,8 +21,11 @@ class Gram:
 
     def __init__(self, J: sp.csr_matrix, rows: np.ndarray | None = None, upper: bool = True):
         self.J, self.upper, self.n = J, upper, J.shape[1]
-        self.t_row, codes, self.t_val = self._products(J if rows is None else J[rows],
-                                                       np.arange(J.shape[0]) if rows is None else rows)
+        if rows is None:
+            rows, sub = np.arange(J.shape[0]), J
+        else:
+            sub = J[rows]
+        self.t_row, codes, self.t_val = self._products(sub, rows)
         lin = np.concatenate([codes, np.arange(self.n) * (self.n + 1)])  # column-major: CSC order
         self.codes, self.t_pos = np.unique(lin, return_inverse=True)
         self._finish()
@@ -61,10 +64,11 @@ class Gram:
             return
         t_row, codes, t_val = self._products(self.J[new], new)
         cand = np.unique(codes)
-        at = np.minimum(np.searchsorted(self.codes, cand), self.nnz - 1)
-        missing = cand[self.codes[at] != cand]
+        at = np.searchsorted(self.codes, cand)
+        miss = self.codes[np.minimum(at, self.nnz - 1)] != cand
+        missing = cand[miss]
         moved = np.arange(self.nnz) + np.searchsorted(missing, self.codes)  # old entries' new slots
-        self.codes = np.insert(self.codes, np.searchsorted(self.codes, missing), missing)
+        self.codes = np.insert(self.codes, at[miss], missing)
         T = len(self.t_row)
         # the products stay in the order of their rows: the new rows' go in between the old ones'
         ins = np.searchsorted(self.t_row, t_row)
