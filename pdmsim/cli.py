@@ -1,16 +1,32 @@
 """The ``pdmsim`` command: one entry point, subcommands as DESIGN.md lists them.
 
-Exit status: 0 success, 1 the plan is infeasible or made contact, 2 bad input or usage
-(one line on stderr naming the file, agent or field; no traceback, no partial output).
+Exit status, the same for every subcommand: 0 success; 1 the plan is infeasible, made
+contact or missed a goal; 2 bad input or usage (one line on stderr naming the file, agent
+or field; no traceback, no output written); 3 an internal error (one line naming what
+failed; ``--debug`` or ``PDMSIM_DEBUG=1`` prints the traceback). Ctrl-C and SIGTERM stop
+the command with no output written (130, 143).
+
+Outputs go only to the paths given. They are written to temporary files and renamed when
+the command has finished, its summary included (:func:`pdmsim.fileio.deferred_commits`).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import signal
 import sys
 from pathlib import Path
 
 from .errors import InputError
+
+DEBUG_ENV = "PDMSIM_DEBUG"
+MAX_SEED = 2**63 - 1
+MAX_TIME_LIMIT_S = 86_400.0
+MAX_VIDEO_SIZE = (1920, 1080)  # the world's off-screen framebuffer (pdmsim/world.py)
+MIN_VIDEO_SIZE = 16
+SHOWN_PROBLEMS = 10  # check lists this many problems, then "...and K more"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -20,84 +36,257 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{self.prog}: {message}")
 
 
-def _add_common_out(p, required=True):
-    p.add_argument("-o", "--out", required=required, help="output file (written atomically)")
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is."""
+
+
+# --------------------------------------------------------------- option types
+
+
+def _int_in(lo: int, hi: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be between {lo} and {hi}, got {v}")
+        return v
+    parse.__name__ = what
+    return parse
+
+
+def _float_in(lo: float, hi: float, what: str, open_lo: bool = False):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (math.isfinite(v) and (v > lo if open_lo else v >= lo) and v <= hi):
+            raise argparse.ArgumentTypeError(
+                f"{what} must be {'>' if open_lo else '>='} {lo:g} and <= {hi:g}, got {text}")
+        return v
+    parse.__name__ = what
+    return parse
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
+    (wmax, hmax), lo = MAX_VIDEO_SIZE, MIN_VIDEO_SIZE
+    if not (lo <= w <= wmax and lo <= h <= hmax):
+        raise argparse.ArgumentTypeError(f"size must be between {lo}x{lo} and {wmax}x{hmax}, got {text}")
+    return w, h
+
+
+_seed = _int_in(0, MAX_SEED, "seed")
+_count = _int_in(0, 100_000, "count")
+_time_limit = _float_in(0.0, MAX_TIME_LIMIT_S, "time limit", open_lo=True)
+_margin = _float_in(0.0, 1e3, "margin")
+
+
+# --------------------------------------------------------------- the parser
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from planners.registry import ALL_METHODS
+    from planners.registry import ALL_METHODS, TIME_LIMIT_S
+    from planners.projection.api import DEFAULT_TIME_LIMIT, METHODS as PROJECTION_METHODS, QP_SOLVERS
 
-    ap = _Parser(prog="pdmsim",
+    from .generators import FAMILIES
+
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                        help=f"print the traceback of an internal error (or set {DEBUG_ENV}=1)")
+
+    ap = _Parser(prog="pdmsim", parents=[common],
                  description="Plan collision-free trajectories for teams of disc robots and prove "
                              "them in MuJoCo.",
-                 epilog="Exit status: 0 success (check: feasible; simulate: no contact), 1 the plan "
-                        "is infeasible or made contact, 2 bad input or usage.")
-    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+                 epilog="Exit status: 0 success; 1 the plan is infeasible, made contact or missed a "
+                        "goal; 2 bad input or usage; 3 an internal error. `pdmsim COMMAND --help` "
+                        "describes each command.")
+    ap.add_argument("--version", action="version", version=f"pdmsim {_version()}")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
+    families = ", ".join(FAMILIES)
 
-    p = sub.add_parser("generate", help="generate a scenario of a family")
-    p.add_argument("family")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--agents", type=int, default=None)
-    p.add_argument("--obstacles", type=int, default=None)
-    p.add_argument("--name", default=None)
-    _add_common_out(p)
+    def out_option(p, what):
+        p.add_argument("-o", "--out", required=True, metavar="FILE",
+                       help=f"{what} (required; its folder must exist; written when the command "
+                            "has finished)")
 
-    p = sub.add_parser("plan", help="plan trajectories for a scenario")
-    p.add_argument("scenario")
-    p.add_argument("--method", required=True, choices=ALL_METHODS)
-    p.add_argument("--seed", type=int, default=0)
-    _add_common_out(p)
+    p = sub.add_parser("generate", parents=[common], help="generate a scenario of a family",
+                       description=f"Generate a seeded, solvable scenario. Families: {families}.")
+    p.add_argument("family", metavar="FAMILY", help=f"one of: {families}")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
+    p.add_argument("--agents", type=_count, default=None,
+                   help="number of agents (default: the family's: narrow-corridor 2, "
+                        "obstacle-dense 4, agent-dense 16, circle-swap 8)")
+    p.add_argument("--obstacles", type=_count, default=None,
+                   help="number of cylinders (default: the family's: obstacle-dense 20, "
+                        "agent-dense 4 up to 32 agents, else 0)")
+    p.add_argument("--name", default=None,
+                   help="scenario name (default: the family's prefix and the seed, e.g. od-0000)")
+    out_option(p, "scenario file to write (.json)")
 
-    p = sub.add_parser("check", help="check a plan against every constraint")
-    p.add_argument("scenario")
-    p.add_argument("plan")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p = sub.add_parser("plan", parents=[common], help="plan trajectories for a scenario",
+                       description="Plan trajectories for a scenario and write the plan. "
+                                   "Exit 1 (the plan still written) when the plan is infeasible.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
+    p.add_argument("--method", required=True, choices=ALL_METHODS, metavar="METHOD",
+                   help="pp: prioritized planning on a roadmap (the reliable choice); "
+                        "scp: the straight line projected by SCP; straight: the straight line "
+                        "(a baseline); pdm, dm, gdm: the diffusion planners, which need a trained "
+                        "checkpoint (the shipped default one, or --checkpoint)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
+    p.add_argument("--time-limit", type=_time_limit, default=None, metavar="S",
+                   help=f"seconds the planner may take (default: {TIME_LIMIT_S:g})")
+    p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
+                   help="inner QP solver of --method scp: proxqp (the paper's, default) or clarabel "
+                        "(faster here)")
+    out_option(p, "plan file to write (.json)")
 
-    p = sub.add_parser("project", help="repair a plan: the nearest feasible one")
-    p.add_argument("scenario")
-    p.add_argument("plan")
-    p.add_argument("--method", default=None,
-                   help="newton, alm, scp, ipopt or hybrid (default: hybrid = newton, then ipopt where it fails)")
-    p.add_argument("--margin", type=float, default=None,
-                   help="metres added to every agent radius (default: the tracker's error bound)")
-    p.add_argument("--qp-solver", default=None,
-                   help="inner QP solver of alm and scp: proxqp (default) or clarabel")
-    p.add_argument("--seed", type=int, default=0)
-    _add_common_out(p)
+    p = sub.add_parser("check", parents=[common], help="check a plan against every constraint",
+                       description="Check a plan against every constraint of DESIGN.md, continuous "
+                                   "time included. Exit 0 feasible, 1 infeasible.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
+    p.add_argument("plan", metavar="PLAN", help="plan file (.json)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
 
-    p = sub.add_parser("simulate", help="execute a plan in MuJoCo and count contacts")
-    p.add_argument("scenario")
-    p.add_argument("plan")
-    p.add_argument("--video", default=None, help="write an .mp4 or .gif of the run")
-    p.add_argument("--camera", default="top", choices=("top", "tilted"))
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p = sub.add_parser("project", parents=[common], help="repair a plan: the nearest feasible one",
+                       description="Project a plan onto the feasible set (the nearest feasible plan, "
+                                   "radii inflated by --margin) and write it. The exit status is "
+                                   "check's verdict on the written plan.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
+    p.add_argument("plan", metavar="PLAN", help="plan file to repair (.json)")
+    p.add_argument("--method", choices=PROJECTION_METHODS, default=None,
+                   help="hybrid (default: newton, then ipopt where it fails), newton (fast), "
+                        "alm (the paper's), scp, ipopt (exact, slow)")
+    p.add_argument("--margin", type=_margin, default=None, metavar="M",
+                   help="metres added to every agent radius (default: the tracker's error bound, "
+                        "about 1 mm)")
+    p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
+                   help="inner QP solver of --method alm and scp: proxqp (default) or clarabel")
+    p.add_argument("--time-limit", type=_time_limit, default=None, metavar="S",
+                   help=f"seconds the projection may take (default: {DEFAULT_TIME_LIMIT:g})")
+    p.add_argument("--seed", type=_seed, default=0,
+                   help="recorded in the certificate (the methods are deterministic; default: 0)")
+    out_option(p, "plan file to write (.json)")
 
-    p = sub.add_parser("demo", help="generate, plan, check, simulate and render into a folder")
-    p.add_argument("--out", default="demo_out", help="folder for the outputs (default: demo_out)")
-    p.add_argument("--scenario", default=None, help="scenario file (default: generate one)")
-    p.add_argument("--family", default="obstacle-dense", help="family to generate (default: obstacle-dense)")
-    p.add_argument("--method", default=None, help="planner (default: the best one present)")
-    p.add_argument("--seed", type=int, default=0, help="seed for the generator and the planner")
+    p = sub.add_parser("simulate", parents=[common], help="execute a plan in MuJoCo and count contacts",
+                       description="Execute a plan in MuJoCo with the tracking controller, count "
+                                   "contacts and optionally render a video. Exit 1 on any contact.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
+    p.add_argument("plan", metavar="PLAN", help="plan file (.json)")
+    p.add_argument("--video", default=None, metavar="FILE",
+                   help="write a video of the run: .mp4 or .gif (default: none)")
+    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
+                   help="video size in pixels (default: 640x480)")
+    p.add_argument("--camera", default="top", choices=("top", "tilted"),
+                   help="video camera (default: top)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
 
-    p = sub.add_parser("dataset", help="build a training dataset with the prioritized planner")
-    p.add_argument("family")
-    p.add_argument("--count", type=int, required=True)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--agents", type=int, default=None)
-    p.add_argument("--obstacles", type=int, default=None)
-    p.add_argument("--time-limit", type=float, default=None, help="seconds per instance")
-    _add_common_out(p)
+    p = sub.add_parser("plot", parents=[common], help="draw a plan as a picture",
+                       description="Draw a plan: obstacles, each agent's start (dashed), goal "
+                                   "(filled) and path, numbered, with check's verdict in the title.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
+    p.add_argument("plan", metavar="PLAN", help="plan file (.json)")
+    out_option(p, "image to write: .png, .svg or .pdf")
+
+    p = sub.add_parser("demo", parents=[common],
+                       help="generate, plan, check, simulate and render into a folder",
+                       description="Generate (or load) a scenario, plan it, check the plan, "
+                                   "simulate it and render it into a folder. The folder is built "
+                                   "beside and renamed at the end: an error leaves nothing.")
+    p.add_argument("--out", default="demo_out", metavar="DIR",
+                   help="folder for the outputs; its parent must exist; a previous demo folder "
+                        "there is replaced (default: demo_out)")
+    p.add_argument("--scenario", default=None, metavar="FILE",
+                   help="scenario file to use instead of generating one (not with --family)")
+    p.add_argument("--family", default=None, metavar="FAMILY",
+                   help=f"family to generate: {families} (default: obstacle-dense)")
+    p.add_argument("--method", default=None, choices=ALL_METHODS, metavar="METHOD",
+                   help="planner (default: the first of pdm, pp, scp, straight that is available "
+                        "and finds a feasible plan)")
+    p.add_argument("--seed", type=_seed, default=0,
+                   help="seed for the generator and the planner (default: 0)")
+    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
+                   help="video size in pixels (default: 640x480)")
+
+    p = sub.add_parser("dataset", parents=[common],
+                       help="build a training dataset with the prioritized planner")
+    p.add_argument("family", metavar="FAMILY", help=f"one of: {families}")
+    p.add_argument("--count", type=int, required=True, help="number of instances (required)")
+    p.add_argument("--seed", type=_seed, default=0, help="first seed (default: 0)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--agents", type=int, default=None, help="agents per instance (default: the family's)")
+    p.add_argument("--obstacles", type=int, default=None,
+                   help="cylinders per instance (default: the family's)")
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="seconds per instance (default: the planner's)")
+    out_option(p, "dataset file to write (.npz)")
     return ap
+
+
+# --------------------------------------------------------------- loading
+
+
+def _note(message: str) -> None:
+    print(f"pdmsim: note: {message}", file=sys.stderr)
+
+
+def _format_of(path) -> str | None:
+    """The ``format`` field of a JSON file, or None (unreadable, not an object)."""
+    from .fileio import read_json
+
+    try:
+        d = read_json(path)
+    except InputError:
+        return None
+    return d.get("format") if isinstance(d, dict) else None
+
+
+def _load_pair(scenario_path, plan_path):
+    """(Scenario, Plan), with a hint when the two look swapped and a note when the plan was
+    made for a scenario of another name."""
+    from .plan import FORMAT as PLAN_FORMAT, load_plan
+    from .scenario import FORMAT as SCENARIO_FORMAT, load_scenario
+
+    try:
+        scn = load_scenario(scenario_path)
+        pl = load_plan(plan_path, scenario=scn)
+    except InputError as err:
+        if _format_of(scenario_path) == PLAN_FORMAT and _format_of(plan_path) == SCENARIO_FORMAT:
+            raise InputError(f"{scenario_path} is a plan and {plan_path} a scenario: the arguments "
+                             "look swapped (the order is SCENARIO PLAN)") from None
+        raise err from None
+    if pl.scenario != scn.name:
+        _note(f"{plan_path} was made for scenario {pl.scenario!r}, not {scn.name!r} "
+              f"({scenario_path}); checking it against {scenario_path} anyway")
+    return scn, pl
+
+
+def _print_json(obj, where: str) -> None:
+    from .fileio import strict_json
+
+    print(strict_json(obj, where))
 
 
 # --------------------------------------------------------------- commands
 
 
 def cmd_generate(a) -> int:
+    from .fileio import check_output_path
     from .generators import generate
     from .scenario import save_scenario
 
+    check_output_path(a.out)
     scn = generate(a.family, seed=a.seed, n_agents=a.agents, n_obstacles=a.obstacles, name=a.name)
     save_scenario(scn, a.out)
     print(f"wrote {a.out}: {scn.family}, {scn.n_agents} agents, {scn.n_obstacles} obstacles")
@@ -108,11 +297,17 @@ def cmd_plan(a) -> int:
     from planners.registry import plan
 
     from .constraints import check
+    from .fileio import check_output_path
     from .plan import Plan, save_plan
     from .scenario import load_scenario
 
+    check_output_path(a.out)
+    if a.qp_solver is not None and a.method != "scp":
+        raise InputError(f"--qp-solver: only for --method scp, not {a.method}")
     scn = load_scenario(a.scenario)
-    out = plan(a.method, scn, seed=a.seed)
+    options = {k: v for k, v in (("time_limit", a.time_limit), ("qp_solver", a.qp_solver))
+               if v is not None}
+    out = plan(a.method, scn, seed=a.seed, **options)
     if out.trajectories is None:
         why = out.info.get("reason")
         print(f"pdmsim plan: {a.method} found no feasible plan for {a.scenario}"
@@ -126,21 +321,13 @@ def cmd_plan(a) -> int:
     return 0 if report.feasible else 1
 
 
-def _load_pair(scenario_path, plan_path):
-    from .plan import load_plan
-    from .scenario import load_scenario
-
-    scn = load_scenario(scenario_path)
-    return scn, load_plan(plan_path, scenario=scn)
-
-
 def cmd_check(a) -> int:
     from .constraints import check
 
     scn, pl = _load_pair(a.scenario, a.plan)
-    r = check(scn, pl.trajectories)
+    r = check(scn, pl.trajectories, max_details=SHOWN_PROBLEMS)
     if a.json:
-        print(json.dumps(r.to_json()))
+        _print_json(r.to_json(), "check --json")
     else:
         verdict = "feasible" if r.feasible else "INFEASIBLE"
         print(f"{verdict}: violation rate {r.violation_rate:.4g}% "
@@ -149,40 +336,51 @@ def cmd_check(a) -> int:
               f"path length {r.path_length:.4f} m")
         for line in r.details:
             print(f"  {line}")
+        if r.more:
+            print(f"  ...and {r.more} more")
     return 0 if r.feasible else 1
 
 
 def cmd_project(a) -> int:
     from planners.projection import project
 
+    from .constraints import check
+    from .fileio import check_output_path
     from .plan import Plan, save_plan
 
+    check_output_path(a.out)
     scn, pl = _load_pair(a.scenario, a.plan)
-    if a.margin is not None and a.margin < 0:
-        raise InputError(f"--margin: must be >= 0, got {a.margin:g}")
-    kwargs = {} if a.method is None else {"method": a.method}
-    if a.qp_solver is not None:
-        kwargs["qp_solver"] = a.qp_solver
+    kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver),
+                                ("time_limit", a.time_limit)) if v is not None}
     res = project(scn, pl.trajectories, margin=a.margin, seed=a.seed, **kwargs)
     cert = res.certificate.to_dict()
-    info = {"source_method": pl.method, "feasible": bool(res.feasible), "certificate": cert}
-    save_plan(Plan(scn.name, f"project-{cert.get('method', a.method)}", scn.dt, res.positions, info), a.out)
-    state = "feasible" if res.feasible else "NOT feasible"
-    print(f"wrote {a.out}: {state}, max violation {cert.get('max_violation', float('nan')):.3g} m, "
-          f"{cert.get('time_s', float('nan')):.3f} s")
-    return 0 if res.feasible else 1
+    report = check(scn, res.positions)  # the referee's verdict on what is written
+    info = {"source_method": pl.method, "feasible": report.feasible,
+            "feasible_with_margin": bool(res.feasible), "certificate": cert}
+    save_plan(Plan(scn.name, f"project-{cert['method']}", scn.dt, res.positions, info), a.out)
+    print(f"wrote {a.out}: {'feasible' if report.feasible else 'INFEASIBLE'} (check), "
+          f"|Y - X| = {cert['distance']:.4g} m, {cert['time_s']:.3f} s, {cert['method']}")
+    print(f"with the margin {cert['margin']:.3g} m on every radius: "
+          f"{'feasible' if res.feasible else 'NOT feasible'}, max violation {cert['max_violation']:.3g} m"
+          + (f" ({cert['reason']})" if cert.get("reason") and not res.feasible else ""))
+    return 0 if report.feasible else 1
 
 
 def cmd_simulate(a) -> int:
+    from .fileio import check_output_path
     from .pipeline import simulate_and_render
+    from .render import VIDEO_SUFFIXES
 
+    if a.video is not None:
+        if Path(a.video).suffix.lower() not in VIDEO_SUFFIXES:
+            raise InputError(f"--video: {a.video}: expected a .mp4 or .gif file name")
+        check_output_path(a.video)
     scn, pl = _load_pair(a.scenario, a.plan)
-    if a.video is not None and Path(a.video).suffix.lower() not in (".mp4", ".gif"):
-        raise InputError(f"--video: {a.video}: expected a .mp4 or .gif file name")
-    ex = simulate_and_render(scn, pl.trajectories, video=a.video, camera=a.camera)
+    ex = simulate_and_render(scn, pl.trajectories, video=a.video, camera=a.camera,
+                             width=a.size[0], height=a.size[1])
     out = ex.to_json()
     if a.json:
-        print(json.dumps(out))
+        _print_json(out, "simulate --json")
     else:
         mc = {k: "n/a" if v is None else f"{v:.4g} m" for k, v in out["min_clearance"].items()}
         print(f"{out['contacts']} contact events ({out['contact_steps']} steps), "
@@ -194,11 +392,28 @@ def cmd_simulate(a) -> int:
     return 0 if out["contacts"] == 0 else 1
 
 
-def cmd_demo(a) -> int:
-    from .pipeline import run_demo
+def cmd_plot(a) -> int:
+    from .constraints import check
+    from .fileio import check_output_path
+    from .plot import IMAGE_SUFFIXES, plot_plan, verdict_title
 
+    if Path(a.out).suffix.lower() not in IMAGE_SUFFIXES:
+        raise InputError(f"--out: {a.out}: expected a .png, .svg or .pdf file name")
+    check_output_path(a.out)
+    scn, pl = _load_pair(a.scenario, a.plan)
+    report = check(scn, pl.trajectories)
+    plot_plan(scn, pl.trajectories, a.out, title=verdict_title(scn, pl.method, report))
+    print(f"wrote {a.out}: {'feasible' if report.feasible else 'INFEASIBLE'}")
+    return 0
+
+
+def cmd_demo(a) -> int:
+    from .pipeline import DEMO_FAMILY, run_demo
+
+    if a.scenario is not None and a.family is not None:
+        raise InputError("--family: not with --scenario (the scenario file is used as it is)")
     return run_demo(out_dir=Path(a.out), scenario_path=a.scenario, method=a.method, seed=a.seed,
-                    family=a.family)
+                    family=a.family or DEMO_FAMILY, size=a.size)
 
 
 def cmd_dataset(a) -> int:
@@ -214,27 +429,80 @@ def cmd_dataset(a) -> int:
 
 
 COMMANDS = {"generate": cmd_generate, "plan": cmd_plan, "check": cmd_check, "project": cmd_project,
-            "simulate": cmd_simulate, "demo": cmd_demo, "dataset": cmd_dataset}
+            "simulate": cmd_simulate, "plot": cmd_plot, "demo": cmd_demo, "dataset": cmd_dataset}
+
+
+# --------------------------------------------------------------- entry point
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def _silence_stdout() -> None:
+    """Point the process's stdout at /dev/null, so that the interpreter's final flush of a
+    closed or full stdout does not print a second error."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, fd)
+        os.close(null)
+    except OSError:
+        pass
 
 
 def main(argv=None) -> int:
+    """Run one command; returns its exit status (see the module docstring)."""
+    from .fileio import deferred_commits
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = bool(os.environ.get(DEBUG_ENV)) or "--debug" in argv
+    command = "pdmsim"
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: leave SIGTERM alone
+        previous = None
     try:
         args = build_parser().parse_args(argv)
-        return COMMANDS[args.command](args)
+        command = f"pdmsim {args.command}"
+        with deferred_commits():
+            code = COMMANDS[args.command](args)
+            sys.stdout.flush()  # a full or closed stdout fails here, before any output is renamed
+        return code
     except InputError as err:
         msg = str(err)
-        print(msg if msg.startswith("pdmsim") else f"pdmsim: error: {msg}", file=sys.stderr)
+        print(msg if msg.startswith("pdmsim") else f"{command}: error: {msg}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # stdout closed early (e.g. piped into head): stop quietly
-        sys.stderr.close()
+        _silence_stdout()
         return 141
-    except OSError as err:  # e.g. an output folder that cannot be written
-        where = err.filename or "output"
-        print(f"pdmsim: error: {where}: {err.strerror or err}", file=sys.stderr)
-        return 2
+    except _Terminated:
+        print(f"{command}: terminated (SIGTERM); nothing written", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
-        print("pdmsim: interrupted", file=sys.stderr)
+        print(f"{command}: interrupted; nothing written", file=sys.stderr)
         return 130
+    except OSError as err:  # the disk, a folder or stdout refused what we wrote
+        where = err.filename or "output"
+        print(f"{command}: error: {where}: {err.strerror or err}; nothing written", file=sys.stderr)
+        _silence_stdout()
+        return 2
+    except Exception as err:  # noqa: BLE001 - the contract: one line, exit 3
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        what = " ".join(str(err).split())[:300]
+        print(f"{command}: internal error: {type(err).__name__}: {what}"
+              + ("" if debug else f" (run with --debug or {DEBUG_ENV}=1 for the traceback)"),
+              file=sys.stderr)
+        return 3
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

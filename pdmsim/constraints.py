@@ -38,17 +38,24 @@ def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n, 1)
 
 
-def violation_amounts(s: Scenario, P: np.ndarray) -> dict[str, np.ndarray]:
+def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True) -> dict[str, np.ndarray]:
     """Per-constraint violation amounts [m] for plans P (..., N, H, 2).
 
     Shapes: endpoints (..., N, 2) [start, goal]; velocity (..., N, H-1);
     agent_agent (..., H, N(N-1)/2); agent_obstacle (..., N, H, M); workspace (..., N, H).
+    ``pairs=False`` leaves out the two separation kinds, whose dense arrays grow as N^2 H
+    and N H M (``check`` evaluates those on the active sets instead).
     """
     P = np.asarray(P, dtype=float)
     r = s.radii
     ends = np.stack([np.linalg.norm(P[..., :, 0, :] - s.starts, axis=-1),
                      np.linalg.norm(P[..., :, -1, :] - s.goals, axis=-1)], axis=-1)
     vel = speed_excess(s, P)
+    lo, hi = s.workspace
+    rr = r[:, None, None]
+    ws = np.maximum((lo + rr) - P, P - (hi - rr)).max(axis=-1)
+    if not pairs:
+        return {"endpoints": ends, "velocity": vel, "workspace": ws}
     i, j = pair_indices(s.n_agents)
     dij = np.linalg.norm(P[..., i, :, :] - P[..., j, :, :], axis=-1)  # (..., P, H)
     aa = np.swapaxes((r[i] + r[j])[:, None] - dij, -1, -2)
@@ -57,9 +64,6 @@ def violation_amounts(s: Scenario, P: np.ndarray) -> dict[str, np.ndarray]:
         ao = (r[:, None, None] + s.obstacle_radii) - dio
     else:
         ao = np.zeros(P.shape[:-1] + (0,))
-    lo, hi = s.workspace
-    rr = r[:, None, None]
-    ws = np.maximum((lo + rr) - P, P - (hi - rr)).max(axis=-1)
     return {"endpoints": ends, "velocity": vel, "agent_agent": aa, "agent_obstacle": ao, "workspace": ws}
 
 
@@ -93,9 +97,13 @@ def path_length(P: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(np.asarray(P, dtype=float), axis=-2), axis=-1).sum(axis=(-1, -2))
 
 
+MAX_ABS_POSITION = 1e9  # m: the referee refuses positions beyond this (their differences overflow)
+
+
 @dataclass
 class ConstraintReport:
-    """The DESIGN.md metrics of one plan."""
+    """The DESIGN.md metrics of one plan; ``details`` lists the worst problems, ``more`` how
+    many further ones were left out of it."""
 
     feasible: bool
     violation_rate: float
@@ -105,6 +113,7 @@ class ConstraintReport:
     continuous_collisions: int
     path_length: float
     details: list = field(default_factory=list)
+    more: int = 0
 
     def to_json(self) -> dict:
         return {
@@ -119,47 +128,148 @@ class ConstraintReport:
 
 
 def check(s: Scenario, P: np.ndarray, max_details: int = 10) -> ConstraintReport:
-    """Evaluate every DESIGN.md constraint and metric for one plan P (N, H, 2)."""
+    """Evaluate every DESIGN.md constraint and metric for one plan P (N, H, 2).
+
+    Memory is linear in N H (plus the near pairs): agent-agent and agent-obstacle
+    separation, at waypoints and between them, are evaluated on the segments that the
+    active-set queries (``near_agent_pairs``, ``near_obstacle_pairs``) return. A waypoint
+    closer than the radii lies on a segment whose closest approach is closer still, so the
+    queries cannot miss one. A non-finite position, or one beyond ``MAX_ABS_POSITION``, is
+    an ``InputError``; an amount that is not a number counts as violated.
+    """
+    from .errors import InputError
+
     P = np.asarray(P, dtype=float)
-    amounts = violation_amounts(s, P)
-    violated = {k: int(np.count_nonzero(v > TOL)) for k, v in amounts.items()}
-    totals = {k: int(v.size) for k, v in amounts.items()}
-    worst = max((float(v.max()) for v in amounts.values() if v.size), default=0.0)
-    aa, ao = continuous_penetrations(s, P)
-    n_cont = int(np.count_nonzero(aa > TOL) + np.count_nonzero(ao > TOL))
-    total = sum(totals.values())
+    n, H = s.n_agents, s.horizon
+    if P.shape != (n, H, 2):
+        raise InputError(f"trajectories: expected shape ({n}, {H}, 2), got {P.shape}")
+    bad = ~(np.abs(P) <= MAX_ABS_POSITION).all(axis=-1)
+    if bad.any():
+        i, h = (int(v[0]) for v in np.nonzero(bad))
+        raise InputError(f"trajectories: agent {i}: waypoint {h}: position {P[i, h].tolist()} is "
+                         f"non-finite or beyond {MAX_ABS_POSITION:g} m")
+    dense = violation_amounts(s, P, pairs=False)
+    counts = {k: _violated(v) for k, v in dense.items()}
+    totals = {k: int(v.size) for k, v in dense.items()}
+    worst = [_worst(v) for v in dense.values()]
+    problems = _dense_details(dense)
+
+    aa_way, aa_cont = _agent_pairs(s, P)
+    counts["agent_agent"], totals["agent_agent"] = _violated(aa_way[3]), H * n * (n - 1) // 2
+    ao_way, ao_cont = _obstacle_pairs(s, P)
+    counts["agent_obstacle"], totals["agent_obstacle"] = _violated(ao_way[3]), H * n * s.n_obstacles
+    worst += [_worst(aa_way[3]), _worst(ao_way[3])]
+    for h, i, j, amt in zip(*aa_way):
+        if _bad(amt):
+            problems.append((amt, f"agents {i} and {j} overlap by {amt:.3g} m at waypoint {h}"))
+    for h, i, k, amt in zip(*ao_way):
+        if _bad(amt):
+            problems.append((amt, f"agent {i} overlaps obstacle {k} by {amt:.3g} m at waypoint {h}"))
+    for i, j, amt in zip(*aa_cont):
+        problems.append((amt, f"agents {i} and {j} collide in continuous time (penetration {amt:.3g} m)"))
+    for i, k, amt in zip(*ao_cont):
+        problems.append((amt, f"agent {i} hits obstacle {k} in continuous time (penetration {amt:.3g} m)"))
+    n_cont = len(aa_cont[0]) + len(ao_cont[0])
+
+    order = [k for k in KINDS if k in counts] + [k for k in counts if k not in KINDS]
+    violations = {k: counts[k] for k in order}
+    constraints = {k: totals[k] for k in order}
+    n_bad = sum(violations.values())
+    problems.sort(key=lambda x: -x[0] if np.isfinite(x[0]) else -np.inf)
     return ConstraintReport(
-        feasible=sum(violated.values()) == 0 and n_cont == 0,
-        violation_rate=100.0 * sum(violated.values()) / total,
-        max_violation=max(worst, 0.0),
-        violations=violated,
-        constraints=totals,
+        feasible=n_bad == 0 and n_cont == 0,
+        violation_rate=100.0 * n_bad / sum(constraints.values()),
+        max_violation=max(max(worst, default=0.0), 0.0),
+        violations=violations,
+        constraints=constraints,
         continuous_collisions=n_cont,
         path_length=float(path_length(P)),
-        details=_details(s, amounts, aa, ao, max_details),
+        details=[line for _, line in problems[:max_details]],
+        more=max(len(problems) - max_details, 0),
     )
 
 
-def _details(s: Scenario, amounts: dict, aa: np.ndarray, ao: np.ndarray, limit: int) -> list[str]:
-    """Human-readable lines for the worst violations (for ``pdmsim check`` without --json)."""
-    out: list[tuple[float, str]] = []
-    i_idx, j_idx = pair_indices(s.n_agents)
-    for i, e in zip(*np.nonzero(amounts["endpoints"] > TOL)):
-        out.append((amounts["endpoints"][i, e], f"agent {i}: {'start' if e == 0 else 'goal'} missed by {amounts['endpoints'][i, e]:.3g} m"))
-    for i, h in zip(*np.nonzero(amounts["velocity"] > TOL)):
-        out.append((amounts["velocity"][i, h], f"agent {i}: step {h}->{h + 1} exceeds vmax*dt by {amounts['velocity'][i, h]:.3g} m"))
-    for h, p in zip(*np.nonzero(amounts["agent_agent"] > TOL)):
-        out.append((amounts["agent_agent"][h, p], f"agents {i_idx[p]} and {j_idx[p]} overlap by {amounts['agent_agent'][h, p]:.3g} m at waypoint {h}"))
-    for i, h, k in zip(*np.nonzero(amounts["agent_obstacle"] > TOL)):
-        out.append((amounts["agent_obstacle"][i, h, k], f"agent {i} overlaps obstacle {k} by {amounts['agent_obstacle'][i, h, k]:.3g} m at waypoint {h}"))
-    for i, h in zip(*np.nonzero(amounts["workspace"] > TOL)):
-        out.append((amounts["workspace"][i, h], f"agent {i} leaves the workspace by {amounts['workspace'][i, h]:.3g} m at waypoint {h}"))
-    for p in np.flatnonzero(aa > TOL):
-        out.append((aa[p], f"agents {i_idx[p]} and {j_idx[p]} collide in continuous time (penetration {aa[p]:.3g} m)"))
-    for i, k in zip(*np.nonzero(ao > TOL)):
-        out.append((ao[i, k], f"agent {i} hits obstacle {k} in continuous time (penetration {ao[i, k]:.3g} m)"))
-    out.sort(key=lambda x: -x[0])
-    return [line for _, line in out[:limit]]
+def _bad(amount) -> bool:
+    """Violated: beyond TOL, or not a number (never trusted as satisfied)."""
+    return not amount <= TOL
+
+
+def _violated(v: np.ndarray) -> int:
+    return int(np.count_nonzero(~(np.asarray(v) <= TOL)))
+
+
+def _worst(v: np.ndarray) -> float:
+    """The largest amount [m]; NaN (an overflowed amount) reads as the largest float."""
+    v = np.nan_to_num(np.asarray(v, dtype=float), nan=np.finfo(float).max, posinf=np.finfo(float).max)
+    return float(v.max()) if v.size else 0.0
+
+
+def _dense_details(amounts: dict) -> list[tuple[float, str]]:
+    """(amount, line) for every violated endpoint, speed and workspace constraint."""
+    out = []
+    ends, vel, ws = amounts["endpoints"], amounts["velocity"], amounts["workspace"]
+    for i, e in zip(*np.nonzero(~(ends <= TOL))):
+        out.append((ends[i, e], f"agent {i}: {'start' if e == 0 else 'goal'} missed by {ends[i, e]:.3g} m"))
+    for i, h in zip(*np.nonzero(~(vel <= TOL))):
+        out.append((vel[i, h], f"agent {i}: step {h}->{h + 1} exceeds vmax*dt by {vel[i, h]:.3g} m"))
+    for i, h in zip(*np.nonzero(~(ws <= TOL))):
+        out.append((ws[i, h], f"agent {i} leaves the workspace by {ws[i, h]:.3g} m at waypoint {h}"))
+    return out
+
+
+def _agent_pairs(s: Scenario, P: np.ndarray):
+    """Agent-agent separation on the near segments of P (N, H, 2).
+
+    Returns (waypoint amounts (h, i, j, amount) over the candidate waypoints,
+    continuous collisions (i, j, penetration) of the pairs whose closest approach over some
+    segment is more than TOL inside the radius sum).
+    """
+    r = s.radii
+    h, i, j = near_agent_pairs(P, r, 0.0)
+    rsum = r[i] + r[j]
+    # waypoints h and h+1 of every near segment, each (waypoint, i, j) once
+    wh = np.concatenate([h, h + 1])
+    wi, wj = np.concatenate([i, i]), np.concatenate([j, j])
+    key = np.unique((wh * s.n_agents + wi) * s.n_agents + wj)
+    wh, rest = np.divmod(key, s.n_agents * s.n_agents)
+    wi, wj = np.divmod(rest, s.n_agents)
+    with np.errstate(over="ignore", invalid="ignore"):
+        way = (r[wi] + r[wj]) - np.linalg.norm(P[wi, wh] - P[wj, wh], axis=-1)
+        dist, _ = closest_approach(P[i, h] - P[j, h], P[i, h + 1] - P[j, h + 1])
+    cont = _worst_per_pair(i, j, rsum - dist, s.n_agents)
+    return (wh, wi, wj, way), cont
+
+
+def _obstacle_pairs(s: Scenario, P: np.ndarray):
+    """Agent-obstacle separation on the near segments: (waypoint amounts (h, i, k, amount),
+    continuous collisions (i, k, penetration)), as ``_agent_pairs``."""
+    z = np.zeros(0, int)
+    if not s.n_obstacles:
+        return (z, z, z, np.zeros(0)), (z, z, np.zeros(0))
+    r, c, rho = s.radii, s.obstacle_centers, s.obstacle_radii
+    m = s.n_obstacles
+    h, i, k = near_obstacle_pairs(P, r, c, rho, 0.0)
+    key = np.unique((np.concatenate([h, h + 1]) * s.n_agents + np.concatenate([i, i])) * m
+                    + np.concatenate([k, k]))
+    wh, rest = np.divmod(key, s.n_agents * m)
+    wi, wk = np.divmod(rest, m)
+    with np.errstate(over="ignore", invalid="ignore"):
+        way = (r[wi] + rho[wk]) - np.linalg.norm(P[wi, wh] - c[wk], axis=-1)
+        dist, _ = closest_approach(P[i, h] - c[k], P[i, h + 1] - c[k])
+    cont = _worst_per_pair(i, k, (r[i] + rho[k]) - dist, m)
+    return (wh, wi, wk, way), cont
+
+
+def _worst_per_pair(a: np.ndarray, b: np.ndarray, pen: np.ndarray, nb: int):
+    """(a, b, worst penetration) of each pair (a, b) with a segment penetrating beyond TOL."""
+    hit = ~(pen <= TOL)
+    a, b, pen = a[hit], b[hit], np.nan_to_num(pen[hit], nan=np.finfo(float).max)
+    key = a * nb + b
+    uniq, inv = np.unique(key, return_inverse=True)
+    worst = np.full(len(uniq), -np.inf)
+    np.maximum.at(worst, inv, pen)
+    ua, ub = np.divmod(uniq, nb)
+    return ua, ub, worst
 
 
 # ------------------------------------------------------------- active sets

@@ -1,15 +1,86 @@
-"""Atomic output: write to a temporary file beside the target, then rename over it.
+"""Safe output and strict input.
 
-A crash or an error half-way leaves the old file (or no file), never a partial one.
+Output is written to a temporary file beside the target, then renamed over it, so a crash or
+an error half-way leaves the old file (or no file), never a partial one. Inside
+:func:`deferred_commits` (the command runs every subcommand in one) the renames wait until
+the block ends without an error, so a command that fails late, e.g. writing its summary to
+a full disk, leaves no output at all. Output paths are checked first: the folder must exist
+(it is not created) and an existing target must be a regular file (not a symlink, folder or
+device).
 """
 from __future__ import annotations
 
 import contextlib
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
+
+from .errors import InputError
+
+MAX_JSON_BYTES = 512 * 2**20  # input files larger than this are refused before parsing
+
+_pending: list[tuple[Callable[[], None], Callable[[], None]]] | None = None
+
+
+def check_output_path(path: str | os.PathLike, *, folder: bool = False) -> Path:
+    """Refuse an output ``path`` whose folder is missing or that exists as something else.
+
+    An existing target must be a regular file (``folder=False``) or a real directory
+    (``folder=True``); a symlink, device node or the other kind is an ``InputError``.
+    """
+    target = Path(path)
+    parent = target.parent
+    if not parent.is_dir():
+        raise InputError(f"{target}: output folder {str(parent)!r} does not exist")
+    try:
+        st = os.lstat(target)
+    except FileNotFoundError:
+        return target
+    except OSError as err:
+        raise InputError(f"{target}: cannot use as output: {err.strerror or err}") from None
+    want = stat.S_ISDIR if folder else stat.S_ISREG
+    if stat.S_ISLNK(st.st_mode) or not want(st.st_mode):
+        kind = ("a symlink" if stat.S_ISLNK(st.st_mode) else "a folder" if stat.S_ISDIR(st.st_mode)
+                else "a regular file" if stat.S_ISREG(st.st_mode) else "not a regular file")
+        raise InputError(f"{target}: refusing to overwrite: it exists and is {kind}")
+    return target
+
+
+@contextlib.contextmanager
+def deferred_commits() -> Iterator[None]:
+    """Hold back the renames of :func:`atomic_path` until the block ends without an error.
+
+    On an error (or Ctrl-C) every held-back temporary is removed and no target is touched.
+    """
+    global _pending
+    outer, _pending = _pending, []
+    mine = _pending
+    try:
+        yield
+    except BaseException:
+        _pending = outer
+        for _, abort in reversed(mine):
+            abort()
+        raise
+    _pending = outer
+    for k, (commit, _) in enumerate(mine):
+        try:
+            commit()
+        except BaseException:
+            for _, abort in reversed(mine[k + 1:]):
+                abort()
+            raise
+
+
+def defer(commit: Callable[[], None], abort: Callable[[], None]) -> None:
+    """Run ``commit`` when the enclosing :func:`deferred_commits` succeeds (now if none), else ``abort``."""
+    if _pending is None:
+        commit()
+    else:
+        _pending.append((commit, abort))
 
 
 @contextlib.contextmanager
@@ -18,22 +89,33 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
     The temporary file is removed if the body raises, so no partial output is left behind.
     """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    target = check_output_path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=target.suffix or ".tmp",
                                dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+
+    def abort():
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+    def commit():
+        try:
+            check_output_path(target)  # it may have changed kind while we worked
+            os.replace(tmp_path, target)
+        finally:
+            abort()
+
     try:
         yield tmp_path
         # mkstemp creates 0600; give the result the permissions a plain open() would.
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp_path, 0o666 & ~umask)
-        os.replace(tmp_path, target)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+    except BaseException:
+        abort()
+        raise
+    defer(commit, abort)
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
@@ -41,24 +123,45 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
         tmp.write_text(text)
 
 
+def strict_json(obj, where: str = "output") -> str:
+    """``json.dumps`` that refuses NaN and Infinity (strict JSON), naming ``where``."""
+    try:
+        return json.dumps(obj, allow_nan=False)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
+
+
 def write_json_atomic(path: str | os.PathLike, obj) -> None:
-    write_text_atomic(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
+    try:
+        text = json.dumps(obj, indent=1, allow_nan=False) + "\n"
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+    write_text_atomic(path, text)
 
 
 def read_json(path: str | os.PathLike):
     """Parse a JSON file strictly: NaN/Infinity are refused, errors name the file and line."""
-    from .errors import InputError
 
     def _refuse_constant(name):
         raise InputError(f"{path}: non-finite number {name} is not allowed")
 
     try:
-        text = Path(path).read_text()
+        with open(path, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                raise InputError(f"{path}: not a regular file")
+            data = f.read(MAX_JSON_BYTES + 1)
+        if len(data) > MAX_JSON_BYTES:
+            raise InputError(f"{path}: larger than the limit of {MAX_JSON_BYTES // 2**20} MiB")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a file") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: cannot read: {err}") from None
+        raise InputError(f"{path}: cannot read: {getattr(err, 'strerror', None) or err}") from None
     try:
         return json.loads(text, parse_constant=_refuse_constant)
     except json.JSONDecodeError as err:
         raise InputError(f"{path}: malformed JSON at line {err.lineno} column {err.colno}: {err.msg}") from None
+    except RecursionError:
+        raise InputError(f"{path}: JSON nested too deeply") from None

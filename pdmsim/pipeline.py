@@ -1,17 +1,40 @@
 """The stages strung together: simulate (+ render) a plan, and the end-to-end demo."""
 from __future__ import annotations
 
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .scenario import Scenario
 
 VIDEO_FPS = 25.0
 DEMO_FAMILY = "obstacle-dense"
 # Best first: the first method present that returns a feasible plan is used by the demo.
 DEMO_METHODS = ("pdm", "pp", "scp", "straight")
+DEMO_FILES = ("scenario.json", "plan.json", "check.json", "simulate.json", "plan.png", "run.mp4")
+# Simulation steps times agents: the run keeps about ten numbers per agent and step, so this
+# bounds its memory near 1 GB.
+MAX_SIM_AGENT_STEPS = 10_000_000
+MAX_VIDEO_FRAMES = 30_000  # 20 minutes of video at 25 frames a second
+
+
+def check_simulation_size(scn: Scenario, video: bool = False) -> None:
+    """Refuse a run too long to simulate (or render) within the memory limits above."""
+    from .world import TIMESTEP
+
+    duration = (scn.horizon - 1) * scn.dt + 1.0  # plus the settling and blending time
+    steps = duration / TIMESTEP
+    if steps * scn.n_agents > MAX_SIM_AGENT_STEPS:
+        raise InputError(f"simulate: (H-1)*dt = {(scn.horizon - 1) * scn.dt:.4g} s for {scn.n_agents} "
+                         f"agents is {steps * scn.n_agents:.3g} agent-steps of {TIMESTEP * 1e3:g} ms, "
+                         f"more than the limit {MAX_SIM_AGENT_STEPS:.0e}")
+    if video and duration * VIDEO_FPS > MAX_VIDEO_FRAMES:
+        raise InputError(f"--video: {duration:.4g} s of simulated time is more than the limit of "
+                         f"{MAX_VIDEO_FRAMES} frames at {VIDEO_FPS:g} frames a second")
 
 
 def simulate_and_render(scn: Scenario, trajectories: np.ndarray, *, video: str | None = None,
@@ -19,11 +42,12 @@ def simulate_and_render(scn: Scenario, trajectories: np.ndarray, *, video: str |
     """Execute ``trajectories`` (N, H, 2) in MuJoCo; with ``video``, render the run to it.
 
     Returns the ``Execution``. Frames are recorded at ``VIDEO_FPS`` of simulated time so the
-    video plays back in real time.
+    video plays back in real time, with the time and the contacts marked on them.
     """
     from .execute import simulate
     from .world import build_world
 
+    check_simulation_size(scn, video=video is not None)
     world = build_world(scn)
     if video is None:
         return simulate(scn, trajectories, world=world)
@@ -35,57 +59,93 @@ def simulate_and_render(scn: Scenario, trajectories: np.ndarray, *, video: str |
     return ex
 
 
+def _demo_target(out_dir: Path) -> Path:
+    """Check that ``out_dir`` may receive the demo: its parent exists, and it is absent or a
+    folder holding only a previous demo's files (replaced at the end)."""
+    if not out_dir.parent.is_dir():
+        raise InputError(f"--out: {out_dir}: folder {str(out_dir.parent)!r} does not exist")
+    if out_dir.is_symlink() or (out_dir.exists() and not out_dir.is_dir()):
+        raise InputError(f"--out: {out_dir}: exists and is not a folder; refusing to replace it")
+    if out_dir.is_dir():
+        other = sorted(p.name for p in out_dir.iterdir() if p.name not in DEMO_FILES)
+        if other:
+            raise InputError(f"--out: {out_dir}: holds files the demo did not write "
+                             f"({other[0]!r}); give a new or empty folder")
+    return out_dir
+
+
 def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None = None,
-             seed: int = 0, family: str = DEMO_FAMILY) -> int:
+             seed: int = 0, family: str = DEMO_FAMILY, size: tuple[int, int] = (640, 480)) -> int:
     """Generate (or load) -> plan -> check -> simulate -> video + PNG into ``out_dir``.
 
+    The files are built in a temporary folder beside ``out_dir`` and renamed onto it at the
+    end, so an error or an interrupt leaves nothing (and a previous demo folder as it was).
     Prints where the outputs are. Returns the exit status: 0 when the plan is feasible and
-    the run made no contact.
+    the run made no contact, 1 otherwise (the outputs are written), or 1 with nothing
+    written when no planner returned a plan.
     """
     from planners.registry import available, plan
 
     from .constraints import check
+    from .fileio import defer, write_json_atomic
     from .plan import Plan, save_plan
-    from .plot import plot_plan
+    from .plot import plot_plan, verdict_title
     from .scenario import load_scenario, save_scenario
 
+    out_dir = _demo_target(Path(out_dir))
     if scenario_path is None:
         from .generators import generate
 
         scn = generate(family, seed=seed)
     else:
         scn = load_scenario(scenario_path)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    save_scenario(scn, out_dir / "scenario.json")
     print(f"scenario {scn.name} ({scn.family}): {scn.n_agents} agents, {scn.n_obstacles} obstacles, H={scn.horizon}")
 
+    methods = [method] if method else [m for m in DEMO_METHODS if available(m)]
     outcome, used, report = None, None, None
-    for name in ([method] if method else [m for m in DEMO_METHODS if available(m)]):
+    for k, name in enumerate(methods):
         outcome, used = plan(name, scn, seed=seed), name
         report = None if outcome.trajectories is None else check(scn, outcome.trajectories)
         if report is not None and report.feasible:
             break
-        print(f"  {name}: no feasible plan, trying the next method", file=sys.stderr)
+        found = "an infeasible plan" if report is not None else "no plan"
+        nxt = f"; trying {methods[k + 1]}" if k + 1 < len(methods) else ""
+        print(f"  {name}: {found}{nxt}", file=sys.stderr)
     if report is None:
-        print(f"pdmsim demo: no planner produced a plan for {scn.name}", file=sys.stderr)
+        print(f"pdmsim demo: no planner produced a plan for {scn.name}; nothing written", file=sys.stderr)
         return 1
-    traj = outcome.trajectories
-    save_plan(Plan(scn.name, used, scn.dt, traj, {**outcome.info, "feasible": report.feasible}),
-              out_dir / "plan.json")
-    print(f"plan ({used}, {outcome.info.get('time_s', 0):.2f} s): "
-          f"{'feasible' if report.feasible else 'INFEASIBLE'}, path length {report.path_length:.4f} m, "
-          f"violation rate {report.violation_rate:.3g}%, continuous collisions {report.continuous_collisions}")
 
-    plot_plan(scn, traj, out_dir / "plan.png", title=f"{scn.name} - {used}")
-    ex = simulate_and_render(scn, traj, video=str(out_dir / "run.mp4"))
-    sim = ex.to_json()
-    from .fileio import write_json_atomic
-
-    write_json_atomic(out_dir / "check.json", report.to_json())
-    write_json_atomic(out_dir / "simulate.json", sim)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        traj = outcome.trajectories
+        save_scenario(scn, tmp / "scenario.json")
+        save_plan(Plan(scn.name, used, scn.dt, traj, {**outcome.info, "feasible": report.feasible}),
+                  tmp / "plan.json")
+        print(f"plan ({used}, {outcome.info.get('time_s', 0):.2f} s): "
+              f"{'feasible' if report.feasible else 'INFEASIBLE'}, path length {report.path_length:.4f} m, "
+              f"violation rate {report.violation_rate:.3g}%, continuous collisions {report.continuous_collisions}")
+        plot_plan(scn, traj, tmp / "plan.png", title=verdict_title(scn, used, report))
+        ex = simulate_and_render(scn, traj, video=str(tmp / "run.mp4"), width=size[0], height=size[1])
+        sim = ex.to_json()
+        write_json_atomic(tmp / "check.json", report.to_json())
+        write_json_atomic(tmp / "simulate.json", sim)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     print(f"simulated {sim['sim_time_s']:.2f} s: {sim['contacts']} contact events, "
           f"goals reached {sim['goals_reached']}/{scn.n_agents}, "
           f"max tracking error {sim['max_tracking_error']:.4g} m")
-    for f in ("scenario.json", "plan.json", "check.json", "simulate.json", "plan.png", "run.mp4"):
+    for f in DEMO_FILES:
         print(f"  {out_dir / f}")
+
+    def commit():
+        old = None
+        if out_dir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old.", dir=out_dir.parent))
+            out_dir.rename(old / "x")
+        tmp.rename(out_dir)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+
+    defer(commit, lambda: shutil.rmtree(tmp, ignore_errors=True))
     return 0 if report.feasible and sim["contacts"] == 0 else 1

@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import read_json, write_json_atomic
-from .scenario import Scenario, check_keys
+from .scenario import MAX_ABS, MAX_AGENTS, MAX_HORIZON, Scenario, check_keys
 
 FORMAT = "pdmsim.plan/1"
 _REQUIRED = {"format", "scenario", "method", "dt", "trajectories"}
@@ -46,8 +46,8 @@ class Plan:
             if not isinstance(d[key], str):
                 raise InputError(f"{source}: {key}: expected a string")
         dt = d["dt"]
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
-            raise InputError(f"{source}: dt: expected a positive number")
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0 < dt <= MAX_ABS:
+            raise InputError(f"{source}: dt: expected a positive number up to {MAX_ABS:g}")
         info = d.get("info", {})
         if not isinstance(info, dict):
             raise InputError(f"{source}: info: expected an object")
@@ -70,20 +70,26 @@ class Plan:
 def _trajectories(t, source: str) -> np.ndarray:
     if not isinstance(t, list) or not t:
         raise InputError(f"{source}: trajectories: expected a non-empty list of agents")
+    if len(t) > MAX_AGENTS:
+        raise InputError(f"{source}: trajectories: {len(t)} agents, more than the limit {MAX_AGENTS}")
     h0 = None
     for i, agent in enumerate(t):
         if not isinstance(agent, list) or not agent:
             raise InputError(f"{source}: agent {i}: trajectory must be a non-empty list of [x, y]")
         if h0 is None:
             h0 = len(agent)
+            if h0 > MAX_HORIZON:
+                raise InputError(f"{source}: agent {i}: {h0} waypoints, more than the limit {MAX_HORIZON}")
         elif len(agent) != h0:
             raise InputError(f"{source}: agent {i}: {len(agent)} waypoints, agent 0 has {h0}")
         for h, p in enumerate(agent):
             if (not isinstance(p, list) or len(p) != 2
                     or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in p)):
                 raise InputError(f"{source}: agent {i}: waypoint {h}: expected [x, y] numbers")
-            if not all(math.isfinite(v) for v in p):
-                raise InputError(f"{source}: agent {i}: waypoint {h}: non-finite number")
+            # abs() first: an integer too large for a float must not reach float()
+            if not all(abs(v) <= MAX_ABS for v in p):
+                raise InputError(f"{source}: agent {i}: waypoint {h}: a coordinate is non-finite "
+                                 f"or outside the limit |x| <= {MAX_ABS:g}")
     return np.array(t, dtype=float)
 
 

@@ -29,6 +29,10 @@ VIDEO_SUFFIXES = (".mp4", ".gif")
 MP4_QUALITY = 7          # imageio-ffmpeg's 0..10 scale; 7 -> x264 crf 15: sharp lines, small files
 MAX_TRAIL_SEGMENTS = 64  # per agent and frame: trails stay cheap and far under scene.maxgeom
 TRAIL_Z = 0.005          # m: above the floor markers (~1.5 mm), below agent tops
+RING_SEGMENTS = 24       # line segments per contact ring
+RING_RGBA = np.array([1.0, 0.05, 0.05, 1.0], dtype=np.float32)
+CONTACT_HOLD_S = 0.3     # s: a contact's ring stays this long after the pair separates, so a
+                         # touch of one step is still seen at 25 frames a second
 
 
 # --------------------------------------------------------------------------------------------
@@ -63,8 +67,13 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
                 width: int = 320, height: int = 240, trails: np.ndarray | None = None,
                 trail_colors: np.ndarray | None = None, trail_px: float | None = None,
                 trail_z: float | None = None,
-                max_trail_segments: int = MAX_TRAIL_SEGMENTS) -> Iterator[np.ndarray]:
+                max_trail_segments: int = MAX_TRAIL_SEGMENTS, rings: list | None = None,
+                labels: list | None = None) -> Iterator[np.ndarray]:
     """Yield one (height, width, 3) uint8 RGB image per row of ``qpos_frames`` (F, nq).
+
+    ``rings``: per frame, a (K, 4) array of red rings to draw (x, y, radius, z) [m], e.g.
+    where contacts happen; ``labels``: per frame, a text drawn in the top-left corner
+    (e.g. the time).
 
     ``trails`` (F, N, 2) are the agents' xy positions [m] at the frames; frame f draws each
     agent's path over frames 0..f as a polyline ``trail_px`` pixels wide (default height/100,
@@ -86,13 +95,17 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
             trail_px = max(1.5, height / 100)
         if trail_z is None:
             trail_z = TRAIL_Z
+    for what, per_frame in (("rings", rings), ("labels", labels)):
+        if per_frame is not None and len(per_frame) != len(qpos):
+            raise InputError(f"render: {what} must have one entry per frame ({len(qpos)}), "
+                             f"got {len(per_frame)}")
     gl.require_gl()
     return _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_z,
-                   int(max_trail_segments))
+                   int(max_trail_segments), rings, labels)
 
 
 def _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_z,
-            max_segments) -> Iterator[np.ndarray]:
+            max_segments, rings=None, labels=None) -> Iterator[np.ndarray]:
     data = mujoco.MjData(model)
     try:
         renderer = mujoco.Renderer(model, height=height, width=width)
@@ -109,7 +122,49 @@ def _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_
             if trails is not None:
                 _add_trails(renderer.scene, trails[: f + 1], colors, trail_px, trail_z,
                             max_segments)
-            yield renderer.render()
+            if rings is not None and len(rings[f]):
+                _add_rings(renderer.scene, np.asarray(rings[f], dtype=float),
+                           max(2.0, height / 120))
+            image = renderer.render()
+            if labels is not None and labels[f]:
+                image = _label(image, labels[f])
+            yield image
+
+
+def _add_rings(scene: mujoco.MjvScene, rings: np.ndarray, px: float) -> None:
+    """Append a red polyline circle (``px`` pixels wide) per row (x, y, radius, z) of ``rings``,
+    as far as the scene's free geom slots allow."""
+    ang = np.linspace(0.0, 2 * np.pi, RING_SEGMENTS + 1)
+    unit = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    identity, size = np.eye(3).ravel(), np.zeros(3)
+    for x, y, r, z in rings:
+        if scene.maxgeom - scene.ngeom < RING_SEGMENTS:
+            return
+        pts = np.concatenate([np.array([x, y]) + r * unit, np.full((len(unit), 1), z)], axis=1)
+        for a, b in zip(pts[:-1], pts[1:]):
+            geom = scene.geoms[scene.ngeom]
+            mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_LINE, size, a, identity, RING_RGBA)
+            mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, px, a, b)
+            scene.ngeom += 1
+
+
+def _label(image: np.ndarray, text: str) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 with ``text`` in white on a dark box in its top-left corner."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    h = image.shape[0]
+    size = max(10, h // 22)
+    try:
+        font = ImageFont.load_default(size=size)
+    except (TypeError, OSError):  # a Pillow without FreeType: its fixed bitmap font
+        font = ImageFont.load_default()
+    pil = Image.fromarray(image)
+    draw = ImageDraw.Draw(pil)
+    pad = max(2, size // 4)
+    box = draw.textbbox((pad, pad), text, font=font)
+    draw.rectangle((0, 0, box[2] + pad, box[3] + pad), fill=(20, 20, 20))
+    draw.text((pad, pad), text, fill=(255, 255, 255), font=font)
+    return np.asarray(pil)
 
 
 def render_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str | int = "top",
@@ -308,11 +363,15 @@ def execution_fps(frame_times: np.ndarray) -> float:
 
 def render_execution(world, execution, path: str | Path, *, camera: str = "top",
                      width: int = 320, height: int = 240, fps: float | None = None,
-                     trails: bool = True) -> Path:
+                     trails: bool = True, show_time: bool = True,
+                     show_contacts: bool = True) -> Path:
     """Render ``execution`` (its ``frames_qpos`` (F, nq), ``frame_times`` (F,) and
     ``frame_xy`` (F, N, 2)) of ``world`` (its compiled ``model``) to a video at ``path``.
 
     ``fps`` defaults to real time: one over the recorded frame interval of simulated time.
+    ``show_time`` writes the plan's clock on every frame (and "contact" while one is
+    shown); ``show_contacts`` draws a red ring where each contact event of
+    ``execution.pairs`` happens, from its start until ``CONTACT_HOLD_S`` after its end.
     Frames stream into the encoder, so long runs do not have to fit in memory.
     """
     model = _world_model(world)
@@ -321,9 +380,65 @@ def render_execution(world, execution, path: str | Path, *, camera: str = "top",
                          "record_every=k to render it")
     if fps is None:
         fps = execution_fps(execution.frame_times)
+    rings = contact_rings(model, execution) if show_contacts else None
+    labels = None
+    if show_time:
+        labels = [f"t = {t:6.2f} s" + ("   contact" if rings is not None and len(rings[f]) else "")
+                  for f, t in enumerate(execution.frame_times)]
     frames = iter_frames(model, execution.frames_qpos, camera=camera, width=width,
-                         height=height, trails=execution.frame_xy if trails else None)
+                         height=height, trails=execution.frame_xy if trails else None,
+                         rings=rings, labels=labels)
     return write_video(frames, path, fps)
+
+
+def contact_rings(model: mujoco.MjModel, execution) -> list[np.ndarray]:
+    """Per frame, a (K, 4) array (x, y, radius, z) [m] of rings marking the contacts then.
+
+    Each event of ``execution.pairs`` (``geoms`` [agent, other], ``start_s``, ``end_s``) is
+    marked from ``start_s`` to ``end_s + CONTACT_HOLD_S`` at the point of contact: on the
+    agent's rim towards the other agent or obstacle (from the frame's simulated positions),
+    or around the agent for a wall. The ring's radius is the agent's; it is drawn just above
+    the agents' tops.
+    """
+    times = np.asarray(execution.frame_times, dtype=float)
+    xy = np.asarray(execution.frame_xy, dtype=float)  # (F, N, 2)
+    out = [[] for _ in times]
+    n = xy.shape[1]
+    agents = _agent_geoms(model, n)
+    top = max((model.body_pos[model.geom_bodyid[g]][2] + model.geom_size[g][1] for g in agents
+               if g >= 0), default=0.0) + 0.002
+    for event in getattr(execution, "pairs", None) or []:
+        names = event.get("geoms", [])
+        i = _agent_index(names[0]) if names else None
+        if i is None or i >= n:
+            continue
+        r = float(model.geom_size[agents[i]][0]) if agents[i] >= 0 else 0.02
+        shown = np.flatnonzero((times >= event["start_s"] - 1e-9)
+                               & (times <= event["end_s"] + CONTACT_HOLD_S))
+        other = names[1] if len(names) > 1 else ""
+        j = _agent_index(other)
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, other) if other else -1
+        for f in shown:
+            p = xy[f, i]
+            if j is not None and j < n:
+                toward = xy[f, j]
+            elif other.startswith("obstacle_") and gid >= 0:
+                toward = model.geom_pos[gid][:2]
+            else:
+                toward = None
+            if toward is not None:
+                d = toward - p
+                norm = float(np.linalg.norm(d))
+                p = p + (r * d / norm if norm > 1e-12 else 0.0)
+            out[f].append((p[0], p[1], 1.2 * r, top))
+    return [np.array(v, dtype=float).reshape(-1, 4) for v in out]
+
+
+def _agent_index(name: str) -> int | None:
+    """i of a geom named ``agent_{i}``, else None."""
+    if name.startswith("agent_") and name[6:].isdigit():
+        return int(name[6:])
+    return None
 
 
 def _world_model(world) -> mujoco.MjModel:

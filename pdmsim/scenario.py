@@ -22,6 +22,15 @@ from .fileio import read_json, write_json_atomic
 FORMAT = "pdmsim.scenario/1"
 TOL = 1e-6  # metres; the same tolerance as the constraint check
 
+# Limits on every number, so that no later stage meets an overflow, an infinite size or an
+# array that cannot fit in memory (each message names the limit it enforces).
+MAX_ABS = 1e6            # |coordinate|, radius, vmax, dt [m, m/s, s]
+MIN_DT = 1e-4            # s
+MAX_HORIZON = 10_000     # waypoints
+MAX_AGENTS = 2_000
+MAX_OBSTACLES = 2_000
+MAX_SCALE = 1e4          # workspace extent over the smallest radius, and over the smallest vmax*dt
+
 _TOP_KEYS = {"format", "name", "family", "workspace", "horizon", "dt", "agents", "obstacles"}
 _AGENT_KEYS = {"start", "goal", "radius", "vmax"}
 _OBSTACLE_KEYS = {"center", "radius"}
@@ -114,8 +123,11 @@ def check_keys(obj, required: set, where: str, optional: set = frozenset()) -> N
 def _number(x, where: str) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float)):
         raise InputError(f"{where}: expected a number, got {type(x).__name__}")
-    if not math.isfinite(x):
+    if isinstance(x, float) and not math.isfinite(x):
         raise InputError(f"{where}: non-finite number {x}")
+    if not abs(x) <= MAX_ABS:  # before float(): an integer may be too large for one
+        shown = f"{x:.4g}" if isinstance(x, float) else f"an integer of {x.bit_length()} bits"
+        raise InputError(f"{where}: {shown} is outside the limit |x| <= {MAX_ABS:g}")
     return float(x)
 
 
@@ -148,12 +160,16 @@ def _parse(d, src: str) -> Scenario:
     h = d["horizon"]
     if isinstance(h, bool) or not isinstance(h, int):
         raise InputError(f"{src}: horizon: expected an integer")
-    if h < 2:
-        raise InputError(f"{src}: horizon: must be at least 2, got {h}")
+    if not 2 <= h <= MAX_HORIZON:
+        raise InputError(f"{src}: horizon: must be between 2 and {MAX_HORIZON}, got {h}")
     dt = _positive(d["dt"], f"{src}: dt")
+    if dt < MIN_DT:
+        raise InputError(f"{src}: dt: must be at least {MIN_DT:g} s, got {dt:g}")
 
     if not isinstance(d["agents"], list) or not d["agents"]:
         raise InputError(f"{src}: agents: expected a non-empty list")
+    if len(d["agents"]) > MAX_AGENTS:
+        raise InputError(f"{src}: agents: {len(d['agents'])} agents, more than the limit {MAX_AGENTS}")
     starts, goals, radii, vmax = [], [], [], []
     for i, a in enumerate(d["agents"]):
         w = f"{src}: agent {i}"
@@ -164,6 +180,8 @@ def _parse(d, src: str) -> Scenario:
         vmax.append(_positive(a["vmax"], f"{w}: vmax"))
     if not isinstance(d["obstacles"], list):
         raise InputError(f"{src}: obstacles: expected a list")
+    if len(d["obstacles"]) > MAX_OBSTACLES:
+        raise InputError(f"{src}: obstacles: {len(d['obstacles'])} obstacles, more than the limit {MAX_OBSTACLES}")
     centers, orad = [], []
     for k, o in enumerate(d["obstacles"]):
         w = f"{src}: obstacle {k}"
@@ -180,7 +198,17 @@ def _parse(d, src: str) -> Scenario:
     return scn
 
 
+def _check_scale(s: Scenario, src: str) -> None:
+    """Refuse sizes whose ratio to the workspace no grid, roadmap or camera can resolve."""
+    extent = float(np.max(s.workspace[1] - s.workspace[0]))
+    for what, small in (("radius", s.radii.min()), ("vmax*dt", (s.vmax * s.dt).min())):
+        if extent > MAX_SCALE * small:
+            raise InputError(f"{src}: workspace: extent {extent:.4g} m is more than {MAX_SCALE:g} times "
+                             f"the smallest agent {what} ({small:.4g} m)")
+
+
 def _check_geometry(s: Scenario, src: str) -> None:
+    _check_scale(s, src)
     lo, hi = s.workspace
     for which, pts in (("start", s.starts), ("goal", s.goals)):
         for i, p in enumerate(pts):

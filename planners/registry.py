@@ -24,21 +24,23 @@ class PlanOutcome:
     info: dict = field(default_factory=dict)
 
 
-def _straight(scn: Scenario, seed: int) -> PlanOutcome:
+def _straight(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
     return PlanOutcome(scn.straight_line(), {})
 
 
-def _scp(scn: Scenario, seed: int) -> PlanOutcome:
+def _scp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S,
+         qp_solver: str = "proxqp") -> PlanOutcome:
     from planners.projection import project
 
-    res = project(scn, scn.straight_line(), method="scp", seed=seed, time_limit=TIME_LIMIT_S)
+    res = project(scn, scn.straight_line(), method="scp", seed=seed, time_limit=time_limit,
+                  qp_solver=qp_solver)
     return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
 
 
-def _pp(scn: Scenario, seed: int) -> PlanOutcome:
+def _pp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
     from planners.classical.prioritized import plan_prioritized
 
-    res = plan_prioritized(scn, seed=seed, time_limit=TIME_LIMIT_S)
+    res = plan_prioritized(scn, seed=seed, time_limit=time_limit)
     return PlanOutcome(res.trajectories if res.solved else None, dict(res.stats))
 
 
@@ -75,11 +77,17 @@ def available(name: str) -> bool:
         return False
 
 
-def plan(name: str, scn: Scenario, seed: int = 0) -> PlanOutcome:
-    """Run planner ``name``; ``info`` gains ``seed`` and ``time_s``."""
+def plan(name: str, scn: Scenario, seed: int = 0, **options) -> PlanOutcome:
+    """Run planner ``name``; ``info`` gains ``seed`` and ``time_s``.
+
+    ``options`` (given only where set): ``time_limit`` [s] for every planner (default
+    ``TIME_LIMIT_S``), ``qp_solver`` ("proxqp" or "clarabel") for ``scp`` only.
+    """
     if name not in _PLANNERS:
         raise InputError(f"--method: unknown method {name!r}; choose from {', '.join(ALL_METHODS)}")
+    if "qp_solver" in options and name != "scp":
+        raise InputError(f"--qp-solver: only for --method scp, not {name}")
     t0 = time.perf_counter()
-    out = _PLANNERS[name](scn, seed)
+    out = _PLANNERS[name](scn, seed, **options)
     out.info = {"seed": seed, "time_s": round(time.perf_counter() - t0, 4), **out.info}
     return out

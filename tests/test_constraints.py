@@ -139,3 +139,47 @@ def test_active_set_queries_agree_between_the_dense_and_the_tree_branch(monkeypa
     for x, y in zip(a_d, a_t):
         np.testing.assert_array_equal(x, y)
     assert set(zip(*(v.tolist() for v in o_d))) == set(zip(*(v.tolist() for v in o_t)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_check_agrees_with_the_dense_definition(seed, monkeypatch):
+    """``check`` evaluates separation on active sets; the dense arrays of the definition
+    (every pair at every waypoint and segment) must give the same counts and worst amount,
+    through both branches of the active-set queries."""
+    import pdmsim.constraints as C
+
+    rng = np.random.default_rng(seed)
+    n, H, M = 9, 12, 6
+    agents = [{"start": s_.tolist(), "goal": g.tolist(), "radius": 0.03, "vmax": 2.0}
+              for s_, g in zip(rng.uniform(0.1, 0.3, (n, 2)) + np.arange(n)[:, None] * [0.07, 0.0],
+                               rng.uniform(0.6, 0.9, (n, 2)))]
+    s = Scenario.from_dict(scenario_dict(agents=[dict(a, start=[0.1 + 0.09 * k, 0.1],
+                                                      goal=[0.1 + 0.09 * k, 0.9]) for k, a in enumerate(agents)],
+                                         horizon=H, obstacles=[]))
+    s = Scenario(**{**s.__dict__, "obstacle_centers": rng.uniform(0.2, 0.8, (M, 2)),
+                    "obstacle_radii": rng.uniform(0.02, 0.06, M)})
+    P = s.straight_line() + rng.normal(0, 0.04, (n, H, 2))
+    dense = C.violation_amounts(s, P)
+    aa, ao = C.continuous_penetrations(s, P)
+    for limit in (10**9, 0):
+        monkeypatch.setattr(C, "DENSE_PAIRS", limit)
+        r = check(s, P)
+        for kind, v in dense.items():
+            assert r.violations[kind] == np.count_nonzero(v > C.TOL), kind
+            assert r.constraints[kind] == v.size, kind
+        assert r.continuous_collisions == np.count_nonzero(aa > C.TOL) + np.count_nonzero(ao > C.TOL)
+        assert r.violations["agent_agent"] > 0 and r.violations["agent_obstacle"] > 0
+        worst = max(float(v.max()) for v in dense.values() if v.size)
+        assert r.max_violation == pytest.approx(max(worst, 0.0))
+        assert len(r.details) == 10 and r.more > 0
+
+
+def test_check_refuses_a_non_finite_or_absurd_position():
+    from pdmsim.errors import InputError
+
+    s = scn(obstacles=[])
+    for bad in (np.nan, np.inf, 1e300):
+        P = s.straight_line()
+        P[1, 3, 0] = bad
+        with pytest.raises(InputError, match="agent 1: waypoint 3"):
+            check(s, P)

@@ -20,7 +20,7 @@ def _gl_or_skip():
 def test_demo_plans_checks_simulates_and_renders(tmp_path, capsys):
     _gl_or_skip()
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out)]) == 0
+    assert main(["demo", "--out", str(out), "--size", "320x240"]) == 0
     printed = capsys.readouterr().out
     for name in ("scenario.json", "plan.json", "check.json", "simulate.json", "plan.png", "run.mp4"):
         assert (out / name).exists() and str(out / name) in printed

@@ -82,6 +82,6 @@ def test_bad_input_leaves_no_file(scn, tmp_path):
         plot.plot_plan(scn, bent(scn), tmp_path / "p.jpeg")
     blocker = tmp_path / "file.txt"
     blocker.write_text("x")
-    with pytest.raises(InputError, match=r"cannot write image"):
+    with pytest.raises(InputError, match=r"does not exist"):
         plot.plot_plan(scn, bent(scn), blocker / "p.png")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]

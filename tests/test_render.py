@@ -251,7 +251,7 @@ def test_bad_video_suffix(tmp_path, name):
 def test_unwritable_video_path(tmp_path):
     blocker = tmp_path / "file.txt"
     blocker.write_text("not a folder")
-    with pytest.raises(InputError, match=r"cannot write video") as err:
+    with pytest.raises(InputError, match=r"does not exist") as err:
         render.write_video(distinct_frames(2), blocker / "run.mp4", fps=10)
     assert "\n" not in str(err.value)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
