@@ -19,6 +19,7 @@ DEMO_FILES = ("scenario.json", "plan.json", "check.json", "simulate.json", "plan
 # Simulation steps times agents: the run keeps about ten numbers per agent and step, so this
 # bounds its memory near 1 GB.
 MAX_SIM_AGENT_STEPS = 10_000_000
+MAX_FORCE_N = 1e9  # MuJoCo flags controls above 1e10 (mjMAXVAL) as unstable
 MAX_VIDEO_FRAMES = 30_000  # 20 minutes of video at 25 frames a second
 
 
@@ -49,6 +50,10 @@ def simulate_and_render(scn: Scenario, trajectories: np.ndarray, *, video: str |
 
     check_simulation_size(scn, video=video is not None)
     world = build_world(scn)
+    force = float(np.max(world.force_limit))
+    if not force <= MAX_FORCE_N:
+        raise InputError(f"simulate: the motors need {force:.3g} N (vmax and radius set it), more "
+                         f"than {MAX_FORCE_N:g} N, beyond which MuJoCo's integration is unstable")
     if video is None:
         return simulate(scn, trajectories, world=world)
     from .render import render_execution

@@ -62,6 +62,7 @@ TIMESTEP = 0.002                 # s
 CLEARANCE_MARGIN = 0.05          # m: pairs closer than this are reported with their distance
 CCD_TOLERANCE = 1e-10            # see the module docstring
 CCD_ITERATIONS = 200
+MAX_ORTHO_FOVY = 179.0           # MuJoCo's bound on a camera's fovy (degrees, or metres when orthographic)
 LIFT = 0.001                     # m: agents float this far above the floor (no contact anyway)
 AGENT_HEIGHT_RADII = 2.5         # agent height in (largest) agent radii: see below
 OBSTACLE_HEIGHT_RADII = 4.0      # obstacle height in (largest) agent radii
@@ -266,9 +267,13 @@ def _walls(wb, workspace: np.ndarray, t: float, height: float) -> None:
 
 def _cameras(wb, cx: float, cy: float, w: float, h: float) -> None:
     span = 1.1 * max(w, h)  # 5 % border on each side of the larger extent
-    # orthographic: fovy is the vertical extent of the view in metres
-    wb.add("camera", name="top", pos=[cx, cy, 2.0 * span], projection="orthographic", fovy=span)
     fovy = 45.0
+    if span < MAX_ORTHO_FOVY:
+        # orthographic: fovy is the vertical extent of the view in metres
+        wb.add("camera", name="top", pos=[cx, cy, 2.0 * span], projection="orthographic", fovy=span)
+    else:  # MuJoCo refuses a fovy of 180 or more, in metres too: look down from afar instead
+        wb.add("camera", name="top", pos=[cx, cy, span / (2 * np.tan(np.radians(fovy / 2)))],
+               fovy=fovy)
     dist = 1.25 * span / (2 * np.tan(np.radians(fovy / 2)))
     s = np.sqrt(0.5)
     wb.add("camera", name="tilted", pos=[cx, cy - s * dist, s * dist], fovy=fovy,
