@@ -59,10 +59,6 @@ BAD_SCENARIOS = {
 }
 
 
-from test_scenario import BAD  # noqa: E402  every refused class, reused through the command
-
-BAD_SCENARIOS.update({label: (json.dumps(d), needle) for label, d, needle in BAD})
-
 
 @pytest.mark.parametrize("case", sorted(BAD_SCENARIOS))
 def test_bad_scenario_exit_2_no_output(case, tmp_path, capsys, write_json):
@@ -104,12 +100,27 @@ def test_usage_errors_are_one_line(capsys, write_json):
     assert_one_line_error(code, err, "pdm")
 
 
-def test_unwritable_output_is_exit_2(tmp_path, capsys, write_json):
+def test_outputs_only_where_given(tmp_path, capsys, write_json):
+    """A missing output folder is an error (not created); an existing output that is not a
+    regular file is refused; nothing else appears in the folder."""
+    import os
+
     scn = write_json(scenario_dict(), "s.json")
     blocker = tmp_path / "file"
     blocker.write_text("")
-    code, _, err = run(capsys, "plan", scn, "--method", "straight", "-o", blocker / "sub" / "p.json")
-    assert_one_line_error(code, err, "file")
+    (tmp_path / "adir").mkdir()
+    os.symlink(tmp_path / "elsewhere.json", tmp_path / "link.json")
+    cases = [(tmp_path / "missing" / "p.json", "does not exist"),
+             (blocker / "sub" / "p.json", "does not exist"),
+             (tmp_path / "adir", "a folder"),
+             (tmp_path / "link.json", "symlink"),
+             ("/dev/null", "not a regular file")]
+    for target, needle in cases:
+        before = sorted(p.name for p in tmp_path.iterdir())
+        code, _, err = run(capsys, "plan", scn, "--method", "straight", "-o", target)
+        assert_one_line_error(code, err, needle)
+        assert sorted(p.name for p in tmp_path.iterdir()) == before
+    assert not (tmp_path / "missing").exists() and not (tmp_path / "elsewhere.json").exists()
 
 
 def test_entry_point_runs_as_a_process(write_json):
@@ -154,3 +165,170 @@ def test_project_bad_qp_solver_is_exit_2_and_writes_nothing(tmp_path, capsys, wr
     code, _, err = run(capsys, "project", scn, plan, "--method", "alm", "--qp-solver", "gurobi", "-o", out)
     assert_one_line_error(code, err, "--qp-solver")
     assert not out.exists()
+
+
+def test_full_stdout_leaves_no_output(tmp_path):
+    out = tmp_path / "g.json"
+    with open("/dev/full", "w") as full:
+        p = subprocess.run([sys.executable, "-m", "pdmsim", "generate", "circle-swap", "-o", str(out)],
+                           stdout=full, stderr=subprocess.PIPE, text=True)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr, p.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_internal_error_is_exit_3_with_one_line(tmp_path, capsys, write_json, monkeypatch):
+    import pdmsim.constraints
+
+    scn = write_json(scenario_dict(), "s.json")
+    plan = tmp_path / "p.json"
+    run(capsys, "plan", scn, "--method", "straight", "-o", plan)
+
+    def broken(*args, **kwargs):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(pdmsim.constraints, "check", broken)
+    code, _, err = run(capsys, "check", scn, plan)
+    lines = err.strip().splitlines()
+    assert code == 3 and len(lines) == 1 and "Traceback" not in err
+    assert "ZeroDivisionError: a bug" in lines[0] and "--debug" in lines[0] and "PDMSIM_DEBUG=1" in lines[0]
+    code, _, err = run(capsys, "check", scn, plan, "--debug")
+    assert code == 3 and "Traceback" in err and "ZeroDivisionError" in err
+    monkeypatch.setenv("PDMSIM_DEBUG", "1")
+    code, _, err = run(capsys, "check", scn, plan)
+    assert code == 3 and "Traceback" in err
+
+
+def test_sigterm_is_handled_like_ctrl_c(tmp_path):
+    """SIGTERM after the output was prepared: exit 143, one line, and no output file."""
+    import signal
+
+    out = tmp_path / "g.json"
+    script = (
+        "import sys, time\n"
+        "import pdmsim.cli as cli\n"
+        "real = cli.cmd_generate\n"
+        "def slow(a):\n"
+        "    real(a)\n"
+        "    print('ready', flush=True)\n"
+        "    time.sleep(60)\n"
+        "cli.COMMANDS['generate'] = slow\n"
+        f"sys.exit(cli.main(['generate', 'circle-swap', '-o', {str(out)!r}]))\n")
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    assert "wrote" in p.stdout.readline() and p.stdout.readline().strip() == "ready"
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143 and err.count("\n") == 1 and "SIGTERM" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_check_hints_at_swapped_arguments_and_notes_another_scenario(tmp_path, capsys, write_json):
+    scn = write_json(scenario_dict(), "s.json")
+    plan = tmp_path / "p.json"
+    run(capsys, "plan", scn, "--method", "straight", "-o", plan)
+    code, _, err = run(capsys, "check", plan, scn)
+    assert_one_line_error(code, err, "look swapped")
+    other = write_json(scenario_dict(name="other"), "o.json")
+    for argv in (["check", other, plan], ["project", other, plan, "-o", tmp_path / "q.json"]):
+        code, _, err = run(capsys, *argv)
+        assert code in (0, 1) and "note:" in err and "'t'" in err and "'other'" in err
+
+
+def test_check_lists_the_first_problems_and_counts_the_rest(tmp_path, capsys, write_json):
+    d = scenario_dict(obstacles=[])
+    d["agents"] = [{"start": [0.1, 0.1 + 0.1 * k], "goal": [0.9, 0.9 - 0.1 * k], "radius": 0.03,
+                    "vmax": 2.0} for k in range(8)]
+    scn = write_json(d, "s.json")
+    plan = tmp_path / "p.json"
+    assert run(capsys, "plan", scn, "--method", "straight", "-o", plan)[0] == 1
+    code, out, _ = run(capsys, "check", scn, plan)
+    lines = out.strip().splitlines()
+    assert code == 1 and len(lines) == 12 and lines[-1].startswith("  ...and ")
+    listed_and_more = 10 + int(lines[-1].split()[1])
+    r = json.loads(run(capsys, "check", scn, plan, "--json")[1])
+    assert listed_and_more >= r["violations"]["agent_agent"] + r["continuous_collisions"]
+
+
+def test_project_exit_status_is_checks_verdict(tmp_path, capsys, write_json):
+    scn = write_json(scenario_dict(), "s.json")
+    plan, out = tmp_path / "p.json", tmp_path / "q.json"
+    run(capsys, "plan", scn, "--method", "straight", "-o", plan)
+    code, stdout, _ = run(capsys, "project", scn, plan, "--margin", "0.002", "-o", out)
+    info = json.loads(out.read_text())["info"]
+    check_code = run(capsys, "check", scn, out)[0]
+    assert code == check_code == (0 if info["feasible"] else 1)
+    assert "feasible_with_margin" in info and "|Y - X| = " in stdout.splitlines()[0]
+    assert "with the margin 0.002 m" in stdout.splitlines()[1]
+
+
+def test_simulate_exit_status_without_rendering(tmp_path, capsys, write_json):
+    """simulate needs no GL backend without --video: exit 1 on contact, 0 without."""
+    scn = write_json(scenario_dict(), "s.json")
+    plan = tmp_path / "p.json"
+    run(capsys, "plan", scn, "--method", "straight", "-o", plan)  # head-on swap
+    code, out, _ = run(capsys, "simulate", scn, plan, "--json")
+    assert code == 1 and json.loads(out)["contacts"] >= 1
+    d = scenario_dict(obstacles=[])
+    d["agents"][1].update(start=[0.1, 0.9], goal=[0.9, 0.9])
+    apart = write_json(d, "apart.json")
+    assert run(capsys, "plan", apart, "--method", "straight", "-o", plan)[0] == 0
+    code, out, _ = run(capsys, "simulate", apart, plan)
+    assert code == 0 and out.startswith("0 contact events")
+
+
+def test_plot_command_writes_the_picture_with_the_verdict(tmp_path, capsys, write_json):
+    scn = write_json(scenario_dict(), "s.json")
+    plan, fig = tmp_path / "p.json", tmp_path / "fig.svg"
+    run(capsys, "plan", scn, "--method", "straight", "-o", plan)
+    code, out, _ = run(capsys, "plot", scn, plan, "-o", fig)
+    svg = fig.read_text()
+    assert code == 0 and "INFEASIBLE" in out and "INFEASIBLE" in svg and "goal" in svg
+    code, _, err = run(capsys, "plot", scn, plan, "-o", tmp_path / "fig.jpeg")
+    assert_one_line_error(code, err, ".png, .svg or .pdf")
+
+
+def test_options_are_bounded_and_documented(capsys, write_json, tmp_path):
+    import argparse
+
+    from pdmsim import __version__
+    from pdmsim.cli import build_parser
+
+    scn = write_json(scenario_dict(), "s.json")
+    for argv, needle in ((["plan", scn, "--method", "pp", "--seed", "-1"], "seed"),
+                         (["plan", scn, "--method", "pp", "--time-limit", "nan"], "time limit"),
+                         (["plan", scn, "--method", "pp", "--qp-solver", "clarabel"], "--qp-solver"),
+                         (["simulate", scn, scn, "--size", "99999x10"], "size"),
+                         (["demo", "--scenario", scn, "--family", "circle-swap"], "--family")):
+        code, _, err = run(capsys, *argv, *(["-o", tmp_path / "x.json"] if argv[0] == "plan" else []))
+        assert_one_line_error(code, err, needle)
+    assert list(p.name for p in tmp_path.iterdir()) == ["s.json"]
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"pdmsim {__version__}"
+    parser = build_parser()
+    subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, sub in subs.choices.items():
+        for action in sub._actions:
+            if action.option_strings and action.dest != "help":
+                assert action.help, (name, action.option_strings)
+                if action.default not in (None, False, argparse.SUPPRESS) and not action.required:
+                    assert "default" in action.help, (name, action.option_strings)
+    assert "narrow-corridor" in subs.choices["generate"].format_help()
+    assert "checkpoint" in subs.choices["plan"].format_help()
+
+
+def test_demo_messages_and_a_failed_demo_leaves_nothing(tmp_path, capsys, write_json, monkeypatch):
+    import pdmsim.pipeline
+
+    scn = write_json(scenario_dict(), "s.json")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulation broke")
+
+    monkeypatch.setattr(pdmsim.pipeline, "simulate_and_render", broken)
+    code, _, err = run(capsys, "demo", "--scenario", scn, "--method", "straight", "--out", tmp_path / "d")
+    assert code == 3 and "simulation broke" in err
+    assert "trying" not in err  # straight was the only method asked for
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]  # no folder, no temporary
+    code, _, err = run(capsys, "demo", "--out", tmp_path / "no" / "d")
+    assert_one_line_error(code, err, "does not exist")
