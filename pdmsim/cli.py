@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
     families = ", ".join(FAMILIES)
 
-    def out_option(p, what):
+    def out_option(p, what):  # see also _add_common_out
         p.add_argument("-o", "--out", required=True, metavar="FILE",
                        help=f"{what} (required; its folder must exist; written when the command "
                             "has finished)")
@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pp: prioritized planning on a roadmap (the reliable choice); "
                         "scp: the straight line projected by SCP; straight: the straight line "
                         "(a baseline); pdm, dm, gdm: the diffusion planners, which need a trained "
-                        "checkpoint (the shipped default one, or --checkpoint)")
+                        "checkpoint (the shipped default one unless another is given)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default: 0)")
     p.add_argument("--time-limit", type=_time_limit, default=None, metavar="S",
                    help=f"seconds the planner may take (default: {TIME_LIMIT_S:g})")
@@ -186,8 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("plan", metavar="PLAN", help="plan file (.json)")
     p.add_argument("--video", default=None, metavar="FILE",
                    help="write a video of the run: .mp4 or .gif (default: none)")
-    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
-                   help="video size in pixels (default: 640x480)")
+    p.add_argument("--size", type=_size, default=(480, 360), metavar="WxH",
+                   help="video size in pixels (default: 480x360)")
     p.add_argument("--camera", default="top", choices=("top", "tilted"),
                    help="video camera (default: top)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
@@ -216,22 +216,23 @@ def build_parser() -> argparse.ArgumentParser:
                         "and finds a feasible plan)")
     p.add_argument("--seed", type=_seed, default=0,
                    help="seed for the generator and the planner (default: 0)")
-    p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
-                   help="video size in pixels (default: 640x480)")
+    p.add_argument("--size", type=_size, default=(480, 360), metavar="WxH",
+                   help="video size in pixels (default: 480x360)")
 
-    p = sub.add_parser("dataset", parents=[common],
-                       help="build a training dataset with the prioritized planner")
-    p.add_argument("family", metavar="FAMILY", help=f"one of: {families}")
-    p.add_argument("--count", type=int, required=True, help="number of instances (required)")
-    p.add_argument("--seed", type=_seed, default=0, help="first seed (default: 0)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    p.add_argument("--agents", type=int, default=None, help="agents per instance (default: the family's)")
-    p.add_argument("--obstacles", type=int, default=None,
-                   help="cylinders per instance (default: the family's)")
-    p.add_argument("--time-limit", type=float, default=None,
-                   help="seconds per instance (default: the planner's)")
-    out_option(p, "dataset file to write (.npz)")
+    p = sub.add_parser("dataset", help="build a training dataset with the prioritized planner")
+    p.add_argument("family")
+    p.add_argument("--count", type=int, required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--agents", type=int, default=None)
+    p.add_argument("--obstacles", type=int, default=None)
+    p.add_argument("--time-limit", type=float, default=None, help="seconds per instance")
+    _add_common_out(p)
     return ap
+
+
+def _add_common_out(p, required=True):
+    p.add_argument("-o", "--out", required=required, help="output file (written atomically)")
 
 
 # --------------------------------------------------------------- loading

@@ -80,7 +80,7 @@ def _demo_target(out_dir: Path) -> Path:
 
 
 def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None = None,
-             seed: int = 0, family: str = DEMO_FAMILY, size: tuple[int, int] = (640, 480)) -> int:
+             seed: int = 0, family: str = DEMO_FAMILY, size: tuple[int, int] = (480, 360)) -> int:
     """Generate (or load) -> plan -> check -> simulate -> video + PNG into ``out_dir``.
 
     The files are built in a temporary folder beside ``out_dir`` and renamed onto it at the

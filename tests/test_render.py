@@ -338,3 +338,42 @@ def test_render_execution_of_a_simulated_plan(gl_ok, tmp_path):
         render.render_execution(world, simulate(scn, scn.straight_line(), world=world),
                                 tmp_path / "none.mp4")
     assert not (tmp_path / "none.mp4").exists()
+
+
+def test_contact_rings_mark_each_event_where_and_when():
+    """No GL needed: the rings follow execute's contact events and the simulated positions."""
+    from conftest import scenario_dict
+
+    from pdmsim.execute import simulate
+    from pdmsim.scenario import Scenario
+
+    scn = Scenario.from_dict(scenario_dict(obstacles=[]))  # a head-on swap
+    ex = simulate(scn, scn.straight_line(), record_every=10)
+    rings = render.contact_rings(ex.world.model, ex)
+    assert len(rings) == len(ex.frame_times)
+    event = next(p for p in ex.pairs if p["kind"] == "agent_agent")
+    t = ex.frame_times
+    during = np.flatnonzero((t >= event["start_s"]) & (t <= event["end_s"]))
+    before = np.flatnonzero(t < min(p["start_s"] for p in ex.pairs))
+    assert len(during) and len(before)
+    assert all(len(rings[f]) == 0 for f in before)
+    for f in during:
+        x, y, r, _ = rings[f][0]
+        mid = ex.frame_xy[f].mean(axis=0)  # the two discs touch near their midpoint
+        assert np.hypot(x - mid[0], y - mid[1]) < 0.02 and r == pytest.approx(1.2 * 0.05)
+    after = np.flatnonzero(t > max(p["end_s"] for p in ex.pairs) + render.CONTACT_HOLD_S)
+    assert all(len(rings[f]) == 0 for f in after)
+
+
+def test_rings_and_labels_are_drawn(model, gl_ok):
+    xy = np.array([[[0.2, 0.3], [0.8, 0.7]]])
+    ring = [np.array([[0.5, 0.5, 0.1, 0.1]])]
+    plain = render.render_frames(model, qpos_of(xy), width=W, height=H)[0]
+    marked = next(render.iter_frames(model, qpos_of(xy), width=W, height=H, rings=ring,
+                                     labels=["t =   1.00 s"]))
+    on_ring = pixel(0.6, 0.5)
+    assert is_red(marked[on_ring]) and not is_red(plain[on_ring])
+    corner = (slice(0, 6), slice(0, 6))
+    assert marked[corner].mean() < 60 and plain[corner].mean() > 150  # the clock's dark box
+    with pytest.raises(InputError, match="one entry per frame"):
+        render.iter_frames(model, qpos_of(xy), rings=ring * 2)

@@ -45,6 +45,16 @@ BAD = [
     ("goal too far", _with_agent(0, vmax=0.1), "agent 0: goal is"),
     ("bad obstacle", scenario_dict(obstacles=[{"center": [0.5, 0.8]}]), "obstacle 0: missing key 'radius'"),
     ("bad workspace", scenario_dict(workspace=[[0, 0], [0, 1]]), "workspace"),
+    # limits: each message names the limit
+    ("huge dt", scenario_dict(dt=1e300), "dt: 1e+300 is outside the limit |x| <= 1e+06"),
+    ("tiny dt", scenario_dict(dt=1e-9), "dt: must be at least 0.0001 s"),
+    ("huge vmax", _with_agent(0, vmax=1e308), "agent 0: vmax"),
+    ("huge corner", scenario_dict(workspace=[[0, 0], [1e308, 1]]), "limit |x| <= 1e+06"),
+    ("huge integer", _with_agent(0, start=[10**400, 0.5]), "an integer of 1329 bits"),
+    ("long horizon", scenario_dict(horizon=10**5), "horizon: must be between 2 and 10000"),
+    ("too many obstacles", scenario_dict(obstacles=[{"center": [0.5, 0.85], "radius": 1e-4}] * 1001),
+     "more than the limit 1000"),
+    ("tiny radius for the workspace", _with_agent(0, radius=1e-5), "10000 times the smallest agent radius"),
 ]
 
 
@@ -73,3 +83,13 @@ def test_validate_catches_scenarios_built_in_code():
     object.__setattr__(bad, "radii", np.array([0.05, -1.0]))
     with pytest.raises(InputError, match="agent 1: radius"):
         bad.validate()
+
+
+def test_refuses_deep_nesting_and_files_that_are_not_files(write_json, tmp_path):
+    deep = write_json("[" * 100_000 + "]" * 100_000, "deep.json")
+    with pytest.raises(InputError, match="nested too deeply"):
+        load_scenario(deep)
+    with pytest.raises(InputError, match="not a regular file"):
+        load_scenario("/dev/zero")
+    with pytest.raises(InputError, match="is a folder"):
+        load_scenario(tmp_path)

@@ -18,7 +18,7 @@ from .reroute import clustered_agents, reroute, stuck_agents
 
 METHODS = ("newton", "alm", "scp", "ipopt", "hybrid")
 QP_SOLVERS = ("proxqp", "clarabel")  # inner QP solvers of ``alm`` and ``scp``
-DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (README)
+DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (docs/projection.md)
 DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
 TOL_IMPROVE = 1e-3  # stop once feasible and |Y - X|^2 changes by less than this share
 
@@ -75,14 +75,13 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     solution as the start, with fresh multipliers and the initial penalty (``newton.NewtonState``
     says why; the same holds for ``alm``/``scp``).
     real_time: with ``warm`` and ``newton``/``hybrid``, one linearisation at the previous
-    solution, solved to the first certified point (``newton.solve_real_time``): a third to a
-    fifth of the exact warm start's time for a result 5-21 % farther from X; where it does
-    not certify, the exact warm start follows. Without ``warm`` it changes nothing.
+    solution, solved to the first certified point (``newton.solve_real_time``): cheaper than
+    the exact warm start, for a result a little farther from X; where it does not certify,
+    the exact warm start follows. Without ``warm`` it changes nothing.
     time_limit: seconds per sample. ``seed`` is recorded (the methods are deterministic).
     qp_solver (option, ``alm`` and ``scp``): "proxqp" (the paper's, the default: guarded,
-    with Clarabel where it hangs) or "clarabel" (every inner QP through qpsolvers' Clarabel;
-    on agent-dense maps of 16 at sigma = 0.05 the ``alm`` took 1.0-2.7 s against 10 s with
-    ProxQP, on circle swaps of 8 0.35-1.3 s against 0.33-3.6 s, to the same distances).
+    with Clarabel where it hangs) or "clarabel" (every inner QP through qpsolvers' Clarabel,
+    faster on these QPs for the same distances; docs/projection.md has the figures).
     """
     if method not in METHODS:
         raise InputError(f"--method: unknown projection method {method!r}; expected one of {', '.join(METHODS)}")
@@ -160,20 +159,19 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
     solver = qp_solver()
     max_outer = options.get("max_outer", 80)
     if isinstance(warm_state, State) and warm_state.compatible(prob):
-        # The previous solution, with fresh multipliers and penalty (as for ``newton``): over
-        # 12 sigma = 0.01 re-projections (N = 4 and 8) 5.8 s, against 11.8 s with the previous
-        # projection's multipliers, penalty and lazy rows carried, for the same distances.
+        # The previous solution, with fresh multipliers and penalty (as for ``newton``): the
+        # previous projection's multipliers, sized for its own distance, push a nearby target's
+        # iterate far off.
         st = State.fresh(prob, warm_state.Y, meth.initial_rho(), 1.0)
     else:
         # the ALM starts, like the Newton ALM, from the input smoothed along time: noise of the
-        # size of an agent tangles the first linearisation (on 12 N = 8 inputs, before the
-        # ALM's rows were thinned: 11 successes against 9 from the raw input)
+        # size of an agent tangles the first linearisation
         st = State.fresh(prob, _smoothed(Xs) if method == "alm" else Xs, meth.initial_rho(), 1.0)
     # Starting points, tried in turn until one ends feasible (each may use a share of the time
     # left): the input (or the warm iterate), with agents deep inside a clustered cylinder
-    # re-routed along free paths (the Newton ALM's rule: re-routing around isolated cylinders
-    # too, as before, left the same 56 of 60 inputs feasible but ended 6 % farther on
-    # agent-dense maps); the plain input, if that differed; then free paths for the agents
+    # re-routed along free paths (the Newton ALM's rule: a path past an isolated cylinder is
+    # better left to the linearisation, which ends nearer the input); the plain input, if
+    # that differed; then free paths for the agents
     # the last attempt left inside a cylinder (see ``reroute``).
     tol = options.get("tol_improve", TOL_IMPROVE)
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0

@@ -14,8 +14,8 @@ class Gram:
     ``upper=False`` the whole symmetric matrix) are found once (``np.unique``) and the values
     are summed into it (``np.bincount``), with no sparse products: an eighth of the cost of
     scipy's ``J.T @ diag(q) @ J`` on the ALM's QPs. The Newton ALM builds it on the rows that are active or
-    near it, not on all rows: with all rows the pattern (and QDLDL's fill) was several times
-    denser, 21 ms a factorisation at N = 64 against 3.5 ms. Rows that join later (``widen``)
+    near it, not on all rows, whose pattern (and QDLDL's fill) is several times denser.
+    Rows that join later (``widen``)
     are merged into the pattern instead of recomputing it.
     """
 

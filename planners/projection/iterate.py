@@ -37,15 +37,11 @@ SS_KINK = 1e-6  # scaled: rows this close to their kink count as settled either 
 MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any multiplier seen)
 # A speed face enters a QP once the iterate's step reaches this share of its offset; the faces
 # a solution then crosses join for the rest of that linearisation. ProxQP's time grows with
-# its row count far faster than linearly here (0.03 s at 640 rows, 0.4 s at 3 600 on one
-# N = 8 QP), and at 0.35 (``problem.FACE_GAMMA``) plus every face of a segment that had
-# left its disc the QPs held 2 400-3 700 rows at N = 8, against 300-740 now.
+# its row count far faster than linearly, so the QPs hold only the faces a step approaches.
 QP_FACE_GAMMA = 0.9
 # ProxQP's absolute tolerance as a share of ``convex_tol``: five times finer than the check its
-# solutions must pass. Over 12 N = 8 alm projections (circle swaps and 20-cylinder maps): at
-# 1e-9 (ProxQP's setting before) 46 500 ProxQP iterations and 240 QPs sent to the fallback
-# after a hang; at 0.2 (1e-7) 34 200 and 88, the same successes and distances; at 2 (1e-6)
-# 12 % more QPs, re-solved for the rows their solutions broke.
+# solutions must pass: finer costs ProxQP iterations (and hangs), coarser re-solves QPs for
+# the rows their solutions broke (docs/projection.md).
 QP_EPS_SHARE = 0.2
 
 

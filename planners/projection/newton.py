@@ -21,8 +21,8 @@ Every row is tightened by ``DELTA_M`` so that the ALM's asymptotic feasibility a
 finitely many steps with room for the referee's 1e-6 m; a sample is declared feasible only
 by the referee's check (``certify_fn``). ``solve_newton`` also takes a batch as one
 block-diagonal problem (each sample with its own penalty and test, finished samples leaving
-it); ``api.project`` solves a batch's samples one by one, which was faster here (8 samples
-at N = 4: 0.92 s against 1.42 s stacked). ``solve_real_time`` is the cheap re-projection
+it); ``api.project`` solves a batch's samples one by one, which is faster (docs/projection.md).
+``solve_real_time`` is the cheap re-projection
 for a nearby target: the same rows, linearised once at the previous solution.
 """
 from __future__ import annotations
@@ -352,12 +352,11 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
     The rows are linearised once, at Y0, with the speed faces that the steps of Y0 or of X
     reach (faces chosen at Y0 alone missed the steps the target turns); the half-planes imply
     the true constraints, so the convex problem's solution is feasible once its rows hold. It
-    is solved by the augmented Lagrangian at the fixed penalty RT_RHO, from Y0 (7 % fewer
-    Newton steps than from X), keeping one Hessian pattern, until the rows hold and the
-    referee agrees; a step that still leaves its speed disc gets every face of its polygon
-    and the problem goes on. Not re-linearising costs nearness: over the quick benchmark's
-    sigma = 0.01 re-projections the result was 5-12 % farther from X than ``solve_newton``'s
-    from the same start (up to 21 % at N = 32), in a third to a fifth of its time.
+    is solved by the augmented Lagrangian at the fixed penalty RT_RHO, from Y0 (fewer Newton
+    steps than from X), keeping one Hessian pattern, until the rows hold and the referee
+    agrees; a step that still leaves its speed disc gets every face of its polygon and the
+    problem goes on. Not re-linearising costs nearness: the result is a little farther from X
+    than ``solve_newton``'s from the same start, in a fraction of its time.
 
     X, Y0: (B, N, H, 2) scaled and pinned. Returns (Y (B, N, H, 2), feasible (B,) bool,
     NewtonStats); a sample not certified within RT_MAX_OUTER multiplier updates keeps Y0.

@@ -281,9 +281,8 @@ def normals(rel0: np.ndarray, rel1: np.ndarray, R: np.ndarray) -> tuple[np.ndarr
     in ``n . p >= dist``). A penetrating pair whose relative motion d = rel1 - rel0 runs
     through the origin (dead centre) takes the perpendicular on the right of d instead:
     pairs that meet head-on both keep right and pass like a roundabout instead of pushing
-    straight back. (A side kept per pair for a whole penetration episode was tried too: on
-    noisy inputs it forced segments across obstacles and stalled, so sides follow the
-    geometry.) Returns (n (K, 2), dist (K,)).
+    straight back. Sides follow the geometry at every linearisation: a side fixed per pair
+    can force segments across obstacles. Returns (n (K, 2), dist (K,)).
     """
     dist, t = C.closest_approach(rel0, rel1)
     d = rel1 - rel0

@@ -6,11 +6,9 @@ subprocess speaking pickles over pipes, safe beside torch threads); the caller w
 ``time_budget`` seconds, then kills the worker and re-solves in-process with a second solver through qpsolvers
 (Clarabel, which honours a time limit). The worker keeps one ProxQP object per sparsity
 pattern (``key``): a repeated pattern is ``update``-d in place and warm-started from its
-previous result instead of being set up again (``warm``, the default: over 12 of the paper's
-ALM projections, obstacle-dense N = 4 and 8, it cut ProxQP's iterations 2.2-2.7x and the
-time 1.5-2.6x; the hang seen before came from ``solve(x0, None, None)``, another mode).
-Tiny problems use the dense backend, the rest the sparse one (the dense one is 50x slower
-at ~800 variables).
+previous result instead of being set up again (``warm``, the default: far fewer ProxQP
+iterations; ``solve(x0, None, None)``, another mode, can hang). Tiny problems use the dense
+backend, the rest the sparse one (the dense one is far slower at hundreds of variables).
 """
 from __future__ import annotations
 
