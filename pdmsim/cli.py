@@ -436,7 +436,14 @@ COMMANDS = {"generate": cmd_generate, "plan": cmd_plan, "check": cmd_check, "pro
 # --------------------------------------------------------------- entry point
 
 
+_MAIN_PID: int | None = None
+
+
 def _on_sigterm(signum, frame):
+    if os.getpid() != _MAIN_PID:  # a forked worker (e.g. the dataset's pool): die as by default
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return
     raise _Terminated()
 
 
@@ -459,6 +466,8 @@ def main(argv=None) -> int:
     """Run one command; returns its exit status (see the module docstring)."""
     from .fileio import deferred_commits
 
+    global _MAIN_PID
+    _MAIN_PID = os.getpid()
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = bool(os.environ.get(DEBUG_ENV)) or "--debug" in argv
     command = "pdmsim"

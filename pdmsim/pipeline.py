@@ -134,23 +134,28 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
         sim = ex.to_json()
         write_json_atomic(tmp / "check.json", report.to_json())
         write_json_atomic(tmp / "simulate.json", sim)
+        print(f"simulated {sim['sim_time_s']:.2f} s: {sim['contacts']} contact events, "
+              f"goals reached {sim['goals_reached']}/{scn.n_agents}, "
+              f"max tracking error {sim['max_tracking_error']:.4g} m")
+        for f in DEMO_FILES:
+            print(f"  {out_dir / f}")
+
+        def commit():
+            old = None
+            if out_dir.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old.", dir=out_dir.parent))
+                out_dir.rename(old / "x")
+            try:
+                tmp.rename(out_dir)
+            except BaseException:
+                if old is not None:  # put the previous demo back
+                    (old / "x").rename(out_dir)
+                raise
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+
+        defer(commit, lambda: shutil.rmtree(tmp, ignore_errors=True))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    print(f"simulated {sim['sim_time_s']:.2f} s: {sim['contacts']} contact events, "
-          f"goals reached {sim['goals_reached']}/{scn.n_agents}, "
-          f"max tracking error {sim['max_tracking_error']:.4g} m")
-    for f in DEMO_FILES:
-        print(f"  {out_dir / f}")
-
-    def commit():
-        old = None
-        if out_dir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old.", dir=out_dir.parent))
-            out_dir.rename(old / "x")
-        tmp.rename(out_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-
-    defer(commit, lambda: shutil.rmtree(tmp, ignore_errors=True))
     return 0 if report.feasible and sim["contacts"] == 0 else 1

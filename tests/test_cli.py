@@ -83,6 +83,9 @@ def test_bad_plan_exit_2(tmp_path, capsys, write_json):
         ({**base, "dt": 0.2, "trajectories": traj}, "dt"),
         ({**base, "trajectories": traj, "bogus": 1}, "unknown key 'bogus'"),
         ({**base, "trajectories": [traj[0], [[0.9, "a"]] * 21]}, "agent 1: waypoint 0"),
+        ({**base, "trajectories": [traj[0], [[0.9, 10**400]] + traj[1][1:]]}, "agent 1: waypoint 0"),
+        ({**base, "trajectories": [traj[0], traj[1][:3] + [[1e300, 0.5]] + traj[1][4:]]},
+         "limit |x| <= 1e+06"),
     ]
     for plan, needle in cases:
         p = write_json(plan, "plan.json")
