@@ -273,6 +273,14 @@ def _load_pair(scenario_path, plan_path):
     return scn, pl
 
 
+def _require_finite(positions, who: str) -> None:
+    """A planner's output must be finite: anything else is a bug (exit 3), not bad input."""
+    import numpy as np
+
+    if not np.isfinite(np.asarray(positions, dtype=float)).all():
+        raise RuntimeError(f"{who} returned non-finite positions")
+
+
 def _print_json(obj, where: str) -> None:
     from .fileio import strict_json
 
@@ -314,6 +322,7 @@ def cmd_plan(a) -> int:
         print(f"pdmsim plan: {a.method} found no feasible plan for {a.scenario}"
               f"{f' ({why})' if why else ''}; nothing written", file=sys.stderr)
         return 1
+    _require_finite(out.trajectories, f"planner {a.method}")
     report = check(scn, out.trajectories)
     info = {**out.info, "feasible": report.feasible}
     save_plan(Plan(scn.name, a.method, scn.dt, out.trajectories, info), a.out)
@@ -355,6 +364,7 @@ def cmd_project(a) -> int:
                                 ("time_limit", a.time_limit)) if v is not None}
     res = project(scn, pl.trajectories, margin=a.margin, seed=a.seed, **kwargs)
     cert = res.certificate.to_dict()
+    _require_finite(res.positions, f"projection {cert['method']}")
     report = check(scn, res.positions)  # the referee's verdict on what is written
     info = {"source_method": pl.method, "feasible": report.feasible,
             "feasible_with_margin": bool(res.feasible), "certificate": cert}

@@ -28,7 +28,7 @@ MAX_ABS = 1e6            # |coordinate|, radius, vmax, dt [m, m/s, s]
 MIN_DT = 1e-4            # s
 MAX_HORIZON = 10_000     # waypoints
 MAX_AGENTS = 1_000
-MAX_OBSTACLES = 1_000     # the prioritized planner's roadmap takes ~45 s at 1000 small cylinders
+MAX_OBSTACLES = 500       # the prioritized planner's roadmap takes about 3 s at 500 small cylinders
 MAX_SCALE = 1e4          # workspace extent over the smallest radius, and over the smallest vmax*dt
 
 _TOP_KEYS = {"format", "name", "family", "workspace", "horizon", "dt", "agents", "obstacles"}

@@ -52,8 +52,8 @@ BAD = [
     ("huge corner", scenario_dict(workspace=[[0, 0], [1e308, 1]]), "limit |x| <= 1e+06"),
     ("huge integer", _with_agent(0, start=[10**400, 0.5]), "an integer of 1329 bits"),
     ("long horizon", scenario_dict(horizon=10**5), "horizon: must be between 2 and 10000"),
-    ("too many obstacles", scenario_dict(obstacles=[{"center": [0.5, 0.85], "radius": 1e-4}] * 1001),
-     "more than the limit 1000"),
+    ("too many obstacles", scenario_dict(obstacles=[{"center": [0.5, 0.85], "radius": 1e-4}] * 501),
+     "more than the limit 500"),
     ("tiny radius for the workspace", _with_agent(0, radius=1e-5), "10000 times the smallest agent radius"),
 ]
 
