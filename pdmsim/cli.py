@@ -273,6 +273,16 @@ def _load_pair(scenario_path, plan_path):
     return scn, pl
 
 
+def _output(path, *inputs) -> None:
+    """Check an output path (see ``fileio.check_output_path``) and that it is none of the inputs."""
+    from .fileio import check_output_path
+
+    check_output_path(path)
+    for src in inputs:
+        if Path(src).exists() and Path(path).exists() and os.path.samefile(src, path):
+            raise InputError(f"{path}: is also an input; write the output to another file")
+
+
 def _require_finite(positions, who: str) -> None:
     """A planner's output must be finite: anything else is a bug (exit 3), not bad input."""
     import numpy as np
@@ -306,11 +316,10 @@ def cmd_plan(a) -> int:
     from planners.registry import plan
 
     from .constraints import check
-    from .fileio import check_output_path
     from .plan import Plan, save_plan
     from .scenario import load_scenario
 
-    check_output_path(a.out)
+    _output(a.out, a.scenario)
     if a.qp_solver is not None and a.method != "scp":
         raise InputError(f"--qp-solver: only for --method scp, not {a.method}")
     scn = load_scenario(a.scenario)
@@ -355,10 +364,9 @@ def cmd_project(a) -> int:
     from planners.projection import project
 
     from .constraints import check
-    from .fileio import check_output_path
     from .plan import Plan, save_plan
 
-    check_output_path(a.out)
+    _output(a.out, a.scenario)  # the plan itself may be repaired in place
     scn, pl = _load_pair(a.scenario, a.plan)
     kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver),
                                 ("time_limit", a.time_limit)) if v is not None}
@@ -378,14 +386,13 @@ def cmd_project(a) -> int:
 
 
 def cmd_simulate(a) -> int:
-    from .fileio import check_output_path
     from .pipeline import simulate_and_render
     from .render import VIDEO_SUFFIXES
 
     if a.video is not None:
         if Path(a.video).suffix.lower() not in VIDEO_SUFFIXES:
             raise InputError(f"--video: {a.video}: expected a .mp4 or .gif file name")
-        check_output_path(a.video)
+        _output(a.video, a.scenario, a.plan)
     scn, pl = _load_pair(a.scenario, a.plan)
     ex = simulate_and_render(scn, pl.trajectories, video=a.video, camera=a.camera,
                              width=a.size[0], height=a.size[1])
@@ -405,12 +412,11 @@ def cmd_simulate(a) -> int:
 
 def cmd_plot(a) -> int:
     from .constraints import check
-    from .fileio import check_output_path
     from .plot import IMAGE_SUFFIXES, plot_plan, verdict_title
 
     if Path(a.out).suffix.lower() not in IMAGE_SUFFIXES:
         raise InputError(f"--out: {a.out}: expected a .png, .svg or .pdf file name")
-    check_output_path(a.out)
+    _output(a.out, a.scenario, a.plan)
     scn, pl = _load_pair(a.scenario, a.plan)
     report = check(scn, pl.trajectories)
     plot_plan(scn, pl.trajectories, a.out, title=verdict_title(scn, pl.method, report))

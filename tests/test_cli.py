@@ -337,3 +337,15 @@ def test_demo_messages_and_a_failed_demo_leaves_nothing(tmp_path, capsys, write_
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]  # no folder, no temporary
     code, _, err = run(capsys, "demo", "--out", tmp_path / "no" / "d")
     assert_one_line_error(code, err, "does not exist")
+
+
+def test_an_output_that_is_an_input_is_refused(tmp_path, capsys, write_json):
+    scn = write_json(scenario_dict(), "s.json")
+    before = scn.read_text()
+    code, _, err = run(capsys, "plan", scn, "--method", "straight", "-o", scn)
+    assert_one_line_error(code, err, "is also an input")
+    assert scn.read_text() == before
+    plan = tmp_path / "p.json"
+    run(capsys, "plan", scn, "--method", "straight", "-o", plan)
+    code, _, _ = run(capsys, "project", scn, plan, "-o", plan)  # repaired in place
+    assert code == 0 and json.loads(plan.read_text())["method"].startswith("project-")
