@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from pdmsim.cli import main
 from conftest import scenario_dict
 
-SETTINGS = settings(max_examples=30, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=30, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.too_slow])
 
 WEIRD = st.one_of(
