@@ -88,6 +88,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacles", type=int, default=None)
     p.add_argument("--time-limit", type=float, default=None, help="seconds per instance")
     _add_common_out(p)
+
+    p = sub.add_parser("bench", help="run methods on benchmark suites: check, execute, summarize")
+    p.add_argument("suites", nargs="+", metavar="SUITE",
+                   help="suite file, or a name in assets/suites/ (NC1 NC2 OD1 OD2 AS1 AS2 CS16 SCALE64)")
+    p.add_argument("--methods", default="pdm,dm,gdm,pp,project,orca,straight",
+                   help="comma-separated (default: pdm,dm,gdm,pp,project,orca,straight)")
+    p.add_argument("--instances", type=int, default=None, help="the first K instances of each suite")
+    p.add_argument("--workers", type=int, default=None, help="processes (default: every core)")
+    p.add_argument("--seed", type=int, default=0, help="base planner seed")
+    p.add_argument("--plots", action="store_true", help="also write plots/SUITE.png")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("-o", "--out", required=True,
+                   help="output folder: rows.jsonl, rows.csv, summary.*; rerun to resume")
     return ap
 
 
@@ -213,8 +226,23 @@ def cmd_dataset(a) -> int:
     return 130 if summary.get("interrupted") else 0
 
 
+def cmd_bench(a) -> int:
+    from .bench import run_bench, summary_markdown
+
+    methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+    res = run_bench(a.suites, methods, a.out, instances=a.instances, workers=a.workers,
+                    seed=a.seed, plots=a.plots, progress=not a.no_progress)
+    print(summary_markdown(res["summary"]), end="")
+    for m, why in res["unavailable"].items():
+        print(f"unavailable: {m}: {why}", file=sys.stderr)
+    print(f"{res['rows_this_run']} plans this run, {res['skipped_done']} resumed, "
+          f"{res['wall_time_s']:.1f} s; results in {a.out}")
+    return 130 if res["interrupted"] else 0
+
+
 COMMANDS = {"generate": cmd_generate, "plan": cmd_plan, "check": cmd_check, "project": cmd_project,
-            "simulate": cmd_simulate, "demo": cmd_demo, "dataset": cmd_dataset}
+            "simulate": cmd_simulate, "demo": cmd_demo, "dataset": cmd_dataset,
+            "bench": cmd_bench}
 
 
 def main(argv=None) -> int:
