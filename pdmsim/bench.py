@@ -433,6 +433,13 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
                 if prev is None:
                     tasks.append((s.name, k, m, instance_seed(seed, k), scn.to_dict()))
     out_dir.mkdir(parents=True, exist_ok=True)
+    if rows_path.exists() and rows_path.stat().st_size:
+        with open(rows_path, "rb") as fh:
+            fh.seek(-1, os.SEEK_END)
+            torn = fh.read(1) != b"\n"
+        if torn:  # a killed run's half line stays on its own line, which read_rows drops
+            with open(rows_path, "a") as fh:
+                fh.write("\n")
     from tqdm import tqdm
 
     unavailable: dict[str, str] = {}

@@ -1,0 +1,173 @@
+"""The benchmark runner (pdmsim.bench, pdmsim bench), the suites and the ORCA peer."""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import scenario_dict
+from pdmsim.bench import (SUITE_FORMAT, SUITES_DIR, load_suite, read_rows, run_bench,
+                          suite_text)
+from pdmsim.constraints import check
+from pdmsim.dataset import instance_seed
+from pdmsim.errors import InputError
+from pdmsim.execute import simulate
+from pdmsim.margins import inflated, resolve_margins
+from pdmsim.scenario import Scenario
+from planners.classical.orca import cylinder_polygon, plan_orca
+
+
+def tiny_suite(tmp_path):
+    """Two small instances: an open swap, and one with a cylinder between the agents."""
+    a = scenario_dict(name="tiny-00", obstacles=[])
+    b = scenario_dict(name="tiny-01")
+    b["obstacles"] = [{"center": [0.5, 0.45], "radius": 0.06}]
+    path = tmp_path / "tiny.json"
+    path.write_text(suite_text({"format": SUITE_FORMAT, "name": "tiny", "scenarios": [a, b]}))
+    return path
+
+
+def test_runner_rows_and_summary_match_check_and_simulate(tmp_path):
+    suite = tiny_suite(tmp_path)
+    out = tmp_path / "out"
+    res = run_bench([str(suite)], ["straight", "pp"], out, workers=2, progress=False)
+    rows = read_rows(out / "rows.jsonl")
+    assert len(rows) == 4 and res["rows_this_run"] == 4
+    assert len((out / "rows.csv").read_text().splitlines()) == 5
+    from planners.registry import plan
+
+    scns = load_suite(str(suite)).scenarios
+    for r in rows:
+        scn = scns[r["index"]]
+        assert r["seed"] == instance_seed(0, r["index"])
+        traj = plan(r["method"], scn, seed=r["seed"]).trajectories
+        rep = check(scn, traj)
+        ex = simulate(scn, traj).to_json()
+        assert r["success"] == rep.feasible
+        assert r["success_margin"] == check(inflated(scn, resolve_margins(scn)), traj).feasible
+        assert r["violation_rate"] == pytest.approx(rep.violation_rate)
+        assert r["path_length"] == pytest.approx(rep.path_length)
+        assert r["contacts"] == ex["contacts"]
+        assert r["goals_reached"] == ex["goals_reached"]
+        assert r["min_clearance_agent_agent"] == pytest.approx(ex["min_clearance"]["agent_agent"])
+    # the straight lines collide (positive control), pp's plans do not
+    assert all(not r["success"] and r["contacts"] > 0 for r in rows if r["method"] == "straight")
+    assert all(r["success"] and r["contacts"] == 0 for r in rows if r["method"] == "pp")
+    summary = {s["method"]: s for s in json.loads((out / "summary.json").read_text())["summary"]}
+    for m in ("straight", "pp"):
+        mine = [r for r in rows if r["method"] == m]
+        s = summary[m]
+        assert s["instances"] == 2
+        assert s["success"] == pytest.approx(50.0 * sum(r["success"] for r in mine))
+        assert s["violation_rate"] == pytest.approx(np.mean([r["violation_rate"] for r in mine]))
+        assert s["contacts_mean"] == pytest.approx(np.mean([r["contacts"] for r in mine]))
+        assert s["length_ratio"] == pytest.approx(np.mean([r["path_length"] / r["straight_length"]
+                                                           for r in mine]))
+    assert "| tiny | pp |" in (out / "summary.md").read_text()
+
+
+def test_resume_skips_finished_rows(tmp_path):
+    suite = tiny_suite(tmp_path)
+    out = tmp_path / "out"
+    run_bench([str(suite)], ["straight"], out, workers=1, progress=False)
+    again = run_bench([str(suite)], ["straight"], out, workers=1, progress=False)
+    assert again["rows_this_run"] == 0 and again["skipped_done"] == 2
+    # a killed run: one row lost, the last line torn
+    lines = (out / "rows.jsonl").read_text().splitlines()
+    (out / "rows.jsonl").write_text(lines[0] + "\n" + lines[1][:17])
+    third = run_bench([str(suite)], ["straight"], out, workers=1, progress=False)
+    assert third["rows_this_run"] == 1 and third["rows"] == 2
+    assert {r["instance"] for r in read_rows(out / "rows.jsonl")} == {"tiny-00", "tiny-01"}
+    with pytest.raises(InputError, match="another --seed"):
+        run_bench([str(suite)], ["straight"], out, workers=1, seed=5, progress=False)
+
+
+def test_unavailable_method_is_reported_not_fatal(tmp_path, monkeypatch):
+    import planners.registry as registry
+
+    def missing(scn, seed):
+        raise InputError("--method pdm: no trained checkpoint in assets/")
+
+    monkeypatch.setitem(registry._PLANNERS, "pdm", missing)
+    out = tmp_path / "out"
+    res = run_bench([str(tiny_suite(tmp_path))], ["straight", "pdm"], out, workers=2, progress=False)
+    assert "checkpoint" in res["unavailable"]["pdm"]
+    assert {r["method"] for r in read_rows(out / "rows.jsonl")} == {"straight"}
+    assert [s["method"] for s in res["summary"]] == ["straight"]
+
+
+def test_cli_bench_bad_method_is_exit_2_with_no_output(tmp_path, capsys):
+    from pdmsim.cli import main
+
+    out = tmp_path / "out"
+    assert main(["bench", str(tiny_suite(tmp_path)), "--methods", "straight,nope", "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope" in err[0]
+    assert not out.exists()
+    assert main(["bench", "NO_SUCH_SUITE", "--methods", "straight", "-o", str(out)]) == 2
+    assert not out.exists()
+
+
+def test_cli_bench_writes_table_and_plots(tmp_path, capsys):
+    from pdmsim.cli import main
+
+    out = tmp_path / "out"
+    assert main(["bench", str(tiny_suite(tmp_path)), "--methods", "straight", "--workers", "1",
+                 "--no-progress", "--plots", "-o", str(out)]) == 0
+    assert "| tiny | straight | 2 |" in capsys.readouterr().out
+    assert (out / "plots" / "tiny.png").stat().st_size > 1000
+
+
+def test_shipped_suites_are_seeded_and_outside_training_seeds():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_suites", SUITES_DIR.parents[1] / "scripts" / "make_suites.py")
+    ms = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ms)
+    for name, (family, base, n, m, _) in ms.SUITES.items():
+        s = load_suite(name)
+        assert s.header["base_seed"] == base >= ms.SUITE_SEED_MIN
+        assert len(s.scenarios) >= 20 and all(x.n_agents == n for x in s.scenarios)
+        assert all(x.family == family for x in s.scenarios)
+    assert load_suite("AS2").scenarios[0].n_agents >= 32
+    # the first file regenerates byte-identically (all of them: scripts/make_suites.py --check)
+    assert (SUITES_DIR / "NC1.json").read_text() == suite_text(ms.build_suite("NC1"))
+
+
+# ------------------------------------------------------------------ ORCA (real pyrvo)
+
+def test_orca_swap_reaches_goals_without_collision():
+    scn = Scenario.from_dict(scenario_dict(obstacles=[], horizon=40))
+    res = plan_orca(scn, seed=0)
+    P = res.trajectories
+    assert P.shape == (scn.n_agents, scn.horizon, 2)
+    assert np.array_equal(P[:, 0], scn.starts) and np.array_equal(P[:, -1], scn.goals)
+    assert res.solved
+    assert check(scn, P).feasible
+    assert check(inflated(scn, resolve_margins(scn)), P).feasible
+    # the swap is a real avoidance manoeuvre, not a straight line
+    assert np.abs(P[:, :, 1] - 0.5).max() > scn.radii.sum() / 2
+    assert simulate(scn, P).contacts == 0
+
+
+def test_orca_goes_around_a_cylinder_and_misses_unreachable_goals():
+    d = scenario_dict(horizon=40)
+    d["agents"] = d["agents"][:1]
+    d["obstacles"] = [{"center": [0.5, 0.5], "radius": 0.08}]
+    scn = Scenario.from_dict(d)
+    res = plan_orca(scn, seed=3)
+    rep = check(scn, res.trajectories)
+    assert rep.violations["agent_obstacle"] == 0 and rep.continuous_collisions == 0
+    # a horizon that only the straight line fits: the detour ends short, and check says so
+    short = Scenario.from_dict({**d, "horizon": 11})
+    res = plan_orca(short, seed=3)
+    assert not res.solved and res.trajectories.shape == (1, 11, 2)
+    assert check(short, res.trajectories).violations["endpoints"] == 1
+
+
+def test_cylinder_polygon_contains_the_disc():
+    poly = cylinder_polygon(np.array([0.3, 0.2]), 0.05, sides=16)
+    mid = 0.5 * (poly + np.roll(poly, -1, axis=0))  # edge midpoints: the polygon's closest points
+    assert np.linalg.norm(mid - [0.3, 0.2], axis=1).min() >= 0.05 - 1e-12
+    # counter-clockwise (RVO2's convention for solid obstacles)
+    x, y = poly[:, 0], poly[:, 1]
+    assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
