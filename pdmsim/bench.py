@@ -179,6 +179,8 @@ def run_one(task: tuple) -> dict:
         traj, info = plan_method(method, scn, seed)
     except InputError as err:
         return {**row, "status": "unavailable", "reason": str(err)}
+    except ImportError as err:  # e.g. orca without pyrvo
+        return {**row, "status": "unavailable", "reason": f"{method}: {err}"}
     except Exception as err:  # a planner crash is a result of this row, not of the run
         return {**row, "status": "error", "reason": f"{type(err).__name__}: {err}"}
     row["plan_time_s"] = time.perf_counter() - t0
@@ -237,8 +239,9 @@ def _append_row(fh, row: dict) -> None:
 
 # ------------------------------------------------------------------ summary
 
-def summarize(rows: list[dict]) -> list[dict]:
-    """One record per (suite, method) over its rows (status ok or failed).
+def summarize(rows: list[dict], methods: list[str] | None = None) -> list[dict]:
+    """One record per (suite, method) over its rows (status ok, failed or error), sorted by
+    suite and then in the order of ``methods`` (default: by name).
 
     - ``violation_rate``: mean over planned instances of check's violation rate [%] (plain radii);
     - ``success``: % of instances with a feasible plan (plain radii, continuous time included);
@@ -294,7 +297,8 @@ def summarize(rows: list[dict]) -> list[dict]:
             "min_clearance_agent_obstacle": lowest("min_clearance_agent_obstacle"),
             "goals_reached": 100.0 * sum(r.get("goals_reached") or 0 for r in rs) / agents,
         })
-    out.sort(key=lambda s: (s["suite"], s["method"]))
+    rank = {m: k for k, m in enumerate(methods or sorted({s["method"] for s in out}))}
+    out.sort(key=lambda s: (s["suite"], rank.get(s["method"], len(rank)), s["method"]))
     return out
 
 
@@ -380,6 +384,18 @@ def plot_summary(summary: list[dict], out_dir: Path) -> list[Path]:
 
 # ------------------------------------------------------------------ the run
 
+def _preload() -> None:
+    """Import the planners and the simulator once, so no plan's time includes an import."""
+    import importlib
+
+    for mod in ("planners.projection", "planners.classical.prioritized", "planners.classical.orca",
+                "pdmsim.execute", "pdmsim.world"):
+        try:
+            importlib.import_module(mod)
+        except ImportError:  # reported per row as "unavailable"
+            pass
+
+
 def _worker_init() -> None:
     # One thread per worker: the workers are the parallelism, and timings stay comparable.
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
@@ -387,6 +403,7 @@ def _worker_init() -> None:
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    _preload()
 
 
 def default_workers() -> int:
@@ -451,6 +468,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     try:
         with open(rows_path, "a") as fh:
             if workers == 1 or len(tasks) <= 1:
+                _preload()
                 stream = map(run_one, tasks)
             else:
                 pool = mp.get_context("fork").Pool(min(workers, len(tasks)), initializer=_worker_init)
@@ -475,7 +493,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     rows = [r for r in read_rows(rows_path)
             if (r["suite"], r["instance"]) in wanted and r["method"] in methods]
     rows.sort(key=lambda r: (r["suite"], r["index"], methods.index(r["method"])))
-    summary = summarize(rows)
+    summary = summarize(rows, methods)
     result = {
         "format": "pdmsim.bench/1", "suites": [s.name for s in loaded], "methods": list(methods),
         "seed": seed, "instances": instances, "workers": workers, "rows": len(rows),

@@ -4,10 +4,12 @@ reactive peer of the benchmark, through RVO2's C++ implementation (the ``pyrvo``
 Each of the H-1 steps every agent asks for its preferred velocity, straight at its goal at
 vmax (or exactly onto the goal when it is closer than one step), and RVO2 picks the velocity
 nearest to it that no neighbour's or obstacle's velocity obstacle forbids over the time
-horizon; positions are integrated at the scenario's ``dt`` (one RVO2 step per waypoint, no
-sub-steps), so the waypoints are the plan and each segment between them is a constant
-velocity ORCA chose. Agents use their own speed limits and their radii plus the tracker's
-margin (``pdmsim.margins``, as every planner here). Cylinders become circumscribed regular
+horizon; positions are integrated at the scenario's ``dt`` (by default one RVO2 step per
+waypoint, so each segment of the plan is a constant velocity ORCA chose; ``substeps`` > 1
+runs that many RVO2 steps inside each dt and keeps the position at its end, whose straight
+segments then cut the curved motion: docs/benchmark.md compares both). Agents use their own
+speed limits and their radii plus the tracker's margin (``pdmsim.margins``, as every planner
+here). Cylinders become circumscribed regular
 polygons (``SIDES`` sides, so the polygon contains the disc), the workspace border a polygon
 with the agents inside. A seeded perturbation of the preferred velocities (RVO2's own
 examples do it) breaks exact symmetries that would otherwise deadlock; it is left out within
@@ -25,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pdmsim.errors import InputError
 from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 
@@ -33,7 +36,7 @@ HORIZON_RADII = 20.0       # time horizon: the time to cover this many radii at 
 HORIZON_OBST_RADII = 5.0   # obstacle time horizon, the same way
 SPEED_SHARE = 1.0 - 1e-4   # RVO2's speed cap over vmax: float32 rounding stays within the limit
 GOAL_SNAP = 2e-6           # m: an agent this close to its goal at the end is on it
-SUBSTEPS = 1              # RVO2 steps per waypoint interval dt
+SUBSTEPS = 1               # RVO2 steps per waypoint interval dt
 PERTURB = 1e-3             # perturbation of the preferred velocity, as a share of vmax
 
 
@@ -61,8 +64,11 @@ def plan_orca(scn: Scenario, *, seed: int = 0, margin=None, substeps: int = SUBS
     """Run ORCA for the scenario's H-1 steps; see the module docstring.
 
     ``margin`` [m]: added to each radius, a number or (N,) (None: the tracker's error bound,
-    capped at the endpoints as ``pdmsim.margins.resolve_margins`` does).
+    capped at the endpoints as ``pdmsim.margins.resolve_margins`` does). ``substeps``: RVO2
+    steps per waypoint interval (a positive integer).
     """
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise InputError(f"substeps: expected a positive integer, got {substeps!r}")
     import pyrvo
 
     t0 = time.perf_counter()
