@@ -54,10 +54,11 @@ ROWS = "rows.jsonl"
 # Row fields, in CSV column order (None where a plan or a simulation is missing).
 ROW_FIELDS = (
     "suite", "instance", "index", "method", "seed", "status", "reason", "n_agents", "n_obstacles",
-    "plan_time_s", "planned", "success", "success_margin", "violation_rate", "violation_rate_margin",
-    "max_violation", "continuous_collisions", "path_length", "straight_length", "length_ratio",
-    "contacts", "contact_steps", "contact_pairs", "min_clearance_agent_agent",
-    "min_clearance_agent_obstacle", "goals_reached", "max_tracking_error", "executed_ok",
+    "plan_time_s", "eval_time_s", "planned", "success", "success_margin", "violation_rate",
+    "violation_rate_margin", "max_violation", "continuous_collisions", "path_length",
+    "straight_length", "length_ratio", "contacts", "contact_steps", "contact_pairs",
+    "min_clearance_agent_agent", "min_clearance_agent_obstacle", "goals_reached",
+    "max_tracking_error", "executed_ok",
 )
 
 
@@ -144,6 +145,9 @@ def evaluate(scn: Scenario, trajectories: np.ndarray | None) -> dict:
                straight_length=straight, goals_reached=0, executed_ok=False)
     if trajectories is None:
         return row
+    if not np.all(np.isfinite(trajectories)):  # check's comparisons would pass NaN quietly
+        row["reason"] = "plan has non-finite waypoints; not checked or simulated"
+        return row
     from .constraints import check
     from .execute import simulate
     from .margins import inflated, resolve_margins
@@ -155,9 +159,6 @@ def evaluate(scn: Scenario, trajectories: np.ndarray | None) -> dict:
                max_violation=plain.max_violation, continuous_collisions=plain.continuous_collisions,
                path_length=plain.path_length,
                length_ratio=plain.path_length / straight if straight > 0 else None)
-    if not np.all(np.isfinite(trajectories)):
-        row["reason"] = "plan has non-finite waypoints; not simulated"
-        return row
     ex = simulate(scn, trajectories).to_json()
     row.update(contacts=ex["contacts"], contact_steps=ex["contact_steps"],
                contact_pairs=len({tuple(p["geoms"]) for p in ex["pairs"]}),
@@ -188,6 +189,7 @@ def run_one(task: tuple) -> dict:
         row.update(status="failed", reason=str(info.get("reason", "no plan")))
     else:
         row["reason"] = str(info.get("reason", ""))
+    t1 = time.perf_counter()
     try:
         figures = evaluate(scn, traj)
         note = figures.pop("reason", None)
@@ -196,6 +198,7 @@ def run_one(task: tuple) -> dict:
             row["reason"] = "; ".join(x for x in (row["reason"], note) if x)
     except Exception as err:
         return {**row, "status": "error", "reason": f"evaluation: {type(err).__name__}: {err}"}
+    row["eval_time_s"] = time.perf_counter() - t1
     return row
 
 
@@ -440,7 +443,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     for r in read_rows(rows_path):
         if r["status"] in ("ok", "failed"):
             done[_key(r)] = r
-    tasks = []
+    tasks, skipped = [], 0
     for s in loaded:
         for k, scn in enumerate(s.scenarios[:instances]):
             for m in methods:
@@ -449,6 +452,8 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
                     raise InputError(f"{rows_path}: holds rows of another --seed; choose another -o")
                 if prev is None:
                     tasks.append((s.name, k, m, instance_seed(seed, k), scn.to_dict()))
+                else:
+                    skipped += 1
     out_dir.mkdir(parents=True, exist_ok=True)
     if rows_path.exists() and rows_path.stat().st_size:
         with open(rows_path, "rb") as fh:
@@ -497,7 +502,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     result = {
         "format": "pdmsim.bench/1", "suites": [s.name for s in loaded], "methods": list(methods),
         "seed": seed, "instances": instances, "workers": workers, "rows": len(rows),
-        "rows_this_run": len(new_rows), "skipped_done": len(done), "wall_time_s": round(elapsed, 2),
+        "rows_this_run": len(new_rows), "skipped_done": skipped, "wall_time_s": round(elapsed, 2),
         "interrupted": interrupted, "unavailable": unavailable, "summary": summary,
     }
     write_text_atomic(out_dir / "rows.csv", _csv(rows, ROW_FIELDS))

@@ -171,3 +171,14 @@ def test_cylinder_polygon_contains_the_disc():
     # counter-clockwise (RVO2's convention for solid obstacles)
     x, y = poly[:, 0], poly[:, 1]
     assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
+
+
+def test_a_plan_with_non_finite_waypoints_is_not_a_success():
+    from pdmsim.bench import evaluate
+
+    scn = Scenario.from_dict(scenario_dict(obstacles=[]))
+    P = scn.straight_line()
+    P[0, 5] = np.nan
+    row = evaluate(scn, P)
+    assert row["planned"] and not row["success"] and not row["executed_ok"]
+    assert "non-finite" in row["reason"] and row["contacts"] is None
