@@ -27,6 +27,7 @@ Suite files (format ``pdmsim.suite/1``, written by ``scripts/make_suites.py``): 
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -38,6 +39,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 
@@ -50,6 +52,7 @@ SUITES_DIR = Path(__file__).resolve().parents[1] / "assets" / "suites"
 EXTRA_METHODS = ("project", "orca")
 DEFAULT_METHODS = ("pdm", "dm", "gdm", "pp", "project", "orca", "straight")
 ROWS = "rows.jsonl"
+EXECUTORS = ("process", "ray")
 
 # Row fields, in CSV column order (None where a plan or a simulation is missing).
 ROW_FIELDS = (
@@ -409,18 +412,79 @@ def _worker_init() -> None:
     _preload()
 
 
+def _ray_task(task: tuple) -> dict:
+    """``run_one`` in a Ray worker (single-threaded by the runtime env; imports done first)."""
+    _preload()
+    return run_one(task)
+
+
+@contextlib.contextmanager
+def _executor(tasks: list[tuple], workers: int, executor: str) -> Iterator[Iterator[dict]]:
+    """Yield an iterator of ``run_one(task)`` results in the order they finish.
+
+    ``process``: this process (workers = 1) or a fork pool of ``workers`` processes;
+    ``ray``: a local Ray instance with ``workers`` CPUs (started here unless one is running,
+    and shut down again). On an exception (Ctrl-C) the outstanding work is cancelled.
+    """
+    if executor == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise InputError("--executor ray: the ray package is not installed "
+                             "(pip install 'pdmsim[ray]')") from None
+        started = not ray.is_initialized()
+        if started:
+            threads = {v: "1" for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     runtime_env={"env_vars": threads})
+        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+        pending = [remote.remote(t) for t in tasks]
+
+        def finished():
+            nonlocal pending
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                yield ray.get(done[0])
+        try:
+            yield finished()
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            if started:
+                ray.shutdown()
+        return
+    if workers == 1 or len(tasks) <= 1:
+        _preload()
+        yield map(run_one, tasks)
+        return
+    pool = mp.get_context("fork").Pool(min(workers, len(tasks)), initializer=_worker_init)
+    try:
+        yield pool.imap_unordered(run_one, tasks, chunksize=1)
+    except BaseException:
+        pool.terminate()
+        raise
+    else:
+        pool.close()
+    finally:
+        pool.join()
+
+
 def default_workers() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
               instances: int | None = None, workers: int | None = None, seed: int = 0,
-              plots: bool = False, progress: bool = True) -> dict:
+              plots: bool = False, progress: bool = True, executor: str = "process") -> dict:
     """Run the benchmark (module docstring); returns the summary dict also written to disk.
 
     ``instances``: the first K instances of each suite (None: all). ``workers``: processes
-    (None: every core this process may use; 1: in this process).
+    (None: every core this process may use; 1: in this process). ``executor``: ``process``
+    (multiprocessing) or ``ray`` (a local Ray instance of ``workers`` CPUs; the optional
+    extra ``pdmsim[ray]``).
     """
+    if executor not in EXECUTORS:
+        raise InputError(f"--executor: unknown {executor!r}; choose from {', '.join(EXECUTORS)}")
     from planners.registry import ALL_METHODS  # noqa: F401 - fails early if planners is broken
 
     known = known_methods()
@@ -469,15 +533,8 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     t0 = time.perf_counter()
     bar = tqdm(total=len(tasks), unit="plan", disable=not progress, dynamic_ncols=True,
                desc="bench")
-    pool = None
     try:
-        with open(rows_path, "a") as fh:
-            if workers == 1 or len(tasks) <= 1:
-                _preload()
-                stream = map(run_one, tasks)
-            else:
-                pool = mp.get_context("fork").Pool(min(workers, len(tasks)), initializer=_worker_init)
-                stream = pool.imap_unordered(run_one, tasks, chunksize=1)
+        with open(rows_path, "a") as fh, _executor(tasks, workers, executor) as stream:
             for row in stream:
                 bar.update(1)
                 bar.set_postfix_str(f"{row['suite']} {row['method']}", refresh=False)
@@ -490,9 +547,6 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
         interrupted = True
     finally:
         bar.close()
-        if pool is not None:
-            (pool.terminate if interrupted else pool.close)()
-            pool.join()
     elapsed = time.perf_counter() - t0
     wanted = {(s.name, scn.name) for s in loaded for scn in s.scenarios[:instances]}
     rows = [r for r in read_rows(rows_path)
@@ -501,7 +555,8 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     summary = summarize(rows, methods)
     result = {
         "format": "pdmsim.bench/1", "suites": [s.name for s in loaded], "methods": list(methods),
-        "seed": seed, "instances": instances, "workers": workers, "rows": len(rows),
+        "seed": seed, "instances": instances, "workers": workers, "executor": executor,
+        "rows": len(rows),
         "rows_this_run": len(new_rows), "skipped_done": skipped, "wall_time_s": round(elapsed, 2),
         "interrupted": interrupted, "unavailable": unavailable, "summary": summary,
     }

@@ -98,6 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, help="processes (default: every core)")
     p.add_argument("--seed", type=int, default=0, help="base planner seed")
     p.add_argument("--plots", action="store_true", help="also write plots/SUITE.png")
+    p.add_argument("--executor", default="process", choices=("process", "ray"),
+                   help="worker processes (default) or a local Ray instance (pip install 'pdmsim[ray]')")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-o", "--out", required=True,
                    help="output folder: rows.jsonl, rows.csv, summary.*; rerun to resume")
@@ -231,7 +233,7 @@ def cmd_bench(a) -> int:
 
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     res = run_bench(a.suites, methods, a.out, instances=a.instances, workers=a.workers,
-                    seed=a.seed, plots=a.plots, progress=not a.no_progress)
+                    seed=a.seed, plots=a.plots, progress=not a.no_progress, executor=a.executor)
     print(summary_markdown(res["summary"]), end="")
     for m, why in res["unavailable"].items():
         print(f"unavailable: {m}: {why}", file=sys.stderr)

@@ -182,3 +182,16 @@ def test_a_plan_with_non_finite_waypoints_is_not_a_success():
     row = evaluate(scn, P)
     assert row["planned"] and not row["success"] and not row["executed_ok"]
     assert "non-finite" in row["reason"] and row["contacts"] is None
+
+
+def test_ray_executor_gives_the_rows_of_the_process_pool(tmp_path):
+    pytest.importorskip("ray")
+    suite = str(tiny_suite(tmp_path))
+    a = run_bench([suite], ["straight"], tmp_path / "a", workers=2, progress=False)
+    b = run_bench([suite], ["straight"], tmp_path / "b", workers=2, progress=False, executor="ray")
+    assert b["executor"] == "ray" and b["rows_this_run"] == 2
+    strip = lambda rows: sorted(({k: v for k, v in r.items() if not k.endswith("time_s")}  # noqa: E731
+                                 for r in rows), key=lambda r: r["instance"])
+    assert strip(read_rows(tmp_path / "a" / "rows.jsonl")) == strip(read_rows(tmp_path / "b" / "rows.jsonl"))
+    with pytest.raises(InputError, match="executor"):
+        run_bench([suite], ["straight"], tmp_path / "c", executor="dask", progress=False)
