@@ -491,6 +491,8 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     bad = [m for m in methods if m not in known]
     if bad or not methods:
         raise InputError(f"--methods: unknown {', '.join(bad) or '(none given)'}; choose from {', '.join(known)}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"--seed: must be an integer >= 0, got {seed!r}")
     if instances is not None and instances < 1:
         raise InputError(f"--instances: must be at least 1, got {instances}")
     workers = default_workers() if workers is None else workers

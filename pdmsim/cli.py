@@ -89,11 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=None, help="seconds per instance")
     _add_common_out(p)
 
+    from .bench import DEFAULT_METHODS
+
     p = sub.add_parser("bench", help="run methods on benchmark suites: check, execute, summarize")
     p.add_argument("suites", nargs="+", metavar="SUITE",
                    help="suite file, or a name in assets/suites/ (NC1 NC2 OD1 OD2 AS1 AS2 CS16 SCALE64)")
-    p.add_argument("--methods", default="pdm,dm,gdm,pp,project,orca,straight",
-                   help="comma-separated (default: pdm,dm,gdm,pp,project,orca,straight)")
+    p.add_argument("--methods", default=",".join(DEFAULT_METHODS),
+                   help=f"comma-separated (default: {','.join(DEFAULT_METHODS)})")
     p.add_argument("--instances", type=int, default=None, help="the first K instances of each suite")
     p.add_argument("--workers", type=int, default=None, help="processes (default: every core)")
     p.add_argument("--seed", type=int, default=0, help="base planner seed")
