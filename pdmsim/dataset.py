@@ -1,18 +1,27 @@
 """Training data the way the paper made it: generated instances solved by prioritized planning.
 
-``build_dataset(family, count, out)`` draws ``count`` instances of ``family`` with
-``pdmsim.generators.generate``, solves each with ``planners.classical.prioritized`` in worker
-processes (all cores by default), keeps the solved ones and writes
+``build_dataset(specs, count, out)`` draws ``count`` instances of each spec (``Spec``: a
+family and optionally its agent and obstacle counts, written ``FAMILY[:N[:M]]``) with
+``pdmsim.generators.generate``, solves each with ``planners.classical.prioritized`` in
+worker processes (all cores by default), smooths each solved plan while it stays feasible
+(``planners.classical.smooth``; ``smooth=False`` keeps the planner's lattice paths), and
+writes the solved ones to ``out``, one compressed npz (format ``pdmsim.dataset/1``, below),
+atomically. It returns a summary dict (attempted, solved, failures by reason, time, rate,
+path lengths before and after smoothing, per spec); writing it anywhere is the caller's job.
 
-- ``out``: one compressed npz (format ``pdmsim.dataset/1``, below), written atomically;
-- ``out`` with suffix ``.json``: a summary (attempted, solved, failures by reason, time, rate).
+Instance ``k`` of the build (numbered across the specs in order: spec ``j``'s instances are
+``j * count ... (j + 1) * count - 1``) uses seed ``instance_seed(seed, k)``, a 63-bit hash of
+(seed, k), for the generator and the planner alike, so the data do not depend on how the
+work is scheduled; kept instances are sorted by ``k``. (The planner's and the projection's
+time limits are what can make a rerun differ: an instance solved just before the limit on
+an idle machine may time out on a loaded one.)
 
-Instance ``k`` uses seed ``instance_seed(seed, k)``, for the generator and the planner alike,
-so the data do not depend on how the work is scheduled; kept instances are sorted by ``k``.
-(The planner's per-instance time limit is the one thing that can make a rerun differ: an
-instance solved just before the limit on an idle machine may time out on a loaded one.)
-Ctrl-C stops the workers and writes what was finished, then returns the summary with
-``interrupted: true``.
+``out`` only ever receives a complete build with at least one solved instance. Ctrl-C or
+SIGTERM stops the workers; what was solved goes to a new file beside ``out``
+(``partial_path``: ``NAME.partial.npz``, or ``NAME.partial.1.npz`` ... if taken, never
+replacing anything) and the summary says ``interrupted: true`` and names it. A build that
+solved nothing writes nothing. An existing ``out`` that is not a regular file (a symlink, a
+directory, a device) is refused before any work starts.
 
 npz layout, K kept instances, padded to Nmax agents, Mmax obstacles, Hmax waypoints (float
 padding is NaN, integer padding 0; ``n_agents``/``n_obstacles``/``horizon`` give the real sizes):
@@ -20,29 +29,39 @@ padding is NaN, integer padding 0; ``n_agents``/``n_obstacles``/``horizon`` give
 ====================  ===================  =============================================
 key                   shape                meaning
 ====================  ===================  =============================================
-format, family        ()                   ``"pdmsim.dataset/1"``, the family name
+format, family        ()                   ``"pdmsim.dataset/1"``; the family, or
+                                           ``"mixed"`` when the build spans several
 base_seed             ()                   the ``seed`` given to ``build_dataset``
 index, seed           (K,) int64           instance number in the build, its seed
+families, specs       (K,) str             each instance's family and spec (FAMILY:N:M)
 n_agents, n_obstacles (K,) int64
 horizon               (K,) int64           H; ``dt`` (K,) float [s]
 workspace             (K, 2, 2)            [[xmin, ymin], [xmax, ymax]] [m]
-trajectories          (K, Nmax, Hmax, 2)   the plan [m]
+trajectories          (K, Nmax, Hmax, 2)   the plan [m] (smoothed where ``smoothed``)
 starts, goals         (K, Nmax, 2)         [m]
 radii, vmax           (K, Nmax)            [m], [m/s]
 obstacle_centers      (K, Mmax, 2)         [m]; ``obstacle_radii`` (K, Mmax) [m]
 time_s, restarts,     (K,)                 planner statistics (float, int, int)
 expanded
 stats_json            (K,) str             every planner statistic, as JSON
+length_before,        (K,) float           total path length of the planner's plan and
+length_after                               of the stored one [m]
+smoothed              (K,) bool            the stored plan is the smoothed one
+smooth_passes         ()  int              smoothing passes (0: smoothing was off)
 ====================  ===================  =============================================
 
-``load_dataset(path)`` gives the instances back as ``Instance`` objects (Scenario + plan).
+The keys from ``families`` to ``smooth_passes`` (``families``, ``specs``, the lengths,
+``smoothed``, ``smooth_passes``) are additions; ``load_dataset`` reads files without them.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
 import signal
+import stat
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,11 +69,15 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .fileio import atomic_path, write_json_atomic
+from .fileio import atomic_path
 from .scenario import Scenario
 
 FORMAT = "pdmsim.dataset/1"
-DEFAULT_TIME_LIMIT = 30.0  # seconds per instance
+DEFAULT_TIME_LIMIT = 30.0  # seconds per instance (the planner)
+MAX_TIME_LIMIT = 3600.0  # seconds per instance
+MAX_COUNT = 1_000_000  # instances per spec (about 12 h of obstacle-dense maps on 2 cores)
+MAX_SEED = 2**63 - 1
+MAX_WORKERS = 256
 
 
 def instance_seed(base_seed: int, index: int) -> int:
@@ -63,80 +86,210 @@ def instance_seed(base_seed: int, index: int) -> int:
     return int(state >> np.uint64(1))
 
 
-def summary_path(out: str | Path) -> Path:
-    """Where the JSON summary of the dataset ``out`` goes: the same name with suffix ``.json``."""
-    return Path(out).with_suffix(".json")
+@dataclass(frozen=True)
+class Spec:
+    """What to generate: a family and its agent / obstacle counts (None: the family's default)."""
+
+    family: str
+    n_agents: int | None = None
+    n_obstacles: int | None = None
+
+    def __str__(self) -> str:
+        parts = [self.family]
+        if self.n_agents is not None or self.n_obstacles is not None:
+            parts.append("" if self.n_agents is None else str(self.n_agents))
+        if self.n_obstacles is not None:
+            parts.append(str(self.n_obstacles))
+        return ":".join(parts)
+
+
+def parse_spec(text: str) -> Spec:
+    """``FAMILY[:N[:M]]`` -> Spec; an empty N means the family's default (``agent-dense::0``)."""
+    from .generators import FAMILIES
+
+    parts = str(text).split(":")
+    if len(parts) > 3 or parts[0] not in FAMILIES:
+        raise InputError(f"spec {text!r}: expected FAMILY[:AGENTS[:OBSTACLES]] with FAMILY one of "
+                         f"{', '.join(FAMILIES)}")
+    counts = []
+    for name, value in zip(("agents", "obstacles"), parts[1:]):
+        if value == "":
+            counts.append(None)
+            continue
+        try:
+            counts.append(int(value))
+        except ValueError:
+            raise InputError(f"spec {text!r}: {name}: expected an integer, got {value!r}") from None
+    counts += [None] * (2 - len(counts))
+    return Spec(parts[0], *counts)
 
 
 @dataclass
 class Instance:
-    """One kept instance: its scenario, the plan ``trajectories`` (N, H, 2) [m], and provenance."""
+    """One kept instance: its scenario, the plan ``trajectories`` (N, H, 2) [m], and provenance.
+
+    ``length_before`` / ``length_after`` [m]: total path length of the planner's plan and of
+    ``trajectories``; ``smoothed``: ``trajectories`` is the smoothed plan.
+    """
 
     scenario: Scenario
     trajectories: np.ndarray
     index: int
     seed: int
     stats: dict
+    spec: str = ""
+    length_before: float = float("nan")
+    length_after: float = float("nan")
+    smoothed: bool = False
 
 
 # ------------------------------------------------------------------ one instance
 
 def _solve(task: tuple) -> dict:
-    """Generate and solve one instance (runs in a worker). Returns a plain dict of results."""
+    """Generate, solve and smooth one instance (runs in a worker). Returns a plain dict."""
     from planners.classical.prioritized import plan_prioritized
 
+    from .constraints import path_length
     from .generators import generate
 
-    family, index, seed, n_agents, n_obstacles, time_limit, margin = task
+    spec, index, seed, time_limit, margin, smooth = task
     t0 = time.perf_counter()
+    base = {"index": index, "seed": seed, "spec": str(spec), "solved": False}
     try:
-        scn = generate(family, seed=seed, n_agents=n_agents, n_obstacles=n_obstacles)
+        scn = generate(spec.family, seed=seed, n_agents=spec.n_agents, n_obstacles=spec.n_obstacles)
     except InputError as err:
-        return {"index": index, "seed": seed, "solved": False, "reason": f"generator: {err}",
-                "time_s": time.perf_counter() - t0}
+        return {**base, "reason": f"generator: {err}", "time_s": time.perf_counter() - t0}
     res = plan_prioritized(scn, seed=seed, time_limit=time_limit, margin=margin)
-    out = {"index": index, "seed": seed, "solved": res.solved, "stats": res.stats,
-           "reason": res.stats.get("reason", ""), "time_s": time.perf_counter() - t0}
+    out = {**base, "solved": res.solved, "stats": res.stats, "reason": res.stats.get("reason", "")}
     if res.solved:
-        out["scenario"] = scn
-        out["trajectories"] = res.trajectories
+        X = res.trajectories
+        length = float(path_length(X))
+        out.update(scenario=scn, trajectories=X, length_before=length, length_after=length,
+                   smoothed=False, smooth_reason="off")
+        if smooth:
+            from planners.classical.smooth import smooth_plan
+
+            sm = smooth_plan(scn, X, margin=margin)
+            out.update(trajectories=sm.trajectories, length_after=sm.length_after,
+                       smoothed=sm.smoothed, smooth_reason=sm.reason, smooth_time_s=sm.time_s)
+    out["time_s"] = time.perf_counter() - t0
     return out
 
 
-def _ignore_sigint() -> None:
-    # Workers leave Ctrl-C to the parent, which terminates them and saves what is done.
+def _worker_init() -> None:
+    # Workers leave Ctrl-C and SIGTERM to the parent, which terminates them (SIGTERM,
+    # default action) and saves what is done.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt in this (main) thread, so it ends like Ctrl-C."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+# ------------------------------------------------------------------ checks before the work
+
+def _integer(x, name: str, lo: int, hi: int) -> int:
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not lo <= x <= hi:
+        raise InputError(f"{name}: must be an integer from {lo} to {hi}, got {x!r}")
+    return int(x)
+
+
+def check_output(path: str | Path, name: str = "output") -> Path:
+    """``path`` as a Path if it may be written: absent, or a regular file (not a symlink)."""
+    p = Path(path)
+    try:
+        st = os.lstat(p)
+    except FileNotFoundError:
+        return p
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a symlink" if stat.S_ISLNK(st.st_mode) else "a directory" if stat.S_ISDIR(st.st_mode)
+                else "not a regular file")
+        raise InputError(f"{name}: {p}: exists and is {kind}; refusing to write there")
+    return p
+
+
+def _normalise_specs(specs, n_agents, n_obstacles) -> list[Spec]:
+    items = [specs] if isinstance(specs, (str, Spec)) else list(specs)
+    if not items:
+        raise InputError("specs: give at least one FAMILY[:AGENTS[:OBSTACLES]]")
+    out = []
+    for s in items:
+        s = s if isinstance(s, Spec) else parse_spec(s)
+        out.append(Spec(s.family, n_agents if s.n_agents is None else s.n_agents,
+                        n_obstacles if s.n_obstacles is None else s.n_obstacles))
+    return out
+
+
+def _probe(spec: Spec, seed: int) -> None:
+    """Refuse a spec whose counts the generator rejects (its message names the field)."""
+    from .generators import generate
+
+    try:
+        generate(spec.family, seed=seed, n_agents=spec.n_agents, n_obstacles=spec.n_obstacles)
+    except InputError as err:
+        if str(err).split(":")[0] in ("n_agents", "n_obstacles", "seed"):
+            raise InputError(f"spec {spec}: {err}") from None
+        # any other refusal (no solvable draw for this seed) is one failed instance, not bad input
 
 
 # ------------------------------------------------------------------ the build
 
-def build_dataset(family: str, count: int, out: str | Path, *, seed: int = 0,
+def build_dataset(specs, count: int, out: str | Path, *, seed: int = 0,
                   workers: int | None = None, n_agents: int | None = None,
                   n_obstacles: int | None = None, time_limit: float = DEFAULT_TIME_LIMIT,
-                  margin: float | None = None, progress: bool = True) -> dict:
+                  margin: float | None = None, smooth: bool = True, progress: bool = True) -> dict:
     """Build the dataset described in the module docstring; returns the summary dict.
 
-    ``workers``: processes (None: every core this process may use; 1: in this process).
-    ``time_limit`` [s] per instance; ``margin`` [m] as ``plan_prioritized`` (None: the
-    tracker's bound). ``progress`` shows a tqdm bar (solved count, ETA) on stderr.
+    ``specs``: a family name, a ``FAMILY[:N[:M]]`` string, a ``Spec``, or a list of them;
+    ``n_agents`` / ``n_obstacles`` fill in the counts a spec leaves open. ``count``:
+    instances per spec. ``workers``: processes (None: every core this process may use; 1: in
+    this process). ``time_limit`` [s] per instance for the planner; ``margin`` [m] as
+    ``plan_prioritized`` (None: the tracker's bound), kept by the smoothing too.
+    ``progress`` shows a tqdm bar (solved count, ETA) on stderr. Bad arguments raise
+    ``InputError`` before anything runs or is written.
     """
-    from .generators import FAMILIES
-
-    if family not in FAMILIES:
-        raise InputError(f"family: unknown {family!r}; expected one of {', '.join(FAMILIES)}")
-    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-        raise InputError(f"count: must be a positive integer, got {count!r}")
+    specs = _normalise_specs(specs, n_agents, n_obstacles)
+    count = _integer(count, "count", 1, MAX_COUNT)
+    seed = _integer(seed, "seed", 0, MAX_SEED)
     if workers is None:
         workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise InputError(f"workers: must be a positive integer, got {workers!r}")
-    if not (time_limit > 0):
-        raise InputError(f"time_limit: must be positive, got {time_limit!r}")
+    workers = _integer(workers, "workers", 1, MAX_WORKERS)
+    if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float)) \
+            or not (0 < time_limit <= MAX_TIME_LIMIT):
+        raise InputError(f"time_limit: must be a number of seconds above 0 and at most "
+                         f"{MAX_TIME_LIMIT:g}, got {time_limit!r}")
+    out = check_output(out)
+    if out.suffix != ".npz":
+        raise InputError(f"output: {out}: expected a .npz file name")
+    for j, spec in enumerate(specs):
+        _probe(spec, instance_seed(seed, j * count))
+
+    with _sigterm_as_interrupt():
+        return _build(specs, count, out, seed, workers, float(time_limit), margin, bool(smooth), progress)
+
+
+def _build(specs, count, out, seed, workers, time_limit, margin, smooth, progress) -> dict:
     from tqdm import tqdm
 
-    workers = min(int(workers), int(count))
-    tasks = [(family, k, instance_seed(seed, k), n_agents, n_obstacles, float(time_limit), margin)
-             for k in range(int(count))]
+    from planners.classical.smooth import DEFAULT_PASSES
+
+    tasks = [(spec, j * count + k, instance_seed(seed, j * count + k), time_limit, margin, smooth)
+             for j, spec in enumerate(specs) for k in range(count)]
+    workers = min(workers, len(tasks))
     results: dict[int, dict] = {}
     interrupted = False
     t0 = time.perf_counter()
@@ -146,7 +299,7 @@ def build_dataset(family: str, count: int, out: str | Path, *, seed: int = 0,
         if workers == 1:
             stream = map(_solve, tasks)
         else:
-            pool = mp.get_context("fork").Pool(workers, initializer=_ignore_sigint)
+            pool = mp.get_context("fork").Pool(workers, initializer=_worker_init)
             stream = pool.imap_unordered(_solve, tasks, chunksize=1)
         for r in stream:
             results[r["index"]] = r
@@ -164,29 +317,89 @@ def build_dataset(family: str, count: int, out: str | Path, *, seed: int = 0,
             pool.join()
     elapsed = time.perf_counter() - t0
     kept = [results[k] for k in sorted(results) if results[k]["solved"]]
-    write_npz(out, family, seed, kept)
-    reasons: dict[str, int] = {}
-    for r in results.values():
-        if not r["solved"]:
-            key = r["reason"].split(" (")[0]
-            reasons[key] = reasons.get(key, 0) + 1
-    summary = {
-        "format": FORMAT, "family": family, "file": str(out), "base_seed": int(seed),
-        "requested": int(count), "attempted": len(results), "solved": len(kept),
-        "solved_fraction": len(kept) / len(results) if results else 0.0,
+    passes = DEFAULT_PASSES if smooth else 0
+    written = None
+    if kept:
+        if interrupted:
+            written = _write_new(partial_path(out), specs, seed, kept, passes)
+        else:
+            check_output(out)  # still a regular file (or absent) after the build
+            write_npz(out, specs, seed, kept, passes)
+            written = out
+    return _summary(specs, count, out, written, seed, results, kept, interrupted, workers,
+                    time_limit, smooth, elapsed)
+
+
+def partial_path(out: str | Path) -> Path:
+    """Where an interrupted build of ``out`` goes first: ``NAME.partial.npz`` beside it."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}.partial.npz")
+
+
+def _write_new(first: Path, specs, seed, kept, passes) -> Path:
+    """Write the npz to ``first`` or, if that name is taken, NAME.partial.1.npz, ...;
+    never replacing a file (a hard link of the finished temporary file claims the name)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{first.stem}.", suffix=".npz", dir=first.parent)
+    os.close(fd)
+    try:
+        write_npz(tmp, specs, seed, kept, passes)
+        for n in range(1000):
+            target = first if n == 0 else first.with_name(f"{first.stem}.{n}.npz")
+            try:
+                os.link(tmp, target)
+                return target
+            except FileExistsError:
+                continue
+        raise InputError(f"output: {first}: no free name for the partial file")
+    finally:
+        os.unlink(tmp)
+
+
+def _summary(specs, count, out, written, seed, results, kept, interrupted, workers, time_limit,
+             smooth, elapsed) -> dict:
+    def reasons(rs, key, ok):
+        d: dict[str, int] = {}
+        for r in rs:
+            if not ok(r):
+                k = r[key].split(" (")[0]
+                d[k] = d.get(k, 0) + 1
+        return d
+
+    def lengths(rs):
+        return {"smoothed": sum(r["smoothed"] for r in rs),
+                "length_before_m": round(sum(r["length_before"] for r in rs), 4),
+                "length_after_m": round(sum(r["length_after"] for r in rs), 4)}
+
+    per_spec = []
+    for spec in specs:
+        rs = [r for r in results.values() if r["spec"] == str(spec)]
+        ks = [r for r in kept if r["spec"] == str(spec)]
+        per_spec.append({"spec": str(spec), "attempted": len(rs), "solved": len(ks), **lengths(ks)})
+    families = sorted({s.family for s in specs})
+    smooth_times = [r["smooth_time_s"] for r in kept if "smooth_time_s" in r]
+    return {
+        "format": FORMAT, "family": families[0] if len(families) == 1 else "mixed",
+        "specs": per_spec, "file": None if written is None else str(written),
+        "output": str(out), "partial": bool(interrupted and written is not None),
+        "base_seed": int(seed), "requested": int(count) * len(specs), "attempted": len(results),
+        "solved": len(kept), "solved_fraction": len(kept) / len(results) if results else 0.0,
         "interrupted": interrupted, "workers": workers, "time_limit_s": float(time_limit),
         "time_s": round(elapsed, 3),
         "instances_per_hour": round(3600.0 * len(results) / elapsed, 1) if elapsed > 0 else None,
         "median_plan_time_s": (float(np.median([r["time_s"] for r in results.values()]))
                                if results else None),
-        "failures": reasons,
+        "failures": reasons(results.values(), "reason", lambda r: r["solved"]),
+        "smoothing": {"on": smooth, **lengths(kept),
+                      "refused": reasons(kept, "smooth_reason", lambda r: r["smoothed"]) if smooth else {},
+                      "median_time_s": float(np.median(smooth_times)) if smooth_times else None},
     }
-    write_json_atomic(summary_path(out), summary)
-    return summary
 
 
-def write_npz(out: str | Path, family: str, base_seed: int, kept: list[dict]) -> None:
-    """Write kept results (dicts with scenario, trajectories, index, seed, stats) atomically."""
+def write_npz(out: str | Path, specs, base_seed: int, kept: list[dict], smooth_passes: int = 0) -> None:
+    """Write kept results atomically: dicts with scenario, trajectories, index, seed, stats
+    and optionally spec, length_before, length_after, smoothed. ``specs``: the build's Specs
+    (or one family name)."""
+    specs = _normalise_specs(specs, None, None)
     K = len(kept)
     scns = [r["scenario"] for r in kept]
     nmax = max((s.n_agents for s in scns), default=0)
@@ -210,16 +423,27 @@ def write_npz(out: str | Path, family: str, base_seed: int, kept: list[dict]) ->
         arr["workspace"][k] = s.workspace
         arr["dt"][k] = s.dt
     ints = lambda vals: np.array(vals, dtype=np.int64).reshape(K)  # noqa: E731
+    floats = lambda vals: np.array(vals, dtype=float).reshape(K)  # noqa: E731
+    strs = lambda vals: np.array(vals, dtype=str).reshape(K)  # noqa: E731
+    lengths = [float(np.linalg.norm(np.diff(r["trajectories"], axis=1), axis=-1).sum()) for r in kept]
+    families = sorted({s.family for s in specs})
     arr.update(
-        format=np.array(FORMAT), family=np.array(family), base_seed=np.array(int(base_seed)),
+        format=np.array(FORMAT), family=np.array(families[0] if len(families) == 1 else "mixed"),
+        base_seed=np.array(int(base_seed)),
         index=ints([r["index"] for r in kept]), seed=ints([r["seed"] for r in kept]),
+        families=strs([s.family for s in scns]),
+        specs=strs([r.get("spec", s.family) for r, s in zip(kept, scns)]),
         n_agents=ints([s.n_agents for s in scns]), n_obstacles=ints([s.n_obstacles for s in scns]),
         horizon=ints([s.horizon for s in scns]),
-        time_s=np.array([r["stats"].get("time_s", np.nan) for r in kept], float).reshape(K),
+        time_s=floats([r["stats"].get("time_s", np.nan) for r in kept]),
         restarts=ints([r["stats"].get("restarts", 0) for r in kept]),
         expanded=ints([r["stats"].get("expanded", 0) for r in kept]),
-        stats_json=np.array([json.dumps(r["stats"]) for r in kept], dtype=str).reshape(K),
-        names=np.array([s.name for s in scns], dtype=str).reshape(K),
+        stats_json=strs([json.dumps(r["stats"]) for r in kept]),
+        names=strs([s.name for s in scns]),
+        length_before=floats([r.get("length_before", L) for r, L in zip(kept, lengths)]),
+        length_after=floats(lengths),
+        smoothed=np.array([bool(r.get("smoothed", False)) for r in kept], dtype=bool).reshape(K),
+        smooth_passes=np.array(int(smooth_passes)),
     )
     with atomic_path(out) as tmp:
         # A file object, not a name: np.savez would append ".npz" to a name without it.
@@ -239,16 +463,24 @@ def load_dataset(path: str | Path) -> list[Instance]:
         if "format" not in z.files or str(z["format"]) != FORMAT:
             raise InputError(f"{path}: format: expected {FORMAT!r}")
         d = {k: z[k] for k in z.files}
-    family = str(d["family"])
+    K = len(d["index"])
+    families = d.get("families", np.full(K, str(d["family"])))
     out = []
-    for k in range(len(d["index"])):
+    for k in range(K):
         n, m, h = int(d["n_agents"][k]), int(d["n_obstacles"][k]), int(d["horizon"][k])
         scn = Scenario(
-            name=str(d["names"][k]), family=family, workspace=d["workspace"][k].copy(), horizon=h,
-            dt=float(d["dt"][k]), starts=d["starts"][k, :n].copy(), goals=d["goals"][k, :n].copy(),
-            radii=d["radii"][k, :n].copy(), vmax=d["vmax"][k, :n].copy(),
+            name=str(d["names"][k]), family=str(families[k]), workspace=d["workspace"][k].copy(),
+            horizon=h, dt=float(d["dt"][k]), starts=d["starts"][k, :n].copy(),
+            goals=d["goals"][k, :n].copy(), radii=d["radii"][k, :n].copy(),
+            vmax=d["vmax"][k, :n].copy(),
             obstacle_centers=d["obstacle_centers"][k, :m].reshape(m, 2).copy(),
             obstacle_radii=d["obstacle_radii"][k, :m].copy())
-        out.append(Instance(scn, d["trajectories"][k, :n, :h].copy(), int(d["index"][k]),
-                            int(d["seed"][k]), json.loads(str(d["stats_json"][k]))))
+        X = d["trajectories"][k, :n, :h].copy()
+        length = float(np.linalg.norm(np.diff(X, axis=1), axis=-1).sum())
+        out.append(Instance(
+            scn, X, int(d["index"][k]), int(d["seed"][k]), json.loads(str(d["stats_json"][k])),
+            spec=str(d["specs"][k]) if "specs" in d else scn.family,
+            length_before=float(d["length_before"][k]) if "length_before" in d else length,
+            length_after=float(d["length_after"][k]) if "length_after" in d else length,
+            smoothed=bool(d["smoothed"][k]) if "smoothed" in d else False))
     return out
