@@ -229,8 +229,11 @@ def _normalise_specs(specs, n_agents, n_obstacles) -> list[Spec]:
     out = []
     for s in items:
         s = s if isinstance(s, Spec) else parse_spec(s)
-        out.append(Spec(s.family, n_agents if s.n_agents is None else s.n_agents,
-                        n_obstacles if s.n_obstacles is None else s.n_obstacles))
+        s = Spec(s.family, n_agents if s.n_agents is None else s.n_agents,
+                 n_obstacles if s.n_obstacles is None else s.n_obstacles)
+        if s in out:
+            raise InputError(f"spec {s}: given twice; use a larger count instead")
+        out.append(s)
     return out
 
 

@@ -187,6 +187,7 @@ def _refused(capsys, argv, tmp_path, before) -> str:
     (["narrow-corridor:3"], "even"),
     (["circle-swap", "--obstacles", "11"], "n_obstacles"),
     (["no-such-family"], "spec"),
+    (["obstacle-dense:4", "obstacle-dense", "--agents", "4"], "twice"),
     (["obstacle-dense", "--seed", "-1"], "--seed"),
     (["obstacle-dense", "--seed", str(2**63)], "--seed"),
     (["obstacle-dense", "--time-limit", "inf"], "3600"),
