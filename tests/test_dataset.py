@@ -267,12 +267,12 @@ def test_partial_files_never_replace_a_file(tmp_path, small):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.partial.1.npz", "d.partial.npz"]
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(tmp_path, sig):
+@pytest.mark.parametrize("sig,workers", [(signal.SIGINT, 1), (signal.SIGTERM, 2)])
+def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(tmp_path, sig, workers):
     out, data = _existing(tmp_path)
     code = ("import sys; from pdmsim.cli import main; "
             f"sys.exit(main(['dataset', 'obstacle-dense', '--count', '400', '--seed', '3', "
-            f"'--workers', '1', '-o', {str(out)!r}]))")
+            f"'--workers', '{workers}', '-o', {str(out)!r}]))")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env=env, cwd=ROOT)
