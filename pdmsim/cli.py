@@ -27,8 +27,6 @@ def _add_common_out(p, required=True):
 def build_parser() -> argparse.ArgumentParser:
     from planners.registry import ALL_METHODS
 
-    from .dataset import DEFAULT_TIME_LIMIT, MAX_COUNT, MAX_TIME_LIMIT, MAX_WORKERS
-
     ap = _Parser(prog="pdmsim",
                  description="Plan collision-free trajectories for teams of disc robots and prove "
                              "them in MuJoCo.",
@@ -80,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--family", default="obstacle-dense", help="family to generate (default: obstacle-dense)")
     p.add_argument("--method", default=None, help="planner (default: the best one present)")
     p.add_argument("--seed", type=int, default=0, help="seed for the generator and the planner")
+
+    from .dataset import DEFAULT_TIME_LIMIT, MAX_COUNT, MAX_TIME_LIMIT, MAX_WORKERS
 
     p = sub.add_parser(
         "dataset", help="build a training dataset with the prioritized planner",
