@@ -17,7 +17,8 @@ from .scenario import Scenario
 
 TOL = 1e-6  # metres
 DENSE_PAIRS = 20_000  # segment pairs tested all at once (active sets, free-path tests); a KD-tree above
-KINDS = ("endpoints", "velocity", "agent_agent", "agent_obstacle", "workspace")
+KINDS = ("endpoints", "velocity", "agent_agent", "agent_obstacle", "workspace", "acceleration")
+# "acceleration" is present only where some agent carries amax (DESIGN.md)
 
 
 def closest_approach(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -42,7 +43,9 @@ def violation_amounts(s: Scenario, P: np.ndarray) -> dict[str, np.ndarray]:
     """Per-constraint violation amounts [m] for plans P (..., N, H, 2).
 
     Shapes: endpoints (..., N, 2) [start, goal]; velocity (..., N, H-1);
-    agent_agent (..., H, N(N-1)/2); agent_obstacle (..., N, H, M); workspace (..., N, H).
+    agent_agent (..., H, N(N-1)/2); agent_obstacle (..., N, H, M); workspace (..., N, H);
+    and, only when some agent carries amax, acceleration (..., N_a, H) for those N_a agents
+    (``accel_excess``).
     """
     P = np.asarray(P, dtype=float)
     r = s.radii
@@ -60,7 +63,24 @@ def violation_amounts(s: Scenario, P: np.ndarray) -> dict[str, np.ndarray]:
     lo, hi = s.workspace
     rr = r[:, None, None]
     ws = np.maximum((lo + rr) - P, P - (hi - rr)).max(axis=-1)
-    return {"endpoints": ends, "velocity": vel, "agent_agent": aa, "agent_obstacle": ao, "workspace": ws}
+    out = {"endpoints": ends, "velocity": vel, "agent_agent": aa, "agent_obstacle": ao, "workspace": ws}
+    if s.has_amax.any():
+        out["acceleration"] = accel_excess(s, P)[..., s.has_amax, :]
+    return out
+
+
+def second_differences(P: np.ndarray) -> np.ndarray:
+    """(..., N, H, 2): P[h+1] - 2 P[h] + P[h-1] for h = 0 .. H-1 of P (..., N, H, 2), at rest
+    before the start and after the goal (P[-1] = P[0], P[H] = P[H-1])."""
+    P = np.asarray(P, dtype=float)
+    Pp = np.concatenate([P[..., :1, :], P, P[..., -1:, :]], axis=-2)
+    return Pp[..., 2:, :] - 2.0 * Pp[..., 1:-1, :] + Pp[..., :-2, :]
+
+
+def accel_excess(s: Scenario, P: np.ndarray) -> np.ndarray:
+    """(..., N, H) [m]: how far each second difference of P exceeds amax * dt^2 (-inf for
+    agents without amax)."""
+    return np.linalg.norm(second_differences(P), axis=-1) - s.accel_limits[:, None]
 
 
 def speed_excess(s: Scenario, P: np.ndarray) -> np.ndarray:
@@ -148,6 +168,11 @@ def _details(s: Scenario, amounts: dict, aa: np.ndarray, ao: np.ndarray, limit: 
         out.append((amounts["endpoints"][i, e], f"agent {i}: {'start' if e == 0 else 'goal'} missed by {amounts['endpoints'][i, e]:.3g} m"))
     for i, h in zip(*np.nonzero(amounts["velocity"] > TOL)):
         out.append((amounts["velocity"][i, h], f"agent {i}: step {h}->{h + 1} exceeds vmax*dt by {amounts['velocity'][i, h]:.3g} m"))
+    if "acceleration" in amounts:
+        ia = np.flatnonzero(s.has_amax)
+        for k, h in zip(*np.nonzero(amounts["acceleration"] > TOL)):
+            out.append((amounts["acceleration"][k, h], f"agent {ia[k]}: waypoint {h} turns or brakes harder than "
+                        f"amax*dt^2 by {amounts['acceleration'][k, h]:.3g} m"))
     for h, p in zip(*np.nonzero(amounts["agent_agent"] > TOL)):
         out.append((amounts["agent_agent"][h, p], f"agents {i_idx[p]} and {j_idx[p]} overlap by {amounts['agent_agent'][h, p]:.3g} m at waypoint {h}"))
     for i, h, k in zip(*np.nonzero(amounts["agent_obstacle"] > TOL)):

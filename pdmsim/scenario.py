@@ -5,6 +5,8 @@ Units are metres and seconds. Arrays, N agents and M obstacles:
 - ``workspace``  (2, 2)  ``[[xmin, ymin], [xmax, ymax]]``
 - ``starts``, ``goals``  (N, 2)
 - ``radii``, ``vmax``    (N,)    disc radius [m], maximum speed [m/s]
+- ``amax``               (N,)    acceleration limit [m/s^2]; ``inf`` for an agent without one
+                                 (the optional ``amax`` key: absent means unlimited, as in the paper)
 - ``obstacle_centers``   (M, 2)
 - ``obstacle_radii``     (M,)
 """
@@ -24,6 +26,7 @@ TOL = 1e-6  # metres; the same tolerance as the constraint check
 
 _TOP_KEYS = {"format", "name", "family", "workspace", "horizon", "dt", "agents", "obstacles"}
 _AGENT_KEYS = {"start", "goal", "radius", "vmax"}
+_AGENT_OPTIONAL = {"amax"}
 _OBSTACLE_KEYS = {"center", "radius"}
 
 
@@ -40,6 +43,24 @@ class Scenario:
     vmax: np.ndarray
     obstacle_centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     obstacle_radii: np.ndarray = field(default_factory=lambda: np.zeros((0,)))
+    amax: np.ndarray | None = None  # (N,); None: no agent has a limit (all inf)
+
+    def __post_init__(self):
+        n = len(self.starts)
+        a = np.full(n, np.inf) if self.amax is None else np.broadcast_to(
+            np.asarray(self.amax, dtype=float), (n,)).copy()
+        object.__setattr__(self, "amax", a)
+
+    @property
+    def has_amax(self) -> np.ndarray:
+        """(N,) bool: the agents that carry an acceleration limit."""
+        return np.isfinite(self.amax)
+
+    @property
+    def accel_limits(self) -> np.ndarray:
+        """(N,) the largest second difference |x(h+1) - 2 x(h) + x(h-1)| = amax * dt^2 [m]
+        (inf for agents without amax)."""
+        return self.amax * self.dt ** 2
 
     @property
     def n_agents(self) -> int:
@@ -68,8 +89,9 @@ class Scenario:
             "horizon": int(self.horizon),
             "dt": float(self.dt),
             "agents": [
-                {"start": s.tolist(), "goal": g.tolist(), "radius": float(r), "vmax": float(v)}
-                for s, g, r, v in zip(self.starts, self.goals, self.radii, self.vmax)
+                {"start": s.tolist(), "goal": g.tolist(), "radius": float(r), "vmax": float(v),
+                 **({"amax": float(a)} if math.isfinite(a) else {})}
+                for s, g, r, v, a in zip(self.starts, self.goals, self.radii, self.vmax, self.amax)
             ],
             "obstacles": [
                 {"center": c.tolist(), "radius": float(r)}
@@ -154,14 +176,15 @@ def _parse(d, src: str) -> Scenario:
 
     if not isinstance(d["agents"], list) or not d["agents"]:
         raise InputError(f"{src}: agents: expected a non-empty list")
-    starts, goals, radii, vmax = [], [], [], []
+    starts, goals, radii, vmax, amax = [], [], [], [], []
     for i, a in enumerate(d["agents"]):
         w = f"{src}: agent {i}"
-        check_keys(a, _AGENT_KEYS, w)
+        check_keys(a, _AGENT_KEYS, w, _AGENT_OPTIONAL)
         starts.append(_point(a["start"], f"{w}: start"))
         goals.append(_point(a["goal"], f"{w}: goal"))
         radii.append(_positive(a["radius"], f"{w}: radius"))
         vmax.append(_positive(a["vmax"], f"{w}: vmax"))
+        amax.append(_positive(a["amax"], f"{w}: amax") if "amax" in a else math.inf)
     if not isinstance(d["obstacles"], list):
         raise InputError(f"{src}: obstacles: expected a list")
     centers, orad = [], []
@@ -175,6 +198,7 @@ def _parse(d, src: str) -> Scenario:
         name=d["name"], family=d["family"], workspace=workspace, horizon=h, dt=dt,
         starts=np.array(starts), goals=np.array(goals), radii=np.array(radii), vmax=np.array(vmax),
         obstacle_centers=np.array(centers).reshape(-1, 2), obstacle_radii=np.array(orad),
+        amax=np.array(amax),
     )
     _check_geometry(scn, src)
     return scn
@@ -203,3 +227,33 @@ def _check_geometry(s: Scenario, src: str) -> None:
     if far.size:
         i = int(far[0])
         raise InputError(f"{src}: agent {i}: goal is {dist[i]:.4g} m from start, more than (H-1)*vmax*dt = {reach[i]:.4g} m")
+    T = (s.horizon - 1) * s.dt
+    need = rest_to_rest_time(np.maximum(dist - TOL, 0.0), s.vmax, s.amax)
+    slow = np.flatnonzero(need > T * (1 + 1e-9))
+    if slow.size:
+        i = int(slow[0])
+        raise InputError(f"{src}: agent {i}: amax: the goal is {dist[i]:.4g} m away, which takes at least "
+                         f"{need[i]:.4g} s from rest to rest at vmax {s.vmax[i]:g} and amax {s.amax[i]:g}, "
+                         f"more than (H-1)*dt = {T:.4g} s")
+
+
+def rest_to_rest_time(dist, vmax, amax) -> np.ndarray:
+    """(N,) the least time [s] to move ``dist`` [m] in a straight line from rest to rest with
+    |v| <= vmax and |a| <= amax (bang-bang: a triangular profile when dist <= vmax^2 / amax,
+    else trapezoidal). amax = inf gives dist / vmax.
+
+    Validation refuses a goal for which this exceeds (H-1) dt. It is a necessary condition for
+    a robot with these limits (no path is shorter than the straight line) and, ignoring
+    obstacles and other agents, a sufficient one for a plan that keeps the discrete
+    constraints: averaging this profile over each interval gives waypoints whose steps keep
+    vmax dt and whose second differences keep amax dt^2, at rest before the start and after
+    the goal.
+    """
+    d = np.asarray(dist, dtype=float)
+    v = np.asarray(vmax, dtype=float)
+    a = np.asarray(amax, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tri = 2.0 * np.sqrt(d / a)
+        trap = d / v + v / a
+        out = np.where(d * a <= v * v, tri, trap)
+    return np.where(np.isfinite(a), out, d / v)

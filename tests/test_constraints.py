@@ -139,3 +139,55 @@ def test_active_set_queries_agree_between_the_dense_and_the_tree_branch(monkeypa
     for x, y in zip(a_d, a_t):
         np.testing.assert_array_equal(x, y)
     assert set(zip(*(v.tolist() for v in o_d))) == set(zip(*(v.tolist() for v in o_t)))
+
+
+# ------------------------------------------------------------------ the acceleration family
+
+
+def _accel_scenario(amax=(2.0, None), H=21):
+    d = scenario_dict(obstacles=[], horizon=H)
+    d["agents"][0]["start"], d["agents"][0]["goal"] = [0.1, 0.3], [0.9, 0.3]
+    d["agents"][1]["start"], d["agents"][1]["goal"] = [0.9, 0.7], [0.1, 0.7]
+    for a, v in zip(d["agents"], amax):
+        if v is not None:
+            a["amax"] = v
+    return Scenario.from_dict(d)
+
+
+def _smooth_line(s):
+    """(N, H, 2) rest-to-rest straight lines with a cosine speed profile: smooth, within limits."""
+    u = 0.5 - 0.5 * np.cos(np.pi * np.linspace(0, 1, s.horizon))
+    return s.starts[:, None] * (1 - u[None, :, None]) + s.goals[:, None] * u[None, :, None]
+
+
+def test_acceleration_family_counts_agents_with_amax_only():
+    s = _accel_scenario()
+    P = _smooth_line(s)
+    r = check(s, P)
+    assert r.feasible, r.details
+    assert r.constraints["acceleration"] == 1 * s.horizon   # N_a * H: agent 0 only
+    assert r.violations["acceleration"] == 0
+    old = check(_accel_scenario(amax=(None, None)), P)
+    assert "acceleration" not in old.constraints and "acceleration" not in old.violations
+
+
+def test_a_planted_acceleration_violation_is_counted_alone():
+    s = _accel_scenario(amax=(2.0, 2.0))
+    P = _smooth_line(s)
+    lim = s.accel_limits[0]
+    # move waypoint 10 of agent 1 sideways: its second difference at h = 10 grows by twice the shift (1.4 amax dt^2),
+    # at h = 9 and 11 by the shift (0.7 of it, within); speeds and clearances stay fine
+    P[1, 10, 1] += 0.7 * lim
+    r = check(s, P)
+    assert r.violations == {"endpoints": 0, "velocity": 0, "agent_agent": 0, "agent_obstacle": 0,
+                            "workspace": 0, "acceleration": 1}
+    assert not r.feasible and r.continuous_collisions == 0
+    assert any("agent 1: waypoint 10" in line for line in r.details)
+
+
+def test_acceleration_at_the_ends_means_at_rest():
+    s = _accel_scenario(amax=(2.0, 2.0))
+    # constant speed from the first waypoint on: it starts (and stops) from rest at once
+    r = check(s, s.straight_line())
+    assert r.violations["acceleration"] == 4   # h = 0 and h = H-1 of each agent
+    assert r.violations["velocity"] == 0

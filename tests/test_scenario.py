@@ -73,3 +73,61 @@ def test_validate_catches_scenarios_built_in_code():
     object.__setattr__(bad, "radii", np.array([0.05, -1.0]))
     with pytest.raises(InputError, match="agent 1: radius"):
         bad.validate()
+
+
+# ---------------------------------------------------------------- the optional amax
+
+
+def _with_amax(*values):
+    d = scenario_dict()
+    for a, v in zip(d["agents"], values):
+        if v is not None:
+            a["amax"] = v
+    return d
+
+
+def test_amax_is_optional_and_round_trips(tmp_path):
+    old = Scenario.from_dict(scenario_dict())
+    assert np.all(np.isinf(old.amax)) and not old.has_amax.any()
+    assert all("amax" not in a for a in old.to_dict()["agents"])  # an old file stays as it was
+    s = Scenario.from_dict(_with_amax(2.0, None))
+    assert s.amax[0] == 2.0 and np.isinf(s.amax[1])
+    assert s.has_amax.tolist() == [True, False]
+    np.testing.assert_allclose(s.accel_limits[0], 2.0 * 0.1 ** 2)
+    save_scenario(s, tmp_path / "a.json")
+    d = json.loads((tmp_path / "a.json").read_text())
+    assert d["agents"][0]["amax"] == 2.0 and "amax" not in d["agents"][1]
+    assert load_scenario(tmp_path / "a.json").to_dict() == s.to_dict()
+
+
+@pytest.mark.parametrize("value,needle", [(0.0, "must be positive"), (-1.0, "must be positive"),
+                                          ("2", "expected a number"), (True, "expected a number")])
+def test_refuses_bad_amax(value, needle):
+    with pytest.raises(InputError, match=f"s.json: agent 1: amax: {needle}"):
+        Scenario.from_dict(_with_amax(2.0, value), source="s.json")
+
+
+def test_refuses_non_finite_amax(write_json):
+    text = json.dumps(_with_amax(2.0, 12345.5)).replace("12345.5", "Infinity")
+    with pytest.raises(InputError, match="non-finite"):
+        load_scenario(write_json(text))
+    with pytest.raises(InputError, match="agent 1: amax: non-finite"):
+        Scenario.from_dict(_with_amax(2.0, float("inf")))
+
+
+def test_rest_to_rest_time_profiles():
+    from pdmsim.scenario import rest_to_rest_time
+    # triangular: d = a (T/2)^2 -> T = 2 sqrt(d / a); trapezoidal: d / v + v / a
+    assert rest_to_rest_time(0.1, 1.0, 10.0) == pytest.approx(2 * np.sqrt(0.01))
+    assert rest_to_rest_time(0.8, 0.5, 2.0) == pytest.approx(0.8 / 0.5 + 0.5 / 2.0)
+    assert rest_to_rest_time(0.8, 0.5, np.inf) == pytest.approx(1.6)
+    # continuous at the switch d = v^2 / a
+    assert rest_to_rest_time(0.125, 0.5, 2.0) == pytest.approx(0.5)
+
+
+def test_refuses_a_goal_too_far_under_both_limits():
+    # 0.8 m in (H-1) dt = 2 s: enough at vmax 0.8 alone (1 s), and with amax 2.0
+    # (0.8 / 0.8 + 0.8 / 2 = 1.4 s), not with amax 0.5 (triangular: 2 sqrt(0.8 / 0.5) = 2.53 s)
+    Scenario.from_dict(_with_amax(2.0, 2.0))
+    with pytest.raises(InputError, match="agent 0: amax: the goal is 0.8 m away, which takes at least 2.53 s"):
+        Scenario.from_dict(_with_amax(0.5, None), source="s.json")
