@@ -174,6 +174,10 @@ def cmd_project(a) -> int:
 
 
 def cmd_simulate(a) -> int:
+    """Exit 0 when no robot made contact, every goal was reached and every robot followed its
+    plan within the tracker's bound; else 1, with one line per cause (``Execution.causes``)."""
+    import numpy as np
+
     from .pipeline import simulate_and_render
 
     scn, pl = _load_pair(a.scenario, a.plan)
@@ -185,13 +189,20 @@ def cmd_simulate(a) -> int:
         print(json.dumps(out))
     else:
         mc = {k: "n/a" if v is None else f"{v:.4g} m" for k, v in out["min_clearance"].items()}
+        reached = [t for t in ex.goal_times if t is not None]
+        worst = int(np.argmax(ex.tracking_errors / ex.tracking_bounds))
         print(f"{out['contacts']} contact events ({out['contact_steps']} steps), "
-              f"goals reached {out['goals_reached']}/{scn.n_agents}, "
-              f"min clearance agent-agent {mc['agent_agent']}, agent-obstacle {mc['agent_obstacle']}, "
-              f"max tracking error {out['max_tracking_error']:.4g} m")
+              f"goals reached {out['goals_reached']}/{scn.n_agents}"
+              f"{f' (the last at {max(reached):.2f} s)' if reached else ''}, "
+              f"min clearance agent-agent {mc['agent_agent']}, agent-obstacle {mc['agent_obstacle']}")
+        print(f"max tracking error {out['max_tracking_error']:.4g} m (agent {worst}: "
+              f"{ex.tracking_errors[worst]:.4g} m of its bound {ex.tracking_bounds[worst]:.4g} m), "
+              f"max force {100 * ex.max_force_ratio:.0f}% of the motor limit")
+        for line in ex.causes:
+            print(f"FAILED {line}")
         if a.video:
             print(f"video: {a.video}")
-    return 0 if out["contacts"] == 0 else 1
+    return 0 if ex.ok else 1
 
 
 def cmd_demo(a) -> int:

@@ -4,8 +4,11 @@
 t = 0 (when the blended reference starts to move), lasts the plan's (H-1) dt and then
 ``SETTLE_S`` holding the goals. All times reported are on the plan's clock (waypoint h at h dt).
 
-Per step the Python loop does only: forces = F0[k] - kp q - kd v (F0 precomputed by the tracker
-for the whole run), ``mj_step``, a copy of the agent positions and, if MuJoCo reported any
+The tracker's law is F = B + kp (p_ref - q) - kd v + correction, clipped. MuJoCo computes the
+state feedback itself for the run (the actuators' bias -kp q - kd v, their forcerange the
+clip), so per step the Python loop does only: ctrl = C[k] = B[k] + kp p_ref[k] (precomputed
+for the whole run), a test that every error is within the tracker's linear range
+(``Tracker.pd_range``; the correction is added only where one is not), ``mj_step``, a copy of the agent positions and, if MuJoCo reported any
 contact, a copy of the contact geoms and distances. Everything else (events, clearances,
 tracking error) is computed afterwards from those records, vectorised.
 
@@ -13,9 +16,13 @@ Definitions (``Execution.to_json``, DESIGN.md's ``simulate --json``):
 
 - A geom pair *touches* at a step when MuJoCo's contact distance is below ``-TOUCH_TOL``
   (1e-6 m, the project's tolerance; a disc resting exactly on a wall reads 0, not contact).
-  A contact *event* is a run of steps during which the pair stays within ``TOUCH_TOL``
-  (``dist <= +TOUCH_TOL``) and touches at least once: it counts once until it separates.
-  ``pairs``: one entry per event, ``start_s`` the first step it touched, ``end_s`` the last.
+  A contact *event* starts when a pair touches and ends only once the pair has stayed
+  separated by more than ``SEPARATION_M`` (0.1 mm) for ``SEPARATION_S`` (10 ms, 5 steps at
+  2 ms) in a row: hysteresis, so that a graze or a robot pressed against a wall, whose
+  distance flickers around zero from step to step, is one touch, and the count does not grow
+  as the timestep shrinks. ``pairs``: one entry per event, ``start_s`` the first step it
+  touched, ``end_s`` the last, ``pos`` [x, y] the contact point at ``start_s`` (midway through
+  the overlap, on the line of centres; from the simulated centres: what the renderer marks).
 - ``contact_steps``: steps with at least one touching pair.
 - ``min_clearance``: the smallest surface-to-surface distance [m] MuJoCo reported, per kind
   (negative: penetration depth). MuJoCo reports only pairs closer than the geom margin
@@ -26,7 +33,17 @@ Definitions (``Execution.to_json``, DESIGN.md's ``simulate --json``):
 - ``max_tracking_error``: max over agents and steps of |p - p_lin|, the distance from the
   plan's constant-speed polyline (the thing ``check`` verified), blending included.
 - ``goals_reached``: agents within ``goal_tolerance(r) = max(GOAL_TOL_RADII r, GOAL_TOL_MIN)``
-  of their goal at the end.
+  of their goal at the end; ``goal_times_s`` (N,) when each arrived for good (from then on
+  within the tolerance), ``null`` for one that did not.
+- ``tracking_errors`` (N,) each agent's largest |p - p_lin|, against ``tracking_bounds`` (N,):
+  ``controllers.tracker.tracking_error_bound`` for its vmax and amax, the bound the planners
+  keep as margin (``pdmsim.margins``). An agent beyond it *lost its plan*.
+- ``max_force`` (N,) the largest per-axis motor force each agent used [N], against
+  ``force_limit`` (N,) (the motors' range; ``max_force_ratio`` the largest share).
+  Velocities are not recorded: in MuJoCo's semi-implicit Euler q+ = q + h v+, so the state's
+  velocity is (q_k - q_{k-1}) / h exactly, and the force follows from the tracker's law.
+- ``verdict``: ``ok`` and one line per cause that makes ``pdmsim simulate`` exit 1 (contact,
+  a missed goal, a lost plan); ``Execution.causes``.
 """
 from __future__ import annotations
 
@@ -37,7 +54,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from controllers.tracker import Tracker
+from controllers.tracker import Tracker, tracking_error_bound
 from .errors import InputError
 from .scenario import Scenario
 from .world import (CLEARANCE_MARGIN, KIND_AGENT, KIND_OBSTACLE, KIND_WALL, World,
@@ -45,6 +62,8 @@ from .world import (CLEARANCE_MARGIN, KIND_AGENT, KIND_OBSTACLE, KIND_WALL, Worl
 
 SETTLE_S = 0.5           # s holding the goal after the plan ends
 TOUCH_TOL = 1e-6         # m
+SEPARATION_M = 1e-4      # m: an event ends only once the pair is this far apart ...
+SEPARATION_S = 0.01      # s: ... for this long without a break
 GOAL_TOL_RADII = 0.25    # goal tolerance in agent radii ...
 GOAL_TOL_MIN = 0.005     # ... but never below 5 mm
 
@@ -72,6 +91,11 @@ class Execution:
     wall_time_s: float                         # build + run + accounting
     loop_wall_time_s: float                    # the stepping loop alone
     final_xy: np.ndarray                       # (N, 2)
+    goal_times: list = field(default_factory=list)               # (N,) s or None
+    tracking_errors: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) m
+    tracking_bounds: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) m
+    max_force: np.ndarray = field(default_factory=lambda: np.zeros(0))        # (N,) N per axis
+    force_limit: np.ndarray = field(default_factory=lambda: np.zeros(0))      # (N,) N per axis
     frame_times: np.ndarray | None = None      # (F,)  plan clock
     frames_qpos: np.ndarray | None = None      # (F, nq)
     frame_xy: np.ndarray | None = None         # (F, N, 2)
@@ -79,8 +103,38 @@ class Execution:
 
     @property
     def ok(self) -> bool:
-        """No contact at all (``pdmsim simulate`` exits 0 exactly then)."""
-        return self.contacts == 0
+        """No contact, every goal reached, every agent within its tracking bound
+        (``pdmsim simulate`` exits 0 exactly then)."""
+        return not self.causes
+
+    @property
+    def lost(self) -> np.ndarray:
+        """(N,) bool: agents whose tracking error exceeded their bound."""
+        return self.tracking_errors > self.tracking_bounds
+
+    @property
+    def causes(self) -> list[str]:
+        """One line per reason the run fails: contact, missed goals, lost plans (empty: ok)."""
+        out = []
+        if self.contacts:
+            first = self.pairs[0]
+            out.append(f"contact: {self.contacts} event{'s' * (self.contacts > 1)}, the first "
+                       f"{first['geoms'][0]}-{first['geoms'][1]} at {first['start_s']:.3f} s")
+        missed = [i for i, t in enumerate(self.goal_times) if t is None]
+        if missed:
+            out.append(f"missed goal: agent{'s' * (len(missed) > 1)} {_some(missed)} not within the "
+                       f"goal tolerance at the end")
+        lost = np.flatnonzero(self.lost)
+        if len(lost):
+            worst = int(lost[np.argmax(self.tracking_errors[lost] / self.tracking_bounds[lost])])
+            out.append(f"lost plan: agent{'s' * (len(lost) > 1)} {_some(lost.tolist())} beyond the tracking "
+                       f"bound; agent {worst} {1e3 * self.tracking_errors[worst]:.3g} mm > "
+                       f"{1e3 * self.tracking_bounds[worst]:.3g} mm")
+        return out
+
+    @property
+    def max_force_ratio(self) -> float:
+        return float((self.max_force / self.force_limit).max(initial=0.0))
 
     def to_json(self) -> dict:
         """DESIGN.md's ``simulate --json`` object (plus n_agents, wall time and two extras)."""
@@ -96,7 +150,20 @@ class Execution:
             "wall_time_s": float(self.wall_time_s),
             "max_servo_error": float(self.max_servo_error),
             "clearance_margin": CLEARANCE_MARGIN,
+            "goal_times_s": [None if t is None else float(t) for t in self.goal_times],
+            "tracking_errors": [float(x) for x in self.tracking_errors],
+            "tracking_bounds": [float(x) for x in self.tracking_bounds],
+            "max_force": [float(x) for x in self.max_force],
+            "force_limit": [float(x) for x in self.force_limit],
+            "max_force_ratio": self.max_force_ratio,
+            "verdict": {"ok": self.ok, "causes": self.causes},
         }
+
+
+def _some(idx: list, k: int = 8) -> str:
+    """'0, 3, 5' or '0, 3, ... (12 in all)'."""
+    head = ", ".join(str(int(i)) for i in idx[:k])
+    return head if len(idx) <= k else f"{head}, ... ({len(idx)} in all)"
 
 
 def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | None = None,
@@ -106,8 +173,8 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
 
     ``record_every``: keep every k-th step's state as a frame (for the renderer).
     ``tracker_kwargs``: passed to :class:`controllers.tracker.Tracker` (kp, kd, blend_s,
-    feedforward, fmax); mass and sim_dt come from the world. The motors' ctrlrange clamps
-    the force whatever ``fmax`` says: build the world with ``build_world(scn, fmax=...)`` to
+    feedforward, fmax); mass and sim_dt come from the world. The actuators' forcerange clamps
+    the force to the tighter of it and ``fmax``: build the world with ``build_world(scn, fmax=...)`` to
     change that hard limit.
     ``world``: reuse a world built by :func:`build_world` for this scenario.
     """
@@ -128,62 +195,90 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
         raise RuntimeError("world: agent joints/actuators are not laid out as (N, 2) blocks")
     h = m.opt.timestep
     kw = {"fmax": world.force_limit, **(tracker_kwargs or {})}
-    tracker = Tracker(traj, scn.dt, world.mass, sim_dt=h, **kw)
+    tracker = Tracker(traj, scn.dt, world.mass, sim_dt=h, amax=scn.amax, **kw)
 
-    t0 = -tracker.blend / 2           # the reference is at rest at the start until here
+    t0 = tracker.start_time           # the reference is at rest at the start until here
     steps = int(math.ceil((tracker.duration - t0 + settle_s) / h - 1e-9))
     times = t0 + h * np.arange(steps)  # state k (before step k) is at times[k]
-    sched = tracker.schedule(times)    # p_ref, v_ref, a_ff, each (K, N, 2)
-    F0 = tracker.bias_from(*sched)     # (K, N, 2)
-    kp, kd = tracker.kp, tracker.kd    # (N, 1)
+    sched = tracker.schedule_grid(t0, steps)  # p_ref, v_ref, a_ff at ``times``, each (K, N, 2)
+    B = tracker.feed_from(*sched)      # (K, N, 2)
+    p_ref = sched[0]
+    C = B + tracker.kp * p_ref        # (K, N, 2): ctrl of the linear part
+    pd_range = float(tracker.pd_range.min())
+    correction = tracker.correction
+    flim = np.minimum(tracker.fmax[:, 0], world.force_limit)  # the tighter of the two clips
 
+    act = world.actuator.ravel()
+    saved = (m.actuator_biasprm[act, :3].copy(), m.actuator_forcerange[act].copy())
+    m.actuator_biasprm[act, 1] = -np.repeat(tracker.kp[:, 0], 2)
+    m.actuator_biasprm[act, 2] = -np.repeat(tracker.kd[:, 0], 2)
+    m.actuator_forcerange[act] = np.repeat(np.stack([-flim, flim], 1), 2, axis=0)
     d = mujoco.MjData(m)
     d.qpos[:] = world.initial_qpos()
     q, v, u = d.qpos.reshape(n, 2), d.qvel.reshape(n, 2), d.ctrl.reshape(n, 2)
+    e = np.empty((n, 2))
     Q = np.empty((steps, n, 2))
     rec_step, rec_geom, rec_dist = [], [], []
-    tmp1, tmp2 = np.empty((n, 2)), np.empty((n, 2))
     step = mujoco.mj_step
     loop0 = time.perf_counter()
-    for k in range(steps):
-        Q[k] = q
-        np.multiply(kp, q, out=tmp1)
-        np.multiply(kd, v, out=tmp2)
-        np.add(tmp1, tmp2, out=tmp1)
-        np.subtract(F0[k], tmp1, out=u)   # MuJoCo clamps ctrl to ctrlrange (ctrllimited)
-        step(m, d)                        # its collision pass sees the state at times[k]
-        if d.ncon:
-            c = d.contact
-            rec_step.append(np.full(d.ncon, k, dtype=np.int64))
-            rec_geom.append(c.geom.copy())
-            rec_dist.append(c.dist.copy())
+    try:
+        for k in range(steps):
+            Q[k] = q
+            np.subtract(p_ref[k], q, out=e)
+            if np.abs(e).max() > pd_range:  # beyond the linear range: the law's correction
+                u[:] = C[k] + correction(e)
+            else:
+                u[:] = C[k]
+            step(m, d)                        # its collision pass sees the state at times[k]
+            if d.ncon:
+                c = d.contact
+                rec_step.append((k, d.ncon))
+                rec_geom.append(c.geom.copy())
+                rec_dist.append(c.dist.copy())
+    finally:
+        m.actuator_biasprm[act, :3], m.actuator_forcerange[act] = saved
     final = q.copy()
     loop_wall = time.perf_counter() - loop0
 
-    steps_arr = np.concatenate(rec_step) if rec_step else np.zeros(0, np.int64)
+    steps_arr = (np.repeat([k for k, _ in rec_step], [c for _, c in rec_step]).astype(np.int64)
+                 if rec_step else np.zeros(0, np.int64))
     geoms = np.concatenate(rec_geom) if rec_geom else np.zeros((0, 2), np.int64)
     dists = np.concatenate(rec_dist) if rec_dist else np.zeros(0)
-    acc = _account(world, times, steps_arr, geoms, dists)
-    for name, value in _far_clearance(scn, Q).items():
-        if acc["min_clearance"][name] is None:
-            acc["min_clearance"][name] = value
+    acc = _account(world, times, steps_arr, geoms, dists, Q)
+    missing = [k for k, v in acc["min_clearance"].items() if v is None]
+    if missing:
+        acc["min_clearance"].update(_far_clearance(scn, Q, missing))
 
     p_lin = tracker.polyline(times)
-    p_ref = sched[0]
+    err = np.linalg.norm(Q - p_lin, axis=-1)    # (K, N)
+    # the velocity of state k is (q_k - q_{k-1}) / h (semi-implicit Euler), zero at the start
+    V = np.diff(Q, axis=0, prepend=Q[:1]) / h
+    used = np.minimum(np.abs(tracker.force(B, p_ref, Q, V)), flim[:, None]).max(axis=(0, 2))
+    tol = goal_tolerance(scn.radii)
+    away = np.linalg.norm(Q - scn.goals, axis=-1) > tol          # (K, N)
+    away_final = np.linalg.norm(final - scn.goals, axis=1) > tol
+    last_away = np.where(away.any(axis=0), steps - 1 - np.argmax(away[::-1], axis=0), -1)
+    goal_times = [None if away_final[i] else float(times[last_away[i] + 1] if last_away[i] + 1 < steps
+                                                   else steps * h + t0) for i in range(n)]
     ex = Execution(
         n_agents=n,
         contacts=acc["contacts"],
         contact_steps=acc["contact_steps"],
         pairs=acc["pairs"],
         min_clearance=acc["min_clearance"],
-        max_tracking_error=float(np.linalg.norm(Q - p_lin, axis=-1).max()),
+        max_tracking_error=float(err.max()),
         max_servo_error=float(np.linalg.norm(Q - p_ref, axis=-1).max()),
-        goals_reached=int(np.sum(np.linalg.norm(final - scn.goals, axis=1) <= goal_tolerance(scn.radii))),
+        goals_reached=int(np.sum(~away_final)),
         sim_time_s=float(steps * h),
         wall_time_s=0.0,
         loop_wall_time_s=loop_wall,
         final_xy=final,
         world=world,
+        goal_times=goal_times,
+        tracking_errors=err.max(axis=0),
+        tracking_bounds=np.broadcast_to(tracking_error_bound(scn.vmax, scn.dt, amax=scn.amax), (n,)).copy(),
+        max_force=used,
+        force_limit=flim,
     )
     if record_every is not None:
         sel = np.arange(0, steps, int(record_every))
@@ -194,20 +289,21 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
     return ex
 
 
-def _far_clearance(scn: Scenario, Q: np.ndarray, chunk: int = 256) -> dict:
-    """Smallest surface distance [m] per kind from the simulated centres Q (K, N, 2).
+def _far_clearance(scn: Scenario, Q: np.ndarray, kinds=("agent_agent", "agent_obstacle"),
+                   chunk: int = 256) -> dict:
+    """Smallest surface distance [m] per kind in ``kinds`` from the simulated centres Q (K, N, 2).
 
     Used only for kinds MuJoCo never reported within its gap; ``None`` where a kind has no pair.
     """
-    out = {"agent_agent": None, "agent_obstacle": None}
+    out = {k: None for k in kinds}
     n = scn.n_agents
-    if n >= 2:
+    if n >= 2 and "agent_agent" in kinds:
         i, j = np.triu_indices(n, 1)
         rsum = scn.radii[i] + scn.radii[j]
         out["agent_agent"] = float(min(
             (np.linalg.norm(Q[k:k + chunk, i] - Q[k:k + chunk, j], axis=-1) - rsum).min()
             for k in range(0, len(Q), chunk)))
-    if scn.n_obstacles:
+    if scn.n_obstacles and "agent_obstacle" in kinds:
         rsum = scn.radii[:, None] + scn.obstacle_radii
         out["agent_obstacle"] = float(min(
             (np.linalg.norm(Q[k:k + chunk, :, None] - scn.obstacle_centers, axis=-1) - rsum).min()
@@ -216,10 +312,11 @@ def _far_clearance(scn: Scenario, Q: np.ndarray, chunk: int = 256) -> dict:
 
 
 def _account(world: World, times: np.ndarray, steps: np.ndarray, geoms: np.ndarray,
-             dists: np.ndarray) -> dict:
+             dists: np.ndarray, Q: np.ndarray) -> dict:
     """Contact events, contact steps and clearances from the per-step contact records.
 
-    ``steps`` (R,) step index, ``geoms`` (R, 2) geom ids, ``dists`` (R,) MuJoCo's distance.
+    ``steps`` (R,) step index, ``geoms`` (R, 2) geom ids, ``dists`` (R,) MuJoCo's distance;
+    ``Q`` (K, N, 2) the agents' positions at every step (for the contact points).
     """
     kind = world.geom_kind
     g = np.sort(geoms, axis=1)
@@ -238,6 +335,10 @@ def _account(world: World, times: np.ndarray, steps: np.ndarray, geoms: np.ndarr
         sel = pair_kind == code
         clearance[name] = float(dists[sel].min()) if sel.any() else None
 
+    # Only records within SEPARATION_M matter from here on (the gap reports pairs up to
+    # CLEARANCE_MARGIN apart every step): filter before sorting.
+    close = dists <= SEPARATION_M
+    g, steps, dists, pair_kind = g[close], steps[close], dists[close], pair_kind[close]
     # one record per (pair, step): the deepest of MuJoCo's contact points for that pair
     ngeom = len(kind)
     key = g[:, 0] * ngeom + g[:, 1]
@@ -252,11 +353,12 @@ def _account(world: World, times: np.ndarray, steps: np.ndarray, geoms: np.ndarr
     touching = dists < -TOUCH_TOL
     contact_steps = int(np.unique(steps[touching]).size)
 
-    # events: runs of consecutive steps within TOUCH_TOL of touching, per pair
-    close = dists <= TOUCH_TOL
-    key, steps, pair_kind, touching = key[close], steps[close], pair_kind[close], touching[close]
+    # events: a new one only after SEPARATION_S of steps with the pair separated by more than
+    # SEPARATION_M (no record within it), per pair; an event is a run that touches somewhere
+    h = float(times[1] - times[0]) if len(times) > 1 else 1.0
+    sep_steps = max(int(round(SEPARATION_S / h)), 1)
     new_run = np.ones(len(key), bool)
-    new_run[1:] = (key[1:] != key[:-1]) | (steps[1:] != steps[:-1] + 1)
+    new_run[1:] = (key[1:] != key[:-1]) | (steps[1:] - steps[:-1] - 1 >= sep_steps)
     run_id = np.cumsum(new_run) - 1
     pairs = []
     if len(key):
@@ -268,14 +370,40 @@ def _account(world: World, times: np.ndarray, steps: np.ndarray, geoms: np.ndarr
         np.minimum.at(first_touch, run_id[touching], steps[touching])
         last_touch = np.full(n_runs, -1)
         np.maximum.at(last_touch, run_id[touching], steps[touching])
+        # the depth at the first touch, for the contact point
+        rec_first = np.flatnonzero(touching & (steps == first_touch[run_id]))
+        depth = np.zeros(n_runs)
+        depth[run_id[rec_first]] = -dists[rec_first]
         run_key = key[new_run]
         run_kind = pair_kind[new_run]
         for r in np.flatnonzero(any_touch):
             a, b = divmod(int(run_key[r]), ngeom)
+            k = int(first_touch[r])
             pairs.append({"geoms": [world.geom_name(a), world.geom_name(b)],
                           "kind": PAIR_KINDS[int(run_kind[r])],
-                          "start_s": float(times[first_touch[r]]),
-                          "end_s": float(times[last_touch[r]])})
+                          "start_s": float(times[k]),
+                          "end_s": float(times[last_touch[r]]),
+                          "pos": _contact_point(world, a, b, Q[k], float(depth[r]))})
         pairs.sort(key=lambda e: (e["start_s"], e["geoms"]))
     return {"contacts": len(pairs), "contact_steps": contact_steps, "pairs": pairs,
             "min_clearance": clearance}
+
+
+def _contact_point(world: World, a: int, b: int, q: np.ndarray, depth: float) -> list[float]:
+    """[x, y] midway through the overlap of agent geom ``a`` with geom ``b``, agents at q (N, 2)."""
+    scn = world.scenario
+    i = int(np.flatnonzero(world.agent_geom == a)[0])
+    p, r = q[i], float(scn.radii[i])
+    kind = world.geom_kind[b]
+    if kind == KIND_WALL:
+        side = int(np.flatnonzero(world.wall_geom == b)[0])
+        u = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])[side]  # WALL_SIDES order
+    else:
+        if kind == KIND_AGENT:
+            c = q[int(np.flatnonzero(world.agent_geom == b)[0])]
+        else:
+            c = scn.obstacle_centers[int(np.flatnonzero(world.obstacle_geom == b)[0])]
+        d = c - p
+        nd = float(np.linalg.norm(d))
+        u = d / nd if nd > 0 else np.array([1.0, 0.0])
+    return [float(x) for x in p + (r - 0.5 * depth) * u]

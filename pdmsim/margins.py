@@ -16,10 +16,10 @@ from .scenario import Scenario
 
 
 def tracking_margins(scn: Scenario) -> np.ndarray:
-    """(N,) the tracker's error bound for each agent's speed limit [m]."""
+    """(N,) the tracker's error bound for each agent's speed and acceleration limits [m]."""
     from controllers.tracker import tracking_error_bound
 
-    return np.broadcast_to(np.asarray(tracking_error_bound(scn.vmax, scn.dt), float),
+    return np.broadcast_to(np.asarray(tracking_error_bound(scn.vmax, scn.dt, amax=scn.amax), float),
                            (scn.n_agents,)).copy()
 
 

@@ -6,8 +6,11 @@ What is in it (names are the contract with ``execute.py`` and ``render.py``):
   ``AGENT_HEIGHT_RADII`` x the largest radius: taller than any two radii together, so the
   least-penetration direction MuJoCo's EPA picks between two overlapping agents is always
   horizontal, never cap-to-cap, which would push along z where they cannot move), with
-  slide joints ``agent_{i}_x``, ``agent_{i}_y`` and force motors ``agent_{i}_fx``,
-  ``agent_{i}_fy`` (ctrlrange = the tracker's force limit, :func:`controllers.tracker.force_limit`).
+  slide joints ``agent_{i}_x``, ``agent_{i}_y`` and force actuators ``agent_{i}_fx``,
+  ``agent_{i}_fy``: force = ctrl + biasprm[1] q + biasprm[2] qdot (built with a zero bias: a
+  plain motor; ``pdmsim.execute`` puts the tracker's -kp, -kd there for its run, so MuJoCo
+  computes the state feedback itself), clamped to forcerange = the tracker's force limit
+  (:func:`controllers.tracker.force_limit`, from the mass, vmax and amax).
   The body floats ``LIFT`` above the floor; it has no z or rotational freedom, so gravity does
   nothing and is switched off.
 - ``obstacle_{k}``: a static cylinder, ``OBSTACLE_HEIGHT_RADII`` agent radii tall.
@@ -94,7 +97,7 @@ class World:
       ``data.qpos.reshape(N, 2)`` is a view of all agent positions (``contiguous`` says so).
     - ``agent_geom`` (N,), ``obstacle_geom`` (M,), ``wall_geom`` (4,) in ``WALL_SIDES`` order;
       ``geom_kind`` (ngeom,) one of KIND_AGENT / KIND_OBSTACLE / KIND_WALL / KIND_OTHER.
-    - ``mass`` (N,) kg, ``force_limit`` (N,) N per axis (the motors' ctrlrange).
+    - ``mass`` (N,) kg, ``force_limit`` (N,) N per axis (the actuators' forcerange).
 
     Agent bodies sit at the world origin (in x, y), so ``qpos[qadr[i]]`` is agent i's world
     position [m] and ``qvel[dofadr[i]]`` its velocity [m/s].
@@ -167,12 +170,12 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     """Build (and compile) the MuJoCo world of ``scn``.
 
     ``fmax``: per-axis force limit [N], scalar or (N,); default
-    ``controllers.tracker.force_limit(mass, vmax)``, enough for the tracker to follow any plan
-    that keeps the speed limit.
+    ``controllers.tracker.force_limit(mass, vmax, amax=amax)``, enough for the tracker to
+    follow any plan that keeps the agent's limits (realistic where the agent carries amax).
     """
     n = scn.n_agents
     mass = agent_mass(scn.radii)
-    flim = force_limit(mass, scn.vmax) if fmax is None else np.broadcast_to(
+    flim = force_limit(mass, scn.vmax, amax=scn.amax) if fmax is None else np.broadcast_to(
         np.asarray(fmax, dtype=float), (n,)).copy()
     (xmin, ymin), (xmax, ymax) = scn.workspace
     cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
@@ -235,8 +238,9 @@ def _agent(root, i: int, r: float, hz: float, m: float, fmax: float) -> None:
              contype=1, conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2,
              rgba=list(agent_color(i)))
     for a in "xy":
-        root.actuator.add("motor", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],
-                          ctrllimited=True, ctrlrange=[-fmax, fmax])
+        root.actuator.add("general", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],
+                          gainprm=[1], biastype="affine", biasprm=[0, 0, 0], ctrllimited=False,
+                          forcelimited=True, forcerange=[-fmax, fmax])
 
 
 def _markers(wb, i: int, start, goal, r: float) -> None:

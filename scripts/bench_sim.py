@@ -1,6 +1,13 @@
 """Benchmark: simulated seconds per wall second of ``pdmsim.execute.simulate``, and ms per
 rendered 320x240 frame, for 4, 16 and 64 agents. Prints one table; all numbers from this run.
 
+``vs bare`` is the execution's rate (the whole ``simulate`` call: tracker schedule, stepping
+loop with the control law, contact accounting, verdict; the world built once, outside) over
+the rate of bare ``mj_step`` on the same model for as many steps (agents resting on the
+grid: every neighbour pair inside the gap, so the collision pass reports the same pairs),
+best of the repeats each, the two interleaved so that both see the same machine load.
+The agents carry amax (4 s^-1 x vmax, the generators' default): the realistic motors.
+
 The plans are deliberately busy for the contact pass: agents on a square grid whose
 neighbours are 0.04 m apart surface to surface (inside MuJoCo's 0.05 m clearance gap, so every
 step reports every neighbour pair), all moving in parallel lanes at full speed, with one
@@ -18,6 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pdmsim.execute import simulate  # noqa: E402
@@ -25,6 +33,7 @@ from pdmsim.scenario import Scenario  # noqa: E402
 from pdmsim.world import build_world  # noqa: E402
 
 RADIUS, SURFACE_GAP, VMAX, DT, HORIZON = 0.025, 0.04, 0.5, 0.1, 65
+AMAX = 4.0 * VMAX
 LEG = 4  # waypoints per leg of the zig-zag: 0.2 m out at vmax, U-turn, back
 
 
@@ -41,28 +50,44 @@ def lanes_scenario(n: int) -> tuple[Scenario, np.ndarray]:
     ij = np.array([(k % side, k // side) for k in range(n)], dtype=float)
     starts = 0.05 + RADIUS + ij * pitch
     h = np.arange(HORIZON)
-    s = 1.0 - np.abs((h % (2 * LEG)) - LEG) / LEG   # triangle wave 0 -> 1 -> 0, period 2 LEG
+    # a smooth wave 0 -> 1 -> 0 of period 2 LEG, within vmax and amax: 0.5 - 0.5 cos
+    s = 0.5 - 0.5 * np.cos(np.pi * h / LEG)
+    travel = min(travel, 2 * VMAX * DT * LEG / np.pi, 2 * AMAX * (DT * LEG / np.pi) ** 2 * 0.99)
     traj = starts[:, None, :] + s[None, :, None] * np.array([0.0, travel])
     obst = np.stack([np.full(side, width - 0.02), 0.05 + RADIUS + np.arange(side) * pitch], axis=1)
     scn = Scenario(name=f"lanes-{n}", family="bench", workspace=np.array([[0.0, 0.0], [width, height]]),
                    horizon=HORIZON, dt=DT, starts=starts, goals=starts.copy(),
                    radii=np.full(n, RADIUS), vmax=np.full(n, VMAX),
-                   obstacle_centers=obst, obstacle_radii=np.full(side, 0.01))
+                   obstacle_centers=obst, obstacle_radii=np.full(side, 0.01), amax=np.full(n, AMAX))
     return scn, traj
+
+
+def bare_steps(world, steps: int) -> float:
+    """Wall seconds of ``steps`` bare mj_step calls on the world's model, agents at rest."""
+    m = world.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = world.initial_qpos()
+    step = mujoco.mj_step
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step(m, d)
+    return time.perf_counter() - t0
 
 
 def bench_sim(n: int, repeats: int) -> dict:
     scn, traj = lanes_scenario(n)
     world = build_world(scn)
-    best = None
+    best, bare = None, np.inf
     for _ in range(repeats):
         ex = simulate(scn, traj, world=world)
-        if best is None or ex.loop_wall_time_s < best.loop_wall_time_s:
+        steps = round(ex.sim_time_s / world.model.opt.timestep)
+        bare = min(bare, bare_steps(world, steps))
+        if best is None or ex.wall_time_s < best.wall_time_s:
             best = ex
-    steps = round(best.sim_time_s / world.model.opt.timestep)
+    assert best.ok, best.causes
     return {"sim_s": best.sim_time_s, "loop_s": best.loop_wall_time_s, "total_s": best.wall_time_s,
             "us_per_step": 1e6 * best.loop_wall_time_s / steps, "contacts": best.contacts,
-            "err_mm": 1e3 * best.max_tracking_error}
+            "err_mm": 1e3 * best.max_tracking_error, "bare_s": bare, "vs_bare": bare / best.wall_time_s}
 
 
 def bench_render_ms(n: int) -> float | str:
@@ -89,14 +114,16 @@ def main(argv=None) -> int:
         r["render"] = "skipped" if args.no_render else bench_render_ms(n)
         rows.append((n, r))
     print(f"{'agents':>6} {'sim s':>6} {'loop s':>7} {'x real time':>11} {'us/step':>8} "
-          f"{'total s':>8} {'contacts':>8} {'err mm':>7} {'ms/frame 320x240':>17}")
+          f"{'total s':>8} {'bare s':>7} {'vs bare':>7} {'contacts':>8} {'err mm':>7} {'ms/frame 320x240':>17}")
     for n, r in rows:
         ren = r["render"]
         ren = f"{ren:.2f}" if isinstance(ren, float) else ren
         print(f"{n:>6} {r['sim_s']:>6.2f} {r['loop_s']:>7.3f} {r['sim_s'] / r['loop_s']:>11.1f} "
-              f"{r['us_per_step']:>8.1f} {r['total_s']:>8.3f} {r['contacts']:>8} {r['err_mm']:>7.3f} {ren:>17}")
+              f"{r['us_per_step']:>8.1f} {r['total_s']:>8.3f} {r['bare_s']:>7.3f} {r['vs_bare']:>7.2f} "
+              f"{r['contacts']:>8} {r['err_mm']:>7.3f} {ren:>17}")
     print("x real time = simulated s / wall s of the stepping loop (best of repeats); total s adds "
-          "the tracker schedule and contact accounting (world built once, outside).")
+          "the tracker schedule, contact accounting and verdict (world built once, outside); "
+          "vs bare = bare mj_step's wall s for as many steps / total s (target >= 0.5).")
     return 0
 
 

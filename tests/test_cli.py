@@ -3,6 +3,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from pdmsim.cli import main
@@ -154,3 +155,62 @@ def test_project_bad_qp_solver_is_exit_2_and_writes_nothing(tmp_path, capsys, wr
     code, _, err = run(capsys, "project", scn, plan, "--method", "alm", "--qp-solver", "gurobi", "-o", out)
     assert_one_line_error(code, err, "--qp-solver")
     assert not out.exists()
+
+
+# ------------------------------------------------------------------ simulate's verdict
+
+
+def _limited_scenario(**over):
+    """One robot with realistic limits (amax 2 m/s^2), 0.6 m to go in 2 s."""
+    d = scenario_dict(obstacles=[], horizon=21, **over)
+    d["agents"] = [{"start": [0.2, 0.5], "goal": [0.8, 0.5], "radius": 0.025, "vmax": 0.5, "amax": 2.0}]
+    return d
+
+
+def _write_plan(tmp_path, P, name="p.json"):
+    from pdmsim.plan import Plan, save_plan
+    path = tmp_path / name
+    save_plan(Plan("t", "test", 0.1, np.asarray(P), {}), path)
+    return path
+
+
+def _smooth(a, b, H=21):
+    u = 0.5 - 0.5 * np.cos(np.pi * np.linspace(0, 1, H))
+    return (np.asarray(a) * (1 - u[:, None]) + np.asarray(b) * u[:, None])[None]
+
+
+def test_simulate_exit_0_for_a_plan_within_the_limits(tmp_path, capsys, write_json):
+    scn = write_json(_limited_scenario(), "s.json")
+    plan = _write_plan(tmp_path, _smooth([0.2, 0.5], [0.8, 0.5]))
+    code, out, _ = run(capsys, "check", scn, plan)
+    assert code == 0, out
+    code, out, _ = run(capsys, "simulate", scn, plan)
+    assert code == 0 and "FAILED" not in out and "goals reached 1/1" in out
+    code, out, _ = run(capsys, "simulate", scn, plan, "--json")
+    r = json.loads(out)
+    assert code == 0 and r["verdict"] == {"ok": True, "causes": []}
+    assert r["tracking_errors"][0] <= r["tracking_bounds"][0] and r["max_force_ratio"] <= 1.0
+    assert 1.7 < r["goal_times_s"][0] <= 2.0 + 0.05   # within the tolerance just before the end
+
+
+def test_simulate_exit_1_names_a_lost_plan(tmp_path, capsys, write_json):
+    scn = write_json(_limited_scenario(), "s.json")
+    # within vmax, but it starts at full speed at once: far beyond amax for a 3 N motor
+    P = np.stack([np.linspace(0.2, 0.8, 21), np.full(21, 0.5)], 1)[None]
+    P[0, 1:-1, 1] += 0.1 * np.sin(np.linspace(0, 6 * np.pi, 21))[1:-1]
+    plan = _write_plan(tmp_path, P)
+    code, out, _ = run(capsys, "simulate", scn, plan)
+    failed = [line for line in out.splitlines() if line.startswith("FAILED")]
+    assert code == 1 and len(failed) == 1 and failed[0].startswith("FAILED lost plan: agent 0"), out
+
+
+def test_simulate_exit_1_names_a_missed_goal(tmp_path, capsys, write_json):
+    scn = write_json(_limited_scenario(), "s.json")
+    plan = _write_plan(tmp_path, _smooth([0.2, 0.5], [0.6, 0.5]))  # stops 0.2 m short
+    code, out, _ = run(capsys, "simulate", scn, plan)
+    failed = [line for line in out.splitlines() if line.startswith("FAILED")]
+    assert code == 1 and failed == ["FAILED missed goal: agent 0 not within the goal tolerance at the end"], out
+    code, out, _ = run(capsys, "simulate", scn, plan, "--json")
+    r = json.loads(out)
+    assert code == 1 and r["goal_times_s"] == [None] and r["goals_reached"] == 0
+    assert r["verdict"]["causes"] == [failed[0][len("FAILED "):]]

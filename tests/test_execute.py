@@ -153,10 +153,14 @@ def test_to_json_has_the_design_keys():
     out = simulate(scn, scn.straight_line()).to_json()
     design = {"contacts", "contact_steps", "pairs", "min_clearance", "max_tracking_error",
               "goals_reached", "sim_time_s"}
-    assert design <= set(out) and set(out) - design <= {"n_agents", "wall_time_s", "max_servo_error",
-                                                        "clearance_margin"}
+    assert design <= set(out) and set(out) - design <= {
+        "n_agents", "wall_time_s", "max_servo_error", "clearance_margin", "goal_times_s",
+        "tracking_errors", "tracking_bounds", "max_force", "force_limit", "max_force_ratio", "verdict"}
     assert set(out["min_clearance"]) == {"agent_agent", "agent_obstacle"}
-    assert set(out["pairs"][0]) == {"geoms", "kind", "start_s", "end_s"}
+    assert set(out["pairs"][0]) == {"geoms", "kind", "start_s", "end_s", "pos"}
+    assert len(out["pairs"][0]["pos"]) == 2
+    assert out["verdict"]["ok"] is False and out["verdict"]["causes"][0].startswith("contact: ")
+    assert len(out["goal_times_s"]) == len(out["tracking_errors"]) == len(out["max_force"]) == 2
     assert isinstance(out["contacts"], int) and isinstance(out["sim_time_s"], float)
     json.dumps(out, allow_nan=False)
 
@@ -185,3 +189,51 @@ def test_bad_record_every():
     scn = make([[0.1, 0.5]], [[0.9, 0.5]])
     with pytest.raises(InputError, match="record_every"):
         simulate(scn, scn.straight_line(), record_every=0)
+
+
+# ------------------------------------------------------------------ hysteresis: touches, not flicker
+
+
+def _graze(depth):
+    """One agent driving past a cylinder with its path ``depth`` inside touching distance."""
+    oc = [0.5, 0.5]
+    y = 0.5 - (R + 0.05 - depth)
+    scn = make([[0.2, y]], [[0.8, y]], horizon=31, vmax=0.5, obstacles=[oc], orad=[0.05])
+    return scn, lines([[[0.2, y], [0.8, y]]], 31)
+
+
+@pytest.mark.parametrize("timestep", [TIMESTEP, TIMESTEP / 2])
+def test_a_continuous_graze_is_one_event_at_any_timestep(timestep):
+    scn, P = _graze(0.001)
+    world = build_world(scn)
+    world.model.opt.timestep = timestep
+    ex = simulate(scn, P, world=world)
+    assert ex.contacts == 1 and ex.contact_steps > 10
+    (ev,) = ex.pairs
+    assert ev["geoms"] == ["agent_0", "obstacle_0"]
+    # the contact point lies on the cylinder's surface, below its centre
+    assert np.hypot(ev["pos"][0] - 0.5, ev["pos"][1] - 0.5) == pytest.approx(0.05, abs=1e-3)
+    assert ev["pos"][1] < 0.5
+
+
+def test_the_graze_flickers_without_hysteresis(monkeypatch):
+    """The control: with an event ending at the first step apart, the same graze is many."""
+    import pdmsim.execute as E
+    monkeypatch.setattr(E, "SEPARATION_M", E.TOUCH_TOL)
+    monkeypatch.setattr(E, "SEPARATION_S", 1e-9)
+    scn, P = _graze(0.001)
+    assert simulate(scn, P).contacts > 3
+
+
+def test_pressed_into_a_wall_is_one_event():
+    # a realistic robot (amax) asked to stand 1 mm inside the right wall for the whole run
+    x = 1 - R + 0.001
+    scn = make([[0.6, 0.5]], [[x, 0.5]], horizon=21, vmax=0.5)
+    scn = Scenario(**{**scn.__dict__, "amax": np.array([2.0])})
+    u = 0.5 - 0.5 * np.cos(np.pi * np.linspace(0, 1, 12))
+    P = np.concatenate([0.6 + (x - 0.6) * u, np.full(9, x)])
+    P = np.stack([P, np.full(21, 0.5)], 1)[None]
+    ex = simulate(scn, P, settle_s=1.0)
+    assert ex.contacts == 1 and ex.contact_steps > 300
+    assert ex.pairs[0]["geoms"] == ["agent_0", "wall_right"]
+    assert ex.pairs[0]["pos"][0] == pytest.approx(1.0, abs=1e-3)

@@ -91,7 +91,7 @@ def test_discrete_feedforward_is_exact_for_semi_implicit_euler():
     P = random_full_speed_plans(4, 15, 1.0, 0.05, seed=2)
     mass = np.array([1.0, 2.0, 0.5, 1.3])
     tr = Tracker(P, 0.05, mass, sim_dt=H_SIM)
-    t0 = -tr.blend / 2
+    t0 = tr.start_time
     times = t0 + H_SIM * np.arange(int((tr.duration + 0.1) / H_SIM))
     p_ref = tr.schedule(times)[0]
     q, v = P[:, 0].copy(), np.zeros((4, 2))
@@ -104,17 +104,31 @@ def test_discrete_feedforward_is_exact_for_semi_implicit_euler():
     assert err < 1e-10
 
 
-def test_control_matches_bias_and_clips():
+def test_control_is_the_pd_for_small_errors_and_clips():
     P = uturn_plan()
     tr = Tracker(P, 0.05, [1.0], fmax=3.0, sim_dt=H_SIM)
-    q, v = np.array([[0.31, 0.29]]), np.array([[0.2, -0.1]])
+    v = np.array([[0.2, -0.1]])
     for t in [0.0, 0.1, 0.2001]:
-        f = tr.bias(t) - tr.kp * q - tr.kd * v
+        p_ref, v_ref, a = tr.schedule(t)
+        q = p_ref + np.array([[4e-4, -3e-4]])   # within the PD range (1.2 mm at 3 N)
+        f = a + tr.kp * (p_ref - q) + tr.kd * (v_ref - v)   # unit mass
         np.testing.assert_allclose(tr.control(t, q, v), np.clip(f, -3, 3))
     assert np.abs(tr.control(0.1, q + 1.0, v)).max() == 3.0
-    F0 = tr.bias(np.array([0.0, 0.1]))
-    assert F0.shape == (2, 1, 2)
-    np.testing.assert_allclose(F0[1], tr.bias(0.1))
+    B = tr.feed(np.array([0.0, 0.1]))
+    assert B.shape == (2, 1, 2)
+    np.testing.assert_allclose(B[1], tr.feed(0.1))
+
+
+def test_large_errors_ask_for_a_velocity_that_can_still_stop():
+    """Beyond the PD range the correction asks for sqrt(2 a_c |e|), not kp |e| / kd."""
+    tr = Tracker(np.full((1, 3, 2), 0.5), 0.1, [1.0], fmax=3.0, sim_dt=H_SIM)
+    e = 0.1
+    f = tr.control(10.0, np.array([[0.5 - e, 0.5]]), np.zeros((1, 2)))
+    assert abs(f[0, 1]) < 1e-6 and f[0, 0] == 3.0
+    need = tr.kd[0, 0] * np.sqrt(2 * tr.correction_accel[0, 0] * e)
+    assert need < tr.kp[0, 0] * e
+    v_ok = np.sqrt(2 * tr.correction_accel[0, 0] * e)  # moving at that speed: no force asked
+    np.testing.assert_allclose(tr.control(10.0, np.array([[0.5 - e, 0.5]]), np.array([[v_ok, 0.0]])), 0, atol=1e-6)
 
 
 def test_force_limit_covers_the_feedforward_of_a_feasible_plan():
@@ -175,3 +189,94 @@ def test_longer_blend_exceeds_the_default_bound():
     ex = simulate(scn, P, tracker_kwargs={"blend_s": 5 * BLEND_S, "fmax": np.inf})
     assert ex.max_tracking_error > TRACKING_ERROR_BOUND
     assert ex.max_tracking_error <= tracking_error_bound(1.0, 0.05, 5 * BLEND_S)
+
+
+# ------------------------------------------------------------------------------ with amax: realistic limits
+
+def bang_bang_plans(n, vmax, amax, dt, seed, moves=14, lo=0.4, hi=2.6):
+    """(n, H, 2) plans at both limits: from rest, every velocity change exactly amax dt in a
+    random direction (clipped to the speed disc, which never lengthens it), then braking at
+    amax to rest. Kept inside a box by turning the change towards the box centre."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        p, v = rng.uniform(1.2, 1.8, 2), np.zeros(2)
+        pts = [p.copy()]
+        for _k in range(moves):
+            ang = rng.uniform(0, 2 * np.pi)
+            dv = amax * dt * np.array([np.cos(ang), np.sin(ang)])
+            if np.any(p < lo) or np.any(p > hi):
+                dv = amax * dt * (1.5 - p) / np.linalg.norm(1.5 - p)
+            v = v + dv
+            sp = np.linalg.norm(v)
+            if sp > vmax:
+                v *= vmax / sp
+            p = p + v * dt
+            pts.append(p.copy())
+        while np.linalg.norm(v) > 1e-12:  # brake at amax
+            sp = np.linalg.norm(v)
+            v = v * max(sp - amax * dt, 0.0) / sp
+            p = p + v * dt
+            pts.append(p.copy())
+        out.append(np.array(pts))
+    H = max(len(x) for x in out)
+    return np.array([np.concatenate([x, np.repeat(x[-1:], H - len(x), 0)]) for x in out])
+
+
+def limited_scenario(P, dt, vmax, amax, r=0.025):
+    scn = scenario_for(P, dt, vmax, r=r)
+    return Scenario(**{**scn.__dict__, "amax": np.full(len(P), amax)})
+
+
+def test_amax_gives_the_dt_window_and_realistic_limits():
+    mass = np.array([1.0, 1.0])
+    amax = np.array([2.0, np.inf])
+    assert tracking_error_bound(0.5, 0.1, amax=2.0) == pytest.approx(2.0 * 0.1 * 0.1 / 8 + 1e-4)
+    # without amax: today's values exactly
+    assert tracking_error_bound(0.5, 0.1, amax=np.inf) == pytest.approx(float(tracking_error_bound(0.5, 0.1)))
+    np.testing.assert_allclose(force_limit(mass, 0.5, amax=amax),
+                               [FORCE_HEADROOM * 2.0, FORCE_HEADROOM * 2 * 0.5 / BLEND_S])
+    assert force_limit(mass, 0.5, amax=amax)[0] <= 3.0   # N: a 1 kg robot's realistic motor
+    tr = Tracker(np.zeros((2, 5, 2)), 0.1, mass, amax=amax)
+    np.testing.assert_allclose(tr.blend, [0.1, BLEND_S])
+    assert tr.start_time == pytest.approx(-0.05)
+
+
+@pytest.mark.parametrize("vmax,amax,seed", [(0.5, 2.0, 0), (0.5, 2.0, 1), (1.0, 4.0, 2), (0.5, 1.0, 3)])
+def test_tracking_error_bound_holds_in_mujoco_at_both_limits(vmax, amax, seed):
+    dt = 0.1
+    P = bang_bang_plans(3, vmax, amax, dt, seed)
+    P += np.array([[[-0.9, 0.0]], [[0.0, 0.0]], [[0.9, 0.0]]])  # apart: no contacts
+    scn = limited_scenario(P, dt, vmax, amax)
+    rep = check(scn, P)
+    assert rep.feasible and rep.constraints["acceleration"] == 3 * scn.horizon, rep.details
+    acc = np.linalg.norm(np.diff(np.concatenate([P[:, :1], P, P[:, -1:]], 1), 2, axis=1), axis=-1)
+    assert acc.max() >= 0.999 * amax * dt ** 2          # at the limit, not inside it
+    ex = simulate(scn, P)
+    bound = tracking_error_bound(vmax, dt, amax=amax)
+    assert np.all(ex.tracking_bounds == pytest.approx(bound))
+    assert ex.max_tracking_error <= bound
+    assert ex.max_tracking_error >= 0.5 * bound          # tight, not vacuous
+    assert ex.max_servo_error < 1e-6
+    # the motors are realistic and suffice: the feedforward needs m amax, the limit is 1.5x that
+    np.testing.assert_allclose(ex.force_limit, FORCE_HEADROOM * ex.world.mass * amax)
+    assert ex.max_force_ratio <= 1 / FORCE_HEADROOM + 1e-6
+    assert ex.max_force_ratio >= 0.9 / FORCE_HEADROOM
+    assert ex.ok and ex.causes == [] and ex.goals_reached == 3
+
+
+def test_a_plan_that_breaks_amax_is_followed_late():
+    """The negative control: a full-speed U-turn keeps vmax but not amax; the motors saturate,
+    the robot falls behind its plan, and the run reports it lost."""
+    vmax, amax, dt = 0.5, 2.0, 0.1
+    P = uturn_plan(vmax, dt)
+    P[0] += 0.5
+    scn = limited_scenario(P, dt, vmax, amax)
+    rep = check(scn, P)
+    assert rep.violations["velocity"] == 0 and rep.violations["acceleration"] > 0
+    ex = simulate(scn, P)
+    assert ex.max_force_ratio == pytest.approx(1.0)     # saturated
+    assert ex.max_tracking_error > 3 * tracking_error_bound(vmax, dt, amax=amax)
+    assert ex.lost.tolist() == [True] and not ex.ok
+    assert any(c.startswith("lost plan: agent 0") for c in ex.causes)
+    assert ex.goals_reached == 1                         # it gets there in the end, late

@@ -115,10 +115,11 @@ def test_layout_and_limits(world):
     assert world.mass[0] == pytest.approx(1.0)
     body = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"agent_{i}") for i in range(n)]
     np.testing.assert_allclose(m.body_mass[body], world.mass)
-    flim = force_limit(world.mass, world.scenario.vmax)
-    np.testing.assert_allclose(m.actuator_ctrlrange[world.actuator.ravel()],
+    flim = force_limit(world.mass, world.scenario.vmax, amax=world.scenario.amax)
+    np.testing.assert_allclose(m.actuator_forcerange[world.actuator.ravel()],
                                np.repeat(np.stack([-flim, flim], 1), 2, axis=0))
-    assert np.all(m.actuator_ctrllimited[world.actuator.ravel()])
+    assert np.all(m.actuator_forcelimited[world.actuator.ravel()])
+    np.testing.assert_allclose(m.actuator_biasprm[world.actuator.ravel(), :3], 0.0)  # a plain motor
     np.testing.assert_allclose(m.dof_damping, 0.0)
     np.testing.assert_allclose(world.agent_xy(world.initial_qpos()), world.scenario.starts)
 
