@@ -309,3 +309,53 @@ def test_ipopt_is_continuous_time_safe_with_inflated_radii():
         assert check(scn, res.positions).feasible
         np.testing.assert_array_equal(res.positions[:, 0], scn.starts)
         np.testing.assert_array_equal(res.positions[:, -1], scn.goals)
+
+
+# ------------------------------------------------------------------ acceleration rows
+
+
+def accel_scenario(seed: int, amax: float = 2.0) -> Scenario:
+    """The circle swap of 4 at vmax 0.6 with amax (H = 24: 2.3 s for 0.76 m, room for both limits)."""
+    import dataclasses
+    return dataclasses.replace(circle_swap(4, 24), amax=np.full(4, amax)).validate()
+
+
+@pytest.mark.parametrize("method", ["hybrid", "newton", "alm", "scp", "ipopt"])
+def test_projection_respects_the_acceleration_bound(method):
+    scn = accel_scenario(0)
+    for seed in ((0, 1) if method in ("hybrid", "newton") else (0,)):  # the QP methods are slow
+        X = scn.straight_line() + np.random.default_rng(seed).normal(0.0, 0.02, (4, 24, 2))
+        assert check(scn, X).violations["acceleration"] > 0       # the input breaks it
+        res = project(scn, X, method=method, time_limit=60)
+        assert_feasible(scn, res, X)
+        rep = check(scn, res.positions)
+        assert rep.constraints["acceleration"] == 4 * 24 and rep.violations["acceleration"] == 0
+        # and the same with the margin-inflated radii (what the certificate claims)
+        amounts = np.linalg.norm(np.diff(np.concatenate(
+            [res.positions[:, :1], res.positions, res.positions[:, -1:]], 1), 2, axis=1), axis=-1)
+        assert amounts.max() <= 2.0 * 0.1 ** 2 + 1e-6
+
+
+def test_acceleration_rows_only_for_agents_with_amax():
+    import dataclasses
+    base = circle_swap(4, 24)
+    scn = dataclasses.replace(base, amax=np.array([2.0, np.inf, 2.0, np.inf])).validate()
+    prob = Problem(scn, np.zeros(4))
+    X = prob.pin(prob.to_scaled(scn.straight_line() + np.random.default_rng(0).normal(0, 0.02, (4, 24, 2))))
+    rows = prob.accel_rows(X, full=np.ones((2, 24), bool))
+    assert prob.accel_agents.tolist() == [0, 2]
+    assert rows.n == 2 * 24 * 16               # every face of every waypoint of agents 0 and 2
+    cols = np.unique(rows.col)
+    agents = (cols // 2) % 4                   # time-major columns: ((h - 1) N + i) 2 + c
+    assert set(agents.tolist()) == {0, 2}
+    assert Problem(base, np.zeros(4)).accel_rows(X).n == 0
+
+
+def test_real_time_reprojection_keeps_the_acceleration_bound():
+    scn = accel_scenario(1)
+    X = scn.straight_line() + np.random.default_rng(3).normal(0.0, 0.02, (4, 24, 2))
+    first = project(scn, X, method="newton")
+    assert first.feasible
+    X2 = first.positions + np.random.default_rng(4).normal(0.0, 0.01, X.shape)
+    again = project(scn, X2, method="newton", warm=first, real_time=True)
+    assert_feasible(scn, again, X2)

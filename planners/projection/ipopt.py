@@ -1,7 +1,9 @@
 """The reference peer: the exact non-convex projection solved by IPOPT through CasADi.
 
 ``min |Y - X|^2`` over the free waypoints (the same objective as ALM/SCP, so distances are
-comparable) subject to the true speed discs ``|Y[i,h+1] - Y[i,h]|^2 <= (vmax dt)^2``, the
+comparable) subject to the true speed discs ``|Y[i,h+1] - Y[i,h]|^2 <= (vmax dt)^2``, for
+agents with amax the true acceleration discs ``|Y[i,h+1] - 2 Y[i,h] + Y[i,h-1]|^2 <=
+(amax dt^2)^2`` (at rest at both ends), the
 workspace as variable bounds, and *continuous-time* collision avoidance in its exact smooth
 form: one separating normal ``n`` (2 extra variables, ``|n|^2 <= 1``) per near segment pair,
 with ``n . rel(h) >= R`` and ``n . rel(h+1) >= R`` at both ends of the segment h -> h+1.
@@ -122,6 +124,16 @@ def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, a
     g.append(dstep[0::2] ** 2 + dstep[1::2] ** 2)
     ubg.append(np.repeat((prob.step * (1 - 1e-9)) ** 2, H - 1))
     lbg.append(np.full(N * (H - 1), -np.inf))
+    ia = prob.accel_agents
+    if len(ia):  # acceleration discs, exact: |Y[h+1] - 2 Y[h] + Y[h-1]|^2 <= (amax dt^2)^2, at rest at both ends
+        i_a = np.repeat(ia, H)
+        h_a = np.tile(np.arange(H), len(ia))
+        (Sp, bp), (Sc, bc), (Sm, bm) = (_selector(prob, i_a, hh) for hh in
+                                        (np.minimum(h_a + 1, H - 1), h_a, np.maximum(h_a - 1, 0)))
+        dacc = ca.mtimes(_casadi_sparse((Sp - 2 * Sc + Sm).tocsr()), y) + ca.DM(bp - 2 * bc + bm)
+        g.append(dacc[0::2] ** 2 + dacc[1::2] ** 2)
+        ubg.append(np.repeat((prob.accel[ia] * (1 - 1e-9)) ** 2, H))
+        lbg.append(np.full(len(ia) * H, -np.inf))
     keys = [("a",) + tuple(r) for r in aa.tolist()] + [("o",) + tuple(r) for r in ao.tolist()]
     n0 = np.zeros((K, 2))
     if K:

@@ -7,8 +7,8 @@ One iteration, at the current iterate Y (scaled, (N, H, 2)):
    "keep right" for dead-centre pairs), imposed at both of its waypoints: ``n . rel + t >= R + shift`` with a slack
    ``t >= 0`` per row -- the linearisation of ``g = R - |rel|`` is exactly this half-plane;
 3. one QP: ``|y - x|^2 + mu |y - y_k|^2 + sum(rho_t / 2 t^2 + w_t t)`` over the convex set
-   (inscribed speed polygon, workspace box: hard rows, added lazily and verified against the
-   true constraints after each solve);
+   (inscribed speed polygon, inscribed acceleration polygon for agents with amax, workspace
+   box: hard rows, added lazily and verified against the true constraints after each solve);
 4. the step is accepted when it lowers the merit ``|Y - X|^2 + W * sum(penetration)``
    (true continuous-time penetrations); the proximal weight mu grows on rejection and shrinks
    on acceptance. The best feasible iterate is kept.
@@ -148,11 +148,15 @@ def _stack(blocks: list[Rows], n_cols: int):
     return A, np.concatenate(lo), np.concatenate(hi)
 
 
-def convex_rows(prob: Problem, Y: np.ndarray, st: State, extra: np.ndarray | None = None) -> list[Rows]:
+def convex_rows(prob: Problem, Y: np.ndarray, st: State, extra: np.ndarray | None = None,
+                extra_a: np.ndarray | None = None) -> list[Rows]:
     """The hard convex rows of one QP at the iterate Y: the speed polygons' faces that Y's
     steps reach QP_FACE_GAMMA of, those ``extra`` (N, H-1, N_FACES) bool names (faces an
-    earlier solution of this linearisation crossed), and the box rows near a wall or sticky."""
-    return [prob.speed_rows(Y, gamma=QP_FACE_GAMMA, extra=extra), prob.box_rows(Y, st.sticky)]
+    earlier solution of this linearisation crossed), the same for the acceleration polygons
+    of the agents with amax (``extra_a`` (N_a, H, N_FACES)), and the box rows near a wall or
+    sticky."""
+    return [prob.speed_rows(Y, gamma=QP_FACE_GAMMA, extra=extra),
+            prob.accel_rows(Y, gamma=QP_FACE_GAMMA, extra=extra_a), prob.box_rows(Y, st.sticky)]
 
 
 def convex_tol(prob: Problem) -> float:
@@ -305,23 +309,25 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
         yk = prob.flat(Y)
         accepted = False
         extra = np.zeros((prob.N, prob.H - 1, N_FACES), bool)  # faces a solution crossed
+        extra_a = np.zeros((len(prob.accel_agents), prob.H, N_FACES), bool)
         for _attempt in range(6):
             if time.perf_counter() > deadline:
                 break
             for _lazy in range(4):  # add convex rows the last solution broke, then re-solve
                 if _lazy and time.perf_counter() > deadline:
                     break
-                y, t = step.solve(convex_rows(prob, Y, st, extra), yk)
+                y, t = step.solve(convex_rows(prob, Y, st, extra, extra_a), yk)
                 if y is None:
                     break
                 Yn = prob.unflat(y)
                 sv, bv = prob.convex_violations(Yn)
-                bad_s, bad_b = sv > tol, bv > tol
-                if not (bad_s.any() or bad_b.any()):
+                bad_s, bad_b, bad_a = sv > tol, bv > tol, prob.accel_violations(Yn) > tol
+                if not (bad_s.any() or bad_b.any() or bad_a.any()):
                     break
                 extra |= prob.violated_faces(Y, Yn) & bad_s[..., None]
+                extra_a |= prob.violated_accel_faces(Y, Yn) & bad_a[..., None]
                 st.sticky |= bad_b
-            if y is None or bad_s.any() or bad_b.any():
+            if y is None or bad_s.any() or bad_b.any() or bad_a.any():
                 st.mu = max(4.0 * st.mu, 1e-2)
                 stats.rejected += 1
                 continue

@@ -50,7 +50,14 @@ MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight'
 MAX_RESTARTS = 3  # after a stall: fresh multipliers and penalty, from where it stalled
 NEAR_ACTIVE = 0.5  # of the smallest radius: rows this close to active join the Hessian's pattern
 RHO_PROGRESS = 0.25  # the penalty grows unless the violation fell below this share of the last
-KINDS = 4  # row families in the keys: speed, box, agent pairs, obstacles
+# An acceleration face enters the rows once the second difference reaches this share of its
+# offset (speed faces: ``problem.FACE_GAMMA``).
+ACCEL_GAMMA = 0.9
+# Acceleration rows join the Hessian's pattern within this share of their own offset of
+# their bound (other rows: NEAR_ACTIVE of the smallest radius, which is larger than the whole
+# acceleration disc at the generated scales and would put every acceleration face in it).
+ACCEL_NEAR = 0.5
+KINDS = 5  # row families in the keys: speed, box, agent pairs, obstacles, acceleration
 
 
 @dataclass
@@ -94,18 +101,22 @@ def _one_sided(rows: Rows, key: np.ndarray, kind: int, delta: float):
 
 
 def _rows_at(prob: Problem, Y: np.ndarray, delta: float, also: np.ndarray | None = None,
-             full: np.ndarray | None = None):
+             full: np.ndarray | None = None, full_a: np.ndarray | None = None):
     """All linearised rows of one sample at Y (N, H, 2): COO parts and keys. ``also`` (N, H, 2):
-    a second plan whose steps choose speed faces too; ``full`` (N, H-1) bool: segments with
-    every face (``Problem.speed_rows``)."""
+    a second plan whose steps choose speed and acceleration faces too; ``full`` (N, H-1) bool:
+    segments with every speed face (``Problem.speed_rows``), ``full_a`` (N_a, H) bool:
+    waypoints with every acceleration face (``Problem.accel_rows``)."""
     N, H = prob.N, prob.H
     speed = prob.speed_rows(Y, np.zeros((N, H - 1), bool) if full is None else full, also)
+    accel = prob.accel_rows(Y, full_a, also, gamma=ACCEL_GAMMA)
     box = prob.box_rows(Y, np.zeros(prob.n_y, bool))  # coordinates near a wall only
     lin = linearise(prob, Y, None, lambda e, h, i, j, kind: 0.0, delta)
     ka = len(lin.h_a)
     key_a = ((lin.e_a * (H - 1) + lin.h_a) * N + lin.i_a) * N + lin.j_a
     key_o = ((lin.e_o * (H - 1) + lin.h_o) * N + lin.i_o) * max(len(prob.orad), 1) + lin.k_o
     parts = _one_sided(speed, speed.key, 0, delta) + _one_sided(box, box.key, 1, delta)
+    if accel.n:
+        parts += _one_sided(accel, accel.key, 4, delta)
     coll = _one_sided(lin.rows, np.concatenate([key_a, key_o]), 2, 0.0)
     for r, c, v, const, key in coll:  # obstacle rows are kind 3
         key = key + (np.arange(len(key)) >= ka)
@@ -118,11 +129,13 @@ class _Rows:
     stacked; keys are unique over the whole batch (``key * B + sample``)."""
 
     def __init__(self, prob: Problem, Ys: np.ndarray, samples: np.ndarray, B: int, delta: float,
-                 also: np.ndarray | None = None, full: np.ndarray | None = None):
+                 also: np.ndarray | None = None, full: np.ndarray | None = None,
+                 full_a: np.ndarray | None = None):
         rr, cc, vv, consts, keys, samp = [], [], [], [], [], []
         n0 = 0
         for pos, b in enumerate(samples):
-            parts = _rows_at(prob, Ys[pos], delta, None if also is None else also[pos], None if full is None else full[pos])
+            parts = _rows_at(prob, Ys[pos], delta, None if also is None else also[pos],
+                             None if full is None else full[pos], None if full_a is None else full_a[pos])
             for r, c, v, const, key in parts:
                 rr.append(r + n0), cc.append(c + pos * prob.n_y), vv.append(v)
                 consts.append(const), keys.append(key * B + b), samp.append(np.full(len(const), pos))
@@ -135,6 +148,7 @@ class _Rows:
         self.c = cat(consts)[has]
         self.key = cat(keys, np.int64)[has]
         self.sample = cat(samp, int)[has]  # position in ``samples``
+        self.kind = (self.key // B) % KINDS  # row family (``_rows_at``): 4 = acceleration
         self.JT = self.J.T.tocsr()  # for the gradients of every inner problem on these rows
 
 
@@ -200,12 +214,13 @@ class _Factor:
 
 
 def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.ndarray, y: np.ndarray,
-           deadline: float, stats: NewtonStats, near: float, tol: float = 1e-8,
+           deadline: float, stats: NewtonStats, near, tol: float = 1e-8,
            fac: _Factor | None = None) -> np.ndarray:
     """The minimiser of phi (module docstring, with ``1/2 sum w (y - x)^2`` as the objective)
     from y, by semismooth Newton with exact steps.
 
-    The Hessian's sparsity pattern holds the active rows and those within ``near`` (scaled)
+    The Hessian's sparsity pattern holds the active rows and those within ``near`` (scaled; a
+    number or one per row)
     of their bound; inactive rows enter it with zero weight. A step whose active set stays
     inside the pattern is a numeric refactorisation only (``qdldl.Solver.update``); one that
     leaves it widens the pattern (a new symbolic factorisation). Active rows change by a few
@@ -244,6 +259,14 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
     return y
 
 
+def _near(prob: Problem, rows: "_Rows") -> np.ndarray:
+    """(rows,) how close (scaled) to its bound each row joins the Hessian's pattern."""
+    near = np.full(len(rows.c), NEAR_ACTIVE * float(prob.r.min(initial=1.0)))
+    if len(prob.accel_agents):
+        near[rows.kind == 4] = ACCEL_NEAR * float(prob.accel[prob.accel_agents].min())
+    return near
+
+
 def _stalled(hist: list) -> bool:
     """No halving of the violation over the last STALL_WINDOW outer iterations at RHO_MAX: a
     local infeasibility of the linearisations (jammed agents, a path threading a gap too
@@ -268,7 +291,6 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     """
     B = len(X)
     delta = DELTA_M / prob.L
-    near = NEAR_ACTIVE * float(prob.r.min(initial=1.0))
     stats = NewtonStats(converged=[False] * B, reason=["time limit"] * B)
     Y = np.array(Y0, float)
     if prob.H <= 2:
@@ -293,7 +315,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
         # are linearised, so a long step at a large penalty can overshoot): objective
         # 1/2 |y - x|^2 + mu/2 |y - y0|^2 = (1 + mu)/2 |y - (x + mu y0)/(1 + mu)|^2 + const.
         wv = np.repeat(1.0 + mu[act], prob.n_y)
-        y = _inner(rows, lam, rho_r, (x + (wv - 1.0) * y0) / wv, wv, y0, deadline, stats, near)
+        y = _inner(rows, lam, rho_r, (x + (wv - 1.0) * y0) / wv, wv, y0, deadline, stats, _near(prob, rows))
         g = rows.J @ y + rows.c
         viol_a = np.zeros(len(act))
         np.maximum.at(viol_a, rows.sample, np.maximum(g, 0.0))
@@ -364,7 +386,6 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
     """
     B = len(X)
     delta = DELTA_M / prob.L
-    near = NEAR_ACTIVE * float(prob.r.min(initial=1.0))
     stats = NewtonStats(converged=[False] * B, reason=["not certified"] * B)
     Y, feasible = np.array(Y0, float), np.zeros(B, bool)
     if prob.H <= 2:
@@ -373,14 +394,16 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
     x = np.concatenate([prob.flat(X[b]) for b in samples])
     y, w = np.concatenate([prob.flat(Y0[b]) for b in samples]), np.ones(len(x))
     full = np.zeros((B, prob.N, prob.H - 1), bool)
+    full_a = np.zeros((B, len(prob.accel_agents), prob.H), bool)
     mult, rows = _Multipliers(B), None
     for _ in range(RT_MAX_OUTER):
         if time.perf_counter() >= deadline:
             break
         if rows is None:  # (re)build with the faces of ``full``; multipliers follow their rows
-            rows = _Rows(prob, Y0, samples, B, delta, also=X, full=full)
+            rows = _Rows(prob, Y0, samples, B, delta, also=X, full=full, full_a=full_a)
             lam, rho = mult.get(rows.key), np.full(len(rows.c), RT_RHO)
             fac = _Factor(len(rows.c))
+            near = _near(prob, rows)
         stats.outer += 1
         y = _inner(rows, lam, rho, x, w, y, deadline, stats, near, fac=fac)
         g = rows.J @ y + rows.c
@@ -396,8 +419,10 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
                 continue
             # The rows hold but the referee disagrees: a step turned where it has no face.
             over = prob.convex_violations(Yb)[0] > 0
-            grown |= bool(np.any(over & ~full[b]))
+            over_a = prob.accel_violations(Yb) > 0
+            grown |= bool(np.any(over & ~full[b])) or bool(np.any(over_a & ~full_a[b]))
             full[b] |= over
+            full_a[b] |= over_a
         if feasible.all():
             break
         if grown:

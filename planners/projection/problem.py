@@ -79,6 +79,8 @@ class Problem:
         self.N, self.H = scn.n_agents, scn.horizon
         self.r = (scn.radii + self.margins) / self.L  # inflated radii, scaled
         self.step = scn.step_limits / self.L  # (N,) vmax*dt, scaled
+        self.accel = scn.accel_limits / self.L  # (N,) amax*dt^2, scaled (inf: no limit)
+        self.accel_agents = np.flatnonzero(scn.has_amax)  # (N_a,)
         self.lo = np.zeros(2)
         self.hi = (ws[1] - ws[0]) / self.L
         self.start = (scn.starts - self.origin) / self.L
@@ -218,6 +220,61 @@ class Problem:
         d = np.diff(Y, axis=1)
         return _face_projections(np.arctan2(d[..., 1], d[..., 0]), np.diff(Ynew, axis=1)) > self._face_offset()
 
+    # ---------------------------------------------------------- acceleration rows
+
+    def second_diff(self, Y: np.ndarray) -> np.ndarray:
+        """(N_a, H, 2) second differences of the agents with amax, at rest at both ends
+        (``pdmsim.constraints.second_differences``)."""
+        return C.second_differences(Y[self.accel_agents])
+
+    def accel_rows(self, Y: np.ndarray, full: np.ndarray | None = None, also: np.ndarray | None = None,
+                   gamma: float = FACE_GAMMA, extra: np.ndarray | None = None) -> Rows:
+        """Faces of the inscribed N_FACES-gon of each acceleration disc
+        |Y[h+1] - 2 Y[h] + Y[h-1]| <= amax dt^2 (Y[-1] = start, Y[H] = goal), for the agents
+        with amax, chosen lazily exactly as ``speed_rows`` chooses speed faces: the polygon
+        of (i, h) has a vertex on the current second difference; a face enters when that
+        difference reaches ``gamma`` of its offset, or where ``full`` (N_a, H) bool,
+        ``extra`` (N_a, H, N_FACES) bool or the second differences of ``also`` say so.
+        Each face implies the true constraint. ``key``: (a * H + h) * N_FACES + f, a the
+        position in ``accel_agents``."""
+        if not len(self.accel_agents):
+            return Rows.empty()
+        H = self.H
+        d = self.second_diff(Y)  # (N_a, H, 2)
+        theta0 = np.arctan2(d[..., 1], d[..., 0])
+        phi = _face_angles()
+        off = self._accel_offset()
+        use = (np.linalg.norm(d, axis=-1)[..., None] * np.cos(phi)) >= gamma * off
+        if full is not None:
+            use |= full[..., None]
+        if extra is not None:
+            use |= extra
+        if also is not None:
+            use |= _face_projections(theta0, self.second_diff(also)) >= gamma * off
+        a, h, f = np.nonzero(use)
+        i = self.accel_agents[a]
+        ang = theta0[a, h] + phi[f]
+        af = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        rows = self.linear_rows([(i, np.minimum(h + 1, H - 1), af, 1.0), (i, h, af, -2.0),
+                                 (i, np.maximum(h - 1, 0), af, 1.0)],
+                                np.full(len(i), -np.inf), off[a, 0, 0])
+        rows.key = (a * H + h) * N_FACES + f
+        return rows
+
+    def _accel_offset(self) -> np.ndarray:
+        """(N_a, 1, 1) scaled offset of every acceleration polygon face."""
+        return (self.accel[self.accel_agents] * np.cos(np.pi / N_FACES))[:, None, None] * (1 - 1e-9) - ROW_EPS
+
+    def accel_violations(self, Y: np.ndarray) -> np.ndarray:
+        """(N_a, H) true (not polygonal) acceleration violations, scaled."""
+        return np.linalg.norm(self.second_diff(Y), axis=-1) - self.accel[self.accel_agents][:, None]
+
+    def violated_accel_faces(self, Y: np.ndarray, Ynew: np.ndarray) -> np.ndarray:
+        """(N_a, H, N_FACES) bool: faces of the polygons oriented at Y's second differences
+        (as in ``accel_rows``) that those of Ynew cross."""
+        d = self.second_diff(Y)
+        return _face_projections(np.arctan2(d[..., 1], d[..., 0]), self.second_diff(Ynew)) > self._accel_offset()
+
     def box_rows(self, Y: np.ndarray, sticky: np.ndarray) -> Rows:
         """Workspace bounds lo + r <= y <= hi - r on free coordinates near a wall (or ``sticky``).
 
@@ -268,7 +325,8 @@ def _face_angles() -> np.ndarray:
 
 def _face_projections(theta0: np.ndarray, d: np.ndarray) -> np.ndarray:
     """(N, H-1, N_FACES): steps d (N, H-1, 2) projected on the face normals of polygons
-    oriented at step directions theta0 (N, H-1) [rad]: |d| cos(phi_f - (angle(d) - theta0))."""
+    oriented at step directions theta0 (N, H-1) [rad]: |d| cos(phi_f - (angle(d) - theta0)).
+    (Any leading shape: second differences (N_a, H, 2) too.)"""
     rel = np.arctan2(d[..., 1], d[..., 0]) - theta0
     return np.linalg.norm(d, axis=-1)[..., None] * np.cos(_face_angles() - rel[..., None])
 
