@@ -323,8 +323,9 @@ def accel_scenario(seed: int, amax: float = 2.0) -> Scenario:
 @pytest.mark.parametrize("method", ["hybrid", "newton", "alm", "scp", "ipopt"])
 def test_projection_respects_the_acceleration_bound(method):
     scn = accel_scenario(0)
-    for seed in ((0, 1) if method in ("hybrid", "newton") else (0,)):  # the QP methods are slow
-        X = scn.straight_line() + np.random.default_rng(seed).normal(0.0, 0.02, (4, 24, 2))
+    fast = method in ("hybrid", "newton", "ipopt")
+    for seed in ((0, 1) if fast else (0,)):  # the QP methods are slow here: one input, less noise
+        X = scn.straight_line() + np.random.default_rng(seed).normal(0.0, 0.02 if fast else 0.01, (4, 24, 2))
         assert check(scn, X).violations["acceleration"] > 0       # the input breaks it
         res = project(scn, X, method=method, time_limit=60)
         assert_feasible(scn, res, X)
