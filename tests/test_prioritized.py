@@ -231,3 +231,25 @@ def test_layered_search_matches_astar_and_keeps_clear(make, monkeypatch):
     res = plan_prioritized(scn, seed=0, margin=0.002, time_limit=20)
     assert_feasible_with_margin(scn, res, 0.002)
     assert len(calls) >= scn.n_agents
+
+
+# ------------------------------------------------------------------ acceleration limits
+
+
+@pytest.mark.parametrize("family,n,m,seed", [("obstacle-dense", 4, 20, 0), ("narrow-corridor", 2, None, 1),
+                                             ("circle-swap", 8, 0, 2)])
+def test_plans_respect_amax(family, n, m, seed):
+    import dataclasses
+
+    from pdmsim.generators import generate
+    base = generate(family, seed, n_agents=n, n_obstacles=m)
+    scn = dataclasses.replace(base, amax=4.0 * base.vmax)
+    res = plan_prioritized(scn, seed=seed, time_limit=30)
+    assert res.solved, res.stats
+    big = inflated(scn, resolve_margins(scn))
+    rep = check(big, res.trajectories)
+    assert rep.feasible and rep.violations["acceleration"] == 0, rep.details
+    assert "amax_fit" in res.stats
+    # the roadmap's own plan (no amax) breaks it: the fit did the work
+    raw = plan_prioritized(base, seed=seed, time_limit=30)
+    assert check(scn, raw.trajectories).violations["acceleration"] > 0

@@ -9,6 +9,14 @@ result lives on the scenario's own grid (H waypoints, ``dt``) and is returned as
 after ``pdmsim.constraints.check`` finds it feasible with every radius inflated by the margin
 (discrete and continuous); anything else is reported as a failure.
 
+Acceleration limits. The roadmap's paths turn and stop at full speed in one step, which no
+robot with an acceleration limit can follow. Where agents carry amax and the assembled plan
+breaks only the acceleration family, it is handed to the projection (``planners.projection``,
+the Newton ALM with the same margins, without its own prioritized fallback) as the target:
+the nearest plan that keeps every constraint, acceleration included, in the same homotopy
+class as a rule. The result is returned as solved only if the referee passes it (inflated
+radii, every family); else the call reports failure ("acceleration: ...").
+
 Margins (m_i per agent, ``pdmsim.margins``: the tracker's error bound by default, capped where
 a start or goal cannot keep it): agent-agent centres keep r_i + m_i + r_j + m_j apart,
 agent-obstacle r_i + m_i + rho_k, and each disc stays m_i inside the workspace walls.
@@ -113,10 +121,20 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
             traj[i] = rm.xy[res.vertices]
             done.append(int(i))
         if failed is None:
-            if check(big, traj).feasible:
+            rep = check(big, traj)
+            if rep.feasible:
                 stats["time_s"] = round(time.perf_counter() - t0, 4)
                 return PPResult(traj, True, stats)
-            return fail("internal: the assembled plan does not pass check")
+            only_accel = rep.continuous_collisions == 0 and all(
+                v == 0 for k, v in rep.violations.items() if k != "acceleration")
+            if not only_accel:
+                return fail("internal: the assembled plan does not pass check")
+            fitted, why = _respect_amax(scn, traj, margin, m, deadline)
+            if fitted is None:
+                return fail(f"acceleration: {why}")
+            stats["amax_fit"] = why
+            stats["time_s"] = round(time.perf_counter() - t0, 4)
+            return PPResult(fitted, True, stats)
         i, reason = failed
         if not done:  # nobody in the way: another order cannot help
             return fail(f"agent {i}: {reason}")
@@ -129,6 +147,22 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
             return fail(f"agent {i}: {reason} (every one of the {len(tried)} priority orders failed)")
         stats["restarts"] += 1
         order = _next_order(rng, n, i, tried)
+
+
+def _respect_amax(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
+                  deadline: float) -> tuple[np.ndarray | None, str]:
+    """(the nearest plan to ``traj`` (N, H, 2) that keeps every constraint of ``scn`` with the
+    margins, acceleration included, or None; what happened). See the module docstring."""
+    from planners.projection import project
+
+    left = deadline - time.perf_counter()
+    if left <= 0:
+        return None, "time limit before the plan was fitted to amax"
+    res = project(scn, traj, method="newton", margin=None if margin is None else float(np.max(m)),
+                  time_limit=left, prioritized=False)
+    if not res.feasible or not check(inflated(scn, m), res.positions).feasible:
+        return None, f"the projection of the plan onto the limits failed ({res.certificate.reason})"
+    return res.positions, f"projected onto the limits ({res.certificate.time_s:.2f} s, {res.certificate.reason})"
 
 
 def _next_order(rng: np.random.Generator, n: int, first: int, tried: set) -> np.ndarray:
