@@ -9,7 +9,10 @@ resampled a bounded number of times, then ``InputError`` is raised. Everything i
 from ``np.random.default_rng(seed)``, so a (family, seed, counts) triple is one instance.
 
 Setting (CTRM-like): workspace the unit square [m], H = 64 waypoints, dt = 0.1 s, agent
-radius 0.025 m, vmax 0.5 m/s (a 3.15 m budget). Families:
+radius 0.025 m, vmax 0.5 m/s (a 3.15 m budget), and in every family amax = AMAX_PER_VMAX x
+vmax (full speed from rest in 0.25 s: 2 m/s^2 at 0.5 m/s, a realistic robot of this size;
+``docs/robot-limits.md``). The rest-to-rest profile adds vmax / amax = 0.25 s to a
+crossing, well inside the slack below. Families:
 
 - ``narrow-corridor``: a wall of cylinders across the workspace whose only opening is a
   corridor of length 0.25-0.45 m, just wide enough for two discs side by side
@@ -46,6 +49,7 @@ HORIZON = 64
 DT = 0.1  # s
 RADIUS = 0.025  # m
 VMAX = 0.5  # m/s
+AMAX_PER_VMAX = 4.0  # 1/s: amax = 4 vmax, full speed from rest in a quarter of a second (2 m/s^2 at 0.5 m/s)
 MARGIN = 0.01  # m: free space kept around every start/goal (discs, obstacles, walls)
 TRACKING_MARGIN = 0.003  # m per agent: what the projection keeps for the tracker
 END_DEPTH = 0.35  # m: narrow-corridor starts lie at most this far beyond a mouth ...
@@ -297,10 +301,11 @@ def _square(side):
 
 
 def _parts(ws, starts, goals, radii, vmax, oc, orad):
+    vmax = np.asarray(vmax, float)
     return dict(workspace=ws, horizon=HORIZON, dt=DT, starts=np.asarray(starts, float),
                 goals=np.asarray(goals, float), radii=np.asarray(radii, float),
-                vmax=np.asarray(vmax, float), obstacle_centers=np.asarray(oc, float).reshape(-1, 2),
-                obstacle_radii=np.asarray(orad, float).reshape(-1))
+                vmax=vmax, obstacle_centers=np.asarray(oc, float).reshape(-1, 2),
+                obstacle_radii=np.asarray(orad, float).reshape(-1), amax=AMAX_PER_VMAX * vmax)
 
 
 def _count(x, field: str, lo: int, hi: int) -> int:

@@ -242,8 +242,9 @@ def test_plans_respect_amax(family, n, m, seed):
     import dataclasses
 
     from pdmsim.generators import generate
-    base = generate(family, seed, n_agents=n, n_obstacles=m)
-    scn = dataclasses.replace(base, amax=4.0 * base.vmax)
+    scn = generate(family, seed, n_agents=n, n_obstacles=m)   # amax = 4 vmax, the default
+    assert scn.has_amax.all()
+    base = dataclasses.replace(scn, amax=None)                # the same without amax
     res = plan_prioritized(scn, seed=seed, time_limit=30)
     assert res.solved, res.stats
     big = inflated(scn, resolve_margins(scn))
