@@ -4,7 +4,6 @@ from __future__ import annotations
 import dataclasses
 import time
 
-
 import numpy as np
 import pytest
 import scipy.sparse as sp
