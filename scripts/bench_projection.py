@@ -19,10 +19,17 @@ Prints markdown tables.
     python scripts/bench_projection.py                  # the full table (long)
     python scripts/bench_projection.py --cases agent-dense:16,agent-dense:32,agent-dense:64 --methods newton
     python scripts/bench_projection.py --quick --methods alm,alm+clarabel,ipopt   # METHOD+QPSOLVER
+    python scripts/bench_projection.py --quick --methods hybrid --compare-velocity
+
+The generated robots carry amax (the acceleration family and its rows). ``METHOD@vel`` runs
+METHOD on the same input in the same scenario without amax (the paper's velocity-only
+setting); ``--compare-velocity`` adds that twin to every method and prints, per method, the
+time and distance with the acceleration rows over those without them on the same inputs.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
@@ -40,8 +47,8 @@ QUICK = [("obstacle-dense", 4, 20), ("obstacle-dense", 8, 20), ("circle-swap", 8
 
 def _method(name: str) -> tuple[str, dict]:
     """``project``'s method and options for a benchmark name: ``alm+clarabel`` is the
-    ``alm`` with Clarabel as its inner QP solver."""
-    base, _, qp = name.partition("+")
+    ``alm`` with Clarabel as its inner QP solver (a suffix ``@vel``: see the module docstring)."""
+    base, _, qp = name.removesuffix("@vel").partition("+")
     return base, ({"qp_solver": qp} if qp else {})
 
 
@@ -50,11 +57,13 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
     for sigma in sigmas:
         res = {meth: {"t": [], "ok": [], "viol": [], "dist": [], "warm": [], "warm_same": [], "rt": []} for meth in methods}
         for seed in seeds:
-            scn = generate(family, seed, n_agents=n, n_obstacles=m)
+            scn_amax = generate(family, seed, n_agents=n, n_obstacles=m)
+            scn_vel = dataclasses.replace(scn_amax, amax=None)
             rng = np.random.default_rng(1000 + seed)
-            X = scn.straight_line() + rng.normal(0.0, sigma, (scn.n_agents, scn.horizon, 2))
+            X = scn_amax.straight_line() + rng.normal(0.0, sigma, (scn_amax.n_agents, scn_amax.horizon, 2))
             for meth in methods:
                 base, kw = _method(meth)
+                scn = scn_vel if meth.endswith("@vel") else scn_amax
                 t0 = time.perf_counter()
                 r = project(scn, X, method=base, margin=margin, time_limit=time_limit, **kw)
                 dt = time.perf_counter() - t0
@@ -127,6 +136,33 @@ def growth(rows) -> str:
     return "\n".join(out)
 
 
+def compare_velocity(rows) -> str:
+    """Per method with an ``@vel`` twin: median time and distance over the twin's, row by row,
+    and summed over the rows (the acceleration rows' cost on the same inputs)."""
+    out = []
+    by = {(r["family"], r["N"], r["sigma"], r["method"]): r for r in rows}
+    for meth in dict.fromkeys(r["method"] for r in rows):
+        if meth.endswith("@vel") or not any(k[3] == f"{meth}@vel" for k in by):
+            continue
+        pairs = [(r, by[k[:3] + (f"{meth}@vel",)]) for k, r in by.items()
+                 if k[3] == meth and k[:3] + (f"{meth}@vel",) in by]
+        for a, v in pairs:
+            out.append(f"{meth} {a['family']} N={a['N']} sigma={a['sigma']}: time {a['time'] / v['time']:.2f}x, "
+                       f"distance {a['dist'] / v['dist']:.2f}x, success {a['success']:.0f}% vs {v['success']:.0f}%")
+        ok = [(a, v) for a, v in pairs if a["success"] == 100 and v["success"] == 100]
+        if not ok:
+            continue
+        ta, tv = sum(a["time"] for a, _ in ok), sum(v["time"] for _, v in ok)
+        da, dv = sum(a["dist"] for a, _ in ok), sum(v["dist"] for _, v in ok)
+        rt = np.median([a["time"] / v["time"] for a, v in ok])
+        out.append(f"{meth} with the acceleration rows over without, same inputs, the {len(ok)} rows both "
+                   f"solve: summed median time {ta / tv:.2f}x (median of the rows' ratios {rt:.2f}x), "
+                   f"summed median distance {da / dv:.2f}x; success with / without: "
+                   f"{sum(a['success'] for a, _ in pairs) / len(pairs):.0f}% / "
+                   f"{sum(v['success'] for _, v in pairs) / len(pairs):.0f}%")
+    return "\n".join(out)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="few instances, N <= 16 (a few minutes)")
@@ -135,6 +171,8 @@ def main(argv=None) -> None:
     ap.add_argument("--sigmas", default="0.02,0.05")
     ap.add_argument("--time-limit", type=float, default=None, help="seconds per projection (default 20 quick, 120 full)")
     ap.add_argument("--margin", type=float, default=0.0, help="radius inflation [m] (default 0)")
+    ap.add_argument("--compare-velocity", action="store_true",
+                    help="also run every method without amax (METHOD@vel) and print the ratios")
     ap.add_argument("--cases", default=None,
                     help="comma list of FAMILY:N[:M] replacing the preset, e.g. agent-dense:32,agent-dense:64")
     a = ap.parse_args(argv)
@@ -145,6 +183,8 @@ def main(argv=None) -> None:
     seeds = range(a.seeds if a.seeds is not None else (1 if a.quick else 5))
     limit = a.time_limit or (20.0 if a.quick else 120.0)
     methods = a.methods.split(",")
+    if a.compare_velocity:
+        methods = [x for meth in methods for x in (meth, f"{meth}@vel") if not meth.endswith("@vel")]
     sigmas = [float(s) for s in a.sigmas.split(",")]
     rows = []
     t0 = time.perf_counter()
@@ -155,6 +195,9 @@ def main(argv=None) -> None:
     g = growth(rows)
     if g:
         print("\n" + g)
+    c = compare_velocity(rows)
+    if c:
+        print("\n" + c)
     print(f"\n{len(list(seeds))} instance(s) per row; total {time.perf_counter() - t0:.0f} s on this machine "
           f"({os.cpu_count()} CPU cores; run it with nothing else on the machine, timings are wall times).")
 
