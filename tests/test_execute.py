@@ -237,3 +237,24 @@ def test_pressed_into_a_wall_is_one_event():
     assert ex.contacts == 1 and ex.contact_steps > 300
     assert ex.pairs[0]["geoms"] == ["agent_0", "wall_right"]
     assert ex.pairs[0]["pos"][0] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_an_old_file_without_amax_behaves_as_before(write_json):
+    """No amax: no acceleration family, the 8 ms tracker's bound and its strong motors, so a
+    plan that starts and stops at full speed in one step is still followed within the bound."""
+    from conftest import scenario_dict
+    from controllers.tracker import BLEND_S, FORCE_HEADROOM
+    from pdmsim.constraints import check
+    from pdmsim.scenario import load_scenario
+    d = scenario_dict(obstacles=[])
+    d["agents"] = d["agents"][:1]
+    scn = load_scenario(write_json(d))
+    assert not scn.has_amax.any()
+    P = scn.straight_line()                      # 0.4 m/s from the first step to the last
+    rep = check(scn, P)
+    assert rep.feasible and "acceleration" not in rep.constraints
+    world = build_world(scn)
+    np.testing.assert_allclose(world.force_limit, FORCE_HEADROOM * world.mass * 2 * 0.8 / BLEND_S)
+    ex = simulate(scn, P, world=world)
+    np.testing.assert_allclose(ex.tracking_bounds, 0.8 * BLEND_S / 4 + 1e-4)
+    assert ex.ok and ex.max_force_ratio < 1.0 and ex.max_tracking_error <= ex.tracking_bounds[0]
