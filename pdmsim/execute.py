@@ -8,7 +8,8 @@ The tracker's law is F = B + kp (p_ref - q) - kd v + correction, clipped. MuJoCo
 state feedback itself for the run (the actuators' bias -kp q - kd v, their forcerange the
 clip), so per step the Python loop does only: ctrl = C[k] = B[k] + kp p_ref[k] (precomputed
 for the whole run), a test that every error is within the tracker's linear range
-(``Tracker.pd_range``; the correction is added only where one is not), ``mj_step``, a copy of the agent positions and, if MuJoCo reported any
+(``Tracker.pd_range``; the correction is added only where one is not), ``mj_step``, a copy
+of the agents' actuator forces, a copy of the agent positions and, if MuJoCo reported any
 contact, a copy of the contact geoms and distances. Everything else (events, clearances,
 tracking error) is computed afterwards from those records, vectorised.
 
@@ -38,10 +39,9 @@ Definitions (``Execution.to_json``, DESIGN.md's ``simulate --json``):
 - ``tracking_errors`` (N,) each agent's largest |p - p_lin|, against ``tracking_bounds`` (N,):
   ``controllers.tracker.tracking_error_bound`` for its vmax and amax, the bound the planners
   keep as margin (``pdmsim.margins``). An agent beyond it *lost its plan*.
-- ``max_force`` (N,) the largest per-axis motor force each agent used [N], against
-  ``force_limit`` (N,) (the motors' range; ``max_force_ratio`` the largest share).
-  Velocities are not recorded: in MuJoCo's semi-implicit Euler q+ = q + h v+, so the state's
-  velocity is (q_k - q_{k-1}) / h exactly, and the force follows from the tracker's law.
+- ``max_force`` (N,) the largest per-axis motor force each agent used [N] (MuJoCo's
+  ``actuator_force``, recorded every step), against ``force_limit`` (N,) (the actuators'
+  forcerange; ``max_force_ratio`` the largest share).
 - ``verdict``: ``ok`` and one line per cause that makes ``pdmsim simulate`` exit 1 (contact,
   a missed goal, a lost plan); ``Execution.causes``.
 """
@@ -216,7 +216,9 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
     d = mujoco.MjData(m)
     d.qpos[:] = world.initial_qpos()
     q, v, u = d.qpos.reshape(n, 2), d.qvel.reshape(n, 2), d.ctrl.reshape(n, 2)
-    e = np.empty((n, 2))
+    applied = d.actuator_force.reshape(n, 2)  # the force of the last step, after forcerange
+    e, mag = np.empty((n, 2)), np.empty((n, 2))
+    Fa = np.empty((steps, n, 2))
     Q = np.empty((steps, n, 2))
     rec_step, rec_geom, rec_dist = [], [], []
     step = mujoco.mj_step
@@ -225,11 +227,12 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
         for k in range(steps):
             Q[k] = q
             np.subtract(p_ref[k], q, out=e)
-            if np.abs(e).max() > pd_range:  # beyond the linear range: the law's correction
+            if np.abs(e, out=mag).max() > pd_range:  # beyond the linear range: the law's correction
                 u[:] = C[k] + correction(e)
             else:
                 u[:] = C[k]
             step(m, d)                        # its collision pass sees the state at times[k]
+            Fa[k] = applied
             if d.ncon:
                 c = d.contact
                 rec_step.append((k, d.ncon))
@@ -251,9 +254,7 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
 
     p_lin = tracker.polyline(times)
     err = np.linalg.norm(Q - p_lin, axis=-1)    # (K, N)
-    # the velocity of state k is (q_k - q_{k-1}) / h (semi-implicit Euler), zero at the start
-    V = np.diff(Q, axis=0, prepend=Q[:1]) / h
-    used = np.minimum(np.abs(tracker.force(B, p_ref, Q, V)), flim[:, None]).max(axis=(0, 2))
+    used = np.abs(Fa).max(axis=(0, 2))
     tol = goal_tolerance(scn.radii)
     away = np.linalg.norm(Q - scn.goals, axis=-1) > tol          # (K, N)
     away_final = np.linalg.norm(final - scn.goals, axis=1) > tol
