@@ -12,7 +12,8 @@ after ``pdmsim.constraints.check`` finds it feasible with every radius inflated 
 Acceleration limits. The roadmap's paths turn and stop at full speed in one step, which no
 robot with an acceleration limit can follow. Where agents carry amax and the assembled plan
 breaks only the acceleration family, it is handed to the projection (``planners.projection``,
-the Newton ALM with the same margins, without its own prioritized fallback) as the target:
+the hybrid: the Newton ALM, then IPOPT where it fails, with the same margins and without the
+Newton ALM's own prioritized fallback) as the target:
 the nearest plan that keeps every constraint, acceleration included, in the same homotopy
 class as a rule. The result is returned as solved only if the referee passes it (inflated
 radii, every family); else the call reports failure ("acceleration: ...").
@@ -158,7 +159,7 @@ def _respect_amax(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
     left = deadline - time.perf_counter()
     if left <= 0:
         return None, "time limit before the plan was fitted to amax"
-    res = project(scn, traj, method="newton", margin=None if margin is None else float(np.max(m)),
+    res = project(scn, traj, method="hybrid", margin=None if margin is None else float(np.max(m)),
                   time_limit=left, prioritized=False)
     if not res.feasible or not check(inflated(scn, m), res.positions).feasible:
         return None, f"the projection of the plan onto the limits failed ({res.certificate.reason})"
