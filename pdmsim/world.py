@@ -40,7 +40,8 @@ pair reads +0.4 mm); at 1e-10 it is exact to 1e-7 m.
 
 Contacts are stiffer than MuJoCo's default (solref time constant 5 ms instead of 20 ms, the
 stiffest MuJoCo allows at this step is 2 h = 4 ms): an agent pressed by its full motor force
-(up to ~190 m/s^2 at vmax = 0.5 m/s) then sinks ~16x less deep into what it hits, and the walls
+(up to ~190 m/s^2 at vmax = 0.5 m/s without amax, 3 m/s^2 with the generators' amax) then
+sinks ~16x less deep into what it hits, and the walls
 (``WALL_THICKNESS_RADII`` agent radii thick) hold even a plan that drives through them.
 
 Timestep ``TIMESTEP = 2 ms`` (semi-implicit Euler): the tracker's gains put its closed loop
