@@ -2,7 +2,8 @@
 
 ``simulate(scn, trajectories) -> Execution``. The run starts half the widest tracker window
 before the plan's t = 0 (``Tracker.start_time``, when the first blended reference starts to
-move), lasts the plan's (H-1) dt and then ``SETTLE_S`` holding the goals. All times reported are on the plan's clock (waypoint h at h dt).
+move), lasts the plan's (H-1) dt and then ``SETTLE_S`` holding the goals. All times reported
+are on the plan's clock (waypoint h at h dt).
 
 The tracker's law is F = B + kp (p_ref - q) - kd v + correction, clipped. MuJoCo computes the
 state feedback itself for the run (the actuators' bias -kp q - kd v, their forcerange the
