@@ -1,7 +1,7 @@
 """The ``pdmsim`` command: one entry point, subcommands as DESIGN.md lists them.
 
 Exit status, the same for every subcommand: 0 success; 1 the plan is infeasible, made
-contact or missed a goal; 2 bad input or usage (one line on stderr naming the file, agent
+contact, missed a goal or was not followed within the tracker's bound; 2 bad input or usage (one line on stderr naming the file, agent
 or field; no traceback, no output written); 3 an internal error (one line naming what
 failed; ``--debug`` or ``PDMSIM_DEBUG=1`` prints the traceback). Ctrl-C and SIGTERM stop
 the command with no output written (130, 143).
@@ -181,7 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", parents=[common], help="execute a plan in MuJoCo and count contacts",
                        description="Execute a plan in MuJoCo with the tracking controller, count "
-                                   "contacts and optionally render a video. Exit 1 on any contact.")
+                                   "contacts and optionally render a video. Exit 1 when a robot made contact, "
+                                   "missed its goal or lost its plan beyond the tracker's bound, "
+                                   "with one FAILED line per cause.")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
     p.add_argument("plan", metavar="PLAN", help="plan file (.json)")
     p.add_argument("--video", default=None, metavar="FILE",
@@ -424,6 +426,10 @@ def cmd_project(a) -> int:
 
 
 def cmd_simulate(a) -> int:
+    """Exit 0 when no robot made contact, every goal was reached and every robot followed its
+    plan within the tracker's bound; else 1, with one line per cause (``Execution.causes``)."""
+    import numpy as np
+
     from .pipeline import simulate_and_render
     from .render import VIDEO_SUFFIXES
 
@@ -439,13 +445,20 @@ def cmd_simulate(a) -> int:
         _print_json(out, "simulate --json")
     else:
         mc = {k: "n/a" if v is None else f"{v:.4g} m" for k, v in out["min_clearance"].items()}
+        reached = [t for t in ex.goal_times if t is not None]
+        worst = int(np.argmax(ex.tracking_errors / ex.tracking_bounds))
         print(f"{out['contacts']} contact events ({out['contact_steps']} steps), "
-              f"goals reached {out['goals_reached']}/{scn.n_agents}, "
-              f"min clearance agent-agent {mc['agent_agent']}, agent-obstacle {mc['agent_obstacle']}, "
-              f"max tracking error {out['max_tracking_error']:.4g} m")
+              f"goals reached {out['goals_reached']}/{scn.n_agents}"
+              f"{f' (the last at {max(reached):.2f} s)' if reached else ''}, "
+              f"min clearance agent-agent {mc['agent_agent']}, agent-obstacle {mc['agent_obstacle']}")
+        print(f"max tracking error {out['max_tracking_error']:.4g} m (agent {worst}: "
+              f"{ex.tracking_errors[worst]:.4g} m of its bound {ex.tracking_bounds[worst]:.4g} m), "
+              f"max force {100 * ex.max_force_ratio:.0f}% of the motor limit")
+        for line in ex.causes:
+            print(f"FAILED {line}")
         if a.video:
             print(f"video: {a.video}")
-    return 0 if out["contacts"] == 0 else 1
+    return 0 if ex.ok else 1
 
 
 def cmd_plot(a) -> int:

@@ -17,7 +17,8 @@ from .scenario import Scenario
 
 TOL = 1e-6  # metres
 DENSE_PAIRS = 20_000  # segment pairs tested all at once (active sets, free-path tests); a KD-tree above
-KINDS = ("endpoints", "velocity", "agent_agent", "agent_obstacle", "workspace")
+KINDS = ("endpoints", "velocity", "agent_agent", "agent_obstacle", "workspace", "acceleration")
+# "acceleration" is present only where some agent carries amax (DESIGN.md)
 
 
 def closest_approach(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -42,8 +43,9 @@ def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True) -> dict[st
     """Per-constraint violation amounts [m] for plans P (..., N, H, 2).
 
     Shapes: endpoints (..., N, 2) [start, goal]; velocity (..., N, H-1);
-    agent_agent (..., H, N(N-1)/2); agent_obstacle (..., N, H, M); workspace (..., N, H).
-    ``pairs=False`` leaves out the two separation kinds, whose dense arrays grow as N^2 H
+    agent_agent (..., H, N(N-1)/2); agent_obstacle (..., N, H, M); workspace (..., N, H);
+    and, only when some agent carries amax, acceleration (..., N_a, H) for those N_a agents
+    (``accel_excess``). ``pairs=False`` leaves out the two separation kinds, whose dense arrays grow as N^2 H
     and N H M (``check`` evaluates those on the active sets instead).
     """
     P = np.asarray(P, dtype=float)
@@ -54,8 +56,11 @@ def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True) -> dict[st
     lo, hi = s.workspace
     rr = r[:, None, None]
     ws = np.maximum((lo + rr) - P, P - (hi - rr)).max(axis=-1)
+    out = {"endpoints": ends, "velocity": vel, "workspace": ws}
+    if s.has_amax.any():
+        out["acceleration"] = accel_excess(s, P)[..., s.has_amax, :]
     if not pairs:
-        return {"endpoints": ends, "velocity": vel, "workspace": ws}
+        return out
     i, j = pair_indices(s.n_agents)
     dij = np.linalg.norm(P[..., i, :, :] - P[..., j, :, :], axis=-1)  # (..., P, H)
     aa = np.swapaxes((r[i] + r[j])[:, None] - dij, -1, -2)
@@ -64,7 +69,21 @@ def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True) -> dict[st
         ao = (r[:, None, None] + s.obstacle_radii) - dio
     else:
         ao = np.zeros(P.shape[:-1] + (0,))
-    return {"endpoints": ends, "velocity": vel, "agent_agent": aa, "agent_obstacle": ao, "workspace": ws}
+    return {"endpoints": ends, "velocity": vel, "agent_agent": aa, "agent_obstacle": ao, **out}
+
+
+def second_differences(P: np.ndarray) -> np.ndarray:
+    """(..., N, H, 2): P[h+1] - 2 P[h] + P[h-1] for h = 0 .. H-1 of P (..., N, H, 2), at rest
+    before the start and after the goal (P[-1] = P[0], P[H] = P[H-1])."""
+    P = np.asarray(P, dtype=float)
+    Pp = np.concatenate([P[..., :1, :], P, P[..., -1:, :]], axis=-2)
+    return Pp[..., 2:, :] - 2.0 * Pp[..., 1:-1, :] + Pp[..., :-2, :]
+
+
+def accel_excess(s: Scenario, P: np.ndarray) -> np.ndarray:
+    """(..., N, H) [m]: how far each second difference of P exceeds amax * dt^2 (-inf for
+    agents without amax)."""
+    return np.linalg.norm(second_differences(P), axis=-1) - s.accel_limits[:, None]
 
 
 def speed_excess(s: Scenario, P: np.ndarray) -> np.ndarray:
@@ -152,7 +171,7 @@ def check(s: Scenario, P: np.ndarray, max_details: int = 10) -> ConstraintReport
     counts = {k: _violated(v) for k, v in dense.items()}
     totals = {k: int(v.size) for k, v in dense.items()}
     worst = [_worst(v) for v in dense.values()]
-    problems = _dense_details(dense)
+    problems = _dense_details(dense, np.flatnonzero(s.has_amax))
 
     aa_way, aa_cont = _agent_pairs(s, P)
     counts["agent_agent"], totals["agent_agent"] = _violated(aa_way[3]), H * n * (n - 1) // 2
@@ -204,16 +223,22 @@ def _worst(v: np.ndarray) -> float:
     return float(v.max()) if v.size else 0.0
 
 
-def _dense_details(amounts: dict) -> list[tuple[float, str]]:
-    """(amount, line) for every violated endpoint, speed and workspace constraint."""
+def _dense_details(amounts: dict, accel_agents: np.ndarray) -> list[tuple[float, str]]:
+    """(amount, line) for every violated endpoint, speed, workspace and acceleration
+    constraint; ``accel_agents`` (N_a,) the agents whose rows ``amounts["acceleration"]`` holds."""
     out = []
     ends, vel, ws = amounts["endpoints"], amounts["velocity"], amounts["workspace"]
+    acc = amounts.get("acceleration")
     for i, e in zip(*np.nonzero(~(ends <= TOL))):
         out.append((ends[i, e], f"agent {i}: {'start' if e == 0 else 'goal'} missed by {ends[i, e]:.3g} m"))
     for i, h in zip(*np.nonzero(~(vel <= TOL))):
         out.append((vel[i, h], f"agent {i}: step {h}->{h + 1} exceeds vmax*dt by {vel[i, h]:.3g} m"))
     for i, h in zip(*np.nonzero(~(ws <= TOL))):
         out.append((ws[i, h], f"agent {i} leaves the workspace by {ws[i, h]:.3g} m at waypoint {h}"))
+    if acc is not None:
+        for k, h in zip(*np.nonzero(~(acc <= TOL))):
+            out.append((acc[k, h], f"agent {accel_agents[k]}: waypoint {h} turns or brakes harder than "
+                        f"amax*dt^2 by {acc[k, h]:.3g} m"))
     return out
 
 

@@ -40,6 +40,8 @@ workspace             (K, 2, 2)            [[xmin, ymin], [xmax, ymax]] [m]
 trajectories          (K, Nmax, Hmax, 2)   the plan [m] (smoothed where ``smoothed``)
 starts, goals         (K, Nmax, 2)         [m]
 radii, vmax           (K, Nmax)            [m], [m/s]
+amax                  (K, Nmax)            [m/s^2]; inf where an agent has no limit (absent
+                                           in files written before the limit existed)
 obstacle_centers      (K, Mmax, 2)         [m]; ``obstacle_radii`` (K, Mmax) [m]
 time_s, restarts,     (K,)                 planner statistics (float, int, int)
 expanded
@@ -426,7 +428,7 @@ def _npz_arrays(specs, base_seed: int, kept: list[dict], smooth_passes: int) -> 
     f = lambda *shape: np.full(shape, np.nan)  # noqa: E731 - padded float arrays
     arr = {
         "trajectories": f(K, nmax, hmax, 2), "starts": f(K, nmax, 2), "goals": f(K, nmax, 2),
-        "radii": f(K, nmax), "vmax": f(K, nmax), "obstacle_centers": f(K, mmax, 2),
+        "radii": f(K, nmax), "vmax": f(K, nmax), "amax": f(K, nmax), "obstacle_centers": f(K, mmax, 2),
         "obstacle_radii": f(K, mmax), "workspace": f(K, 2, 2), "dt": f(K),
     }
     for k, (r, s) in enumerate(zip(kept, scns)):
@@ -436,6 +438,7 @@ def _npz_arrays(specs, base_seed: int, kept: list[dict], smooth_passes: int) -> 
         arr["goals"][k, :n] = s.goals
         arr["radii"][k, :n] = s.radii
         arr["vmax"][k, :n] = s.vmax
+        arr["amax"][k, :n] = s.amax  # inf: no acceleration limit
         arr["obstacle_centers"][k, :m] = s.obstacle_centers
         arr["obstacle_radii"][k, :m] = s.obstacle_radii
         arr["workspace"][k] = s.workspace
@@ -488,6 +491,7 @@ def load_dataset(path: str | Path) -> list[Instance]:
             horizon=h, dt=float(d["dt"][k]), starts=d["starts"][k, :n].copy(),
             goals=d["goals"][k, :n].copy(), radii=d["radii"][k, :n].copy(),
             vmax=d["vmax"][k, :n].copy(),
+            amax=d["amax"][k, :n].copy() if "amax" in d else None,
             obstacle_centers=d["obstacle_centers"][k, :m].reshape(m, 2).copy(),
             obstacle_radii=d["obstacle_radii"][k, :m].copy())
         X = d["trajectories"][k, :n, :h].copy()

@@ -137,6 +137,8 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
         print(f"simulated {sim['sim_time_s']:.2f} s: {sim['contacts']} contact events, "
               f"goals reached {sim['goals_reached']}/{scn.n_agents}, "
               f"max tracking error {sim['max_tracking_error']:.4g} m")
+        for line in ex.causes:
+            print(f"FAILED {line}")
         for f in DEMO_FILES:
             print(f"  {out_dir / f}")
 
@@ -158,4 +160,4 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return 0 if report.feasible and sim["contacts"] == 0 else 1
+    return 0 if report.feasible and ex.ok else 1

@@ -6,8 +6,11 @@ What is in it (names are the contract with ``execute.py`` and ``render.py``):
   ``AGENT_HEIGHT_RADII`` x the largest radius: taller than any two radii together, so the
   least-penetration direction MuJoCo's EPA picks between two overlapping agents is always
   horizontal, never cap-to-cap, which would push along z where they cannot move), with
-  slide joints ``agent_{i}_x``, ``agent_{i}_y`` and force motors ``agent_{i}_fx``,
-  ``agent_{i}_fy`` (ctrlrange = the tracker's force limit, :func:`controllers.tracker.force_limit`).
+  slide joints ``agent_{i}_x``, ``agent_{i}_y`` and force actuators ``agent_{i}_fx``,
+  ``agent_{i}_fy``: force = ctrl + biasprm[1] q + biasprm[2] qdot (built with a zero bias: a
+  plain motor; ``pdmsim.execute`` puts the tracker's -kp, -kd there for its run, so MuJoCo
+  computes the state feedback itself), clamped to forcerange = the tracker's force limit
+  (:func:`controllers.tracker.force_limit`, from the mass, vmax and amax).
   The body floats ``LIFT`` above the floor; it has no z or rotational freedom, so gravity does
   nothing and is switched off.
 - ``obstacle_{k}``: a static cylinder, ``OBSTACLE_HEIGHT_RADII`` agent radii tall.
@@ -37,7 +40,8 @@ pair reads +0.4 mm); at 1e-10 it is exact to 1e-7 m.
 
 Contacts are stiffer than MuJoCo's default (solref time constant 5 ms instead of 20 ms, the
 stiffest MuJoCo allows at this step is 2 h = 4 ms): an agent pressed by its full motor force
-(up to ~190 m/s^2 at vmax = 0.5 m/s) then sinks ~16x less deep into what it hits, and the walls
+(up to ~190 m/s^2 at vmax = 0.5 m/s without amax, 3 m/s^2 with the generators' amax) then
+sinks ~16x less deep into what it hits, and the walls
 (``WALL_THICKNESS_RADII`` agent radii thick) hold even a plan that drives through them.
 
 Timestep ``TIMESTEP = 2 ms`` (semi-implicit Euler): the tracker's gains put its closed loop
@@ -95,7 +99,7 @@ class World:
       ``data.qpos.reshape(N, 2)`` is a view of all agent positions (``contiguous`` says so).
     - ``agent_geom`` (N,), ``obstacle_geom`` (M,), ``wall_geom`` (4,) in ``WALL_SIDES`` order;
       ``geom_kind`` (ngeom,) one of KIND_AGENT / KIND_OBSTACLE / KIND_WALL / KIND_OTHER.
-    - ``mass`` (N,) kg, ``force_limit`` (N,) N per axis (the motors' ctrlrange).
+    - ``mass`` (N,) kg, ``force_limit`` (N,) N per axis (the actuators' forcerange).
 
     Agent bodies sit at the world origin (in x, y), so ``qpos[qadr[i]]`` is agent i's world
     position [m] and ``qvel[dofadr[i]]`` its velocity [m/s].
@@ -168,12 +172,12 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     """Build (and compile) the MuJoCo world of ``scn``.
 
     ``fmax``: per-axis force limit [N], scalar or (N,); default
-    ``controllers.tracker.force_limit(mass, vmax)``, enough for the tracker to follow any plan
-    that keeps the speed limit.
+    ``controllers.tracker.force_limit(mass, vmax, amax=amax)``, enough for the tracker to
+    follow any plan that keeps the agent's limits (realistic where the agent carries amax).
     """
     n = scn.n_agents
     mass = agent_mass(scn.radii)
-    flim = force_limit(mass, scn.vmax) if fmax is None else np.broadcast_to(
+    flim = force_limit(mass, scn.vmax, amax=scn.amax) if fmax is None else np.broadcast_to(
         np.asarray(fmax, dtype=float), (n,)).copy()
     (xmin, ymin), (xmax, ymax) = scn.workspace
     cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
@@ -236,8 +240,9 @@ def _agent(root, i: int, r: float, hz: float, m: float, fmax: float) -> None:
              contype=1, conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2,
              rgba=list(agent_color(i)))
     for a in "xy":
-        root.actuator.add("motor", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],
-                          ctrllimited=True, ctrlrange=[-fmax, fmax])
+        root.actuator.add("general", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],
+                          gainprm=[1], biastype="affine", biasprm=[0, 0, 0], ctrllimited=False,
+                          forcelimited=True, forcerange=[-fmax, fmax])
 
 
 def _markers(wb, i: int, start, goal, r: float) -> None:

@@ -270,7 +270,10 @@ def test_partial_files_never_replace_a_file(tmp_path, small):
 @pytest.mark.parametrize("sig,workers", [(signal.SIGINT, 1), (signal.SIGTERM, 2)])
 def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(tmp_path, sig, workers):
     out, data = _existing(tmp_path)
-    code = ("import sys; from pdmsim.cli import main; "
+    # A shell that starts the suite in the background leaves SIGINT ignored in its children,
+    # and Python keeps an ignored SIGINT: the child restores Ctrl-C's default handler.
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from pdmsim.cli import main; "
             f"sys.exit(main(['dataset', 'obstacle-dense', '--count', '400', '--seed', '3', "
             f"'--workers', '{workers}', '-o', {str(out)!r}]))")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
