@@ -1,0 +1,120 @@
+"""What the score network is conditioned on, as a batch of torch tensors in unit coordinates.
+
+``Conditioning`` (B batch, N agents, M obstacles; unit coordinates of ``frame.Frame``):
+
+- ``starts``, ``goals``  (B, N, 2)
+- ``radii``, ``steps``   (B, N)     disc radius and step limit vmax*dt, both / scale
+- ``agent_mask``         (B, N)     bool, True for a real agent (False: padding)
+- ``obstacles``          (B, M, 3)  (cx, cy, rho) per cylinder; M may be 0
+- ``obstacle_mask``      (B, M)     bool, True for a real obstacle
+
+Padded entries hold finite values (zeros) so that no NaN reaches the network.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+from pdmsim.scenario import Scenario
+
+from .frame import Frame, frame_of
+
+
+@dataclass
+class Conditioning:
+    starts: torch.Tensor
+    goals: torch.Tensor
+    radii: torch.Tensor
+    steps: torch.Tensor
+    agent_mask: torch.Tensor
+    obstacles: torch.Tensor
+    obstacle_mask: torch.Tensor
+
+    def to(self, device) -> "Conditioning":
+        return Conditioning(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+    def repeat(self, b: int) -> "Conditioning":
+        """Tile a batch of one to a batch of ``b`` (e.g. several samples of one scenario)."""
+        return Conditioning(**{f.name: getattr(self, f.name).expand(b, *getattr(self, f.name).shape[1:]).contiguous()
+                               for f in fields(self)})
+
+    @property
+    def batch(self) -> int:
+        return self.starts.shape[0]
+
+    def straight_line(self, horizon: int) -> torch.Tensor:
+        """(B, N, H, 2) constant-speed straight lines from start to goal."""
+        s = torch.linspace(0.0, 1.0, horizon, dtype=self.starts.dtype, device=self.starts.device)
+        s = s[None, None, :, None]
+        return self.starts[:, :, None, :] * (1 - s) + self.goals[:, :, None, :] * s
+
+
+def conditioning_from_arrays(frame: Frame, starts, goals, radii, vmax, dt, obstacle_centers,
+                             obstacle_radii) -> Conditioning:
+    """A batch-1 ``Conditioning`` from one instance's arrays in metres (N,2),(N,2),(N,),(N,),
+    dt [s], (M,2), (M,)."""
+    f32 = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32)[None]  # noqa: E731
+    n, m = len(starts), len(obstacle_radii)
+    obs = np.zeros((m, 3))
+    if m:
+        obs[:, :2] = frame.to_unit(np.asarray(obstacle_centers, float).reshape(m, 2))
+        obs[:, 2] = frame.length_to_unit(np.asarray(obstacle_radii, float))
+    return Conditioning(
+        starts=f32(frame.to_unit(np.asarray(starts, float))),
+        goals=f32(frame.to_unit(np.asarray(goals, float))),
+        radii=f32(frame.length_to_unit(np.asarray(radii, float))),
+        steps=f32(frame.length_to_unit(np.asarray(vmax, float) * dt)),
+        agent_mask=torch.ones(1, n, dtype=torch.bool),
+        obstacles=f32(obs),
+        obstacle_mask=torch.ones(1, m, dtype=torch.bool))
+
+
+def conditioning_from_scenario(scn: Scenario, batch: int = 1, device="cpu") -> tuple[Conditioning, Frame]:
+    """The scenario's conditioning tiled to ``batch``, and its frame (to map samples back)."""
+    frame = frame_of(scn)
+    cond = conditioning_from_arrays(frame, scn.starts, scn.goals, scn.radii, scn.vmax, scn.dt,
+                                    scn.obstacle_centers, scn.obstacle_radii)
+    return cond.repeat(batch).to(device), frame
+
+
+def collate(conds: list[Conditioning]) -> Conditioning:
+    """Stack batch-1 conditionings of different N and M into one batch, padded and masked."""
+    n = max(c.starts.shape[1] for c in conds)
+    m = max(c.obstacles.shape[1] for c in conds)
+
+    def pad(t: torch.Tensor, size: int) -> torch.Tensor:
+        shape = list(t.shape)
+        extra = size - shape[1]
+        if extra == 0:
+            return t
+        shape[1] = extra
+        return torch.cat([t, torch.zeros(shape, dtype=t.dtype)], dim=1)
+
+    out = {}
+    for f in fields(Conditioning):
+        size = m if f.name.startswith("obstacle") else n
+        out[f.name] = torch.cat([pad(getattr(c, f.name), size) for c in conds], dim=0)
+    return Conditioning(**out)
+
+
+def resample_time(x, h_new: int):
+    """Resample trajectories x (..., H, 2) to (..., h_new, 2), piecewise linear in time.
+
+    Both endpoints are kept exactly. Used when a scenario's horizon differs from the model's
+    training horizon: sample at the model's horizon, resample to the scenario's (or back).
+    Accepts numpy arrays and torch tensors.
+    """
+    h = x.shape[-2]
+    if h_new == h:
+        return x
+    t = np.linspace(0.0, h - 1, h_new)
+    i0 = np.minimum(np.floor(t).astype(np.int64), h - 2)
+    w = t - i0
+    if isinstance(x, np.ndarray):
+        w = w[:, None]
+        return x[..., i0, :] * (1 - w) + x[..., i0 + 1, :] * w
+    i0t = torch.as_tensor(i0, device=x.device)
+    wt = torch.as_tensor(w, dtype=x.dtype, device=x.device)[:, None]
+    return x[..., i0t, :] * (1 - wt) + x[..., i0t + 1, :] * wt

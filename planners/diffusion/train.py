@@ -1,0 +1,268 @@
+"""``pdmsim train DATA... -o CHECKPOINT``: denoising score matching for the EDM denoiser.
+
+Each step draws an augmented batch (``data.Batcher``), noise levels ln(sigma) ~ N(P_MEAN,
+P_STD^2) and Gaussian noise, and takes an AdamW step on ``Denoiser.loss`` (EDM's weighting)
+with gradient clipping; the learning rate warms up linearly over --warmup steps and then stays
+constant, as in EDM, with the EMA weights (what the checkpoint ships) doing the averaging. The
+schedule does not depend on the run's length, so a resumed run is the run that never stopped. A held-out split of the instances is scored with
+fixed noise (``validation_loss``) every --eval-every steps and at the end.
+
+The checkpoint (-o) is written every --save-every steps and at the end, atomically, with the
+training state unless --weights-only, so ``--resume CKPT`` continues the same run (same
+batches and noise, on CPU bit for bit). Ctrl-C saves and returns 130.
+
+Noise levels (unit coordinates, where the workspace spans [-1, 1]): sigma_data is measured on
+the training split; sigma_min = 0.002 (1 mm in a 1 m workspace, far under any radius) and
+sigma_max = 2 (the workspace's width: noise that hides every trajectory). P_MEAN sits half a
+log-unit under ln(sigma_data) as EDM's default does, and P_STD = 1.4 puts 95 % of the draws
+within a factor e^2.8 of exp(P_MEAN) (0.013-3.5 for sigma_data = 0.35); at the smaller levels
+the denoiser is close to the identity (c_skip -> 1), so they need few samples.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pdmsim.errors import InputError
+
+from .checkpoint import build_model, read_checkpoint, save_checkpoint
+from .conditioning import Conditioning
+from .data import Batcher, Item, deviation_std, load_training_set, make_batch, split, to_unit
+from .denoiser import Denoiser, ModelConfig
+from .score_net import NetConfig
+
+P_STD = 1.4
+SIGMA_MIN = 0.002
+SIGMA_MAX = 2.0
+VAL_DRAWS = 4  # noise draws per held-out instance
+
+
+def p_mean(sigma_data: float) -> float:
+    return math.log(sigma_data) - 0.5
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("data", nargs="+", help="pdmsim.dataset/1 files (pdmsim dataset)")
+    p.add_argument("-o", "--out", required=True, help="checkpoint to write")
+    p.add_argument("--steps", type=int, default=5000, help="optimizer steps (default 5000)")
+    p.add_argument("--minutes", type=float, default=None, help="also stop after this wall time")
+    p.add_argument("--agents-per-batch", type=int, default=128,
+                   help="agent trajectories per batch (batch size = this // N; default 128)")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--warmup", type=int, default=200, help="warm-up steps")
+    p.add_argument("--ema", type=float, default=0.999, help="EMA decay of the shipped weights")
+    p.add_argument("--horizon", type=int, default=64, help="training horizon H (multiple of 4)")
+    p.add_argument("--channels", default="64,96,128", help="U-Net widths, three levels")
+    p.add_argument("--val-fraction", type=float, default=0.05)
+    p.add_argument("--eval-every", type=int, default=500)
+    p.add_argument("--save-every", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--resume", default=None, help="continue from this checkpoint's training state")
+    p.add_argument("--weights-only", action="store_true",
+                   help="write no training state (a smaller file that cannot be resumed)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def _positive_int(value, name: str) -> int:
+    if value is None or value < 1:
+        raise InputError(f"{name}: must be a positive integer, got {value}")
+    return int(value)
+
+
+def _device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise InputError("--device cuda: torch sees no CUDA GPU on this machine; use --device cpu")
+    return torch.device(name)
+
+
+def validation_loss(model: Denoiser, items: list[Item], seed: int, device) -> float | None:
+    """Mean ``Denoiser.loss`` over held-out instances, each at VAL_DRAWS fixed noise levels
+    (evenly spaced quantiles of the training distribution) with seeded noise, no augmentation."""
+    if not items:
+        return None
+    from scipy.stats import norm
+
+    q = norm.ppf((np.arange(VAL_DRAWS) + 0.5) / VAL_DRAWS)
+    sigmas = np.exp(p_mean(model.sigma_data) + P_STD * q)
+    gen = torch.Generator().manual_seed(seed)
+    was_training = model.training
+    model.eval()
+    total, weight = 0.0, 0
+    with torch.no_grad():
+        for it in items:
+            x0, cond = make_batch([to_unit(it, it.sample)] * VAL_DRAWS)
+            noise = torch.randn(x0.shape, generator=gen)
+            sig = torch.as_tensor(sigmas, dtype=torch.float32)
+            loss = model.loss(x0.to(device), sig.to(device), noise.to(device), cond.to(device))
+            total += float(loss) * it.n_agents
+            weight += it.n_agents
+    model.train(was_training)
+    return total / weight
+
+
+def train_step(model: Denoiser, opt: torch.optim.Optimizer, x0: torch.Tensor, cond: Conditioning,
+               gen: torch.Generator, clip: float = 1.0) -> float:
+    """One optimizer step on a batch; returns the batch loss before the step."""
+    b = x0.shape[0]
+    pm = p_mean(model.sigma_data)
+    sigma = torch.exp(pm + P_STD * torch.randn(b, generator=gen, device=gen.device))
+    noise = torch.randn(x0.shape, generator=gen, device=gen.device)
+    # Half the batch sees clean endpoints (what a projected sampler feeds), half noisy ones.
+    keep = (torch.rand(b, generator=gen, device=gen.device) < 0.5)[:, None, None, None]
+    ends = torch.zeros_like(noise, dtype=torch.bool)
+    ends[:, :, [0, -1]] = True
+    noise = torch.where(ends & keep, torch.zeros_like(noise), noise)
+    loss = model.loss(x0, sigma, noise, cond)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+    opt.step()
+    return loss.item()
+
+
+def _lr(step: int, peak: float, warmup: int) -> float:
+    return peak * min(1.0, (step + 1) / max(warmup, 1))
+
+
+def _command_line() -> str | None:
+    """The command line when this process is ``pdmsim`` (else None: ``arguments`` says it all)."""
+    if sys.argv and sys.argv[0].endswith(("pdmsim/__main__.py", "pdmsim")):
+        return shlex.join(["pdmsim", *sys.argv[1:]])
+    return None
+
+
+def run_train(args) -> int:
+    """The ``pdmsim train`` command; 0 when done, 130 when interrupted (state saved)."""
+    steps = _positive_int(args.steps, "--steps")
+    _positive_int(args.agents_per_batch, "--agents-per-batch")
+    _positive_int(args.eval_every, "--eval-every")
+    _positive_int(args.save_every, "--save-every")
+    if args.minutes is not None and not args.minutes > 0:
+        raise InputError(f"--minutes: must be positive, got {args.minutes}")
+    if not 0 <= args.ema < 1:
+        raise InputError(f"--ema: must be in [0, 1), got {args.ema}")
+    if args.threads is not None:
+        torch.set_num_threads(_positive_int(args.threads, "--threads"))
+    device = _device(args.device)
+    out = Path(args.out)
+
+    resume = read_checkpoint(args.resume) if args.resume else None
+    if resume is not None and "train_state" not in resume:
+        raise InputError(f"{args.resume}: holds no training state (written with --weights-only)")
+    if resume is not None:
+        config = resume["config"]
+    else:
+        try:
+            channels = tuple(int(c) for c in args.channels.split(","))
+        except ValueError:
+            raise InputError(f"--channels: expected three integers like 64,96,128, got {args.channels!r}") from None
+        if len(channels) != 3 or min(channels) < 8 or any(c % 8 for c in channels):
+            raise InputError(f"--channels: three multiples of 8, got {args.channels!r}")
+        if args.horizon < 4 or args.horizon % 4:
+            raise InputError(f"--horizon: a multiple of 4, got {args.horizon}")
+        config = None
+
+    horizon = config.horizon if config else args.horizon
+    items, records = load_training_set(args.data, horizon)
+    train_items, val_items = split(items, args.val_fraction, args.seed)
+    if config is None:
+        config = ModelConfig(horizon=horizon, sigma_data=round(deviation_std(train_items), 4),
+                             sigma_min=SIGMA_MIN, sigma_max=SIGMA_MAX,
+                             net=NetConfig(channels=channels))
+
+    torch.manual_seed(args.seed)
+    model = Denoiser(config).to(device)
+    ema = Denoiser(config).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    rng = np.random.default_rng(args.seed)
+    gen = torch.Generator(device=device).manual_seed(args.seed)
+    step, elapsed_before, history = 0, 0.0, []
+    if resume is not None:
+        ts = resume["train_state"]
+        model.load_state_dict(build_model(args.resume, config, ts["model"]).state_dict())
+        ema.load_state_dict(build_model(args.resume, config, resume["state_dict"]).state_dict())
+        opt.load_state_dict(ts["optimizer"])
+        rng.bit_generator.state = json.loads(ts["numpy_rng"])
+        gen.set_state(ts["torch_rng"])
+        step, elapsed_before, history = int(ts["step"]), float(ts["elapsed_s"]), json.loads(ts["history"])
+    else:
+        ema.load_state_dict(model.state_dict())
+    ema.eval()
+    for p in ema.parameters():
+        p.requires_grad_(False)
+    batcher = Batcher(train_items, args.agents_per_batch, rng)
+    n_params = sum(p.numel() for p in model.parameters())
+
+    def meta(train_loss, val_loss) -> dict:
+        return {"datasets": records, "command": _command_line(),
+                "arguments": {k: v for k, v in vars(args).items() if isinstance(v, (str, int, float, bool, list, type(None)))},
+                "steps": step,
+                "train_instances": len(train_items), "val_instances": len(val_items),
+                "train_loss": train_loss, "val_loss": val_loss, "time_s": round(elapsed(), 1),
+                "parameters": n_params, "seed": args.seed, "device": str(device),
+                "threads": torch.get_num_threads(), "agents_per_batch": args.agents_per_batch,
+                "lr": args.lr, "ema": args.ema, "p_mean": p_mean(config.sigma_data), "p_std": P_STD,
+                "history": history}
+
+    def save(train_loss, val_loss) -> None:
+        state = None
+        if not args.weights_only:
+            state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                     "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": gen.get_state(),
+                     "elapsed_s": elapsed(), "history": json.dumps(history)}
+        save_checkpoint(out, ema.state_dict(), config, meta(train_loss, val_loss), state)
+
+    t0 = time.perf_counter()
+    elapsed = lambda: elapsed_before + time.perf_counter() - t0  # noqa: E731
+    budget_s = None if args.minutes is None else 60.0 * args.minutes
+    from tqdm import tqdm
+
+    bar = tqdm(total=steps, initial=step, unit="step", disable=args.no_progress, dynamic_ncols=True)
+    running, val_loss, interrupted = None, None, False
+    model.train()
+    try:
+        while step < steps and (budget_s is None or elapsed() < budget_s):
+            for g in opt.param_groups:
+                g["lr"] = _lr(step, args.lr, args.warmup)
+            x0, cond = batcher.next()
+            loss = train_step(model, opt, x0.to(device), cond.to(device), gen)
+            with torch.no_grad():
+                for pe, pm in zip(ema.parameters(), model.parameters()):
+                    pe.lerp_(pm, 1 - args.ema)
+            step += 1
+            running = loss if running is None else 0.98 * running + 0.02 * loss
+            bar.update(1)
+            bar.set_postfix(loss=f"{running:.4f}", val="-" if val_loss is None else f"{val_loss:.4f}",
+                            refresh=False)
+            if step % args.eval_every == 0:
+                val_loss = validation_loss(ema, val_items, args.seed, device)
+                history.append({"step": step, "time_s": round(elapsed(), 1), "train_loss": running,
+                                "val_loss": val_loss})
+                tqdm.write(f"step {step}: train loss {running:.4f}  held-out loss (EMA) "
+                           f"{'-' if val_loss is None else f'{val_loss:.4f}'}", file=sys.stderr)
+            if step % args.save_every == 0:
+                save(running, val_loss)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    if not history or history[-1]["step"] != step:
+        val_loss = validation_loss(ema, val_items, args.seed, device)
+        history.append({"step": step, "time_s": round(elapsed(), 1), "train_loss": running,
+                        "val_loss": val_loss})
+    save(running, val_loss)
+    print(json.dumps({"checkpoint": str(out), "steps": step, "time_s": round(elapsed(), 1),
+                      "train_loss": running, "val_loss": val_loss, "parameters": n_params,
+                      "train_instances": len(train_items), "val_instances": len(val_items),
+                      "sigma_data": config.sigma_data, "interrupted": interrupted}))
+    return 130 if interrupted else 0

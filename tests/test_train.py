@@ -1,0 +1,93 @@
+"""Training: a step lowers the loss on a fixed batch; ``pdmsim train`` runs, resumes exactly."""
+import numpy as np
+import pytest
+import torch
+
+from pdmsim.cli import main
+from pdmsim.dataset import build_dataset
+from planners.diffusion.checkpoint import load_checkpoint, read_checkpoint
+from planners.diffusion.data import Batcher, deviation_std, load_training_set, split
+from planners.diffusion.denoiser import Denoiser, ModelConfig
+from planners.diffusion.score_net import NetConfig
+
+TINY_CHANNELS = "8,8,16"
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    d = tmp_path_factory.mktemp("data")
+    a = build_dataset("circle-swap", 3, d / "cs.npz", n_agents=2, workers=1, progress=False)
+    b = build_dataset("obstacle-dense", 3, d / "od.npz", n_agents=3, n_obstacles=3, seed=1,
+                      workers=1, progress=False)
+    assert a["solved"] >= 2 and b["solved"] >= 2
+    return [str(d / "cs.npz"), str(d / "od.npz")]
+
+
+def test_training_steps_lower_the_loss_on_a_fixed_batch(datasets):
+    items, _ = load_training_set(datasets, 16)
+    torch.manual_seed(0)
+    model = Denoiser(ModelConfig(horizon=16, sigma_data=deviation_std(items),
+                                 net=NetConfig(channels=(8, 8, 16), emb=16, heads=2, groups=4)))
+    x0, cond = Batcher(items, 16, np.random.default_rng(0)).next()
+    gen = torch.Generator().manual_seed(0)
+    sigma = torch.exp(torch.randn(x0.shape[0], generator=gen) - 1.0)
+    noise = torch.randn(x0.shape, generator=gen)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(20):
+        loss = model.loss(x0, sigma, noise, cond)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[1] < losses[0]
+    assert losses[-1] < 0.8 * losses[0]
+
+
+def test_data_pipeline_resamples_splits_and_masks(datasets):
+    items, records = load_training_set(datasets, 16)
+    assert [r["resampled"] for r in records] == [r["instances"] for r in records]  # 64 -> 16
+    assert all(it.sample.trajectories.shape[1] == 16 for it in items)
+    train, val = split(items, 0.2, seed=0)
+    assert len(val) >= 1 and len(train) + len(val) == len(items)
+    assert not {id(i) for i in train} & {id(i) for i in val}
+    x0, cond = Batcher(items, 64, np.random.default_rng(1)).next()
+    assert torch.isfinite(x0).all() and torch.isfinite(cond.obstacles).all()
+    assert x0.abs().max() <= 1.0  # unit coordinates: the workspace is [-1, 1]^2
+
+
+def _train(datasets, out, *extra):
+    return main(["train", *datasets, "-o", str(out), "--channels", TINY_CHANNELS, "--horizon", "16",
+                 "--agents-per-batch", "12", "--eval-every", "2", "--save-every", "2", "--warmup", "2",
+                 "--val-fraction", "0.2", "--threads", "1", "--no-progress", *extra])
+
+
+def test_train_command_writes_a_checkpoint_and_resumes_exactly(datasets, tmp_path, capsys):
+    straight, part = tmp_path / "straight.pt", tmp_path / "part.pt"
+    assert _train(datasets, straight, "--steps", "4") == 0
+    assert _train(datasets, part, "--steps", "2") == 0
+    assert _train(datasets, part, "--steps", "4", "--resume", str(part)) == 0
+    a, b = read_checkpoint(straight), read_checkpoint(part)
+    assert a["meta"]["steps"] == b["meta"]["steps"] == 4
+    for k in a["state_dict"]:
+        assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k
+    for k in a["train_state"]["model"]:
+        assert torch.equal(a["train_state"]["model"][k], b["train_state"]["model"][k]), k
+    model, meta = load_checkpoint(straight)
+    assert not model.training and model.horizon == 16
+    assert [d["path"] for d in meta["datasets"]] == datasets
+    assert all(len(d["sha256"]) == 64 for d in meta["datasets"])
+    assert meta["val_loss"] > 0 and meta["train_loss"] > 0 and meta["val_instances"] >= 1
+    assert [h["step"] for h in meta["history"]] == [2, 4]
+
+
+def test_train_refuses_bad_input_with_one_line(datasets, tmp_path, capsys):
+    out = tmp_path / "x.pt"
+    assert _train(datasets, out, "--steps", "0") == 2
+    assert _train(datasets, out, "--horizon", "15") == 2
+    assert _train([str(tmp_path / "missing.npz")], out) == 2
+    if not torch.cuda.is_available():
+        assert _train(datasets, out, "--device", "cuda") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 + (not torch.cuda.is_available())
+    assert not out.exists()
