@@ -24,7 +24,7 @@ def _add_common_out(p, required=True):
     p.add_argument("-o", "--out", required=required, help="output file (written atomically)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(with_train: bool = True) -> argparse.ArgumentParser:
     from planners.registry import ALL_METHODS
 
     ap = _Parser(prog="pdmsim",
@@ -47,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", required=True, choices=ALL_METHODS)
     p.add_argument("--seed", type=int, default=0)
     _add_common_out(p)
+    _add_sampler_options(p)
 
     p = sub.add_parser("check", help="check a plan against every constraint")
     p.add_argument("scenario")
@@ -88,7 +89,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--obstacles", type=int, default=None)
     p.add_argument("--time-limit", type=float, default=None, help="seconds per instance")
     _add_common_out(p)
+
+    p = sub.add_parser("train", help="train the score network on datasets")
+    if with_train:  # its options import torch (seconds): only when the command is train
+        from planners.diffusion.train import add_train_arguments
+
+        add_train_arguments(p)
     return ap
+
+
+# Options of the diffusion samplers (pdm, dm, gdm): flag -> SamplerOptions field. Unset flags
+# keep the sampler's defaults (planners.diffusion.sample.SamplerOptions, docs/diffusion-sampling.md).
+_SAMPLER_FLAGS = {"checkpoint": "checkpoint", "projection": "projection", "samples": "samples",
+                  "levels": "levels", "steps_per_level": "steps_per_level", "step_size": "step_size",
+                  "projected_levels": "projected_levels", "sigma_max": "sigma_max", "device": "device"}
+
+
+def _add_sampler_options(p) -> None:
+    g = p.add_argument_group("diffusion samplers (pdm, dm, gdm)")
+    g.add_argument("--checkpoint", default=None, help="model checkpoint (default: the shipped one)")
+    g.add_argument("--projection", default=None,
+                   help="pdm: projection method inside the loop (newton, hybrid, alm, scp, ipopt)")
+    g.add_argument("--samples", type=int, default=None, help="K joint samples in one batch; the shortest feasible is kept")
+    g.add_argument("--levels", type=int, default=None, help="number of noise levels")
+    g.add_argument("--steps-per-level", type=int, default=None, help="Langevin steps M per noise level")
+    g.add_argument("--step-size", type=float, default=None, help="Langevin step alpha_i / sigma_i^2, in (0, 1)")
+    g.add_argument("--projected-levels", default=None,
+                   help="pdm: project the steps of the last this many levels, or 'all' (Algorithm 1)")
+    g.add_argument("--sigma-max", type=float, default=None,
+                   help="largest noise level, unit coordinates (default: the checkpoint's)")
+    g.add_argument("--device", choices=("cpu", "cuda"), default=None, help="where the network runs (default cpu)")
+
+
+def _sampler_options(a) -> dict:
+    """The sampler options given on the command line, as SamplerOptions fields."""
+    opts = {field: getattr(a, flag) for flag, field in _SAMPLER_FLAGS.items() if getattr(a, flag) is not None}
+    if "projected_levels" in opts:
+        v = opts["projected_levels"]
+        if v == "all":
+            opts["projected_levels"] = None
+        else:
+            try:
+                opts["projected_levels"] = int(v)
+            except ValueError:
+                raise InputError(f"--projected-levels: expected an integer or 'all', got {v!r}") from None
+    return opts
 
 
 # --------------------------------------------------------------- commands
@@ -112,7 +157,7 @@ def cmd_plan(a) -> int:
     from .scenario import load_scenario
 
     scn = load_scenario(a.scenario)
-    out = plan(a.method, scn, seed=a.seed)
+    out = plan(a.method, scn, seed=a.seed, **_sampler_options(a))
     if out.trajectories is None:
         why = out.info.get("reason")
         print(f"pdmsim plan: {a.method} found no feasible plan for {a.scenario}"
@@ -213,13 +258,21 @@ def cmd_dataset(a) -> int:
     return 130 if summary.get("interrupted") else 0
 
 
+def cmd_train(a) -> int:
+    from planners.diffusion.train import run_train
+
+    return run_train(a)
+
+
 COMMANDS = {"generate": cmd_generate, "plan": cmd_plan, "check": cmd_check, "project": cmd_project,
-            "simulate": cmd_simulate, "demo": cmd_demo, "dataset": cmd_dataset}
+            "simulate": cmd_simulate, "demo": cmd_demo, "dataset": cmd_dataset, "train": cmd_train}
 
 
 def main(argv=None) -> int:
     try:
-        args = build_parser().parse_args(argv)
+        argv = sys.argv[1:] if argv is None else list(argv)
+        command = next((t for t in argv if not t.startswith("-")), None)
+        args = build_parser(with_train=command == "train").parse_args(argv)
         return COMMANDS[args.command](args)
     except InputError as err:
         msg = str(err)

@@ -42,14 +42,25 @@ def _pp(scn: Scenario, seed: int) -> PlanOutcome:
     return PlanOutcome(res.trajectories if res.solved else None, dict(res.stats))
 
 
-def _diffusion(name: str) -> Callable[[Scenario, int], PlanOutcome]:
-    def run(scn: Scenario, seed: int) -> PlanOutcome:
-        raise InputError(f"--method {name}: the diffusion planners are not built yet (no trained "
-                         f"checkpoint in assets/); use pp, scp or straight")
+DIFFUSION_METHODS = ("pdm", "dm", "gdm")
+
+
+def _diffusion(name: str) -> Callable[..., PlanOutcome]:
+    """The sampler ``name`` (``planners.diffusion.sample``); ``options`` are the fields of its
+    ``SamplerOptions`` (checkpoint, projection, samples, levels, steps_per_level, step_size,
+    projected_levels, sigma_max, device, ...)."""
+    def run(scn: Scenario, seed: int, **options) -> PlanOutcome:
+        from planners.diffusion.sample import SamplerOptions, plan_diffusion
+
+        try:
+            opt = SamplerOptions(**options)
+        except TypeError as err:
+            raise InputError(f"--method {name}: {err}") from None
+        return plan_diffusion(name, scn, seed=seed, options=opt)
     return run
 
 
-_PLANNERS: dict[str, Callable[[Scenario, int], PlanOutcome]] = {
+_PLANNERS: dict[str, Callable[..., PlanOutcome]] = {
     "straight": _straight,
     "scp": _scp,
     "pp": _pp,
@@ -60,8 +71,10 @@ _PLANNERS: dict[str, Callable[[Scenario, int], PlanOutcome]] = {
 
 
 def available(name: str) -> bool:
-    """Whether ``name`` can run in this checkout (its module imports)."""
-    modules = {"scp": "planners.projection", "pp": "planners.classical.prioritized", "straight": None}
+    """Whether ``name`` can run in this checkout (its module imports; for the diffusion
+    samplers, the shipped checkpoint is present too)."""
+    modules = {"scp": "planners.projection", "pp": "planners.classical.prioritized", "straight": None,
+               **{m: "planners.diffusion.sample" for m in DIFFUSION_METHODS}}
     if name not in modules:
         return False
     if modules[name] is None:
@@ -70,16 +83,24 @@ def available(name: str) -> bool:
 
     try:
         importlib.import_module(modules[name])
-        return True
     except ImportError:
         return False
+    if name in DIFFUSION_METHODS:  # the samplers need the shipped checkpoint
+        from planners.diffusion.checkpoint import DEFAULT_CHECKPOINT
+
+        return DEFAULT_CHECKPOINT.is_file()
+    return True
 
 
-def plan(name: str, scn: Scenario, seed: int = 0) -> PlanOutcome:
-    """Run planner ``name``; ``info`` gains ``seed`` and ``time_s``."""
+def plan(name: str, scn: Scenario, seed: int = 0, **options) -> PlanOutcome:
+    """Run planner ``name``; ``info`` gains ``seed`` and ``time_s``. ``options``: the diffusion
+    samplers' settings (see ``_diffusion``); other planners take none."""
     if name not in _PLANNERS:
         raise InputError(f"--method: unknown method {name!r}; choose from {', '.join(ALL_METHODS)}")
+    if options and name not in DIFFUSION_METHODS:
+        opts = ", ".join(sorted(options))
+        raise InputError(f"--method {name}: takes no sampler options ({opts}); they are for {', '.join(DIFFUSION_METHODS)}")
     t0 = time.perf_counter()
-    out = _PLANNERS[name](scn, seed)
+    out = _PLANNERS[name](scn, seed, **options)
     out.info = {"seed": seed, "time_s": round(time.perf_counter() - t0, 4), **out.info}
     return out

@@ -100,8 +100,8 @@ def test_usage_errors_are_one_line(capsys, write_json):
     code, _, err = run(capsys, "nonsense")
     assert_one_line_error(code, err, "invalid choice")
     scn = write_json(scenario_dict(), "s.json")
-    code, _, err = run(capsys, "plan", scn, "--method", "pdm", "-o", "x.json")
-    assert_one_line_error(code, err, "pdm")
+    code, _, err = run(capsys, "plan", scn, "--method", "pdm", "--samples", "0", "-o", "x.json")
+    assert_one_line_error(code, err, "--samples")
 
 
 def test_unwritable_output_is_exit_2(tmp_path, capsys, write_json):

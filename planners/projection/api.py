@@ -21,6 +21,12 @@ QP_SOLVERS = ("proxqp", "clarabel")  # inner QP solvers of ``alm`` and ``scp``
 DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (README)
 DEFAULT_TIME_LIMIT = 60.0  # seconds per sample
 TOL_IMPROVE = 1e-3  # stop once feasible and |Y - X|^2 changes by less than this share
+# Which start the result was solved from (``Certificate.extra["start"]``): the input (or its
+# smoothing), the previous result (``warm``), or a non-local fallback: agents moved onto free
+# paths (``reroute``) or a prioritized plan (``prioritized_start``). The fallbacks are not the
+# projection of the input's neighbourhood; a caller that needs a local projection checks this.
+START_KINDS = ("input", "warm", "rerouted", "prioritized")
+FALLBACK_STARTS = ("rerouted", "prioritized")
 
 
 @dataclass
@@ -38,7 +44,7 @@ class Certificate:
     margin_applied: float  # smallest per-agent margin actually used (capped at the endpoints)
     distance: float  # |Y - X| (Frobenius) [m]
     reason: str = ""
-    extra: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)  # method details; ``start``: see START_KINDS
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -131,7 +137,8 @@ def _solve_one(prob: Problem, X: np.ndarray, method: str, warm_state, deadline: 
     if feas:  # the projection of a feasible point is the point itself
         if warm_state is not None and warm_state.compatible(prob):
             warm_state.Y = Xs.reshape(warm_state.Y.shape).copy()
-        return prob.to_metres(Xs), {"converged": True, "outer": 0, "inner": 0, "reason": "input feasible"}, warm_state
+        return prob.to_metres(Xs), {"converged": True, "outer": 0, "inner": 0, "reason": "input feasible",
+                                    "start": "input"}, warm_state
     return _dispatch(prob, X, Xs, method, warm_state, deadline, options)
 
 
@@ -145,7 +152,7 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
         from .ipopt import solve_ipopt
 
         Y, info = solve_ipopt(prob, Xs, deadline, **options)
-        return prob.to_metres(Y), info, None
+        return prob.to_metres(Y), {**info, "start": "input"}, None
     from .alm import ALM
     from .iterate import State, Stats, qp_eps, run
     from .qp import QPSolver
@@ -177,12 +184,13 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
     # the last attempt left inside a cylinder (see ``reroute``).
     tol = options.get("tol_improve", TOL_IMPROVE)
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
-    starts = [st.Y]
+    starts, kinds = [st.Y], ["input" if warm_state is None else "warm"]
     if warm_state is None and use_reroute:
         deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
-            starts = [reroute(prob, st.Y, deep, Xs), st.Y]
+            starts, kinds = [reroute(prob, st.Y, deep, Xs), st.Y], ["rerouted", "input"]
     stats, stages, best, last = Stats(reason="time limit"), 0, None, st.Y
+    start = kinds[0]
     n_stages = len(starts) + (1 if use_reroute else 0)
     for k in range(n_stages):
         if k == len(starts):  # the last resort: re-route what is still stuck
@@ -190,6 +198,7 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
             if not len(stuck):
                 break
             starts.append(reroute(prob, last, stuck))
+            kinds.append("rerouted")
         if k > 0:
             st = State.fresh(prob, starts[k], meth.initial_rho(), 1.0)
         st.Y = starts[k]
@@ -206,6 +215,7 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
             # each until the watchdog; > 40 s offline), which Clarabel solves in 0.02-0.13 s, so
             # the polish goes to Clarabel alone (a solver that allows no ProxQP timeout).
             best, last = _polish(prob, Xs, last, qp_solver(max_timeouts=0), deadline, stats)
+        start = kinds[k]
         if best is not None:
             break
     Y = best if best is not None else last
@@ -213,7 +223,7 @@ def _dispatch(prob: Problem, X: np.ndarray, Xs: np.ndarray, method: str, warm_st
     info = {"converged": stats.converged, "outer": stats.outer, "inner": stats.qp_solves, "reason": stats.reason,
             "qp_iterations": stats.qp_iters, "qp_time_s": stats.qp_time, "rejected_steps": stats.rejected,
             "qp_solvers": stats.solvers, "rho": st.rho, "stages": stages,
-            "scp_polish": stats.polished}
+            "scp_polish": stats.polished, "start": start}
     return prob.to_metres(Y), info, st
 
 
@@ -258,14 +268,15 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
         Y, ok, st = solve_real_time(prob, Xs[None], warm.Y, deadline, cf)
         if ok[0]:
             tally(st)
-            info.update(real_time=True, converged=True, certified=True, reason=st.reason[0])
+            info.update(real_time=True, converged=True, certified=True, reason=st.reason[0], start="warm")
             return prob.to_metres(Y[0]), info, NewtonState(Y.copy())
     use_reroute = options.get("reroute", True) and prob.scn.n_obstacles > 0
     Y0 = warm.Y[0] if warm is not None else _smoothed(Xs)  # the previous solution, or the smoothed input
+    start = "warm" if warm is not None else "input"
     if warm is None and use_reroute:
         deep = clustered_agents(prob, Xs, depth=prob.r.min())
         if len(deep):
-            Y0 = reroute(prob, Y0, deep, Xs)
+            Y0, start = reroute(prob, Y0, deep, Xs), "rerouted"
     max_outer = options.get("max_outer", 100)
     fallbacks = [True, False] if use_reroute else []  # keep_side of each re-routed start
     while True:
@@ -276,14 +287,14 @@ def _solve_newton(prob: Problem, Xs: np.ndarray, warm_state, deadline: float, op
         stuck = stuck_agents(prob, Y[0]) if not ok[0] and fallbacks else []
         if not len(stuck) or time.perf_counter() >= deadline:
             break
-        Y0 = reroute(prob, Y[0], stuck, Xs, keep_side=fallbacks.pop(0))
-    info.update(converged=bool(st.converged[0]), certified=bool(ok[0]), reason=st.reason[0])
+        Y0, start = reroute(prob, Y[0], stuck, Xs, keep_side=fallbacks.pop(0)), "rerouted"
+    info.update(converged=bool(st.converged[0]), certified=bool(ok[0]), reason=st.reason[0], start=start)
     if not ok[0] and options.get("prioritized", True) and time.perf_counter() < deadline:
         last = prioritized_start(prob, Xs, deadline, cf)
         if last is not None:
             Y, st, state, reason = last
             tally(st)
-            info.update(converged=bool(st.converged[0]), certified=True, reason=reason)
+            info.update(converged=bool(st.converged[0]), certified=True, reason=reason, start="prioritized")
     return prob.to_metres(Y[0]), info, state
 
 

@@ -1,0 +1,88 @@
+"""Differentiable constraint penalties for guided sampling (GDM), in unit coordinates.
+
+The penalty of a batch of plans x (B, N, H, 2) (unit coordinates, ``frame.Frame``) is a sum
+of squared hinges, each the amount by which one constraint of ``pdmsim.constraints`` fails,
+with every agent radius grown by its margin (the tracker's by default, as the projection
+keeps):
+
+- agent pairs:     max(0, r_i + m_i + r_j + m_j - |x_i,h - x_j,h|)^2
+- agent-obstacle:  max(0, r_i + m_i + rho_k - |x_i,h - o_k|)^2
+- speed:           max(0, |x_i,h - x_i,h-1| - vmax_i dt)^2
+- workspace:       max(0, the disc's overhang past a wall)^2
+
+Guidance (Motion Planning Diffusion's cost guidance) descends this penalty's gradient during
+sampling; nothing here projects or certifies.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pdmsim.margins import resolve_margins
+from pdmsim.scenario import Scenario
+
+from .frame import Frame, frame_of
+
+TERMS = ("agent_agent", "agent_obstacle", "speed", "workspace")
+
+
+@dataclass(frozen=True)
+class Penalty:
+    """One scenario's constraint data as tensors, unit coordinates (lengths / frame.scale)."""
+
+    clear: torch.Tensor  # (N,) radius + margin
+    step: torch.Tensor  # (N,) vmax * dt
+    centers: torch.Tensor  # (M, 2)
+    orad: torch.Tensor  # (M,)
+    lo: torch.Tensor  # (2,) workspace corner
+    hi: torch.Tensor  # (2,)
+
+    @classmethod
+    def of(cls, scn: Scenario, frame: Frame | None = None, margin=None, device="cpu",
+           dtype=torch.float32) -> "Penalty":
+        """``margin``: as for ``pdmsim.margins.resolve_margins`` (None: the tracker's bound)."""
+        f = frame or frame_of(scn)
+        t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dtype, device=device)  # noqa: E731
+        ws = np.asarray(scn.workspace, float)
+        return cls(clear=t(f.length_to_unit(scn.radii + resolve_margins(scn, margin))),
+                   step=t(f.length_to_unit(scn.step_limits)),
+                   centers=t(f.to_unit(scn.obstacle_centers).reshape(-1, 2)),
+                   orad=t(f.length_to_unit(scn.obstacle_radii)),
+                   lo=t(f.to_unit(ws[0])), hi=t(f.to_unit(ws[1])))
+
+    def terms(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Each term's penalty (B,) for plans x (B, N, H, 2), unit coordinates."""
+        B, N = x.shape[:2]
+        out = {}
+        if N > 1:
+            i, j = torch.triu_indices(N, N, 1, device=x.device)
+            d = (x[:, i] - x[:, j]).square().sum(-1).clamp_min(1e-12).sqrt()  # (B, P, H)
+            gap = (self.clear[i] + self.clear[j])[None, :, None] - d
+            out["agent_agent"] = gap.clamp_min(0).square().sum((1, 2))
+        else:
+            out["agent_agent"] = x.new_zeros(B)
+        if len(self.orad):
+            d = (x[:, :, :, None] - self.centers).square().sum(-1).clamp_min(1e-12).sqrt()  # (B, N, H, M)
+            gap = (self.clear[:, None, None] + self.orad)[None] - d
+            out["agent_obstacle"] = gap.clamp_min(0).square().sum((1, 2, 3))
+        else:
+            out["agent_obstacle"] = x.new_zeros(B)
+        v = (x[:, :, 1:] - x[:, :, :-1]).square().sum(-1).clamp_min(1e-12).sqrt()  # (B, N, H-1)
+        out["speed"] = (v - self.step[None, :, None]).clamp_min(0).square().sum((1, 2))
+        r = self.clear[None, :, None, None]
+        over = torch.maximum(self.lo + r - x, x - (self.hi - r))
+        out["workspace"] = over.clamp_min(0).square().sum((1, 2, 3))
+        return out
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """The total penalty (B,) of plans x (B, N, H, 2), unit coordinates."""
+        return sum(self.terms(x).values())
+
+    def gradient(self, x: torch.Tensor) -> torch.Tensor:
+        """d penalty / d x, the shape of x; x itself is not changed."""
+        with torch.enable_grad():
+            y = x.detach().requires_grad_(True)
+            (g,) = torch.autograd.grad(self(y).sum(), y)
+        return g

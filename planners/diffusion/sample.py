@@ -1,0 +1,207 @@
+"""The diffusion planners: scenario -> ``PlanOutcome`` for PDM, DM and GDM.
+
+All three run the same loop (``langevin.annealed_langevin``) with the same model, noise
+levels and random numbers; they differ only in the per-step functions (``steps``):
+
+- ``dm``:  start and goal imposed, nothing else (the paper's SDM);
+- ``gdm``: DM plus descent on the differentiable constraint penalty (``guidance``);
+- ``pdm``: DM plus the projection after every Langevin step of the projected levels and after
+  the final denoising (Algorithm 1 with ``projected_levels=None``: every level).
+
+``samples`` K joint samples run as one batch; the shortest that the referee passes
+(``pdmsim.constraints.check`` with every radius grown by the tracker's margin, continuous
+time included) is returned. PDM returns nothing where none passes (the plan failed); DM and
+GDM return the shortest passing sample, else the first one, as it is, so their violations
+are measured, not hidden. The model runs at its training horizon; a scenario with another
+horizon is resampled in time (``conditioning.resample_time``), and ``info`` says so.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pdmsim.constraints import check
+from pdmsim.errors import InputError
+from pdmsim.margins import inflated, resolve_margins
+from pdmsim.scenario import Scenario
+from planners.projection.api import FALLBACK_STARTS, METHODS as PROJECTION_METHODS
+
+from .conditioning import conditioning_from_scenario, resample_time
+from .guidance import Penalty
+from .langevin import Schedule, annealed_langevin, noise_levels
+from .steps import Guidance, PinEndpoints, Projection
+
+METHODS = ("pdm", "dm", "gdm")
+DEVICES = ("cpu", "cuda")
+
+
+@dataclass(frozen=True)
+class SamplerOptions:
+    """The sampler's settings; defaults are the ones docs/diffusion-sampling.md measures.
+
+    levels: noise levels, geometric from ``sigma_max`` (None: the checkpoint's) to the
+    checkpoint's sigma_min. projected_levels: PDM projects the steps of the last this many
+    levels (None: every level, Algorithm 1) and always the final denoised sample.
+    step_size: alpha_i / sigma_i^2 (``langevin``). guidance_weight, guidance_steps: GDM's
+    descent on the penalty after each Langevin step. time_limit: seconds per projection.
+    """
+
+    checkpoint: str | None = None  # None: planners.diffusion.checkpoint.DEFAULT_CHECKPOINT
+    projection: str = "hybrid"
+    samples: int = 1
+    levels: int = 10
+    steps_per_level: int = 2
+    step_size: float = 0.5
+    projected_levels: int | None = None
+    sigma_max: float | None = None
+    device: str = "cpu"
+    guidance_weight: float = 0.1
+    guidance_steps: int = 2
+    time_limit: float = 30.0
+    threads: int | None = 1  # torch CPU threads while sampling (None: leave torch's setting)
+
+    def validated(self) -> "SamplerOptions":
+        """Self, or an ``InputError`` naming the option."""
+        if self.projection not in PROJECTION_METHODS:
+            raise InputError(f"--projection: unknown method {self.projection!r}; "
+                             f"expected one of {', '.join(PROJECTION_METHODS)}")
+        for name in ("samples", "levels", "steps_per_level", "guidance_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "guidance_steps" else 1):
+                raise InputError(f"--{name.replace('_', '-')}: expected a positive integer, got {v!r}")
+        if self.projected_levels is not None and not (isinstance(self.projected_levels, int)
+                                                      and 0 <= self.projected_levels):
+            raise InputError(f"--projected-levels: expected an integer >= 0, got {self.projected_levels!r}")
+        if not (0 < self.step_size < 1):
+            raise InputError(f"--step-size: expected a number in (0, 1), got {self.step_size!r}")
+        if self.sigma_max is not None and not self.sigma_max > 0:
+            raise InputError(f"--sigma-max: expected a positive number, got {self.sigma_max!r}")
+        if self.device not in DEVICES:
+            raise InputError(f"--device: expected cpu or cuda, got {self.device!r}")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise InputError("--device cuda: no CUDA device is available to torch here; use --device cpu")
+        if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
+            raise InputError(f"--threads: expected a positive integer, got {self.threads!r}")
+        if not self.time_limit > 0:
+            raise InputError(f"time_limit: expected a positive number of seconds, got {self.time_limit!r}")
+        return self
+
+
+@functools.lru_cache(maxsize=4)
+def _model(path: str, device: str):
+    from .checkpoint import load_checkpoint
+
+    return load_checkpoint(path, device=device)
+
+
+def load_model(checkpoint: str | None, device: str = "cpu"):
+    """(Denoiser, meta, path) of ``checkpoint`` (None: the shipped one), cached per process."""
+    from .checkpoint import DEFAULT_CHECKPOINT
+
+    path = str(Path(checkpoint if checkpoint is not None else DEFAULT_CHECKPOINT))
+    model, meta = _model(path, device)
+    return model, meta, path
+
+
+def plan_diffusion(method: str, scn: Scenario, seed: int = 0, options: SamplerOptions = SamplerOptions(),
+                   model=None):
+    """Plan ``scn`` with ``method`` (pdm, dm or gdm); returns ``planners.registry.PlanOutcome``.
+
+    ``model``: a Denoiser to use instead of loading ``options.checkpoint`` (tests, benchmarks).
+    """
+    if method not in METHODS:
+        raise InputError(f"--method: {method!r} is not a diffusion method ({', '.join(METHODS)})")
+    opt = options.validated()
+    before = torch.get_num_threads()
+    if opt.threads is not None:
+        # Two intra-op threads on this 2-core machine, shared with other work, made the
+        # network 5-20x slower than one (docs/diffusion-sampling.md).
+        torch.set_num_threads(opt.threads)
+    try:
+        return _plan(method, scn, seed, opt, model)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
+    from planners.registry import PlanOutcome
+
+    info = {"sampler": {k: v for k, v in asdict(opt).items() if k != "checkpoint"}}
+    if model is None:
+        model, meta, path = load_model(opt.checkpoint, opt.device)
+        info["checkpoint"] = path
+    model = model.to(opt.device)
+    K, H = opt.samples, model.horizon
+    cond, frame = conditioning_from_scenario(scn, batch=K, device=opt.device)
+    if scn.horizon != H:
+        info["resampled"] = {"model_horizon": H, "scenario_horizon": scn.horizon,
+                             "note": "sampled at the model's horizon, resampled in time (piecewise linear)"}
+    sigma_max = opt.sigma_max if opt.sigma_max is not None else model.sigma_max
+    sched = Schedule(noise_levels(sigma_max, model.sigma_min, opt.levels), opt.steps_per_level, opt.step_size)
+    gen = torch.Generator(device=opt.device).manual_seed(int(seed))
+    line = cond.straight_line(H)
+    x = line + sched.sigmas[0] * torch.randn(line.shape, generator=gen, device=opt.device, dtype=line.dtype)
+
+    steps = [PinEndpoints(cond)]
+    guide = proj = None
+    if method == "gdm":
+        guide = Guidance(Penalty.of(scn, frame, device=opt.device), opt.guidance_weight, opt.guidance_steps)
+        steps.append(guide)
+    if method == "pdm":
+        n_proj = sched.n_levels if opt.projected_levels is None else min(opt.projected_levels, sched.n_levels)
+        proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
+                          time_limit=opt.time_limit)
+        steps.append(proj)
+
+    def denoise(y, sigma):
+        return model(y, torch.tensor(sigma, dtype=y.dtype, device=y.device), cond)
+
+    x, trace = annealed_langevin(denoise, x, sched, gen, steps)
+    info.update(network_calls=trace.network_calls, network_time_s=round(trace.network_time_s, 4))
+
+    if proj is not None:
+        P = np.asarray(proj.result.positions, float)
+        certs = proj.result.certificate
+        info.update(projection_calls=proj.calls, projection_time_s=round(proj.time_s, 4),
+                    projection_starts=dict(proj.starts))
+    else:
+        P = resample_time(frame.to_metres(x.detach().cpu().double().numpy()), scn.horizon)
+        P[:, :, 0], P[:, :, -1] = scn.starts, scn.goals
+        certs = [None] * K
+    if guide is not None:
+        info["guidance_time_s"] = round(guide.time_s, 4)
+
+    referee = inflated(scn, resolve_margins(scn))
+    reports = [check(referee, P[k]) for k in range(K)]
+    ok = [k for k in range(K) if reports[k].feasible and (certs[k] is None or certs[k].feasible)]
+    info["feasible_samples"] = len(ok)
+    if ok:
+        best = min(ok, key=lambda k: reports[k].path_length)
+    elif method == "pdm":
+        worst = min(range(K), key=lambda k: reports[k].max_violation)
+        info.update(reason=f"no sample passed the referee with the tracker's margins (best max violation "
+                           f"{reports[worst].max_violation:.3g} m)", chosen_sample=worst)
+        _pdm_info(info, proj, certs, worst)
+        return PlanOutcome(None, info)
+    else:
+        best = 0
+    info.update(chosen_sample=best, violation_rate_with_margins=round(reports[best].violation_rate, 6))
+    if proj is not None:
+        _pdm_info(info, proj, certs, best)
+    return PlanOutcome(P[best], info)
+
+
+def _pdm_info(info: dict, proj: Projection, certs: list, k: int) -> None:
+    """The chosen sample's projection record: its final certificate and fallback steps."""
+    cert = certs[k]
+    start = cert.extra.get("start", "input")
+    info.update(certificate=cert.to_dict(), final_start=start,
+                fallback_steps=int(proj.fallback_steps[k]), infeasible_steps=int(proj.infeasible_steps[k]),
+                fallback=bool(proj.fallback_steps[k] > 0))
+    if start in FALLBACK_STARTS:
+        info["note"] = (f"the final plan came from a {start} start of the projection, a non-local "
+                        "fallback, not from the projection of the model's sample")

@@ -1,0 +1,190 @@
+"""The diffusion planners PDM, DM and GDM: seeds, the referee's verdicts, guidance, fallbacks.
+
+Two kinds of model: a small randomly initialised Denoiser (a real network, cheap) where only
+the sampler's mechanics matter, and the shipped checkpoint where the claim is about plans.
+Instances are generator seeds far from the training builds' (``pdmsim.dataset.instance_seed``
+draws 63-bit seeds).
+"""
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from pdmsim.cli import main
+from pdmsim.constraints import check, violation_amounts
+from pdmsim.errors import InputError
+from pdmsim.generators import generate
+from pdmsim.margins import inflated, resolve_margins
+from pdmsim.scenario import save_scenario
+from planners.diffusion.checkpoint import DEFAULT_CHECKPOINT, save_checkpoint
+from planners.diffusion.conditioning import conditioning_from_scenario
+from planners.diffusion.denoiser import Denoiser, ModelConfig
+from planners.diffusion.frame import frame_of
+from planners.diffusion.guidance import Penalty
+from planners.diffusion.sample import SamplerOptions, plan_diffusion
+from planners.diffusion.score_net import NetConfig
+from planners.diffusion.steps import Guidance, Projection
+from planners.registry import plan
+
+TINY = ModelConfig(net=NetConfig(channels=(16, 16, 16), emb=16, heads=2, groups=4))
+FAST = SamplerOptions(levels=4, steps_per_level=1, projected_levels=2)
+
+
+@pytest.fixture(scope="module")
+def tiny_model():
+    torch.manual_seed(0)
+    return Denoiser(TINY).eval()
+
+
+def referee(scn, P):
+    return check(inflated(scn, resolve_margins(scn)), P)
+
+
+def test_a_seed_fixes_the_sample_and_another_seed_changes_it(tiny_model):
+    scn = generate("circle-swap", seed=910_001, n_agents=4)
+    opt = replace(FAST, samples=2)
+    a = plan_diffusion("dm", scn, seed=3, options=opt, model=tiny_model)
+    b = plan_diffusion("dm", scn, seed=3, options=opt, model=tiny_model)
+    c = plan_diffusion("dm", scn, seed=4, options=opt, model=tiny_model)
+    np.testing.assert_array_equal(a.trajectories, b.trajectories)
+    assert np.abs(a.trajectories - c.trajectories).max() > 1e-4
+    pa = plan_diffusion("pdm", scn, seed=3, options=opt, model=tiny_model)
+    pb = plan_diffusion("pdm", scn, seed=3, options=opt, model=tiny_model)
+    np.testing.assert_array_equal(pa.trajectories, pb.trajectories)
+
+
+def test_pdm_with_any_model_returns_only_what_the_referee_passes(tiny_model):
+    # An untrained network: the projection alone carries feasibility, and says so.
+    scn = generate("circle-swap", seed=910_002, n_agents=6)
+    out = plan_diffusion("pdm", scn, seed=0, options=FAST, model=tiny_model)
+    assert out.trajectories is not None and referee(scn, out.trajectories).feasible
+    cert = out.info["certificate"]
+    assert cert["feasible"] and out.info["violation_rate_with_margins"] == 0.0
+    assert out.info["projection_calls"] == 2 * 1 + 1  # two projected levels of one step, and the final
+    assert out.info["network_calls"] == 4 * 1 + 1
+    assert set(out.info["projection_starts"]) <= {"input", "warm", "rerouted", "prioritized"}
+
+
+def test_projection_step_counts_a_rerouted_start_as_a_fallback():
+    # The straight line of this instance runs deep through a cylinder cluster: the cold
+    # projection re-routes agents onto free paths, a non-local start that must be counted.
+    scn = generate("obstacle-dense", seed=0)
+    frame = frame_of(scn)
+    step = Projection(scn, frame)
+    x = torch.as_tensor(frame.to_unit(scn.straight_line()[None]), dtype=torch.float32)
+    y = step(x, -1, 0.002)
+    cert = step.result.certificate[0]
+    assert cert.extra["start"] == "rerouted" and step.fallback_steps.tolist() == [1]
+    y2 = step(y, -1, 0.002)  # its own (feasible) output again: the input itself, no fallback
+    assert step.result.certificate[0].extra["start"] == "input"
+    assert step.fallback_steps.tolist() == [1] and step.calls == 2
+    assert torch.allclose(y, y2, atol=1e-6)
+
+
+def test_other_horizon_is_resampled_and_said_so(tiny_model):
+    scn = replace(generate("obstacle-dense", seed=910_003), horizon=48)
+    out = plan_diffusion("pdm", scn, seed=0, options=FAST, model=tiny_model)
+    assert out.trajectories.shape == (scn.n_agents, 48, 2)
+    assert out.info["resampled"]["model_horizon"] == 64 and out.info["resampled"]["scenario_horizon"] == 48
+    assert referee(scn, out.trajectories).feasible
+
+
+def test_penalty_terms_are_the_referees_violations_squared():
+    # Each term, back in metres, is the sum of the squared violation amounts that check sees.
+    scn = generate("agent-dense", seed=910_004)
+    rng = np.random.default_rng(0)
+    P = scn.straight_line() + 0.02 * rng.standard_normal((scn.n_agents, scn.horizon, 2))
+    P[:, 0], P[:, -1] = scn.starts, scn.goals
+    frame = frame_of(scn)
+    terms = Penalty.of(scn, frame, dtype=torch.float64).terms(torch.as_tensor(frame.to_unit(P))[None])
+    amounts = violation_amounts(inflated(scn, resolve_margins(scn)), P)
+    for term, kind in (("agent_agent", "agent_agent"), ("agent_obstacle", "agent_obstacle"),
+                       ("speed", "velocity"), ("workspace", "workspace")):
+        expected = float((np.maximum(amounts[kind], 0.0) ** 2).sum())
+        assert float(terms[term][0]) * frame.scale**2 == pytest.approx(expected, rel=1e-9, abs=1e-15)
+    assert float(terms["agent_agent"][0]) > 0 and float(terms["speed"][0]) > 0
+
+
+def test_guidance_step_lowers_the_penalty_it_guides_on():
+    scn = generate("circle-swap", seed=910_005, n_agents=8)
+    cond, frame = conditioning_from_scenario(scn, batch=3)
+    g = torch.Generator().manual_seed(0)
+    x = cond.straight_line(scn.horizon) + 0.02 * torch.randn((3, 8, scn.horizon, 2), generator=g)
+    pen = Penalty.of(scn, frame)
+    before = pen(x)
+    after = Guidance(pen, weight=0.1, n_steps=3)(x, 5, 0.01)
+    assert torch.all(pen(after) < 0.5 * before), (before, pen(after))
+    assert torch.equal(after[:, :, 0], x[:, :, 0]) and torch.equal(after[:, :, -1], x[:, :, -1])
+
+
+def test_cuda_refused_in_one_line_where_absent(tiny_model):
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present: nothing to refuse")
+    with pytest.raises(InputError, match="--device cuda"):
+        plan_diffusion("dm", generate("obstacle-dense", seed=1), options=SamplerOptions(device="cuda"),
+                       model=tiny_model)
+
+
+def test_cli_plan_with_a_checkpoint_file_and_its_options(tmp_path, capsys, tiny_model):
+    ckpt = tmp_path / "tiny.pt"
+    save_checkpoint(ckpt, tiny_model.state_dict(), TINY, {"note": "random weights, for tests"})
+    scn = generate("circle-swap", seed=910_006, n_agents=4)
+    save_scenario(scn, tmp_path / "s.json")
+    out = tmp_path / "p.json"
+    code = main(["plan", str(tmp_path / "s.json"), "--method", "pdm", "--checkpoint", str(ckpt),
+                 "--levels", "4", "--steps-per-level", "1", "--projected-levels", "2",
+                 "--projection", "newton", "--seed", "5", "-o", str(out)])
+    assert code == 0, capsys.readouterr().err
+    d = json.loads(out.read_text())
+    assert d["method"] == "pdm" and d["info"]["seed"] == 5 and d["info"]["checkpoint"] == str(ckpt)
+    assert d["info"]["sampler"]["projection"] == "newton" and d["info"]["certificate"]["method"] == "newton"
+    assert referee(scn, np.array(d["trajectories"])).feasible
+    code = main(["plan", str(tmp_path / "s.json"), "--method", "pdm", "--checkpoint", str(tmp_path / "none.pt"),
+                 "-o", str(tmp_path / "q.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "none.pt" in err[0] and not (tmp_path / "q.json").exists()
+
+
+# ------------------------------------------------------------------ the shipped checkpoint
+
+def shipped():
+    assert DEFAULT_CHECKPOINT.is_file(), f"{DEFAULT_CHECKPOINT}: the shipped checkpoint is missing"
+
+
+@pytest.mark.parametrize("family,seed,n", [("obstacle-dense", 920_001, None), ("narrow-corridor", 920_002, None),
+                                            ("circle-swap", 920_003, 8)])
+def test_pdm_with_the_shipped_checkpoint_passes_the_referee(family, seed, n):
+    shipped()
+    scn = generate(family, seed=seed, n_agents=n)
+    out = plan("pdm", scn, seed=0)
+    assert out.trajectories is not None, out.info.get("reason")
+    assert referee(scn, out.trajectories).feasible and check(scn, out.trajectories).feasible
+    assert out.info["certificate"]["feasible"]
+
+
+def test_dm_violations_are_measured_and_reported():
+    shipped()
+    rates = []
+    for seed in (920_011, 920_012):
+        scn = generate("circle-swap", seed=seed, n_agents=8)
+        out = plan("dm", scn, seed=0)
+        assert out.trajectories is not None  # DM returns its sample, feasible or not
+        rep = referee(scn, out.trajectories)
+        assert out.info["violation_rate_with_margins"] == pytest.approx(rep.violation_rate)
+        assert (out.info["feasible_samples"] > 0) == rep.feasible
+        rates.append(rep.violation_rate)
+    assert all(np.isfinite(rates))
+
+
+def test_gdm_ends_with_less_penalty_than_dm_from_the_same_noise():
+    shipped()
+    dm_pen, gdm_pen = 0.0, 0.0
+    for seed in (920_021, 920_022, 920_023):
+        scn = generate("agent-dense", seed=seed)
+        pen = Penalty.of(scn, dtype=torch.float64)
+        unit = lambda P: torch.as_tensor(frame_of(scn).to_unit(P))[None]  # noqa: E731
+        dm_pen += float(pen(unit(plan("dm", scn, seed=1).trajectories)))
+        gdm_pen += float(pen(unit(plan("gdm", scn, seed=1).trajectories)))
+    assert gdm_pen < 0.5 * dm_pen, (gdm_pen, dm_pen)
