@@ -43,6 +43,8 @@ P_STD = 1.4
 SIGMA_MIN = 0.002
 SIGMA_MAX = 2.0
 VAL_DRAWS = 4  # noise draws per held-out instance
+# options that --resume takes from the checkpoint, not the command line (they define the run)
+RUN_ARGUMENTS = ("seed", "val_fraction", "agents_per_batch", "lr", "warmup", "ema")
 
 
 def p_mean(sigma_data: float) -> float:
@@ -67,7 +69,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    p.add_argument("--resume", default=None, help="continue from this checkpoint's training state")
+    p.add_argument("--resume", default=None,
+                   help="continue from this checkpoint's training state (with its seed, split, batch, "
+                        "lr, warm-up, EMA and device; DATA must be the same files)")
     p.add_argument("--weights-only", action="store_true",
                    help="write no training state (a smaller file that cannot be resumed)")
     p.add_argument("--no-progress", action="store_true")
@@ -134,6 +138,12 @@ def _lr(step: int, peak: float, warmup: int) -> float:
     return peak * min(1.0, (step + 1) / max(warmup, 1))
 
 
+def ema_decay(step: int, decay: float) -> float:
+    """The EMA decay at ``step``: ``decay``, lowered early on ((1 + step) / (10 + step)) so that
+    a short run's average is not dominated by the initial weights."""
+    return min(decay, (1 + step) / (10 + step))
+
+
 def _command_line() -> str | None:
     """The command line when this process is ``pdmsim`` (else None: ``arguments`` says it all)."""
     if sys.argv and sys.argv[0].endswith(("pdmsim/__main__.py", "pdmsim")):
@@ -161,6 +171,14 @@ def run_train(args) -> int:
         raise InputError(f"{args.resume}: holds no training state (written with --weights-only)")
     if resume is not None:
         config = resume["config"]
+        # the run is defined by its first invocation: these come from the checkpoint
+        saved = resume["meta"].get("arguments", {})
+        for key in RUN_ARGUMENTS:
+            if key in saved:
+                setattr(args, key, saved[key])
+        if saved.get("device", args.device) != args.device:
+            raise InputError(f"{args.resume}: --device: the run was trained on {saved['device']}; "
+                             "resume it there (its random streams are the device's)")
     else:
         try:
             channels = tuple(int(c) for c in args.channels.split(","))
@@ -174,6 +192,8 @@ def run_train(args) -> int:
 
     horizon = config.horizon if config else args.horizon
     items, records = load_training_set(args.data, horizon)
+    if resume is not None and [r["sha256"] for r in resume["meta"].get("datasets", [])] != [r["sha256"] for r in records]:
+        raise InputError(f"{args.resume}: was trained on other datasets; resume with the same DATA files in the same order")
     train_items, val_items = split(items, args.val_fraction, args.seed)
     if config is None:
         config = ModelConfig(horizon=horizon, sigma_data=round(deviation_std(train_items), 4),
@@ -200,11 +220,13 @@ def run_train(args) -> int:
     ema.eval()
     for p in ema.parameters():
         p.requires_grad_(False)
+    # every invocation that wrote this run: the first trained it, later ones resumed it
+    commands = (list(resume["meta"].get("commands", [])) if resume is not None else []) + [_command_line()]
     batcher = Batcher(train_items, args.agents_per_batch, rng)
     n_params = sum(p.numel() for p in model.parameters())
 
     def meta(train_loss, val_loss) -> dict:
-        return {"datasets": records, "command": _command_line(),
+        return {"datasets": records, "command": commands[0], "commands": commands,
                 "arguments": {k: v for k, v in vars(args).items() if isinstance(v, (str, int, float, bool, list, type(None)))},
                 "steps": step,
                 "train_instances": len(train_items), "val_instances": len(val_items),
@@ -236,9 +258,10 @@ def run_train(args) -> int:
                 g["lr"] = _lr(step, args.lr, args.warmup)
             x0, cond = batcher.next()
             loss = train_step(model, opt, x0.to(device), cond.to(device), gen)
+            decay = ema_decay(step, args.ema)
             with torch.no_grad():
                 for pe, pm in zip(ema.parameters(), model.parameters()):
-                    pe.lerp_(pm, 1 - args.ema)
+                    pe.lerp_(pm, 1 - decay)
             step += 1
             running = loss if running is None else 0.98 * running + 0.02 * loss
             bar.update(1)
