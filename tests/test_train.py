@@ -79,6 +79,13 @@ def test_train_command_writes_a_checkpoint_and_resumes_exactly(datasets, tmp_pat
     assert all(len(d["sha256"]) == 64 for d in meta["datasets"])
     assert meta["val_loss"] > 0 and meta["train_loss"] > 0 and meta["val_instances"] >= 1
     assert [h["step"] for h in meta["history"]] == [2, 4]
+    # shipping: re-write without the training state, nothing trained further
+    shipped = tmp_path / "shipped.pt"
+    assert _train(datasets, shipped, "--steps", "4", "--resume", str(straight), "--weights-only") == 0
+    c = read_checkpoint(shipped)
+    assert "train_state" not in c and c["meta"]["steps"] == 4 and c["meta"]["val_loss"] == meta["val_loss"]
+    assert all(torch.equal(c["state_dict"][k], a["state_dict"][k]) for k in a["state_dict"])
+    assert len(c["meta"]["commands"]) == 2
 
 
 def test_train_refuses_bad_input_with_one_line(datasets, tmp_path, capsys):

@@ -73,7 +73,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="continue from this checkpoint's training state (with its seed, split, batch, "
                         "lr, warm-up, EMA and device; DATA must be the same files)")
     p.add_argument("--weights-only", action="store_true",
-                   help="write no training state (a smaller file that cannot be resumed)")
+                   help="write no training state (a smaller file that cannot be resumed); with --resume "
+                        "and --steps at or below its step, this only re-writes the checkpoint so")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -221,7 +222,10 @@ def run_train(args) -> int:
     for p in ema.parameters():
         p.requires_grad_(False)
     # every invocation that wrote this run: the first trained it, later ones resumed it
-    commands = (list(resume["meta"].get("commands", [])) if resume is not None else []) + [_command_line()]
+    commands = []
+    if resume is not None:
+        commands = list(resume["meta"].get("commands") or [resume["meta"].get("command")])
+    commands.append(_command_line())
     batcher = Batcher(train_items, args.agents_per_batch, rng)
     n_params = sum(p.numel() for p in model.parameters())
 
@@ -251,6 +255,8 @@ def run_train(args) -> int:
 
     bar = tqdm(total=steps, initial=step, unit="step", disable=args.no_progress, dynamic_ncols=True)
     running, val_loss, interrupted = None, None, False
+    if resume is not None:  # a resumed run with nothing left to do re-writes these
+        running, val_loss = resume["meta"].get("train_loss"), resume["meta"].get("val_loss")
     model.train()
     try:
         while step < steps and (budget_s is None or elapsed() < budget_s):
