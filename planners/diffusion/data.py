@@ -4,7 +4,7 @@
 into ``Item`` s; trajectories of another horizon are resampled in time to ``horizon``
 (``conditioning.resample_time``). ``split`` holds out a fraction of the instances.
 ``Batcher`` draws batches: a bucket of similar agent counts (N in (2^(k-1), 2^k]) is chosen
-with probability proportional to its instance count, then ``agents_per_batch // N`` of its
+with probability proportional to its number of agents (summed over its instances), then ``agents_per_batch // N`` of its
 instances (at least one), each under a random D4 symmetry and agent permutation
 (``augment.random_augment``), padded to the bucket's largest N and the batch's largest M.
 """
@@ -119,8 +119,9 @@ class Batcher:
         for k, it in enumerate(items):
             buckets.setdefault(bucket_of(it.n_agents), []).append(k)
         self.buckets = [buckets[b] for b in sorted(buckets)]
-        sizes = np.array([len(b) for b in self.buckets], float)
-        self.weights = sizes / sizes.sum()
+        # every agent trajectory equally likely: large crowds are few instances but many agents
+        agents = np.array([sum(items[k].n_agents for k in b) for b in self.buckets], float)
+        self.weights = agents / agents.sum()
 
     def next(self) -> tuple[torch.Tensor, Conditioning]:
         bucket = self.buckets[self.rng.choice(len(self.buckets), p=self.weights)]
