@@ -51,18 +51,19 @@ class SamplerOptions:
     """
 
     checkpoint: str | None = None  # None: planners.diffusion.checkpoint.DEFAULT_CHECKPOINT
-    projection: str = "hybrid"
+    projection: str = "newton"
     samples: int = 1
-    levels: int = 10
+    levels: int = 20
     steps_per_level: int = 2
-    step_size: float = 0.5
-    projected_levels: int | None = None
+    step_size: float = 0.9
+    projected_levels: int | None = 8
     sigma_max: float | None = None
     device: str = "cpu"
     guidance_weight: float = 0.1
     guidance_steps: int = 2
     time_limit: float = 30.0
     threads: int | None = 1  # torch CPU threads while sampling (None: leave torch's setting)
+    local_steps: bool = False  # PDM: the loop's projections use local starts only (steps.Projection)
 
     def validated(self) -> "SamplerOptions":
         """Self, or an ``InputError`` naming the option."""
@@ -154,7 +155,7 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     if method == "pdm":
         n_proj = sched.n_levels if opt.projected_levels is None else min(opt.projected_levels, sched.n_levels)
         proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
-                          time_limit=opt.time_limit)
+                          local=opt.local_steps, time_limit=opt.time_limit)
         steps.append(proj)
 
     def denoise(y, sigma):

@@ -79,6 +79,11 @@ class Projection:
     cold projection; each later one is warm-started from the previous result (``warm``; with
     ``real_time`` the one-linearisation re-projection of the ``newton``/``hybrid`` methods).
     ``result`` holds the last ProjectionResult, in the scenario's horizon and metres.
+
+    ``local``: the projections inside the loop (level >= 0) use local starts only (no
+    re-routed or prioritized start): an intermediate iterate need not be feasible, only
+    moved towards the feasible set, and the next steps start from it. The final projection
+    (level -1), whose result is the plan, may use every start; a fallback there is counted.
     """
 
     scn: Scenario
@@ -86,6 +91,7 @@ class Projection:
     method: str = "hybrid"
     from_level: int = 0
     real_time: bool = True
+    local: bool = True
     time_limit: float = 60.0
     result: object = None
     calls: int = 0
@@ -102,7 +108,8 @@ class Projection:
         X = resample_time(self.frame.to_metres(x.detach().cpu().double().numpy()), self.scn.horizon)
         warm = self.result
         rt = self.real_time and warm is not None and self.method in ("newton", "hybrid")
-        res = project(self.scn, X, method=self.method, warm=warm, real_time=rt, time_limit=self.time_limit)
+        local = {"reroute": False, "prioritized": False} if self.local and level >= 0 else {}
+        res = project(self.scn, X, method=self.method, warm=warm, real_time=rt, time_limit=self.time_limit, **local)
         self.result = res
         B = len(X)
         if self.fallback_steps is None:

@@ -1,0 +1,193 @@
+"""Benchmark of the diffusion planners (issue 14's sampling targets), printed as one table per case.
+
+    python scripts/bench_diffusion.py                       # every case, 10 instances each
+    python scripts/bench_diffusion.py --cases obstacle-dense:4 --instances 20 --methods pdm,dm,pp
+    python scripts/bench_diffusion.py --json out.json       # also every row as JSON
+
+Instances: ``generate(family, seed=BASE + i, n_agents=N)``, BASE = 7_000_000 (training builds
+draw their instances' seeds from ``pdmsim.dataset.instance_seed``: 63-bit SeedSequence
+states, so these small seeds are not in them). Every plan is judged here by
+``pdmsim.constraints.check`` with every radius grown by the tracker's margin
+(``pdmsim.margins.resolve_margins``), continuous time included: "success" is that verdict.
+
+Methods (one model, the same seed and sampler settings for every diffusion row):
+
+- ``pdm``: the default PDM; ``pdm-alm``: the same loop with the paper's projection (``alm``);
+  ``pdm-all``: Algorithm 1 as written, every level projected;
+- ``dm``, ``gdm``: no constraint handling / penalty guidance;
+- ablations: ``line-proj`` the default projection of the straight line; ``dm-proj`` DM
+  followed by one (cold) projection; ``zero-score`` the PDM loop with the score set to zero
+  (D(x) = x: projected noise);
+- ``pp``: the prioritized planner (the training data's planner), the length reference.
+
+Columns: success %; mean violation rate % (the paper's metric, with the margins); total path
+length over the instances both solve, against pp's and against pdm's; mean and max time per
+plan; the mean split network / projection [s]; the share of plans with a fallback step
+(a projection whose result came from a re-routed or prioritized start); and for pdm, the
+median over instances of pdm's time over dm's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pdmsim.constraints import check  # noqa: E402
+from pdmsim.generators import generate  # noqa: E402
+from pdmsim.margins import inflated, resolve_margins  # noqa: E402
+from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion  # noqa: E402
+from planners.projection import project  # noqa: E402
+from planners.projection.api import FALLBACK_STARTS  # noqa: E402
+
+BASE_SEED = 7_000_000
+CASES = ("obstacle-dense:4", "narrow-corridor:4", "circle-swap:8", "circle-swap:16", "agent-dense:16",
+         "agent-dense:32", "agent-dense:64")
+METHODS = ("pdm", "dm", "gdm", "pp", "line-proj", "dm-proj", "zero-score", "pdm-alm")
+TARGETS = {"obstacle-dense:4": 99, "narrow-corridor:4": 99, "circle-swap:8": 97, "circle-swap:16": 97,
+           "agent-dense:16": 95, "agent-dense:32": 95, "agent-dense:64": 90}
+TIME_TARGETS = {4: 3.0, 16: 15.0, 32: 40.0, 64: 120.0}
+
+
+class ZeroScore(torch.nn.Module):
+    """D(x; sigma) = x: the score is zero, so the loop is noise and projections only."""
+
+    def __init__(self, like):
+        super().__init__()
+        self.horizon, self.sigma_min, self.sigma_max = like.horizon, like.sigma_min, like.sigma_max
+
+    def forward(self, x, sigma, cond):
+        return x
+
+
+def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> dict:
+    """One plan: {ok, violation_rate, length, time_s, network_s, projection_s, fallback}."""
+    t0 = time.perf_counter()
+    net = proj_s = 0.0
+    fallback = False
+    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "zero-score", "dm-proj"):
+        method = {"pdm-alm": "pdm", "pdm-all": "pdm", "zero-score": "pdm", "dm-proj": "dm"}.get(name, name)
+        o = opt
+        if name == "pdm-alm":
+            o = replace(opt, projection="alm")
+        elif name == "pdm-all":
+            o = replace(opt, projected_levels=None)
+        out = plan_diffusion(method, scn, seed=seed, options=o, model=zero if name == "zero-score" else model)
+        P = out.trajectories
+        net, proj_s = out.info.get("network_time_s", 0.0), out.info.get("projection_time_s", 0.0)
+        fallback = bool(out.info.get("fallback", False))
+        if name == "dm-proj":
+            t1 = time.perf_counter()
+            res = project(scn, P, method=opt.projection, time_limit=opt.time_limit)
+            proj_s = time.perf_counter() - t1
+            fallback = res.certificate.extra.get("start") in FALLBACK_STARTS
+            P = res.positions if res.feasible else None
+    elif name == "line-proj":
+        res = project(scn, scn.straight_line(), method=opt.projection, time_limit=opt.time_limit)
+        proj_s = time.perf_counter() - t0
+        fallback = res.certificate.extra.get("start") in FALLBACK_STARTS
+        P = res.positions if res.feasible else None
+    elif name == "pp":
+        from planners.classical.prioritized import plan_prioritized
+
+        res = plan_prioritized(scn, seed=seed, time_limit=60.0)
+        P = res.trajectories if res.solved else None
+    else:
+        raise SystemExit(f"unknown method {name}")
+    dt = time.perf_counter() - t0
+    if P is None:
+        return {"ok": False, "violation_rate": None, "length": None, "time_s": dt, "network_s": net,
+                "projection_s": proj_s, "fallback": fallback}
+    rep = check(inflated(scn, resolve_margins(scn)), P)
+    return {"ok": bool(rep.feasible), "violation_rate": rep.violation_rate, "length": rep.path_length,
+            "time_s": dt, "network_s": net, "projection_s": proj_s, "fallback": fallback}
+
+
+def summarise(case: str, rows: dict) -> list[dict]:
+    """Per method: the table's columns, from rows[method] = list of per-instance dicts."""
+    def common_len(a, b):
+        pairs = [(x["length"], y["length"]) for x, y in zip(rows[a], rows[b]) if x["ok"] and y["ok"]]
+        return (sum(p for p, _ in pairs) / sum(q for _, q in pairs)) if pairs else float("nan")
+
+    out = []
+    for m, rs in rows.items():
+        vr = [r["violation_rate"] for r in rs if r["violation_rate"] is not None]
+        d = {"case": case, "method": m, "n": len(rs), "success_pct": 100.0 * np.mean([r["ok"] for r in rs]),
+             "violation_rate": float(np.mean(vr)) if vr else float("nan"),
+             "length_vs_pp": common_len(m, "pp") if "pp" in rows else float("nan"),
+             "length_vs_pdm": common_len(m, "pdm") if "pdm" in rows else float("nan"),
+             "time_mean": float(np.mean([r["time_s"] for r in rs])), "time_max": float(np.max([r["time_s"] for r in rs])),
+             "network_s": float(np.mean([r["network_s"] for r in rs])),
+             "projection_s": float(np.mean([r["projection_s"] for r in rs])),
+             "fallback_pct": 100.0 * np.mean([r["fallback"] for r in rs])}
+        if m == "pdm" and "dm" in rows:
+            d["pdm_over_dm_time"] = float(np.median([a["time_s"] / b["time_s"] for a, b in zip(rs, rows["dm"])]))
+        out.append(d)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cases", default=",".join(CASES), help="family:N,...")
+    ap.add_argument("--instances", type=int, default=10)
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--seed", type=int, default=0, help="the sampler's seed (the same for every instance)")
+    ap.add_argument("--json", default=None)
+    for f in ("samples", "levels", "steps_per_level", "projected_levels"):
+        ap.add_argument("--" + f.replace("_", "-"), type=int, default=None)
+    ap.add_argument("--step-size", type=float, default=None)
+    ap.add_argument("--sigma-max", type=float, default=None)
+    ap.add_argument("--projection", default=None)
+    ap.add_argument("--all-levels", action="store_true", help="project every level (Algorithm 1)")
+    a = ap.parse_args(argv)
+    over = {f: getattr(a, f) for f in ("samples", "levels", "steps_per_level", "projected_levels", "step_size",
+                                        "sigma_max", "projection") if getattr(a, f) is not None}
+    if a.all_levels:
+        over["projected_levels"] = None
+    opt = replace(SamplerOptions(checkpoint=a.checkpoint), **over).validated()
+    torch.set_num_threads(opt.threads or torch.get_num_threads())
+    model, meta, path = load_model(opt.checkpoint, opt.device)
+    zero = ZeroScore(model)
+    methods = a.methods.split(",")
+    print(f"# checkpoint {path}; sampler {opt}")
+    t_all = time.perf_counter()
+    warm = generate("circle-swap", seed=1, n_agents=2)  # the first network call's one-time cost
+    plan_diffusion("dm", warm, options=replace(opt, levels=1, steps_per_level=1), model=model)
+    table = []
+    for case in a.cases.split(","):
+        fam, n = case.split(":")
+        rows = {m: [] for m in methods}
+        for i in range(a.instances):
+            scn = generate(fam, seed=BASE_SEED + i, n_agents=int(n))
+            for m in methods:
+                rows[m].append(run_method(m, scn, a.seed, opt, model, zero))
+            ok = " ".join(f"{m}:{'ok' if rows[m][-1]['ok'] else '--'}{rows[m][-1]['time_s']:.1f}s" for m in methods)
+            print(f"  {case} #{i}: {ok}", flush=True)
+        summary = summarise(case, rows)
+        table += summary
+        bound = min((t for k, t in TIME_TARGETS.items() if k >= int(n)), default=float("nan"))
+        print(f"\n{case} (targets: success >= {TARGETS.get(case, '?')} %, pdm time <= {bound:g} s)")
+        print("| method | n | success % | viol. rate % | length / pp | length / pdm | time mean [s] | time max [s] "
+              "| network [s] | projection [s] | fallback % | pdm / dm time |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for d in summary:
+            print(f"| {d['method']} | {d['n']} | {d['success_pct']:.0f} | {d['violation_rate']:.3f} | "
+                  f"{d['length_vs_pp']:.3f} | {d['length_vs_pdm']:.3f} | {d['time_mean']:.2f} | {d['time_max']:.2f} | "
+                  f"{d['network_s']:.2f} | {d['projection_s']:.2f} | {d['fallback_pct']:.0f} | "
+                  f"{d.get('pdm_over_dm_time', float('nan')):.2f} |", flush=True)
+    print(f"\nwall time {time.perf_counter() - t_all:.0f} s")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"options": str(opt), "checkpoint": path, "rows": table}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
