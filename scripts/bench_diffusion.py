@@ -103,10 +103,11 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
         raise SystemExit(f"unknown method {name}")
     dt = time.perf_counter() - t0
     if P is None:
-        return {"ok": False, "violation_rate": None, "length": None, "time_s": dt, "network_s": net,
-                "projection_s": proj_s, "fallback": fallback}
+        return {"ok": False, "violation_rate": None, "length": None, "raw_length": None, "time_s": dt,
+                "network_s": net, "projection_s": proj_s, "fallback": fallback}
     rep = check(inflated(scn, resolve_margins(scn)), P)
-    return {"ok": bool(rep.feasible), "violation_rate": rep.violation_rate, "length": rep.path_length,
+    return {"ok": bool(rep.feasible), "violation_rate": rep.violation_rate,
+            "length": rep.path_length if rep.feasible else None, "raw_length": rep.path_length,
             "time_s": dt, "network_s": net, "projection_s": proj_s, "fallback": fallback}
 
 
@@ -116,12 +117,18 @@ def summarise(case: str, rows: dict) -> list[dict]:
         pairs = [(x["length"], y["length"]) for x, y in zip(rows[a], rows[b]) if x["ok"] and y["ok"]]
         return (sum(p for p, _ in pairs) / sum(q for _, q in pairs)) if pairs else float("nan")
 
+    def raw_len(a):  # every plan returned, feasible or not, where pp solved
+        pairs = [(x["raw_length"], y["length"]) for x, y in zip(rows[a], rows["pp"])
+                 if x["raw_length"] is not None and y["ok"]]
+        return (sum(p for p, _ in pairs) / sum(q for _, q in pairs)) if pairs else float("nan")
+
     out = []
     for m, rs in rows.items():
         vr = [r["violation_rate"] for r in rs if r["violation_rate"] is not None]
         d = {"case": case, "method": m, "n": len(rs), "success_pct": 100.0 * np.mean([r["ok"] for r in rs]),
              "violation_rate": float(np.mean(vr)) if vr else float("nan"),
              "length_vs_pp": common_len(m, "pp") if "pp" in rows else float("nan"),
+             "raw_length_vs_pp": raw_len(m) if "pp" in rows else float("nan"),
              "length_vs_pdm": common_len(m, "pdm") if "pdm" in rows else float("nan"),
              "time_mean": float(np.mean([r["time_s"] for r in rs])), "time_max": float(np.max([r["time_s"] for r in rs])),
              "network_s": float(np.mean([r["network_s"] for r in rs])),
@@ -175,12 +182,13 @@ def main(argv=None) -> int:
         table += summary
         bound = min((t for k, t in TIME_TARGETS.items() if k >= int(n)), default=float("nan"))
         print(f"\n{case} (targets: success >= {TARGETS.get(case, '?')} %, pdm time <= {bound:g} s)")
-        print("| method | n | success % | viol. rate % | length / pp | length / pdm | time mean [s] | time max [s] "
-              "| network [s] | projection [s] | fallback % | pdm / dm time |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("| method | n | success % | viol. rate % | length / pp | any plan's length / pp | length / pdm "
+              "| time mean [s] | time max [s] | network [s] | projection [s] | fallback % | pdm / dm time |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for d in summary:
             print(f"| {d['method']} | {d['n']} | {d['success_pct']:.0f} | {d['violation_rate']:.3f} | "
-                  f"{d['length_vs_pp']:.3f} | {d['length_vs_pdm']:.3f} | {d['time_mean']:.2f} | {d['time_max']:.2f} | "
+                  f"{d['length_vs_pp']:.3f} | {d['raw_length_vs_pp']:.3f} | {d['length_vs_pdm']:.3f} | "
+                  f"{d['time_mean']:.2f} | {d['time_max']:.2f} | "
                   f"{d['network_s']:.2f} | {d['projection_s']:.2f} | {d['fallback_pct']:.0f} | "
                   f"{d.get('pdm_over_dm_time', float('nan')):.2f} |", flush=True)
     print(f"\nwall time {time.perf_counter() - t_all:.0f} s")

@@ -182,7 +182,7 @@ def test_gdm_ends_with_less_penalty_than_dm_from_the_same_noise():
     shipped()
     dm_pen, gdm_pen = 0.0, 0.0
     for seed in (920_021, 920_022, 920_023):
-        scn = generate("agent-dense", seed=seed)
+        scn = generate("agent-dense", seed=seed, n_agents=8)
         pen = Penalty.of(scn, dtype=torch.float64)
         unit = lambda P: torch.as_tensor(frame_of(scn).to_unit(P))[None]  # noqa: E731
         dm_pen += float(pen(unit(plan("dm", scn, seed=1).trajectories)))

@@ -41,13 +41,16 @@ class Penalty:
 
     @classmethod
     def of(cls, scn: Scenario, frame: Frame | None = None, margin=None, device="cpu",
-           dtype=torch.float32) -> "Penalty":
-        """``margin``: as for ``pdmsim.margins.resolve_margins`` (None: the tracker's bound)."""
+           dtype=torch.float32, buffer: float = 0.0) -> "Penalty":
+        """``margin``: as for ``pdmsim.margins.resolve_margins`` (None: the tracker's bound).
+        ``buffer``: a share by which the penalty asks for more than the constraints (radii
+        grown by it, step limits shrunk by it): a squared hinge's pull vanishes at its
+        boundary, so descent on the exact penalty stops just short of feasibility."""
         f = frame or frame_of(scn)
         t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dtype, device=device)  # noqa: E731
         ws = np.asarray(scn.workspace, float)
-        return cls(clear=t(f.length_to_unit(scn.radii + resolve_margins(scn, margin))),
-                   step=t(f.length_to_unit(scn.step_limits)),
+        return cls(clear=t(f.length_to_unit((scn.radii + resolve_margins(scn, margin)) * (1 + buffer))),
+                   step=t(f.length_to_unit(scn.step_limits * (1 - buffer))),
                    centers=t(f.to_unit(scn.obstacle_centers).reshape(-1, 2)),
                    orad=t(f.length_to_unit(scn.obstacle_radii)),
                    lo=t(f.to_unit(ws[0])), hi=t(f.to_unit(ws[1])))

@@ -47,7 +47,9 @@ class SamplerOptions:
     checkpoint's sigma_min. projected_levels: PDM projects the steps of the last this many
     levels (None: every level, Algorithm 1) and always the final denoised sample.
     step_size: alpha_i / sigma_i^2 (``langevin``). guidance_weight, guidance_steps: GDM's
-    descent on the penalty after each Langevin step. time_limit: seconds per projection.
+    descent on the penalty after each Langevin step (guidance_final_steps after the final
+    denoising), guidance_buffer its over-ask (``guidance.Penalty.of``). time_limit: seconds
+    per projection.
     """
 
     checkpoint: str | None = None  # None: planners.diffusion.checkpoint.DEFAULT_CHECKPOINT
@@ -59,8 +61,10 @@ class SamplerOptions:
     projected_levels: int | None = 8
     sigma_max: float | None = None
     device: str = "cpu"
-    guidance_weight: float = 0.1
+    guidance_weight: float = 0.2
     guidance_steps: int = 2
+    guidance_final_steps: int = 20  # GDM: descent steps after the final denoising
+    guidance_buffer: float = 0.1  # GDM: share by which the penalty over-asks (guidance.Penalty.of)
     time_limit: float = 30.0
     threads: int | None = 1  # torch CPU threads while sampling (None: leave torch's setting)
     local_steps: bool = False  # PDM: the loop's projections use local starts only (steps.Projection)
@@ -70,9 +74,9 @@ class SamplerOptions:
         if self.projection not in PROJECTION_METHODS:
             raise InputError(f"--projection: unknown method {self.projection!r}; "
                              f"expected one of {', '.join(PROJECTION_METHODS)}")
-        for name in ("samples", "levels", "steps_per_level", "guidance_steps"):
+        for name in ("samples", "levels", "steps_per_level", "guidance_steps", "guidance_final_steps"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name == "guidance_steps" else 1):
+            if isinstance(v, bool) or not isinstance(v, int) or v < (0 if name.startswith("guidance") else 1):
                 raise InputError(f"--{name.replace('_', '-')}: expected a positive integer, got {v!r}")
         if self.projected_levels is not None and not (isinstance(self.projected_levels, int)
                                                       and 0 <= self.projected_levels):
@@ -150,7 +154,9 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     steps = [PinEndpoints(cond)]
     guide = proj = None
     if method == "gdm":
-        guide = Guidance(Penalty.of(scn, frame, device=opt.device), opt.guidance_weight, opt.guidance_steps)
+        guide = Guidance(Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer),
+                         opt.guidance_weight, opt.guidance_steps,
+                         final_steps=opt.guidance_final_steps)
         steps.append(guide)
     if method == "pdm":
         n_proj = sched.n_levels if opt.projected_levels is None else min(opt.projected_levels, sched.n_levels)
@@ -176,20 +182,23 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     if guide is not None:
         info["guidance_time_s"] = round(guide.time_s, 4)
 
+    finite = np.isfinite(P).all(axis=(1, 2, 3))
+    if not finite.any():  # a diverged sample is no plan (and the referee cannot judge NaN)
+        return PlanOutcome(None, {**info, "reason": "every sample has non-finite positions"})
     referee = inflated(scn, resolve_margins(scn))
-    reports = [check(referee, P[k]) for k in range(K)]
-    ok = [k for k in range(K) if reports[k].feasible and (certs[k] is None or certs[k].feasible)]
+    reports = [check(referee, P[k]) if finite[k] else None for k in range(K)]
+    ok = [k for k in range(K) if finite[k] and reports[k].feasible and (certs[k] is None or certs[k].feasible)]
     info["feasible_samples"] = len(ok)
     if ok:
         best = min(ok, key=lambda k: reports[k].path_length)
     elif method == "pdm":
-        worst = min(range(K), key=lambda k: reports[k].max_violation)
+        worst = min(np.flatnonzero(finite), key=lambda k: reports[k].max_violation)
         info.update(reason=f"no sample passed the referee with the tracker's margins (best max violation "
                            f"{reports[worst].max_violation:.3g} m)", chosen_sample=worst)
         _pdm_info(info, proj, certs, worst)
         return PlanOutcome(None, info)
     else:
-        best = 0
+        best = int(np.flatnonzero(finite)[0])
     info.update(chosen_sample=best, violation_rate_with_margins=round(reports[best].violation_rate, 6))
     if proj is not None:
         _pdm_info(info, proj, certs, best)

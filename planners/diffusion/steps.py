@@ -46,13 +46,16 @@ class Guidance:
     """``n_steps`` steps x <- x - weight * grad penalty(x), endpoints kept.
 
     weight 0.25 would remove a lone agent-pair overlap in one step (both agents move, each
-    by 2 * weight * overlap); below that, the guidance trades the penalty against the model's
-    pull. ``from_sigma``: guide only at noise levels at or below it (None: every level).
+    by 2 * weight * overlap); it is also about where plain gradient steps stop being stable
+    (a waypoint sits in two speed terms and several pair terms: curvature up to ~8), and 0.3
+    diverged on circle swaps of 16. Below it, the guidance trades the penalty against the
+    model's pull. ``from_sigma``: guide only at noise levels at or below it (None: every level).
     """
 
     penalty: Penalty
     weight: float = 0.1
     n_steps: int = 1
+    final_steps: int | None = None  # after the final denoising (level -1); None: n_steps
     from_sigma: float | None = None
     time_s: float = 0.0
 
@@ -60,7 +63,8 @@ class Guidance:
         if self.from_sigma is not None and level >= 0 and sigma > self.from_sigma:
             return x
         t0 = time.perf_counter()
-        for _ in range(self.n_steps):
+        n = self.final_steps if level < 0 and self.final_steps is not None else self.n_steps
+        for _ in range(n):
             g = self.penalty.gradient(x)
             g[:, :, 0] = 0
             g[:, :, -1] = 0
