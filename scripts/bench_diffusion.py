@@ -25,6 +25,11 @@ length over the instances both solve, against pp's and against pdm's; mean and m
 plan; the mean split network / projection [s]; the share of plans with a fallback step
 (a projection whose result came from a re-routed or prioritized start); and for pdm, the
 median over instances of pdm's time over dm's.
+
+``--reuse OLD.json`` takes the rows of pp, line-proj and zero-score (which do not depend on the
+network's weights; zero-score uses only the checkpoint's noise range) from an earlier run of
+the same cases, so a new checkpoint is measured in a fraction of the time; their times are
+then those of the earlier run.
 """
 from __future__ import annotations
 
@@ -51,6 +56,7 @@ BASE_SEED = 7_000_000
 CASES = ("obstacle-dense:4", "narrow-corridor:4", "circle-swap:8", "circle-swap:16", "agent-dense:16",
          "agent-dense:32", "agent-dense:64")
 METHODS = ("pdm", "dm", "gdm", "pp", "line-proj", "dm-proj", "zero-score", "pdm-alm")
+MODEL_FREE = ("pp", "line-proj", "zero-score")  # rows that do not depend on the network's weights
 TARGETS = {"obstacle-dense:4": 99, "narrow-corridor:4": 99, "circle-swap:8": 97, "circle-swap:16": 97,
            "agent-dense:16": 95, "agent-dense:32": 95, "agent-dense:64": 90}
 TIME_TARGETS = {4: 3.0, 16: 15.0, 32: 40.0, 64: 120.0}
@@ -147,7 +153,10 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--seed", type=int, default=0, help="the sampler's seed (the same for every instance)")
-    ap.add_argument("--json", default=None)
+    ap.add_argument("--json", default=None, help="write the options, the table and every instance's row here")
+    ap.add_argument("--reuse", default=None,
+                    help="take the rows of the methods that do not use the model (pp, line-proj, zero-score) "
+                         "from these earlier --json outputs (comma-separated) where case and instance match")
     for f in ("samples", "levels", "steps_per_level", "projected_levels"):
         ap.add_argument("--" + f.replace("_", "-"), type=int, default=None)
     ap.add_argument("--step-size", type=float, default=None)
@@ -168,18 +177,26 @@ def main(argv=None) -> int:
     t_all = time.perf_counter()
     warm = generate("circle-swap", seed=1, n_agents=2)  # the first network call's one-time cost
     plan_diffusion("dm", warm, options=replace(opt, levels=1, steps_per_level=1), model=model)
-    table = []
+    table, instances = [], {}
+    old = {}
+    for f in (a.reuse.split(",") if a.reuse else []):
+        old.update(json.loads(Path(f).read_text())["instances"])
     for case in a.cases.split(","):
         fam, n = case.split(":")
         rows = {m: [] for m in methods}
         for i in range(a.instances):
             scn = generate(fam, seed=BASE_SEED + i, n_agents=int(n))
             for m in methods:
-                rows[m].append(run_method(m, scn, a.seed, opt, model, zero))
+                prev = old.get(case, {}).get(m, [])
+                if m in MODEL_FREE and i < len(prev):
+                    rows[m].append(prev[i])
+                else:
+                    rows[m].append(run_method(m, scn, a.seed, opt, model, zero))
             ok = " ".join(f"{m}:{'ok' if rows[m][-1]['ok'] else '--'}{rows[m][-1]['time_s']:.1f}s" for m in methods)
             print(f"  {case} #{i}: {ok}", flush=True)
         summary = summarise(case, rows)
         table += summary
+        instances[case] = rows
         bound = min((t for k, t in TIME_TARGETS.items() if k >= int(n)), default=float("nan"))
         print(f"\n{case} (targets: success >= {TARGETS.get(case, '?')} %, pdm time <= {bound:g} s)")
         print("| method | n | success % | viol. rate % | length / pp | any plan's length / pp | length / pdm "
@@ -193,7 +210,8 @@ def main(argv=None) -> int:
                   f"{d.get('pdm_over_dm_time', float('nan')):.2f} |", flush=True)
     print(f"\nwall time {time.perf_counter() - t_all:.0f} s")
     if a.json:
-        Path(a.json).write_text(json.dumps({"options": str(opt), "checkpoint": path, "rows": table}, indent=1))
+        Path(a.json).write_text(json.dumps({"options": str(opt), "checkpoint": path, "rows": table,
+                                            "instances": instances}, indent=1))
     return 0
 
 
