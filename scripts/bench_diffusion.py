@@ -13,7 +13,7 @@ states, so these small seeds are not in them). Every plan is judged here by
 Methods (one model, the same seed and sampler settings for every diffusion row):
 
 - ``pdm``: the default PDM; ``pdm-alm``: the same loop with the paper's projection (``alm``);
-  ``pdm-all``: Algorithm 1 as written, every level projected;
+  ``pdm-all``: Algorithm 1 as written, every level projected; ``pdm-p4``: only the last 4;
 - ``dm``, ``gdm``: no constraint handling / penalty guidance;
 - ablations: ``line-proj`` the default projection of the straight line; ``dm-proj`` DM
   followed by one (cold) projection; ``zero-score`` the PDM loop with the score set to zero
@@ -78,13 +78,10 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
     t0 = time.perf_counter()
     net = proj_s = 0.0
     fallback = False
-    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "zero-score", "dm-proj"):
-        method = {"pdm-alm": "pdm", "pdm-all": "pdm", "zero-score": "pdm", "dm-proj": "dm"}.get(name, name)
-        o = opt
-        if name == "pdm-alm":
-            o = replace(opt, projection="alm")
-        elif name == "pdm-all":
-            o = replace(opt, projected_levels=None)
+    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "pdm-p4", "zero-score", "dm-proj"):
+        method = "dm" if name == "dm-proj" else name if name in ("dm", "gdm") else "pdm"
+        o = {"pdm-alm": replace(opt, projection="alm"), "pdm-all": replace(opt, projected_levels=None),
+             "pdm-p4": replace(opt, projected_levels=4)}.get(name, opt)
         out = plan_diffusion(method, scn, seed=seed, options=o, model=zero if name == "zero-score" else model)
         P = out.trajectories
         net, proj_s = out.info.get("network_time_s", 0.0), out.info.get("projection_time_s", 0.0)
@@ -203,7 +200,7 @@ def main(argv=None) -> int:
               "| time mean [s] | time max [s] | network [s] | projection [s] | fallback % | pdm / dm time |")
         print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for d in summary:
-            print(f"| {d['method']} | {d['n']} | {d['success_pct']:.0f} | {d['violation_rate']:.3f} | "
+            print(f"| {d['method']} | {d['n']} | {d['success_pct']:.0f} | {d['violation_rate']:.4g} | "
                   f"{d['length_vs_pp']:.3f} | {d['raw_length_vs_pp']:.3f} | {d['length_vs_pdm']:.3f} | "
                   f"{d['time_mean']:.2f} | {d['time_max']:.2f} | "
                   f"{d['network_s']:.2f} | {d['projection_s']:.2f} | {d['fallback_pct']:.0f} | "

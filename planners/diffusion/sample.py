@@ -18,7 +18,7 @@ horizon is resampled in time (``conditioning.resample_time``), and ``info`` says
 from __future__ import annotations
 
 import functools
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -192,10 +192,10 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     if ok:
         best = min(ok, key=lambda k: reports[k].path_length)
     elif method == "pdm":
-        worst = min(np.flatnonzero(finite), key=lambda k: reports[k].max_violation)
+        nearest = int(min(np.flatnonzero(finite), key=lambda k: reports[k].max_violation))
         info.update(reason=f"no sample passed the referee with the tracker's margins (best max violation "
-                           f"{reports[worst].max_violation:.3g} m)", chosen_sample=worst)
-        _pdm_info(info, proj, certs, worst)
+                           f"{reports[nearest].max_violation:.3g} m)", chosen_sample=nearest)
+        _pdm_info(info, proj, certs, nearest)
         return PlanOutcome(None, info)
     else:
         best = int(np.flatnonzero(finite)[0])
