@@ -96,7 +96,7 @@ def _version() -> str:
     return __version__
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(with_train: bool = True) -> argparse.ArgumentParser:
     from planners.registry import ALL_METHODS, TIME_LIMIT_S
     from planners.projection.api import DEFAULT_TIME_LIMIT, METHODS as PROJECTION_METHODS, QP_SOLVERS
 
@@ -151,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inner QP solver of --method scp: proxqp (the paper's, default) or clarabel "
                         "(faster here)")
     out_option(p, "plan file to write (.json)")
+    _add_sampler_options(p)
 
     p = sub.add_parser("check", parents=[common], help="check a plan against every constraint",
                        description="Check a plan against every constraint of DESIGN.md, continuous "
@@ -272,7 +273,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("-o", "--out", required=True,
                    help="output folder: rows.jsonl, rows.csv, summary.*; rerun to resume")
+
+    p = sub.add_parser("train", parents=[common], help="train the score network on datasets")
+    if with_train:  # its options import torch (seconds): only when the command is train
+        from planners.diffusion.train import add_train_arguments
+
+        add_train_arguments(p)
     return ap
+
+
+# Options of the diffusion samplers (pdm, dm, gdm): flag -> SamplerOptions field. Unset flags
+# keep the sampler's defaults (planners.diffusion.sample.SamplerOptions, docs/diffusion-sampling.md).
+_SAMPLER_FLAGS = {"checkpoint": "checkpoint", "projection": "projection", "samples": "samples",
+                  "levels": "levels", "steps_per_level": "steps_per_level", "step_size": "step_size",
+                  "projected_levels": "projected_levels", "sigma_max": "sigma_max", "device": "device"}
+
+
+def _add_sampler_options(p) -> None:
+    g = p.add_argument_group("diffusion samplers (pdm, dm, gdm)")
+    g.add_argument("--checkpoint", default=None, help="model checkpoint (default: the shipped one)")
+    g.add_argument("--projection", default=None,
+                   help="pdm: projection method inside the loop (newton, hybrid, alm, scp, ipopt)")
+    g.add_argument("--samples", type=int, default=None, help="K joint samples in one batch; the shortest feasible is kept")
+    g.add_argument("--levels", type=int, default=None, help="number of noise levels")
+    g.add_argument("--steps-per-level", type=int, default=None, help="Langevin steps M per noise level")
+    g.add_argument("--step-size", type=float, default=None, help="Langevin step alpha_i / sigma_i^2, in (0, 1)")
+    g.add_argument("--projected-levels", default=None,
+                   help="pdm: project the steps of the last this many levels, or 'all' (Algorithm 1)")
+    g.add_argument("--sigma-max", type=float, default=None,
+                   help="largest noise level, unit coordinates (default: the checkpoint's)")
+    g.add_argument("--device", choices=("cpu", "cuda"), default=None, help="where the network runs (default cpu)")
+
+
+def _sampler_options(a) -> dict:
+    """The sampler options given on the command line, as SamplerOptions fields."""
+    opts = {field: getattr(a, flag) for flag, field in _SAMPLER_FLAGS.items() if getattr(a, flag) is not None}
+    if "projected_levels" in opts:
+        v = opts["projected_levels"]
+        if v == "all":
+            opts["projected_levels"] = None
+        else:
+            try:
+                opts["projected_levels"] = int(v)
+            except ValueError:
+                raise InputError(f"--projected-levels: expected an integer or 'all', got {v!r}") from None
+    return opts
 
 
 # --------------------------------------------------------------- loading
@@ -365,6 +410,7 @@ def cmd_plan(a) -> int:
     scn = load_scenario(a.scenario)
     options = {k: v for k, v in (("time_limit", a.time_limit), ("qp_solver", a.qp_solver))
                if v is not None}
+    options.update(_sampler_options(a))
     out = plan(a.method, scn, seed=a.seed, **options)
     if out.trajectories is None:
         why = out.info.get("reason")
@@ -541,9 +587,15 @@ def cmd_bench(a) -> int:
     return 130 if res["interrupted"] else 0
 
 
+def cmd_train(a) -> int:
+    from planners.diffusion.train import run_train
+
+    return run_train(a)
+
+
 COMMANDS = {"generate": cmd_generate, "plan": cmd_plan, "check": cmd_check, "project": cmd_project,
             "simulate": cmd_simulate, "plot": cmd_plot, "demo": cmd_demo, "dataset": cmd_dataset,
-            "bench": cmd_bench}
+            "bench": cmd_bench, "train": cmd_train}
 
 
 # --------------------------------------------------------------- entry point
@@ -589,7 +641,8 @@ def main(argv=None) -> int:
     except ValueError:  # not the main thread: leave SIGTERM alone
         previous = None
     try:
-        args = build_parser().parse_args(argv)
+        word = next((t for t in argv if not t.startswith("-")), None)
+        args = build_parser(with_train=word == "train").parse_args(argv)
         command = f"pdmsim {args.command}"
         with deferred_commits():
             code = COMMANDS[args.command](args)
