@@ -312,8 +312,6 @@ def test_options_are_bounded_and_documented(capsys, write_json, tmp_path):
     parser = build_parser()
     subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     for name, sub in subs.choices.items():
-        if name == "dataset":  # documented by its own module's owner
-            continue
         for action in sub._actions:
             if action.option_strings and action.dest != "help":
                 assert action.help, (name, action.option_strings)

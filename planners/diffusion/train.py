@@ -58,24 +58,24 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--minutes", type=float, default=None, help="also stop after this wall time")
     p.add_argument("--agents-per-batch", type=int, default=128,
                    help="agent trajectories per batch (batch size = this // N; default 128)")
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--warmup", type=int, default=200, help="warm-up steps")
-    p.add_argument("--ema", type=float, default=0.999, help="EMA decay of the shipped weights")
-    p.add_argument("--horizon", type=int, default=64, help="training horizon H (multiple of 4)")
-    p.add_argument("--channels", default="64,96,128", help="U-Net widths, three levels")
-    p.add_argument("--val-fraction", type=float, default=0.05)
-    p.add_argument("--eval-every", type=int, default=500)
-    p.add_argument("--save-every", type=int, default=500)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate after the warm-up (default 1e-3)")
+    p.add_argument("--warmup", type=int, default=200, help="learning-rate warm-up steps (default 200)")
+    p.add_argument("--ema", type=float, default=0.999, help="EMA decay of the shipped weights (default 0.999)")
+    p.add_argument("--horizon", type=int, default=64, help="training horizon H, a multiple of 4 (default 64)")
+    p.add_argument("--channels", default="64,96,128", help="U-Net widths of the three levels (default 64,96,128)")
+    p.add_argument("--val-fraction", type=float, default=0.05, help="share of instances held out for the validation loss (default 0.05)")
+    p.add_argument("--eval-every", type=int, default=500, help="steps between held-out evaluations (default 500)")
+    p.add_argument("--save-every", type=int, default=500, help="steps between resumable checkpoints (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the split, the batches, the noise and the weights (default 0)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train (default cpu)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's own)")
     p.add_argument("--resume", default=None,
                    help="continue from this checkpoint's training state (with its seed, split, batch, "
                         "lr, warm-up, EMA and device; DATA must be the same files)")
     p.add_argument("--weights-only", action="store_true",
                    help="write no training state (a smaller file that cannot be resumed); with --resume "
                         "and --steps at or below its step, this only re-writes the checkpoint so")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _positive_int(value, name: str) -> int:
