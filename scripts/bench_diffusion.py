@@ -27,9 +27,9 @@ plan; the mean split network / projection [s]; the share of plans with a fallbac
 median over instances of pdm's time over dm's.
 
 ``--reuse OLD.json`` takes the rows of pp, line-proj and zero-score (which do not depend on the
-network's weights; zero-score uses only the checkpoint's noise range) from an earlier run of
+network's weights; zero-score uses only the checkpoint's noise range) from the --json file of
 the same cases, so a new checkpoint is measured in a fraction of the time; their times are
-then those of the earlier run.
+then those recorded in that file.
 """
 from __future__ import annotations
 
