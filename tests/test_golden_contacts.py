@@ -41,13 +41,16 @@ def test_golden_covers_every_family_and_stored_verdicts_hold():
 
 def test_feasible_plans_make_no_contact_and_straight_lines_do():
     feasible = [c for c in CASES if c["feasible_margin"]]
-    assert {c["method"] for c in feasible} >= {"pp", "project"}
+    assert {c["method"] for c in feasible} >= {"pp", "project", "pdm"}
     for c in feasible:
         assert c["expected"]["contacts"] == 0, c["id"]
-    straight = [c for c in CASES if c["method"] == "straight"]
-    assert len(straight) == len(SCENARIOS)
-    for c in straight:  # positive controls: the counting sees collisions
-        assert not c["feasible"] and c["expected"]["contacts"] > 0, c["id"]
+    pdm = [c for c in CASES if c["method"] == "pdm"]
+    assert len(pdm) == len(SCENARIOS) and all(c["feasible_margin"] for c in pdm)
+    for method in ("straight", "dm"):  # positive controls: the counting sees collisions
+        controls = [c for c in CASES if c["method"] == method]
+        assert len(controls) == len(SCENARIOS), method
+        for c in controls:
+            assert not c["feasible"] and c["expected"]["contacts"] > 0, c["id"]
 
 
 def test_an_altered_expectation_fails_naming_instance_and_pair(tmp_path, executed):
