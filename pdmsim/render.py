@@ -374,21 +374,29 @@ def render_execution(world, execution, path: str | Path, *, camera: str = "top",
     ``execution.pairs`` happens, from its start until ``CONTACT_HOLD_S`` after its end.
     Frames stream into the encoder, so long runs do not have to fit in memory.
     """
+    frames = execution_frames(world, execution, camera=camera, width=width, height=height,
+                              trails=trails, show_time=show_time, show_contacts=show_contacts)
+    if fps is None:
+        fps = execution_fps(execution.frame_times)
+    return write_video(frames, path, fps)
+
+
+def execution_frames(world, execution, *, camera: str = "top", width: int = 320, height: int = 240,
+                     trails: bool = True, show_time: bool = True,
+                     show_contacts: bool = True) -> Iterator[np.ndarray]:
+    """The RGB frames (H, W, 3) uint8 of ``render_execution``, one per recorded frame."""
     model = _world_model(world)
     if getattr(execution, "frames_qpos", None) is None:
         raise InputError("render: the execution recorded no frames; simulate it with "
                          "record_every=k to render it")
-    if fps is None:
-        fps = execution_fps(execution.frame_times)
     rings = contact_rings(model, execution) if show_contacts else None
     labels = None
     if show_time:
         labels = [f"t = {t:6.2f} s" + ("   contact" if rings is not None and len(rings[f]) else "")
                   for f, t in enumerate(execution.frame_times)]
-    frames = iter_frames(model, execution.frames_qpos, camera=camera, width=width,
-                         height=height, trails=execution.frame_xy if trails else None,
-                         rings=rings, labels=labels)
-    return write_video(frames, path, fps)
+    return iter_frames(model, execution.frames_qpos, camera=camera, width=width,
+                       height=height, trails=execution.frame_xy if trails else None,
+                       rings=rings, labels=labels)
 
 
 def contact_rings(model: mujoco.MjModel, execution) -> list[np.ndarray]:
