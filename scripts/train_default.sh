@@ -1,9 +1,8 @@
 #!/bin/bash
 # How assets/checkpoints/pdm-default.pt is made: the exact commands (figures: docs/diffusion-model.md).
 #
-# 1. Data: nine pdmsim.dataset/1 files in $DATA (default /work/data/train), built with
-#    `pdmsim dataset` from branch `data` at commit bc03ab9 (its FAMILY:N spec, --summary and the
-#    smoothing pass are on that branch), one core each, in this order:
+# 1. Data: nine pdmsim.dataset/1 files in $DATA (default data/train, ignored by git), built with
+#    `pdmsim dataset` (45 min on one core in all), in this order:
 #      pdmsim dataset obstacle-dense:4    --count 1600 --seed 2001 --workers 1 -o $DATA/od4.npz  --summary $DATA/od4.json
 #      pdmsim dataset narrow-corridor:2   --count 800  --seed 2002 --workers 1 -o $DATA/nc2.npz  --summary $DATA/nc2.json
 #      pdmsim dataset narrow-corridor:4   --count 400  --seed 2003 --workers 1 -o $DATA/nc4.npz  --summary $DATA/nc4.json
@@ -20,10 +19,11 @@
 # Usage: scripts/train_default.sh [FILE...]   (default: the files of step 1 that exist in $DATA)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA=${DATA:-/work/data/train}
-RUN=${RUN:-/work/data/ckpt}
+DATA=${DATA:-data/train}
+RUN=${RUN:-data/ckpt}
 MINUTES=${MINUTES:-45}
-PDMSIM=${PDMSIM:-"env PYTHONPATH=$PWD OMP_NUM_THREADS=1 nice -n 5 /work/main/.venv/bin/python -m pdmsim"}
+PY=${PY:-.venv/bin/python}
+PDMSIM=${PDMSIM:-"env OMP_NUM_THREADS=1 nice -n 5 $PY -m pdmsim"}
 if [ $# -gt 0 ]; then FILES=("$@"); else
   FILES=(); for f in od4 nc2 nc4 od8 cs8 ad16 cs16 ad32 ad64; do [ -f "$DATA/$f.npz" ] && FILES+=("$DATA/$f.npz"); done
 fi
@@ -31,6 +31,6 @@ mkdir -p "$RUN"
 # One thread: on the shared 2-core machine two threads were 10x slower per step under load.
 $PDMSIM train "${FILES[@]}" -o "$RUN/default-run.pt" --steps 100000 --minutes "$MINUTES" --threads 1 \
     --seed 0 --eval-every 250 --save-every 250
-STEPS=$(/work/main/.venv/bin/python -c "import torch,sys; print(torch.load(sys.argv[1], weights_only=True)['meta']['steps'])" "$RUN/default-run.pt")
+STEPS=$($PY -c "import torch,sys; print(torch.load(sys.argv[1], weights_only=True)['meta']['steps'])" "$RUN/default-run.pt")
 $PDMSIM train "${FILES[@]}" -o assets/checkpoints/pdm-default.pt --resume "$RUN/default-run.pt" \
     --steps "$STEPS" --weights-only --threads 1 --no-progress
