@@ -44,7 +44,7 @@ from typing import Iterator
 import numpy as np
 
 from .errors import InputError
-from .fileio import read_json, write_json_atomic, write_text_atomic
+from .fileio import check_output_path, read_json, write_json_atomic, write_text_atomic
 from .scenario import Scenario
 
 SUITE_FORMAT = "pdmsim.suite/1"
@@ -521,8 +521,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
                     tasks.append((s.name, k, m, instance_seed(seed, k), scn.to_dict()))
                 else:
                     skipped += 1
-    if not out_dir.parent.is_dir():  # the folder a user names is made; its parents are not
-        raise InputError(f"-o: {out_dir}: its folder {out_dir.parent} does not exist")
+    check_output_path(out_dir, folder=True)  # the folder named is made; its parents are not
     out_dir.mkdir(exist_ok=True)
     if rows_path.exists() and rows_path.stat().st_size:
         with open(rows_path, "rb") as fh:

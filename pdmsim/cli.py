@@ -531,11 +531,11 @@ def cmd_demo(a) -> int:
 
 
 def cmd_dataset(a) -> int:
-    from .dataset import build_dataset, check_output
-    from .fileio import write_json_atomic
+    from .dataset import build_dataset
+    from .fileio import check_output_path, write_json_atomic
 
     if a.summary is not None:
-        summary_file = check_output(a.summary, "--summary")
+        summary_file = check_output_path(a.summary)
         if Path(a.summary).resolve() == Path(a.out).resolve():
             raise InputError(f"--summary: {a.summary}: the same file as -o")
         if summary_file.exists() and not a.force:

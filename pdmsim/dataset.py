@@ -62,7 +62,6 @@ import json
 import multiprocessing as mp
 import os
 import signal
-import stat
 import tempfile
 import time
 from dataclasses import dataclass
@@ -71,7 +70,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .fileio import atomic_path
+from .fileio import atomic_path, check_output_path
 from .scenario import Scenario
 
 FORMAT = "pdmsim.dataset/1"
@@ -210,20 +209,6 @@ def _integer(x, name: str, lo: int, hi: int) -> int:
     return int(x)
 
 
-def check_output(path: str | Path, name: str = "output") -> Path:
-    """``path`` as a Path if it may be written: absent, or a regular file (not a symlink)."""
-    p = Path(path)
-    try:
-        st = os.lstat(p)
-    except FileNotFoundError:
-        return p
-    if not stat.S_ISREG(st.st_mode):
-        kind = ("a symlink" if stat.S_ISLNK(st.st_mode) else "a directory" if stat.S_ISDIR(st.st_mode)
-                else "not a regular file")
-        raise InputError(f"{name}: {p}: exists and is {kind}; refusing to write there")
-    return p
-
-
 def _normalise_specs(specs, n_agents, n_obstacles) -> list[Spec]:
     items = [specs] if isinstance(specs, (str, Spec)) else list(specs)
     if not items:
@@ -277,7 +262,7 @@ def build_dataset(specs, count: int, out: str | Path, *, seed: int = 0,
             or not (0 < time_limit <= MAX_TIME_LIMIT):
         raise InputError(f"time_limit: must be a number of seconds above 0 and at most "
                          f"{MAX_TIME_LIMIT:g}, got {time_limit!r}")
-    out = check_output(out)
+    out = check_output_path(out)  # before the build: a missing folder or a device fails now
     if out.suffix != ".npz":
         raise InputError(f"output: {out}: expected a .npz file name")
     for j, spec in enumerate(specs):
@@ -328,7 +313,6 @@ def _build(specs, count, out, seed, workers, time_limit, margin, smooth, progres
         if interrupted:
             written = _write_new(partial_path(out), specs, seed, kept, passes)
         else:
-            check_output(out)  # still a regular file (or absent) after the build
             write_npz(out, specs, seed, kept, passes)
             written = out
     return _summary(specs, count, out, written, seed, results, kept, interrupted, workers,

@@ -43,7 +43,7 @@ def check_output_path(path: str | os.PathLike, *, folder: bool = False) -> Path:
         raise InputError(f"{target}: cannot use as output: {err.strerror or err}") from None
     want = stat.S_ISDIR if folder else stat.S_ISREG
     if stat.S_ISLNK(st.st_mode) or not want(st.st_mode):
-        kind = ("a symlink" if stat.S_ISLNK(st.st_mode) else "a folder" if stat.S_ISDIR(st.st_mode)
+        kind = ("a symlink" if stat.S_ISLNK(st.st_mode) else "a folder (directory)" if stat.S_ISDIR(st.st_mode)
                 else "a regular file" if stat.S_ISREG(st.st_mode) else "not a regular file")
         raise InputError(f"{target}: refusing to overwrite: it exists and is {kind}")
     return target
