@@ -88,13 +88,31 @@ def test_train_command_writes_a_checkpoint_and_resumes_exactly(datasets, tmp_pat
     assert len(c["meta"]["commands"]) == 2
 
 
+def test_init_starts_a_new_run_from_a_checkpoints_weights(datasets, tmp_path):
+    base, tuned = tmp_path / "base.pt", tmp_path / "tuned.pt"
+    assert _train(datasets, base, "--steps", "4") == 0
+    # a zero learning rate leaves the loaded weights as they are: the run started from them
+    assert _train(datasets[:1], tuned, "--steps", "2", "--init", str(base), "--lr", "0", "--seed", "3") == 0
+    a, b = read_checkpoint(base), read_checkpoint(tuned)
+    assert all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in a["state_dict"])
+    assert b["meta"]["steps"] == 2 and b["config"] == a["config"]
+    assert b["meta"]["init"]["steps"] == 4 and len(b["meta"]["init"]["sha256"]) == 64
+    assert [d["path"] for d in b["meta"]["init"]["datasets"]] == datasets
+    assert [d["path"] for d in b["meta"]["datasets"]] == datasets[:1]
+    # and it trains from there
+    assert _train(datasets[:1], tuned, "--steps", "2", "--init", str(base)) == 0
+    c = read_checkpoint(tuned)
+    assert any(not torch.equal(a["state_dict"][k], c["state_dict"][k]) for k in a["state_dict"])
+
+
 def test_train_refuses_bad_input_with_one_line(datasets, tmp_path, capsys):
     out = tmp_path / "x.pt"
     assert _train(datasets, out, "--steps", "0") == 2
     assert _train(datasets, out, "--horizon", "15") == 2
     assert _train([str(tmp_path / "missing.npz")], out) == 2
+    assert _train(datasets, out, "--init", str(tmp_path / "a.pt"), "--resume", str(tmp_path / "b.pt")) == 2
     if not torch.cuda.is_available():
         assert _train(datasets, out, "--device", "cuda") == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 3 + (not torch.cuda.is_available())
+    assert len(err) == 4 + (not torch.cuda.is_available())
     assert not out.exists()

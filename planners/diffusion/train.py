@@ -35,7 +35,7 @@ from pdmsim.errors import InputError
 
 from .checkpoint import build_model, read_checkpoint, save_checkpoint
 from .conditioning import Conditioning
-from .data import Batcher, Item, deviation_std, load_training_set, make_batch, split, to_unit
+from .data import Batcher, Item, deviation_std, load_training_set, make_batch, sha256, split, to_unit
 from .denoiser import Denoiser, ModelConfig
 from .score_net import NetConfig
 
@@ -72,6 +72,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", default=None,
                    help="continue from this checkpoint's training state (with its seed, split, batch, "
                         "lr, warm-up, EMA and device; DATA must be the same files)")
+    p.add_argument("--init", default=None,
+                   help="start a new run from this checkpoint's weights and model config (fine-tuning: "
+                        "a fresh optimizer, warm-up and split; --horizon and --channels are the checkpoint's)")
     p.add_argument("--weights-only", action="store_true",
                    help="write no training state (a smaller file that cannot be resumed); with --resume "
                         "and --steps at or below its step, this only re-writes the checkpoint so")
@@ -167,7 +170,10 @@ def run_train(args) -> int:
     device = _device(args.device)
     out = Path(args.out)
 
+    if args.resume and getattr(args, "init", None):
+        raise InputError("--init: a resumed run keeps its own start; give --resume or --init, not both")
     resume = read_checkpoint(args.resume) if args.resume else None
+    init = read_checkpoint(args.init) if getattr(args, "init", None) else None
     if resume is not None and "train_state" not in resume:
         raise InputError(f"{args.resume}: holds no training state (written with --weights-only)")
     if resume is not None:
@@ -180,6 +186,8 @@ def run_train(args) -> int:
         if saved.get("device", args.device) != args.device:
             raise InputError(f"{args.resume}: --device: the run was trained on {saved['device']}; "
                              "resume it there (its random streams are the device's)")
+    elif init is not None:
+        config = init["config"]  # sigma_data too: the preconditioning the weights were trained with
     else:
         try:
             channels = tuple(int(c) for c in args.channels.split(","))
@@ -217,6 +225,8 @@ def run_train(args) -> int:
         gen.set_state(ts["torch_rng"])
         step, elapsed_before, history = int(ts["step"]), float(ts["elapsed_s"]), json.loads(ts["history"])
     else:
+        if init is not None:
+            model.load_state_dict(build_model(args.init, config, init["state_dict"]).state_dict())
         ema.load_state_dict(model.state_dict())
     ema.eval()
     for p in ema.parameters():
@@ -226,6 +236,11 @@ def run_train(args) -> int:
     if resume is not None:
         commands = list(resume["meta"].get("commands") or [resume["meta"].get("command")])
     commands.append(_command_line())
+    # where a fine-tuned run's weights came from (kept by resumed runs in their meta)
+    start = resume["meta"].get("init") if resume is not None else None
+    if init is not None:
+        start = {"path": str(args.init), "sha256": sha256(args.init), "steps": init["meta"].get("steps"),
+                 "datasets": init["meta"].get("datasets", []), "commands": init["meta"].get("commands")}
     batcher = Batcher(train_items, args.agents_per_batch, rng)
     n_params = sum(p.numel() for p in model.parameters())
 
@@ -238,7 +253,7 @@ def run_train(args) -> int:
                 "parameters": n_params, "seed": args.seed, "device": str(device),
                 "threads": torch.get_num_threads(), "agents_per_batch": args.agents_per_batch,
                 "lr": args.lr, "ema": args.ema, "p_mean": p_mean(config.sigma_data), "p_std": P_STD,
-                "history": history}
+                "history": history, "init": start}
 
     def save(train_loss, val_loss) -> None:
         state = None
