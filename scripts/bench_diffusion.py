@@ -14,6 +14,7 @@ Methods (one model, the same seed and sampler settings for every diffusion row):
 
 - ``pdm``: the default PDM; ``pdm-alm``: the same loop with the paper's projection (``alm``);
   ``pdm-all``: Algorithm 1 as written, every level projected; ``pdm-p4``: only the last 4;
+  ``pdm-g``: GDM's guidance on the unprojected levels (weight --pdm-guidance, else 0.2);
 - ``dm``, ``gdm``: no constraint handling / penalty guidance;
 - ablations: ``line-proj`` the default projection of the straight line; ``dm-proj`` DM
   followed by one (cold) projection; ``zero-score`` the PDM loop with the score set to zero
@@ -78,10 +79,11 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
     t0 = time.perf_counter()
     net = proj_s = 0.0
     fallback = False
-    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "pdm-p4", "zero-score", "dm-proj"):
+    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "pdm-p4", "pdm-g", "zero-score", "dm-proj"):
         method = "dm" if name == "dm-proj" else name if name in ("dm", "gdm") else "pdm"
         o = {"pdm-alm": replace(opt, projection="alm"), "pdm-all": replace(opt, projected_levels=None),
-             "pdm-p4": replace(opt, projected_levels=4)}.get(name, opt)
+             "pdm-p4": replace(opt, projected_levels=4),
+             "pdm-g": replace(opt, pdm_guidance=opt.pdm_guidance or 0.2)}.get(name, opt)
         out = plan_diffusion(method, scn, seed=seed, options=o, model=zero if name == "zero-score" else model)
         P = out.trajectories
         net, proj_s = out.info.get("network_time_s", 0.0), out.info.get("projection_time_s", 0.0)
@@ -157,12 +159,13 @@ def main(argv=None) -> int:
     for f in ("samples", "levels", "steps_per_level", "projected_levels"):
         ap.add_argument("--" + f.replace("_", "-"), type=int, default=None)
     ap.add_argument("--step-size", type=float, default=None)
+    ap.add_argument("--pdm-guidance", type=float, default=None)
     ap.add_argument("--sigma-max", type=float, default=None)
     ap.add_argument("--projection", default=None)
     ap.add_argument("--all-levels", action="store_true", help="project every level (Algorithm 1)")
     a = ap.parse_args(argv)
     over = {f: getattr(a, f) for f in ("samples", "levels", "steps_per_level", "projected_levels", "step_size",
-                                        "sigma_max", "projection") if getattr(a, f) is not None}
+                                        "sigma_max", "projection", "pdm_guidance") if getattr(a, f) is not None}
     if a.all_levels:
         over["projected_levels"] = None
     opt = replace(SamplerOptions(checkpoint=a.checkpoint), **over).validated()

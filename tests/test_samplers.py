@@ -117,6 +117,10 @@ def test_guidance_step_lowers_the_penalty_it_guides_on():
     after = Guidance(pen, weight=0.1, n_steps=3)(x, 5, 0.01)
     assert torch.all(pen(after) < 0.5 * before), (before, pen(after))
     assert torch.equal(after[:, :, 0], x[:, :, 0]) and torch.equal(after[:, :, -1], x[:, :, -1])
+    # PDM's variant guides only the levels before the projected ones
+    early = Guidance(pen, weight=0.1, n_steps=3, until_level=4)
+    assert torch.equal(early(x, 4, 0.01), x) and torch.equal(early(x, -1, 0.01), x)
+    assert torch.all(pen(early(x, 3, 0.01)) < 0.5 * before)
 
 
 def test_cuda_refused_in_one_line_where_absent(tiny_model):

@@ -68,6 +68,7 @@ class SamplerOptions:
     time_limit: float = 30.0
     threads: int | None = 1  # torch CPU threads while sampling (None: leave torch's setting)
     local_steps: bool = False  # PDM: the loop's projections use local starts only (steps.Projection)
+    pdm_guidance: float = 0.0  # PDM: GDM's guidance weight on the levels before the projected ones (0: none)
 
     def validated(self) -> "SamplerOptions":
         """Self, or an ``InputError`` naming the option."""
@@ -91,6 +92,8 @@ class SamplerOptions:
             raise InputError("--device cuda: no CUDA device is available to torch here; use --device cpu")
         if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
             raise InputError(f"--threads: expected a positive integer, got {self.threads!r}")
+        if not 0 <= self.pdm_guidance <= 0.25:
+            raise InputError(f"pdm_guidance: expected a weight in [0, 0.25], got {self.pdm_guidance!r}")
         if not self.time_limit > 0:
             raise InputError(f"time_limit: expected a positive number of seconds, got {self.time_limit!r}")
         return self
@@ -162,6 +165,10 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
         n_proj = sched.n_levels if opt.projected_levels is None else min(opt.projected_levels, sched.n_levels)
         proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
                           local=opt.local_steps, time_limit=opt.time_limit)
+        if opt.pdm_guidance > 0 and proj.from_level > 0:
+            guide = Guidance(Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer),
+                             opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level)
+            steps.append(guide)
         steps.append(proj)
 
     def denoise(y, sigma):

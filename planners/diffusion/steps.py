@@ -50,6 +50,8 @@ class Guidance:
     (a waypoint sits in two speed terms and several pair terms: curvature up to ~8), and 0.3
     diverged on circle swaps of 16. Below it, the guidance trades the penalty against the
     model's pull. ``from_sigma``: guide only at noise levels at or below it (None: every level).
+    ``until_level``: guide only the levels before it and not after the final denoising (PDM's
+    unprojected levels; None: every level and the final step).
     """
 
     penalty: Penalty
@@ -57,10 +59,13 @@ class Guidance:
     n_steps: int = 1
     final_steps: int | None = None  # after the final denoising (level -1); None: n_steps
     from_sigma: float | None = None
+    until_level: int | None = None
     time_s: float = 0.0
 
     def __call__(self, x: torch.Tensor, level: int, sigma: float) -> torch.Tensor:
         if self.from_sigma is not None and level >= 0 and sigma > self.from_sigma:
+            return x
+        if self.until_level is not None and not 0 <= level < self.until_level:
             return x
         t0 = time.perf_counter()
         n = self.final_steps if level < 0 and self.final_steps is not None else self.n_steps
