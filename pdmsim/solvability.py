@@ -19,6 +19,7 @@ If the straight line from start to goal is free it is returned at once (exact an
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -29,18 +30,20 @@ from scipy.sparse.csgraph import dijkstra
 from .constraints import DENSE_PAIRS, closest_approach
 from .scenario import TOL, Scenario
 
+SEGMENT_CHUNK = 50_000  # segments per KD-tree query in segments_free (bounds memory and time between deadline checks)
 CELL_FRACTION = 1.0 / 3.0  # cell size as a fraction of the agent radius
 _CONNECT = 2  # start/goal connect to free cells within this many cells (a 5x5 block)
 
 
 def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.ndarray,
-                  centers: np.ndarray, orad: np.ndarray) -> np.ndarray:
+                  centers: np.ndarray, orad: np.ndarray, deadline: float | None = None) -> np.ndarray:
     """(K,) bool: the disc of ``radius`` sweeping straight from p[k] to q[k] stays free.
 
     p, q (K, 2) [m] (p = q tests points); workspace (2, 2); centers (M, 2), orad (M,)
     obstacle discs. The workspace shrunk by the radius is convex, so checking both ends
     covers the segment. Obstacles are tested only against segments near them (a KD-tree over
-    the midpoints), so many short segments cost little.
+    the midpoints), so many short segments cost little. ``deadline`` (``time.perf_counter()``
+    seconds): raise ``TimeoutError`` once it has passed (checked between chunks of pairs).
     """
     p = np.atleast_2d(np.asarray(p, float))
     q = np.atleast_2d(np.asarray(q, float))
@@ -52,12 +55,17 @@ def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.nda
     elif len(orad) and len(p):
         mid = 0.5 * (p + q)
         reach = radius + 0.5 * float(np.linalg.norm(q - p, axis=1).max()) + TOL
-        tree = cKDTree(mid)
-        for c, rho in zip(centers, orad):
-            idx = np.asarray(tree.query_ball_point(c, rho + reach), dtype=int)
-            if idx.size:
-                d, _ = closest_approach(p[idx] - c, q[idx] - c)
-                ok[idx[d < radius + rho - TOL]] = False
+        obstacles = cKDTree(centers)
+        for first in range(0, len(p), SEGMENT_CHUNK):  # chunks of segments, the deadline between them
+            if deadline is not None and time.perf_counter() > deadline:
+                raise TimeoutError("time limit while testing segments against obstacles")
+            chunk = slice(first, first + SEGMENT_CHUNK)
+            near = cKDTree(mid[chunk]).sparse_distance_matrix(
+                obstacles, reach + float(orad.max()), output_type="ndarray")
+            near = near[near["v"] <= reach + orad[near["j"]]]
+            i, k = first + near["i"].astype(np.int64), near["j"].astype(np.int64)
+            d, _ = closest_approach(p[i] - centers[k], q[i] - centers[k])
+            ok[i[d < radius + orad[k] - TOL]] = False
     return ok
 
 

@@ -226,3 +226,23 @@ def test_shipped_assets_equal_what_the_script_generates():
         shipped = load_scenario(ROOT / "assets" / "scenarios" / f"{name}.json")
         assert shipped.name == name and shipped.n_agents == counts[name]
         assert shipped.to_dict() == scn.to_dict(), f"{name}.json is stale: run scripts/make_assets.py"
+
+
+def test_segments_free_with_many_obstacles_matches_every_pair_and_keeps_its_deadline():
+    # above DENSE_PAIRS the near pairs come from a KD-tree in chunks; the verdict is the
+    # all-pairs one, and a passed deadline stops it
+    import time
+
+    from pdmsim.constraints import DENSE_PAIRS, closest_approach
+
+    rng = np.random.default_rng(4)
+    centers, orad = rng.uniform(0.0, 1.0, (300, 2)), rng.uniform(0.002, 0.02, 300)
+    p = rng.uniform(0.05, 0.95, (2 * DENSE_PAIRS // 300 + 500, 2))
+    q = p + rng.uniform(-0.03, 0.03, p.shape)
+    got = segments_free(p, q, 0.01, UNIT, centers, orad)
+    d, _ = closest_approach(p[:, None] - centers[None], q[:, None] - centers[None])
+    inside = np.all((np.minimum(p, q) >= 0.01) & (np.maximum(p, q) <= 0.99), axis=1)
+    want = inside & np.all(d >= 0.01 + orad[None] - 1e-9, axis=1)
+    assert 0 < got.sum() < len(got) and np.array_equal(got, want)
+    with pytest.raises(TimeoutError):
+        segments_free(p, q, 0.01, UNIT, centers, orad, deadline=time.perf_counter() - 1.0)

@@ -89,8 +89,11 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
         if time.perf_counter() > deadline:
             return fail("time limit (building roadmaps)")
         special = np.concatenate([scn.starts[members], scn.goals[members]])
-        rm = build_roadmap(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, c, s, special,
-                           density=density, rng=rng)
+        try:
+            rm = build_roadmap(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, c, s, special,
+                               density=density, rng=rng, deadline=deadline)
+        except TimeoutError:
+            return fail("time limit (building roadmaps)")
         stats["roadmap_vertices"] += rm.n_vertices
         for k, i in enumerate(members):
             roadmap_of[i] = rm
@@ -98,6 +101,8 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
             goal_v[i] = rm.special[len(members) + k]
     fields = {}
     for i in range(n):
+        if time.perf_counter() > deadline:
+            return fail("time limit (distance fields)")
         fields[i] = roadmap_of[i].distance_fields(goal_v[i])
         if not np.isfinite(fields[i][0][start_v[i]]) or fields[i][1][start_v[i]] > H - 1:
             return fail(f"agent {i}: goal not reachable on the roadmap within the horizon")

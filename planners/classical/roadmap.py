@@ -122,12 +122,13 @@ def _gap_points(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, cl
 
 def build_roadmap(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, clearance: float,
                   step: float, special: np.ndarray, *, density: float = 3.0,
-                  rng: np.random.Generator | None = None) -> Roadmap:
+                  rng: np.random.Generator | None = None, deadline: float | None = None) -> Roadmap:
     """Roadmap for a disc of radius ``clearance`` [m] moving at most ``step`` [m] per edge.
 
     ``workspace`` (2, 2), ``centers`` (M, 2), ``orad`` (M,), ``special`` (S, 2) points that
     become vertices whether or not a lattice point is near (the caller checks they are free).
     ``rng`` shifts the lattice by a random offset (a new roadmap per seed); None: no shift.
+    ``deadline`` (``time.perf_counter()`` seconds): ``TimeoutError`` once passed.
     """
     workspace = np.asarray(workspace, float)
     centers = np.asarray(centers, float).reshape(-1, 2)
@@ -142,13 +143,13 @@ def build_roadmap(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, 
     pts = _lattice(workspace, spacing, offset)
     gaps = _gap_points(workspace, centers, orad, clearance, spacing, reach=1.5 * step)
     cand = np.concatenate([pts, gaps])
-    cand = cand[segments_free(cand, cand, clearance + _EPS, workspace, centers, orad)]
+    cand = cand[segments_free(cand, cand, clearance + _EPS, workspace, centers, orad, deadline)]
     # Special points first so their indices are known; identical special points share a vertex.
     sp_unique, sp_index = np.unique(special, axis=0, return_inverse=True)
     xy = np.concatenate([sp_unique, cand])
     pairs = cKDTree(xy).query_pairs(step * (1 - 1e-9), output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
-    keep = segments_free(xy[a], xy[b], clearance + _EPS, workspace, centers, orad)
+    keep = segments_free(xy[a], xy[b], clearance + _EPS, workspace, centers, orad, deadline)
     a, b = a[keep], b[keep]
     length = np.linalg.norm(xy[a] - xy[b], axis=1)
     n = len(xy)
