@@ -153,10 +153,10 @@ def evaluate(scn: Scenario, trajectories: np.ndarray | None) -> dict:
         return row
     from .constraints import check
     from .execute import simulate
-    from .margins import inflated, resolve_margins
+    from .margins import resolve_margins
 
     plain = check(scn, trajectories)
-    margin = check(inflated(scn, resolve_margins(scn)), trajectories)
+    margin = check(scn, trajectories, margins=resolve_margins(scn))
     row.update(success=plain.feasible, success_margin=margin.feasible,
                violation_rate=plain.violation_rate, violation_rate_margin=margin.violation_rate,
                max_violation=plain.max_violation, continuous_collisions=plain.continuous_collisions,

@@ -465,7 +465,9 @@ def cmd_project(a) -> int:
     save_plan(Plan(scn.name, f"project-{cert['method']}", scn.dt, res.positions, info), a.out)
     print(f"wrote {a.out}: {'feasible' if report.feasible else 'INFEASIBLE'} (check), "
           f"|Y - X| = {cert['distance']:.4g} m, {cert['time_s']:.3f} s, {cert['method']}")
-    print(f"with the margin {cert['margin']:.3g} m on every radius: "
+    capped = (f" (down to {cert['margin_applied']:.3g} m near endpoints that cannot hold it)"
+              if cert["margin_applied"] < cert["margin"] else "")
+    print(f"with the margin {cert['margin']:.3g} m on every radius{capped}: "
           f"{'feasible' if res.feasible else 'NOT feasible'}, max violation {cert['max_violation']:.3g} m"
           + (f" ({cert['reason']})" if cert.get("reason") and not res.feasible else ""))
     return 0 if report.feasible else 1

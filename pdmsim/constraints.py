@@ -39,22 +39,47 @@ def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n, 1)
 
 
-def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True) -> dict[str, np.ndarray]:
+def waypoint_radii(s: Scenario, margins=None) -> np.ndarray:
+    """(N, H) [m] the radius each agent keeps at each waypoint: r_i plus its margin there.
+
+    ``margins``: None (the plain radii), a number or (N,) one per agent, or (N, H) one per
+    waypoint (``pdmsim.margins.resolve_margins``). A broadcast view where nothing varies in time.
+    """
+    n, H = s.n_agents, s.horizon
+    if margins is None:
+        return np.broadcast_to(s.radii[:, None], (n, H))
+    m = np.asarray(margins, dtype=float)
+    if m.shape in ((), (n,)):
+        return np.broadcast_to((s.radii + m)[:, None], (n, H))
+    if m.shape != (n, H):
+        from .errors import InputError
+        raise InputError(f"margins: expected a number or shape ({n},) or ({n}, {H}), got {m.shape}")
+    return s.radii[:, None] + m
+
+
+def segment_radii(R: np.ndarray) -> np.ndarray:
+    """(N, H-1) [m] the radius kept between waypoints h and h+1: the smaller of the two
+    waypoints' radii R (N, H) (``waypoint_radii``)."""
+    return np.minimum(R[:, :-1], R[:, 1:])
+
+
+def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True, margins=None) -> dict[str, np.ndarray]:
     """Per-constraint violation amounts [m] for plans P (..., N, H, 2).
 
     Shapes: endpoints (..., N, 2) [start, goal]; velocity (..., N, H-1);
     agent_agent (..., H, N(N-1)/2); agent_obstacle (..., N, H, M); workspace (..., N, H);
     and, only when some agent carries amax, acceleration (..., N_a, H) for those N_a agents
     (``accel_excess``). ``pairs=False`` leaves out the two separation kinds, whose dense arrays grow as N^2 H
-    and N H M (``check`` evaluates those on the active sets instead).
+    and N H M (``check`` evaluates those on the active sets instead). ``margins`` as
+    ``waypoint_radii``: each radius grows by its margin at that waypoint.
     """
     P = np.asarray(P, dtype=float)
-    r = s.radii
+    R = waypoint_radii(s, margins)  # (N, H)
     ends = np.stack([np.linalg.norm(P[..., :, 0, :] - s.starts, axis=-1),
                      np.linalg.norm(P[..., :, -1, :] - s.goals, axis=-1)], axis=-1)
     vel = speed_excess(s, P)
     lo, hi = s.workspace
-    rr = r[:, None, None]
+    rr = R[:, :, None]
     ws = np.maximum((lo + rr) - P, P - (hi - rr)).max(axis=-1)
     out = {"endpoints": ends, "velocity": vel, "workspace": ws}
     if s.has_amax.any():
@@ -63,10 +88,10 @@ def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True) -> dict[st
         return out
     i, j = pair_indices(s.n_agents)
     dij = np.linalg.norm(P[..., i, :, :] - P[..., j, :, :], axis=-1)  # (..., P, H)
-    aa = np.swapaxes((r[i] + r[j])[:, None] - dij, -1, -2)
+    aa = np.swapaxes((R[i] + R[j]) - dij, -1, -2)
     if s.n_obstacles:
         dio = np.linalg.norm(P[..., :, :, None, :] - s.obstacle_centers, axis=-1)
-        ao = (r[:, None, None] + s.obstacle_radii) - dio
+        ao = (R[:, :, None] + s.obstacle_radii) - dio
     else:
         ao = np.zeros(P.shape[:-1] + (0,))
     return {"endpoints": ends, "velocity": vel, "agent_agent": aa, "agent_obstacle": ao, **out}
@@ -91,21 +116,23 @@ def speed_excess(s: Scenario, P: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(np.asarray(P, dtype=float), axis=-2), axis=-1) - s.step_limits[:, None]
 
 
-def continuous_penetrations(s: Scenario, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def continuous_penetrations(s: Scenario, P: np.ndarray, margins=None) -> tuple[np.ndarray, np.ndarray]:
     """Worst penetration [m] over the straight-line motion between waypoints.
 
     Returns (agent pairs (..., N(N-1)/2) in ``pair_indices`` order, agent-obstacle (..., N, M)):
-    radius sum minus the closest approach over all segments, waypoints included.
+    radius sum minus the closest approach, worst over all segments, waypoints included. With
+    ``margins`` (as ``waypoint_radii``) a segment keeps its ``segment_radii``.
     """
     P = np.asarray(P, dtype=float)
+    Rs = segment_radii(waypoint_radii(s, margins))  # (N, H-1)
     i, j = pair_indices(s.n_agents)
     rel = P[..., i, :, :] - P[..., j, :, :]  # (..., P, H, 2)
     dist, _ = closest_approach(rel[..., :-1, :], rel[..., 1:, :])
-    aa = (s.radii[i] + s.radii[j]) - dist.min(axis=-1, initial=np.inf)
+    aa = ((Rs[i] + Rs[j]) - dist).max(axis=-1, initial=-np.inf)
     if s.n_obstacles:
         relo = P[..., :, :, None, :] - s.obstacle_centers  # (..., N, H, M, 2)
         do, _ = closest_approach(relo[..., :-1, :, :], relo[..., 1:, :, :])
-        ao = (s.radii[:, None] + s.obstacle_radii) - do.min(axis=-2)
+        ao = ((Rs[:, :, None] + s.obstacle_radii) - do).max(axis=-2)
     else:
         ao = np.zeros(P.shape[:-3] + (s.n_agents, 0))
     return aa, ao
@@ -146,15 +173,20 @@ class ConstraintReport:
         }
 
 
-def check(s: Scenario, P: np.ndarray, max_details: int = 10) -> ConstraintReport:
+def check(s: Scenario, P: np.ndarray, max_details: int = 10, *, margins=None) -> ConstraintReport:
     """Evaluate every DESIGN.md constraint and metric for one plan P (N, H, 2).
+
+    ``margins``: None (the DESIGN.md referee), (N,) or (N, H) [m] (``pdmsim.margins``): each
+    radius grows by its margin at each waypoint, and between waypoints h and h+1 by the
+    smaller of the two (``waypoint_radii``, ``segment_radii``).
 
     Memory is linear in N H (plus the near pairs): agent-agent and agent-obstacle
     separation, at waypoints and between them, are evaluated on the segments that the
-    active-set queries (``near_agent_pairs``, ``near_obstacle_pairs``) return. A waypoint
-    closer than the radii lies on a segment whose closest approach is closer still, so the
-    queries cannot miss one. A non-finite position, or one beyond ``MAX_ABS_POSITION``, is
-    an ``InputError``; an amount that is not a number counts as violated.
+    active-set queries (``near_agent_pairs``, ``near_obstacle_pairs``) return; they test each
+    segment against the larger radius of its two waypoints. A waypoint closer than its radii
+    lies on a segment whose closest approach is closer still, so the queries cannot miss one.
+    A non-finite position, or one beyond ``MAX_ABS_POSITION``, is an ``InputError``; an
+    amount that is not a number counts as violated.
     """
     from .errors import InputError
 
@@ -167,15 +199,16 @@ def check(s: Scenario, P: np.ndarray, max_details: int = 10) -> ConstraintReport
         i, h = (int(v[0]) for v in np.nonzero(bad))
         raise InputError(f"trajectories: agent {i}: waypoint {h}: position {P[i, h].tolist()} is "
                          f"non-finite or beyond {MAX_ABS_POSITION:g} m")
-    dense = violation_amounts(s, P, pairs=False)
+    R = waypoint_radii(s, margins)
+    dense = violation_amounts(s, P, pairs=False, margins=margins)
     counts = {k: _violated(v) for k, v in dense.items()}
     totals = {k: int(v.size) for k, v in dense.items()}
     worst = [_worst(v) for v in dense.values()]
     problems = _dense_details(dense, np.flatnonzero(s.has_amax))
 
-    aa_way, aa_cont = _agent_pairs(s, P)
+    aa_way, aa_cont = _agent_pairs(s, P, R)
     counts["agent_agent"], totals["agent_agent"] = _violated(aa_way[3]), H * n * (n - 1) // 2
-    ao_way, ao_cont = _obstacle_pairs(s, P)
+    ao_way, ao_cont = _obstacle_pairs(s, P, R)
     counts["agent_obstacle"], totals["agent_obstacle"] = _violated(ao_way[3]), H * n * s.n_obstacles
     worst += [_worst(aa_way[3]), _worst(ao_way[3])]
     for h, i, j, amt in zip(*aa_way):
@@ -242,16 +275,16 @@ def _dense_details(amounts: dict, accel_agents: np.ndarray) -> list[tuple[float,
     return out
 
 
-def _agent_pairs(s: Scenario, P: np.ndarray):
-    """Agent-agent separation on the near segments of P (N, H, 2).
+def _agent_pairs(s: Scenario, P: np.ndarray, R: np.ndarray):
+    """Agent-agent separation on the near segments of P (N, H, 2) for radii R (N, H).
 
     Returns (waypoint amounts (h, i, j, amount) over the candidate waypoints,
     continuous collisions (i, j, penetration) of the pairs whose closest approach over some
     segment is more than TOL inside the radius sum).
     """
-    r = s.radii
-    h, i, j = near_agent_pairs(P, r, 0.0)
-    rsum = r[i] + r[j]
+    h, i, j = near_agent_pairs(P, R, 0.0)
+    Rs = segment_radii(R)
+    rsum = Rs[i, h] + Rs[j, h]
     # waypoints h and h+1 of every near segment, each (waypoint, i, j) once
     wh = np.concatenate([h, h + 1])
     wi, wj = np.concatenate([i, i]), np.concatenate([j, j])
@@ -259,29 +292,29 @@ def _agent_pairs(s: Scenario, P: np.ndarray):
     wh, rest = np.divmod(key, s.n_agents * s.n_agents)
     wi, wj = np.divmod(rest, s.n_agents)
     with np.errstate(over="ignore", invalid="ignore"):
-        way = (r[wi] + r[wj]) - np.linalg.norm(P[wi, wh] - P[wj, wh], axis=-1)
+        way = (R[wi, wh] + R[wj, wh]) - np.linalg.norm(P[wi, wh] - P[wj, wh], axis=-1)
         dist, _ = closest_approach(P[i, h] - P[j, h], P[i, h + 1] - P[j, h + 1])
     cont = _worst_per_pair(i, j, rsum - dist, s.n_agents)
     return (wh, wi, wj, way), cont
 
 
-def _obstacle_pairs(s: Scenario, P: np.ndarray):
-    """Agent-obstacle separation on the near segments: (waypoint amounts (h, i, k, amount),
-    continuous collisions (i, k, penetration)), as ``_agent_pairs``."""
+def _obstacle_pairs(s: Scenario, P: np.ndarray, R: np.ndarray):
+    """Agent-obstacle separation on the near segments for radii R (N, H): (waypoint amounts
+    (h, i, k, amount), continuous collisions (i, k, penetration)), as ``_agent_pairs``."""
     z = np.zeros(0, int)
     if not s.n_obstacles:
         return (z, z, z, np.zeros(0)), (z, z, np.zeros(0))
-    r, c, rho = s.radii, s.obstacle_centers, s.obstacle_radii
+    c, rho = s.obstacle_centers, s.obstacle_radii
     m = s.n_obstacles
-    h, i, k = near_obstacle_pairs(P, r, c, rho, 0.0)
+    h, i, k = near_obstacle_pairs(P, R, c, rho, 0.0)
     key = np.unique((np.concatenate([h, h + 1]) * s.n_agents + np.concatenate([i, i])) * m
                     + np.concatenate([k, k]))
     wh, rest = np.divmod(key, s.n_agents * m)
     wi, wk = np.divmod(rest, m)
     with np.errstate(over="ignore", invalid="ignore"):
-        way = (r[wi] + rho[wk]) - np.linalg.norm(P[wi, wh] - c[wk], axis=-1)
+        way = (R[wi, wh] + rho[wk]) - np.linalg.norm(P[wi, wh] - c[wk], axis=-1)
         dist, _ = closest_approach(P[i, h] - c[k], P[i, h + 1] - c[k])
-    cont = _worst_per_pair(i, k, (r[i] + rho[k]) - dist, m)
+    cont = _worst_per_pair(i, k, (segment_radii(R)[i, h] + rho[k]) - dist, m)
     return (wh, wi, wk, way), cont
 
 
@@ -303,23 +336,25 @@ def _worst_per_pair(a: np.ndarray, b: np.ndarray, pen: np.ndarray, nb: int):
 def near_agent_pairs(P: np.ndarray, radii: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Segments where two agents come within ``margin`` of touching.
 
-    P (N, H, 2). Returns (h, i, j), each (K,), i < j: over segment h -> h+1 the closest
-    approach of agents i and j is below r_i + r_j + margin. Cost follows the number of
-    near pairs (one KD-tree over segment midpoints), not N^2.
+    P (N, H, 2); radii (N,) or (N, H) per waypoint. Returns (h, i, j), each (K,), i < j: over
+    segment h -> h+1 the closest approach of agents i and j is below r_i + r_j + margin, each
+    radius the larger of its values at waypoints h and h+1 (``_reach_radii``). Cost follows
+    the number of near pairs (one KD-tree over segment midpoints), not N^2.
     """
     P = np.asarray(P, dtype=float)
     n, H, _ = P.shape
     if n < 2 or H < 2:
         return (np.zeros(0, int),) * 3
+    rs = _reach_radii(radii, H)  # (N, H-1)
     if n * (n - 1) // 2 * (H - 1) <= DENSE_PAIRS:  # few pairs: all at once beats a tree
         ii, jj = pair_indices(n)
         dist, _ = closest_approach(P[ii, :-1] - P[jj, :-1], P[ii, 1:] - P[jj, 1:])  # (pairs, H-1)
-        p, h = np.nonzero(dist < (radii[ii] + radii[jj] + margin)[:, None])
+        p, h = np.nonzero(dist < rs[ii] + rs[jj] + margin)
         order = np.lexsort((p, h))  # by h, then (i, j) in triu order: as the tree branch sorts
         return h[order], ii[p[order]], jj[p[order]]
     mid = 0.5 * (P[:, 1:] + P[:, :-1])  # (N, H-1, 2)
     half = 0.5 * np.linalg.norm(P[:, 1:] - P[:, :-1], axis=-1)
-    reach = 2 * radii.max() + margin + 2 * half.max()
+    reach = 2 * rs.max() + margin + 2 * half.max()
     # Segments of different h are kept apart by a third coordinate larger than the reach.
     pts = np.concatenate([mid.transpose(1, 0, 2).reshape(-1, 2),
                           np.repeat(np.arange(H - 1) * 4.0 * (reach + 1.0), n)[:, None]], axis=1)
@@ -332,7 +367,7 @@ def near_agent_pairs(P: np.ndarray, radii: np.ndarray, margin: float) -> tuple[n
     rel0 = P[i, h] - P[j, h]
     rel1 = P[i, h + 1] - P[j, h + 1]
     dist, _ = closest_approach(rel0, rel1)
-    keep = dist < radii[i] + radii[j] + margin
+    keep = dist < rs[i, h] + rs[j, h] + margin
     order = np.lexsort((j[keep], i[keep], h[keep]))
     return h[keep][order], i[keep][order], j[keep][order]
 
@@ -342,19 +377,20 @@ def near_obstacle_pairs(P: np.ndarray, radii: np.ndarray, centers: np.ndarray, o
     """Segments where an agent comes within ``margin`` of an obstacle.
 
     Returns (h, i, k), each (K,): over segment h -> h+1 agent i's closest approach to
-    obstacle k is below r_i + rho_k + margin.
+    obstacle k is below r_i + rho_k + margin; radii (N,) or (N, H) as ``near_agent_pairs``.
     """
     P = np.asarray(P, dtype=float)
     n, H, _ = P.shape
     if len(orad) == 0 or H < 2:
         return (np.zeros(0, int),) * 3
+    rs = _reach_radii(radii, H)  # (N, H-1)
     if n * (H - 1) * len(orad) <= DENSE_PAIRS:
         dist, _ = closest_approach(P[:, :-1, None] - centers, P[:, 1:, None] - centers)  # (N, H-1, M)
-        i, h, k = np.nonzero(dist < radii[:, None, None] + orad + margin)
+        i, h, k = np.nonzero(dist < rs[:, :, None] + orad + margin)
         return h, i, k
     mid = 0.5 * (P[:, 1:] + P[:, :-1]).reshape(-1, 2)
     half = 0.5 * np.linalg.norm(P[:, 1:] - P[:, :-1], axis=-1).reshape(-1)
-    rad = np.repeat(radii, H - 1) + orad.max() + margin + half
+    rad = rs.reshape(-1) + orad.max() + margin + half
     hits = cKDTree(centers).query_ball_point(mid, rad)
     counts = np.fromiter((len(x) for x in hits), int, len(hits))
     if counts.sum() == 0:
@@ -363,5 +399,15 @@ def near_obstacle_pairs(P: np.ndarray, radii: np.ndarray, centers: np.ndarray, o
     k = np.fromiter((kk for x in hits for kk in x), int, counts.sum())
     i, h = np.divmod(seg, H - 1)
     dist, _ = closest_approach(P[i, h] - centers[k], P[i, h + 1] - centers[k])
-    keep = dist < radii[i] + orad[k] + margin
+    keep = dist < rs[i, h] + orad[k] + margin
     return h[keep], i[keep], k[keep]
+
+
+def _reach_radii(radii: np.ndarray, H: int) -> np.ndarray:
+    """(N, H-1): each segment's radius for the active-set queries, from radii (N,) or (N, H):
+    the larger of its two waypoints' (a superset of both the waypoint and the between-waypoint
+    tests, which use each waypoint's own and the smaller radius)."""
+    radii = np.asarray(radii, dtype=float)
+    if radii.ndim == 1:
+        return np.broadcast_to(radii[:, None], (len(radii), H - 1))
+    return np.maximum(radii[:, :-1], radii[:, 1:])

@@ -1,9 +1,26 @@
-"""Safety margins: how much each agent's radius is inflated so that executed plans keep clear.
+"""Safety margins: how much each agent's radius is inflated, waypoint by waypoint, so that
+executed plans keep clear.
 
-A planner that keeps margin m_i for agent i plans with radius r_i + m_i: agent-agent centres
-stay r_i + m_i + r_j + m_j apart, agent-obstacle r_i + m_i + rho_k, and each disc m_i inside
-the walls. The default is the tracker's error bound (``controllers.tracker``), so the robots
-executing the plan in MuJoCo cannot touch even at their worst tracking error.
+A planner that keeps margins M (N, H) plans agent i at waypoint t with radius r_i + M[i, t]:
+agent-agent centres stay r_i + M[i, t] + r_j + M[j, t] apart, agent-obstacle
+r_i + M[i, t] + rho_k, and each disc M[i, t] inside the walls; between waypoints t and t+1
+the smaller of M[:, t] and M[:, t+1] applies (``pdmsim.constraints.check(..., margins=M)``).
+
+The full margin m_i is the tracker's error bound (``controllers.tracker``) by default, so the
+robots executing the plan in MuJoCo cannot touch even at their worst tracking error. It holds
+at every waypoint except near a start or goal whose clearance c (:func:`endpoint_clearances`)
+is below m_i: starts and goals are fixed, and one closer than its margin to a wall, an
+obstacle or another agent's endpoint would make the inflated problem infeasible at a point no
+planner may move. There the margin ramps:
+
+    M[i, t] = min(m_i, c_start_i + s_i(t) / 2, c_goal_i + s_i(H-1-t) / 2)
+
+with s_i(k) the distance agent i can have covered k steps after rest under its limits
+(:func:`rest_reach`). The cap holds at the endpoint waypoint, where the robot rests and the
+tracker's error is zero, so it costs no safety there; an agent leaving at half its limits
+regains the full margin, so a capped agent cannot wait near such an endpoint (where it would
+drift from its plan with no margin to spare) but must leave it, and the rest of its path
+keeps the full margin.
 """
 from __future__ import annotations
 
@@ -24,41 +41,70 @@ def tracking_margins(scn: Scenario) -> np.ndarray:
 
 
 def resolve_margins(scn: Scenario, margin=None) -> np.ndarray:
-    """(N,) margins [m] from ``None`` (the tracker's bound), a number, or one per agent,
-    capped where the fixed endpoints cannot keep them (:func:`endpoint_capped`)."""
+    """(N, H) margins per waypoint [m] (module docstring) from ``None`` (the tracker's bound),
+    a number, one per agent (N,), or one per waypoint (N, H), ramped down near the endpoints
+    that cannot keep them (:func:`endpoint_ramp`). Idempotent: resolved margins resolve to
+    themselves."""
+    n, H = scn.n_agents, scn.horizon
     if margin is None:
-        m = tracking_margins(scn)
+        m = tracking_margins(scn)[:, None]
     else:
         m = np.asarray(margin, dtype=float)
-        if m.shape not in ((), (scn.n_agents,)) or not np.all(np.isfinite(m)) or np.any(m < 0):
-            raise InputError(f"margin: must be a finite number >= 0 or one per agent, got {margin!r}")
-        m = np.broadcast_to(m, (scn.n_agents,)).copy()
-    return endpoint_capped(scn, m)
+        if m.shape not in ((), (n,), (n, H)) or not np.all(np.isfinite(m)) or np.any(m < 0):
+            raise InputError(f"margin: must be a finite number >= 0, one per agent or one per waypoint, "
+                             f"got {margin!r}")
+        m = m[:, None] if m.shape == (n,) else m
+    return np.minimum(np.broadcast_to(m, (n, H)), endpoint_ramp(scn))
 
 
-def endpoint_capped(scn: Scenario, margins: np.ndarray) -> np.ndarray:
-    """(N,) ``margins`` reduced to the clearance each agent's start and goal have.
-
-    Starts and goals are fixed; one closer than its margin to a wall, an obstacle or another
-    agent's endpoint would make the inflated problem infeasible at a point no planner may move.
-    The robot rests there, where the tracker's error is zero, so the cap costs no safety.
-    """
-    m = np.asarray(margins, dtype=float).copy()
+def endpoint_clearances(scn: Scenario) -> np.ndarray:
+    """(N, 2) [m] the clearance of each agent's start (column 0) and goal (column 1): the
+    distance of its disc to the walls, to the obstacles, and half the gap to the other agents'
+    discs at their starts (resp. goals); 0 where the endpoint already touches."""
     lo, hi = scn.workspace
     r = scn.radii
+    out = []
     for pts in (scn.starts, scn.goals):
-        m = np.minimum(m, np.minimum(pts - lo, hi - pts).min(axis=1) - r)
+        c = np.minimum(pts - lo, hi - pts).min(axis=1) - r
         if scn.n_obstacles:
             gap = (np.linalg.norm(pts[:, None] - scn.obstacle_centers, axis=-1)
                    - scn.obstacle_radii - r[:, None])
-            m = np.minimum(m, gap.min(axis=1))
+            c = np.minimum(c, gap.min(axis=1))
         if scn.n_agents > 1:
             gap = np.linalg.norm(pts[:, None] - pts[None], axis=-1) - (r[:, None] + r[None])
             np.fill_diagonal(gap, np.inf)
-            m = np.minimum(m, 0.5 * gap.min(axis=1))
-    return np.maximum(m, 0.0)
+            c = np.minimum(c, 0.5 * gap.min(axis=1))
+        out.append(np.maximum(c, 0.0))
+    return np.stack(out, axis=1)
+
+
+def rest_reach(scn: Scenario, k: np.ndarray) -> np.ndarray:
+    """(N, len(k)) [m]: s_i(k) = sum_{j=1..k} min(j amax_i dt^2, vmax_i dt), the distance agent
+    i can have covered k steps after rest under its limits (k vmax_i dt without amax)."""
+    k = np.asarray(k, int)
+    j = np.arange(1, max(int(k.max(initial=0)), 0) + 1)
+    step = np.minimum(j[None] * scn.accel_limits[:, None], scn.step_limits[:, None])  # (N, kmax)
+    cum = np.concatenate([np.zeros((scn.n_agents, 1)), np.cumsum(step, axis=1)], axis=1)
+    return cum[:, k]
+
+
+def endpoint_ramp(scn: Scenario) -> np.ndarray:
+    """(N, H) [m] the largest margin each waypoint's endpoints allow:
+    min(c_start + s(t) / 2, c_goal + s(H-1-t) / 2) (module docstring)."""
+    c = endpoint_clearances(scn)
+    t = np.arange(scn.horizon)
+    s = rest_reach(scn, t)
+    return np.minimum(c[:, :1] + 0.5 * s, c[:, 1:] + 0.5 * s[:, ::-1])
+
+
+def endpoint_capped(scn: Scenario, margins: np.ndarray) -> np.ndarray:
+    """(N,) ``margins`` reduced to the clearance of each agent's start and goal: the smallest
+    margin of each agent in :func:`resolve_margins` (the cap at its tighter endpoint)."""
+    return resolve_margins(scn, margins).min(axis=1)
 
 
 def inflated(scn: Scenario, margins) -> Scenario:
-    """The scenario with each agent radius grown by ``margins`` (scalar or (N,)); obstacles unchanged."""
+    """The scenario with each agent radius grown by ``margins`` (scalar or (N,)); obstacles
+    unchanged. A plain per-agent radius: per-waypoint margins go to
+    ``pdmsim.constraints.check(..., margins=M)`` instead."""
     return dataclasses.replace(scn, radii=scn.radii + margins)

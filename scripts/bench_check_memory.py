@@ -1,11 +1,13 @@
 """Peak memory of the referee (``pdmsim.constraints.check``) on a large team.
 
-    python scripts/bench_check_memory.py [--agents 1000] [--horizon 64] [--obstacles 20]
+    python scripts/bench_check_memory.py [--agents 1000] [--horizon 64] [--obstacles 20] [--margins]
 
 N agents on a grid (density of the agent-dense family: the side grows as sqrt(N)) cross
 to a shuffled grid with noise, so the plan has near pairs and violations. Prints the peak
 resident memory of the process before and after ``check`` (MiB, from getrusage) and the
-time ``check`` took.
+time ``check`` took. ``--margins``: the check with the per-waypoint margins
+(``pdmsim.margins.resolve_margins``, the tracker's bound, capped near endpoints that cannot
+hold it), resolved before the first memory reading.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=64)
     ap.add_argument("--obstacles", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--margins", action="store_true", help="check with the per-waypoint margins")
     a = ap.parse_args()
 
     from pdmsim.constraints import check
@@ -49,11 +52,16 @@ def main() -> None:
                    obstacle_radii=np.full(a.obstacles, 0.01))
     P = scn.straight_line() + rng.normal(0, 0.01, (a.agents, a.horizon, 2))
     P[:, 0], P[:, -1] = scn.starts, scn.goals
+    margins = None
+    if a.margins:
+        from pdmsim.margins import resolve_margins
+        margins = resolve_margins(scn)
     before = peak_mib()
     t0 = time.perf_counter()
-    r = check(scn, P)
+    r = check(scn, P, margins=margins)
     dt = time.perf_counter() - t0
-    print(f"agents {a.agents}, horizon {a.horizon}, obstacles {a.obstacles}: "
+    print(f"agents {a.agents}, horizon {a.horizon}, obstacles {a.obstacles}"
+          f"{', per-waypoint margins' if a.margins else ''}: "
           f"peak RSS {before:.0f} MiB before check, {peak_mib():.0f} MiB after; "
           f"check {dt:.2f} s; violations {sum(r.violations.values())}, "
           f"continuous collisions {r.continuous_collisions}")

@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pdmsim.constraints import check  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
-from pdmsim.margins import inflated, resolve_margins  # noqa: E402
+from pdmsim.margins import resolve_margins  # noqa: E402
 from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion  # noqa: E402
 from planners.projection import project  # noqa: E402
 from planners.projection.api import FALLBACK_STARTS  # noqa: E402
@@ -108,7 +108,7 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
     if P is None:
         return {"ok": False, "violation_rate": None, "length": None, "raw_length": None, "time_s": dt,
                 "network_s": net, "projection_s": proj_s, "fallback": fallback}
-    rep = check(inflated(scn, resolve_margins(scn)), P)
+    rep = check(scn, P, margins=resolve_margins(scn))
     return {"ok": bool(rep.feasible), "violation_rate": rep.violation_rate,
             "length": rep.path_length if rep.feasible else None, "raw_length": rep.path_length,
             "time_s": dt, "network_s": net, "projection_s": proj_s, "fallback": fallback}

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pdmsim.constraints import check, path_length  # noqa: E402
 from pdmsim.scenario import Scenario  # noqa: E402
-from pdmsim.margins import inflated, resolve_margins  # noqa: E402
+from pdmsim.margins import resolve_margins  # noqa: E402
 from planners.classical.prioritized import plan_prioritized  # noqa: E402
 
 CTRM_RADII = np.array([0.0156, 0.0195, 0.0234])  # m
@@ -80,7 +80,7 @@ def run_suite(name: str, make, seeds, time_limit: float) -> dict:
         res = plan_prioritized(scn, seed=s, time_limit=time_limit)
         times.append(time.perf_counter() - t0)
         if res.solved:
-            assert check(inflated(scn, resolve_margins(scn)), res.trajectories).feasible
+            assert check(scn, res.trajectories, margins=resolve_margins(scn)).feasible
             solved += 1
             lower = np.linalg.norm(scn.goals - scn.starts, axis=1).sum()
             ratios.append(path_length(res.trajectories) / lower)

@@ -25,7 +25,7 @@ from pdmsim.dataset import instance_seed  # noqa: E402
 from pdmsim.errors import InputError  # noqa: E402
 from pdmsim.golden import (GOLDEN_DIR, compare, execute_case, load_golden,  # noqa: E402
                            save_golden)
-from pdmsim.margins import inflated, resolve_margins  # noqa: E402
+from pdmsim.margins import resolve_margins  # noqa: E402
 
 # (suite, instance index): small instances of every family, so the test stays fast
 CASES = (("NC1", 0), ("NC2", 0), ("OD1", 0), ("OD2", 1), ("AS1", 0), ("CS16", 0))
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
                     continue
             case = {"id": cid, "instance": scn.name, "suite": suite_name, "index": k, "method": method,
                     "feasible": check(scn, traj).feasible,
-                    "feasible_margin": check(inflated(scn, resolve_margins(scn)), traj).feasible}
+                    "feasible_margin": check(scn, traj, margins=resolve_margins(scn)).feasible}
             case["expected"] = execute_case(scn, traj)
             if cid in old:
                 changes += compare(cid, old[cid]["expected"], case["expected"])

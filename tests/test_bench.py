@@ -11,7 +11,7 @@ from pdmsim.constraints import check
 from pdmsim.dataset import instance_seed
 from pdmsim.errors import InputError
 from pdmsim.execute import simulate
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 from planners.classical.orca import cylinder_polygon, plan_orca
 
@@ -43,7 +43,7 @@ def test_runner_rows_and_summary_match_check_and_simulate(tmp_path):
         rep = check(scn, traj)
         ex = simulate(scn, traj).to_json()
         assert r["success"] == rep.feasible
-        assert r["success_margin"] == check(inflated(scn, resolve_margins(scn)), traj).feasible
+        assert r["success_margin"] == check(scn, traj, margins=resolve_margins(scn)).feasible
         assert r["violation_rate"] == pytest.approx(rep.violation_rate)
         assert r["path_length"] == pytest.approx(rep.path_length)
         assert r["contacts"] == ex["contacts"]
@@ -143,7 +143,7 @@ def test_orca_swap_reaches_goals_without_collision():
     assert np.array_equal(P[:, 0], scn.starts) and np.array_equal(P[:, -1], scn.goals)
     assert res.solved
     assert check(scn, P).feasible
-    assert check(inflated(scn, resolve_margins(scn)), P).feasible
+    assert check(scn, P, margins=resolve_margins(scn)).feasible
     # the swap is a real avoidance manoeuvre, not a straight line
     assert np.abs(P[:, :, 1] - 0.5).max() > scn.radii.sum() / 2
     assert simulate(scn, P).contacts == 0

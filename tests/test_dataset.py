@@ -21,7 +21,7 @@ from pdmsim.dataset import (Spec, _write_new, build_dataset, instance_seed, load
                             parse_spec, partial_path, write_npz)
 from pdmsim.errors import InputError
 from pdmsim.generators import generate
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
 from planners.classical.prioritized import plan_prioritized
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -48,7 +48,7 @@ def test_round_trip_matches_the_generator_and_the_smoothed_plans_pass_check(smal
             np.testing.assert_array_equal(getattr(d.scenario, field), getattr(scn, field))
         assert (d.scenario.horizon, d.scenario.dt) == (scn.horizon, scn.dt)
         assert d.trajectories.shape == (scn.n_agents, scn.horizon, 2)
-        assert check(inflated(scn, resolve_margins(scn)), d.trajectories).feasible
+        assert check(scn, d.trajectories, margins=resolve_margins(scn)).feasible
         assert d.stats["time_s"] > 0 and "expanded" in d.stats
         raw = plan_prioritized(scn, seed=d.seed).trajectories
         assert d.length_before == pytest.approx(path_length(raw))

@@ -12,7 +12,7 @@ import pytest
 
 from pdmsim.constraints import check
 from pdmsim.golden import GOLDEN_DIR, compare, execute_case, load_golden
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
 
 CASES, SCENARIOS, PLANS = load_golden()
 
@@ -36,7 +36,7 @@ def test_golden_covers_every_family_and_stored_verdicts_hold():
         scn, plan = SCENARIOS[c["instance"]], PLANS[c["id"]]
         assert plan.shape == (scn.n_agents, scn.horizon, 2)
         assert check(scn, plan).feasible == c["feasible"], c["id"]
-        assert check(inflated(scn, resolve_margins(scn)), plan).feasible == c["feasible_margin"], c["id"]
+        assert check(scn, plan, margins=resolve_margins(scn)).feasible == c["feasible_margin"], c["id"]
 
 
 def test_feasible_plans_make_no_contact_and_straight_lines_do():

@@ -2,10 +2,26 @@ import numpy as np
 import pytest
 
 from controllers.tracker import tracking_error_bound
+from pdmsim.constraints import check
 from pdmsim.errors import InputError
-from pdmsim.margins import inflated, resolve_margins, tracking_margins
+from pdmsim.margins import (endpoint_capped, endpoint_clearances, inflated, resolve_margins, rest_reach,
+                            tracking_margins)
 from pdmsim.scenario import Scenario
 from conftest import scenario_dict
+
+UNIT = np.array([[0.0, 0.0], [1.0, 1.0]])
+M = 0.0026  # the full margin of the tests below [m]
+
+
+def cylinder_start(amax=None, horizon=12, extra_obstacle=None) -> Scenario:
+    """One disc (r 0.05, vmax 0.5, dt 0.1) whose start is 1 mm from a cylinder at (0.5, 0.5),
+    r 0.1, heading right to (0.9, 0.5), far from everything."""
+    oc, orad = [[0.5, 0.5]], [0.1]
+    if extra_obstacle is not None:
+        oc, orad = oc + [extra_obstacle[0]], orad + [extra_obstacle[1]]
+    return Scenario("capped", "test", UNIT, horizon, 0.1, np.array([[0.651, 0.5]]), np.array([[0.9, 0.5]]),
+                    np.array([0.05]), np.array([0.5]), np.array(oc), np.array(orad),
+                    amax=None if amax is None else np.array([amax])).validate()
 
 
 def test_default_margin_is_the_trackers_bound_per_agent():
@@ -14,16 +30,118 @@ def test_default_margin_is_the_trackers_bound_per_agent():
     s = Scenario.from_dict(d)
     expected = tracking_error_bound(np.array([0.8, 0.4]), 0.1)
     np.testing.assert_allclose(tracking_margins(s), expected)
-    np.testing.assert_allclose(resolve_margins(s), expected)   # endpoints are far from everything
+    # endpoints far from everything: the full margin at every waypoint
+    np.testing.assert_array_equal(resolve_margins(s), np.repeat(expected[:, None], s.horizon, axis=1))
     np.testing.assert_allclose(inflated(s, 0.01).radii, s.radii + 0.01)
     np.testing.assert_allclose(inflated(s, 0.01).obstacle_radii, s.obstacle_radii)
 
 
-def test_cap_at_endpoints_and_bad_values():
+def test_cap_near_the_endpoint_only_and_bad_values():
     d = scenario_dict()
     d["agents"][0]["start"] = [0.052, 0.5]     # 2 mm from the left wall
     s = Scenario.from_dict(d)
-    np.testing.assert_allclose(resolve_margins(s, 0.005), [0.002, 0.005])
-    for bad in (-0.1, float("nan"), [0.1, 0.1, 0.1]):
+    m = resolve_margins(s, 0.005)
+    assert m.shape == (2, s.horizon)
+    np.testing.assert_allclose(m[:, 0], [0.002, 0.005])
+    np.testing.assert_allclose(m[:, 1:], 0.005)  # one step at vmax 0.8 (8 cm) restores it
+    np.testing.assert_allclose(endpoint_capped(s, np.full(2, 0.005)), [0.002, 0.005])
+    np.testing.assert_array_equal(resolve_margins(s, m), m)  # idempotent
+    for bad in (-0.1, float("nan"), [0.1, 0.1, 0.1], np.zeros((2, 3))):
         with pytest.raises(InputError, match="margin"):
             resolve_margins(s, bad)
+
+
+def test_ramp_from_a_start_one_millimetre_from_a_cylinder():
+    # amax 0.2 m/s^2, dt 0.1: from rest the agent covers 2 mm, then 6 mm, ...; the margin is
+    # the cap at the start, start clearance + half that distance while it is below M, then M.
+    scn = cylinder_start(amax=0.2, horizon=30)
+    np.testing.assert_allclose(endpoint_clearances(scn)[0], [0.001, 0.05])
+    np.testing.assert_allclose(rest_reach(scn, np.arange(4))[0], [0.0, 0.002, 0.006, 0.012])
+    m = resolve_margins(scn, M)[0]
+    np.testing.assert_allclose(m[0], 0.001)
+    np.testing.assert_allclose(m[1], 0.001 + 0.002 / 2)
+    np.testing.assert_allclose(m[2:], M)
+    # without amax one step at vmax (5 cm) restores the full margin
+    m = resolve_margins(cylinder_start(), M)[0]
+    np.testing.assert_allclose(m, [0.001] + [M] * 11)
+
+
+def test_a_capped_agent_must_leave_its_start():
+    scn = cylinder_start()
+    margins = resolve_margins(scn, M)
+    s, g = scn.starts[0], scn.goals[0]
+    leave = scn.straight_line()
+    wait = leave.copy()
+    wait[0, :4] = s  # rests at the capped start for three steps, then goes
+    wait[0, 3:] = s + np.linspace(0.0, 1.0, 9)[:, None] * (g - s)
+    assert check(scn, wait).feasible and check(scn, leave).feasible
+    assert check(scn, leave, margins=margins).feasible
+    rep = check(scn, wait, margins=margins)
+    assert not rep.feasible
+    assert rep.violations["agent_obstacle"] == 3  # waypoints 1, 2 and 3, at the start
+    # the same margins as the old per-agent cap (the smallest over the path) let it wait
+    assert check(scn, wait, margins=endpoint_capped(scn, np.full(1, M))).feasible
+
+
+def test_capped_starts_of_two_agents_must_part():
+    # Two discs whose starts are 1 mm apart: half the gap each at t = 0, the full margin after.
+    scn = Scenario("pair", "test", UNIT, 12, 0.1, np.array([[0.3, 0.5], [0.401, 0.5]]),
+                   np.array([[0.3, 0.2], [0.401, 0.8]]), np.full(2, 0.05), np.full(2, 0.5)).validate()
+    margins = resolve_margins(scn, M)
+    np.testing.assert_allclose(margins[:, 0], 0.0005)
+    np.testing.assert_allclose(margins[:, 1:], M)
+    part = scn.straight_line()
+    wait = part.copy()
+    wait[:, :3] = scn.starts[:, None]
+    wait[:, 2:] = scn.starts[:, None] + np.linspace(0.0, 1.0, 10)[None, :, None] * (scn.goals - scn.starts)[:, None]
+    assert check(scn, part, margins=margins).feasible
+    assert not check(scn, wait, margins=margins).feasible
+    assert check(scn, wait).feasible
+
+
+def test_a_capped_agent_keeps_the_full_margin_mid_path():
+    # The old bug: the start's cap applied to the whole path. Passing a second cylinder 2 mm
+    # away mid-path (beyond the 1 mm cap, inside the 2.6 mm margin) must fail with margins.
+    scn = cylinder_start(extra_obstacle=([0.78, 0.5 + 0.05 + 0.05 + 0.002], 0.05))
+    P = scn.straight_line()
+    d = np.linalg.norm(P[0] - scn.obstacle_centers[1], axis=-1).min() - 0.1
+    assert 0.001 < d < M
+    assert check(scn, P).feasible
+    assert check(scn, P, margins=endpoint_capped(scn, np.full(1, M))).feasible  # the old verdict
+    rep = check(scn, P, margins=resolve_margins(scn, M))
+    assert not rep.feasible and rep.violations["agent_obstacle"] >= 1
+
+
+def test_per_agent_margins_match_inflated_radii_exactly():
+    from pdmsim.generators import generate
+
+    scn = generate("obstacle-dense", seed=5, n_agents=6)
+    P = scn.straight_line() + np.random.default_rng(0).normal(0, 0.03, (6, scn.horizon, 2))
+    m = np.linspace(0.001, 0.004, 6)
+    a = check(inflated(scn, m), P).to_json()
+    assert check(scn, P, margins=m).to_json() == a
+    assert check(scn, P, margins=np.repeat(m[:, None], scn.horizon, axis=1)).to_json() == a
+    with pytest.raises(InputError, match="margins"):
+        check(scn, P, margins=np.zeros((6, 3)))
+
+
+def test_capped_agents_projected_plan_executes_without_contact():
+    # Agent 0 starts 1 mm from a cylinder and 1 mm from agent 1's start (the tracker's margin
+    # is 1.1 mm): the projection of the straight line (the default method) keeps the margins
+    # per waypoint, and the robots execute it in MuJoCo without contact, reaching their goals.
+    from pdmsim.execute import simulate
+    from planners.projection import project
+
+    scn = Scenario("capped-exec", "test", UNIT, 30, 0.1, np.array([[0.379, 0.5], [0.379, 0.419]]),
+                   np.array([[0.75, 0.55], [0.8, 0.2]]), np.full(2, 0.04), np.full(2, 0.5),
+                   np.array([[0.5, 0.5]]), np.array([0.08])).validate()
+    margins = resolve_margins(scn)
+    full = tracking_margins(scn)
+    np.testing.assert_allclose(margins[:, 0], 0.0005)  # half the 1 mm gap between the starts
+    assert np.all(margins[:, 0] < full) and np.all(margins[:, 1:] == full[:, None])
+    res = project(scn, scn.straight_line())
+    assert res.feasible and res.certificate.margin_applied == pytest.approx(0.0005)
+    assert not check(scn, scn.straight_line()).feasible  # the line runs through the cylinder
+    assert check(scn, res.positions, margins=margins).feasible
+    ex = simulate(scn, res.positions)
+    assert ex.contacts == 0 and ex.goals_reached == 2 and ex.ok, ex.causes

@@ -58,7 +58,7 @@ def random_scenario(seed: int, n: int, m: int) -> Scenario:
 def assert_feasible_with_margin(scn, res, margin):
     assert res.solved and res.trajectories.shape == (scn.n_agents, scn.horizon, 2)
     assert check(scn, res.trajectories).feasible
-    assert check(inflated(scn, margin), res.trajectories).feasible
+    assert check(scn, res.trajectories, margins=margin).feasible
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -143,9 +143,23 @@ def test_margin_is_capped_where_a_start_cannot_keep_it():
     scn = scenario([[0.3, 0.5], [0.341, 0.5]], [[0.7, 0.3], [0.7, 0.7]], 0.02, 0.5)
     res = plan_prioritized(scn, seed=0, margin=0.003)
     capped = resolve_margins(scn, 0.003)
-    np.testing.assert_allclose(capped, [0.0005, 0.0005])
+    np.testing.assert_allclose(capped[:, 0], [0.0005, 0.0005])  # the cap holds at the starts
+    np.testing.assert_allclose(capped[:, -1], [0.003, 0.003])   # and not at the goals
     assert res.solved
     assert_feasible_with_margin(scn, res, capped)
+
+
+def test_a_roadmap_plan_short_of_the_full_margin_is_fitted_by_the_projection():
+    # Starts 1 mm apart, the agents swap sides: the roadmaps keep only the start's cap (each
+    # agent's smallest margin), so the assembled plan comes closer than the full margin away
+    # from the starts; the projection fits it, and the verdict is the per-waypoint check.
+    scn = scenario([[0.3, 0.5], [0.401, 0.5]], [[0.7, 0.5], [0.2, 0.5]], 0.05, 0.5, H=30)
+    margins = resolve_margins(scn, 0.0026)
+    assert np.all(margins[:, 0] == pytest.approx(0.0005)) and np.all(margins[:, 1:] == 0.0026)
+    res = plan_prioritized(scn, seed=0, margin=0.0026)
+    assert res.solved and "margin_fit" in res.stats, res.stats
+    assert_feasible_with_margin(scn, res, margins)
+    assert not check(scn, res.trajectories, margins=0.0026).feasible  # the cap at the starts was needed
 
 
 def test_bad_margin_is_input_error():
@@ -247,8 +261,7 @@ def test_plans_respect_amax(family, n, m, seed):
     base = dataclasses.replace(scn, amax=None)                # the same without amax
     res = plan_prioritized(scn, seed=seed, time_limit=30)
     assert res.solved, res.stats
-    big = inflated(scn, resolve_margins(scn))
-    rep = check(big, res.trajectories)
+    rep = check(scn, res.trajectories, margins=resolve_margins(scn))
     assert rep.feasible and rep.violations["acceleration"] == 0, rep.details
     assert "amax_fit" in res.stats
     # the roadmap's own plan (no amax) breaks it: the fit did the work

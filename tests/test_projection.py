@@ -15,7 +15,7 @@ from pdmsim.scenario import Scenario
 from planners.projection import METHODS, Certificate, ProjectionResult, project
 from planners.projection.alm import ALM
 from planners.projection.iterate import State, Stats, _QPStep, _stack, convex_rows, linearise
-from pdmsim.margins import endpoint_capped, inflated, resolve_margins
+from pdmsim.margins import endpoint_capped, resolve_margins
 from planners.projection.problem import Problem
 from planners.projection.qp import QPSolver, _Worker, solve_qpsolvers
 
@@ -79,8 +79,7 @@ def test_the_default_projection_is_feasible_and_its_certificate_is_the_referees(
     scn = random_scenario(seed, n=n, m=m)
     X = scn.straight_line() + np.random.default_rng(seed).normal(0, sigma, (n, scn.horizon, 2))
     res = project(scn, X, margin=margin, time_limit=30)
-    big = inflated(scn, resolve_margins(scn, margin))
-    rep = check(big, res.positions)
+    rep = check(scn, res.positions, margins=resolve_margins(scn, margin))
     assert res.feasible == (rep.feasible and rep.continuous_collisions == 0)
     assert res.feasible, (res.certificate.reason, rep.details)
     np.testing.assert_array_equal(res.positions[:, 0], scn.starts)
@@ -158,7 +157,7 @@ def test_margin_inflates_agent_radii():
     res = project(scn, scn.straight_line(), margin=m)
     assert res.feasible
     assert res.certificate.margin == m and res.certificate.margin_applied == pytest.approx(m)
-    assert check(inflated(scn, endpoint_capped(scn, np.full(scn.n_agents, m))), res.positions).feasible
+    assert check(scn, res.positions, margins=resolve_margins(scn, m)).feasible
     d = np.linalg.norm(res.positions[0] - res.positions[2], axis=-1).min()
     assert d >= 2 * (0.05 + m) - 1e-6
 
@@ -303,8 +302,7 @@ def test_ipopt_is_continuous_time_safe_with_inflated_radii():
     for scn, X in ((cross, cross.straight_line()), (rand, X_rand)):
         res = project(scn, X, method="ipopt", margin=m, time_limit=30)
         assert res.certificate.converged, res.certificate.reason
-        big = inflated(scn, endpoint_capped(scn, np.full(scn.n_agents, m)))
-        rep = check(big, res.positions)
+        rep = check(scn, res.positions, margins=resolve_margins(scn, m))
         assert rep.feasible and rep.continuous_collisions == 0, rep.details
         assert check(scn, res.positions).feasible
         np.testing.assert_array_equal(res.positions[:, 0], scn.starts)
@@ -360,3 +358,23 @@ def test_real_time_reprojection_keeps_the_acceleration_bound():
     X2 = first.positions + np.random.default_rng(4).normal(0.0, 0.01, X.shape)
     again = project(scn, X2, method="newton", warm=first, real_time=True)
     assert_feasible(scn, again, X2)
+
+
+@pytest.mark.parametrize("method", ["hybrid", "newton", "alm", "scp", "ipopt"])
+def test_a_capped_agent_keeps_the_full_margin_away_from_its_start(method):
+    # Start 1 mm from a cylinder (cap 1 mm), margin 2.6 mm; the straight line passes a second
+    # cylinder 2 mm away mid-path. The per-waypoint margins (the cap only at the start) make
+    # the line infeasible, and every method's result keeps them (rows per waypoint).
+    m = 0.0026
+    scn = Scenario("capped", "test", UNIT, 12, 0.1, np.array([[0.651, 0.5]]), np.array([[0.9, 0.5]]),
+                   np.array([0.05]), np.array([0.5]), np.array([[0.5, 0.5], [0.78, 0.602]]),
+                   np.array([0.1, 0.05])).validate()
+    margins = resolve_margins(scn, m)
+    assert margins[0, 0] == pytest.approx(0.001) and np.all(margins[0, 1:] == m)
+    X = scn.straight_line()
+    assert not check(scn, X, margins=margins).feasible
+    res = project(scn, X, method=method, margin=m, time_limit=30)
+    assert res.feasible and res.certificate.margin_applied == pytest.approx(0.001)
+    assert check(scn, res.positions, margins=margins).feasible
+    gap = np.linalg.norm(res.positions[0] - scn.obstacle_centers[1], axis=-1) - 0.1
+    assert gap.min() >= m - 1e-6

@@ -16,7 +16,8 @@ from pdmsim.cli import main
 from pdmsim.constraints import check, violation_amounts
 from pdmsim.errors import InputError
 from pdmsim.generators import generate
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
+from pdmsim.scenario import Scenario
 from pdmsim.scenario import save_scenario
 from planners.diffusion.checkpoint import DEFAULT_CHECKPOINT, save_checkpoint
 from planners.diffusion.conditioning import conditioning_from_scenario
@@ -39,7 +40,7 @@ def tiny_model():
 
 
 def referee(scn, P):
-    return check(inflated(scn, resolve_margins(scn)), P)
+    return check(scn, P, margins=resolve_margins(scn))
 
 
 def test_a_seed_fixes_the_sample_and_another_seed_changes_it(tiny_model):
@@ -91,20 +92,47 @@ def test_other_horizon_is_resampled_and_said_so(tiny_model):
     assert referee(scn, out.trajectories).feasible
 
 
-def test_penalty_terms_are_the_referees_violations_squared():
-    # Each term, back in metres, is the sum of the squared violation amounts that check sees.
-    scn = generate("agent-dense", seed=910_004)
+def capped_pair() -> Scenario:
+    """Two discs whose starts are 1 mm apart, the first 1 mm from a cylinder: their margins
+    are capped at the start only (``pdmsim.margins``)."""
+    return Scenario("capped", "test", np.array([[0.0, 0.0], [1.0, 1.0]]), 30, 0.1,
+                    np.array([[0.379, 0.5], [0.379, 0.419]]), np.array([[0.75, 0.55], [0.8, 0.2]]),
+                    np.full(2, 0.04), np.full(2, 0.5), np.array([[0.5, 0.5]]), np.array([0.08])).validate()
+
+
+@pytest.mark.parametrize("case", ["agent-dense", "capped"])
+def test_penalty_terms_are_the_referees_violations_squared(case):
+    # Each term, back in metres, is the sum of the squared violation amounts that check sees
+    # (margins per waypoint: lower at the capped starts).
+    scn = generate("agent-dense", seed=910_004) if case == "agent-dense" else capped_pair()
     rng = np.random.default_rng(0)
-    P = scn.straight_line() + 0.02 * rng.standard_normal((scn.n_agents, scn.horizon, 2))
+    P = scn.straight_line() + (0.02 if case == "agent-dense" else 0.001) * rng.standard_normal((scn.n_agents, scn.horizon, 2))
     P[:, 0], P[:, -1] = scn.starts, scn.goals
+    if case == "capped":  # both wait at their starts for three steps: too close beyond waypoint 0
+        assert np.ptp(resolve_margins(scn), axis=1).min() > 0
+        P[:, 1:4] = scn.starts[:, None]
     frame = frame_of(scn)
     terms = Penalty.of(scn, frame, dtype=torch.float64).terms(torch.as_tensor(frame.to_unit(P))[None])
-    amounts = violation_amounts(inflated(scn, resolve_margins(scn)), P)
+    amounts = violation_amounts(scn, P, margins=resolve_margins(scn))
     for term, kind in (("agent_agent", "agent_agent"), ("agent_obstacle", "agent_obstacle"),
                        ("speed", "velocity"), ("workspace", "workspace")):
         expected = float((np.maximum(amounts[kind], 0.0) ** 2).sum())
         assert float(terms[term][0]) * frame.scale**2 == pytest.approx(expected, rel=1e-9, abs=1e-15)
     assert float(terms["agent_agent"][0]) > 0 and float(terms["speed"][0]) > 0
+
+
+def test_penalty_margins_follow_the_plans_horizon():
+    # GDM penalises plans at the model's horizon: the per-waypoint margins are resampled to it,
+    # the cap at the start and the full margin from the second waypoint on kept.
+    scn = capped_pair()
+    frame = frame_of(scn)
+    full = scn.radii[:, None] + resolve_margins(scn)
+    pen = Penalty.of(scn, frame, dtype=torch.float64, horizon=59)
+    clear = pen.clear.numpy() * frame.scale
+    assert clear.shape == (2, 59)
+    np.testing.assert_allclose(clear[:, 0], full[:, 0])
+    np.testing.assert_allclose(clear[:, 2:], np.broadcast_to(full[:, -1:], (2, 57)))
+    np.testing.assert_allclose(Penalty.of(scn, frame, dtype=torch.float64).clear.numpy() * frame.scale, full)
 
 
 def test_guidance_step_lowers_the_penalty_it_guides_on():

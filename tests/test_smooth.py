@@ -6,7 +6,7 @@ import pytest
 
 from pdmsim.constraints import check, path_length, speed_excess
 from pdmsim.generators import generate
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 from planners.classical.prioritized import plan_prioritized
 from planners.classical.smooth import smooth_plan, time_smooth
@@ -31,8 +31,7 @@ def test_kept_plan_is_feasible_with_margins_and_not_longer(family, n):
     scn = generate(family, seed=3, n_agents=n)
     X = plan_prioritized(scn, seed=3).trajectories
     r = smooth_plan(scn, X)
-    big = inflated(scn, resolve_margins(scn))
-    assert check(big, r.trajectories).feasible
+    assert check(scn, r.trajectories, margins=resolve_margins(scn)).feasible
     assert r.length_before == pytest.approx(path_length(X))
     assert r.length_after == pytest.approx(path_length(r.trajectories))
     assert r.length_after <= r.length_before
@@ -48,9 +47,9 @@ def test_a_plan_the_projection_cannot_repair_in_time_is_returned_unchanged():
                    radii=np.array([0.025]), vmax=np.array([0.5]),
                    obstacle_centers=np.array([[0.5, 0.5]]), obstacle_radii=np.array([0.1]))
     X = plan_prioritized(scn, seed=0).trajectories
-    assert check(inflated(scn, resolve_margins(scn)), X).feasible
+    assert check(scn, X, margins=resolve_margins(scn)).feasible
     cut = time_smooth(X, 4, 0.5)
-    assert not check(inflated(scn, resolve_margins(scn)), cut).feasible  # the premise
+    assert not check(scn, cut, margins=resolve_margins(scn)).feasible  # the premise
     r = smooth_plan(scn, X, time_limit=1e-9)
     assert not r.smoothed and r.reason in ("projection infeasible", "check failed")
     assert r.trajectories is X and r.length_after == r.length_before

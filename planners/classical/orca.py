@@ -63,9 +63,10 @@ def cylinder_polygon(center: np.ndarray, radius: float, sides: int = SIDES) -> n
 def plan_orca(scn: Scenario, *, seed: int = 0, margin=None, substeps: int = SUBSTEPS) -> ORCAResult:
     """Run ORCA for the scenario's H-1 steps; see the module docstring.
 
-    ``margin`` [m]: added to each radius, a number or (N,) (None: the tracker's error bound,
-    capped at the endpoints as ``pdmsim.margins.resolve_margins`` does). ``substeps``: RVO2
-    steps per waypoint interval (a positive integer).
+    ``margin`` [m]: added to each radius, a number or (N,) (None: the tracker's error bound),
+    per waypoint as ``pdmsim.margins.resolve_margins`` resolves it; over the interval from
+    waypoint h-1 to h each agent's radius is r_i plus the smaller of its two margins there.
+    ``substeps``: RVO2 steps per waypoint interval (a positive integer).
     """
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise InputError(f"substeps: expected a positive integer, got {substeps!r}")
@@ -73,7 +74,9 @@ def plan_orca(scn: Scenario, *, seed: int = 0, margin=None, substeps: int = SUBS
 
     t0 = time.perf_counter()
     n, H, dt = scn.n_agents, scn.horizon, scn.dt
-    radii = scn.radii + resolve_margins(scn, margin)
+    R = scn.radii[:, None] + resolve_margins(scn, margin)  # (N, H)
+    seg = np.minimum(R[:, :-1], R[:, 1:])  # (N, H-1) radius over each interval
+    radii = R.max(axis=1)  # (N,) the full radius sets ORCA's horizons
     vmax = scn.vmax
     rmax = float(radii.max())
     tau = HORIZON_RADII * float(np.median(radii / vmax))
@@ -85,7 +88,7 @@ def plan_orca(scn: Scenario, *, seed: int = 0, margin=None, substeps: int = SUBS
     sim.set_agent_defaults(neighbor_dist, max(n - 1, 1), tau, tau_obst, rmax, float(vmax.max()))
     for i in range(n):
         sim.add_agent(tuple(scn.starts[i]), neighbor_dist, max(n - 1, 1), tau, tau_obst,
-                      float(radii[i]), float(vmax[i] * SPEED_SHARE))
+                      float(seg[i, 0]), float(vmax[i] * SPEED_SHARE))
     for c, rho in zip(scn.obstacle_centers, scn.obstacle_radii):
         sim.add_obstacle([tuple(v) for v in cylinder_polygon(c, float(rho))])
     (x0, y0), (x1, y1) = scn.workspace
@@ -97,7 +100,10 @@ def plan_orca(scn: Scenario, *, seed: int = 0, margin=None, substeps: int = SUBS
     P[:, 0] = scn.starts
     pos = scn.starts.copy()
     h_sub = dt / substeps
+    varies = np.flatnonzero((seg != seg[:, :1]).any(axis=1))
     for h in range(1, H):
+        for i in varies:
+            sim.set_agent_radius(int(i), float(seg[i, h - 1]))
         for _ in range(substeps):
             d = scn.goals - pos
             dist = np.linalg.norm(d, axis=1)

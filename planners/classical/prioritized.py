@@ -6,21 +6,24 @@ higher-priority agent in continuous time (``spacetime.search``: A*, or a search 
 layers where A* would take long). When an agent finds no path the attempt restarts in a new
 random order, with the agent that failed moved to the front, until the time limit. The
 result lives on the scenario's own grid (H waypoints, ``dt``) and is returned as solved only
-after ``pdmsim.constraints.check`` finds it feasible with every radius inflated by the margin
-(discrete and continuous); anything else is reported as a failure.
+after ``pdmsim.constraints.check`` finds it feasible with every radius inflated by its margin
+at every waypoint (discrete and continuous); anything else is reported as a failure.
 
-Acceleration limits. The roadmap's paths turn and stop at full speed in one step, which no
-robot with an acceleration limit can follow. Where agents carry amax and the assembled plan
-breaks only the acceleration family, it is handed to the projection (``planners.projection``,
-the hybrid: the Newton ALM, then IPOPT where it fails, with the same margins and without the
-Newton ALM's own prioritized fallback) as the target:
+Margins (M[i, t] per waypoint, ``pdmsim.margins``: the tracker's error bound by default,
+lower near a start or goal that cannot keep it): agent-agent centres keep
+r_i + M[i, t] + r_j + M[j, t] apart, agent-obstacle r_i + M[i, t] + rho_k, and each disc stays
+M[i, t] inside the workspace walls. The roadmaps and the search use one radius per agent,
+r_i + min_t M[i, t] (a start or goal the margins cap must be a roadmap vertex).
+
+Fitting by projection. The roadmap's paths turn and stop at full speed in one step, which no
+robot with an acceleration limit can follow, and the path of an agent with a capped endpoint
+keeps only the cap. Where the assembled plan keeps every constraint at the search's radii but
+breaks the acceleration family or the margins beyond those radii, it is handed to the
+projection (``planners.projection``, the hybrid: the Newton ALM, then IPOPT where it fails,
+with the same margins and without the Newton ALM's own prioritized fallback) as the target:
 the nearest plan that keeps every constraint, acceleration included, in the same homotopy
-class as a rule. The result is returned as solved only if the referee passes it (inflated
-radii, every family); else the call reports failure ("acceleration: ...").
-
-Margins (m_i per agent, ``pdmsim.margins``: the tracker's error bound by default, capped where
-a start or goal cannot keep it): agent-agent centres keep r_i + m_i + r_j + m_j apart,
-agent-obstacle r_i + m_i + rho_k, and each disc stays m_i inside the workspace walls.
+class as a rule. The result is returned as solved only if the referee passes it (margins per
+waypoint, every family); else the call reports failure ("acceleration: ..." or "margins: ...").
 """
 from __future__ import annotations
 
@@ -32,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pdmsim.constraints import check
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 
 from .roadmap import build_roadmap
@@ -59,8 +62,8 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     """Plan every agent of ``scn``; see the module docstring.
 
     ``seed`` fixes the lattice offset and the priority orders; ``time_limit`` [s] bounds the
-    whole call; ``margin`` [m], a number or (N,) per agent (None: the tracker's error bound
-    ``controllers.tracker.tracking_error_bound(vmax, dt)``); ``density`` lattice points
+    whole call; ``margin`` [m], a number, (N,) per agent or (N, H) per waypoint, resolved by
+    ``pdmsim.margins.resolve_margins`` (None: the tracker's error bound); ``density`` lattice points
     per step length; ``max_restarts`` caps the restarts (None: until the time limit).
     ``stats``: restarts, expanded (search states expanded, all attempts), time_s, roadmap_vertices,
     margin, and ``reason`` when unsolved.
@@ -76,8 +79,8 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
         stats.update(reason=reason, time_s=round(time.perf_counter() - t0, 4))
         return PPResult(None, False, stats)
 
-    big = inflated(scn, m)
-    clear = big.radii
+    m_search = m.min(axis=1)  # (N,) the search's margin: each agent's smallest
+    clear = scn.radii + m_search
 
     # One roadmap per agent class; every start and goal is a vertex of its class's roadmap.
     step = scn.step_limits
@@ -122,18 +125,17 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
             traj[i] = rm.xy[res.vertices]
             done.append(int(i))
         if failed is None:
-            rep = check(big, traj)
-            if rep.feasible:
+            if check(scn, traj, margins=m).feasible:
                 stats["time_s"] = round(time.perf_counter() - t0, 4)
                 return PPResult(traj, True, stats)
-            only_accel = rep.continuous_collisions == 0 and all(
-                v == 0 for k, v in rep.violations.items() if k != "acceleration")
-            if not only_accel:
+            rep = check(scn, traj, margins=m_search)  # what the search guarantees
+            accel = rep.violations.get("acceleration", 0) > 0
+            if rep.continuous_collisions or any(v for k, v in rep.violations.items() if k != "acceleration"):
                 return fail("internal: the assembled plan does not pass check")
-            fitted, why = _respect_amax(scn, traj, margin, m, deadline)
+            fitted, why = _fit(scn, traj, margin, m, deadline)
             if fitted is None:
-                return fail(f"acceleration: {why}")
-            stats["amax_fit"] = why
+                return fail(f"{'acceleration' if accel else 'margins'}: {why}")
+            stats["amax_fit" if accel else "margin_fit"] = why
             stats["time_s"] = round(time.perf_counter() - t0, 4)
             return PPResult(fitted, True, stats)
         i, reason = failed
@@ -150,10 +152,10 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
         order = _next_order(rng, n, i, tried)
 
 
-def _respect_amax(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
-                  deadline: float) -> tuple[np.ndarray | None, str]:
+def _fit(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
+         deadline: float) -> tuple[np.ndarray | None, str]:
     """(the nearest plan to ``traj`` (N, H, 2) that keeps every constraint of ``scn`` with the
-    margins, acceleration included, or None; what happened). See the module docstring."""
+    margins ``m`` (N, H), acceleration included, or None; what happened). See the module docstring."""
     from planners.projection import project
 
     left = deadline - time.perf_counter()
@@ -161,9 +163,9 @@ def _respect_amax(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
         return None, "time limit before the plan was fitted to amax"
     res = project(scn, traj, method="hybrid", margin=None if margin is None else float(np.max(m)),
                   time_limit=left, prioritized=False)
-    if not res.feasible or not check(inflated(scn, m), res.positions).feasible:
+    if not res.feasible or not check(scn, res.positions, margins=m).feasible:
         return None, f"the projection of the plan onto the limits failed ({res.certificate.reason})"
-    return res.positions, f"projected onto the limits ({res.certificate.time_s:.2f} s, {res.certificate.reason})"
+    return res.positions, f"projected onto the constraints ({res.certificate.time_s:.2f} s, {res.certificate.reason})"
 
 
 def _next_order(rng: np.random.Generator, n: int, first: int, tried: set) -> np.ndarray:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pdmsim.constraints import check, path_length
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 
 # Chosen on 20 instances of each family (docs/dataset.md, scripts/bench_smooth.py).
@@ -77,14 +77,14 @@ def smooth_plan(scn: Scenario, X: np.ndarray, *, passes: int = DEFAULT_PASSES,
 
     t0 = time.perf_counter()
     X = np.asarray(X, dtype=float)
-    big = inflated(scn, resolve_margins(scn, margin))
+    margins = resolve_margins(scn, margin)
     before = float(path_length(X))
     best, best_len, kept, reason = X, before, 0, ""
     for _ in range(int(rounds)):
         res = project(scn, time_smooth(best, passes, weight), margin=margin, time_limit=time_limit)
         Y = np.array(res.positions, dtype=float)
         Y[:, 0], Y[:, -1] = scn.starts, scn.goals
-        if not check(big, Y).feasible:
+        if not check(scn, Y, margins=margins).feasible:
             reason = "projection infeasible" if not res.feasible else "check failed"
             break
         length = float(path_length(Y))

@@ -2,11 +2,11 @@
 
 The penalty of a batch of plans x (B, N, H, 2) (unit coordinates, ``frame.Frame``) is a sum
 of squared hinges, each the amount by which one constraint of ``pdmsim.constraints`` fails,
-with every agent radius grown by its margin (the tracker's by default, as the projection
-keeps):
+with every agent radius grown by its margin at each waypoint (``pdmsim.margins``: the
+tracker's by default, as the projection keeps):
 
-- agent pairs:     max(0, r_i + m_i + r_j + m_j - |x_i,h - x_j,h|)^2
-- agent-obstacle:  max(0, r_i + m_i + rho_k - |x_i,h - o_k|)^2
+- agent pairs:     max(0, r_i + M_i,h + r_j + M_j,h - |x_i,h - x_j,h|)^2
+- agent-obstacle:  max(0, r_i + M_i,h + rho_k - |x_i,h - o_k|)^2
 - speed:           max(0, |x_i,h - x_i,h-1| - vmax_i dt)^2
 - workspace:       max(0, the disc's overhang past a wall)^2
 
@@ -32,7 +32,7 @@ TERMS = ("agent_agent", "agent_obstacle", "speed", "workspace")
 class Penalty:
     """One scenario's constraint data as tensors, unit coordinates (lengths / frame.scale)."""
 
-    clear: torch.Tensor  # (N,) radius + margin
+    clear: torch.Tensor  # (N, H) radius + margin at each waypoint of the plans penalised
     step: torch.Tensor  # (N,) vmax * dt
     centers: torch.Tensor  # (M, 2)
     orad: torch.Tensor  # (M,)
@@ -41,15 +41,21 @@ class Penalty:
 
     @classmethod
     def of(cls, scn: Scenario, frame: Frame | None = None, margin=None, device="cpu",
-           dtype=torch.float32, buffer: float = 0.0) -> "Penalty":
+           dtype=torch.float32, buffer: float = 0.0, horizon: int | None = None) -> "Penalty":
         """``margin``: as for ``pdmsim.margins.resolve_margins`` (None: the tracker's bound).
         ``buffer``: a share by which the penalty asks for more than the constraints (radii
         grown by it, step limits shrunk by it): a squared hinge's pull vanishes at its
-        boundary, so descent on the exact penalty stops just short of feasibility."""
+        boundary, so descent on the exact penalty stops just short of feasibility.
+        ``horizon``: the waypoints of the plans penalised (None: the scenario's); the margins
+        are resampled to it in time (``conditioning.resample_time``)."""
+        from .conditioning import resample_time
+
         f = frame or frame_of(scn)
         t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dtype, device=device)  # noqa: E731
         ws = np.asarray(scn.workspace, float)
-        return cls(clear=t(f.length_to_unit((scn.radii + resolve_margins(scn, margin)) * (1 + buffer))),
+        clear = scn.radii[:, None] + resolve_margins(scn, margin)  # (N, H_scenario) [m]
+        clear = resample_time(clear[..., None], horizon or scn.horizon)[..., 0]
+        return cls(clear=t(f.length_to_unit(clear * (1 + buffer))),
                    step=t(f.length_to_unit(scn.step_limits * (1 - buffer))),
                    centers=t(f.to_unit(scn.obstacle_centers).reshape(-1, 2)),
                    orad=t(f.length_to_unit(scn.obstacle_radii)),
@@ -62,19 +68,19 @@ class Penalty:
         if N > 1:
             i, j = torch.triu_indices(N, N, 1, device=x.device)
             d = (x[:, i] - x[:, j]).square().sum(-1).clamp_min(1e-12).sqrt()  # (B, P, H)
-            gap = (self.clear[i] + self.clear[j])[None, :, None] - d
+            gap = (self.clear[i] + self.clear[j])[None] - d
             out["agent_agent"] = gap.clamp_min(0).square().sum((1, 2))
         else:
             out["agent_agent"] = x.new_zeros(B)
         if len(self.orad):
             d = (x[:, :, :, None] - self.centers).square().sum(-1).clamp_min(1e-12).sqrt()  # (B, N, H, M)
-            gap = (self.clear[:, None, None] + self.orad)[None] - d
+            gap = (self.clear[:, :, None] + self.orad)[None] - d
             out["agent_obstacle"] = gap.clamp_min(0).square().sum((1, 2, 3))
         else:
             out["agent_obstacle"] = x.new_zeros(B)
         v = (x[:, :, 1:] - x[:, :, :-1]).square().sum(-1).clamp_min(1e-12).sqrt()  # (B, N, H-1)
         out["speed"] = (v - self.step[None, :, None]).clamp_min(0).square().sum((1, 2))
-        r = self.clear[None, :, None, None]
+        r = self.clear[None, :, :, None]
         over = torch.maximum(self.lo + r - x, x - (self.hi - r))
         out["workspace"] = over.clamp_min(0).square().sum((1, 2, 3))
         return out

@@ -26,7 +26,7 @@ import torch
 
 from pdmsim.constraints import check
 from pdmsim.errors import InputError
-from pdmsim.margins import inflated, resolve_margins
+from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 from planners.projection.api import FALLBACK_STARTS, METHODS as PROJECTION_METHODS
 
@@ -154,7 +154,7 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     steps = [PinEndpoints(cond)]
     guide = proj = None
     if method == "gdm":
-        guide = Guidance(Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer),
+        guide = Guidance(Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer, horizon=H),
                          opt.guidance_weight, opt.guidance_steps,
                          final_steps=opt.guidance_final_steps)
         steps.append(guide)
@@ -185,8 +185,8 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     finite = np.isfinite(P).all(axis=(1, 2, 3))
     if not finite.any():  # a diverged sample is no plan (and the referee cannot judge NaN)
         return PlanOutcome(None, {**info, "reason": "every sample has non-finite positions"})
-    referee = inflated(scn, resolve_margins(scn))
-    reports = [check(referee, P[k]) if finite[k] else None for k in range(K)]
+    margins = resolve_margins(scn)
+    reports = [check(scn, P[k], margins=margins) if finite[k] else None for k in range(K)]
     ok = [k for k in range(K) if finite[k] and reports[k].feasible and (certs[k] is None or certs[k].feasible)]
     info["feasible_samples"] = len(ok)
     if ok:

@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pdmsim.constraints import closest_approach
-
 from .iterate import Linearisation, State
+from .problem import segment_excess
 
 RHO0 = 10.0
 BUFFER = 1e-5  # scaled: rows aim this far outside contact, so approximate satisfaction is exact
@@ -50,17 +49,20 @@ class ALM:
     def merit(self, prob, Y: np.ndarray, X: np.ndarray, st: State) -> tuple[float, float, float]:
         """The augmented Lagrangian itself, with true continuous-time constraints per segment.
 
-        ``|Y - X|^2 + sum_seg rho/2 max(0, R - dist_seg + lam_seg/rho)^2`` where dist_seg is the
-        closest approach over the segment and lam_seg the sum of its two rows' multipliers.
+        ``|Y - X|^2 + sum_seg rho/2 max(0, g_seg + lam_seg/rho)^2`` where g_seg is how far the
+        segment comes inside its required distances (``problem.segment_excess``: R minus the
+        closest approach where R is the same at both waypoints) and lam_seg the sum of its two
+        rows' multipliers.
         Returns (merit, objective, max penetration) in scaled units.
         """
         shift = self.buffer + max(float(st.lam_aa.max(initial=0.0)), float(st.lam_ao.max(initial=0.0))) * 2 / st.rho
         (h, i, j), (ho, io, ko) = prob.near(Y, shift)
-        d, _ = closest_approach(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1])
-        ga = prob.r[i] + prob.r[j] + self.buffer - d
+        b = self.buffer
+        ga = segment_excess(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1],
+                            *(R + b for R in prob.pair_radii(h, i, j)))
         la = st.lam_aa[0, h, i, j] + st.lam_aa[1, h, i, j]
-        do, _ = closest_approach(Y[io, ho] - prob.centers[ko], Y[io, ho + 1] - prob.centers[ko])
-        go = prob.r[io] + prob.orad[ko] + self.buffer - do
+        c = prob.centers[ko]
+        go = segment_excess(Y[io, ho] - c, Y[io, ho + 1] - c, *(R + b for R in prob.obstacle_radii(ho, io, ko)))
         lo = st.lam_ao[0, ho, io, ko] + st.lam_ao[1, ho, io, ko]
         g, lam = np.concatenate([ga, go]), np.concatenate([la, lo])
         obj = float(np.sum((Y - X) ** 2))

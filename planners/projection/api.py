@@ -41,7 +41,7 @@ class Certificate:
     inner_iterations: int  # QP solves (ALM/SCP) or IPOPT iterations
     time_s: float
     margin: float  # requested
-    margin_applied: float  # smallest per-agent margin actually used (capped at the endpoints)
+    margin_applied: float  # smallest margin applied at any waypoint (capped near the endpoints)
     distance: float  # |Y - X| (Frobenius) [m]
     reason: str = ""
     extra: dict = field(default_factory=dict)  # method details; ``start``: see START_KINDS

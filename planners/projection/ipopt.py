@@ -89,9 +89,9 @@ class _PairSet:
 def _relative_maps(prob: Problem, aa: np.ndarray, ao: np.ndarray):
     """Affine maps of the relative positions at both segment ends, rows of all pairs stacked.
 
-    Returns (D0, c0, D1, c1, R, rel0, rel1) where ``D_e y + c_e`` (2K,) is rel at end e
-    (e = 0: waypoint h, 1: h+1) for the K = len(aa) + len(ao) pairs, R (K,) their required
-    distance (inflated radii, scaled, plus ROW_EPS).
+    Returns ([(D0, c0), (D1, c1)], [R0, R1]) where ``D_e y + c_e`` (2K,) is rel at end e
+    (e = 0: waypoint h, 1: h+1) for the K = len(aa) + len(ao) pairs and R_e (K,) their
+    required distance there (inflated radii, scaled, plus ROW_EPS).
     """
     maps = []
     for e in (0, 1):
@@ -101,8 +101,9 @@ def _relative_maps(prob: Problem, aa: np.ndarray, ao: np.ndarray):
         D = sp.vstack([Si - Sj, So]).tocsr()
         c = np.concatenate([bi - bj, bo - prob.centers[ao[:, 2]].reshape(-1)])
         maps.append((D, c))
-    R = np.concatenate([prob.r[aa[:, 1]] + prob.r[aa[:, 2]], prob.r[ao[:, 1]] + prob.orad[ao[:, 2]]]) + ROW_EPS
-    return maps, R
+    Ra = prob.pair_radii(aa[:, 0], aa[:, 1], aa[:, 2])
+    Ro = prob.obstacle_radii(ao[:, 0], ao[:, 1], ao[:, 2])
+    return maps, [np.concatenate([Ra[e], Ro[e]]) + ROW_EPS for e in (0, 1)]
 
 
 def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, ao: np.ndarray,
@@ -142,9 +143,9 @@ def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, a
         for D, c in maps:
             rel.append(ca.mtimes(_casadi_sparse(D), y) + ca.DM(c))
         nx, ny = nv[0::2], nv[1::2]
-        for r in rel:  # n . rel(end) >= R at both ends of each segment
+        for r, Re in zip(rel, R):  # n . rel(end) >= R(end) at both ends of each segment
             g.append(nx * r[0::2] + ny * r[1::2])
-            lbg.append(R)
+            lbg.append(Re)
             ubg.append(np.full(K, np.inf))
         g.append(nx ** 2 + ny ** 2)
         lbg.append(np.full(K, -np.inf))
@@ -152,10 +153,10 @@ def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, a
         # initial normals: kept from the previous round, else from the geometry of y0
         r0 = (maps[0][0] @ y0 + maps[0][1]).reshape(-1, 2)
         r1 = (maps[1][0] @ y0 + maps[1][1]).reshape(-1, 2)
-        geo, _ = normals(r0, r1, R)
+        geo, _ = normals(r0, r1, np.minimum(*R))
         n0 = np.array([n_prev.get(k, geo[q]) for q, k in enumerate(keys)]).reshape(K, 2)
     f = ca.sumsqr(y - ca.DM(x))
-    rr = np.tile(np.repeat(prob.r, 2), H - 2)
+    rr = prob.box_r
     lbx = np.concatenate([np.tile(prob.lo, N * (H - 2)) + rr + ROW_EPS, np.full(2 * K, -1.0)])
     ubx = np.concatenate([np.tile(prob.hi, N * (H - 2)) - rr - ROW_EPS, np.full(2 * K, 1.0)])
     opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_cpu_time": budget,

@@ -106,18 +106,19 @@ def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn, buffer: float =
     the limit, so it aims a hair outside).
     """
     (h, i, j), (ho, io, ko) = prob.near(Y, prob.reach)
-    # agent pairs
-    R = prob.r[i] + prob.r[j] + ROW_EPS + buffer
-    n, _ = normals(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1], R)
+    # agent pairs: each row at its own waypoint's distance, the normal for the segment's smaller one
+    R0, R1 = (R + ROW_EPS + buffer for R in prob.pair_radii(h, i, j))
+    n, _ = normals(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1], np.minimum(R0, R1))
     # obstacles
-    Ro = prob.r[io] + prob.orad[ko] + ROW_EPS + buffer
+    Ro0, Ro1 = (R + ROW_EPS + buffer for R in prob.obstacle_radii(ho, io, ko))
     c = prob.centers[ko]
-    no, _ = normals(Y[io, ho] - c, Y[io, ho + 1] - c, Ro)
+    no, _ = normals(Y[io, ho] - c, Y[io, ho + 1] - c, np.minimum(Ro0, Ro1))
 
     e_a = np.repeat([0, 1], len(h))
-    h_a, i_a, j_a, na, Ra = np.tile(h, 2), np.tile(i, 2), np.tile(j, 2), np.tile(n, (2, 1)), np.tile(R, 2)
+    h_a, i_a, j_a, na, Ra = np.tile(h, 2), np.tile(i, 2), np.tile(j, 2), np.tile(n, (2, 1)), np.concatenate([R0, R1])
     e_o = np.repeat([0, 1], len(ho))
-    h_o, i_o, k_o, nob, Rob = np.tile(ho, 2), np.tile(io, 2), np.tile(ko, 2), np.tile(no, (2, 1)), np.tile(Ro, 2)
+    h_o, i_o, k_o, nob = np.tile(ho, 2), np.tile(io, 2), np.tile(ko, 2), np.tile(no, (2, 1))
+    Rob = np.concatenate([Ro0, Ro1])
     wa, wo = h_a + e_a, h_o + e_o
     lo = np.concatenate([Ra + shift_fn(e_a, h_a, i_a, j_a, "aa"),
                          Rob + np.einsum("kc,kc->k", nob, prob.centers[k_o]) + shift_fn(e_o, h_o, i_o, k_o, "ao")])

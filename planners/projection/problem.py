@@ -10,10 +10,12 @@ the KKT bandwidth per time step (agent-major ordering made ProxQP's sparse solve
 Rows are built as COO triplets ``(row, col, val)`` plus a constant, so that a row of waypoint
 positions ``sum a . Y[i, h]`` with fixed endpoints folds those into its bound.
 
-Continuous-time safety: for a segment h -> h+1 of a pair with unit normal n, the two rows
-``n . rel(h) >= R`` and ``n . rel(h+1) >= R`` put the whole relative segment (a convex
-combination of its ends) in the half-plane ``n . p >= R``, hence ``|p| >= R`` between the
-waypoints as well.
+Radii are per waypoint (``pdmsim.margins``): R[i, h] = r_i + M[i, h], scaled. Continuous-time
+safety: for a segment h -> h+1 of a pair with unit normal n, the two rows ``n . rel(h) >= R(h)``
+and ``n . rel(h+1) >= R(h+1)`` (R(h) the pair's radius sum at waypoint h) hold each waypoint at
+its own distance and put the whole relative segment (a convex combination of its ends) in the
+half-plane ``n . p >= min(R(h), R(h+1))``, hence ``|p| >= min(R(h), R(h+1))`` between the
+waypoints as well, the referee's between-waypoint radius (``pdmsim.constraints.check``).
 """
 from __future__ import annotations
 
@@ -23,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from pdmsim import constraints as C
-from pdmsim.margins import inflated
 from pdmsim.scenario import Scenario
 from pdmsim.solvability import FreeSpace
 
@@ -54,30 +55,36 @@ class Rows:
 
 
 def certify(scn: Scenario, margins: np.ndarray, P: np.ndarray) -> tuple[bool, float]:
-    """(feasible with radii inflated by ``margins`` (N,) >= 0, worst violation [m]) for P (N, H, 2).
+    """(feasible with radii inflated by ``margins`` (N,) or (N, H) >= 0, worst violation [m])
+    for P (N, H, 2).
 
-    The referee's definition: feasible when no constraint, continuous time included, fails by
-    more than TOL. Inflating radii only tightens constraints, so this implies the plain check.
+    The referee's definition (``check(scn, P, margins=margins)``): feasible when no constraint,
+    continuous time included, fails by more than TOL. Inflating radii only tightens
+    constraints, so this implies the plain check.
     """
-    big = inflated(scn, margins)
-    amounts = C.violation_amounts(big, P)
-    aa, ao = C.continuous_penetrations(big, P)
+    amounts = C.violation_amounts(scn, P, margins=margins)
+    aa, ao = C.continuous_penetrations(scn, P, margins=margins)
     vals = [float(v.max()) for v in list(amounts.values()) + [aa, ao] if v.size]
     worst = max(max(vals, default=0.0), 0.0)
     return worst <= C.TOL, worst
 
 
 class Problem:
-    """Scaled data of one projection: ``scn`` with radii inflated by ``margins`` (N,) [m]."""
+    """Scaled data of one projection: ``scn`` with radii inflated by ``margins`` [m], (N, H)
+    per waypoint (``pdmsim.margins.resolve_margins``) or (N,) the same at every waypoint."""
 
     def __init__(self, scn: Scenario, margins: np.ndarray):
         self.scn = scn
-        self.margins = np.asarray(margins, float)
+        self.N, self.H = scn.n_agents, scn.horizon
+        m = np.asarray(margins, float)
+        self.margins = np.repeat(m[:, None], self.H, axis=1) if m.ndim == 1 else m  # (N, H) [m]
         ws = scn.workspace
         self.L = float(np.max(ws[1] - ws[0]))
         self.origin = ws[0].copy()
-        self.N, self.H = scn.n_agents, scn.horizon
-        self.r = (scn.radii + self.margins) / self.L  # inflated radii, scaled
+        self.R = (scn.radii[:, None] + self.margins) / self.L  # (N, H) inflated radii, scaled
+        self.r = self.R.min(axis=1)  # (N,) each agent's smallest inflated radius (for heuristics)
+        # (n_y,) the inflated radius of each free coordinate, time-major as ``flat``
+        self.box_r = np.repeat(self.R[:, 1:-1].T.reshape(-1), 2)
         self.step = scn.step_limits / self.L  # (N,) vmax*dt, scaled
         self.accel = scn.accel_limits / self.L  # (N,) amax*dt^2, scaled (inf: no limit)
         self.accel_agents = np.flatnonzero(scn.has_amax)  # (N_a,)
@@ -88,7 +95,7 @@ class Problem:
         self.centers = (scn.obstacle_centers - self.origin) / self.L
         self.orad = scn.obstacle_radii / self.L
         self.n_y = self.N * max(self.H - 2, 0) * 2
-        self.reach = 1.0 * self.step.max() + 2.0 * self.r.max()  # active-set margin
+        self.reach = 1.0 * self.step.max() + 2.0 * self.R.max()  # active-set margin
         self._spaces: dict[float, FreeSpace] = {}
         self._verdicts: OrderedDict = OrderedDict()
 
@@ -281,7 +288,7 @@ class Problem:
         sticky: (n_y,) bool. A coordinate within ``reach`` of its bound gets a row.
         """
         y = self.flat(Y)
-        rr = np.tile(np.repeat(self.r, 2), self.H - 2)
+        rr = self.box_r
         lo = np.tile(self.lo, self.N * (self.H - 2)) + rr + ROW_EPS
         hi = np.tile(self.hi, self.N * (self.H - 2)) - rr - ROW_EPS
         near = (y - lo < self.reach) | (hi - y < self.reach) | sticky
@@ -292,7 +299,7 @@ class Problem:
         """True (not polygonal) speed and box violations, scaled: (N, H-1) and (n_y,)."""
         step = np.linalg.norm(np.diff(Y, axis=1), axis=-1) - self.step[:, None]
         y = self.flat(Y)
-        rr = np.tile(np.repeat(self.r, 2), self.H - 2)
+        rr = self.box_r
         lo = np.tile(self.lo, self.N * (self.H - 2)) + rr
         hi = np.tile(self.hi, self.N * (self.H - 2)) - rr
         return step, np.maximum(lo - y, y - hi)
@@ -301,21 +308,45 @@ class Problem:
 
     def near(self, Y: np.ndarray, margin: float):
         """Active sets (h, i, j) agent pairs and (h, i, k) agent-obstacle over segments h->h+1."""
-        aa = C.near_agent_pairs(Y, self.r, margin)
-        ao = C.near_obstacle_pairs(Y, self.r, self.centers, self.orad, margin)
+        aa = C.near_agent_pairs(Y, self.R, margin)
+        ao = C.near_obstacle_pairs(Y, self.R, self.centers, self.orad, margin)
         return aa, ao
 
+    def pair_radii(self, h, i, j):
+        """((K,), (K,)) the required distances of agent pairs (i, j) at waypoints h and h+1 (scaled)."""
+        return self.R[i, h] + self.R[j, h], self.R[i, h + 1] + self.R[j, h + 1]
+
+    def obstacle_radii(self, h, i, k):
+        """((K,), (K,)) the required distances of agent i to obstacle k at waypoints h and h+1 (scaled)."""
+        return self.R[i, h] + self.orad[k], self.R[i, h + 1] + self.orad[k]
+
     def penetrations(self, Y: np.ndarray):
-        """Continuous-time penetrations of the inflated problem over near segments (scaled).
+        """Penetrations of the inflated problem over near segments (scaled), continuous time
+        included (``segment_excess``).
 
         Returns (aa (h, i, j, pen), ao (h, i, k, pen)) with pen > 0 only.
         """
         (h, i, j), (ho, io, ko) = self.near(Y, 0.0)
-        d, _ = C.closest_approach(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1])
-        pa = self.r[i] + self.r[j] - d
-        do, _ = C.closest_approach(Y[io, ho] - self.centers[ko], Y[io, ho + 1] - self.centers[ko])
-        po = self.r[io] + self.orad[ko] - do
-        return (h, i, j, pa), (ho, io, ko, po)
+        pa = segment_excess(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1], *self.pair_radii(h, i, j))
+        c = self.centers[ko]
+        po = segment_excess(Y[io, ho] - c, Y[io, ho + 1] - c, *self.obstacle_radii(ho, io, ko))
+        a, o = pa > 0, po > 0
+        return (h[a], i[a], j[a], pa[a]), (ho[o], io[o], ko[o], po[o])
+
+
+def segment_excess(rel0: np.ndarray, rel1: np.ndarray, R0: np.ndarray, R1: np.ndarray) -> np.ndarray:
+    """(K,) how far relative segments rel0 -> rel1 (K, 2) come inside their required distances
+    R0 at the first waypoint, R1 at the second and min(R0, R1) between (the referee's radii).
+
+    Where R0 == R1 it is R0 minus the closest approach (which no waypoint can exceed).
+    """
+    d, _ = C.closest_approach(rel0, rel1)
+    cont = np.minimum(R0, R1) - d
+    vary = R0 != R1
+    if not np.any(vary):
+        return cont
+    way = np.maximum(R0 - np.linalg.norm(rel0, axis=-1), R1 - np.linalg.norm(rel1, axis=-1))
+    return np.where(vary, np.maximum(cont, way), cont)
 
 
 def _face_angles() -> np.ndarray:

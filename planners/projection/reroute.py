@@ -51,7 +51,7 @@ def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray
     T = Y if target is None else target
     scn = prob.scn
     for i in agents:
-        r = scn.radii[i] + prob.margins[i]
+        r = scn.radii[i] + prob.margins[i].min()  # the free space of its capped endpoints
         budget = (prob.H - 1) * scn.step_limits[i]
         near = prob.to_metres(T[i]) if keep_side else None
         path = None
