@@ -17,10 +17,11 @@ planner may move. There the margin ramps:
 
 with s_i(k) the distance agent i can have covered k steps after rest under its limits
 (:func:`rest_reach`). The cap holds at the endpoint waypoint, where the robot rests and the
-tracker's error is zero, so it costs no safety there; an agent leaving at half its limits
-regains the full margin, so a capped agent cannot wait near such an endpoint (where it would
-drift from its plan with no margin to spare) but must leave it, and the rest of its path
-keeps the full margin.
+tracker's error is zero, so it costs no safety there; away from it the robot moves, and the
+tracker's error needs the full margin. An agent leaving at half its limits regains it as
+soon as the ramp allows, so a capped agent cannot wait at such an endpoint (it would start
+moving later, with tracking error, at a point with only the cap) but must leave it, and the
+rest of its path keeps the full margin.
 """
 from __future__ import annotations
 

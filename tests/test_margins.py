@@ -125,11 +125,13 @@ def test_per_agent_margins_match_inflated_radii_exactly():
         check(scn, P, margins=np.zeros((6, 3)))
 
 
-def test_capped_agents_projected_plan_executes_without_contact():
+def test_capped_agents_plans_execute_without_contact():
     # Agent 0 starts 1 mm from a cylinder and 1 mm from agent 1's start (the tracker's margin
-    # is 1.1 mm): the projection of the straight line (the default method) keeps the margins
-    # per waypoint, and the robots execute it in MuJoCo without contact, reaching their goals.
+    # is 1.1 mm): the projection of the straight line (the default method) and the prioritized
+    # planner keep the margins per waypoint, and the robots execute both plans in MuJoCo
+    # without contact, reaching their goals.
     from pdmsim.execute import simulate
+    from planners.classical.prioritized import plan_prioritized
     from planners.projection import project
 
     scn = Scenario("capped-exec", "test", UNIT, 30, 0.1, np.array([[0.379, 0.5], [0.379, 0.419]]),
@@ -142,6 +144,31 @@ def test_capped_agents_projected_plan_executes_without_contact():
     res = project(scn, scn.straight_line())
     assert res.feasible and res.certificate.margin_applied == pytest.approx(0.0005)
     assert not check(scn, scn.straight_line()).feasible  # the line runs through the cylinder
-    assert check(scn, res.positions, margins=margins).feasible
-    ex = simulate(scn, res.positions)
-    assert ex.contacts == 0 and ex.goals_reached == 2 and ex.ok, ex.causes
+    pp = plan_prioritized(scn, seed=0, time_limit=30)
+    assert pp.solved, pp.stats
+    for plan in (res.positions, pp.trajectories):
+        assert check(scn, plan, margins=margins).feasible
+        ex = simulate(scn, plan)
+        assert ex.contacts == 0 and ex.goals_reached == 2 and ex.ok, ex.causes
+
+
+@pytest.mark.parametrize("kind", ["obstacle", "agent"])
+def test_a_margin_peaking_at_one_waypoint_is_checked_there(kind):
+    # Margins 0, 1 cm, 0 at the three waypoints: only waypoint 1 asks for the centimetre, and
+    # the segments on both sides keep the smaller (zero) margin, so the active sets must test
+    # each segment at the larger radius of its ends to see it.
+    agents = 1 if kind == "obstacle" else 2
+    starts = np.array([[0.2, 0.5], [0.2, 0.605]])[:agents]
+    goals = np.array([[0.3, 0.5], [0.3, 0.605]])[:agents]
+    oc, orad = (np.array([[0.25, 0.605]]), np.array([0.05])) if kind == "obstacle" else (np.zeros((0, 2)), np.zeros(0))
+    scn = Scenario("peak", "test", UNIT, 3, 0.1, starts, goals, np.full(agents, 0.05), np.full(agents, 1.0),
+                   oc, orad).validate()
+    P = scn.straight_line()  # 5 mm apart all the way
+    peak = np.zeros((agents, 3))
+    peak[0, 1] = 0.01
+    assert check(scn, P).feasible
+    assert check(scn, P, margins=np.zeros((agents, 3))).feasible
+    rep = check(scn, P, margins=peak)
+    key = "agent_obstacle" if kind == "obstacle" else "agent_agent"
+    assert not rep.feasible and rep.violations[key] == 1 and rep.continuous_collisions == 0, rep.details
+    assert "waypoint 1" in rep.details[0]
