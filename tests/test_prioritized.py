@@ -162,6 +162,19 @@ def test_a_roadmap_plan_short_of_the_full_margin_is_fitted_by_the_projection():
     assert not check(scn, res.trajectories, margins=0.0026).feasible  # the cap at the starts was needed
 
 
+def test_starts_at_exactly_their_capped_clearance_are_planned():
+    # Agent 0 starts 1 mm from a cylinder, agent 1 1 mm from the left wall (margin 2.6 mm):
+    # the roadmaps keep r + 1 mm for them, so each start lies exactly at its roadmap's
+    # clearance and must still have edges.
+    scn = scenario([[0.651, 0.5], [0.051, 0.2]], [[0.9, 0.3], [0.4, 0.2]], 0.05, 0.5,
+                   oc=[[0.5, 0.5]], orad=[0.1], H=30)
+    margins = resolve_margins(scn, 0.0026)
+    np.testing.assert_allclose(margins[:, 0], [0.001, 0.001])
+    res = plan_prioritized(scn, seed=0, margin=0.0026)
+    assert res.solved, res.stats
+    assert_feasible_with_margin(scn, res, margins)
+
+
 def test_bad_margin_is_input_error():
     with pytest.raises(InputError, match="margin"):
         plan_prioritized(gap_swap(), margin=-0.1)

@@ -149,6 +149,11 @@ def build_roadmap(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, 
     pairs = cKDTree(xy).query_pairs(step * (1 - 1e-9), output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
     keep = segments_free(xy[a], xy[b], clearance + _EPS, workspace, centers, orad)
+    # A start or goal may lie exactly at the clearance (a margin capped to its endpoint's
+    # clearance, ``pdmsim.margins``): its edges need only keep the clearance itself (within
+    # segments_free's tolerance, the referee's), else it would have none.
+    sp = ~keep & ((a < len(sp_unique)) | (b < len(sp_unique)))
+    keep[sp] = segments_free(xy[a[sp]], xy[b[sp]], clearance, workspace, centers, orad)
     a, b = a[keep], b[keep]
     length = np.linalg.norm(xy[a] - xy[b], axis=1)
     n = len(xy)
