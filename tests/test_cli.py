@@ -265,6 +265,19 @@ def test_project_exit_status_is_checks_verdict(tmp_path, capsys, write_json):
     assert "with the margin 0.002 m" in stdout.splitlines()[1]
 
 
+def test_project_says_where_the_margin_is_capped(tmp_path, capsys, write_json):
+    d = scenario_dict()
+    d["agents"][0]["start"] = [0.052, 0.5]  # 2 mm from the left wall
+    scn = write_json(d, "s.json")
+    plan, out = tmp_path / "p.json", tmp_path / "q.json"
+    run(capsys, "plan", scn, "--method", "straight", "-o", plan)
+    code, stdout, _ = run(capsys, "project", scn, plan, "--margin", "0.005", "-o", out)
+    cert = json.loads(out.read_text())["info"]["certificate"]
+    assert code == 0 and cert["margin"] == 0.005 and cert["margin_applied"] == pytest.approx(0.002)
+    assert ("with the margin 0.005 m on every radius (down to 0.002 m near endpoints that cannot "
+            "hold it): feasible") in stdout.splitlines()[1]
+
+
 def test_simulate_exit_status_without_rendering(tmp_path, capsys, write_json):
     """simulate needs no GL backend without --video: exit 1 on contact, 0 without."""
     scn = write_json(scenario_dict(), "s.json")
