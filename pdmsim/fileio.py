@@ -75,6 +75,19 @@ def deferred_commits() -> Iterator[None]:
             raise
 
 
+@contextlib.contextmanager
+def immediate_commits() -> Iterator[None]:
+    """Inside, :func:`atomic_path` renames at once even within :func:`deferred_commits`: for
+    files that are progress a later run resumes from (a training run's periodic checkpoint),
+    which must land while the command still runs, not only when it ends."""
+    global _pending
+    outer, _pending = _pending, None
+    try:
+        yield
+    finally:
+        _pending = outer
+
+
 def defer(commit: Callable[[], None], abort: Callable[[], None]) -> None:
     """Run ``commit`` when the enclosing :func:`deferred_commits` succeeds (now if none), else ``abort``."""
     if _pending is None:

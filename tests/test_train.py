@@ -88,6 +88,24 @@ def test_train_command_writes_a_checkpoint_and_resumes_exactly(datasets, tmp_pat
     assert len(c["meta"]["commands"]) == 2
 
 
+def test_periodic_checkpoints_land_while_the_command_runs(datasets, tmp_path, monkeypatch):
+    # the command holds its outputs back until it ends (pdmsim.fileio.deferred_commits); a
+    # training run's resume points must not wait: a killed run resumes from the last one
+    import planners.diffusion.train as train
+
+    out, seen = tmp_path / "run.pt", []
+    real = train.save_checkpoint
+
+    def save_and_look(path, *args, **kwargs):
+        real(path, *args, **kwargs)
+        seen.append(read_checkpoint(path)["meta"]["steps"])
+
+    monkeypatch.setattr(train, "save_checkpoint", save_and_look)
+    assert _train(datasets, out, "--steps", "4") == 0
+    assert seen == [2, 4, 4]  # every --save-every 2, then the final write
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.pt"]  # no temporary left
+
+
 def test_init_starts_a_new_run_from_a_checkpoints_weights(datasets, tmp_path):
     base, tuned = tmp_path / "base.pt", tmp_path / "tuned.pt"
     assert _train(datasets, base, "--steps", "4") == 0

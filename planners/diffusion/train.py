@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from pdmsim.errors import InputError
+from pdmsim.fileio import immediate_commits
 
 from .checkpoint import build_model, read_checkpoint, save_checkpoint
 from .conditioning import Conditioning
@@ -261,7 +262,8 @@ def run_train(args) -> int:
             state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                      "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": gen.get_state(),
                      "elapsed_s": elapsed(), "history": json.dumps(history)}
-        save_checkpoint(out, ema.state_dict(), config, meta(train_loss, val_loss), state)
+        with immediate_commits():  # a resume point: it must land now, not when the command ends
+            save_checkpoint(out, ema.state_dict(), config, meta(train_loss, val_loss), state)
 
     t0 = time.perf_counter()
     elapsed = lambda: elapsed_before + time.perf_counter() - t0  # noqa: E731
