@@ -16,7 +16,8 @@
 # 2. Train (resumable run file in $RUN; rerun with --resume $RUN_FILE to continue after a stop).
 #    INIT=CKPT starts from that checkpoint's weights (--init): the shipped file is the first
 #    shipped model (48 min on velocity-limited data, its provenance in meta.init) trained on
-#    for MINUTES=65 more with INIT=<that file> and SEED=1. Without INIT the run starts from scratch.
+#    for MINUTES=65 more with INIT=<that file> and SEED=1 (the file: git show
+#    76c8e79:assets/checkpoints/pdm-default.pt > data/ckpt/pdm-default-v1.pt). Without INIT the run starts from scratch.
 # 3. Ship: re-write the run's EMA weights without the training state into assets/.
 #
 # Usage: [INIT=CKPT] [MINUTES=M] [SEED=S] scripts/train_default.sh [FILE...]
