@@ -220,3 +220,12 @@ def test_gdm_ends_with_less_penalty_than_dm_from_the_same_noise():
         dm_pen += float(pen(unit(plan("dm", scn, seed=1).trajectories)))
         gdm_pen += float(pen(unit(plan("gdm", scn, seed=1).trajectories)))
     assert gdm_pen < 0.5 * dm_pen, (gdm_pen, dm_pen)
+
+
+def test_pdm_whose_first_projection_tries_the_local_start_first_passes_the_referee():
+    shipped()
+    scn = generate("narrow-corridor", seed=920_002, n_agents=4)
+    out = plan_diffusion("pdm", scn, seed=0, options=SamplerOptions(first_local=0.3))
+    assert out.trajectories is not None, out.info.get("reason")
+    assert referee(scn, out.trajectories).feasible and out.info["certificate"]["feasible"]
+    assert sum(out.info["projection_starts"].values()) == out.info["projection_calls"]

@@ -69,6 +69,7 @@ class SamplerOptions:
     threads: int | None = 1  # torch CPU threads while sampling (None: leave torch's setting)
     local_steps: bool = False  # PDM: the loop's projections use local starts only (steps.Projection)
     pdm_guidance: float = 0.0  # PDM: GDM's guidance weight on the levels before the projected ones (0: none)
+    first_local: float = 0.0  # PDM: seconds the first projection tries local starts only (steps.Projection)
 
     def validated(self) -> "SamplerOptions":
         """Self, or an ``InputError`` naming the option."""
@@ -164,7 +165,7 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     if method == "pdm":
         n_proj = sched.n_levels if opt.projected_levels is None else min(opt.projected_levels, sched.n_levels)
         proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
-                          local=opt.local_steps, time_limit=opt.time_limit)
+                          local=opt.local_steps, time_limit=opt.time_limit, first_local=opt.first_local)
         if opt.pdm_guidance > 0 and proj.from_level > 0:
             guide = Guidance(Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer),
                              opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level)

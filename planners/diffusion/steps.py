@@ -102,6 +102,7 @@ class Projection:
     real_time: bool = True
     local: bool = True
     time_limit: float = 60.0
+    first_local: float = 0.0  # s: the first (cold) call tries local starts only this long first (0: off)
     result: object = None
     calls: int = 0
     time_s: float = 0.0
@@ -118,7 +119,14 @@ class Projection:
         warm = self.result
         rt = self.real_time and warm is not None and self.method in ("newton", "hybrid")
         local = {"reroute": False, "prioritized": False} if self.local and level >= 0 else {}
-        res = project(self.scn, X, method=self.method, warm=warm, real_time=rt, time_limit=self.time_limit, **local)
+        res = None
+        if warm is None and self.first_local > 0:  # the sample's own start before any re-routing
+            res = project(self.scn, X, method=self.method, time_limit=self.first_local,
+                          reroute=False, prioritized=False)
+            if not all(c.feasible for c in res.certificate):
+                res = None
+        if res is None:
+            res = project(self.scn, X, method=self.method, warm=warm, real_time=rt, time_limit=self.time_limit, **local)
         self.result = res
         B = len(X)
         if self.fallback_steps is None:
