@@ -15,7 +15,7 @@ Methods (one model, the same seed and sampler settings for every diffusion row):
 - ``pdm``: the default PDM; ``pdm-alm``: the same loop with the paper's projection (``alm``);
   ``pdm-all``: Algorithm 1 as written, every level projected; ``pdm-p4``: only the last 4;
   ``pdm-g``: GDM's guidance on the unprojected levels (weight --pdm-guidance, else 0.2);
-  ``pdm-l``: the first projection tries the sample's local start for 0.3 s before re-routing;
+  ``pdm-r``: the first projection re-routes at once, without trying the sample's local start;
 - ``dm``, ``gdm``: no constraint handling / penalty guidance;
 - ablations: ``line-proj`` the default projection of the straight line; ``dm-proj`` DM
   followed by one (cold) projection; ``zero-score`` the PDM loop with the score set to zero
@@ -80,12 +80,12 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
     t0 = time.perf_counter()
     net = proj_s = 0.0
     fallback = False
-    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "pdm-p4", "pdm-g", "pdm-l", "zero-score", "dm-proj"):
+    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "pdm-p4", "pdm-g", "pdm-r", "zero-score", "dm-proj"):
         method = "dm" if name == "dm-proj" else name if name in ("dm", "gdm") else "pdm"
         o = {"pdm-alm": replace(opt, projection="alm"), "pdm-all": replace(opt, projected_levels=None),
              "pdm-p4": replace(opt, projected_levels=4),
              "pdm-g": replace(opt, pdm_guidance=opt.pdm_guidance or 0.2),
-             "pdm-l": replace(opt, first_local=0.3)}.get(name, opt)
+             "pdm-r": replace(opt, first_local=0.0)}.get(name, opt)
         out = plan_diffusion(method, scn, seed=seed, options=o, model=zero if name == "zero-score" else model)
         P = out.trajectories
         net, proj_s = out.info.get("network_time_s", 0.0), out.info.get("projection_time_s", 0.0)

@@ -69,7 +69,7 @@ class SamplerOptions:
     threads: int | None = 1  # torch CPU threads while sampling (None: leave torch's setting)
     local_steps: bool = False  # PDM: the loop's projections use local starts only (steps.Projection)
     pdm_guidance: float = 0.0  # PDM: GDM's guidance weight on the levels before the projected ones (0: none)
-    first_local: float = 0.0  # PDM: seconds the first projection tries local starts only (steps.Projection)
+    first_local: float = 0.3  # PDM: seconds the first projection tries local starts only (steps.Projection)
 
     def validated(self) -> "SamplerOptions":
         """Self, or an ``InputError`` naming the option."""
