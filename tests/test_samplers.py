@@ -90,6 +90,10 @@ def test_other_horizon_is_resampled_and_said_so(tiny_model):
     assert out.trajectories.shape == (scn.n_agents, 48, 2)
     assert out.info["resampled"]["model_horizon"] == 64 and out.info["resampled"]["scenario_horizon"] == 48
     assert referee(scn, out.trajectories).feasible
+    # the guided variants penalise plans at the model's horizon too
+    for method, opt in (("gdm", FAST), ("pdm", replace(FAST, pdm_guidance=0.2))):
+        out = plan_diffusion(method, scn, seed=0, options=opt, model=tiny_model)
+        assert out.trajectories.shape == (scn.n_agents, 48, 2)
 
 
 def capped_pair() -> Scenario:

@@ -155,11 +155,13 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     line = cond.straight_line(H)
     x = line + sched.sigmas[0] * torch.randn(line.shape, generator=gen, device=opt.device, dtype=line.dtype)
 
+    def penalty() -> Penalty:  # GDM's penalty, on plans at the model's horizon
+        return Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer, horizon=H)
+
     steps = [PinEndpoints(cond)]
     guide = proj = None
     if method == "gdm":
-        guide = Guidance(Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer, horizon=H),
-                         opt.guidance_weight, opt.guidance_steps,
+        guide = Guidance(penalty(), opt.guidance_weight, opt.guidance_steps,
                          final_steps=opt.guidance_final_steps)
         steps.append(guide)
     if method == "pdm":
@@ -167,8 +169,7 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
         proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
                           local=opt.local_steps, time_limit=opt.time_limit, first_local=opt.first_local)
         if opt.pdm_guidance > 0 and proj.from_level > 0:
-            guide = Guidance(Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer),
-                             opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level)
+            guide = Guidance(penalty(), opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level)
             steps.append(guide)
         steps.append(proj)
 

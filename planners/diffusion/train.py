@@ -171,10 +171,10 @@ def run_train(args) -> int:
     device = _device(args.device)
     out = Path(args.out)
 
-    if args.resume and getattr(args, "init", None):
+    if args.resume and args.init:
         raise InputError("--init: a resumed run keeps its own start; give --resume or --init, not both")
     resume = read_checkpoint(args.resume) if args.resume else None
-    init = read_checkpoint(args.init) if getattr(args, "init", None) else None
+    init = read_checkpoint(args.init) if args.init else None
     if resume is not None and "train_state" not in resume:
         raise InputError(f"{args.resume}: holds no training state (written with --weights-only)")
     if resume is not None:
