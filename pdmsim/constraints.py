@@ -173,6 +173,65 @@ class ConstraintReport:
         }
 
 
+@dataclass
+class _Evaluation:
+    """Every constraint of one plan, as ``check`` and ``worst_violation`` read it.
+
+    ``dense``: the per-kind arrays of ``violation_amounts(pairs=False)``; ``aa_way`` /
+    ``ao_way``: (h, i, j or k, amount) at the candidate waypoints of the active sets;
+    ``aa_cont`` / ``ao_cont``: (i, j or k, penetration) of the pairs colliding between
+    waypoints; ``cont_worst``: the largest between-waypoint amount over the near segments
+    (below TOL included; -inf where there are none).
+    """
+
+    dense: dict
+    aa_way: tuple
+    ao_way: tuple
+    aa_cont: tuple
+    ao_cont: tuple
+    cont_worst: float
+
+
+def _finite_plan(s: Scenario, P) -> tuple[np.ndarray, tuple[int, int] | None]:
+    """(P as floats, None) or (P, (agent, waypoint) of its first position that is non-finite or
+    beyond ``MAX_ABS_POSITION``); raises ``InputError`` on a wrong shape."""
+    from .errors import InputError
+
+    P = np.asarray(P, dtype=float)
+    n, H = s.n_agents, s.horizon
+    if P.shape != (n, H, 2):
+        raise InputError(f"trajectories: expected shape ({n}, {H}, 2), got {P.shape}")
+    bad = ~(np.abs(P) <= MAX_ABS_POSITION).all(axis=-1)
+    if bad.any():
+        return P, tuple(int(v[0]) for v in np.nonzero(bad))
+    return P, None
+
+
+def _evaluate(s: Scenario, P: np.ndarray, margins) -> _Evaluation:
+    """All constraints of a finite plan P (N, H, 2) with radii grown by ``margins``."""
+    R = waypoint_radii(s, margins)
+    dense = violation_amounts(s, P, pairs=False, margins=margins)
+    aa_way, aa_cont, aa_worst = _agent_pairs(s, P, R)
+    ao_way, ao_cont, ao_worst = _obstacle_pairs(s, P, R)
+    return _Evaluation(dense, aa_way, ao_way, aa_cont, ao_cont, max(aa_worst, ao_worst))
+
+
+def worst_violation(s: Scenario, P: np.ndarray, margins=None) -> float:
+    """The largest violation amount [m] of plan P (N, H, 2) over every constraint ``check``
+    evaluates, between waypoints included, with radii grown by ``margins`` (as
+    ``waypoint_radii``); at least 0. P is feasible exactly when this is <= TOL (``check``'s
+    ``feasible``). A position that is non-finite or beyond ``MAX_ABS_POSITION``, or an amount
+    that is not a number, gives ``inf``: such a plan is never feasible.
+    """
+    P, bad = _finite_plan(s, P)
+    if bad is not None:
+        return float("inf")
+    ev = _evaluate(s, P, margins)
+    vals = [_worst(v) for v in ev.dense.values()] + [_worst(ev.aa_way[3]), _worst(ev.ao_way[3])]
+    worst = max(max(vals, default=0.0), ev.cont_worst, 0.0)
+    return float("inf") if worst >= np.finfo(float).max else float(worst)
+
+
 def check(s: Scenario, P: np.ndarray, max_details: int = 10, *, margins=None) -> ConstraintReport:
     """Evaluate every DESIGN.md constraint and metric for one plan P (N, H, 2).
 
@@ -190,25 +249,20 @@ def check(s: Scenario, P: np.ndarray, max_details: int = 10, *, margins=None) ->
     """
     from .errors import InputError
 
-    P = np.asarray(P, dtype=float)
-    n, H = s.n_agents, s.horizon
-    if P.shape != (n, H, 2):
-        raise InputError(f"trajectories: expected shape ({n}, {H}, 2), got {P.shape}")
-    bad = ~(np.abs(P) <= MAX_ABS_POSITION).all(axis=-1)
-    if bad.any():
-        i, h = (int(v[0]) for v in np.nonzero(bad))
+    P, bad = _finite_plan(s, P)
+    if bad is not None:
+        i, h = bad
         raise InputError(f"trajectories: agent {i}: waypoint {h}: position {P[i, h].tolist()} is "
                          f"non-finite or beyond {MAX_ABS_POSITION:g} m")
-    R = waypoint_radii(s, margins)
-    dense = violation_amounts(s, P, pairs=False, margins=margins)
+    n, H = s.n_agents, s.horizon
+    ev = _evaluate(s, P, margins)
+    dense, aa_way, ao_way, aa_cont, ao_cont = ev.dense, ev.aa_way, ev.ao_way, ev.aa_cont, ev.ao_cont
     counts = {k: _violated(v) for k, v in dense.items()}
     totals = {k: int(v.size) for k, v in dense.items()}
     worst = [_worst(v) for v in dense.values()]
     problems = _dense_details(dense, np.flatnonzero(s.has_amax))
 
-    aa_way, aa_cont = _agent_pairs(s, P, R)
     counts["agent_agent"], totals["agent_agent"] = _violated(aa_way[3]), H * n * (n - 1) // 2
-    ao_way, ao_cont = _obstacle_pairs(s, P, R)
     counts["agent_obstacle"], totals["agent_obstacle"] = _violated(ao_way[3]), H * n * s.n_obstacles
     worst += [_worst(aa_way[3]), _worst(ao_way[3])]
     for h, i, j, amt in zip(*aa_way):
@@ -280,7 +334,8 @@ def _agent_pairs(s: Scenario, P: np.ndarray, R: np.ndarray):
 
     Returns (waypoint amounts (h, i, j, amount) over the candidate waypoints,
     continuous collisions (i, j, penetration) of the pairs whose closest approach over some
-    segment is more than TOL inside the radius sum).
+    segment is more than TOL inside the radius sum, the largest between-waypoint amount of
+    the near segments or -inf).
     """
     h, i, j = near_agent_pairs(P, R, 0.0)
     Rs = segment_radii(R)
@@ -294,16 +349,17 @@ def _agent_pairs(s: Scenario, P: np.ndarray, R: np.ndarray):
     with np.errstate(over="ignore", invalid="ignore"):
         way = (R[wi, wh] + R[wj, wh]) - np.linalg.norm(P[wi, wh] - P[wj, wh], axis=-1)
         dist, _ = closest_approach(P[i, h] - P[j, h], P[i, h + 1] - P[j, h + 1])
-    cont = _worst_per_pair(i, j, rsum - dist, s.n_agents)
-    return (wh, wi, wj, way), cont
+    pen = rsum - dist
+    return (wh, wi, wj, way), _worst_per_pair(i, j, pen, s.n_agents), _worst(pen) if pen.size else -np.inf
 
 
 def _obstacle_pairs(s: Scenario, P: np.ndarray, R: np.ndarray):
     """Agent-obstacle separation on the near segments for radii R (N, H): (waypoint amounts
-    (h, i, k, amount), continuous collisions (i, k, penetration)), as ``_agent_pairs``."""
+    (h, i, k, amount), continuous collisions (i, k, penetration), largest amount), as
+    ``_agent_pairs``."""
     z = np.zeros(0, int)
     if not s.n_obstacles:
-        return (z, z, z, np.zeros(0)), (z, z, np.zeros(0))
+        return (z, z, z, np.zeros(0)), (z, z, np.zeros(0)), -np.inf
     c, rho = s.obstacle_centers, s.obstacle_radii
     m = s.n_obstacles
     h, i, k = near_obstacle_pairs(P, R, c, rho, 0.0)
@@ -314,8 +370,8 @@ def _obstacle_pairs(s: Scenario, P: np.ndarray, R: np.ndarray):
     with np.errstate(over="ignore", invalid="ignore"):
         way = (R[wi, wh] + rho[wk]) - np.linalg.norm(P[wi, wh] - c[wk], axis=-1)
         dist, _ = closest_approach(P[i, h] - c[k], P[i, h + 1] - c[k])
-    cont = _worst_per_pair(i, k, (segment_radii(R)[i, h] + rho[k]) - dist, m)
-    return (wh, wi, wk, way), cont
+    pen = (segment_radii(R)[i, h] + rho[k]) - dist
+    return (wh, wi, wk, way), _worst_per_pair(i, k, pen, m), _worst(pen) if pen.size else -np.inf
 
 
 def _worst_per_pair(a: np.ndarray, b: np.ndarray, pen: np.ndarray, nb: int):

@@ -174,15 +174,94 @@ def test_check_agrees_with_the_dense_definition(seed, monkeypatch):
         assert len(r.details) == 10 and r.more > 0
 
 
-def test_check_refuses_a_non_finite_or_absurd_position():
+NON_FINITE = (np.nan, np.inf, -np.inf)
+
+
+def _three_agents():
+    """Three agents in lanes, far from each other and from the cylinder: a feasible plan."""
+    d = scenario_dict(obstacles=[{"center": [0.5, 0.9], "radius": 0.04}], agents=[
+        {"start": [0.1, y], "goal": [0.9, y], "radius": 0.04, "vmax": 0.8} for y in (0.2, 0.45, 0.7)])
+    s = Scenario.from_dict(d)
+    return s, s.straight_line()
+
+
+def _non_finite_cases():
+    """(agent, waypoint, coordinate, value) for every kind of position: start, interior and
+    goal waypoints, x and y, the first, a middle and the last agent, NaN, +inf and -inf."""
+    H = 21
+    for i in (0, 1, 2):
+        for h in (0, 1, 10, H - 2, H - 1):
+            for c in (0, 1):
+                for v in NON_FINITE:
+                    yield i, h, c, v
+
+
+def test_the_plan_of_the_non_finite_tests_is_feasible():
+    from pdmsim.constraints import worst_violation
+    from planners.projection.problem import Problem, certify
+
+    s, P = _three_agents()
+    assert check(s, P).feasible
+    assert worst_violation(s, P) == 0.0
+    assert certify(s, np.zeros(3), P) == (True, 0.0)
+    assert Problem(s, np.zeros(3)).verdict(P) == (True, 0.0)
+
+
+@pytest.mark.parametrize("i,h,c,v", list(_non_finite_cases()))
+def test_a_non_finite_position_is_never_feasible(i, h, c, v):
+    """check refuses it (InputError naming agent and waypoint); the referee's worst violation,
+    the projection's certificate and its cached verdict all say infeasible, by inf."""
+    from pdmsim.constraints import worst_violation
+    from pdmsim.errors import InputError
+    from planners.projection.problem import Problem, certify
+
+    s, P = _three_agents()
+    P[i, h, c] = v
+    with pytest.raises(InputError, match=f"agent {i}: waypoint {h}"):
+        check(s, P)
+    assert worst_violation(s, P) == np.inf
+    assert worst_violation(s, P, margins=np.full(3, 0.003)) == np.inf
+    assert certify(s, np.zeros(3), P) == (False, np.inf)
+    prob = Problem(s, np.zeros(3))
+    assert prob.verdict(P) == (False, np.inf)
+    P[i, h, c] = s.straight_line()[i, h, c]  # the verdict is per plan, not cached across plans
+    assert prob.verdict(P) == (True, 0.0)
+
+
+def test_check_refuses_an_absurd_position():
+    from pdmsim.constraints import worst_violation
     from pdmsim.errors import InputError
 
     s = scn(obstacles=[])
-    for bad in (np.nan, np.inf, 1e300):
-        P = s.straight_line()
-        P[1, 3, 0] = bad
-        with pytest.raises(InputError, match="agent 1: waypoint 3"):
-            check(s, P)
+    P = s.straight_line()
+    P[1, 3, 0] = 1e300
+    with pytest.raises(InputError, match="agent 1: waypoint 3"):
+        check(s, P)
+    assert worst_violation(s, P) == np.inf
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_certificate_and_check_are_one_referee(seed):
+    """certify's (feasible, worst) is check's verdict and the largest amount of the dense
+    definition, continuous time included, with and without margins."""
+    import pdmsim.constraints as C
+    from planners.projection.problem import certify
+
+    rng = np.random.default_rng(seed)
+    n, H = 6, 15
+    d = scenario_dict(horizon=H, obstacles=[{"center": [0.5, 0.5], "radius": 0.06}], agents=[
+        {"start": [0.1, 0.1 + 0.15 * k], "goal": [0.9, 0.9 - 0.15 * k], "radius": 0.03, "vmax": 1.5}
+        for k in range(n)])
+    s = Scenario.from_dict(d)
+    for noise in (0.0, 0.002, 0.03):
+        P = s.straight_line() + rng.normal(0, noise, (n, H, 2))
+        for m in (np.zeros(n), np.full(n, 0.01), rng.uniform(0, 0.02, (n, H))):
+            dense = C.violation_amounts(s, P, margins=m)
+            aa, ao = C.continuous_penetrations(s, P, margins=m)
+            expect = max(max(float(v.max()) for v in [*dense.values(), aa, ao] if v.size), 0.0)
+            ok, worst = certify(s, m, P)
+            assert worst == expect
+            assert ok == check(s, P, margins=m).feasible == (expect <= C.TOL)
 
 
 # ------------------------------------------------------------------ the acceleration family

@@ -58,14 +58,12 @@ def certify(scn: Scenario, margins: np.ndarray, P: np.ndarray) -> tuple[bool, fl
     """(feasible with radii inflated by ``margins`` (N,) or (N, H) >= 0, worst violation [m])
     for P (N, H, 2).
 
-    The referee's definition (``check(scn, P, margins=margins)``): feasible when no constraint,
-    continuous time included, fails by more than TOL. Inflating radii only tightens
-    constraints, so this implies the plain check.
+    The referee's own definition (``pdmsim.constraints.worst_violation``, which ``check``
+    shares): feasible when no constraint, continuous time included, fails by more than TOL.
+    Inflating radii only tightens constraints, so this implies the plain check. A plan with
+    a non-finite position is (False, inf).
     """
-    amounts = C.violation_amounts(scn, P, margins=margins)
-    aa, ao = C.continuous_penetrations(scn, P, margins=margins)
-    vals = [float(v.max()) for v in list(amounts.values()) + [aa, ao] if v.size]
-    worst = max(max(vals, default=0.0), 0.0)
+    worst = C.worst_violation(scn, P, margins=margins)
     return worst <= C.TOL, worst
 
 
@@ -109,7 +107,8 @@ class Problem:
         """``certify(scn, margins, P)`` for a plan P (N, H, 2) [m], remembered for the last few
         plans: the solver's last certified iterate is the plan ``project`` returns, so the
         final check is a lookup (a third of a real-time re-projection's checks)."""
-        key = P.tobytes()
+        P = np.asarray(P, dtype=float)
+        key = (P.shape, P.tobytes())
         if key not in self._verdicts:
             self._verdicts[key] = certify(self.scn, self.margins, P)
             while len(self._verdicts) > 8:
