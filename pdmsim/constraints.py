@@ -4,39 +4,26 @@ A plan ``P`` has shape (N, H, 2); batched functions accept (..., N, H, 2). A vio
 *amount* is how far a constraint fails, in metres (<= 0 when it holds); a constraint is
 violated when its amount exceeds ``TOL``. Between waypoints each agent moves in a straight
 line at constant speed, so the relative motion of two agents over one segment is a segment
-too, and the closest approach is a point-to-segment distance.
+too, and the closest approach is a point-to-segment distance; against boxes and moving
+cylinders the exact minimum is in ``pdmsim.obstacle_rows``.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from . import active_sets
+from .active_sets import near_agent_pairs, near_obstacle_pairs, pair_indices  # noqa: F401 (part of this API)
+from .geometry import closest_approach  # noqa: F401 (part of this API)
+from .obstacle_rows import (dense_obstacle_amounts, dense_obstacle_penetrations, obstacle_pairs,
+                            worst_per_pair)
 from .scenario import Scenario
 
 TOL = 1e-6  # metres
-DENSE_PAIRS = 20_000  # segment pairs tested all at once (active sets, free-path tests); a KD-tree above
+DENSE_PAIRS = active_sets.DENSE_PAIRS  # (the threshold lives in ``active_sets``)
 KINDS = ("endpoints", "velocity", "agent_agent", "agent_obstacle", "workspace", "acceleration")
 # "acceleration" is present only where some agent carries amax (DESIGN.md)
-
-
-def closest_approach(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum of ``|a + t (b - a)|`` over t in [0, 1].
-
-    ``a``, ``b``: (..., 2) relative positions at the two ends of a segment.
-    Returns (distance (...,), t (...,)).
-    """
-    d = b - a
-    dd = np.einsum("...k,...k->...", d, d)
-    t = np.clip(-np.einsum("...k,...k->...", a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
-    t = np.where(dd > 0, t, 0.0)
-    return np.linalg.norm(a + t[..., None] * d, axis=-1), t
-
-
-def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(P,), (P,) agent indices i < j of all N(N-1)/2 pairs, in ``np.triu_indices`` order."""
-    return np.triu_indices(n, 1)
 
 
 def waypoint_radii(s: Scenario, margins=None) -> np.ndarray:
@@ -67,7 +54,8 @@ def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True, margins=No
     """Per-constraint violation amounts [m] for plans P (..., N, H, 2).
 
     Shapes: endpoints (..., N, 2) [start, goal]; velocity (..., N, H-1);
-    agent_agent (..., H, N(N-1)/2); agent_obstacle (..., N, H, M); workspace (..., N, H);
+    agent_agent (..., H, N(N-1)/2); agent_obstacle (..., N, H, M_all) (every obstacle kind, by its index in the file);
+    workspace (..., N, H);
     and, only when some agent carries amax, acceleration (..., N_a, H) for those N_a agents
     (``accel_excess``). ``pairs=False`` leaves out the two separation kinds, whose dense arrays grow as N^2 H
     and N H M (``check`` evaluates those on the active sets instead). ``margins`` as
@@ -89,11 +77,7 @@ def violation_amounts(s: Scenario, P: np.ndarray, pairs: bool = True, margins=No
     i, j = pair_indices(s.n_agents)
     dij = np.linalg.norm(P[..., i, :, :] - P[..., j, :, :], axis=-1)  # (..., P, H)
     aa = np.swapaxes((R[i] + R[j]) - dij, -1, -2)
-    if s.n_obstacles:
-        dio = np.linalg.norm(P[..., :, :, None, :] - s.obstacle_centers, axis=-1)
-        ao = (R[:, :, None] + s.obstacle_radii) - dio
-    else:
-        ao = np.zeros(P.shape[:-1] + (0,))
+    ao = dense_obstacle_amounts(s, P, R)
     return {"endpoints": ends, "velocity": vel, "agent_agent": aa, "agent_obstacle": ao, **out}
 
 
@@ -119,7 +103,7 @@ def speed_excess(s: Scenario, P: np.ndarray) -> np.ndarray:
 def continuous_penetrations(s: Scenario, P: np.ndarray, margins=None) -> tuple[np.ndarray, np.ndarray]:
     """Worst penetration [m] over the straight-line motion between waypoints.
 
-    Returns (agent pairs (..., N(N-1)/2) in ``pair_indices`` order, agent-obstacle (..., N, M)):
+    Returns (agent pairs (..., N(N-1)/2) in ``pair_indices`` order, agent-obstacle (..., N, M_all) by the file's obstacle index):
     radius sum minus the closest approach, worst over all segments, waypoints included. With
     ``margins`` (as ``waypoint_radii``) a segment keeps its ``segment_radii``.
     """
@@ -129,12 +113,7 @@ def continuous_penetrations(s: Scenario, P: np.ndarray, margins=None) -> tuple[n
     rel = P[..., i, :, :] - P[..., j, :, :]  # (..., P, H, 2)
     dist, _ = closest_approach(rel[..., :-1, :], rel[..., 1:, :])
     aa = ((Rs[i] + Rs[j]) - dist).max(axis=-1, initial=-np.inf)
-    if s.n_obstacles:
-        relo = P[..., :, :, None, :] - s.obstacle_centers  # (..., N, H, M, 2)
-        do, _ = closest_approach(relo[..., :-1, :, :], relo[..., 1:, :, :])
-        ao = ((Rs[:, :, None] + s.obstacle_radii) - do).max(axis=-2)
-    else:
-        ao = np.zeros(P.shape[:-3] + (s.n_agents, 0))
+    ao = dense_obstacle_penetrations(s, P, Rs)
     return aa, ao
 
 
@@ -212,7 +191,7 @@ def _evaluate(s: Scenario, P: np.ndarray, margins) -> _Evaluation:
     R = waypoint_radii(s, margins)
     dense = violation_amounts(s, P, pairs=False, margins=margins)
     aa_way, aa_cont, aa_worst = _agent_pairs(s, P, R)
-    ao_way, ao_cont, ao_worst = _obstacle_pairs(s, P, R)
+    ao_way, ao_cont, ao_worst = obstacle_pairs(s, P, R, TOL)
     return _Evaluation(dense, aa_way, ao_way, aa_cont, ao_cont, max(aa_worst, ao_worst))
 
 
@@ -234,6 +213,9 @@ def worst_violation(s: Scenario, P: np.ndarray, margins=None) -> float:
 
 def check(s: Scenario, P: np.ndarray, max_details: int = 10, *, margins=None) -> ConstraintReport:
     """Evaluate every DESIGN.md constraint and metric for one plan P (N, H, 2).
+
+    Obstacles of every kind (static and moving cylinders, boxes) are agent-obstacle rows,
+    numbered as in the scenario file (``pdmsim.obstacle_rows``).
 
     ``margins``: None (the DESIGN.md referee), (N,) or (N, H) [m] (``pdmsim.margins``): each
     radius grows by its margin at each waypoint, and between waypoints h and h+1 by the
@@ -263,7 +245,7 @@ def check(s: Scenario, P: np.ndarray, max_details: int = 10, *, margins=None) ->
     problems = _dense_details(dense, np.flatnonzero(s.has_amax))
 
     counts["agent_agent"], totals["agent_agent"] = _violated(aa_way[3]), H * n * (n - 1) // 2
-    counts["agent_obstacle"], totals["agent_obstacle"] = _violated(ao_way[3]), H * n * s.n_obstacles
+    counts["agent_obstacle"], totals["agent_obstacle"] = _violated(ao_way[3]), H * n * s.n_all_obstacles
     worst += [_worst(aa_way[3]), _worst(ao_way[3])]
     for h, i, j, amt in zip(*aa_way):
         if _bad(amt):
@@ -350,120 +332,4 @@ def _agent_pairs(s: Scenario, P: np.ndarray, R: np.ndarray):
         way = (R[wi, wh] + R[wj, wh]) - np.linalg.norm(P[wi, wh] - P[wj, wh], axis=-1)
         dist, _ = closest_approach(P[i, h] - P[j, h], P[i, h + 1] - P[j, h + 1])
     pen = rsum - dist
-    return (wh, wi, wj, way), _worst_per_pair(i, j, pen, s.n_agents), _worst(pen) if pen.size else -np.inf
-
-
-def _obstacle_pairs(s: Scenario, P: np.ndarray, R: np.ndarray):
-    """Agent-obstacle separation on the near segments for radii R (N, H): (waypoint amounts
-    (h, i, k, amount), continuous collisions (i, k, penetration), largest amount), as
-    ``_agent_pairs``."""
-    z = np.zeros(0, int)
-    if not s.n_obstacles:
-        return (z, z, z, np.zeros(0)), (z, z, np.zeros(0)), -np.inf
-    c, rho = s.obstacle_centers, s.obstacle_radii
-    m = s.n_obstacles
-    h, i, k = near_obstacle_pairs(P, R, c, rho, 0.0)
-    key = np.unique((np.concatenate([h, h + 1]) * s.n_agents + np.concatenate([i, i])) * m
-                    + np.concatenate([k, k]))
-    wh, rest = np.divmod(key, s.n_agents * m)
-    wi, wk = np.divmod(rest, m)
-    with np.errstate(over="ignore", invalid="ignore"):
-        way = (R[wi, wh] + rho[wk]) - np.linalg.norm(P[wi, wh] - c[wk], axis=-1)
-        dist, _ = closest_approach(P[i, h] - c[k], P[i, h + 1] - c[k])
-    pen = (segment_radii(R)[i, h] + rho[k]) - dist
-    return (wh, wi, wk, way), _worst_per_pair(i, k, pen, m), _worst(pen) if pen.size else -np.inf
-
-
-def _worst_per_pair(a: np.ndarray, b: np.ndarray, pen: np.ndarray, nb: int):
-    """(a, b, worst penetration) of each pair (a, b) with a segment penetrating beyond TOL."""
-    hit = ~(pen <= TOL)
-    a, b, pen = a[hit], b[hit], np.nan_to_num(pen[hit], nan=np.finfo(float).max)
-    key = a * nb + b
-    uniq, inv = np.unique(key, return_inverse=True)
-    worst = np.full(len(uniq), -np.inf)
-    np.maximum.at(worst, inv, pen)
-    ua, ub = np.divmod(uniq, nb)
-    return ua, ub, worst
-
-
-# ------------------------------------------------------------- active sets
-
-
-def near_agent_pairs(P: np.ndarray, radii: np.ndarray, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Segments where two agents come within ``margin`` of touching.
-
-    P (N, H, 2); radii (N,) or (N, H) per waypoint. Returns (h, i, j), each (K,), i < j: over
-    segment h -> h+1 the closest approach of agents i and j is below r_i + r_j + margin, each
-    radius the larger of its values at waypoints h and h+1 (``_reach_radii``). Cost follows
-    the number of near pairs (one KD-tree over segment midpoints), not N^2.
-    """
-    P = np.asarray(P, dtype=float)
-    n, H, _ = P.shape
-    if n < 2 or H < 2:
-        return (np.zeros(0, int),) * 3
-    rs = _reach_radii(radii, H)  # (N, H-1)
-    if n * (n - 1) // 2 * (H - 1) <= DENSE_PAIRS:  # few pairs: all at once beats a tree
-        ii, jj = pair_indices(n)
-        dist, _ = closest_approach(P[ii, :-1] - P[jj, :-1], P[ii, 1:] - P[jj, 1:])  # (pairs, H-1)
-        p, h = np.nonzero(dist < rs[ii] + rs[jj] + margin)
-        order = np.lexsort((p, h))  # by h, then (i, j) in triu order: as the tree branch sorts
-        return h[order], ii[p[order]], jj[p[order]]
-    mid = 0.5 * (P[:, 1:] + P[:, :-1])  # (N, H-1, 2)
-    half = 0.5 * np.linalg.norm(P[:, 1:] - P[:, :-1], axis=-1)
-    reach = 2 * rs.max() + margin + 2 * half.max()
-    # Segments of different h are kept apart by a third coordinate larger than the reach.
-    pts = np.concatenate([mid.transpose(1, 0, 2).reshape(-1, 2),
-                          np.repeat(np.arange(H - 1) * 4.0 * (reach + 1.0), n)[:, None]], axis=1)
-    cand = cKDTree(pts).query_pairs(reach, output_type="ndarray")
-    if len(cand) == 0:
-        return (np.zeros(0, int),) * 3
-    h, a = np.divmod(cand[:, 0], n)
-    b = cand[:, 1] % n
-    i, j = np.minimum(a, b), np.maximum(a, b)
-    rel0 = P[i, h] - P[j, h]
-    rel1 = P[i, h + 1] - P[j, h + 1]
-    dist, _ = closest_approach(rel0, rel1)
-    keep = dist < rs[i, h] + rs[j, h] + margin
-    order = np.lexsort((j[keep], i[keep], h[keep]))
-    return h[keep][order], i[keep][order], j[keep][order]
-
-
-def near_obstacle_pairs(P: np.ndarray, radii: np.ndarray, centers: np.ndarray, orad: np.ndarray,
-                        margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Segments where an agent comes within ``margin`` of an obstacle.
-
-    Returns (h, i, k), each (K,): over segment h -> h+1 agent i's closest approach to
-    obstacle k is below r_i + rho_k + margin; radii (N,) or (N, H) as ``near_agent_pairs``.
-    """
-    P = np.asarray(P, dtype=float)
-    n, H, _ = P.shape
-    if len(orad) == 0 or H < 2:
-        return (np.zeros(0, int),) * 3
-    rs = _reach_radii(radii, H)  # (N, H-1)
-    if n * (H - 1) * len(orad) <= DENSE_PAIRS:
-        dist, _ = closest_approach(P[:, :-1, None] - centers, P[:, 1:, None] - centers)  # (N, H-1, M)
-        i, h, k = np.nonzero(dist < rs[:, :, None] + orad + margin)
-        return h, i, k
-    mid = 0.5 * (P[:, 1:] + P[:, :-1]).reshape(-1, 2)
-    half = 0.5 * np.linalg.norm(P[:, 1:] - P[:, :-1], axis=-1).reshape(-1)
-    rad = rs.reshape(-1) + orad.max() + margin + half
-    hits = cKDTree(centers).query_ball_point(mid, rad)
-    counts = np.fromiter((len(x) for x in hits), int, len(hits))
-    if counts.sum() == 0:
-        return (np.zeros(0, int),) * 3
-    seg = np.repeat(np.arange(len(hits)), counts)
-    k = np.fromiter((kk for x in hits for kk in x), int, counts.sum())
-    i, h = np.divmod(seg, H - 1)
-    dist, _ = closest_approach(P[i, h] - centers[k], P[i, h + 1] - centers[k])
-    keep = dist < rs[i, h] + orad[k] + margin
-    return h[keep], i[keep], k[keep]
-
-
-def _reach_radii(radii: np.ndarray, H: int) -> np.ndarray:
-    """(N, H-1): each segment's radius for the active-set queries, from radii (N,) or (N, H):
-    the larger of its two waypoints' (a superset of both the waypoint and the between-waypoint
-    tests, which use each waypoint's own and the smaller radius)."""
-    radii = np.asarray(radii, dtype=float)
-    if radii.ndim == 1:
-        return np.broadcast_to(radii[:, None], (len(radii), H - 1))
-    return np.maximum(radii[:, :-1], radii[:, 1:])
+    return (wh, wi, wj, way), worst_per_pair(i, j, pen, s.n_agents, TOL), _worst(pen) if pen.size else -np.inf

@@ -7,8 +7,21 @@ Units are metres and seconds. Arrays, N agents and M obstacles:
 - ``radii``, ``vmax``    (N,)    disc radius [m], maximum speed [m/s]
 - ``amax``               (N,)    acceleration limit [m/s^2]; ``inf`` for an agent without one
                                  (the optional ``amax`` key: absent means unlimited, as in the paper)
-- ``obstacle_centers``   (M, 2)
+- ``obstacle_centers``   (M, 2)  the static cylinders
 - ``obstacle_radii``     (M,)
+- ``boxes``              (B, 5)  solid rotated rectangles ``[cx, cy, w, h, angle]`` [m, rad]
+- ``mover_radii``        (Mm,)   moving cylinders: radius, and ``mover_paths`` Mm arrays
+                                 (K, 3) of ``[t, x, y]`` (``pdmsim.geometry``)
+- ``cylinder_ids``, ``box_ids``, ``mover_ids``: each obstacle's index in the file's
+  ``obstacles`` list, the number every message and the MuJoCo world use (``obstacle_ids``)
+
+``n_obstacles`` counts the static cylinders only (what ``obstacle_centers`` holds);
+``n_all_obstacles`` counts every kind. A planner that handles only cylinders calls
+``require_obstacle_kinds`` first.
+
+In the file an obstacle without ``shape`` (or with ``"shape": "cylinder"``) is a cylinder,
+moving when it has a ``path``: its ``center`` is where it starts, and must equal the path's
+first point (times are >= 0, so it rests there from t = 0 until the first time).
 """
 from __future__ import annotations
 
@@ -20,6 +33,7 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import read_json, write_json_atomic
+from .geometry import box_signed_distance, mover_positions
 
 FORMAT = "pdmsim.scenario/1"
 TOL = 1e-6  # metres; the same tolerance as the constraint check
@@ -32,11 +46,15 @@ MAX_HORIZON = 10_000     # waypoints
 MAX_AGENTS = 1_000
 MAX_OBSTACLES = 500       # the prioritized planner's roadmap takes about 3 s at 500 small cylinders
 MAX_SCALE = 1e4          # workspace extent over the smallest radius, and over the smallest vmax*dt
+MAX_PATH_POINTS = 1_000  # points of one moving cylinder's path
 
 _TOP_KEYS = {"format", "name", "family", "workspace", "horizon", "dt", "agents", "obstacles"}
 _AGENT_KEYS = {"start", "goal", "radius", "vmax"}
 _AGENT_OPTIONAL = {"amax"}
 _OBSTACLE_KEYS = {"center", "radius"}
+_CYLINDER_OPTIONAL = {"shape", "path"}
+_BOX_KEYS = {"shape", "center", "size"}
+_BOX_OPTIONAL = {"angle"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,12 +71,58 @@ class Scenario:
     obstacle_centers: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     obstacle_radii: np.ndarray = field(default_factory=lambda: np.zeros((0,)))
     amax: np.ndarray | None = None  # (N,); None: no agent has a limit (all inf)
+    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    mover_radii: np.ndarray = field(default_factory=lambda: np.zeros((0,)))
+    mover_paths: tuple = ()
+    cylinder_ids: np.ndarray | None = None  # (M,); None: 0 .. M-1, then the boxes, then the movers
+    box_ids: np.ndarray | None = None
+    mover_ids: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.starts)
         a = np.full(n, np.inf) if self.amax is None else np.broadcast_to(
             np.asarray(self.amax, dtype=float), (n,)).copy()
         object.__setattr__(self, "amax", a)
+        object.__setattr__(self, "boxes", np.asarray(self.boxes, dtype=float).reshape(-1, 5))
+        object.__setattr__(self, "mover_radii", np.asarray(self.mover_radii, dtype=float).reshape(-1))
+        object.__setattr__(self, "mover_paths", tuple(np.asarray(p, dtype=float).reshape(-1, 3)
+                                                      for p in self.mover_paths))
+        if len(self.mover_paths) != len(self.mover_radii):
+            raise ValueError("mover_paths and mover_radii differ in length")
+        counts = (len(self.obstacle_radii), len(self.boxes), len(self.mover_radii))
+        start = np.cumsum((0,) + counts)
+        cylinders_only = counts[1] == counts[2] == 0  # numbering is 0 .. M-1 (a copy may change M)
+        for k, name in enumerate(("cylinder_ids", "box_ids", "mover_ids")):
+            v = getattr(self, name)
+            v = (np.arange(start[k], start[k + 1]) if v is None or cylinders_only
+                 else np.asarray(v, dtype=np.int64).reshape(-1))
+            object.__setattr__(self, name, v)
+        ids = np.concatenate([self.cylinder_ids, self.box_ids, self.mover_ids])
+        if not np.array_equal(np.sort(ids), np.arange(start[-1])):
+            raise ValueError("cylinder_ids, box_ids and mover_ids must number the obstacles 0 .. M-1 once each")
+
+    @property
+    def n_boxes(self) -> int:
+        return len(self.boxes)
+
+    @property
+    def n_movers(self) -> int:
+        return len(self.mover_radii)
+
+    @property
+    def n_all_obstacles(self) -> int:
+        """Every obstacle: static cylinders, boxes and moving cylinders."""
+        return self.n_obstacles + self.n_boxes + self.n_movers
+
+    @property
+    def obstacle_ids(self) -> np.ndarray:
+        """(M_all,) the file's obstacle index of cylinders, then boxes, then movers (the order
+        the referee and the MuJoCo world enumerate them in)."""
+        return np.concatenate([self.cylinder_ids, self.box_ids, self.mover_ids])
+
+    def mover_centers(self, t) -> np.ndarray:
+        """(T, Mm, 2) the moving cylinders' centres at times t (T,) [s] from the plan's start."""
+        return mover_positions(self.mover_paths, t)
 
     @property
     def has_amax(self) -> np.ndarray:
@@ -102,11 +166,19 @@ class Scenario:
                  **({"amax": float(a)} if math.isfinite(a) else {})}
                 for s, g, r, v, a in zip(self.starts, self.goals, self.radii, self.vmax, self.amax)
             ],
-            "obstacles": [
-                {"center": c.tolist(), "radius": float(r)}
-                for c, r in zip(self.obstacle_centers, self.obstacle_radii)
-            ],
+            "obstacles": self._obstacles_json(),
         }
+
+    def _obstacles_json(self) -> list:
+        """The ``obstacles`` list, each at its index (``obstacle_ids``)."""
+        out = [None] * self.n_all_obstacles
+        for k, c, r in zip(self.cylinder_ids, self.obstacle_centers, self.obstacle_radii):
+            out[k] = {"center": c.tolist(), "radius": float(r)}
+        for k, b in zip(self.box_ids, self.boxes):
+            out[k] = {"shape": "box", "center": b[:2].tolist(), "size": b[2:4].tolist(), "angle": float(b[4])}
+        for k, r, p in zip(self.mover_ids, self.mover_radii, self.mover_paths):
+            out[k] = {"center": p[0, 1:].tolist(), "radius": float(r), "path": p.tolist()}
+        return out
 
     @classmethod
     def from_dict(cls, d, source: str = "scenario") -> "Scenario":
@@ -205,21 +277,96 @@ def _parse(d, src: str) -> Scenario:
         raise InputError(f"{src}: obstacles: expected a list")
     if len(d["obstacles"]) > MAX_OBSTACLES:
         raise InputError(f"{src}: obstacles: {len(d['obstacles'])} obstacles, more than the limit {MAX_OBSTACLES}")
-    centers, orad = [], []
+    obs = {"cylinder": ([], []), "box": ([], []), "mover": ([], [], [])}  # ids, data (, paths)
     for k, o in enumerate(d["obstacles"]):
-        w = f"{src}: obstacle {k}"
-        check_keys(o, _OBSTACLE_KEYS, w)
-        centers.append(_point(o["center"], f"{w}: center"))
-        orad.append(_positive(o["radius"], f"{w}: radius"))
+        kind, data = _obstacle(o, f"{src}: obstacle {k}")
+        obs[kind][0].append(k)
+        if kind == "mover":
+            obs[kind][1].append(data[0])
+            obs[kind][2].append(data[1])
+        else:
+            obs[kind][1].append(data)
+    cyl = np.array(obs["cylinder"][1]).reshape(-1, 3)
 
     scn = Scenario(
         name=d["name"], family=d["family"], workspace=workspace, horizon=h, dt=dt,
         starts=np.array(starts), goals=np.array(goals), radii=np.array(radii), vmax=np.array(vmax),
-        obstacle_centers=np.array(centers).reshape(-1, 2), obstacle_radii=np.array(orad),
-        amax=np.array(amax),
+        obstacle_centers=cyl[:, :2], obstacle_radii=cyl[:, 2], amax=np.array(amax),
+        boxes=np.array(obs["box"][1]).reshape(-1, 5), mover_radii=np.array(obs["mover"][1]),
+        mover_paths=tuple(obs["mover"][2]), cylinder_ids=np.array(obs["cylinder"][0], dtype=np.int64),
+        box_ids=np.array(obs["box"][0], dtype=np.int64), mover_ids=np.array(obs["mover"][0], dtype=np.int64),
     )
     _check_geometry(scn, src)
     return scn
+
+
+def _obstacle(o, w: str):
+    """("cylinder", [x, y, r]), ("box", [cx, cy, w, h, angle]) or ("mover", (r, path (K, 3)))
+    of one obstacle object; ``w`` names it ("file: obstacle k") in every refusal."""
+    if not isinstance(o, dict):
+        raise InputError(f"{w}: expected an object")
+    shape = o.get("shape", "cylinder")
+    if shape not in ("cylinder", "box"):
+        raise InputError(f"{w}: shape: expected 'cylinder' or 'box', got {shape!r}")
+    if shape == "box":
+        check_keys(o, _BOX_KEYS, w, _BOX_OPTIONAL)
+        c = _point(o["center"], f"{w}: center")
+        size = o["size"]
+        if not isinstance(size, (list, tuple)) or len(size) != 2:
+            raise InputError(f"{w}: size: expected [w, h]")
+        wh = [_positive(v, f"{w}: size") for v in size]
+        angle = _number(o.get("angle", 0.0), f"{w}: angle")
+        return "box", [c[0], c[1], wh[0], wh[1], angle]
+    check_keys(o, _OBSTACLE_KEYS, w, _CYLINDER_OPTIONAL)
+    c = _point(o["center"], f"{w}: center")
+    r = _positive(o["radius"], f"{w}: radius")
+    if "path" not in o:
+        return "cylinder", [c[0], c[1], r]
+    path = o["path"]
+    if not isinstance(path, list) or not path:
+        raise InputError(f"{w}: path: expected a non-empty list of [t, x, y]")
+    if len(path) > MAX_PATH_POINTS:
+        raise InputError(f"{w}: path: {len(path)} points, more than the limit {MAX_PATH_POINTS}")
+    pts = []
+    for q, pt in enumerate(path):
+        if not isinstance(pt, (list, tuple)) or len(pt) != 3:
+            raise InputError(f"{w}: path: point {q}: expected [t, x, y]")
+        pts.append([_number(v, f"{w}: path: point {q}") for v in pt])
+    pts = np.array(pts)
+    if pts[0, 0] < 0:
+        raise InputError(f"{w}: path: point 0: time {pts[0, 0]:g} s is before the plan's start (t >= 0)")
+    back = np.flatnonzero(np.diff(pts[:, 0]) <= 0)
+    if back.size:
+        q = int(back[0]) + 1
+        raise InputError(f"{w}: path: point {q}: times must increase, got {pts[q, 0]:g} s after {pts[q - 1, 0]:g} s")
+    if np.linalg.norm(c - pts[0, 1:]) > TOL:
+        raise InputError(f"{w}: center: {c.tolist()} must equal the path's first point "
+                         f"{pts[0, 1:].tolist()} (where the cylinder starts)")
+    return "mover", (r, pts)
+
+
+def require_obstacle_kinds(s: Scenario, who: str, *, boxes: bool = False, movers: bool = False) -> None:
+    """Refuse (``InputError``: exit 2, one line) a scenario with boxes or moving cylinders
+    when ``who`` (a planner's name) does not handle them (``boxes``, ``movers`` False):
+    a planner must not silently plan as if they were not there."""
+    if s.n_boxes and not boxes:
+        raise InputError(f"{who}: box obstacles are not supported yet (obstacle {int(s.box_ids[0])} is a box)")
+    if s.n_movers and not movers:
+        raise InputError(f"{who}: moving obstacles are not supported yet (obstacle {int(s.mover_ids[0])} moves)")
+
+
+def endpoint_gaps(s: Scenario, pts: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """((N, M_all) surface gaps [m] from discs of the agents' radii at pts (N, 2) to every
+    obstacle at time t [s] (negative: overlap), (M_all,) their file indices), columns in
+    ``obstacle_ids`` order."""
+    r = s.radii[:, None]
+    cols = [np.linalg.norm(pts[:, None] - s.obstacle_centers, axis=-1) - s.obstacle_radii - r]
+    if s.n_boxes:
+        cols.append(box_signed_distance(pts, s.boxes) - r)
+    if s.n_movers:
+        c = s.mover_centers([t])[0]
+        cols.append(np.linalg.norm(pts[:, None] - c, axis=-1) - s.mover_radii - r)
+    return np.concatenate(cols, axis=1), s.obstacle_ids
 
 
 def _check_scale(s: Scenario, src: str) -> None:
@@ -234,16 +381,19 @@ def _check_scale(s: Scenario, src: str) -> None:
 def _check_geometry(s: Scenario, src: str) -> None:
     _check_scale(s, src)
     lo, hi = s.workspace
-    for which, pts in (("start", s.starts), ("goal", s.goals)):
+    T = (s.horizon - 1) * s.dt
+    for which, pts, t in (("start", s.starts, 0.0), ("goal", s.goals, T)):
+        gaps, ids = endpoint_gaps(s, pts, t) if s.n_all_obstacles else (None, None)
         for i, p in enumerate(pts):
             r = s.radii[i]
             if np.any(p - r < lo - TOL) or np.any(p + r > hi + TOL):
                 raise InputError(f"{src}: agent {i}: {which} {p.tolist()} puts the disc outside the workspace")
-            if s.n_obstacles:
-                gap = np.linalg.norm(s.obstacle_centers - p, axis=1) - s.obstacle_radii - r
-                k = int(np.argmin(gap))
-                if gap[k] < -TOL:
-                    raise InputError(f"{src}: agent {i}: {which} overlaps obstacle {k}")
+            if gaps is not None:
+                deepest = int(np.argmin(gaps[i]))
+                if gaps[i, deepest] < -TOL:
+                    k = int(ids[deepest])
+                    when = f" at t = {t:g} s" if s.n_movers and k in set(s.mover_ids.tolist()) else ""
+                    raise InputError(f"{src}: agent {i}: {which} overlaps obstacle {k}{when}")
         d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) - (s.radii[:, None] + s.radii[None])
         iu, ju = np.triu_indices(len(pts), 1)
         bad = np.flatnonzero(d[iu, ju] < -TOL)

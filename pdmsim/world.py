@@ -60,7 +60,7 @@ from dm_control import mjcf
 
 from controllers.tracker import force_limit
 from .palette import agent_color  # noqa: F401  (re-exported: the world paints agents with it)
-from .scenario import Scenario
+from .scenario import Scenario, require_obstacle_kinds
 
 TIMESTEP = 0.002                 # s
 CLEARANCE_MARGIN = 0.05          # m: pairs closer than this are reported with their distance
@@ -175,6 +175,7 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     ``controllers.tracker.force_limit(mass, vmax, amax=amax)``, enough for the tracker to
     follow any plan that keeps the agent's limits (realistic where the agent carries amax).
     """
+    require_obstacle_kinds(scn, "simulate")  # boxes and moving cylinders: built in the next step
     n = scn.n_agents
     mass = agent_mass(scn.radii)
     flim = force_limit(mass, scn.vmax, amax=scn.amax) if fmax is None else np.broadcast_to(

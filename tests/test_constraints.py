@@ -125,6 +125,7 @@ def test_active_sets_match_brute_force():
 def test_active_set_queries_agree_between_the_dense_and_the_tree_branch(monkeypatch):
     """Small problems are tested all pairs at once, large ones through a KD-tree: same pairs."""
     import pdmsim.constraints as C
+    from pdmsim import active_sets
 
     rng = np.random.default_rng(5)
     n, H, M = 12, 30, 15
@@ -132,7 +133,7 @@ def test_active_set_queries_agree_between_the_dense_and_the_tree_branch(monkeypa
     radii, centers, orad = rng.uniform(0.02, 0.05, n), rng.uniform(0, 1, (M, 2)), rng.uniform(0.03, 0.08, M)
     out = {}
     for name, limit in (("dense", 10**9), ("tree", 0)):
-        monkeypatch.setattr(C, "DENSE_PAIRS", limit)
+        monkeypatch.setattr(active_sets, "DENSE_PAIRS", limit)
         out[name] = (C.near_agent_pairs(P, radii, 0.05), C.near_obstacle_pairs(P, radii, centers, orad, 0.05))
     (a_d, o_d), (a_t, o_t) = out["dense"], out["tree"]
     assert len(a_d[0]) > 10 and len(o_d[0]) > 10  # the case is not empty
@@ -147,6 +148,7 @@ def test_check_agrees_with_the_dense_definition(seed, monkeypatch):
     (every pair at every waypoint and segment) must give the same counts and worst amount,
     through both branches of the active-set queries."""
     import pdmsim.constraints as C
+    from pdmsim import active_sets
 
     rng = np.random.default_rng(seed)
     n, H, M = 9, 12, 6
@@ -162,7 +164,7 @@ def test_check_agrees_with_the_dense_definition(seed, monkeypatch):
     dense = C.violation_amounts(s, P)
     aa, ao = C.continuous_penetrations(s, P)
     for limit in (10**9, 0):
-        monkeypatch.setattr(C, "DENSE_PAIRS", limit)
+        monkeypatch.setattr(active_sets, "DENSE_PAIRS", limit)
         r = check(s, P)
         for kind, v in dense.items():
             assert r.violations[kind] == np.count_nonzero(v > C.TOL), kind

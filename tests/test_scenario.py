@@ -151,3 +151,113 @@ def test_refuses_a_goal_too_far_under_both_limits():
     Scenario.from_dict(_with_amax(2.0, 2.0))
     with pytest.raises(InputError, match="agent 0: amax: the goal is 0.8 m away, which takes at least 2.53 s"):
         Scenario.from_dict(_with_amax(0.5, None), source="s.json")
+
+
+# ---------------------------------------------------------------- boxes and moving cylinders
+
+BOX = {"shape": "box", "center": [0.5, 0.2], "size": [0.3, 0.05], "angle": 0.25}
+MOVER = {"center": [0.3, 0.85], "radius": 0.03, "path": [[0.0, 0.3, 0.85], [1.0, 0.7, 0.85], [1.5, 0.7, 0.9]]}
+
+
+def _obstacles(*obs):
+    return scenario_dict(obstacles=[{"center": [0.5, 0.85], "radius": 0.05}, *obs])
+
+
+def test_boxes_and_movers_round_trip_in_file_order(tmp_path):
+    s = Scenario.from_dict(_obstacles(MOVER, BOX))
+    assert (s.n_obstacles, s.n_boxes, s.n_movers, s.n_all_obstacles) == (1, 1, 1, 3)
+    assert s.cylinder_ids.tolist() == [0] and s.mover_ids.tolist() == [1] and s.box_ids.tolist() == [2]
+    np.testing.assert_allclose(s.boxes[0], [0.5, 0.2, 0.3, 0.05, 0.25])
+    save_scenario(s, tmp_path / "s.json")
+    d = json.loads((tmp_path / "s.json").read_text())
+    assert d["obstacles"][1]["path"] == MOVER["path"] and d["obstacles"][2]["shape"] == "box"
+    assert load_scenario(tmp_path / "s.json").to_dict() == s.to_dict()
+    # rests at the first point before t0, moves linearly, rests at the last after the last time
+    np.testing.assert_allclose(s.mover_centers([0.0, 0.5, 1.25, 9.0])[:, 0],
+                               [[0.3, 0.85], [0.5, 0.85], [0.7, 0.875], [0.7, 0.9]])
+    # the angle defaults to 0; "shape": "cylinder" is a cylinder
+    s2 = Scenario.from_dict(_obstacles({k: v for k, v in BOX.items() if k != "angle"},
+                                       {"shape": "cylinder", "center": [0.2, 0.2], "radius": 0.02}))
+    assert s2.boxes[0, 4] == 0.0 and s2.n_obstacles == 2 and s2.cylinder_ids.tolist() == [0, 2]
+
+
+def test_old_scenarios_read_as_before():
+    s = Scenario.from_dict(scenario_dict())
+    assert s.n_boxes == 0 and s.n_movers == 0 and s.obstacle_ids.tolist() == [0]
+    assert s.to_dict() == scenario_dict()
+
+
+def _box(**over):
+    return _obstacles({**BOX, **over})
+
+
+def _mover(**over):
+    return _obstacles({**MOVER, **over})
+
+
+BAD_SHAPES = [
+    ("zero width", _box(size=[0.0, 0.1]), "obstacle 1: size: must be positive"),
+    ("negative height", _box(size=[0.1, -0.1]), "obstacle 1: size: must be positive"),
+    ("size of one", _box(size=[0.1]), "obstacle 1: size: expected [w, h]"),
+    ("box with radius", _box(radius=0.1), "obstacle 1: unknown key 'radius'"),
+    ("box with path", _box(path=[[0, 0.5, 0.2]]), "obstacle 1: unknown key 'path'"),
+    ("box without size", _obstacles({"shape": "box", "center": [0.5, 0.2]}), "obstacle 1: missing key 'size'"),
+    ("string angle", _box(angle="0.1"), "obstacle 1: angle: expected a number"),
+    ("unknown shape", _box(shape="triangle"), "obstacle 1: shape: expected 'cylinder' or 'box'"),
+    ("equal times", _mover(path=[[0.0, 0.3, 0.85], [0.0, 0.5, 0.85]]),
+     "obstacle 1: path: point 1: times must increase"),
+    ("decreasing times", _mover(path=[[0.0, 0.3, 0.85], [1.0, 0.5, 0.85], [0.5, 0.5, 0.8]]),
+     "obstacle 1: path: point 2: times must increase"),
+    ("negative time", _mover(path=[[-1.0, 0.3, 0.85]]), "obstacle 1: path: point 0: time -1 s is before"),
+    ("center off the path", _mover(center=[0.31, 0.85]), "obstacle 1: center: [0.31, 0.85] must equal the path's first point"),
+    ("empty path", _mover(path=[]), "obstacle 1: path: expected a non-empty list"),
+    ("short point", _mover(path=[[0.0, 0.3]]), "obstacle 1: path: point 0: expected [t, x, y]"),
+    ("string in path", _mover(path=[[0.0, "0.3", 0.85]]), "obstacle 1: path: point 0: expected a number"),
+    ("long path", _mover(path=[[0.001 * k, 0.3, 0.85] for k in range(1001)]), "more than the limit 1000"),
+    ("start in a box", _box(center=[0.1, 0.45], angle=0.0), "agent 0: start overlaps obstacle 1"),
+    ("goal in a box", {**_box(center=[0.1, 0.25], size=[0.05, 0.05]),
+                       "agents": [scenario_dict()["agents"][0], {**scenario_dict()["agents"][1], "goal": [0.1, 0.3]}]},
+     "agent 1: goal overlaps obstacle 1"),
+    ("start in a mover at t = 0", _mover(center=[0.1, 0.55], path=[[0.0, 0.1, 0.55], [1.0, 0.5, 0.85]]),
+     "agent 0: start overlaps obstacle 1 at t = 0 s"),
+    ("goal in a mover at the end", _mover(path=[[0.0, 0.3, 0.85], [1.5, 0.9, 0.53]]),
+     "agent 0: goal overlaps obstacle 1 at t = 2 s"),
+]
+
+
+@pytest.mark.parametrize("label,d,needle", BAD_SHAPES, ids=[b[0] for b in BAD_SHAPES])
+def test_refuses_bad_boxes_and_movers(label, d, needle):
+    with pytest.raises(InputError) as err:
+        Scenario.from_dict(d, source="s.json")
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith("s.json: ")
+    assert needle in msg
+
+
+def test_refuses_nan_in_a_box_and_a_path(write_json):
+    nan = float("nan")
+    for obs, field in ((_box(angle=nan), "angle"), (_box(size=[0.1, nan]), "size"),
+                       (_mover(path=[[0.0, 0.3, 0.85], [nan, 0.5, 0.85]]), "path: point 1")):
+        with pytest.raises(InputError, match=f"obstacle 1: {field}: non-finite"):
+            Scenario.from_dict(obs)
+        with pytest.raises(InputError, match="non-finite"):   # the file reader refuses NaN first
+            load_scenario(write_json(json.dumps(obs).replace("NaN", "NaN")))
+
+
+def test_a_mover_that_passes_through_a_start_later_is_valid():
+    """Only t = 0 (starts) and the end (goals) are validated: the rest is the planner's job."""
+    s = Scenario.from_dict(_mover(path=[[0.0, 0.3, 0.85], [0.5, 0.1, 0.5], [1.0, 0.3, 0.85]]))
+    assert s.n_movers == 1
+
+
+def test_planners_without_support_refuse_boxes_and_movers():
+    from pdmsim.scenario import require_obstacle_kinds
+
+    plain = Scenario.from_dict(scenario_dict())
+    require_obstacle_kinds(plain, "pp")      # cylinders: nothing to refuse
+    with pytest.raises(InputError, match=r"^pp: box obstacles are not supported yet \(obstacle 1 is a box\)$"):
+        require_obstacle_kinds(Scenario.from_dict(_box()), "pp")
+    with pytest.raises(InputError, match=r"^pdm: moving obstacles are not supported yet \(obstacle 1 moves\)$"):
+        require_obstacle_kinds(Scenario.from_dict(_mover()), "pdm")
+    require_obstacle_kinds(Scenario.from_dict(_box()), "check", boxes=True)
+    require_obstacle_kinds(Scenario.from_dict(_mover()), "check", movers=True)
