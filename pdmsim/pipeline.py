@@ -60,7 +60,7 @@ def simulate_and_render(scn: Scenario, trajectories: np.ndarray, *, video: str |
 
     every = max(1, int(round(1.0 / (VIDEO_FPS * world.model.opt.timestep))))
     ex = simulate(scn, trajectories, world=world, record_every=every)
-    render_execution(world, ex, video, camera=camera, width=width, height=height)
+    render_execution(world, ex, video, camera=camera, width=width, height=height, plan=trajectories)
     return ex
 
 

@@ -1,14 +1,26 @@
-"""A picture of a plan (like the paper's figures), drawn with matplotlib's Agg canvas.
+"""A picture of a plan, drawn with matplotlib's Agg canvas (no display, no pyplot state).
 
-``plot_plan`` draws the workspace box, obstacles as filled grey discs, and for each agent its
-start (dashed circle of its radius, with the agent's number), its goal (solid circle) and its
-path (a line), all in the agent's colour: :func:`pdmsim.palette.agent_color`, the same as in
-the videos; a legend says which mark is which. ``verdict_title`` makes the title that
-``pdmsim plot`` and the demo use: the scenario, the method and the referee's verdict.
-No display and no pyplot state: a ``Figure`` is drawn on its own Agg canvas.
+What :func:`plan_figure` draws, and why each mark looks the way it does:
+
+- the workspace as a black box; each obstacle as a grey disc with its index in white, the
+  same index ``check`` ("agent 0 hits obstacle 6") and ``simulate`` ("agent_0-obstacle_6")
+  print;
+- per agent, in its colour (:func:`pdmsim.palette.agent_color`, the same as in the videos):
+  the start as a hollow circle of the agent's radius with its number inside, the goal as a
+  filled disc with a cross, and the path as a line with a thin white casing, so crossing
+  paths stay apart; numbers are drawn last, cased in white, so no disc hides them;
+- where the referee finds a problem (:func:`pdmsim.plot_marks.violation_marks`): a red ring
+  around each collision at its deepest point, a red triangle at each agent's worst
+  waypoint for a broken speed, acceleration, wall or endpoint constraint;
+- a legend under the axes and the title above them, both inside the figure (constrained
+  layout; a long title is wrapped, never cut).
+
+``verdict_title`` makes the title that ``pdmsim plot`` and the demo use: the scenario, the
+method and the referee's verdict.
 """
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -16,17 +28,23 @@ import numpy as np
 from .errors import InputError
 from .fileio import atomic_path
 from .palette import agent_color
+from .plot_marks import violation_marks
 from .scenario import Scenario
 
 IMAGE_SUFFIXES = (".png", ".pdf", ".svg")
 OBSTACLE_GREY = "0.55"
-OBSTACLE_EDGE = "0.35"
-LINE_WIDTH = 1.2        # points
-GOAL_FILL_ALPHA = 0.25
+OBSTACLE_EDGE = "0.3"
+LINE_WIDTH = 1.6        # points: paths
+EDGE_WIDTH = 1.4        # points: start circles, goal discs
+GOAL_FILL_ALPHA = 0.35
+PATH_ALPHA = 0.9
+MARK_RED = (0.86, 0.0, 0.0)
+MAX_MARKS = 200         # rings drawn at most (the deepest first); the title has the counts
 
 
 def plot_plan(scn: Scenario, trajectories: np.ndarray, path: str | Path, *,
-              title: str | None = None, dpi: int = 150, size_in: float = 5.0) -> Path:
+              title: str | None = None, dpi: int = 150, size_in: float = 5.0,
+              marks: bool = True) -> Path:
     """Draw ``trajectories`` (N, H, 2) [m] of ``scn`` into ``path`` (.png, or .pdf / .svg).
 
     See :func:`plan_figure` for what is drawn. Written atomically; returns ``path``. Bad
@@ -39,7 +57,7 @@ def plot_plan(scn: Scenario, trajectories: np.ndarray, path: str | Path, *,
         raise InputError(f"{path}: unsupported image format {path.suffix or '(no suffix)'!r}; "
                          "use .png, .pdf or .svg")
     fig = plan_figure(scn, _check_trajectories(scn, trajectories, path), title=title, dpi=dpi,
-                      size_in=size_in)
+                      size_in=size_in, marks=marks)
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, format=suffix[1:])
@@ -49,8 +67,8 @@ def plot_plan(scn: Scenario, trajectories: np.ndarray, path: str | Path, *,
 
 
 def verdict_title(scn: Scenario, method: str, report) -> str:
-    """"name - method: feasible" or "... INFEASIBLE (k violations, c continuous collisions)"
-    from a :class:`pdmsim.constraints.ConstraintReport` of the plan."""
+    """"name - method: feasible, ..." or "... INFEASIBLE (k violations, c continuous
+    collisions)" from a :class:`pdmsim.constraints.ConstraintReport` of the plan."""
     if report.feasible:
         verdict = "feasible"
     else:
@@ -60,62 +78,134 @@ def verdict_title(scn: Scenario, method: str, report) -> str:
 
 
 def plan_figure(scn: Scenario, trajectories: np.ndarray, *, title: str | None = None,
-                dpi: int = 150, size_in: float = 5.0):
+                dpi: int = 150, size_in: float = 5.0, marks: bool = True):
     """A matplotlib ``Figure`` (on an Agg canvas) of ``trajectories`` (N, H, 2) in ``scn``.
 
-    Workspace box; obstacles as filled grey discs; per agent, in its colour, the start as a
-    dashed circle of its radius with the agent's number beside it, the goal as a solid
-    circle (lightly filled) and the path as a line; a legend of the three marks. Equal
-    aspect; the longer side of the workspace spans about ``size_in`` inches.
+    What is drawn: the module docstring. Equal aspect; the longer side of the workspace
+    spans about ``size_in`` inches; ``marks=False`` leaves out the referee's red marks.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Circle, Patch, Rectangle
 
     traj = _check_trajectories(scn, trajectories, "plot")
     (xmin, ymin), (xmax, ymax) = scn.workspace
     w, h = xmax - xmin, ymax - ymin
-    scale = size_in / max(w, h)
-    fig = Figure(figsize=(max(w * scale, 2.0) + 1.6, max(h * scale, 2.0) + (0.3 if title else 0.0)),
-                 dpi=dpi)  # 1.6 in on the right for the legend
+    scale = size_in / max(w, h)  # inches per metre
+    fig_w = max(w * scale, 3.2) + 0.7
+    fig = Figure(figsize=(fig_w, max(h * scale, 2.0) + 1.1), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    ax.add_patch(Rectangle((xmin, ymin), w, h, fill=False, edgecolor="black", linewidth=1.2))
-    for c, r in zip(scn.obstacle_centers, scn.obstacle_radii):
-        ax.add_patch(Circle(c, r, facecolor=OBSTACLE_GREY, edgecolor=OBSTACLE_EDGE,
-                            linewidth=0.6))
-    for i in range(scn.n_agents):
-        color = agent_color(i)
-        r = float(scn.radii[i])
-        ax.add_patch(Circle(scn.starts[i], r, fill=False, edgecolor=color, linestyle="--",
-                            linewidth=LINE_WIDTH))
-        ax.add_patch(Circle(scn.goals[i], r, facecolor=color[:3] + (GOAL_FILL_ALPHA,),
-                            edgecolor=color, linewidth=LINE_WIDTH))
-        ax.plot(traj[i, :, 0], traj[i, :, 1], color=color, linewidth=LINE_WIDTH,
-                solid_capstyle="round")
-    label_size = max(4.0, min(8.0, 60.0 / max(scn.n_agents, 1) ** 0.5))
-    for i in range(scn.n_agents):
-        ax.annotate(str(i), scn.starts[i], xytext=(0, 0), textcoords="offset points",
-                    ha="center", va="center", fontsize=label_size, color=agent_color(i),
-                    fontweight="bold")
-    handles = [Line2D([], [], color="0.3", linestyle="--", marker="o", markersize=0, label="start (agent number)"),
-               Patch(facecolor=(0.3, 0.3, 0.3, GOAL_FILL_ALPHA), edgecolor="0.3", label="goal"),
-               Line2D([], [], color="0.3", linewidth=LINE_WIDTH, label="path"),
-               Patch(facecolor=OBSTACLE_GREY, edgecolor=OBSTACLE_EDGE, label="obstacle")]
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
-              frameon=False, borderaxespad=0.0)
+    pt_per_m = scale * 72.0
+    found = violation_marks(scn, traj) if marks and traj.shape[1] == scn.horizon else []
+    _draw_world(ax, scn, pt_per_m)
+    _draw_agents(ax, scn, traj)
+    _draw_marks(ax, found)
+    _legend(fig, bool(found))
     pad = 0.03 * max(w, h)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)
     ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    ax.set_xlabel("x [m]", fontsize=8)
+    ax.set_ylabel("y [m]", fontsize=8)
     ax.tick_params(labelsize=7)
     if title:
-        ax.set_title(title, fontsize=9)
-    fig.tight_layout()
+        per_line = max(20, int(fig_w * 72 / (9 * 0.55)))  # characters of 9 pt text per line
+        fig.suptitle("\n".join(textwrap.wrap(title, per_line)), fontsize=9)
     return fig
+
+
+# ---------------------------------------------------------------------------- parts
+
+def _casing(width: float, color="white"):
+    from matplotlib import patheffects
+
+    return [patheffects.withStroke(linewidth=width, foreground=color)]
+
+
+def _draw_world(ax, scn: Scenario, pt_per_m: float) -> None:
+    """Workspace box and numbered obstacles."""
+    from matplotlib.patches import Circle, Rectangle
+
+    (xmin, ymin), (xmax, ymax) = scn.workspace
+    ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False,
+                           edgecolor="black", linewidth=1.2, zorder=1))
+    for k, (c, r) in enumerate(zip(scn.obstacle_centers, scn.obstacle_radii)):
+        ax.add_patch(Circle(c, r, facecolor=OBSTACLE_GREY, edgecolor=OBSTACLE_EDGE,
+                            linewidth=0.6, zorder=2))
+        size = float(np.clip(0.9 * r * pt_per_m, 4.0, 8.0))
+        ax.text(c[0], c[1], str(k), ha="center", va="center", fontsize=size, color="white",
+                fontweight="bold", zorder=8.5, path_effects=_casing(1.6, "0.2"))
+
+
+def _draw_agents(ax, scn: Scenario, traj: np.ndarray) -> None:
+    """Per agent: path (cased), start (hollow, numbered), goal (filled, crossed)."""
+    from matplotlib.patches import Circle
+
+    n = scn.n_agents
+    for i in range(n):
+        color = agent_color(i)
+        r = float(scn.radii[i])
+        ax.plot(traj[i, :, 0], traj[i, :, 1], color=color, alpha=PATH_ALPHA,
+                linewidth=LINE_WIDTH, solid_capstyle="round", solid_joinstyle="round",
+                zorder=4, path_effects=_casing(LINE_WIDTH + 1.6))
+        ax.add_patch(Circle(scn.goals[i], r, facecolor=color[:3] + (GOAL_FILL_ALPHA,),
+                            edgecolor=color, linewidth=EDGE_WIDTH, zorder=5))
+        g = scn.goals[i]
+        d = 0.55 * r
+        for sx in (-1, 1):
+            ax.plot([g[0] - d, g[0] + d], [g[1] - sx * d, g[1] + sx * d], color=color,
+                    linewidth=EDGE_WIDTH, zorder=5, solid_capstyle="butt")
+        ax.add_patch(Circle(scn.starts[i], r, fill=False, edgecolor=color,
+                            linewidth=EDGE_WIDTH + 0.4, zorder=6))
+    label_size = max(4.5, min(8.0, 60.0 / max(n, 1) ** 0.5))
+    for i in range(n):  # last: above every disc and path
+        ax.text(scn.starts[i][0], scn.starts[i][1], str(i), ha="center", va="center",
+                fontsize=label_size, color=agent_color(i), fontweight="bold", zorder=9,
+                path_effects=_casing(2.2))
+
+
+def _draw_marks(ax, found) -> None:
+    """Red rings at collisions, red triangles at an agent's worst broken limit."""
+    from matplotlib.patches import Circle
+
+    rings = [m for m in found if m.kind in ("agent_agent", "agent_obstacle")][:MAX_MARKS]
+    for m in rings:
+        ax.add_patch(Circle(m.xy, 1.45 * m.radius, fill=False, edgecolor=MARK_RED,
+                            linewidth=1.8, zorder=8, path_effects=_casing(3.4)))
+    limits = [m for m in found if m.kind not in ("agent_agent", "agent_obstacle")][:MAX_MARKS]
+    if limits:
+        xy = np.array([m.xy for m in limits])
+        ax.scatter(xy[:, 0], xy[:, 1], marker="^", s=40, facecolor="none",
+                   edgecolor=MARK_RED, linewidth=1.5, zorder=8)
+
+
+def _legend(fig, with_marks: bool) -> None:
+    from matplotlib.lines import Line2D
+
+    grey = "0.25"
+    handles = [
+        Line2D([], [], linestyle="none", marker="o", markersize=9, markerfacecolor="none",
+               markeredgecolor=grey, markeredgewidth=1.6, label="start (agent no.)"),
+        (Line2D([], [], linestyle="none", marker="o", markersize=9,
+                markerfacecolor=(0.25, 0.25, 0.25, GOAL_FILL_ALPHA), markeredgecolor=grey),
+         Line2D([], [], linestyle="none", marker="x", markersize=5, markeredgecolor=grey,
+                markeredgewidth=1.4)),
+        Line2D([], [], color=grey, linewidth=LINE_WIDTH, label="path"),
+        Line2D([], [], linestyle="none", marker="o", markersize=9,
+               markerfacecolor=OBSTACLE_GREY, markeredgecolor=OBSTACLE_EDGE,
+               label="obstacle (no.)"),
+    ]
+    if with_marks:
+        handles += [
+            Line2D([], [], linestyle="none", marker="o", markersize=11, markerfacecolor="none",
+                   markeredgecolor=MARK_RED, markeredgewidth=1.8, label="collision (check)"),
+            Line2D([], [], linestyle="none", marker="^", markersize=7, markerfacecolor="none",
+                   markeredgecolor=MARK_RED, markeredgewidth=1.5, label="limit broken (check)"),
+        ]
+    labels = ["start (agent no.)", "goal", "path", "obstacle (no.)"]
+    labels += ["collision (check)", "limit broken (check)"] if with_marks else []
+    fig.legend(handles=handles, labels=labels, loc="outside lower center", ncols=3, fontsize=7,
+               frameon=False, handletextpad=0.4, columnspacing=1.2)
 
 
 def _check_trajectories(scn: Scenario, trajectories, path) -> np.ndarray:

@@ -3,14 +3,17 @@
     python scripts/make_gallery.py            # NC1 NC2 OD1 OD2 (assets/scenarios/), seed 0
 
 For each instance: ``NAME-pdm.png`` and ``NAME-dm.png`` (``pdmsim plot``'s figure: starts,
-goals, paths, the referee's verdict in the title) and ``NAME.gif``, the two plans executed in
-MuJoCo side by side (PDM left, DM right; top camera, the clock on every frame, a red ring
-where a contact happens), at 10 frames a second of simulated time to keep the files small.
-Prints each file with its size and each run's contact count.
+goals, paths, red rings where the referee finds a collision, the verdict in the title) and
+``NAME.gif``, the two plans executed in MuJoCo side by side (PDM left, DM right; the video
+of ``pdmsim simulate --video``: top camera, the clock from 0, the planned path pale under
+the motion's trail, a red ring where a contact happens), at 10 frames a second of simulated
+time to keep the files small; the shorter run holds its last frame. Prints each file with
+its size and each run's contact count.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 from pathlib import Path
@@ -38,7 +41,15 @@ def run(scn, traj):
     world = build_world(scn)
     every = max(1, int(round(1.0 / (FPS * world.model.opt.timestep))))
     ex = simulate(scn, traj, world=world, record_every=every)
-    return execution_frames(world, ex, width=SIZE, height=SIZE), ex
+    return execution_frames(world, ex, width=SIZE, height=SIZE, plan=traj), ex
+
+
+def side_by_side(left, right):
+    """Pairs of frames until both runs end; the one that ends first repeats its last frame."""
+    last = [None, None]
+    for a, b in itertools.zip_longest(left, right):
+        last = [a if a is not None else last[0], b if b is not None else last[1]]
+        yield last[0], last[1]
 
 
 def main(argv=None) -> int:
@@ -58,7 +69,7 @@ def main(argv=None) -> int:
             print(f"{png}: {png.stat().st_size // 1024} KiB")
             runs.append(run(scn, traj))
         (pdm_frames, pdm_ex), (dm_frames, dm_ex) = runs
-        gif = write_video((np.concatenate([a, b], axis=1) for a, b in zip(pdm_frames, dm_frames)),
+        gif = write_video((np.concatenate([a, b], axis=1) for a, b in side_by_side(pdm_frames, dm_frames)),
                           args.out / f"{name}.gif", FPS)
         print(f"{gif}: {gif.stat().st_size // 1024} KiB; contact events pdm {pdm_ex.contacts}, "
               f"dm {dm_ex.contacts}")

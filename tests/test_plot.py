@@ -44,15 +44,18 @@ def test_png_shows_the_plan(scn, tmp_path):
     assert img.shape[:2] == (round(h_in * fig.dpi), round(w_in * fig.dpi))
     assert img[..., :3].std() > 5
     grey = np.array([0.55] * 3)
-    assert near(img[to_pixel(fig, img, 0.5, 0.85)], grey)  # obstacle centre: filled grey
+    assert near(img[to_pixel(fig, img, 0.5, 0.85 - 0.035)], grey)  # obstacle: filled grey
+    assert img[to_pixel(fig, img, 0.5, 0.85)][:3].max() > 200 or \
+        img[to_pixel(fig, img, 0.5, 0.85)][:3].max() < 80  # its number (white, dark casing)
     for i in range(2):
         color = plot.agent_color(i)
         mid = traj[i, scn.horizon // 2]
         assert near(img[to_pixel(fig, img, *mid)], color, tol=60), (i, mid)  # on the path
         assert not near(img[to_pixel(fig, img, mid[0], 0.5)], color, tol=60)  # off it
-    # goal: a lightly filled disc, its edge in the agent's colour (agent 0's goal is at 0.9, 0.5)
+    # goal: a lightly filled disc with a cross (agent 0's goal is at 0.9, 0.5, radius 0.05)
     inside = img[to_pixel(fig, img, 0.9, 0.5 + 0.02)][:3].astype(int)
     assert inside.min() > 150 and inside.max() < 255
+    assert near(img[to_pixel(fig, img, 0.9 + 0.02, 0.5 + 0.02)], plot.agent_color(0), tol=60)
     # the workspace corner is on the black box line
     assert img[to_pixel(fig, img, 0.0, 0.0)][:3].max() < 80
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.png"]
@@ -65,10 +68,16 @@ def test_paths_change_the_picture(scn, tmp_path):
 
 
 def test_many_agents_get_distinct_colors():
-    colors = np.array([plot.agent_color(i)[:3] for i in range(30)])
+    import colorsys
+
+    colors = np.array([plot.agent_color(i)[:3] for i in range(64)])
     d = np.linalg.norm(colors[:, None] - colors[None], axis=2)
-    assert d[np.triu_indices(30, 1)].min() > 0.01
+    assert d[np.triu_indices(64, 1)].min() > 0.01
     assert np.all((0 <= colors) & (colors <= 1))
+    # no agent is red: red marks problems (collision and contact rings)
+    for c in colors:
+        h, s, v = colorsys.rgb_to_hsv(*c)
+        assert not (s > 0.5 and v > 0.5 and min(h, 1 - h) < 0.05), c
 
 
 def test_bad_input_leaves_no_file(scn, tmp_path):
@@ -85,3 +94,92 @@ def test_bad_input_leaves_no_file(scn, tmp_path):
     with pytest.raises(InputError, match=r"does not exist"):
         plot.plot_plan(scn, bent(scn), blocker / "p.png")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt"]
+
+
+def crossing_scenario():
+    """Two agents whose straight lines cross head-on through the middle, past obstacle 1."""
+    from conftest import scenario_dict
+
+    return Scenario.from_dict(scenario_dict(
+        agents=[{"start": [0.1, 0.5], "goal": [0.9, 0.5], "radius": 0.05, "vmax": 0.8},
+                {"start": [0.5, 0.1], "goal": [0.5, 0.9], "radius": 0.05, "vmax": 0.8}],
+        obstacles=[{"center": [0.85, 0.15], "radius": 0.05}, {"center": [0.3, 0.5], "radius": 0.04}]))
+
+
+def test_marks_are_where_check_finds_collisions():
+    from pdmsim.constraints import check
+    from pdmsim.plot_marks import violation_marks
+
+    scn = crossing_scenario()
+    traj = scn.straight_line()
+    report = check(scn, traj)
+    marks = violation_marks(scn, traj)
+    pairs = {(m.kind, m.i, m.j) for m in marks if m.kind in ("agent_agent", "agent_obstacle")}
+    # one mark per colliding pair: as many as the referee's continuous collisions
+    assert len(pairs) == report.continuous_collisions == 2
+    assert pairs == {("agent_agent", 0, 1), ("agent_obstacle", 0, 1)}
+    aa = next(m for m in marks if m.kind == "agent_agent")
+    assert np.allclose(aa.xy, (0.5, 0.5), atol=0.03) and aa.depth > 0.05
+    ao = next(m for m in marks if m.kind == "agent_obstacle")
+    assert np.allclose(ao.xy, (0.3, 0.5), atol=0.03)  # agent 0 at the obstacle's centre
+    # a feasible plan gets no mark
+    from planners.registry import plan
+
+    detour = plan("pp", scn, seed=0).trajectories
+    assert check(scn, detour).feasible and violation_marks(scn, detour) == []
+
+
+def test_speed_and_endpoint_marks():
+    from pdmsim.plot_marks import violation_marks
+
+    scn = crossing_scenario()
+    traj = scn.straight_line()
+    traj[1, 5, 0] = 0.8   # agent 1 jumps 0.3 m sideways at waypoint 5 and back
+    traj[1, -1, 1] = 0.8  # and stops 0.1 m short of its goal
+    marks = {(m.kind, m.i): m for m in violation_marks(scn, traj)}
+    assert marks[("velocity", 1)].xy[0] == pytest.approx(0.8)
+    assert marks[("endpoints", 1)].xy == pytest.approx((0.5, 0.8))
+
+
+def test_infeasible_plot_draws_red_rings(tmp_path):
+    scn = crossing_scenario()
+    traj = scn.straight_line()
+    marked = iio.imread(plot.plot_plan(scn, traj, tmp_path / "m.png"))
+    plain = iio.imread(plot.plot_plan(scn, traj, tmp_path / "p.png", marks=False))
+    fig = plot.plan_figure(scn, traj)
+    fig.canvas.draw()
+    # a ring of 1.45 radii around the head-on contact at (0.5, 0.5): on it red, not without
+    row, col = to_pixel(fig, marked, 0.5 + 1.45 * 0.05, 0.5)
+    patch = marked[row - 2: row + 3, col - 2: col + 3, :3].reshape(-1, 3).astype(int)
+    assert any(r > 180 and g < 60 and b < 60 for r, g, b in patch)
+    patch = plain[row - 2: row + 3, col - 2: col + 3, :3].reshape(-1, 3).astype(int)
+    assert not any(r > 180 and g < 60 and b < 60 for r, g, b in patch)
+    # a start is hollow: the page shows inside agent 1's start circle, off its number and path
+    assert marked[to_pixel(fig, marked, 0.5 - 0.025, 0.1 - 0.025)][:3].min() > 230
+
+
+def test_long_title_and_legend_stay_inside_the_figure():
+    scn = crossing_scenario()
+    title = "a-very-long-scenario-name-0003 - straight: INFEASIBLE (143 violations, " \
+            "12 continuous collisions), path length 2.812 m"
+    fig = plot.plan_figure(scn, scn.straight_line(), title=title)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    box = fig.bbox
+    for artist in [fig._suptitle, *fig.legends]:
+        bb = artist.get_window_extent(renderer)
+        assert bb.x0 >= box.x0 - 0.5 and bb.x1 <= box.x1 + 0.5, artist
+        assert bb.y0 >= box.y0 - 0.5 and bb.y1 <= box.y1 + 0.5, artist
+    assert fig._suptitle.get_text().replace("\n", " ") == title
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "collision (check)" in legend and "start (agent no.)" in legend
+
+
+def test_obstacles_and_starts_are_numbered():
+    scn = crossing_scenario()
+    fig = plot.plan_figure(scn, scn.straight_line())
+    texts = {(t.get_text(), tuple(np.round(t.get_position(), 3))) for t in fig.axes[0].texts}
+    assert ("0", (0.85, 0.15)) in texts and ("1", (0.3, 0.5)) in texts  # obstacles
+    assert ("0", (0.1, 0.5)) in texts and ("1", (0.5, 0.1)) in texts    # agents at their starts
+    top = max(p.get_zorder() for p in fig.axes[0].patches)
+    assert all(t.get_zorder() > top for t in fig.axes[0].texts)  # no disc drawn over a number

@@ -300,7 +300,8 @@ def test_render_execution_writes_a_real_time_video(model, gl_ok, tmp_path):
     back, meta = read_mp4(out)
     assert back.shape == (4, H, W, 3)
     assert meta["fps"] == pytest.approx(10.0, rel=1e-3)
-    assert is_red(back[-1][pixel(*xy[-1, 0])])
+    x, y = xy[-1, 0]
+    assert is_red(back[-1][pixel(x + 0.035, y)])  # on the disc, beside its number
 
 
 def test_render_execution_of_a_simulated_plan(gl_ok, tmp_path):
@@ -321,12 +322,13 @@ def test_render_execution_of_a_simulated_plan(gl_ok, tmp_path):
     back = iio.imread(out, index=None)[..., :3]
     assert back.shape[1:3] == (H, W) and 2 <= len(back) <= len(ex.frame_times)
     assert iio.immeta(out, index=0)["duration"] == pytest.approx(400, abs=10)  # real time
-    # world.py's top camera frames the workspace with a 5 % border: 1.1 m tall, centre 0.5
-    span = 1.1
+    # the top camera is fitted to the arena and its walls at this aspect, centred at 0.5
+    span = render.arena_fovy(world.model, W, H)
     last = back[-1]
     hues = [colorsys.rgb_to_hsv(*agent_color(i)[:3])[0] for i in range(2)]
     for i in range(2):
         x, y = ex.frame_xy[-1, i]
+        x += 0.035  # beside the agent's number
         row = int(round(H / 2 - (y - 0.5) * H / span))
         col = int(round(W / 2 + (x - 0.5) * H / span))
         h, sat, _ = colorsys.rgb_to_hsv(*(last[row, col] / 255.0))
@@ -377,3 +379,89 @@ def test_rings_and_labels_are_drawn(model, gl_ok):
     assert marked[corner].mean() < 60 and plain[corner].mean() > 150  # the clock's dark box
     with pytest.raises(InputError, match="one entry per frame"):
         render.iter_frames(model, qpos_of(xy), rings=ring * 2)
+
+
+def test_resampled_clock_starts_at_zero():
+    times = -0.05 + 0.04 * np.arange(6)             # -0.05, -0.01, 0.03, ...
+    xy = np.zeros((6, 1, 2))
+    xy[:, 0, 0] = times                               # x moves with the clock
+    t, q, p = render.resample_from_zero(times, xy.reshape(6, 2), xy)
+    assert t[0] == 0.0 and np.allclose(np.diff(t), 0.04) and t[-1] <= times[-1] + 1e-9
+    assert np.allclose(p[:, 0, 0], t) and np.allclose(q[:, 0], t)  # linear in time
+    same = render.resample_from_zero(np.arange(3) * 0.1, xy[:3].reshape(3, 2), xy[:3])
+    assert np.array_equal(same[0], np.arange(3) * 0.1)
+
+
+def test_fitted_top_view_shows_the_walls(gl_ok):
+    """The whole arena with its walls is in the frame, at a wide and at a tall aspect."""
+    from conftest import scenario_dict
+
+    from pdmsim.scenario import Scenario
+    from pdmsim.world import build_world
+
+    world = build_world(Scenario.from_dict(scenario_dict()))
+    m = world.model
+    walls = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"wall_{s}") for s in
+             ("left", "right", "bottom", "top")]
+    outer = max(abs(m.geom_pos[g][:2] - 0.5).max() + m.geom_size[g][:2].min() for g in walls)
+    for w, h in ((160, 120), (120, 160)):
+        fovy = render.arena_fovy(m, w, h)
+        assert fovy * min(1, w / h) >= 2 * outer  # the shorter side spans the walls
+        assert fovy * min(1, w / h) <= 2 * outer * 1.05
+        q = world.initial_qpos()[None]
+        frame = next(render.iter_frames(m, q, width=w, height=h, fit_arena=True))
+        wall_rgb = np.round(m.geom_rgba[walls[0]][:3] * 255)
+        # the wall band is in view on all four sides, and the border beyond it is floor
+        mid_r, mid_c = h // 2, w // 2
+        for line in (frame[mid_r, :], frame[:, mid_c]):
+            dark = np.abs(line.astype(int) - wall_rgb).max(axis=1) < 40
+            assert dark[: len(line) // 4].any() and dark[-len(line) // 4:].any()
+            assert not dark[0] and not dark[-1]
+
+
+def test_execution_video_overlays(gl_ok, tmp_path):
+    """Starts ringed, goals crossed, the plan drawn pale, numbers on agents, a contact ring
+    red inside a dark casing."""
+    from conftest import scenario_dict
+
+    from pdmsim.execute import simulate
+    from pdmsim.palette import agent_color
+    from pdmsim.scenario import Scenario
+    from pdmsim.world import build_world
+
+    agents = [{"start": [0.15 + 0.23 * k, 0.9], "goal": [0.15 + 0.23 * k, 0.6], "radius": 0.05,
+               "vmax": 0.8} for k in range(3)]
+    agents.append({"start": [0.2, 0.3], "goal": [0.8, 0.3], "radius": 0.05, "vmax": 0.8})
+    scn = Scenario.from_dict(scenario_dict(agents=agents, obstacles=[
+        {"center": [0.5, 0.3], "radius": 0.05}]))  # agent 3 drives into obstacle 0
+    world = build_world(scn)
+    ex = simulate(scn, scn.straight_line(), world=world, record_every=20)
+    assert any(p["geoms"] == ["agent_3", "obstacle_0"] for p in ex.pairs)
+    frames = list(render.execution_frames(world, ex, width=320, height=320, plan=scn.straight_line()))
+    bare = list(render.iter_frames(world.model, render.resample_from_zero(
+        ex.frame_times, ex.frames_qpos, ex.frame_xy)[1], width=320, height=320, fit_arena=True))
+    span = render.arena_fovy(world.model, 320, 320)
+
+    def px(x, y):
+        return int(round(160 - (y - 0.5) * 320 / span)), int(round(160 + (x - 0.5) * 320 / span))
+
+    first, last = frames[0], frames[-1]
+    # start ring of agent 0 (left on the last frame): its colour on the rim, not on the bare frame
+    blue = np.round(np.array(agent_color(0)[:3]) * 255)
+    rim = px(0.15 + 0.05, 0.9)
+    assert np.abs(last[rim].astype(int) - blue).max() < 70
+    assert np.abs(bare[-1][rim].astype(int) - blue).max() >= 70
+    # the plan of agent 0 is drawn pale on the first frame, where it has not been yet
+    on_plan = px(0.15, 0.75)
+    assert not np.array_equal(first[on_plan], bare[0][on_plan])
+    # the number on agent 1 at its start: a white/dark text pixel at its centre
+    centre = first[px(0.38, 0.9)].astype(int)
+    assert centre.min() > 200 or centre.max() < 60
+    # the contact ring around agent 3 has dark pixels beside red ones
+    f = next(k for k, t in enumerate(render.resample_from_zero(ex.frame_times, ex.frames_qpos,
+                                                              ex.frame_xy)[0])
+             if t > next(p["start_s"] for p in ex.pairs if p["geoms"][0] == "agent_3"))
+    r0, c0 = px(*render.resample_from_zero(ex.frame_times, ex.frames_qpos, ex.frame_xy)[2][f, 3])
+    patch = frames[f][r0 - 16: r0 + 17, c0 - 16: c0 + 17].reshape(-1, 3).astype(int)
+    assert (patch.max(axis=1) < 50).sum() > 5             # the dark casing
+    assert ((patch[:, 0] > 200) & (patch[:, 1] < 40)).sum() > 5  # the red ring
