@@ -57,18 +57,15 @@ import numpy as np
 
 from controllers.tracker import Tracker, tracking_error_bound
 from .errors import InputError
+from .contacts import PAIR_KINDS, SEPARATION_M, SEPARATION_S, TOUCH_TOL, account_contacts, far_clearance  # noqa: F401
 from .scenario import Scenario
-from .world import (CLEARANCE_MARGIN, KIND_AGENT, KIND_OBSTACLE, KIND_WALL, World,
+from .world import (CLEARANCE_MARGIN, World,
                     build_world)
 
 SETTLE_S = 0.5           # s holding the goal after the plan ends
-TOUCH_TOL = 1e-6         # m
-SEPARATION_M = 1e-4      # m: an event ends only once the pair is this far apart ...
-SEPARATION_S = 0.01      # s: ... for this long without a break
 GOAL_TOL_RADII = 0.25    # goal tolerance in agent radii ...
 GOAL_TOL_MIN = 0.005     # ... but never below 5 mm
 
-PAIR_KINDS = ("agent_agent", "agent_obstacle", "agent_wall")
 
 
 def goal_tolerance(radii: np.ndarray) -> np.ndarray:
@@ -100,6 +97,7 @@ class Execution:
     frame_times: np.ndarray | None = None      # (F,)  plan clock
     frames_qpos: np.ndarray | None = None      # (F, nq)
     frame_xy: np.ndarray | None = None         # (F, N, 2)
+    frame_movers: np.ndarray | None = None     # (F, Mm, 2) moving cylinders (Scenario.mover_ids order)
     world: World | None = field(default=None, repr=False)
 
     @property
@@ -216,6 +214,8 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
     m.actuator_forcerange[act] = np.repeat(np.stack([-flim, flim], 1), 2, axis=0)
     d = mujoco.MjData(m)
     d.qpos[:] = world.initial_qpos()
+    movers = scn.mover_centers(times) if scn.n_movers else None  # (K, Mm, 2) at each step's state
+    mocap_xy = world.mover_mocap
     q, v, u = d.qpos.reshape(n, 2), d.qvel.reshape(n, 2), d.ctrl.reshape(n, 2)
     applied = d.actuator_force.reshape(n, 2)  # the force of the last step, after forcerange
     e, mag = np.empty((n, 2)), np.empty((n, 2))
@@ -232,6 +232,8 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
                 u[:] = C[k] + correction(e)
             else:
                 u[:] = C[k]
+            if movers is not None:            # the moving cylinders where their paths put them
+                d.mocap_pos[mocap_xy, :2] = movers[k]
             step(m, d)                        # its collision pass sees the state at times[k]
             Fa[k] = applied
             if d.ncon:
@@ -248,10 +250,10 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
                  if rec_step else np.zeros(0, np.int64))
     geoms = np.concatenate(rec_geom) if rec_geom else np.zeros((0, 2), np.int64)
     dists = np.concatenate(rec_dist) if rec_dist else np.zeros(0)
-    acc = _account(world, times, steps_arr, geoms, dists, Q)
+    acc = account_contacts(world, times, steps_arr, geoms, dists, Q, movers)
     missing = [k for k, v in acc["min_clearance"].items() if v is None]
     if missing:
-        acc["min_clearance"].update(_far_clearance(scn, Q, missing))
+        acc["min_clearance"].update(far_clearance(scn, Q, missing, times=times))
 
     p_lin = tracker.polyline(times)
     err = np.linalg.norm(Q - p_lin, axis=-1)    # (K, N)
@@ -287,125 +289,7 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
         ex.frame_times = times[sel]
         ex.frame_xy = Q[sel]
         ex.frames_qpos = Q[sel].reshape(len(sel), -1).copy()  # nq == 2N, (N, 2) blocks
+        if movers is not None:
+            ex.frame_movers = movers[sel].copy()
     ex.wall_time_s = time.perf_counter() - wall0
     return ex
-
-
-def _far_clearance(scn: Scenario, Q: np.ndarray, kinds=("agent_agent", "agent_obstacle"),
-                   chunk: int = 256) -> dict:
-    """Smallest surface distance [m] per kind in ``kinds`` from the simulated centres Q (K, N, 2).
-
-    Used only for kinds MuJoCo never reported within its gap; ``None`` where a kind has no pair.
-    """
-    out = {k: None for k in kinds}
-    n = scn.n_agents
-    if n >= 2 and "agent_agent" in kinds:
-        i, j = np.triu_indices(n, 1)
-        rsum = scn.radii[i] + scn.radii[j]
-        out["agent_agent"] = float(min(
-            (np.linalg.norm(Q[k:k + chunk, i] - Q[k:k + chunk, j], axis=-1) - rsum).min()
-            for k in range(0, len(Q), chunk)))
-    if scn.n_obstacles and "agent_obstacle" in kinds:
-        rsum = scn.radii[:, None] + scn.obstacle_radii
-        out["agent_obstacle"] = float(min(
-            (np.linalg.norm(Q[k:k + chunk, :, None] - scn.obstacle_centers, axis=-1) - rsum).min()
-            for k in range(0, len(Q), chunk)))
-    return out
-
-
-def _account(world: World, times: np.ndarray, steps: np.ndarray, geoms: np.ndarray,
-             dists: np.ndarray, Q: np.ndarray) -> dict:
-    """Contact events, contact steps and clearances from the per-step contact records.
-
-    ``steps`` (R,) step index, ``geoms`` (R, 2) geom ids, ``dists`` (R,) MuJoCo's distance;
-    ``Q`` (K, N, 2) the agents' positions at every step (for the contact points).
-    """
-    kind = world.geom_kind
-    g = np.sort(geoms, axis=1)
-    ka, kb = kind[g[:, 0]], kind[g[:, 1]]
-    # name each pair agent first (agents are built last, so their ids sort second)
-    swap = (ka != KIND_AGENT) & (kb == KIND_AGENT)
-    g[swap] = g[swap][:, ::-1]
-    ka, kb = kind[g[:, 0]], kind[g[:, 1]]
-    valid = ka == KIND_AGENT
-    pair_kind = np.select([kb == KIND_AGENT, kb == KIND_OBSTACLE, kb == KIND_WALL], [0, 1, 2], -1)
-    valid &= pair_kind >= 0   # filtering makes every contact one of these; be safe anyway
-    g, steps, dists, pair_kind = g[valid], steps[valid], dists[valid], pair_kind[valid]
-
-    clearance = {}
-    for code, name in ((0, "agent_agent"), (1, "agent_obstacle")):
-        sel = pair_kind == code
-        clearance[name] = float(dists[sel].min()) if sel.any() else None
-
-    # Only records within SEPARATION_M matter from here on (the gap reports pairs up to
-    # CLEARANCE_MARGIN apart every step): filter before sorting.
-    close = dists <= SEPARATION_M
-    g, steps, dists, pair_kind = g[close], steps[close], dists[close], pair_kind[close]
-    # one record per (pair, step): the deepest of MuJoCo's contact points for that pair
-    ngeom = len(kind)
-    key = g[:, 0] * ngeom + g[:, 1]
-    order = np.lexsort((steps, key))
-    key, steps, dists, pair_kind = key[order], steps[order], dists[order], pair_kind[order]
-    first = np.ones(len(key), bool)
-    first[1:] = (key[1:] != key[:-1]) | (steps[1:] != steps[:-1])
-    starts = np.flatnonzero(first)
-    key, steps, pair_kind = key[starts], steps[starts], pair_kind[starts]
-    dists = np.minimum.reduceat(dists, starts) if len(starts) else dists[:0]
-
-    touching = dists < -TOUCH_TOL
-    contact_steps = int(np.unique(steps[touching]).size)
-
-    # events: a new one only after SEPARATION_S of steps with the pair separated by more than
-    # SEPARATION_M (no record within it), per pair; an event is a run that touches somewhere
-    h = float(times[1] - times[0]) if len(times) > 1 else 1.0
-    sep_steps = max(int(round(SEPARATION_S / h)), 1)
-    new_run = np.ones(len(key), bool)
-    new_run[1:] = (key[1:] != key[:-1]) | (steps[1:] - steps[:-1] - 1 >= sep_steps)
-    run_id = np.cumsum(new_run) - 1
-    pairs = []
-    if len(key):
-        n_runs = int(run_id[-1]) + 1
-        any_touch = np.zeros(n_runs, bool)
-        np.logical_or.at(any_touch, run_id, touching)
-        big = np.iinfo(np.int64).max
-        first_touch = np.full(n_runs, big)
-        np.minimum.at(first_touch, run_id[touching], steps[touching])
-        last_touch = np.full(n_runs, -1)
-        np.maximum.at(last_touch, run_id[touching], steps[touching])
-        # the depth at the first touch, for the contact point
-        rec_first = np.flatnonzero(touching & (steps == first_touch[run_id]))
-        depth = np.zeros(n_runs)
-        depth[run_id[rec_first]] = -dists[rec_first]
-        run_key = key[new_run]
-        run_kind = pair_kind[new_run]
-        for r in np.flatnonzero(any_touch):
-            a, b = divmod(int(run_key[r]), ngeom)
-            k = int(first_touch[r])
-            pairs.append({"geoms": [world.geom_name(a), world.geom_name(b)],
-                          "kind": PAIR_KINDS[int(run_kind[r])],
-                          "start_s": float(times[k]),
-                          "end_s": float(times[last_touch[r]]),
-                          "pos": _contact_point(world, a, b, Q[k], float(depth[r]))})
-        pairs.sort(key=lambda e: (e["start_s"], e["geoms"]))
-    return {"contacts": len(pairs), "contact_steps": contact_steps, "pairs": pairs,
-            "min_clearance": clearance}
-
-
-def _contact_point(world: World, a: int, b: int, q: np.ndarray, depth: float) -> list[float]:
-    """[x, y] midway through the overlap of agent geom ``a`` with geom ``b``, agents at q (N, 2)."""
-    scn = world.scenario
-    i = int(np.flatnonzero(world.agent_geom == a)[0])
-    p, r = q[i], float(scn.radii[i])
-    kind = world.geom_kind[b]
-    if kind == KIND_WALL:
-        side = int(np.flatnonzero(world.wall_geom == b)[0])
-        u = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])[side]  # WALL_SIDES order
-    else:
-        if kind == KIND_AGENT:
-            c = q[int(np.flatnonzero(world.agent_geom == b)[0])]
-        else:
-            c = scn.obstacle_centers[int(np.flatnonzero(world.obstacle_geom == b)[0])]
-        d = c - p
-        nd = float(np.linalg.norm(d))
-        u = d / nd if nd > 0 else np.array([1.0, 0.0])
-    return [float(x) for x in p + (r - 0.5 * depth) * u]

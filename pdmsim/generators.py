@@ -27,6 +27,7 @@ crossing, well inside the slack below. Families:
   ``max(1, sqrt(N/16))`` m so the agent density stays at 16 per square metre as N grows
   (what the projection benchmark scales); vmax is multiplied by the side so the time budget
   still covers a crossing. Start-goal distance >= 0.4 * side.
+- ``warehouse``, ``rooms``, ``crossing``: boxes and moving cylinders (``pdmsim.world_families``).
 - ``circle-swap``: N agents (default 8, up to 64) on a circle of radius >= 0.4 m swap to the
   antipode; small angular jitter; optional cylinders near the centre (default 0). The circle
   (and workspace) grows when N agents would not fit on it.
@@ -41,9 +42,11 @@ import numpy as np
 from .errors import InputError
 from .scenario import Scenario
 from .solvability import free_path, polyline_length, segments_free
+from . import world_families
 
-FAMILIES = ("narrow-corridor", "obstacle-dense", "agent-dense", "circle-swap")
-PREFIX = {"narrow-corridor": "nc", "obstacle-dense": "od", "agent-dense": "ad", "circle-swap": "cs"}
+FAMILIES = ("narrow-corridor", "obstacle-dense", "agent-dense", "circle-swap", *world_families.BUILDERS)
+PREFIX = {"narrow-corridor": "nc", "obstacle-dense": "od", "agent-dense": "ad", "circle-swap": "cs",
+          **world_families.PREFIX}
 
 HORIZON = 64
 DT = 0.1  # s
@@ -61,9 +64,9 @@ PAIR_TRIES = 60  # start/goal redraws per agent within one attempt
 
 # count limits: (default, min, max); None default = family-dependent
 _AGENT_LIMITS = {"narrow-corridor": (2, 2, 8), "obstacle-dense": (4, 1, 16),
-                 "agent-dense": (16, 1, 256), "circle-swap": (8, 2, 64)}
+                 "agent-dense": (16, 1, 256), "circle-swap": (8, 2, 64), **world_families.AGENT_LIMITS}
 _OBSTACLE_LIMITS = {"obstacle-dense": (20, 0, 60), "agent-dense": (None, 0, 20),
-                    "circle-swap": (0, 0, 10)}
+                    "circle-swap": (0, 0, 10), **world_families.OBSTACLE_LIMITS}
 
 
 def generate(family: str, seed: int = 0, n_agents: int | None = None,
@@ -221,7 +224,7 @@ def _circle_swap(rng, n, m):
 
 
 _BUILDERS = {"narrow-corridor": _narrow_corridor, "obstacle-dense": _obstacle_dense,
-             "agent-dense": _agent_dense, "circle-swap": _circle_swap}
+             "agent-dense": _agent_dense, "circle-swap": _circle_swap, **world_families.BUILDERS}
 
 
 # ---------------------------------------------------------------- helpers

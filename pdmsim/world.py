@@ -13,14 +13,19 @@ What is in it (names are the contract with ``execute.py`` and ``render.py``):
   (:func:`controllers.tracker.force_limit`, from the mass, vmax and amax).
   The body floats ``LIFT`` above the floor; it has no z or rotational freedom, so gravity does
   nothing and is switched off.
-- ``obstacle_{k}``: a static cylinder, ``OBSTACLE_HEIGHT_RADII`` agent radii tall.
+- ``obstacle_{k}``: obstacle k of the scenario file (the referee's numbering,
+  ``Scenario.obstacle_ids``), ``OBSTACLE_HEIGHT_RADII`` agent radii tall: a static cylinder,
+  a box (its rectangle rotated about z), or a moving cylinder: the geom of the mocap body
+  ``mover_{k}``, which ``pdmsim.execute`` moves along its path every step (a mocap body has
+  no degrees of freedom, so qpos stays the agents' (N, 2) block).
 - ``wall_{left,right,bottom,top}``: boxes just outside the workspace border: their inner faces
   lie on the border, so a disc touching the border touches the wall.
 - ``floor``: a plane; ``start_{i}``, ``goal_{i}``: flat marker discs in the agent's colour.
 - cameras ``top`` (orthographic, straight down, framing the workspace) and ``tilted``
   (perspective, 45 degrees down from the -y side).
 
-Collision filtering (contype / conaffinity bits): agents are 1/1, obstacles and walls 0/1, the
+Collision filtering (contype / conaffinity bits): agents are 1/1, obstacles (moving ones
+too) and walls 0/1, the
 floor and markers 0/0. A pair collides when ``(ct1 & ca2) | (ct2 & ca1)``, so exactly
 agent-agent, agent-obstacle and agent-wall pairs are tested; nothing touches the floor and the
 static geoms never meet each other.
@@ -60,7 +65,7 @@ from dm_control import mjcf
 
 from controllers.tracker import force_limit
 from .palette import agent_color  # noqa: F401  (re-exported: the world paints agents with it)
-from .scenario import Scenario, require_obstacle_kinds
+from .scenario import Scenario
 
 TIMESTEP = 0.002                 # s
 CLEARANCE_MARGIN = 0.05          # m: pairs closer than this are reported with their distance
@@ -97,7 +102,9 @@ class World:
       ``actuator`` (N, 2) the fx, fy motors. They are laid out contiguously
       (``qadr == arange(2N).reshape(N, 2)``, the same for dofs and actuators), so
       ``data.qpos.reshape(N, 2)`` is a view of all agent positions (``contiguous`` says so).
-    - ``agent_geom`` (N,), ``obstacle_geom`` (M,), ``wall_geom`` (4,) in ``WALL_SIDES`` order;
+    - ``agent_geom`` (N,), ``obstacle_geom`` (M_all,) by the file's obstacle index,
+      ``wall_geom`` (4,) in ``WALL_SIDES`` order; ``mover_mocap`` (Mm,) the mocap index of
+      each moving cylinder (``data.mocap_pos[mover_mocap[m]]``, m in ``Scenario.mover_ids`` order);
       ``geom_kind`` (ngeom,) one of KIND_AGENT / KIND_OBSTACLE / KIND_WALL / KIND_OTHER.
     - ``mass`` (N,) kg, ``force_limit`` (N,) N per axis (the actuators' forcerange).
 
@@ -127,7 +134,8 @@ class World:
         return self._model
 
     def _index(self, m: mujoco.MjModel) -> None:
-        n, k = self.scenario.n_agents, self.scenario.n_obstacles
+        scn = self.scenario
+        n, k = scn.n_agents, scn.n_all_obstacles
 
         def ids(obj, names):
             out = np.array([mujoco.mj_name2id(m, obj, s) for s in names], dtype=np.int64)
@@ -143,6 +151,8 @@ class World:
         self.agent_geom = ids(g, [f"agent_{i}" for i in range(n)])
         self.obstacle_geom = ids(g, [f"obstacle_{j}" for j in range(k)])
         self.wall_geom = ids(g, [f"wall_{s}" for s in WALL_SIDES])
+        bodies = ids(mujoco.mjtObj.mjOBJ_BODY, [f"mover_{j}" for j in scn.mover_ids])
+        self.mover_mocap = m.body_mocapid[bodies].astype(np.int64)
         kind = np.full(m.ngeom, KIND_OTHER, dtype=np.int64)
         kind[self.agent_geom] = KIND_AGENT
         kind[self.obstacle_geom] = KIND_OBSTACLE
@@ -175,7 +185,6 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     ``controllers.tracker.force_limit(mass, vmax, amax=amax)``, enough for the tracker to
     follow any plan that keeps the agent's limits (realistic where the agent carries amax).
     """
-    require_obstacle_kinds(scn, "simulate")  # boxes and moving cylinders: built in the next step
     n = scn.n_agents
     mass = agent_mass(scn.radii)
     flim = force_limit(mass, scn.vmax, amax=scn.amax) if fmax is None else np.broadcast_to(
@@ -215,10 +224,7 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
            material="floor")
     _cameras(wb, cx, cy, w, h)
     _walls(wb, scn.workspace, WALL_THICKNESS_RADII * rmax, OBSTACLE_HEIGHT_RADII * rmax)
-    for k, (c, r) in enumerate(zip(scn.obstacle_centers, scn.obstacle_radii)):
-        hz = OBSTACLE_HEIGHT_RADII * rmax / 2
-        wb.add("geom", name=f"obstacle_{k}", type="cylinder", size=[r, hz], pos=[c[0], c[1], hz],
-               conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2, rgba=[0.35, 0.37, 0.42, 1.0])
+    _obstacles(wb, scn, OBSTACLE_HEIGHT_RADII * rmax / 2)
     for i in range(n):
         _markers(wb, i, scn.starts[i], scn.goals[i], scn.radii[i])
     for i in range(n):  # agents last and in order: qpos, qvel and ctrl are then (N, 2) blocks
@@ -244,6 +250,25 @@ def _agent(root, i: int, r: float, hz: float, m: float, fmax: float) -> None:
         root.actuator.add("general", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],
                           gainprm=[1], biastype="affine", biasprm=[0, 0, 0], ctrllimited=False,
                           forcelimited=True, forcerange=[-fmax, fmax])
+
+
+OBSTACLE_RGBA = [0.35, 0.37, 0.42, 1.0]
+MOVER_RGBA = [0.62, 0.42, 0.22, 1.0]
+
+
+def _obstacles(wb, scn: Scenario, hz: float) -> None:
+    """Every obstacle as ``obstacle_{file index}``: static cylinders and boxes in the world
+    body, moving cylinders as geoms of mocap bodies ``mover_{file index}`` at their start."""
+    solid = dict(conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2)
+    for k, c, r in zip(scn.cylinder_ids, scn.obstacle_centers, scn.obstacle_radii):
+        wb.add("geom", name=f"obstacle_{k}", type="cylinder", size=[r, hz], pos=[c[0], c[1], hz],
+               rgba=OBSTACLE_RGBA, **solid)
+    for k, (cx, cy, w, h, a) in zip(scn.box_ids, scn.boxes):
+        wb.add("geom", name=f"obstacle_{k}", type="box", size=[w / 2, h / 2, hz], pos=[cx, cy, hz],
+               euler=[0.0, 0.0, a], rgba=OBSTACLE_RGBA, **solid)
+    for k, r, path in zip(scn.mover_ids, scn.mover_radii, scn.mover_paths):
+        body = wb.add("body", name=f"mover_{k}", mocap=True, pos=[path[0, 1], path[0, 2], hz])
+        body.add("geom", name=f"obstacle_{k}", type="cylinder", size=[r, hz], rgba=MOVER_RGBA, **solid)
 
 
 def _markers(wb, i: int, start, goal, r: float) -> None:

@@ -41,6 +41,9 @@ SUITES = {
     "AS2": ("agent-dense", 900_600, 32, 4, "32 agents, 4 cylinders, 1.41 m square"),
     "CS16": ("circle-swap", 900_700, 16, 0, "16 agents swap to the antipodes of a circle"),
     "SCALE64": ("agent-dense", 900_800, 64, 0, "64 agents, no cylinders, 2 m square"),
+    "WH1": ("warehouse", 900_900, 6, 8, "6 agents in the aisles between 8 box shelves"),
+    "RM1": ("rooms", 901_000, 4, 2, "4 agents move between four rooms through doors in box walls"),
+    "CX1": ("crossing", 901_100, 6, 6, "6 agents cross three lanes of 6 moving cylinders"),
 }
 
 

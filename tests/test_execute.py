@@ -218,7 +218,7 @@ def test_a_continuous_graze_is_one_event_at_any_timestep(timestep):
 
 def test_the_graze_flickers_without_hysteresis(monkeypatch):
     """The control: with an event ending at the first step apart, the same graze is many."""
-    import pdmsim.execute as E
+    import pdmsim.contacts as E
     monkeypatch.setattr(E, "SEPARATION_M", E.TOUCH_TOL)
     monkeypatch.setattr(E, "SEPARATION_S", 1e-9)
     scn, P = _graze(0.001)
@@ -258,3 +258,108 @@ def test_an_old_file_without_amax_behaves_as_before(write_json):
     ex = simulate(scn, P, world=world)
     np.testing.assert_allclose(ex.tracking_bounds, 0.8 * BLEND_S / 4 + 1e-4)
     assert ex.ok and ex.max_force_ratio < 1.0 and ex.max_tracking_error <= ex.tracking_bounds[0]
+
+
+# ------------------------------------------------------------ boxes and moving cylinders
+
+
+def _shapes_scenario(obstacles, agents, horizon=31):
+    from conftest import scenario_dict
+    return Scenario.from_dict(scenario_dict(horizon=horizon, obstacles=obstacles, agents=agents))
+
+
+def _smooth(scn):
+    """(N, H, 2) rest-to-rest straight lines (cosine profile): within vmax and amax."""
+    u = 0.5 - 0.5 * np.cos(np.pi * np.linspace(0, 1, scn.horizon))
+    return scn.starts[:, None] * (1 - u[None, :, None]) + scn.goals[:, None] * u[None, :, None]
+
+
+AGENT = {"radius": 0.05, "vmax": 0.8, "amax": 3.0}
+
+
+def test_a_plan_that_ignores_a_mover_is_caught_by_check_and_simulate(tmp_path):
+    """The robot crosses the arena at y = 0.5; a cylinder comes down x = 0.5 and is there
+    when the robot is (t = 1.5 s). check exits 1 on the plan, simulate records the contact
+    with the mover's geom and exits 1; the same cylinder 0.3 s later misses both."""
+    from pdmsim.cli import main
+    from pdmsim.constraints import check
+    from pdmsim.fileio import write_json_atomic
+
+    agent = {"start": [0.1, 0.5], "goal": [0.9, 0.5], **AGENT}
+    for t_mid, hits in ((1.5, True), (0.4, False)):
+        mover = {"center": [0.5, 0.95], "radius": 0.04,
+                 "path": [[0.0, 0.5, 0.95], [t_mid, 0.5, 0.5], [t_mid + 0.5, 0.5, 0.05]]}
+        scn = _shapes_scenario([{"center": [0.2, 0.85], "radius": 0.03}, mover], [agent])
+        P = _smooth(scn)
+        rep = check(scn, P)
+        ex = simulate(scn, P)
+        assert rep.feasible == (not hits) and ex.ok == (not hits), (rep.details, ex.causes)
+        if hits:
+            assert any("agent 0 hits obstacle 1 in continuous time" in line for line in rep.details)
+            first = ex.pairs[0]
+            assert first["geoms"] == ["agent_0", "obstacle_1"] and first["kind"] == "agent_obstacle"
+            assert 1.2 < first["start_s"] < 1.5     # when the mover reaches the robot's lane
+            assert np.hypot(first["pos"][0] - 0.5, first["pos"][1] - 0.5) < 0.1
+            sp, pp = tmp_path / "s.json", tmp_path / "p.json"
+            write_json_atomic(sp, scn.to_dict())
+            write_json_atomic(pp, {"format": "pdmsim.plan/1", "scenario": scn.name, "method": "straight",
+                                   "dt": scn.dt, "trajectories": P.tolist(), "info": {}})
+            assert main(["check", str(sp), str(pp)]) == 1
+            assert main(["simulate", str(sp), str(pp)]) == 1
+        else:
+            assert ex.contacts == 0 and ex.min_clearance["agent_obstacle"] > 0
+
+
+def test_movers_follow_their_paths_in_mujoco():
+    """A robot waits on its start while a cylinder sweeps past 1 cm away: no contact, and
+    MuJoCo's smallest reported clearance is that 1 cm (the mover really was there)."""
+    agent = {"start": [0.5, 0.5], "goal": [0.5, 0.5], **AGENT}
+    y = 0.5 + 0.05 + 0.04 + 0.01
+    mover = {"center": [0.1, y], "radius": 0.04, "path": [[0.2, 0.1, y], [1.2, 0.9, y]]}
+    scn = _shapes_scenario([mover], [agent])
+    ex = simulate(scn, _smooth(scn), record_every=25)
+    assert ex.contacts == 0
+    assert ex.min_clearance["agent_obstacle"] == pytest.approx(0.01, abs=2e-4)
+    np.testing.assert_allclose(ex.frame_movers, scn.mover_centers(ex.frame_times))
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.6])
+def test_driving_into_a_box_is_an_agent_obstacle_contact_and_passing_it_is_not(angle):
+    agent = {"start": [0.1, 0.5], "goal": [0.9, 0.5], **AGENT}
+    for dy, hits in ((0.0, True), (0.3, False)):
+        box = {"shape": "box", "center": [0.5, 0.5 + dy], "size": [0.1, 0.2], "angle": angle}
+        scn = _shapes_scenario([{"center": [0.2, 0.1], "radius": 0.02}, box], [agent])
+        ex = simulate(scn, _smooth(scn))
+        assert (ex.contacts > 0) == hits
+        if hits:
+            assert ex.pairs[0]["geoms"] == ["agent_0", "obstacle_1"]
+            assert ex.pairs[0]["pos"][0] < 0.5           # on the box's near face
+        else:
+            from pdmsim.geometry import box_signed_distance
+            gap = float(box_signed_distance(_smooth(scn)[0], scn.boxes).min()) - 0.05
+            assert ex.min_clearance["agent_obstacle"] == pytest.approx(gap, abs=3e-3)
+
+
+def test_check_and_simulate_number_obstacles_alike():
+    """Four robots in lanes, each driving through one obstacle of a different kind, listed
+    in the file in mixed order: check's pairs and simulate's contact pairs are the same."""
+    from pdmsim.constraints import check
+
+    ys = (0.2, 0.4, 0.6, 0.8)
+    agents = [{"start": [0.1, y], "goal": [0.9, y], **AGENT} for y in ys]
+    obstacles = [
+        {"center": [0.5, 0.95], "radius": 0.03, "path": [[0.0, 0.5, 0.95], [1.5, 0.5, 0.8], [2.0, 0.5, 0.8]]},
+        {"shape": "box", "center": [0.5, 0.4], "size": [0.04, 0.06], "angle": 0.4},
+        {"center": [0.5, 0.2], "radius": 0.03},
+        {"shape": "box", "center": [0.5, 0.6], "size": [0.05, 0.05]},
+    ]
+    scn = _shapes_scenario(obstacles, agents)
+    P = _smooth(scn)
+    rep = check(scn, P, max_details=100)
+    chk = {(int(line.split()[1]), int(line.split("obstacle ")[1].split()[0]))
+           for line in rep.details if "hits obstacle" in line}
+    ex = simulate(scn, P)
+    sim = {(int(p["geoms"][0].split("_")[1]), int(p["geoms"][1].split("_")[1]))
+           for p in ex.pairs if p["kind"] == "agent_obstacle"}
+    assert chk == {(0, 2), (1, 1), (2, 3), (3, 0)}
+    assert sim == chk

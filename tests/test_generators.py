@@ -53,7 +53,7 @@ def test_counts_are_honoured(family, n, m):
 
 
 def test_defaults_and_names():
-    nc, od, ad, cs = (generate(f, seed=3) for f in FAMILIES)
+    nc, od, ad, cs = (generate(f, seed=3) for f in FAMILIES[:4])
     assert (nc.n_agents, od.n_agents, od.n_obstacles, ad.n_agents, ad.n_obstacles) == (2, 4, 20, 16, 4)
     assert (cs.n_agents, cs.n_obstacles) == (8, 0)
     assert [s.name for s in (nc, od, ad, cs)] == ["nc-0003", "od-0003", "ad-0003", "cs-0003"]
@@ -246,3 +246,76 @@ def test_segments_free_with_many_obstacles_matches_every_pair_and_keeps_its_dead
     assert 0 < got.sum() < len(got) and np.array_equal(got, want)
     with pytest.raises(TimeoutError):
         segments_free(p, q, 0.01, UNIT, centers, orad, deadline=time.perf_counter() - 1.0)
+
+
+# ------------------------------------------------------- boxes and moving cylinders
+
+
+WORLD_FAMILIES = ("warehouse", "rooms", "crossing")
+
+
+def test_world_families_share_the_generators_setting():
+    import pdmsim.generators as G
+    from pdmsim.world_families import SETTING
+
+    assert SETTING == {k: getattr(G, k) for k in SETTING}
+
+
+@pytest.mark.parametrize("family", WORLD_FAMILIES)
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_world_families_are_valid_seeded_and_have_their_obstacles(family, seed):
+    from pdmsim.geometry import box_signed_distance
+
+    scn = generate(family, seed)
+    again = Scenario.from_dict(scn.to_dict())
+    assert again.to_dict() == scn.to_dict() and scn.family == family
+    assert generate(family, seed).to_dict() == scn.to_dict()
+    assert generate(family, seed + 100).to_dict() != scn.to_dict()
+    budget = (scn.horizon - 1) * scn.vmax * scn.dt
+    assert np.all(1.5 * np.linalg.norm(scn.goals - scn.starts, axis=1) <= budget + 1e-9)
+    assert check(scn, scn.straight_line()).violations["agent_obstacle"] > 0   # the obstacles are in the way
+    pts = np.concatenate([scn.starts, scn.goals])
+    if family in ("warehouse", "rooms"):
+        assert scn.n_movers == 0 and scn.n_boxes == (8 if family == "warehouse" else 6)
+        assert (box_signed_distance(pts, scn.boxes).min(axis=1) >= 0.025 + 0.01 - 1e-9).all()
+    if family == "rooms":
+        room = lambda p: (p[:, 0] > 0.5) * 1 + (p[:, 1] > 0.5) * 2  # noqa: E731
+        assert np.all(room(scn.starts) != room(scn.goals)) and scn.n_obstacles == 2
+    if family == "crossing":
+        assert scn.n_movers == 6 and scn.n_boxes == 0 and scn.n_obstacles == 0
+        # a robot waiting at its start or goal is never touched by a mover, at any time
+        t = np.linspace(0, 2 * (scn.horizon - 1) * scn.dt, 2001)
+        c = scn.mover_centers(t)                                   # (T, Mm, 2)
+        gap = np.linalg.norm(pts[None, :, None] - c[:, None], axis=-1) - scn.mover_radii - 0.025
+        assert gap.min() > 0.01
+        assert np.all((scn.starts[:, 1] > 0.5) != (scn.goals[:, 1] > 0.5))   # every agent crosses the lanes
+        for p in scn.mover_paths:
+            speed = np.linalg.norm(np.diff(p[:, 1:], axis=0), axis=1) / np.diff(p[:, 0])
+            assert np.all((speed > 0.1) & (speed < 0.3)) and p[-1, 0] >= (scn.horizon - 1) * scn.dt
+
+
+def test_box_free_space_grid_finds_the_door_and_nothing_else():
+    """The grid search goes through a door just wide enough and is cut off when the door is
+    narrower than the disc (the budget test cannot pass through walls)."""
+    from pdmsim.world_families import _Grid
+
+    r = 0.025 + 0.003
+    for door, open_ in ((2 * r + 0.02, True), (2 * r - 0.01, False)):
+        lo, hi = 0.5 - door / 2, 0.5 + door / 2
+        boxes = [[0.5, lo / 2, 0.03, lo, 0.0], [0.5, (1 + hi) / 2, 0.03, 1 - hi, 0.0]]
+        length = _Grid(boxes, (), (), r).lengths(np.array([0.2, 0.2]), np.array([[0.8, 0.2]]))[0]
+        if open_:
+            straight = 2 * np.hypot(0.3, 0.3)
+            assert straight <= length <= 1.1 * straight
+        else:
+            assert length == np.inf
+
+
+@pytest.mark.parametrize("family", WORLD_FAMILIES)
+def test_a_first_user_can_generate_each_world_family(family, tmp_path):
+    from pdmsim.cli import main
+
+    out = tmp_path / "s.json"
+    assert main(["generate", family, "-o", str(out)]) == 0
+    scn = load_scenario(out)
+    assert scn.family == family and scn.n_all_obstacles > 0

@@ -160,3 +160,35 @@ def test_no_force_inside_the_gap():
         mujoco.mj_step(m, d)
     assert d.ncon == 1 and d.contact.exclude[0] == 1
     np.testing.assert_allclose(world.agent_xy(d.qpos), world.scenario.starts, atol=1e-12)
+
+
+def test_boxes_and_movers_are_geoms_named_by_their_file_index():
+    """A rotated box is a box geom with that rotation; a moving cylinder is the geom of a mocap
+    body (no joint: qpos stays the agents' block); both collide with agents only, and the
+    clearance MuJoCo reports to the box is the signed distance to the rotated rectangle."""
+    from pdmsim.geometry import box_signed_distance
+
+    base = make_scenario([[0.2, 0.2]], r=0.025)
+    scn = Scenario(**{**base.__dict__, "obstacle_centers": np.array([[0.8, 0.8]]), "obstacle_radii": np.array([0.05]),
+                      "boxes": np.array([[0.5, 0.5, 0.2, 0.1, 0.5]]), "mover_radii": np.array([0.04]),
+                      "mover_paths": (np.array([[0.0, 0.2, 0.8], [1.0, 0.4, 0.8]]),),
+                      "cylinder_ids": np.array([2]), "box_ids": np.array([0]), "mover_ids": np.array([1])})
+    w = build_world(scn)
+    m = w.model
+    g = [m.geom(f"obstacle_{k}") for k in range(3)]
+    assert [x.type[0] for x in g] == [mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CYLINDER,
+                                      mujoco.mjtGeom.mjGEOM_CYLINDER]
+    np.testing.assert_allclose(g[0].size[:2], [0.1, 0.05])
+    np.testing.assert_allclose(m.geom_pos[g[2].id][:2], [0.8, 0.8])
+    assert np.all(w.geom_kind[w.obstacle_geom] == KIND_OBSTACLE)
+    assert w.obstacle_geom.tolist() == [x.id for x in g]
+    assert m.nmocap == 1 and w.mover_mocap.tolist() == [0] and m.nq == 2 and w.contiguous
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    np.testing.assert_allclose(d.geom_xpos[g[1].id][:2], [0.2, 0.8])   # the mover at its start
+    np.testing.assert_allclose(d.geom_xmat[g[0].id].reshape(3, 3)[:2, 0], [np.cos(0.5), np.sin(0.5)], atol=1e-12)
+    for xy in ([0.5, 0.62], [0.64, 0.5], [0.42, 0.40]):   # outside the box, within the gap
+        near = [c for c in contacts_at(w, np.array([xy])) if "obstacle_0" in c[:2]]
+        assert len(near) >= 1
+        expect = float(box_signed_distance(np.array(xy), scn.boxes)[0]) - 0.025
+        assert min(c[2] for c in near) == pytest.approx(expect, abs=1e-6)
