@@ -75,7 +75,8 @@ def execution_frames(world, execution, *, camera: str = "top", width: int = 320,
     times, qpos, xy = resample_from_zero(np.asarray(execution.frame_times, dtype=float),
                                          np.asarray(execution.frames_qpos, dtype=float),
                                          np.asarray(execution.frame_xy, dtype=float))
-    rings = contact_rings(model, execution, times=times, xy=xy) if show_contacts else None
+    mocap = mover_mocap(model, getattr(world, "scenario", None), times)
+    rings = contact_rings(model, execution, times=times, xy=xy, mocap=mocap) if show_contacts else None
     labels = None
     if show_time:
         labels = [f"t = {t:5.2f} s" + ("   contact" if rings is not None and len(rings[f]) else "")
@@ -84,7 +85,27 @@ def execution_frames(world, execution, *, camera: str = "top", width: int = 320,
 
     return iter_frames(model, qpos, camera=camera, width=width, height=height,
                        trails=xy if trails else None, rings=rings, labels=labels, plan=plan,
-                       endpoints=True, numbers=True, fit_arena=True)
+                       endpoints=True, numbers=True, fit_arena=True, mocap=mocap)
+
+
+def mover_mocap(model: mujoco.MjModel, scn, times: np.ndarray) -> np.ndarray | None:
+    """(F, nmocap, 3) mocap body positions at ``times`` (F,) [s]: each moving cylinder of
+    ``scn`` (``mover_ids``, ``mover_centers``) drives the mocap body of its geom
+    ``obstacle_{k}``; other mocap bodies stay where the model puts them. None when the
+    model has no mocap body or ``scn`` no mover."""
+    if model.nmocap == 0 or scn is None or not getattr(scn, "n_movers", 0):
+        return None
+    out = np.zeros((len(times), model.nmocap, 3))
+    for b in range(model.nbody):
+        if model.body_mocapid[b] >= 0:
+            out[:, model.body_mocapid[b]] = model.body_pos[b]
+    centres = scn.mover_centers(times)  # (F, Mm, 2)
+    for m, k in enumerate(scn.mover_ids):
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle_{int(k)}")
+        mid = model.body_mocapid[model.geom_bodyid[gid]] if gid >= 0 else -1
+        if mid >= 0:
+            out[:, mid, :2] = centres[:, m] - model.geom_pos[gid][:2]
+    return out
 
 
 def resample_from_zero(times: np.ndarray, qpos: np.ndarray, xy: np.ndarray):
@@ -105,7 +126,7 @@ def resample_from_zero(times: np.ndarray, qpos: np.ndarray, xy: np.ndarray):
 
 
 def contact_rings(model: mujoco.MjModel, execution, *, times: np.ndarray | None = None,
-                  xy: np.ndarray | None = None) -> list[np.ndarray]:
+                  xy: np.ndarray | None = None, mocap: np.ndarray | None = None) -> list[np.ndarray]:
     """Per frame, a (K, 4) array (x, y, radius, z) [m] of rings marking the contacts then.
 
     Each event of ``execution.pairs`` (``geoms`` [agent, other], ``start_s``, ``end_s``) is
@@ -113,7 +134,9 @@ def contact_rings(model: mujoco.MjModel, execution, *, times: np.ndarray | None 
     agent's rim towards the other agent or obstacle (from the frame's simulated positions),
     or around the agent for a wall. The ring's radius is 1.2 x the agent's; it is drawn just
     above the agents' tops. ``times`` (F,) and ``xy`` (F, N, 2) replace the execution's
-    ``frame_times`` and ``frame_xy`` (resampled frames).
+    ``frame_times`` and ``frame_xy`` (resampled frames). An obstacle's point is its centre
+    for a cylinder, the nearest point of its rectangle for a box, and for a geom on a mocap
+    body (a moving cylinder) its centre at the frame (``mocap`` (F, nmocap, 3)).
     """
     times = np.asarray(execution.frame_times if times is None else times, dtype=float)
     xy = np.asarray(execution.frame_xy if xy is None else xy, dtype=float)  # (F, N, 2)
@@ -140,7 +163,7 @@ def contact_rings(model: mujoco.MjModel, execution, *, times: np.ndarray | None 
             if j is not None and j < n:
                 toward = xy[f, j]
             elif other.startswith("obstacle_") and gid >= 0:
-                toward = model.geom_pos[gid][:2]
+                toward = _obstacle_point(model, gid, p, None if mocap is None else mocap[f])
             else:
                 toward = None
             if toward is not None:
@@ -149,6 +172,27 @@ def contact_rings(model: mujoco.MjModel, execution, *, times: np.ndarray | None 
                 p = p + (r * d / norm if norm > 1e-12 else 0.0)
             out[f].append((p[0], p[1], 1.2 * r, top))
     return [np.array(v, dtype=float).reshape(-1, 4) for v in out]
+
+
+def _obstacle_point(model: mujoco.MjModel, gid: int, p: np.ndarray, mocap_f) -> np.ndarray:
+    """(2,) the point of obstacle geom ``gid`` an agent at ``p`` (2,) is in contact with (the
+    module's rule, ``contact_rings``), its mocap body at ``mocap_f`` (nmocap, 3) if it has one."""
+    body = model.geom_bodyid[gid]
+    mid = model.body_mocapid[body]
+    if mid >= 0 and mocap_f is not None:
+        centre = mocap_f[mid, :2] + model.geom_pos[gid][:2]
+    elif body == 0:
+        centre = model.geom_pos[gid][:2]
+    else:
+        centre = model.body_pos[body][:2] + model.geom_pos[gid][:2]
+    if model.geom_type[gid] != mujoco.mjtGeom.mjGEOM_BOX:
+        return np.asarray(centre, dtype=float)
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, model.geom_quat[gid])
+    rot = mat.reshape(3, 3)[:2, :2]  # columns: the box's x and y axes in the plane
+    half = model.geom_size[gid][:2]
+    q = np.clip((np.asarray(p) - centre) @ rot, -half, half)
+    return centre + rot @ q
 
 
 def _agent_index(name: str) -> int | None:

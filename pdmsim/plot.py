@@ -2,9 +2,12 @@
 
 What :func:`plan_figure` draws, and why each mark looks the way it does:
 
-- the workspace as a black box; each obstacle as a grey disc with its index in white, the
-  same index ``check`` ("agent 0 hits obstacle 6") and ``simulate`` ("agent_0-obstacle_6")
-  print;
+- the workspace as a black box; each obstacle in grey with its index in white, the same
+  index ``check`` ("agent 0 hits obstacle 6") and ``simulate`` ("agent_0-obstacle_6")
+  print: a static cylinder as a disc, a box as its rotated rectangle, a moving cylinder as
+  faded snapshots along its dashed path at evenly spaced times, each labelled with its time
+  (the robots' paths carry small ticks at the same times, so who is where when can be
+  read off);
 - per agent, in its colour (:func:`pdmsim.palette.agent_color`, the same as in the videos):
   the start as a hollow circle of the agent's radius with its number inside, the goal as a
   filled disc with a cross, and the path as a line with a thin white casing, so crossing
@@ -100,7 +103,7 @@ def plan_figure(scn: Scenario, trajectories: np.ndarray, *, title: str | None = 
     _draw_world(ax, scn, pt_per_m)
     _draw_agents(ax, scn, traj)
     _draw_marks(ax, found)
-    _legend(fig, bool(found))
+    _legend(fig, bool(found), scn.n_movers > 0)
     pad = 0.03 * max(w, h)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)
@@ -123,18 +126,61 @@ def _casing(width: float, color="white"):
 
 
 def _draw_world(ax, scn: Scenario, pt_per_m: float) -> None:
-    """Workspace box and numbered obstacles."""
-    from matplotlib.patches import Circle, Rectangle
+    """Workspace box and numbered obstacles: cylinders, boxes, moving cylinders."""
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    from .geometry import box_corners
 
     (xmin, ymin), (xmax, ymax) = scn.workspace
     ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False,
                            edgecolor="black", linewidth=1.2, zorder=1))
-    for k, (c, r) in enumerate(zip(scn.obstacle_centers, scn.obstacle_radii)):
+    for k, c, r in zip(scn.cylinder_ids, scn.obstacle_centers, scn.obstacle_radii):
         ax.add_patch(Circle(c, r, facecolor=OBSTACLE_GREY, edgecolor=OBSTACLE_EDGE,
                             linewidth=0.6, zorder=2))
-        size = float(np.clip(0.9 * r * pt_per_m, 4.0, 8.0))
-        ax.text(c[0], c[1], str(k), ha="center", va="center", fontsize=size, color="white",
-                fontweight="bold", zorder=8.5, path_effects=_casing(1.6, "0.2"))
+        _obstacle_number(ax, c, k, r, pt_per_m)
+    for k, corners, b in zip(scn.box_ids, box_corners(scn.boxes), scn.boxes):
+        ax.add_patch(Polygon(corners, closed=True, facecolor=OBSTACLE_GREY,
+                             edgecolor=OBSTACLE_EDGE, linewidth=0.6, zorder=2))
+        _obstacle_number(ax, b[:2], k, 0.5 * min(b[2], b[3]), pt_per_m)
+    times = snapshot_times(scn)
+    for k, r, path, c in zip(scn.mover_ids, scn.mover_radii, scn.mover_paths,
+                             np.swapaxes(scn.mover_centers(times), 0, 1)):
+        line = np.vstack([c[:1], path[:, 1:], c[-1:]])
+        ax.plot(line[:, 0], line[:, 1], color=OBSTACLE_EDGE, linestyle="--", linewidth=0.9,
+                zorder=2)
+        for q, (label, xy) in enumerate(_snapshots(times, c)):
+            alpha = 0.25 + 0.6 * q / max(len(times) - 1, 1)
+            ax.add_patch(Circle(xy, r, facecolor=(0.45, 0.45, 0.45, alpha),
+                                edgecolor=OBSTACLE_EDGE, linewidth=0.6, zorder=2))
+            ax.annotate(label, xy, xytext=(0, -r * pt_per_m - 2), textcoords="offset points",
+                        ha="center", va="top", fontsize=5.5, color="0.25", zorder=8.5)
+        _obstacle_number(ax, c[0], k, r, pt_per_m)
+
+
+def _snapshots(times: np.ndarray, centres: np.ndarray) -> list:
+    """(label, centre) per distinct position of a mover at ``times``: "1.0 s", or "0.0-1.0 s"
+    where it rests over several snapshot times."""
+    out = []
+    for t, xy in zip(times, centres):
+        if out and np.allclose(out[-1][2], xy, atol=1e-9):
+            out[-1][1] = t
+        else:
+            out.append([t, t, xy])
+    return [(f"{a:.1f} s" if a == b else f"{a:.1f}-{b:.1f} s", xy) for a, b, xy in out]
+
+
+def snapshot_times(scn: Scenario, count: int = 5) -> np.ndarray:
+    """(count,) [s]: evenly spaced times over the plan, 0 to (H - 1) dt, where moving
+    cylinders are drawn (and the robots' paths ticked); empty without movers."""
+    if not scn.n_movers:
+        return np.zeros(0)
+    return np.linspace(0.0, (scn.horizon - 1) * scn.dt, count)
+
+
+def _obstacle_number(ax, xy, k, size_m: float, pt_per_m: float) -> None:
+    size = float(np.clip(0.9 * size_m * pt_per_m, 4.0, 8.0))
+    ax.text(xy[0], xy[1], str(int(k)), ha="center", va="center", fontsize=size, color="white",
+            fontweight="bold", zorder=8.5, path_effects=_casing(1.6, "0.2"))
 
 
 def _draw_agents(ax, scn: Scenario, traj: np.ndarray) -> None:
@@ -157,6 +203,15 @@ def _draw_agents(ax, scn: Scenario, traj: np.ndarray) -> None:
                     linewidth=EDGE_WIDTH, zorder=5, solid_capstyle="butt")
         ax.add_patch(Circle(scn.starts[i], r, fill=False, edgecolor=color,
                             linewidth=EDGE_WIDTH + 0.4, zorder=6))
+    times = snapshot_times(scn)
+    if len(times) and traj.shape[1] == scn.horizon:
+        k = np.clip(times / scn.dt, 0, scn.horizon - 1)
+        lo = np.minimum(np.floor(k).astype(int), scn.horizon - 2)
+        w = (k - lo)[:, None]
+        for i in range(n):
+            at = traj[i, lo] * (1 - w) + traj[i, lo + 1] * w
+            ax.scatter(at[:, 0], at[:, 1], s=9, marker="o", facecolor="white",
+                       edgecolor=agent_color(i), linewidth=1.0, zorder=7)
     label_size = max(4.5, min(8.0, 60.0 / max(n, 1) ** 0.5))
     for i in range(n):  # last: above every disc and path
         ax.text(scn.starts[i][0], scn.starts[i][1], str(i), ha="center", va="center",
@@ -179,7 +234,7 @@ def _draw_marks(ax, found) -> None:
                    edgecolor=MARK_RED, linewidth=1.5, zorder=8)
 
 
-def _legend(fig, with_marks: bool) -> None:
+def _legend(fig, with_marks: bool, with_movers: bool = False) -> None:
     from matplotlib.lines import Line2D
 
     grey = "0.25"
@@ -204,6 +259,14 @@ def _legend(fig, with_marks: bool) -> None:
         ]
     labels = ["start (agent no.)", "goal", "path", "obstacle (no.)"]
     labels += ["collision (check)", "limit broken (check)"] if with_marks else []
+    if with_movers:
+        handles += [
+            Line2D([], [], linestyle="--", color=OBSTACLE_EDGE, marker="o", markersize=8,
+                   markerfacecolor=(0.45, 0.45, 0.45, 0.5), markeredgecolor=OBSTACLE_EDGE),
+            Line2D([], [], linestyle="none", marker="o", markersize=4, markerfacecolor="white",
+                   markeredgecolor=grey),
+        ]
+        labels += ["moving obstacle at the times", "robot at those times"]
     fig.legend(handles=handles, labels=labels, loc="outside lower center", ncols=3, fontsize=7,
                frameon=False, handletextpad=0.4, columnspacing=1.2)
 

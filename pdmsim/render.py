@@ -320,4 +320,5 @@ def _check_colors(colors, n) -> np.ndarray:
 # Executions: pdmsim.playback (re-exported here, where callers have always found them)
 
 from .playback import (CONTACT_HOLD_S, bench_render, contact_rings, execution_fps,  # noqa: E402,F401
-                       execution_frames, render_execution, resample_from_zero)
+                       execution_frames, mover_mocap, render_execution,
+                       resample_from_zero)

@@ -183,3 +183,62 @@ def test_obstacles_and_starts_are_numbered():
     assert ("0", (0.1, 0.5)) in texts and ("1", (0.5, 0.1)) in texts    # agents at their starts
     top = max(p.get_zorder() for p in fig.axes[0].patches)
     assert all(t.get_zorder() > top for t in fig.axes[0].texts)  # no disc drawn over a number
+
+
+def boxes_and_movers():
+    """Three agents crossing the middle; a cylinder (0), a rotated box (1), a moving
+    cylinder (2) that crosses the middle at t = 2 s, a box (3) on agent 2's line."""
+    from conftest import scenario_dict
+
+    agents = [{"start": [0.1, 0.5], "goal": [0.9, 0.5], "radius": 0.04, "vmax": 0.5},
+              {"start": [0.5, 0.1], "goal": [0.5, 0.9], "radius": 0.04, "vmax": 0.5},
+              {"start": [0.1, 0.9], "goal": [0.9, 0.1], "radius": 0.04, "vmax": 0.5}]
+    obstacles = [{"center": [0.3, 0.25], "radius": 0.06},
+                 {"shape": "box", "center": [0.7, 0.7], "size": [0.3, 0.06], "angle": 0.6},
+                 {"center": [0.2, 0.7], "radius": 0.05,
+                  "path": [[0.0, 0.2, 0.7], [1.0, 0.2, 0.7], [3.0, 0.8, 0.3]]},
+                 {"shape": "box", "center": [0.75, 0.3], "size": [0.05, 0.2]}]
+    return Scenario.from_dict(scenario_dict(agents=agents, obstacles=obstacles, horizon=41))
+
+
+def test_marks_cover_boxes_and_movers_with_the_file_numbering():
+    from pdmsim.constraints import check
+    from pdmsim.plot_marks import violation_marks
+
+    scn = boxes_and_movers()
+    traj = scn.straight_line()
+    report = check(scn, traj)
+    marks = [m for m in violation_marks(scn, traj) if m.kind in ("agent_agent", "agent_obstacle")]
+    assert len(marks) == report.continuous_collisions == 7
+    obstacle = {(m.i, m.j): m for m in marks if m.kind == "agent_obstacle"}
+    assert set(obstacle) == {(0, 2), (1, 2), (2, 2), (2, 3)}  # the mover is 2, the box 3
+    for i in range(3):  # the mover meets every agent in the middle at t = 2 s
+        assert np.allclose(obstacle[(i, 2)].xy, (0.5, 0.5), atol=1e-6)
+        assert obstacle[(i, 2)].time == pytest.approx(2.0)
+    box = obstacle[(2, 3)]  # agent 2 crosses box 3's long axis at x = 0.75
+    assert abs(box.xy[0] - 0.75) < 0.02 and box.depth == pytest.approx(0.065, abs=1e-6)
+    # the referee's messages number them the same way
+    lines = check(scn, traj, max_details=100).details
+    assert any("agent 2 hits obstacle 3" in d for d in lines)
+    assert any("agent 1 hits obstacle 2" in d for d in lines)
+
+
+def test_plot_draws_boxes_and_mover_snapshots(tmp_path):
+    from matplotlib.patches import Polygon
+
+    scn = boxes_and_movers()
+    fig = plot.plan_figure(scn, scn.straight_line())
+    ax = fig.axes[0]
+    polys = [p for p in ax.patches if isinstance(p, Polygon) and not hasattr(p, "get_radius")]
+    assert len(polys) == 2  # the two boxes
+    corners = polys[0].get_xy()[:4]
+    assert np.allclose(corners.mean(axis=0), (0.7, 0.7)) and \
+        np.linalg.norm(corners[1] - corners[0]) == pytest.approx(0.3)
+    texts = [t.get_text() for t in ax.texts]
+    assert {"0", "1", "2", "3"} <= set(texts)  # the file's obstacle numbers
+    labels = [t.get_text() for t in ax.texts if t.get_text().endswith(" s")]
+    # five snapshot times over the 4 s plan; resting ones are merged
+    assert labels == ["0.0-1.0 s", "2.0 s", "3.0-4.0 s"]
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "moving obstacle at the times" in legend
+    assert iio.imread(plot.plot_plan(scn, scn.straight_line(), tmp_path / "b.png")).std() > 5

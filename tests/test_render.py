@@ -465,3 +465,59 @@ def test_execution_video_overlays(gl_ok, tmp_path):
     patch = frames[f][r0 - 16: r0 + 17, c0 - 16: c0 + 17].reshape(-1, 3).astype(int)
     assert (patch.max(axis=1) < 50).sum() > 5             # the dark casing
     assert ((patch[:, 0] > 200) & (patch[:, 1] < 40)).sum() > 5  # the red ring
+
+
+MOVER_XML = """
+<mujoco>
+  <visual><global offwidth="640" offheight="480"/></visual>
+  <worldbody>
+    <light pos="0.5 0.5 3" dir="0 0 -1" directional="true"/>
+    <geom name="floor" type="plane" pos="0.5 0.5 0" size="1 1 0.1" rgba="0.9 0.9 0.9 1"/>
+    <camera name="top" pos="0.5 0.5 2" projection="orthographic" fovy="1"/>
+    <geom name="obstacle_0" type="box" pos="0.7 0.5 0.05" size="0.15 0.03 0.05"
+          euler="0 0 45" rgba="0.2 0.2 0.2 1"/>
+    <body name="mover_1" mocap="true" pos="0.2 0.2 0.05">
+      <geom name="obstacle_1" type="cylinder" size="0.06 0.05" rgba="0.1 0.6 0.1 1"/>
+    </body>
+    <body name="agent_0">
+      <joint name="agent_0_x" type="slide" axis="1 0 0"/>
+      <joint name="agent_0_y" type="slide" axis="0 1 0"/>
+      <geom name="agent_0" type="cylinder" size="0.05 0.02" pos="0 0 0.03" rgba="0.1 0.2 0.9 1"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_movers_move_and_rings_find_box_and_mover_points(gl_ok):
+    model = mujoco.MjModel.from_xml_string(MOVER_XML)
+    scn = types.SimpleNamespace(n_movers=1, mover_ids=np.array([1]),
+                                mover_centers=lambda t: np.stack(
+                                    [np.stack([0.2 + 0.5 * np.asarray(t), np.full(len(t), 0.2)], 1)], 1))
+    # (the three members of pdmsim.scenario.Scenario that mover_mocap reads)
+    times = np.array([0.0, 1.0])
+    mocap = render.mover_mocap(model, scn, times)
+    assert mocap.shape == (2, 1, 3) and np.allclose(mocap[:, 0], [[0.2, 0.2, 0.05], [0.7, 0.2, 0.05]])
+    q = np.array([[0.2, 0.8], [0.2, 0.8]])
+    frames = list(render.iter_frames(model, q, width=W, height=H, mocap=mocap))
+    green = lambda px: int(px[1]) > int(px[0]) + 60 and int(px[1]) > int(px[2]) + 60  # noqa: E731
+    assert green(frames[0][pixel(0.2, 0.2)]) and not green(frames[1][pixel(0.2, 0.2)])
+    assert green(frames[1][pixel(0.7, 0.2)])
+    # contact rings: towards the box's nearest point, and towards the mover where it is then
+    ex = types.SimpleNamespace(pairs=[{"geoms": ["agent_0", "obstacle_0"], "start_s": 0.0, "end_s": 0.0},
+                                      {"geoms": ["agent_0", "obstacle_1"], "start_s": 1.0, "end_s": 1.0}],
+                               frame_times=times, frame_xy=np.array([[[0.5, 0.5]], [[0.7, 0.32]]]))
+    rings = render.contact_rings(model, ex, mocap=mocap)
+    # frame 0: the agent at (0.5, 0.5); the box (centre (0.7, 0.5), turned 45 degrees) is
+    # nearest at (0.579, 0.422), below-right: the ring sits on the agent's rim that way, not
+    # towards the box's centre (which would leave y at 0.5)
+    x, y, r, _ = rings[0][0]
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    qx, qy = -0.2 * c, 0.03                     # (p - centre) in the box's frame, y clamped
+    d = np.array([0.7 + c * qx - s * qy, 0.5 + s * qx + c * qy]) - 0.5
+    assert np.allclose([x, y], 0.5 + 0.05 * d / np.linalg.norm(d), atol=1e-3)
+    assert r == pytest.approx(1.2 * 0.05)
+    # frame 1: the mover is at (0.7, 0.2), straight below the agent: the ring is below it
+    x, y, _, _ = [ring for ring in rings[1] if ring[1] < 0.32][0]
+    assert x == pytest.approx(0.7, abs=1e-9) and y == pytest.approx(0.32 - 0.05)
+    assert render.mover_mocap(model, None, times) is None
