@@ -188,6 +188,9 @@ def _worker_init() -> None:
 def _sigterm_as_interrupt():
     """SIGTERM raises KeyboardInterrupt in this (main) thread, so it ends like Ctrl-C."""
     def handler(signum, frame):
+        from .interrupts import record
+
+        record(signum)  # the command exits 143, not 130
         raise KeyboardInterrupt
 
     try:

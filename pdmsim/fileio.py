@@ -21,6 +21,7 @@ from typing import Callable, Iterator
 from .errors import InputError
 
 MAX_JSON_BYTES = 512 * 2**20  # input files larger than this are refused before parsing
+MAX_INT_DIGITS = 4300  # Python's default limit on converting a string to an integer
 
 _pending: list[tuple[Callable[[], None], Callable[[], None]]] | None = None
 
@@ -31,7 +32,10 @@ def check_output_path(path: str | os.PathLike, *, folder: bool = False) -> Path:
     An existing target must be a regular file (``folder=False``) or a real directory
     (``folder=True``); a symlink, device node or the other kind is an ``InputError``.
     """
+    text = os.fspath(path)
     target = Path(path)
+    if not folder and text.endswith(("/", os.sep)):  # Path() would drop the slash
+        raise InputError(f"{text}: names a folder, which does not exist; give a file name")
     parent = target.parent
     if not parent.is_dir():
         raise InputError(f"{target}: output folder {str(parent)!r} does not exist")
@@ -152,29 +156,69 @@ def write_json_atomic(path: str | os.PathLike, obj) -> None:
     write_text_atomic(path, text)
 
 
+def check_input_file(path: str | os.PathLike, what: str | None = None) -> Path:
+    """Refuse an input that is missing or not a regular file (a folder, FIFO, device, socket)
+    before anything opens it: opening a FIFO would wait for a writer. ``what`` (e.g. an
+    option) prefixes the message."""
+    where = f"{what}: {path}" if what else f"{path}"
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError(f"{where}: no such file") from None
+    except OSError as err:
+        raise InputError(f"{where}: cannot read: {err.strerror or err}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{where}: is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "not a regular file"
+        raise InputError(f"{where}: is {kind}; give a regular file")
+    return Path(path)
+
+
+def _refuse_long_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise ValueError(f"an integer of {len(text.lstrip('-'))} digits (more than {MAX_INT_DIGITS})")
+    return int(text)
+
+
 def read_json(path: str | os.PathLike):
-    """Parse a JSON file strictly: NaN/Infinity are refused, errors name the file and line."""
+    """Parse a JSON file strictly: NaN/Infinity are refused, errors name the file and line.
+
+    Only regular files are opened (``check_input_file``); a binary file (e.g. an .npz),
+    an integer of more than ``MAX_INT_DIGITS`` digits and nesting deeper than Python's
+    recursion limit are bad input (``InputError``), like malformed JSON.
+    """
 
     def _refuse_constant(name):
         raise InputError(f"{path}: non-finite number {name} is not allowed")
 
+    check_input_file(path)
     try:
-        with open(path, "rb") as f:
-            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with open(fd, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):  # it changed since the check
                 raise InputError(f"{path}: not a regular file")
             data = f.read(MAX_JSON_BYTES + 1)
         if len(data) > MAX_JSON_BYTES:
             raise InputError(f"{path}: larger than the limit of {MAX_JSON_BYTES // 2**20} MiB")
+        if b"\0" in data[:8192] or data[:4] == b"PK\x03\x04":
+            raise InputError(f"{path}: a binary file (an .npz or other archive?), not a JSON text file")
         text = data.decode("utf-8")
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise InputError(f"{path}: is a folder, not a file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: cannot read: {getattr(err, 'strerror', None) or err}") from None
+    except UnicodeDecodeError as err:
+        raise InputError(f"{path}: not UTF-8 text (byte {err.start}): not a JSON file") from None
+    except OSError as err:
+        raise InputError(f"{path}: cannot read: {err.strerror or err}") from None
     try:
-        return json.loads(text, parse_constant=_refuse_constant)
+        return json.loads(text, parse_constant=_refuse_constant, parse_int=_refuse_long_int)
     except json.JSONDecodeError as err:
         raise InputError(f"{path}: malformed JSON at line {err.lineno} column {err.colno}: {err.msg}") from None
     except RecursionError:
         raise InputError(f"{path}: JSON nested too deeply") from None
+    except InputError:
+        raise
+    except ValueError as err:  # an integer too long (_refuse_long_int)
+        raise InputError(f"{path}: {err}") from None

@@ -13,8 +13,6 @@ from .scenario import Scenario
 
 VIDEO_FPS = 25.0
 DEMO_FAMILY = "obstacle-dense"
-# Best first: the first method present that returns a feasible plan is used by the demo.
-DEMO_METHODS = ("pdm", "pp", "scp", "straight")
 DEMO_FILES = ("scenario.json", "plan.json", "check.json", "simulate.json", "plan.png", "run.mp4")
 # Simulation steps times agents: the run keeps about ten numbers per agent and step, so this
 # bounds its memory near 1 GB.
@@ -80,22 +78,22 @@ def _demo_target(out_dir: Path) -> Path:
 
 
 def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None = None,
-             seed: int = 0, family: str = DEMO_FAMILY, size: tuple[int, int] = (480, 360)) -> int:
+             seed: int = 0, family: str = DEMO_FAMILY, size: tuple[int, int] = (480, 360),
+             progress: bool = True) -> int:
     """Generate (or load) -> plan -> check -> simulate -> video + PNG into ``out_dir``.
 
     The files are built in a temporary folder beside ``out_dir`` and renamed onto it at the
     end, so an error or an interrupt leaves nothing (and a previous demo folder as it was).
     Prints where the outputs are. Returns the exit status: 0 when the plan is feasible and
     the run made no contact, 1 otherwise (the outputs are written), or 1 with nothing
-    written when no planner returned a plan.
+    written when no planner returned a plan. Methods: ``method``, else those of the planner
+    registry's ``demo_methods()`` that are available, best first, until one plan is feasible.
+    ``progress``: a bar over the stages on stderr (when it is a terminal).
     """
-    from planners.registry import available, plan
+    from planners.registry import available, demo_methods
 
-    from .constraints import check
-    from .fileio import defer, write_json_atomic
-    from .plan import Plan, save_plan
-    from .plot import plot_plan, verdict_title
-    from .scenario import load_scenario, save_scenario
+    from .progress import Stages
+    from .scenario import load_scenario
 
     out_dir = _demo_target(Path(out_dir))
     if scenario_path is None:
@@ -106,11 +104,30 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
         scn = load_scenario(scenario_path)
     print(f"scenario {scn.name} ({scn.family}): {scn.n_agents} agents, {scn.n_obstacles} obstacles, H={scn.horizon}")
 
-    methods = [method] if method else [m for m in DEMO_METHODS if available(m)]
+    methods = [method] if method else [m for m in demo_methods() if available(m)]
+    stages = Stages(len(methods) + 2, "demo", enabled=progress)  # plans, the plot, the run
+    try:
+        return _plan_and_run(scn, methods, out_dir, seed, size, stages)
+    finally:
+        stages.close()
+
+
+def _plan_and_run(scn: Scenario, methods: list[str], out_dir: Path, seed: int,
+                  size: tuple[int, int], stages) -> int:
+    """The demo after its scenario is known: plan with ``methods`` in turn, then write."""
+    from planners.registry import plan
+
+    from .constraints import check
+    from .fileio import defer, write_json_atomic
+    from .plan import Plan, save_plan
+    from .plot import plot_plan, verdict_title
+    from .scenario import save_scenario
+
     outcome, used, report = None, None, None
     for k, name in enumerate(methods):
-        outcome, used = plan(name, scn, seed=seed), name
-        report = None if outcome.trajectories is None else check(scn, outcome.trajectories)
+        with stages.step(f"plan ({name})"):
+            outcome, used = plan(name, scn, seed=seed), name
+            report = None if outcome.trajectories is None else check(scn, outcome.trajectories)
         if report is not None and report.feasible:
             break
         found = "an infeasible plan" if report is not None else "no plan"
@@ -129,8 +146,10 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
         print(f"plan ({used}, {outcome.info.get('time_s', 0):.2f} s): "
               f"{'feasible' if report.feasible else 'INFEASIBLE'}, path length {report.path_length:.4f} m, "
               f"violation rate {report.violation_rate:.3g}%, continuous collisions {report.continuous_collisions}")
-        plot_plan(scn, traj, tmp / "plan.png", title=verdict_title(scn, used, report))
-        ex = simulate_and_render(scn, traj, video=str(tmp / "run.mp4"), width=size[0], height=size[1])
+        with stages.step("plot"):
+            plot_plan(scn, traj, tmp / "plan.png", title=verdict_title(scn, used, report))
+        with stages.step("simulate and render"):
+            ex = simulate_and_render(scn, traj, video=str(tmp / "run.mp4"), width=size[0], height=size[1])
         sim = ex.to_json()
         write_json_atomic(tmp / "check.json", report.to_json())
         write_json_atomic(tmp / "simulate.json", sim)

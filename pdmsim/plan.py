@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import read_json, write_json_atomic
-from .scenario import MAX_ABS, MAX_AGENTS, MAX_HORIZON, Scenario, check_keys
+from .scenario import MAX_ABS, MAX_AGENTS, MAX_HORIZON, Scenario, check_keys, check_text
 
 FORMAT = "pdmsim.plan/1"
 _REQUIRED = {"format", "scenario", "method", "dt", "trajectories"}
@@ -43,8 +43,7 @@ class Plan:
         if d["format"] != FORMAT:
             raise InputError(f"{source}: format: expected {FORMAT!r}, got {d['format']!r}")
         for key in ("scenario", "method"):
-            if not isinstance(d[key], str):
-                raise InputError(f"{source}: {key}: expected a string")
+            check_text(d[key], f"{source}: {key}")
         dt = d["dt"]
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0 < dt <= MAX_ABS:
             raise InputError(f"{source}: dt: expected a positive number up to {MAX_ABS:g}")

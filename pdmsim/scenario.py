@@ -26,6 +26,7 @@ first point (times are >= 0, so it rests there from t = 0 until the first time).
 from __future__ import annotations
 
 import math
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +46,7 @@ MIN_DT = 1e-4            # s
 MAX_HORIZON = 10_000     # waypoints
 MAX_AGENTS = 1_000
 MAX_OBSTACLES = 500       # the prioritized planner's roadmap takes about 3 s at 500 small cylinders
+MAX_NAME = 200           # characters of a name or family
 MAX_SCALE = 1e4          # workspace extent over the smallest radius, and over the smallest vmax*dt
 MAX_PATH_POINTS = 1_000  # points of one moving cylinder's path
 
@@ -214,6 +216,21 @@ def check_keys(obj, required: set, where: str, optional: set = frozenset()) -> N
         raise InputError(f"{where}: missing key {missing[0]!r}")
 
 
+def check_text(x, where: str) -> str:
+    """A name: a string of at most MAX_NAME characters, none of them a control character
+    (newlines included) or a lone surrogate, so that it prints on one line and goes into
+    MuJoCo's XML as it is."""
+    if not isinstance(x, str):
+        raise InputError(f"{where}: expected a string")
+    if len(x) > MAX_NAME:
+        raise InputError(f"{where}: {len(x)} characters, more than the limit {MAX_NAME}")
+    bad = next((c for c in x if unicodedata.category(c) in ("Cc", "Cs")), None)
+    if bad is not None:
+        raise InputError(f"{where}: contains the control character {ascii(bad)}; names are one "
+                         "line of printable text")
+    return x
+
+
 def _number(x, where: str) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float)):
         raise InputError(f"{where}: expected a number, got {type(x).__name__}")
@@ -243,8 +260,7 @@ def _parse(d, src: str) -> Scenario:
     if d["format"] != FORMAT:
         raise InputError(f"{src}: format: expected {FORMAT!r}, got {d['format']!r}")
     for key in ("name", "family"):
-        if not isinstance(d[key], str):
-            raise InputError(f"{src}: {key}: expected a string")
+        check_text(d[key], f"{src}: {key}")
     ws = d["workspace"]
     if not isinstance(ws, list) or len(ws) != 2:
         raise InputError(f"{src}: workspace: expected [[xmin, ymin], [xmax, ymax]]")

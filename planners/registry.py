@@ -1,33 +1,106 @@
-"""Planners by name: ``plan(name, scenario, seed) -> PlanOutcome``.
+"""Planners by name: the one table that the command, the benchmark, the demo and the scripts read.
 
-Each entry imports its planner lazily, so a slow or heavy planner costs nothing until used.
-A planner returns positions (N, H, 2), or ``None`` when it found nothing it would vouch for.
+``plan(name, scenario, seed, **options) -> PlanOutcome``. Each entry (:class:`Planner`) says
+what the method is in one line, which options it takes, whether it needs a trained checkpoint,
+and where the demo and the benchmark use it. Entries are collected by :func:`register`, and
+each imports its planner lazily, so a slow or heavy planner costs nothing until used.
+A planner returns positions (N, H, 2) [m], or ``None`` when it found nothing it would vouch for.
 """
 from __future__ import annotations
 
+import importlib
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
-
-import numpy as np
 
 from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
+from planners.outcome import PlanOutcome
 
-ALL_METHODS = ("pdm", "dm", "gdm", "pp", "scp", "straight")
 TIME_LIMIT_S = 60.0  # per plan: a planner that needs longer reports failure
+PROJECTION_TIME_LIMIT_S = 30.0  # pdm, dm, gdm: per projection of the sampling loop
+
+# Options of the diffusion samplers: the fields of planners.diffusion.sample.SamplerOptions
+# that the command exposes (docs/diffusion-sampling.md measures their defaults).
+SAMPLER_OPTIONS = ("checkpoint", "projection", "samples", "levels", "steps_per_level", "step_size",
+                   "projected_levels", "sigma_max", "device")
 
 
-@dataclass
-class PlanOutcome:
-    trajectories: np.ndarray | None  # (N, H, 2), or None when the planner failed
-    info: dict = field(default_factory=dict)
+@dataclass(frozen=True)
+class Planner:
+    """One method of the table.
+
+    name: what ``--method`` takes. description: one line for --help. options: the keyword
+    options ``plan`` passes on (``time_limit`` [s] for every planner). needs_checkpoint: the
+    method samples a trained model (the shipped one unless told). module: imported to tell
+    whether the method can run here (None: always). demo_rank: the demo tries the methods
+    with a rank, lowest first, and keeps the first feasible plan (None: not tried).
+    bench_default: in the benchmark's default method list. run: ``(scn, seed, **options)``.
+    """
+
+    name: str
+    description: str
+    run: Callable[..., PlanOutcome]
+    options: tuple[str, ...] = ("time_limit",)
+    needs_checkpoint: bool = False
+    module: str | None = None
+    demo_rank: int | None = None
+    bench_default: bool = False
 
 
-def _straight(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
-    return PlanOutcome(scn.straight_line(), {})
+_TABLE: dict[str, Planner] = {}
 
 
+def register(name: str, description: str, **fields) -> Callable:
+    """Decorator: add ``fn`` to the table as method ``name`` (fields as :class:`Planner`'s)."""
+    def add(fn: Callable[..., PlanOutcome]) -> Callable[..., PlanOutcome]:
+        if name in _TABLE:
+            raise ValueError(f"planner {name!r} registered twice")
+        _TABLE[name] = Planner(name, description, fn, **fields)
+        return fn
+    return add
+
+
+# ------------------------------------------------------------------ the methods
+# Registration order is the order in which --help, the benchmark and its tables list them.
+
+
+def _diffusion(name: str) -> Callable[..., PlanOutcome]:
+    """The sampler ``name`` (``planners.diffusion.sample``); ``options`` are fields of its
+    ``SamplerOptions`` (``SAMPLER_OPTIONS`` and ``time_limit``)."""
+    def run(scn: Scenario, seed: int, **options) -> PlanOutcome:
+        from planners.diffusion.sample import SamplerOptions, plan_diffusion
+
+        options.setdefault("time_limit", PROJECTION_TIME_LIMIT_S)
+        try:
+            opt = SamplerOptions(**options)
+        except TypeError as err:
+            raise InputError(f"--method {name}: {err}") from None
+        return plan_diffusion(name, scn, seed=seed, options=opt)
+    return run
+
+
+_DIFFUSION = dict(options=("time_limit",) + SAMPLER_OPTIONS, needs_checkpoint=True,
+                  module="planners.diffusion.sample", bench_default=True)
+register("pdm", "projected diffusion: the model's samples projected onto the feasible set "
+         "(the paper's method)", demo_rank=0, **_DIFFUSION)(_diffusion("pdm"))
+register("dm", "diffusion with only start and goal imposed (the unconstrained baseline)",
+         **_DIFFUSION)(_diffusion("dm"))
+register("gdm", "diffusion guided by collision, obstacle and speed penalties", **_DIFFUSION)(
+    _diffusion("gdm"))
+
+
+@register("pp", "prioritized planning on a timed roadmap (the reliable choice)",
+          module="planners.classical.prioritized", demo_rank=1, bench_default=True)
+def _pp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
+    from planners.classical.prioritized import plan_prioritized
+
+    res = plan_prioritized(scn, seed=seed, time_limit=time_limit)
+    return PlanOutcome(res.trajectories if res.solved else None, dict(res.stats))
+
+
+@register("scp", "the straight line projected by sequential convex programming",
+          options=("time_limit", "qp_solver"), module="planners.projection", demo_rank=2)
 def _scp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S,
          qp_solver: str = "proxqp") -> PlanOutcome:
     from planners.projection import project
@@ -37,80 +110,101 @@ def _scp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S,
     return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
 
 
-def _pp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
-    from planners.classical.prioritized import plan_prioritized
+@register("project", "the straight line projected with the default projection and the "
+          "tracker's margins", module="planners.projection", bench_default=True)
+def _project(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
+    from planners.projection import project
 
-    res = plan_prioritized(scn, seed=seed, time_limit=time_limit)
-    return PlanOutcome(res.trajectories if res.solved else None, dict(res.stats))
-
-
-DIFFUSION_METHODS = ("pdm", "dm", "gdm")
-
-
-def _diffusion(name: str) -> Callable[..., PlanOutcome]:
-    """The sampler ``name`` (``planners.diffusion.sample``); ``options`` are the fields of its
-    ``SamplerOptions`` (checkpoint, projection, samples, levels, steps_per_level, step_size,
-    projected_levels, sigma_max, device, ...)."""
-    def run(scn: Scenario, seed: int, **options) -> PlanOutcome:
-        from planners.diffusion.sample import SamplerOptions, plan_diffusion
-
-        try:
-            opt = SamplerOptions(**options)
-        except TypeError as err:
-            raise InputError(f"--method {name}: {err}") from None
-        return plan_diffusion(name, scn, seed=seed, options=opt)
-    return run
+    res = project(scn, scn.straight_line(), seed=seed, time_limit=time_limit)
+    return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
 
 
-_PLANNERS: dict[str, Callable[..., PlanOutcome]] = {
-    "straight": _straight,
-    "scp": _scp,
-    "pp": _pp,
-    "pdm": _diffusion("pdm"),
-    "dm": _diffusion("dm"),
-    "gdm": _diffusion("gdm"),
-}
+@register("orca", "ORCA reciprocal collision avoidance (RVO2), a reactive baseline",
+          options=(), module="pyrvo", bench_default=True)
+def _orca(scn: Scenario, seed: int) -> PlanOutcome:
+    from planners.classical.orca import plan_orca
+
+    res = plan_orca(scn, seed=seed)
+    return PlanOutcome(res.trajectories, dict(res.stats))
+
+
+@register("straight", "the straight line at constant speed (a baseline that collides)",
+          options=(), demo_rank=3, bench_default=True)
+def _straight(scn: Scenario, seed: int) -> PlanOutcome:
+    return PlanOutcome(scn.straight_line(), {})
+
+
+# ------------------------------------------------------------------ reading the table
+
+ALL_METHODS: tuple[str, ...] = tuple(_TABLE)
+DIFFUSION_METHODS: tuple[str, ...] = tuple(n for n, p in _TABLE.items() if p.needs_checkpoint)
+
+
+def entry(name: str) -> Planner:
+    """The table's entry for ``name``; an ``InputError`` listing the methods if there is none."""
+    try:
+        return _TABLE[name]
+    except KeyError:
+        raise InputError(f"--method: unknown method {name!r}; choose from {', '.join(ALL_METHODS)}") from None
+
+
+def planners() -> tuple[Planner, ...]:
+    """Every entry, in registration order."""
+    return tuple(_TABLE.values())
+
+
+def demo_methods() -> tuple[str, ...]:
+    """The methods the demo tries, best first."""
+    ranked = sorted((p.demo_rank, p.name) for p in _TABLE.values() if p.demo_rank is not None)
+    return tuple(name for _, name in ranked)
+
+
+def bench_methods() -> tuple[str, ...]:
+    """The benchmark's default methods."""
+    return tuple(p.name for p in _TABLE.values() if p.bench_default)
 
 
 def available(name: str) -> bool:
-    """Whether ``name`` can run in this checkout (its module imports; for the diffusion
-    samplers, the shipped checkpoint is present too)."""
-    modules = {"scp": "planners.projection", "pp": "planners.classical.prioritized", "straight": None,
-               **{m: "planners.diffusion.sample" for m in DIFFUSION_METHODS}}
-    if name not in modules:
+    """Whether ``name`` can run in this checkout: its module imports and, for a method that
+    needs a checkpoint, the shipped one is present."""
+    p = _TABLE.get(name)
+    if p is None:
         return False
-    if modules[name] is None:
-        return True
-    import importlib
-
-    try:
-        importlib.import_module(modules[name])
-    except ImportError:
-        return False
-    if name in DIFFUSION_METHODS:  # the samplers need the shipped checkpoint
+    if p.module is not None:
+        try:
+            importlib.import_module(p.module)
+        except ImportError:
+            return False
+    if p.needs_checkpoint:
         from planners.diffusion.checkpoint import DEFAULT_CHECKPOINT
 
         return DEFAULT_CHECKPOINT.is_file()
     return True
 
 
+_FLAGS = {"time_limit": "--time-limit", "qp_solver": "--qp-solver"}
+
+
 def plan(name: str, scn: Scenario, seed: int = 0, **options) -> PlanOutcome:
     """Run planner ``name``; ``info`` gains ``seed`` and ``time_s``.
 
-    ``options`` (given only where set): ``time_limit`` [s] for every planner (default
-    ``TIME_LIMIT_S``; for pdm, dm and gdm it bounds each projection of the loop),
-    ``qp_solver`` ("proxqp" or "clarabel") for ``scp`` only, and the diffusion samplers'
-    settings (``_diffusion``) for pdm, dm and gdm only.
+    ``options`` (given only where set) must be among the entry's: ``time_limit`` [s] (default
+    ``TIME_LIMIT_S``; for the diffusion samplers it bounds each projection of the loop),
+    ``qp_solver`` ("proxqp" or "clarabel") for ``scp``, the samplers' ``SAMPLER_OPTIONS``.
+    A method that has no time limit (``straight``, ``orca``) ignores ``time_limit``.
     """
-    if name not in _PLANNERS:
-        raise InputError(f"--method: unknown method {name!r}; choose from {', '.join(ALL_METHODS)}")
-    if "qp_solver" in options and name != "scp":
-        raise InputError(f"--qp-solver: only for --method scp, not {name}")
-    sampler = sorted(set(options) - {"time_limit", "qp_solver"})
-    if sampler and name not in DIFFUSION_METHODS:
-        raise InputError(f"--method {name}: takes no sampler options ({', '.join(sampler)}); "
-                         f"they are for {', '.join(DIFFUSION_METHODS)}")
+    p = entry(name)
+    if "time_limit" not in p.options:
+        options.pop("time_limit", None)
+    extra = [k for k in options if k not in p.options]
+    if extra:
+        if all(k in SAMPLER_OPTIONS for k in extra):
+            raise InputError(f"--method {name}: takes no sampler options ({', '.join(sorted(extra))}); "
+                             f"they are for {', '.join(DIFFUSION_METHODS)}")
+        flag = _FLAGS.get(extra[0], extra[0])
+        users = [q.name for q in _TABLE.values() if extra[0] in q.options]
+        raise InputError(f"{flag}: only for --method {', '.join(users) or '(none)'}, not {name}")
     t0 = time.perf_counter()
-    out = _PLANNERS[name](scn, seed, **options)
+    out = p.run(scn, seed, **options)
     out.info = {"seed": seed, "time_s": round(time.perf_counter() - t0, 4), **out.info}
     return out

@@ -19,17 +19,19 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pdmsim.bench import load_suite, plan_method  # noqa: E402
+from pdmsim.bench.runner import plan_method  # noqa: E402
+from pdmsim.bench.suites import load_suite  # noqa: E402
 from pdmsim.constraints import check  # noqa: E402
 from pdmsim.dataset import instance_seed  # noqa: E402
 from pdmsim.errors import InputError  # noqa: E402
 from pdmsim.golden import (GOLDEN_DIR, compare, execute_case, load_golden,  # noqa: E402
                            save_golden)
 from pdmsim.margins import resolve_margins  # noqa: E402
+from planners.registry import bench_methods  # noqa: E402
 
 # (suite, instance index): small instances of every family, so the test stays fast
 CASES = (("NC1", 0), ("NC2", 0), ("OD1", 0), ("OD2", 1), ("AS1", 0), ("CS16", 0))
-METHODS = ("pdm", "dm", "gdm", "pp", "project", "orca", "straight")
+METHODS = bench_methods()  # the benchmark's default methods, from the planner registry
 
 
 def main(argv=None) -> int:

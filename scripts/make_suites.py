@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pdmsim.bench import SUITE_FORMAT, suite_text  # noqa: E402
+from pdmsim.bench.suites import SUITE_FORMAT, suite_text  # noqa: E402
 from pdmsim.dataset import instance_seed  # noqa: E402
 from pdmsim.errors import InputError  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from conftest import scenario_dict
-from pdmsim.bench import (SUITE_FORMAT, SUITES_DIR, load_suite, read_rows, run_bench,
-                          suite_text)
+from pdmsim.bench.runner import read_rows, run_bench
+from pdmsim.bench.suites import SUITE_FORMAT, SUITES_DIR, load_suite, suite_text
 from pdmsim.constraints import check
 from pdmsim.dataset import instance_seed
 from pdmsim.errors import InputError
@@ -82,12 +82,14 @@ def test_resume_skips_finished_rows(tmp_path):
 
 
 def test_unavailable_method_is_reported_not_fatal(tmp_path, monkeypatch):
+    import dataclasses
+
     import planners.registry as registry
 
-    def missing(scn, seed):
+    def missing(scn, seed, **options):
         raise InputError("--method pdm: no trained checkpoint in assets/")
 
-    monkeypatch.setitem(registry._PLANNERS, "pdm", missing)
+    monkeypatch.setitem(registry._TABLE, "pdm", dataclasses.replace(registry.entry("pdm"), run=missing))
     out = tmp_path / "out"
     res = run_bench([str(tiny_suite(tmp_path))], ["straight", "pdm"], out, workers=2, progress=False)
     assert "checkpoint" in res["unavailable"]["pdm"]
@@ -174,7 +176,7 @@ def test_cylinder_polygon_contains_the_disc():
 
 
 def test_a_plan_with_non_finite_waypoints_is_not_a_success():
-    from pdmsim.bench import evaluate
+    from pdmsim.bench.runner import evaluate
 
     scn = Scenario.from_dict(scenario_dict(obstacles=[]))
     P = scn.straight_line()

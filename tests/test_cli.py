@@ -210,12 +210,13 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     script = (
         "import sys, time\n"
         "import pdmsim.cli as cli\n"
-        "real = cli.cmd_generate\n"
+        "import pdmsim.commands.generate as gen\n"
+        "real = gen.run\n"
         "def slow(a):\n"
         "    real(a)\n"
         "    print('ready', flush=True)\n"
         "    time.sleep(60)\n"
-        "cli.COMMANDS['generate'] = slow\n"
+        "gen.run = slow\n"
         f"sys.exit(cli.main(['generate', 'circle-swap', '-o', {str(out)!r}]))\n")
     p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
@@ -299,7 +300,8 @@ def test_plot_command_writes_the_picture_with_the_verdict(tmp_path, capsys, writ
     run(capsys, "plan", scn, "--method", "straight", "-o", plan)
     code, out, _ = run(capsys, "plot", scn, plan, "-o", fig)
     svg = fig.read_text()
-    assert code == 0 and "INFEASIBLE" in out and "INFEASIBLE" in svg and "goal" in svg
+    # written either way; the exit status is check's verdict, as for every command
+    assert code == 1 and "INFEASIBLE" in out and "INFEASIBLE" in svg and "goal" in svg
     code, _, err = run(capsys, "plot", scn, plan, "-o", tmp_path / "fig.jpeg")
     assert_one_line_error(code, err, ".png, .svg or .pdf")
 

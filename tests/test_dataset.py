@@ -276,7 +276,8 @@ def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(t
             "from pdmsim.cli import main; "
             f"sys.exit(main(['dataset', 'obstacle-dense', '--count', '400', '--seed', '3', "
             f"'--workers', '{workers}', '-o', {str(out)!r}]))")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    # PDMSIM_PROGRESS=1: the bar, which this test reads, also on a stderr that is a pipe
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PDMSIM_PROGRESS": "1"}
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env=env, cwd=ROOT)
     buf = bytearray()
@@ -297,7 +298,7 @@ def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(t
         assert done >= 3, bytes(buf)[-500:]
         proc.send_signal(sig)
         stdout = proc.stdout.read()
-        assert proc.wait(timeout=30) == 130, bytes(buf)[-500:]
+        assert proc.wait(timeout=30) == 128 + sig, bytes(buf)[-500:]  # 130 Ctrl-C, 143 SIGTERM
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -7,9 +7,11 @@ constant, as in EDM, with the EMA weights (what the checkpoint ships) doing the 
 schedule does not depend on the run's length, so a resumed run is the run that never stopped. A held-out split of the instances is scored with
 fixed noise (``validation_loss``) every --eval-every steps and at the end.
 
-The checkpoint (-o) is written every --save-every steps and at the end, atomically, with the
+The checkpoint is written every --save-every steps and at the end, atomically, with the
 training state unless --weights-only, so ``--resume CKPT`` continues the same run (same
-batches and noise, on CPU bit for bit). Ctrl-C saves and returns 130.
+batches and noise, on CPU bit for bit). Ctrl-C saves and returns 130. The end of a finished
+run goes to -o (``args.out``); the periodic and interrupted ones to ``args.progress_out``
+(default -o; ``pdmsim.commands.train`` points it beside a file that was already at -o).
 
 Noise levels (unit coordinates, where the workspace spans [-1, 1]): sigma_data is measured on
 the training split; sigma_min = 0.002 (1 mm in a 1 m workspace, far under any radius) and
@@ -20,7 +22,6 @@ the denoiser is close to the identity (c_skip -> 1), so they need few samples.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import shlex
@@ -50,36 +51,6 @@ RUN_ARGUMENTS = ("seed", "val_fraction", "agents_per_batch", "lr", "warmup", "em
 
 def p_mean(sigma_data: float) -> float:
     return math.log(sigma_data) - 0.5
-
-
-def add_train_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("data", nargs="+", help="pdmsim.dataset/1 files (pdmsim dataset)")
-    p.add_argument("-o", "--out", required=True, help="checkpoint to write")
-    p.add_argument("--steps", type=int, default=5000, help="optimizer steps (default 5000)")
-    p.add_argument("--minutes", type=float, default=None, help="also stop after this wall time")
-    p.add_argument("--agents-per-batch", type=int, default=128,
-                   help="agent trajectories per batch (batch size = this // N; default 128)")
-    p.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate after the warm-up (default 1e-3)")
-    p.add_argument("--warmup", type=int, default=200, help="learning-rate warm-up steps (default 200)")
-    p.add_argument("--ema", type=float, default=0.999, help="EMA decay of the shipped weights (default 0.999)")
-    p.add_argument("--horizon", type=int, default=64, help="training horizon H, a multiple of 4 (default 64)")
-    p.add_argument("--channels", default="64,96,128", help="U-Net widths of the three levels (default 64,96,128)")
-    p.add_argument("--val-fraction", type=float, default=0.05, help="share of instances held out for the validation loss (default 0.05)")
-    p.add_argument("--eval-every", type=int, default=500, help="steps between held-out evaluations (default 500)")
-    p.add_argument("--save-every", type=int, default=500, help="steps between resumable checkpoints (default 500)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the split, the batches, the noise and the weights (default 0)")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train (default cpu)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's own)")
-    p.add_argument("--resume", default=None,
-                   help="continue from this checkpoint's training state (with its seed, split, batch, "
-                        "lr, warm-up, EMA and device; DATA must be the same files)")
-    p.add_argument("--init", default=None,
-                   help="start a new run from this checkpoint's weights and model config (fine-tuning: "
-                        "a fresh optimizer, warm-up and split; --horizon and --channels are the checkpoint's)")
-    p.add_argument("--weights-only", action="store_true",
-                   help="write no training state (a smaller file that cannot be resumed); with --resume "
-                        "and --steps at or below its step, this only re-writes the checkpoint so")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _positive_int(value, name: str) -> int:
@@ -170,6 +141,8 @@ def run_train(args) -> int:
         torch.set_num_threads(_positive_int(args.threads, "--threads"))
     device = _device(args.device)
     out = Path(args.out)
+    # periodic and interrupted checkpoints (the command puts them beside an existing -o)
+    progress_out = Path(getattr(args, "progress_out", None) or out)
 
     if args.resume and args.init:
         raise InputError("--init: a resumed run keeps its own start; give --resume or --init, not both")
@@ -256,14 +229,14 @@ def run_train(args) -> int:
                 "lr": args.lr, "ema": args.ema, "p_mean": p_mean(config.sigma_data), "p_std": P_STD,
                 "history": history, "init": start}
 
-    def save(train_loss, val_loss) -> None:
+    def save(train_loss, val_loss, path: Path) -> None:
         state = None
         if not args.weights_only:
             state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
                      "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": gen.get_state(),
                      "elapsed_s": elapsed(), "history": json.dumps(history)}
         with immediate_commits():  # a resume point: it must land now, not when the command ends
-            save_checkpoint(out, ema.state_dict(), config, meta(train_loss, val_loss), state)
+            save_checkpoint(path, ema.state_dict(), config, meta(train_loss, val_loss), state)
 
     t0 = time.perf_counter()
     elapsed = lambda: elapsed_before + time.perf_counter() - t0  # noqa: E731
@@ -297,7 +270,7 @@ def run_train(args) -> int:
                 tqdm.write(f"step {step}: train loss {running:.4f}  held-out loss (EMA) "
                            f"{'-' if val_loss is None else f'{val_loss:.4f}'}", file=sys.stderr)
             if step % args.save_every == 0:
-                save(running, val_loss)
+                save(running, val_loss, progress_out)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -306,8 +279,11 @@ def run_train(args) -> int:
         val_loss = validation_loss(ema, val_items, args.seed, device)
         history.append({"step": step, "time_s": round(elapsed(), 1), "train_loss": running,
                         "val_loss": val_loss})
-    save(running, val_loss)
-    print(json.dumps({"checkpoint": str(out), "steps": step, "time_s": round(elapsed(), 1),
+    written = progress_out if interrupted else out
+    save(running, val_loss, written)
+    if not interrupted and progress_out != out and progress_out.exists():
+        progress_out.unlink()  # this run's resume point, superseded by -o
+    print(json.dumps({"checkpoint": str(written), "steps": step, "time_s": round(elapsed(), 1),
                       "train_loss": running, "val_loss": val_loss, "parameters": n_params,
                       "train_instances": len(train_items), "val_instances": len(val_items),
                       "sigma_data": config.sigma_data, "interrupted": interrupted}))

@@ -1,4 +1,4 @@
-"""The benchmark runner: every method on every instance of fixed suites, checked and executed.
+"""The benchmark runner: every method on every instance of the suites, checked and executed.
 
 ``run_bench(suites, methods, out_dir)`` plans each (suite, instance, method) in worker
 processes, checks the plan (``pdmsim.constraints.check``, plain and with the tracker's
@@ -8,28 +8,22 @@ skips the rows already there (resume). At the end it writes, atomically:
 
 - ``rows.csv``: the same rows as a table;
 - ``summary.json`` / ``summary.csv`` / ``summary.md``: one record per suite x method
-  (``summarize``), plus the methods that were unavailable and why;
-- with ``plots``, ``plots/SUITE.png`` (``plot_summary``).
+  (``report.summarize``), plus the methods that were unavailable and why;
+- with ``plots``, ``plots/SUITE.png`` (``report.plot_summary``).
 
-Methods: the names of ``planners.registry`` (pdm, dm, gdm, pp, scp, straight), plus
-``project`` (the straight line projected with the projection's default method and the
-tracker's margins) and ``orca`` (``planners.classical.orca``). A method whose planner raises
-``InputError`` (e.g. the diffusion planners before they are built) is *unavailable*: its rows
-are not written (a later resume runs them), and the summary says why.
+Methods: the names of the planner registry (``planners.registry``). A method whose planner
+raises ``InputError`` or ``ImportError`` (a missing checkpoint, pyrvo not installed) is
+*unavailable*: its rows are not written (a later resume runs them), and the summary says why.
 
 Seeds: the planner seed of instance k is ``instance_seed(seed, k)`` (``pdmsim.dataset``),
 the same for every method, so a run is reproducible by ``seed``; planning *times* depend on
 the machine and its load.
 
-Suite files (format ``pdmsim.suite/1``, written by ``scripts/make_suites.py``): a header
-(name, family, counts, base seed, the index of each instance in its seed stream) and
-``scenarios``, a list of ``pdmsim.scenario/1`` objects. docs/benchmark.md describes them.
+Suites: ``pdmsim.bench.suites`` (suite files, folders of scenario files, scenario files).
 """
 from __future__ import annotations
 
 import contextlib
-import csv
-import io
 import json
 import math
 import multiprocessing as mp
@@ -43,14 +37,13 @@ from typing import Iterator
 
 import numpy as np
 
-from .errors import InputError
-from .fileio import check_output_path, read_json, write_json_atomic, write_text_atomic
-from .scenario import Scenario
+from pdmsim.errors import InputError
+from pdmsim.fileio import check_output_path, write_json_atomic, write_text_atomic
+from pdmsim.scenario import Scenario
 
-SUITE_FORMAT = "pdmsim.suite/1"
-SUITES_DIR = Path(__file__).resolve().parents[1] / "assets" / "suites"
-EXTRA_METHODS = ("project", "orca")
-DEFAULT_METHODS = ("pdm", "dm", "gdm", "pp", "project", "orca", "straight")
+from .report import SUMMARY_FIELDS, legend_markdown, plot_summary, summarize, summary_markdown, to_csv
+from .suites import load_suites
+
 ROWS = "rows.jsonl"
 EXECUTORS = ("process", "ray")
 
@@ -65,74 +58,10 @@ ROW_FIELDS = (
 )
 
 
-# ------------------------------------------------------------------ suites
-
-@dataclass
-class Suite:
-    """One suite file: ``name``, ``path``, ``header`` (every key but scenarios), ``scenarios``."""
-
-    name: str
-    path: Path
-    header: dict
-    scenarios: list[Scenario]
-
-
-def suite_text(d: dict) -> str:
-    """A suite dict as its file text: one header key per line, then one scenario per line."""
-    lines = [f" {json.dumps(k)}: {json.dumps(v)}," for k, v in d.items() if k != "scenarios"]
-    scns = ",\n".join("  " + json.dumps(s, separators=(",", ":")) for s in d["scenarios"])
-    return "{\n" + "\n".join(lines) + '\n "scenarios": [\n' + scns + "\n ]\n}\n"
-
-
-def suite_path(arg: str) -> Path:
-    """A suite given as a file name, or as a name in assets/suites/ (``NC1`` -> NC1.json)."""
-    p = Path(arg)
-    if p.suffix == ".json" or p.exists():
-        return p
-    return SUITES_DIR / f"{arg}.json"
-
-
-def load_suite(arg: str) -> Suite:
-    """Read and validate a suite file; ``InputError`` names the file and the instance."""
-    path = suite_path(arg)
-    if not path.exists():
-        known = sorted(q.stem for q in SUITES_DIR.glob("*.json"))
-        raise InputError(f"{arg}: no such suite file or suite name (known: {', '.join(known)})")
-    d = read_json(path)
-    if not isinstance(d, dict) or d.get("format") != SUITE_FORMAT:
-        raise InputError(f"{path}: format: expected {SUITE_FORMAT!r}")
-    scns = d.get("scenarios")
-    if not isinstance(scns, list) or not scns:
-        raise InputError(f"{path}: scenarios: expected a non-empty list")
-    scenarios = [Scenario.from_dict(s, source=f"{path} scenario {k}") for k, s in enumerate(scns)]
-    names = [s.name for s in scenarios]
-    if len(set(names)) != len(names):
-        raise InputError(f"{path}: scenarios: instance names are not unique")
-    header = {k: v for k, v in d.items() if k != "scenarios"}
-    return Suite(str(d.get("name", path.stem)), path, header, scenarios)
-
-
 # ------------------------------------------------------------------ one plan
-
-def known_methods() -> tuple[str, ...]:
-    from planners.registry import ALL_METHODS
-
-    return tuple(ALL_METHODS) + tuple(m for m in EXTRA_METHODS if m not in ALL_METHODS)
-
 
 def plan_method(method: str, scn: Scenario, seed: int) -> tuple[np.ndarray | None, dict]:
     """Trajectories (N, H, 2) or None, and the planner's info. Raises InputError if unavailable."""
-    if method == "project":
-        from planners.projection import project
-        from planners.registry import TIME_LIMIT_S
-
-        res = project(scn, scn.straight_line(), seed=seed, time_limit=TIME_LIMIT_S)
-        return res.positions, {"certificate": res.certificate.to_dict()}
-    if method == "orca":
-        from planners.classical.orca import plan_orca
-
-        res = plan_orca(scn, seed=seed)
-        return res.trajectories, dict(res.stats)
     from planners.registry import plan
 
     out = plan(method, scn, seed=seed)
@@ -151,9 +80,9 @@ def evaluate(scn: Scenario, trajectories: np.ndarray | None) -> dict:
     if not np.all(np.isfinite(trajectories)):  # check's comparisons would pass NaN quietly
         row["reason"] = "plan has non-finite waypoints; not checked or simulated"
         return row
-    from .constraints import check
-    from .execute import simulate
-    from .margins import resolve_margins
+    from pdmsim.constraints import check
+    from pdmsim.execute import simulate
+    from pdmsim.margins import resolve_margins
 
     plain = check(scn, trajectories)
     margin = check(scn, trajectories, margins=resolve_margins(scn))
@@ -217,11 +146,15 @@ def read_rows(path: Path) -> list[dict]:
     if not path.exists():
         return []
     rows = {}
-    for line in path.read_text().splitlines():
+    for n, line in enumerate(path.read_text().splitlines(), 1):
         try:
             r = json.loads(line)
         except json.JSONDecodeError:
             continue
+        except (RecursionError, ValueError) as err:  # nested too deep, an integer too long
+            what = "nested too deeply" if isinstance(err, RecursionError) else str(err)
+            raise InputError(f"{path}: line {n}: not a row of pdmsim bench ({what}); "
+                             "choose another -o") from None
         if isinstance(r, dict) and all(k in r for k in ("suite", "instance", "method")):
             rows[_key(r)] = r
     return list(rows.values())
@@ -241,152 +174,6 @@ def _append_row(fh, row: dict) -> None:
     fh.write(json.dumps({k: _jsonable(row.get(k)) for k in ROW_FIELDS}, allow_nan=False) + "\n")
     fh.flush()
     os.fsync(fh.fileno())
-
-
-# ------------------------------------------------------------------ summary
-
-def summarize(rows: list[dict], methods: list[str] | None = None) -> list[dict]:
-    """One record per (suite, method) over its rows (status ok, failed or error), sorted by
-    suite and then in the order of ``methods`` (default: by name).
-
-    - ``violation_rate``: mean over planned instances of check's violation rate [%] (plain radii);
-    - ``success``: % of instances with a feasible plan (plain radii, continuous time included);
-      ``success_margin`` the same with the tracker's margins; ``executed_ok``: feasible, no
-      MuJoCo contact and every goal reached;
-    - ``path_length``: mean total path length [m] over planned instances; ``length_ratio`` mean
-      of path length / straight-line lower bound over planned instances, ``length_ratio_success``
-      over the successful ones;
-    - ``time_median_s``, ``time_p90_s``: planning time over all instances;
-    - ``contacts_mean``, ``contact_free``: MuJoCo contact events per executed plan, % of
-      executed plans with none; ``min_clearance_*``: the smallest over the suite [m];
-    - ``goals_reached``: % of all agents on their goal at the end of the simulation.
-    """
-    groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        if r["status"] in ("ok", "failed", "error"):
-            groups.setdefault((r["suite"], r["method"]), []).append(r)
-    out = []
-    for (suite, method), rs in groups.items():
-        n = len(rs)
-        planned = [r for r in rs if r.get("planned")]
-        executed = [r for r in planned if r.get("contacts") is not None]
-        succ = [r for r in rs if r.get("success")]
-        times = [r["plan_time_s"] for r in rs if r.get("plan_time_s") is not None]
-
-        def mean(xs):
-            xs = [x for x in xs if x is not None]
-            return float(np.mean(xs)) if xs else None
-
-        def pct(k):
-            return 100.0 * sum(bool(r.get(k)) for r in rs) / n
-
-        def lowest(k):
-            xs = [r[k] for r in executed if r.get(k) is not None]
-            return float(min(xs)) if xs else None
-
-        agents = sum(r["n_agents"] for r in rs)
-        out.append({
-            "suite": suite, "method": method, "instances": n, "planned": len(planned),
-            "errors": sum(r["status"] == "error" for r in rs),
-            "violation_rate": mean(r.get("violation_rate") for r in planned),
-            "success": pct("success"), "success_margin": pct("success_margin"),
-            "executed_ok": pct("executed_ok"),
-            "path_length": mean(r.get("path_length") for r in planned),
-            "length_ratio": mean(r.get("length_ratio") for r in planned),
-            "length_ratio_success": mean(r.get("length_ratio") for r in succ),
-            "time_median_s": float(np.median(times)) if times else None,
-            "time_p90_s": float(np.percentile(times, 90)) if times else None,
-            "contacts_mean": mean(r.get("contacts") for r in executed),
-            "contact_free": (100.0 * sum(r["contacts"] == 0 for r in executed) / len(executed)
-                             if executed else None),
-            "min_clearance_agent_agent": lowest("min_clearance_agent_agent"),
-            "min_clearance_agent_obstacle": lowest("min_clearance_agent_obstacle"),
-            "goals_reached": 100.0 * sum(r.get("goals_reached") or 0 for r in rs) / agents,
-        })
-    rank = {m: k for k, m in enumerate(methods or sorted({s["method"] for s in out}))}
-    out.sort(key=lambda s: (s["suite"], rank.get(s["method"], len(rank)), s["method"]))
-    return out
-
-
-SUMMARY_COLUMNS = (
-    ("suite", "suite", "{}"), ("method", "method", "{}"), ("instances", "n", "{}"),
-    ("planned", "planned", "{}"), ("violation_rate", "viol %", "{:.3g}"),
-    ("success", "success %", "{:.0f}"), ("success_margin", "succ+m %", "{:.0f}"),
-    ("executed_ok", "exec ok %", "{:.0f}"), ("path_length", "length m", "{:.3f}"),
-    ("length_ratio", "len/LB", "{:.3f}"), ("length_ratio_success", "len/LB ok", "{:.3f}"),
-    ("time_median_s", "t med s", "{:.3g}"), ("time_p90_s", "t p90 s", "{:.3g}"),
-    ("contacts_mean", "contacts", "{:.2f}"), ("contact_free", "no-contact %", "{:.0f}"),
-    ("min_clearance_agent_agent", "clr aa mm", "{:.2f}", 1000.0),
-    ("min_clearance_agent_obstacle", "clr ao mm", "{:.2f}", 1000.0),
-    ("goals_reached", "goals %", "{:.0f}"),
-)
-
-
-SUMMARY_FIELDS = ("suite", "method", "instances", "planned", "errors", "violation_rate", "success",
-                  "success_margin", "executed_ok", "path_length", "length_ratio",
-                  "length_ratio_success", "time_median_s", "time_p90_s", "contacts_mean",
-                  "contact_free", "min_clearance_agent_agent", "min_clearance_agent_obstacle",
-                  "goals_reached")
-
-
-def summary_markdown(summary: list[dict]) -> str:
-    """The summary as a Markdown table (``-`` where a figure is missing)."""
-    head = [c[1] for c in SUMMARY_COLUMNS]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for s in summary:
-        cells = []
-        for col in SUMMARY_COLUMNS:
-            v = s.get(col[0])
-            scale = col[3] if len(col) > 3 else None
-            cells.append("-" if v is None else col[2].format(v * scale if scale else v))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _csv(rows: list[dict], fields) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="ignore", lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
-    return buf.getvalue()
-
-
-def plot_summary(summary: list[dict], out_dir: Path) -> list[Path]:
-    """One small PNG per suite: success, violation rate, length ratio, median plan time and
-    contacts per method. Returns the paths written (``out_dir/SUITE.png``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .fileio import atomic_path
-
-    panels = (("success", "success %"), ("violation_rate", "violation rate %"),
-              ("length_ratio", "length / lower bound"), ("time_median_s", "median plan time s"),
-              ("contacts_mean", "MuJoCo contacts"))
-    out_dir.mkdir(exist_ok=True)
-    paths = []
-    for suite in sorted({s["suite"] for s in summary}):
-        ss = [s for s in summary if s["suite"] == suite]
-        names = [s["method"] for s in ss]
-        fig, axes = plt.subplots(1, len(panels), figsize=(2.3 * len(panels), 2.4), dpi=80)
-        for ax, (key, label) in zip(axes, panels):
-            vals = [np.nan if s[key] is None else s[key] for s in ss]
-            ax.bar(range(len(ss)), vals, color="C0")
-            ax.set_xticks(range(len(ss)), names, rotation=60, fontsize=7)
-            ax.set_title(label, fontsize=8)
-            ax.tick_params(axis="y", labelsize=7)
-            if key == "time_median_s" and any(v > 0 for v in vals if np.isfinite(v)):
-                ax.set_yscale("log")
-        fig.suptitle(suite, fontsize=9)
-        fig.tight_layout()
-        path = out_dir / f"{suite}.png"
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp)
-        plt.close(fig)
-        paths.append(path)
-    return paths
 
 
 # ------------------------------------------------------------------ the run
@@ -486,9 +273,8 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     """
     if executor not in EXECUTORS:
         raise InputError(f"--executor: unknown {executor!r}; choose from {', '.join(EXECUTORS)}")
-    from planners.registry import ALL_METHODS  # noqa: F401 - fails early if planners is broken
+    from planners.registry import ALL_METHODS as known
 
-    known = known_methods()
     bad = [m for m in methods if m not in known]
     if bad or not methods:
         raise InputError(f"--methods: unknown {', '.join(bad) or '(none given)'}; choose from {', '.join(known)}")
@@ -499,10 +285,8 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise InputError(f"--workers: must be at least 1, got {workers}")
-    loaded = [load_suite(s) for s in suites]
-    if len({s.name for s in loaded}) != len(loaded):
-        raise InputError("suites: two suites have the same name")
-    from .dataset import instance_seed
+    loaded = load_suites(suites)
+    from pdmsim.dataset import instance_seed
 
     out_dir = Path(out_dir)
     rows_path = out_dir / ROWS
@@ -530,13 +314,12 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
         if torn:  # a killed run's half line stays on its own line, which read_rows drops
             with open(rows_path, "a") as fh:
                 fh.write("\n")
-    from tqdm import tqdm
+    from pdmsim.progress import bar as progress_bar
 
     unavailable: dict[str, str] = {}
     new_rows, interrupted = [], False
     t0 = time.perf_counter()
-    bar = tqdm(total=len(tasks), unit="plan", disable=not progress, dynamic_ncols=True,
-               desc="bench")
+    bar = progress_bar(len(tasks), "bench", "plan", enabled=progress)
     try:
         with open(rows_path, "a") as fh, _executor(tasks, workers, executor) as stream:
             for row in stream:
@@ -564,11 +347,11 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
         "rows_this_run": len(new_rows), "skipped_done": skipped, "wall_time_s": round(elapsed, 2),
         "interrupted": interrupted, "unavailable": unavailable, "summary": summary,
     }
-    write_text_atomic(out_dir / "rows.csv", _csv(rows, ROW_FIELDS))
+    write_text_atomic(out_dir / "rows.csv", to_csv(rows, ROW_FIELDS))
     result["summary"] = [{k: _jsonable(v) for k, v in s.items()} for s in summary]
     write_json_atomic(out_dir / "summary.json", result)
-    write_text_atomic(out_dir / "summary.csv", _csv(summary, SUMMARY_FIELDS))
-    write_text_atomic(out_dir / "summary.md", summary_markdown(summary))
+    write_text_atomic(out_dir / "summary.csv", to_csv(summary, SUMMARY_FIELDS))
+    write_text_atomic(out_dir / "summary.md", summary_markdown(summary) + "\n" + legend_markdown())
     if plots and summary:
         result["plots"] = [str(p) for p in plot_summary(summary, out_dir / "plots")]
     return result

@@ -1,0 +1,59 @@
+"""``pdmsim bench``: methods of the planner registry on suites or a user's own scenarios."""
+from __future__ import annotations
+
+import sys
+
+from . import common
+
+NAME = "bench"
+HELP = "run methods on benchmark suites or scenario files: check, execute, summarize"
+SAVES_PROGRESS = True  # rows.jsonl grows as plans finish; a rerun resumes from it
+
+
+def add_arguments(p) -> None:
+    from planners.registry import bench_methods
+
+    from pdmsim.bench.runner import EXECUTORS
+
+    default = ",".join(bench_methods())
+    p.description = (
+        "Plan every instance with every method, check and execute each plan, and write one row "
+        "per plan (rows.jsonl, rows.csv) and a summary per suite x method (summary.json, .csv, "
+        ".md, whose legend explains the columns). Rows are appended as plans finish: a rerun with "
+        "the same -o resumes, and Ctrl-C or SIGTERM keeps the finished rows and their summary "
+        "(exit 130 / 143).")
+    p.add_argument("suites", nargs="+", metavar="SUITE",
+                   help="a suite file or a name in assets/suites/ (NC1 NC2 OD1 OD2 AS1 AS2 CS16 "
+                        "SCALE64), a folder of scenario files (one suite named after the folder), "
+                        "or scenario files (together one suite named 'scenarios')")
+    p.add_argument("--methods", default=default,
+                   help=f"comma-separated, from: {', '.join(sorted(set(default.split(',')) | {'scp'}))} "
+                        f"(default: {default})")
+    p.add_argument("--instances", type=common.int_in(1, 100_000, "instances"), default=None,
+                   metavar="K", help="the first K instances of each suite (default: all)")
+    p.add_argument("--workers", type=common.int_in(1, 1024, "workers"), default=None,
+                   help="processes (default: every core)")
+    p.add_argument("--seed", type=common.seed, default=0,
+                   help="base planner seed; instance k is planned with a hash of (seed, k) "
+                        "(default: 0)")
+    p.add_argument("--plots", action="store_true", help="also write plots/SUITE.png")
+    p.add_argument("--executor", default="process", choices=EXECUTORS,
+                   help="worker processes (default) or a local Ray instance (pip install 'pdmsim[ray]')")
+    common.progress_option(p)
+    p.add_argument("-o", "--out", required=True, metavar="DIR",
+                   help="output folder: rows.jsonl, rows.csv, summary.*; rerun to resume")
+
+
+def run(a) -> int:
+    from pdmsim.bench.report import summary_markdown
+    from pdmsim.bench.runner import run_bench
+
+    methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+    res = run_bench(a.suites, methods, a.out, instances=a.instances, workers=a.workers,
+                    seed=a.seed, plots=a.plots, progress=not a.no_progress, executor=a.executor)
+    print(summary_markdown(res["summary"]), end="")
+    for m, why in res["unavailable"].items():
+        print(f"unavailable: {m}: {why}", file=sys.stderr)
+    print(f"{res['rows_this_run']} plans this run, {res['skipped_done']} resumed, "
+          f"{res['wall_time_s']:.1f} s; results in {a.out} (summary.md explains the columns)")
+    return 130 if res["interrupted"] else 0

@@ -1,0 +1,86 @@
+"""``pdmsim project``: repair a plan into the nearest feasible one the projection finds."""
+from __future__ import annotations
+
+import numpy as np
+
+from pdmsim.errors import InputError
+
+from . import common
+
+NAME = "project"
+HELP = "repair a plan: the nearest feasible one"
+MAX_MARGIN_M = 1e3  # the parser's bound; the workspace sets the real one (check_room)
+
+
+def add_arguments(p) -> None:
+    from planners.projection.api import DEFAULT_TIME_LIMIT, METHODS, QP_SOLVERS
+
+    p.description = ("Project a plan onto the feasible set (the nearest feasible plan, radii "
+                     "inflated by --margin) and write it. The exit status is check's verdict on "
+                     "the written plan.")
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
+    p.add_argument("plan", metavar="PLAN", help="plan file to repair (.json)")
+    p.add_argument("--method", choices=METHODS, default=None,
+                   help="hybrid (default: newton, then ipopt where it fails), newton (fast), "
+                        "alm (the paper's), scp, ipopt (exact, slow)")
+    p.add_argument("--margin", type=common.float_in(0.0, MAX_MARGIN_M, "margin"), default=None,
+                   metavar="M",
+                   help="metres added to every agent radius; radius + margin must be less than "
+                        "half the workspace's smaller side (default: the tracker's error bound, "
+                        "min(amax*dt, 2*vmax)*dt/8 + 0.1 mm: 2.6 mm for the generated robots)")
+    p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
+                   help="inner QP solver of --method alm and scp: proxqp (default) or clarabel")
+    p.add_argument("--time-limit", type=common.time_limit, default=None, metavar="S",
+                   help=f"seconds the projection may take (default: {DEFAULT_TIME_LIMIT:g})")
+    p.add_argument("--seed", type=common.seed, default=0,
+                   help="recorded in the certificate (the methods are deterministic; default: 0)")
+    common.out_option(p, "plan file to write (.json)")
+    common.progress_option(p)
+
+
+def check_room(scn, margin: float | None, scenario_path: str) -> None:
+    """Refuse margins that leave an agent's inflated disc no room in the workspace: its box
+    bounds would cross (lower above upper), which no projection can solve."""
+    from pdmsim.margins import tracking_margins
+
+    m = np.full(scn.n_agents, margin) if margin is not None else tracking_margins(scn)
+    half = float(np.min(scn.workspace[1] - scn.workspace[0])) / 2
+    bad = np.flatnonzero(scn.radii + m >= half)
+    if bad.size:
+        i = int(bad[0])
+        where = ("--margin" if margin is not None else
+                 f"{scenario_path}: dt: the tracker's margin for dt = {scn.dt:g} s")
+        raise InputError(f"{where}: {m[i]:.4g} m on agent {i}'s radius {scn.radii[i]:.4g} m leaves "
+                         f"it no room: radius + margin must be less than half the workspace's "
+                         f"smaller side ({half:.4g} m)")
+
+
+def run(a) -> int:
+    from planners.projection import project
+    from planners.projection.api import DEFAULT_METHOD
+
+    from pdmsim.constraints import check
+    from pdmsim.plan import Plan, save_plan
+    from pdmsim.progress import spinner
+
+    common.output(a.out, a.scenario)  # the plan itself may be repaired in place
+    scn, pl = common.load_pair(a.scenario, a.plan)
+    check_room(scn, a.margin, a.scenario)
+    kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver),
+                                ("time_limit", a.time_limit)) if v is not None}
+    with spinner(f"project ({a.method or DEFAULT_METHOD})", enabled=not a.no_progress):
+        res = project(scn, pl.trajectories, margin=a.margin, seed=a.seed, **kwargs)
+    cert = res.certificate.to_dict()
+    common.require_finite(res.positions, f"projection {cert['method']}")
+    report = check(scn, res.positions)  # the referee's verdict on what is written
+    info = {"source_method": pl.method, "feasible": report.feasible,
+            "feasible_with_margin": bool(res.feasible), "certificate": cert}
+    save_plan(Plan(scn.name, f"project-{cert['method']}", scn.dt, res.positions, info), a.out)
+    print(f"wrote {a.out}: {'feasible' if report.feasible else 'INFEASIBLE'} (check), "
+          f"|Y - X| = {cert['distance']:.4g} m, {cert['time_s']:.3f} s, {cert['method']}")
+    capped = (f" (down to {cert['margin_applied']:.3g} m near endpoints that cannot hold it)"
+              if cert["margin_applied"] < cert["margin"] else "")
+    print(f"with the margin {cert['margin']:.3g} m on every radius{capped}: "
+          f"{'feasible' if res.feasible else 'NOT feasible'}, max violation {cert['max_violation']:.3g} m"
+          + (f" ({cert['reason']})" if cert.get("reason") and not res.feasible else ""))
+    return 0 if report.feasible else 1
