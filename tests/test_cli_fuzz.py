@@ -1,8 +1,10 @@
 """Property-based: mutated scenarios, plans and options never break the command's contract.
 
 For generate, plan (pp, straight), check, project and simulate (no video): the exit status
-is 0, 1 or 2; a 2 comes with exactly one line on stderr; no traceback is printed; and a 2
-leaves no file behind (the output path absent, no temporary file in the folder).
+is 0, 1 or 2; a 2 comes with exactly one line on stderr that names the file or the option
+at fault; no traceback is printed; a 2 leaves no file behind (the output path absent, no
+temporary file in the folder), while a 0 or 1 of a command that always writes has written its
+output; and what a 0 or 1 prints agrees with it (check's verdict, simulate's FAILED lines).
 """
 import contextlib
 import copy
@@ -85,8 +87,14 @@ BASE_SCENARIO = scenario_dict()
 BASE_PLAN = _base_plan()
 
 
-def run_contract(argv, folder: Path, out: Path | None):
-    """Run ``pdmsim argv`` in-process and assert the contract."""
+def _culprits(argv) -> list[str]:
+    """What a refusal of ``argv`` may name: its input files and its options."""
+    names = [Path(str(a)).name for a in argv[1:] if str(a).endswith(".json")]
+    return names + [str(a) for a in argv if str(a).startswith("--")] + ["family", "-o"]
+
+
+def run_contract(argv, folder: Path, out: Path | None, always_writes: bool = False):
+    """Run ``pdmsim argv`` in-process and assert the contract (module docstring)."""
     before = sorted(p.name for p in folder.iterdir())
     err, std = io.StringIO(), io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(std):
@@ -95,10 +103,14 @@ def run_contract(argv, folder: Path, out: Path | None):
     assert code in (0, 1, 2), (code, argv, text)
     assert "Traceback" not in text, text
     if code == 2:
-        assert len(text.strip().splitlines()) == 1, text
+        lines = text.strip().splitlines()
+        assert len(lines) == 1, text
+        assert any(c in lines[0] for c in _culprits(argv)), (lines[0], argv)
         assert sorted(p.name for p in folder.iterdir()) == before, argv
     if out is not None and code == 2:
         assert not out.exists()
+    if out is not None and always_writes and code in (0, 1):
+        assert out.is_file(), (code, argv, text)
     return code, std.getvalue()
 
 
@@ -127,7 +139,7 @@ def test_generate_keeps_the_contract(family, seed, agents, obstacles, name):
             argv += ["--obstacles", obstacles]
         if name is not None and not name.startswith("-"):
             argv += ["--name", name]
-        run_contract(argv, folder, out)
+        run_contract(argv, folder, out, always_writes=True)
 
 
 @SETTINGS
@@ -141,7 +153,7 @@ def test_plan_keeps_the_contract(scenario, method, seed, limit):
         argv = ["plan", s, "--method", method, "--seed", seed, "-o", out]
         if limit is not None:
             argv += ["--time-limit", limit]
-        run_contract(argv, folder, out)
+        run_contract(argv, folder, out, always_writes=method == "straight")
 
 
 @SETTINGS
@@ -153,7 +165,10 @@ def test_check_keeps_the_contract(scenario, plan, as_json):
         s, p = _files(folder, scenario, plan)
         code, out = run_contract(["check", s, p] + (["--json"] if as_json else []), folder, None)
         if as_json and code in (0, 1):  # strict JSON: no NaN or Infinity
-            json.loads(out, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
+            r = json.loads(out, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
+            assert r["feasible"] is (code == 0)
+        elif code in (0, 1):
+            assert out.split(":")[0] == ("feasible" if code == 0 else "INFEASIBLE"), out
 
 
 @SETTINGS
@@ -167,7 +182,7 @@ def test_project_keeps_the_contract(scenario, plan, margin):
         argv = ["project", s, p, "--time-limit", "5", "-o", out]
         if margin is not None:
             argv += ["--margin", margin]
-        run_contract(argv, folder, out)
+        run_contract(argv, folder, out, always_writes=True)
 
 
 @SETTINGS
@@ -177,4 +192,6 @@ def test_simulate_keeps_the_contract(scenario, plan, as_json):
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
         s, p = _files(folder, scenario, plan)
-        run_contract(["simulate", s, p] + (["--json"] if as_json else []), folder, None)
+        code, out = run_contract(["simulate", s, p] + (["--json"] if as_json else []), folder, None)
+        if code in (0, 1) and not as_json:  # exit 1 exactly when a cause is named
+            assert ("FAILED " in out) is (code == 1), out

@@ -1,20 +1,25 @@
 """End to end: the demo and `pdmsim simulate` through the command, with real MuJoCo and GL."""
 import json
+import os
 
 import imageio.v3 as iio
 import numpy as np
 import pytest
 
 from pdmsim.cli import main
-from pdmsim.gl import RenderUnavailable, require_gl
+from pdmsim.gl import gl_backend, require_gl
 from conftest import scenario_dict
 
 
 def _gl_or_skip():
-    try:
-        require_gl()
-    except RenderUnavailable as err:
-        pytest.skip(f"no GL backend: {err}")
+    """Skip only where this machine has no OpenGL backend at all (no EGL, OSMesa or display);
+    where one is there, a context that fails to render is a failure of the test."""
+    backend = gl_backend()
+    headless = backend == "glfw" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if backend is None or headless:
+        pytest.skip(f"GL is unavailable on this machine (backend {backend!r}"
+                    f"{', no display' if headless else ''}), so nothing can be rendered")
+    require_gl()  # a backend is there: a context that fails is a failure
 
 
 def test_demo_plans_checks_simulates_and_renders(tmp_path, capsys):
