@@ -9,8 +9,8 @@
 - **plan time**: median per instance (bar) and 90th percentile (whisker), log scale;
 - **MuJoCo contacts** per plan, with the referee's violation rate on each bar.
 
-``plot_summary(summary, out_dir)`` takes the summary rows of :mod:`pdmsim.bench` (dicts
-keyed by ``bench.SUMMARY_FIELDS``); ``summary_from_markdown`` reads them back from a
+``plot_summary(summary, out_dir)`` takes the summary rows of :mod:`pdmsim.bench.report` (dicts
+keyed by ``report.SUMMARY_FIELDS``); ``summary_from_markdown`` reads them back from a
 ``summary.md`` table, so the pictures can be redrawn from a published table::
 
     python -m pdmsim.bench_plots docs/bench/summary.md -o docs/bench
@@ -140,9 +140,9 @@ def _contacts(ax, rows, x) -> None:
 
 
 def summary_from_markdown(text: str) -> list[dict]:
-    """The summary rows of a ``summary.md`` table (``bench.summary_markdown``'s columns;
+    """The summary rows of a ``summary.md`` table (``bench.report.summary_markdown``'s columns;
     ``-`` reads as missing, the mm columns back in metres)."""
-    from .bench import SUMMARY_COLUMNS
+    from .bench.report import SUMMARY_COLUMNS
 
     lines = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("|")]
     if len(lines) < 2:

@@ -3,7 +3,8 @@ from a summary.md table."""
 import imageio.v3 as iio
 import pytest
 
-from pdmsim import bench, bench_plots
+from pdmsim import bench_plots
+from pdmsim.bench import report as bench
 
 
 def rows():

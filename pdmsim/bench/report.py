@@ -1,4 +1,5 @@
-"""The benchmark's report: one record per suite x method, as JSON, CSV, Markdown and plots.
+"""The benchmark's report: one record per suite x method, as JSON, CSV and Markdown (the
+pictures: ``pdmsim.bench_plots``).
 
 ``summarize(rows)`` reduces the rows of ``pdmsim.bench.runner`` to records; the table's
 columns (``SUMMARY_COLUMNS``) are explained by ``COLUMN_LEGEND``, which the Markdown carries.
@@ -7,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import io
-from pathlib import Path
 
 import numpy as np
 
@@ -141,40 +141,3 @@ def to_csv(rows: list[dict], fields) -> str:
     for r in rows:
         w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in fields})
     return buf.getvalue()
-
-
-def plot_summary(summary: list[dict], out_dir: Path) -> list[Path]:
-    """One small PNG per suite: success, violation rate, length ratio, median plan time and
-    contacts per method. Returns the paths written (``out_dir/SUITE.png``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pdmsim.fileio import atomic_path
-
-    panels = (("success", "success %"), ("violation_rate", "violation rate %"),
-              ("length_ratio", "length / lower bound"), ("time_median_s", "median plan time s"),
-              ("contacts_mean", "MuJoCo contacts"))
-    out_dir.mkdir(exist_ok=True)
-    paths = []
-    for suite in sorted({s["suite"] for s in summary}):
-        ss = [s for s in summary if s["suite"] == suite]
-        names = [s["method"] for s in ss]
-        fig, axes = plt.subplots(1, len(panels), figsize=(2.3 * len(panels), 2.4), dpi=80)
-        for ax, (key, label) in zip(axes, panels):
-            vals = [np.nan if s[key] is None else s[key] for s in ss]
-            ax.bar(range(len(ss)), vals, color="C0")
-            ax.set_xticks(range(len(ss)), names, rotation=60, fontsize=7)
-            ax.set_title(label, fontsize=8)
-            ax.tick_params(axis="y", labelsize=7)
-            if key == "time_median_s" and any(v > 0 for v in vals if np.isfinite(v)):
-                ax.set_yscale("log")
-        fig.suptitle(suite, fontsize=9)
-        fig.tight_layout()
-        path = out_dir / f"{suite}.png"
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp)
-        plt.close(fig)
-        paths.append(path)
-    return paths

@@ -9,7 +9,7 @@ skips the rows already there (resume). At the end it writes, atomically:
 - ``rows.csv``: the same rows as a table;
 - ``summary.json`` / ``summary.csv`` / ``summary.md``: one record per suite x method
   (``report.summarize``), plus the methods that were unavailable and why;
-- with ``plots``, ``plots/SUITE.png`` (``report.plot_summary``).
+- with ``plots``, ``plots/SUITE.png`` (``pdmsim.bench_plots.plot_summary``).
 
 Methods: the names of the planner registry (``planners.registry``). A method whose planner
 raises ``InputError`` or ``ImportError`` (a missing checkpoint, pyrvo not installed) is
@@ -41,7 +41,7 @@ from pdmsim.errors import InputError
 from pdmsim.fileio import check_output_path, write_json_atomic, write_text_atomic
 from pdmsim.scenario import Scenario
 
-from .report import SUMMARY_FIELDS, legend_markdown, plot_summary, summarize, summary_markdown, to_csv
+from .report import SUMMARY_FIELDS, legend_markdown, summarize, summary_markdown, to_csv
 from .suites import load_suites
 
 ROWS = "rows.jsonl"
@@ -353,5 +353,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     write_text_atomic(out_dir / "summary.csv", to_csv(summary, SUMMARY_FIELDS))
     write_text_atomic(out_dir / "summary.md", summary_markdown(summary) + "\n" + legend_markdown())
     if plots and summary:
+        from pdmsim.bench_plots import plot_summary
+
         result["plots"] = [str(p) for p in plot_summary(summary, out_dir / "plots")]
     return result
