@@ -91,6 +91,12 @@ def test_a_mover_sweeping_through_a_waiting_robot_between_waypoints_is_caught():
     # a mover that passes 2 mm wider is clear
     far = (rho, [[0.31, 0.3, 0.5 + r + rho + 2e-3], [0.39, 0.7, 0.5 + r + rho + 2e-3]])
     assert check(raw(P, r, movers=[far]), P).feasible
+    # out and back between two waypoints: at waypoints 3 and 4 it is at the same place,
+    # 0.2 m away, so without splitting the segment at its path times nothing would move
+    poke = (rho, [[0.3, 0.3, 0.5], [0.35, 0.5, 0.5], [0.4, 0.3, 0.5]])
+    rep = check(raw(P, r, movers=[poke]), P)
+    assert rep.violations["agent_obstacle"] == 0 and rep.continuous_collisions == 1
+    assert worst_violation(raw(P, r, movers=[poke]), P) == pytest.approx(r + rho, abs=1e-12)
 
 
 def test_a_mover_is_where_its_path_says_at_each_waypoint():
