@@ -34,7 +34,8 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import read_json, write_json_atomic
-from .geometry import box_signed_distance, mover_positions
+from .geometry import mover_positions
+from .obstacle_kinds import endpoint_gaps, require_obstacle_kinds  # noqa: F401 (part of this API)
 
 FORMAT = "pdmsim.scenario/1"
 TOL = 1e-6  # metres; the same tolerance as the constraint check
@@ -359,30 +360,6 @@ def _obstacle(o, w: str):
         raise InputError(f"{w}: center: {c.tolist()} must equal the path's first point "
                          f"{pts[0, 1:].tolist()} (where the cylinder starts)")
     return "mover", (r, pts)
-
-
-def require_obstacle_kinds(s: Scenario, who: str, *, boxes: bool = False, movers: bool = False) -> None:
-    """Refuse (``InputError``: exit 2, one line) a scenario with boxes or moving cylinders
-    when ``who`` (a planner's name) does not handle them (``boxes``, ``movers`` False):
-    a planner must not silently plan as if they were not there."""
-    if s.n_boxes and not boxes:
-        raise InputError(f"{who}: box obstacles are not supported yet (obstacle {int(s.box_ids[0])} is a box)")
-    if s.n_movers and not movers:
-        raise InputError(f"{who}: moving obstacles are not supported yet (obstacle {int(s.mover_ids[0])} moves)")
-
-
-def endpoint_gaps(s: Scenario, pts: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """((N, M_all) surface gaps [m] from discs of the agents' radii at pts (N, 2) to every
-    obstacle at time t [s] (negative: overlap), (M_all,) their file indices), columns in
-    ``obstacle_ids`` order."""
-    r = s.radii[:, None]
-    cols = [np.linalg.norm(pts[:, None] - s.obstacle_centers, axis=-1) - s.obstacle_radii - r]
-    if s.n_boxes:
-        cols.append(box_signed_distance(pts, s.boxes) - r)
-    if s.n_movers:
-        c = s.mover_centers([t])[0]
-        cols.append(np.linalg.norm(pts[:, None] - c, axis=-1) - s.mover_radii - r)
-    return np.concatenate(cols, axis=1), s.obstacle_ids
 
 
 def _check_scale(s: Scenario, src: str) -> None:
