@@ -219,11 +219,14 @@ def _world_model(world) -> mujoco.MjModel:
 # Benchmark
 
 def bench_render(n_agents: int = 8, *, n_frames: int = 20, width: int = 320,
-                 height: int = 240, camera: str = "top", seed: int = 0) -> float:
+                 height: int = 240, camera: str = "top", seed: int = 0,
+                 overlays: bool = False) -> float:
     """Milliseconds per rendered frame (trails on) for a world of ``n_agents`` crossing agents.
 
     Builds the scenario's world with :func:`pdmsim.world.build_world` and renders ``n_frames``
     states interpolated from start to goal; the first frame (GL context set-up) is not timed.
+    ``overlays``: also what a video adds (the plan, start rings, goal crosses, numbers, the
+    clock, the fitted top view).
     """
     from .world import build_world
 
@@ -235,7 +238,12 @@ def bench_render(n_agents: int = 8, *, n_frames: int = 20, width: int = 320,
     qpos = _bench_qpos(world, model, xy)
     from .render import iter_frames
 
-    frames = iter_frames(model, qpos, camera=camera, width=width, height=height, trails=xy)
+    extra = {}
+    if overlays:
+        extra = dict(plan=np.swapaxes(xy, 0, 1), endpoints=True, numbers=True, fit_arena=True,
+                     labels=[f"t = {0.1 * k:5.2f} s" for k in range(len(qpos))])
+    frames = iter_frames(model, qpos, camera=camera, width=width, height=height, trails=xy,
+                         **extra)
     next(frames)
     t0 = time.perf_counter()
     count = sum(1 for _ in frames)
