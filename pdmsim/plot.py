@@ -141,7 +141,7 @@ def _draw_world(ax, scn: Scenario, pt_per_m: float) -> None:
     for k, corners, b in zip(scn.box_ids, box_corners(scn.boxes), scn.boxes):
         ax.add_patch(Polygon(corners, closed=True, facecolor=OBSTACLE_GREY,
                              edgecolor=OBSTACLE_EDGE, linewidth=0.6, zorder=2))
-        _obstacle_number(ax, b[:2], k, 0.5 * min(b[2], b[3]), pt_per_m)
+        _obstacle_number(ax, b[:2], k, 0.5 * np.sqrt(b[2] * b[3]), pt_per_m)  # sized by area
     times = snapshot_times(scn)
     for k, r, path, c in zip(scn.mover_ids, scn.mover_radii, scn.mover_paths,
                              np.swapaxes(scn.mover_centers(times), 0, 1)):

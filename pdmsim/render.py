@@ -232,7 +232,8 @@ def _numbers(model, data, cam_id, width, height, agents, obstacles) -> list:
             top = np.array(data.geom_xpos[g])
             top[2] += model.geom_size[g][2 if box else 1]
             (u, v), = overlay.project(view, top[None], width, height)
-            half = float(min(model.geom_size[g][:2]) if box else model.geom_size[g][0])
+            size = model.geom_size[g]  # a box's label is sized by its area, so thin walls get one
+            half = float(np.sqrt(size[0] * size[1]) if box else size[0])
             r_px = half * overlay.pixels_per_metre(view, top, height)
             if r_px >= MIN_LABEL_PX and 0 <= u < width and 0 <= v < height:
                 out.append((u, v, str(number), max(8, min(18, 1.1 * r_px)), fill))
