@@ -5,9 +5,9 @@ What :func:`plan_figure` draws, and why each mark looks the way it does:
 - the workspace as a black box; each obstacle in grey with its index in white, the same
   index ``check`` ("agent 0 hits obstacle 6") and ``simulate`` ("agent_0-obstacle_6")
   print: a static cylinder as a disc, a box as its rotated rectangle, a moving cylinder as
-  faded snapshots along its dashed path at evenly spaced times, each labelled with its time
-  (the robots' paths carry small ticks at the same times, so who is where when can be
-  read off);
+  faded snapshots along its dashed path at evenly spaced times (darker: later), labelled with
+  their times where the labels do not overlap (the robots' paths carry small ticks at the
+  same times, so who is where when can be read off);
 - per agent, in its colour (:func:`pdmsim.palette.agent_color`, the same as in the videos):
   the start as a hollow circle of the agent's radius with its number inside, the goal as a
   filled disc with a cross, and the path as a line with a thin white casing, so crossing
@@ -143,6 +143,7 @@ def _draw_world(ax, scn: Scenario, pt_per_m: float) -> None:
                              edgecolor=OBSTACLE_EDGE, linewidth=0.6, zorder=2))
         _obstacle_number(ax, b[:2], k, 0.5 * np.sqrt(b[2] * b[3]), pt_per_m)  # sized by area
     times = snapshot_times(scn)
+    placed: list = []  # (x, y, r) of the time labels drawn so far: none is drawn over another
     for k, r, path, c in zip(scn.mover_ids, scn.mover_radii, scn.mover_paths,
                              np.swapaxes(scn.mover_centers(times), 0, 1)):
         line = np.vstack([c[:1], path[:, 1:], c[-1:]])
@@ -152,6 +153,10 @@ def _draw_world(ax, scn: Scenario, pt_per_m: float) -> None:
             alpha = 0.25 + 0.6 * q / max(len(times) - 1, 1)
             ax.add_patch(Circle(xy, r, facecolor=(0.45, 0.45, 0.45, alpha),
                                 edgecolor=OBSTACLE_EDGE, linewidth=0.6, zorder=2))
+            if any(abs(xy[0] - x) < 1.6 * max(r, rr) and abs(xy[1] - y) < 1.2 * max(r, rr)
+                   for x, y, rr in placed):
+                continue  # the fade still orders it: darker is later
+            placed.append((xy[0], xy[1], r))
             ax.annotate(label, xy, xytext=(0, -r * pt_per_m - 2), textcoords="offset points",
                         ha="center", va="top", fontsize=5.5, color="0.25", zorder=8.5)
         _obstacle_number(ax, c[0], k, r, pt_per_m)
@@ -266,7 +271,7 @@ def _legend(fig, with_marks: bool, with_movers: bool = False) -> None:
             Line2D([], [], linestyle="none", marker="o", markersize=4, markerfacecolor="white",
                    markeredgecolor=grey),
         ]
-        labels += ["moving obstacle at the times", "robot at those times"]
+        labels += ["moving obstacle (darker: later)", "robot at those times"]
     fig.legend(handles=handles, labels=labels, loc="outside lower center", ncols=3, fontsize=7,
                frameon=False, handletextpad=0.4, columnspacing=1.2)
 

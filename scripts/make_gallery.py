@@ -1,6 +1,11 @@
 """The gallery in docs/gallery/: PDM beside DM on the paper's named instances.
 
     python scripts/make_gallery.py            # NC1 NC2 OD1 OD2 (assets/scenarios/), seed 0
+    python scripts/make_gallery.py --figures-only   # only the two pictures below
+
+Also ``warehouse-straight.png`` and ``crossing-straight.png``: the straight line on
+``pdmsim generate warehouse --seed 0`` (boxes) and ``crossing --seed 0`` (moving
+cylinders), with the referee's red rings where it collides.
 
 For each instance: ``NAME-pdm.png`` and ``NAME-dm.png`` (``pdmsim plot``'s figure: starts,
 goals, paths, red rings where the referee finds a collision, the verdict in the title) and
@@ -57,8 +62,20 @@ def main(argv=None) -> int:
     ap.add_argument("names", nargs="*", default=["NC1", "NC2", "OD1", "OD2"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "gallery")
+    ap.add_argument("--figures-only", action="store_true",
+                    help="only the warehouse and crossing pictures (no planning, no video)")
     args = ap.parse_args(argv)
     args.out.mkdir(exist_ok=True)
+    for family in ("warehouse", "crossing"):
+        from pdmsim.generators import generate
+
+        scn = generate(family, seed=0)
+        traj = scn.straight_line()
+        png = plot_plan(scn, traj, args.out / f"{family}-straight.png", dpi=100, size_in=5.0,
+                        title=verdict_title(scn, "straight", check(scn, traj)))
+        print(f"{png}: {png.stat().st_size // 1024} KiB")
+    if args.figures_only:
+        return 0
     for name in args.names:
         scn = load_scenario(ROOT / "assets" / "scenarios" / f"{name}.json")
         runs = []

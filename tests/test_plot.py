@@ -240,5 +240,5 @@ def test_plot_draws_boxes_and_mover_snapshots(tmp_path):
     # five snapshot times over the 4 s plan; resting ones are merged
     assert labels == ["0.0-1.0 s", "2.0 s", "3.0-4.0 s"]
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert "moving obstacle at the times" in legend
+    assert "moving obstacle (darker: later)" in legend
     assert iio.imread(plot.plot_plan(scn, scn.straight_line(), tmp_path / "b.png")).std() > 5
