@@ -70,11 +70,16 @@ def _run(args) -> int:
     from .fileio import deferred_commits
 
     mod = COMMANDS[args.command]
+    saves = getattr(mod, "SAVES_PROGRESS", False)
     with deferred_commits():
-        code = mod.run(args)
+        interrupts.arm(repeat=not saves)
+        try:
+            code = mod.run(args)
+        finally:
+            interrupts.disarm()  # no signal may cut the abort or the commit of the outputs
         sig = interrupts.received()
         if sig is not None:
-            if not getattr(mod, "SAVES_PROGRESS", False):
+            if not saves:
                 raise interrupts.exception(sig)  # the deferred outputs are dropped
             code = interrupts.exit_status(sig)
         sys.stdout.flush()  # a full or closed stdout fails here, before any output is renamed
@@ -93,24 +98,30 @@ def main(argv=None) -> int:
             command = f"pdmsim {args.command}"
             return _run(args)
         except InputError as err:
+            interrupts.disarm()
             msg = str(err)
             print(msg if msg.startswith("pdmsim") else f"{command}: error: {msg}", file=sys.stderr)
             return 2
         except BrokenPipeError:  # stdout closed early (e.g. piped into head): stop quietly
+            interrupts.disarm()
             _silence_stdout()
             return 141
         except interrupts.Terminated:
+            interrupts.disarm()
             print(f"{command}: terminated (SIGTERM); nothing written", file=sys.stderr)
             return 143
         except KeyboardInterrupt:
+            interrupts.disarm()
             print(f"{command}: interrupted; nothing written", file=sys.stderr)
             return 130
         except OSError as err:  # the disk, a folder or stdout refused what we wrote
+            interrupts.disarm()
             where = err.filename or "output"
             print(f"{command}: error: {where}: {err.strerror or err}; nothing written", file=sys.stderr)
             _silence_stdout()
             return 2
         except Exception as err:  # noqa: BLE001 - the contract: one line, exit 3
+            interrupts.disarm()
             if debug:
                 import traceback
 

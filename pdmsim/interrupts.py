@@ -3,18 +3,27 @@
 
 ``install()`` sets the handlers for the command's run; the handler records the signal and
 raises :class:`Terminated` (SIGTERM) or ``KeyboardInterrupt`` (SIGINT) in the main process.
-A solver that catches that exception (CasADi's IPOPT interface turns it into a stopped solve)
-still leaves the record, which the command checks once the solver returns (``received``).
+A solver that catches that exception (CasADi's IPOPT interface turns it into a stopped solve,
+and the projection then tries its next start) would carry on; so while the command is
+``armed`` (``repeat()``) the signal is delivered again every REPEAT_S until it reaches the
+command, and the record stays for the command to check once the solver returns (``received``).
+Commands that save progress on an interrupt are not armed: their saving must not be cut.
 """
 from __future__ import annotations
 
 import contextlib
 import os
 import signal
+import threading
 from typing import Iterator
+
+REPEAT_S = 0.2  # how often a swallowed signal is delivered again
 
 _received: int | None = None
 _main_pid: int | None = None
+_raising = True  # a signal raises (else it is only recorded)
+_armed = False  # and is delivered again until the command stops
+_repeater: threading.Thread | None = None
 
 
 class Terminated(KeyboardInterrupt):
@@ -47,15 +56,51 @@ def _handler(signum, frame):
         os.kill(os.getpid(), signum)
         return
     record(signum)
-    raise exception(signum)
+    if _raising:
+        if _armed:
+            _start_repeating(signum)
+        raise exception(signum)
+
+
+def _start_repeating(signum: int) -> None:
+    global _repeater
+    if _repeater is not None:
+        return
+    target = threading.main_thread().ident
+
+    def again():
+        while True:
+            threading.Event().wait(REPEAT_S)
+            if not _armed:
+                return
+            signal.pthread_kill(target, signum)
+
+    _repeater = threading.Thread(target=again, daemon=True)
+    _repeater.start()
+
+
+def arm(repeat: bool) -> None:
+    """While the command runs: a signal raises, and with ``repeat`` is delivered again until
+    the command has stopped (``_start_repeating``). Commands that save progress arm without
+    repeat: they handle the first signal themselves, and their saving must not be cut."""
+    global _armed, _raising
+    _armed, _raising = bool(repeat), True
+
+
+def disarm() -> None:
+    """From here on a signal is only recorded: the command is ending (its exit paths call this
+    first), and its record still decides the exit status."""
+    global _armed, _raising
+    _armed, _raising = False, False
 
 
 @contextlib.contextmanager
 def install() -> Iterator[None]:
     """Handle SIGINT and SIGTERM as above inside the block (not in a thread other than the
     main one, where signals cannot be handled: then nothing changes)."""
-    global _received, _main_pid
-    _received, _main_pid = None, os.getpid()
+    global _received, _main_pid, _repeater
+    _received, _main_pid, _repeater = None, os.getpid(), None
+    arm(repeat=False)
     previous = {}
     try:
         for s in (signal.SIGINT, signal.SIGTERM):
@@ -67,5 +112,8 @@ def install() -> Iterator[None]:
     try:
         yield
     finally:
+        disarm()
+        if _repeater is not None:
+            _repeater.join()
         for s, h in previous.items():
             signal.signal(s, h)

@@ -105,7 +105,7 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
     print(f"scenario {scn.name} ({scn.family}): {scn.n_agents} agents, {scn.n_obstacles} obstacles, H={scn.horizon}")
 
     methods = [method] if method else [m for m in demo_methods() if available(m)]
-    stages = Stages(len(methods) + 2, "demo", enabled=progress)  # plans, the plot, the run
+    stages = Stages(3, "demo", enabled=progress)  # the plan, the plot, the run
     try:
         return _plan_and_run(scn, methods, out_dir, seed, size, stages)
     finally:
@@ -125,7 +125,7 @@ def _plan_and_run(scn: Scenario, methods: list[str], out_dir: Path, seed: int,
 
     outcome, used, report = None, None, None
     for k, name in enumerate(methods):
-        with stages.step(f"plan ({name})"):
+        with stages.step(f"plan ({name})", count=False):
             outcome, used = plan(name, scn, seed=seed), name
             report = None if outcome.trajectories is None else check(scn, outcome.trajectories)
         if report is not None and report.feasible:
@@ -133,6 +133,7 @@ def _plan_and_run(scn: Scenario, methods: list[str], out_dir: Path, seed: int,
         found = "an infeasible plan" if report is not None else "no plan"
         nxt = f"; trying {methods[k + 1]}" if k + 1 < len(methods) else ""
         print(f"  {name}: {found}{nxt}", file=sys.stderr)
+    stages.advance()
     if report is None:
         print(f"pdmsim demo: no planner produced a plan for {scn.name}; nothing written", file=sys.stderr)
         return 1

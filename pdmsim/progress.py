@@ -70,17 +70,23 @@ def spinner(desc: str, enabled: bool = True) -> Iterator[None]:
 
 
 class Stages:
-    """One bar over named stages: ``with stages.step("simulate"): ...`` for each."""
+    """One bar over named stages: ``with stages.step("simulate"): ...`` for each; a step with
+    ``count=False`` (one of several tries at one stage) does not advance the count."""
 
     def __init__(self, total: int, desc: str, enabled: bool = True):
+        self.desc = desc
         self.bar = bar(total, desc, "stage", enabled,
-                       bar_format="{desc}: {n}/{total} {postfix} {elapsed} elapsed")
+                       bar_format="{desc} ({n}/{total} done, {elapsed} elapsed)")
         self.ticker = _Ticker(self.bar)
 
     @contextlib.contextmanager
-    def step(self, name: str) -> Iterator[None]:
-        self.bar.set_postfix_str(name, refresh=True)
+    def step(self, name: str, count: bool = True) -> Iterator[None]:
+        self.bar.set_description_str(f"{self.desc}: {name}", refresh=True)
         yield
+        if count:
+            self.bar.update(1)
+
+    def advance(self) -> None:
         self.bar.update(1)
 
     def close(self) -> None:

@@ -176,7 +176,9 @@ def test_a_foreign_rows_file_nested_deep_is_bad_input(tmp_path, capsys, write_js
 def _slow_command(script_body: str, argv: list[str], tmp_path: Path, sig: int):
     """Run ``pdmsim argv`` in a child whose planner or solver is made to wait after printing
     'ready', signal it there, and return (exit status, stderr)."""
-    script = ("import sys, time\n" + script_body +
+    # a job started in the background inherits SIGINT ignored: give the child Ctrl-C back
+    script = ("import signal, sys, time\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
+              + script_body +
               f"\nfrom pdmsim.cli import main\nsys.exit(main({[str(a) for a in argv]!r}))\n")
     p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=tmp_path)
@@ -215,6 +217,34 @@ def test_a_signal_a_solver_swallows_still_stops_the_command(sig, tmp_path, capsy
     code, err = _slow_command(SWALLOWING_SOLVER, ["project", scn, plan, "-o", "r.json"], tmp_path, sig)
     assert code == 128 + sig and len(err.strip().splitlines()) == 1 and "nothing written" in err, err
     only(tmp_path, "s.json", "p.json")
+
+
+# The real IPOPT through CasADi, which turns the interrupt into a stopped solve and returns:
+# 'ready' is printed as the solve starts, on a projection that takes it many iterations.
+REAL_IPOPT = """
+import casadi
+real = casadi.nlpsol
+class Announced:
+    def __init__(self, solver):
+        self.solver = solver
+    def __call__(self, **kw):
+        print('ready', flush=True)
+        return self.solver(**kw)
+    def __getattr__(self, name):
+        return getattr(self.solver, name)
+casadi.nlpsol = lambda *args, **kwargs: Announced(real(*args, **kwargs))
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ipopt_stops_on_a_signal_and_writes_nothing(sig, tmp_path, capsys):
+    scn = tmp_path / "ad.json"
+    assert run(capsys, "generate", "agent-dense", "--agents", "16", "--seed", "2", "-o", scn)[0] == 0
+    plan = straight_plan(tmp_path, capsys, scn)
+    code, err = _slow_command(REAL_IPOPT, ["project", scn, plan, "--method", "ipopt", "-o", "r.json"],
+                              tmp_path, sig)
+    assert code == 128 + sig and "nothing written" in err and "Traceback" not in err, err
+    only(tmp_path, "ad.json", "p.json")
 
 
 SLOW_STRAIGHT = """

@@ -104,6 +104,7 @@ def add_arguments(p) -> None:
                    help="inner QP solver of --method scp: proxqp (the paper's, default) or clarabel "
                         "(faster here)")
     common.out_option(p, "plan file to write (.json)")
+    common.progress_option(p)
     add_sampler_arguments(p)
 
 
@@ -112,6 +113,7 @@ def run(a) -> int:
 
     from pdmsim.constraints import check
     from pdmsim.plan import Plan, save_plan
+    from pdmsim.progress import spinner
     from pdmsim.scenario import load_scenario
 
     common.output(a.out, a.scenario)
@@ -121,7 +123,8 @@ def run(a) -> int:
                if v is not None}
     options.update(sampler_options(a))
     scn = load_scenario(a.scenario)
-    out = plan(a.method, scn, seed=a.seed, **options)
+    with spinner(f"plan ({a.method})", enabled=not a.no_progress):
+        out = plan(a.method, scn, seed=a.seed, **options)
     if out.trajectories is None:
         why = out.info.get("reason")
         print(f"pdmsim plan: {a.method} found no feasible plan for {a.scenario}"
