@@ -197,3 +197,38 @@ def test_ray_executor_gives_the_rows_of_the_process_pool(tmp_path):
     assert strip(read_rows(tmp_path / "a" / "rows.jsonl")) == strip(read_rows(tmp_path / "b" / "rows.jsonl"))
     with pytest.raises(InputError, match="executor"):
         run_bench([suite], ["straight"], tmp_path / "c", executor="dask", progress=False)
+
+
+def test_a_users_own_scenarios_are_suites_too(tmp_path, capsys):
+    """A folder of scenario files is a suite named after it; scenario files given one by one
+    are the suite 'scenarios'; both plan the same instances as the suite file holding them."""
+    from pdmsim.cli import main
+    from pdmsim.bench.suites import load_suites
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    a = scenario_dict(name="tiny-00", obstacles=[])
+    b = scenario_dict(name="tiny-01")
+    b["obstacles"] = [{"center": [0.5, 0.45], "radius": 0.06}]
+    (mine / "b.json").write_text(json.dumps(b))
+    (mine / "a.json").write_text(json.dumps(a))
+    suites = load_suites([str(mine), str(mine / "b.json"), str(tiny_suite(tmp_path))])
+    assert [(s.name, [x.name for x in s.scenarios]) for s in suites] == [
+        ("mine", ["tiny-00", "tiny-01"]), ("tiny", ["tiny-00", "tiny-01"]), ("scenarios", ["tiny-01"])]
+    out = tmp_path / "out"
+    assert main(["bench", str(mine), str(mine / "a.json"), "--methods", "straight", "--workers", "1",
+                 "--no-progress", "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| mine | straight | 2 |" in printed and "| scenarios | straight | 1 |" in printed
+    by_suite = {}
+    for r in read_rows(out / "rows.jsonl"):
+        by_suite.setdefault(r["suite"], []).append((r["instance"], r["seed"], r["violation_rate"]))
+    # the same scenario at the same index gets the same seed and the same figures in either suite
+    assert sorted(by_suite["mine"])[0] == by_suite["scenarios"][0]
+    # a file that is neither a suite nor a scenario, and a folder holding one, are refused
+    (mine / "c.json").write_text(json.dumps({"format": "pdmsim.plan/1"}))
+    for arg in (mine / "c.json", mine):
+        assert main(["bench", str(arg), "--methods", "straight", "-o", str(tmp_path / "o2")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "c.json" in err[0] and "format" in err[0]
+    assert not (tmp_path / "o2").exists()
