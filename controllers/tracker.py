@@ -2,7 +2,7 @@
 
 The reference. A plan (N, H, 2) means: agent i moves in a straight line at constant speed from
 waypoint h to h+1 during [h dt, (h+1) dt], rests at its start before t = 0 and at its goal
-after T = (H-1) dt (DESIGN.md). That polyline p_lin(t) is what ``pdmsim check`` verified, but
+after T = (H-1) dt (docs/formats.md). That polyline p_lin(t) is what ``pdmsim check`` verified, but
 its velocity jumps at every waypoint, which no force-limited robot can follow. The tracker's
 reference is therefore p_lin averaged over a short sliding window of ``blend`` seconds
 (a box filter, a time-centred moving average):

@@ -23,7 +23,7 @@ from .scenario import Scenario
 TOL = 1e-6  # metres
 DENSE_PAIRS = active_sets.DENSE_PAIRS  # (the threshold lives in ``active_sets``)
 KINDS = ("endpoints", "velocity", "agent_agent", "agent_obstacle", "workspace", "acceleration")
-# "acceleration" is present only where some agent carries amax (DESIGN.md)
+# "acceleration" is present only where some agent carries amax (docs/formats.md)
 
 
 def waypoint_radii(s: Scenario, margins=None) -> np.ndarray:
@@ -127,7 +127,7 @@ MAX_ABS_POSITION = 1e9  # m: the referee refuses positions beyond this (their di
 
 @dataclass
 class ConstraintReport:
-    """The DESIGN.md metrics of one plan; ``details`` lists the worst problems, ``more`` how
+    """The metrics of one plan (docs/formats.md); ``details`` lists the worst problems, ``more`` how
     many further ones were left out of it."""
 
     feasible: bool
@@ -212,12 +212,12 @@ def worst_violation(s: Scenario, P: np.ndarray, margins=None) -> float:
 
 
 def check(s: Scenario, P: np.ndarray, max_details: int = 10, *, margins=None) -> ConstraintReport:
-    """Evaluate every DESIGN.md constraint and metric for one plan P (N, H, 2).
+    """Evaluate every constraint and metric of docs/formats.md for one plan P (N, H, 2).
 
     Obstacles of every kind (static and moving cylinders, boxes) are agent-obstacle rows,
     numbered as in the scenario file (``pdmsim.obstacle_rows``).
 
-    ``margins``: None (the DESIGN.md referee), (N,) or (N, H) [m] (``pdmsim.margins``): each
+    ``margins``: None (the referee of docs/formats.md), (N,) or (N, H) [m] (``pdmsim.margins``): each
     radius grows by its margin at each waypoint, and between waypoints h and h+1 by the
     smaller of the two (``waypoint_radii``, ``segment_radii``).
 
