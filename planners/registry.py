@@ -103,19 +103,20 @@ def _pp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutco
           options=("time_limit", "qp_solver"), module="planners.projection", demo_rank=2)
 def _scp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S,
          qp_solver: str = "proxqp") -> PlanOutcome:
-    from planners.projection import project
+    from planners.repair import RepairPolicy, repair
 
-    res = project(scn, scn.straight_line(), method="scp", seed=seed, time_limit=time_limit,
-                  qp_solver=qp_solver)
+    # re-routed starts where the projection stalls in a cylinder cluster, no prioritized plan
+    res = repair(scn, scn.straight_line(), method="scp", seed=seed, time_limit=time_limit,
+                 qp_solver=qp_solver, policy=RepairPolicy(prioritized=False))
     return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
 
 
 @register("project", "the straight line projected with the default projection and the "
           "tracker's margins", module="planners.projection", bench_default=True)
 def _project(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
-    from planners.projection import project
+    from planners.repair import repair
 
-    res = project(scn, scn.straight_line(), seed=seed, time_limit=time_limit)
+    res = repair(scn, scn.straight_line(), seed=seed, time_limit=time_limit)  # as ``pdmsim project``
     return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
 
 

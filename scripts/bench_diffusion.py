@@ -15,7 +15,8 @@ Methods (one model, the same seed and sampler settings for every diffusion row):
 - ``pdm``: the default PDM; ``pdm-alm``: the same loop with the paper's projection (``alm``);
   ``pdm-all``: Algorithm 1 as written, every level projected; ``pdm-p4``: only the last 4;
   ``pdm-g``: GDM's guidance on the unprojected levels (weight --pdm-guidance, else 0.2);
-  ``pdm-r``: the first projection re-routes at once, without trying the sample's local start;
+  ``pdm-l1``: the first projection's local try with the method's full outer budget (the
+  default stops it at ``SamplerOptions.local_outer``);
 - ``dm``, ``gdm``: no constraint handling / penalty guidance;
 - ablations: ``line-proj`` the default projection of the straight line; ``dm-proj`` DM
   followed by one (cold) projection; ``zero-score`` the PDM loop with the score set to zero
@@ -25,8 +26,10 @@ Methods (one model, the same seed and sampler settings for every diffusion row):
 Columns: success %; mean violation rate % (the paper's metric, with the margins); total path
 length over the instances both solve, against pp's and against pdm's; mean and max time per
 plan; the mean split network / projection [s]; the share of plans with a fallback step
-(a projection whose result came from a re-routed or prioritized start); and for pdm, the
-median over instances of pdm's time over dm's.
+(a projection whose result came from a re-routed or prioritized start); the share of plans
+whose first certified projection started from the model's own sample (``first_start ==
+sample``; for line-proj and dm-proj: the projection certified from its input); and for pdm,
+the median over instances of pdm's time over dm's.
 
 ``--reuse OLD.json`` takes the rows of pp, line-proj and zero-score (which do not depend on the
 network's weights; zero-score uses only the checkpoint's noise range) from the --json file of
@@ -51,8 +54,8 @@ from pdmsim.constraints import check  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
 from pdmsim.margins import resolve_margins  # noqa: E402
 from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion  # noqa: E402
-from planners.projection import project  # noqa: E402
 from planners.projection.api import FALLBACK_STARTS  # noqa: E402
+from planners.repair import repair  # noqa: E402
 
 BASE_SEED = 7_000_000
 CASES = ("obstacle-dense:4", "narrow-corridor:4", "circle-swap:8", "circle-swap:16", "agent-dense:16",
@@ -76,30 +79,34 @@ class ZeroScore(torch.nn.Module):
 
 
 def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> dict:
-    """One plan: {ok, violation_rate, length, time_s, network_s, projection_s, fallback}."""
+    """One plan: {ok, violation_rate, length, time_s, network_s, projection_s, fallback, sample_start}."""
     t0 = time.perf_counter()
     net = proj_s = 0.0
-    fallback = False
-    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "pdm-p4", "pdm-g", "pdm-r", "zero-score", "dm-proj"):
+    fallback, sample_start = False, None
+    if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "pdm-p4", "pdm-g", "pdm-l1", "zero-score", "dm-proj"):
         method = "dm" if name == "dm-proj" else name if name in ("dm", "gdm") else "pdm"
         o = {"pdm-alm": replace(opt, projection="alm"), "pdm-all": replace(opt, projected_levels=None),
              "pdm-p4": replace(opt, projected_levels=4),
              "pdm-g": replace(opt, pdm_guidance=opt.pdm_guidance or 0.2),
-             "pdm-r": replace(opt, first_local=0.0)}.get(name, opt)
+             "pdm-l1": replace(opt, local_outer=None)}.get(name, opt)
         out = plan_diffusion(method, scn, seed=seed, options=o, model=zero if name == "zero-score" else model)
         P = out.trajectories
         net, proj_s = out.info.get("network_time_s", 0.0), out.info.get("projection_time_s", 0.0)
         fallback = bool(out.info.get("fallback", False))
+        if "first_start" in out.info:
+            sample_start = out.info["first_start"] == "sample"
         if name == "dm-proj":
             t1 = time.perf_counter()
-            res = project(scn, P, method=opt.projection, time_limit=opt.time_limit)
+            res = repair(scn, P, method=opt.projection, time_limit=opt.time_limit)
             proj_s = time.perf_counter() - t1
-            fallback = res.certificate.extra.get("start") in FALLBACK_STARTS
+            fallback = res.certificate.start in FALLBACK_STARTS
+            sample_start = res.feasible and not fallback
             P = res.positions if res.feasible else None
     elif name == "line-proj":
-        res = project(scn, scn.straight_line(), method=opt.projection, time_limit=opt.time_limit)
+        res = repair(scn, scn.straight_line(), method=opt.projection, time_limit=opt.time_limit)
         proj_s = time.perf_counter() - t0
-        fallback = res.certificate.extra.get("start") in FALLBACK_STARTS
+        fallback = res.certificate.start in FALLBACK_STARTS
+        sample_start = res.feasible and not fallback
         P = res.positions if res.feasible else None
     elif name == "pp":
         from planners.classical.prioritized import plan_prioritized
@@ -111,11 +118,12 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
     dt = time.perf_counter() - t0
     if P is None:
         return {"ok": False, "violation_rate": None, "length": None, "raw_length": None, "time_s": dt,
-                "network_s": net, "projection_s": proj_s, "fallback": fallback}
+                "network_s": net, "projection_s": proj_s, "fallback": fallback, "sample_start": sample_start}
     rep = check(scn, P, margins=resolve_margins(scn))
     return {"ok": bool(rep.feasible), "violation_rate": rep.violation_rate,
             "length": rep.path_length if rep.feasible else None, "raw_length": rep.path_length,
-            "time_s": dt, "network_s": net, "projection_s": proj_s, "fallback": fallback}
+            "time_s": dt, "network_s": net, "projection_s": proj_s, "fallback": fallback,
+            "sample_start": sample_start}
 
 
 def summarise(case: str, rows: dict) -> list[dict]:
@@ -141,6 +149,8 @@ def summarise(case: str, rows: dict) -> list[dict]:
              "network_s": float(np.mean([r["network_s"] for r in rs])),
              "projection_s": float(np.mean([r["projection_s"] for r in rs])),
              "fallback_pct": 100.0 * np.mean([r["fallback"] for r in rs])}
+        ss = [r.get("sample_start") for r in rs if r.get("sample_start") is not None]
+        d["sample_start_pct"] = 100.0 * np.mean(ss) if ss else float("nan")
         if m == "pdm" and "dm" in rows:
             d["pdm_over_dm_time"] = float(np.median([a["time_s"] / b["time_s"] for a, b in zip(rs, rows["dm"])]))
         out.append(d)
@@ -202,13 +212,14 @@ def main(argv=None) -> int:
         bound = min((t for k, t in TIME_TARGETS.items() if k >= int(n)), default=float("nan"))
         print(f"\n{case} (targets: success >= {TARGETS.get(case, '?')} %, pdm time <= {bound:g} s)")
         print("| method | n | success % | viol. rate % | length / pp | any plan's length / pp | length / pdm "
-              "| time mean [s] | time max [s] | network [s] | projection [s] | fallback % | pdm / dm time |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+              "| time mean [s] | time max [s] | network [s] | projection [s] | fallback % | first start = sample % "
+              "| pdm / dm time |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for d in summary:
             print(f"| {d['method']} | {d['n']} | {d['success_pct']:.0f} | {d['violation_rate']:.4g} | "
                   f"{d['length_vs_pp']:.3f} | {d['raw_length_vs_pp']:.3f} | {d['length_vs_pdm']:.3f} | "
                   f"{d['time_mean']:.2f} | {d['time_max']:.2f} | "
-                  f"{d['network_s']:.2f} | {d['projection_s']:.2f} | {d['fallback_pct']:.0f} | "
+                  f"{d['network_s']:.2f} | {d['projection_s']:.2f} | {d['fallback_pct']:.0f} | {d['sample_start_pct']:.0f} | "
                   f"{d.get('pdm_over_dm_time', float('nan')):.2f} |", flush=True)
     print(f"\nwall time {time.perf_counter() - t_all:.0f} s")
     if a.json:

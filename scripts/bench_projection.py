@@ -3,8 +3,10 @@
 Inputs: straight lines plus Gaussian noise (sigma 0.02 and 0.05 m) on generated instances
 (``pdmsim.generators``): obstacle-dense (20 cylinders) for N = 4, 8; agent-dense (4 cylinders
 up to 32 agents, none above; workspace side grows with sqrt(N)) for N = 16, 32, 64; plus
-circle swaps and narrow corridors. Per method: success (feasible by ``pdmsim.constraints.check``,
-continuous time included), median wall time, worst violation, median distance |Y - X|, the
+circle swaps and narrow corridors. Each method runs as ``pdmsim project`` does by default: the projection, repaired
+(``planners.repair``) where it does not certify; ``--pure`` benchmarks the projection alone.
+Per method: success (feasible by ``pdmsim.constraints.check``, continuous time included), the
+share solved from the input's own start (``local %``: no re-routed or prioritized start), median wall time, worst violation, median distance |Y - X|, the
 time ratio against IPOPT on the same inputs, the median distance ratio against IPOPT where
 both succeed, and the warm re-projection after a sigma = 0.01 perturbation of the result:
 its time, that time over the first (cold) projection's, and over a cold projection of the
@@ -37,7 +39,8 @@ import numpy as np
 
 from pdmsim.constraints import check
 from pdmsim.generators import generate
-from planners.projection import project
+from planners.projection import project as pure_project
+from planners.repair import NO_REPAIR, RepairPolicy, repair
 
 FULL = [("obstacle-dense", 4, 20), ("obstacle-dense", 8, 20), ("agent-dense", 16, None), ("agent-dense", 32, None),
         ("agent-dense", 64, None), ("circle-swap", 8, 0), ("circle-swap", 16, 0), ("narrow-corridor", 4, None)]
@@ -52,10 +55,14 @@ def _method(name: str) -> tuple[str, dict]:
     return base, ({"qp_solver": qp} if qp else {})
 
 
-def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
+def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin, pure=False):
+    def project(scn, X, **kw):  # ``pdmsim project``'s default: the projection, repaired where it fails
+        return repair(scn, X, policy=NO_REPAIR if pure else RepairPolicy(), **kw)
+
     rows = []
     for sigma in sigmas:
-        res = {meth: {"t": [], "ok": [], "viol": [], "dist": [], "warm": [], "warm_same": [], "rt": []} for meth in methods}
+        res = {meth: {"t": [], "ok": [], "viol": [], "dist": [], "warm": [], "warm_same": [], "rt": [], "local": []}
+               for meth in methods}
         for seed in seeds:
             scn_amax = generate(family, seed, n_agents=n, n_obstacles=m)
             scn_vel = dataclasses.replace(scn_amax, amax=None)
@@ -71,6 +78,7 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
                 d = res[meth]
                 d["t"].append(dt), d["ok"].append(ok), d["viol"].append(r.certificate.max_violation)
                 d["dist"].append(float(np.linalg.norm(r.positions - X)))
+                d["local"].append(ok and r.certificate.start == "input")
                 if ok and base != "ipopt":
                     X2 = r.positions + np.random.default_rng(2000 + seed).normal(0.0, 0.01, X.shape)
                     t1 = time.perf_counter()
@@ -86,7 +94,7 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
                         d["rt"].append(((time.perf_counter() - t1) / dt, bool(r3.feasible),
                                         np.linalg.norm(r3.positions - X2) / np.linalg.norm(r2.positions - X2)))
                 print(f"  {family} N={n} sigma={sigma} seed={seed} {meth}: ok={ok} {dt:.3f}s "
-                      f"viol={r.certificate.max_violation:.1e} {r.certificate.reason}", flush=True)
+                      f"viol={r.certificate.max_violation:.1e} start={r.certificate.start} {r.certificate.reason}", flush=True)
         t_ipopt = np.median(res["ipopt"]["t"]) if "ipopt" in res else np.nan
         for meth in methods:
             d = res[meth]
@@ -95,7 +103,8 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
                     if oa and ob] if "ipopt" in res else []
             rows.append({
                 "family": family, "N": n, "M": scn.n_obstacles, "sigma": sigma, "method": meth,
-                "success": 100.0 * np.mean(d["ok"]), "time": float(np.median(d["t"])),
+                "success": 100.0 * np.mean(d["ok"]), "local": 100.0 * np.mean(d["local"]),
+                "time": float(np.median(d["t"])),
                 "viol": float(np.max(d["viol"])), "dist": float(np.median(d["dist"])),
                 "ratio": float(np.median(d["t"]) / t_ipopt) if np.isfinite(t_ipopt) else np.nan,
                 "dist_ratio": float(np.median(both)) if both else np.nan,
@@ -111,12 +120,12 @@ def run_case(family, n, m, seeds, sigmas, methods, time_limit, margin):
 
 
 def table(rows) -> str:
-    head = ("| family | N | M | sigma | method | success % | median time [s] | max viol [m] | median dist [m] "
+    head = ("| family | N | M | sigma | method | success % | local % | median time [s] | max viol [m] | median dist [m] "
             "| time / IPOPT | dist / IPOPT | warm re-proj [s] | warm / cold | warm / cold same input | warm success % "
             "| real-time / cold | real-time dist / warm dist | real-time success % |")
-    out = [head, "|" + "---|" * 18]
+    out = [head, "|" + "---|" * 19]
     for r in rows:
-        out.append(f"| {r['family']} | {r['N']} | {r['M']} | {r['sigma']} | {r['method']} | {r['success']:.0f} | "
+        out.append(f"| {r['family']} | {r['N']} | {r['M']} | {r['sigma']} | {r['method']} | {r['success']:.0f} | {r['local']:.0f} | "
                    f"{r['time']:.3f} | {r['viol']:.1e} | {r['dist']:.3f} | {r['ratio']:.3f} | {r['dist_ratio']:.3f} | "
                    f"{r['warm']:.3f} | {r['warm_cold']:.2f} | {r['warm_same']:.2f} | {r['warm_ok']:.0f} | "
                    f"{r['rt_cold']:.2f} | {r['rt_dist']:.3f} | {r['rt_ok']:.0f} |")
@@ -171,6 +180,8 @@ def main(argv=None) -> None:
     ap.add_argument("--sigmas", default="0.02,0.05")
     ap.add_argument("--time-limit", type=float, default=None, help="seconds per projection (default 20 quick, 120 full)")
     ap.add_argument("--margin", type=float, default=0.0, help="radius inflation [m] (default 0)")
+    ap.add_argument("--pure", action="store_true",
+                    help="the projection alone (pdmsim project --no-repair): no re-routed or prioritized starts")
     ap.add_argument("--compare-velocity", action="store_true",
                     help="also run every method without amax (METHOD@vel) and print the ratios")
     ap.add_argument("--cases", default=None,
@@ -189,7 +200,7 @@ def main(argv=None) -> None:
     rows = []
     t0 = time.perf_counter()
     for family, n, m in cases:
-        rows += run_case(family, n, m, seeds, sigmas, methods, limit, a.margin)
+        rows += run_case(family, n, m, seeds, sigmas, methods, limit, a.margin, a.pure)
     print()
     print(table(rows))
     g = growth(rows)
@@ -198,8 +209,8 @@ def main(argv=None) -> None:
     c = compare_velocity(rows)
     if c:
         print("\n" + c)
-    print(f"\n{len(list(seeds))} instance(s) per row; total {time.perf_counter() - t0:.0f} s on this machine "
-          f"({os.cpu_count()} CPU cores; run it with nothing else on the machine, timings are wall times).")
+    print(f"\n{len(list(seeds))} instance(s) per row; total {time.perf_counter() - t0:.0f} s, "
+          f"{os.cpu_count()} CPU cores (timings are wall times: run it on an otherwise idle machine).")
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from pdmsim.errors import InputError
 from pdmsim.generators import generate
 from pdmsim.margins import resolve_margins
 from planners.projection import project
+from planners.repair import RepairPolicy, repair
 from planners.projection.api import certify
 from planners.projection.gram import Gram
 from planners.projection.newton import _exact_step, _Rows, solve_newton, solve_real_time
@@ -116,37 +117,42 @@ def test_projected_plans_execute_without_contact_and_the_straight_line_does_not(
                 generate("obstacle-dense", 1, n_agents=4, n_obstacles=20)):
         X = scn.straight_line()
         assert simulate(scn, X).contacts > 0
-        res = project(scn, X)
+        res = repair(scn, X)
         assert res.feasible and check(scn, res.positions).feasible
         ex = simulate(scn, res.positions)
         assert ex.contacts == 0 and ex.goals_reached == scn.n_agents
 
 
 def test_a_path_stalled_on_its_input_side_is_rerouted_by_the_shortest_free_path():
-    # Obstacle-dense seed 9: two agents' noisy inputs thread a cylinder cluster. Re-routed on
-    # their input's side they still stall (this instance failed before the third start
-    # existed); the shortest free path takes another side and the projection succeeds.
+    # Obstacle-dense seed 9: two agents' noisy inputs thread a cylinder cluster. The local
+    # projection stalls; the repair re-routes them, and the result names its start.
     # (velocity only, the paper's setting: with amax this input certifies from the first start)
     scn = dataclasses.replace(generate("obstacle-dense", 9, n_agents=4, n_obstacles=20), amax=None)
     X = scn.straight_line() + np.random.default_rng(1009).normal(0.0, 0.02, (scn.n_agents, scn.horizon, 2))
-    res = project(scn, X, method="newton", margin=0.0)
-    assert res.certificate.extra["stages"] >= 2  # the start on its input's side stalled
+    local = project(scn, X, method="newton", margin=0.0)
+    assert not local.feasible and local.certificate.start == "input"
+    res = repair(scn, X, method="newton", margin=0.0)
+    kinds = [a["start"] for a in res.certificate.attempts]
+    assert kinds[0] == "input" and not res.certificate.attempts[0]["certified"]  # the local try came first
+    assert res.certificate.start == "rerouted" and kinds.count("rerouted") >= 1
     assert res.feasible and check(scn, res.positions).feasible
 
 
 def test_where_every_local_start_stalls_a_prioritized_plan_is_the_last_start():
     # Obstacle-dense seed 36: a maze of clusters whose gaps are narrower than an agent. Every
-    # start derived from the input stalls; without the prioritized start the projection fails,
+    # start derived from the input stalls; without the prioritized start the repair fails,
     # with it the result is feasible and nearer the input than the prioritized plan alone.
     from planners.classical.prioritized import plan_prioritized
 
     scn = generate("obstacle-dense", 36, n_agents=4, n_obstacles=20)
     X = scn.straight_line() + np.random.default_rng(1036).normal(0.0, 0.02, (scn.n_agents, scn.horizon, 2))
-    local = project(scn, X, method="newton", margin=0.0, prioritized=False)
+    local = repair(scn, X, method="newton", margin=0.0, policy=RepairPolicy(prioritized=False))
     assert not local.feasible and not check(scn, local.positions).feasible
-    res = project(scn, X, method="newton", margin=0.0)
+    res = repair(scn, X, method="newton", margin=0.0)
     assert res.feasible and check(scn, res.positions).feasible
-    assert res.certificate.extra["stages"] > local.certificate.extra["stages"]  # past every local start
+    assert res.certificate.start == "prioritized"
+    assert [a["start"] for a in res.certificate.attempts][:len(local.certificate.attempts)] == \
+        [a["start"] for a in local.certificate.attempts]  # every local and re-routed start first
     plan = plan_prioritized(scn, margin=0.0).trajectories
     assert np.linalg.norm(res.positions - X) < 0.9 * np.linalg.norm(plan - X)
 
@@ -156,7 +162,7 @@ def test_real_time_iteration_is_feasible_cheaper_and_a_little_farther():
     # steps in the real-time iteration against 65 for the exact warm start
     scn = dataclasses.replace(generate("obstacle-dense", 2, n_agents=8, n_obstacles=20), amax=None)
     X = scn.straight_line() + np.random.default_rng(4).normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
-    cold = project(scn, X, method="newton", margin=0.0)
+    cold = repair(scn, X, method="newton", margin=0.0)
     X2 = cold.positions + np.random.default_rng(5).normal(0, 0.01, X.shape)
     exact = project(scn, X2, method="newton", margin=0.0, warm=cold)
     rt = project(scn, X2, method="newton", margin=0.0, warm=cold, real_time=True)

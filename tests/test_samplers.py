@@ -24,7 +24,7 @@ from planners.diffusion.conditioning import conditioning_from_scenario
 from planners.diffusion.denoiser import Denoiser, ModelConfig
 from planners.diffusion.frame import frame_of
 from planners.diffusion.guidance import Penalty
-from planners.diffusion.sample import SamplerOptions, plan_diffusion
+from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion
 from planners.diffusion.score_net import NetConfig
 from planners.diffusion.steps import Guidance, Projection
 from planners.registry import plan
@@ -69,18 +69,23 @@ def test_pdm_with_any_model_returns_only_what_the_referee_passes(tiny_model):
 
 
 def test_projection_step_counts_a_rerouted_start_as_a_fallback():
-    # The straight line of this instance runs deep through a cylinder cluster: the cold
-    # projection re-routes agents onto free paths, a non-local start that must be counted.
-    scn = generate("obstacle-dense", seed=0)
+    # This noisy straight line threads a maze of cylinder clusters whose gaps are narrower
+    # than an agent: the first projection tries the local start, which stalls, then the
+    # repair's non-local starts; the one that certifies is counted and named as the origin.
+    scn = generate("obstacle-dense", 36, n_agents=4, n_obstacles=20)
+    X = scn.straight_line() + np.random.default_rng(1036).normal(0.0, 0.02, (scn.n_agents, scn.horizon, 2))
     frame = frame_of(scn)
-    step = Projection(scn, frame)
-    x = torch.as_tensor(frame.to_unit(scn.straight_line()[None]), dtype=torch.float32)
+    step = Projection(scn, frame, method="newton")
+    x = torch.as_tensor(frame.to_unit(X[None]), dtype=torch.float64)
     y = step(x, -1, 0.002)
     cert = step.result.certificate[0]
-    assert cert.extra["start"] == "rerouted" and step.fallback_steps.tolist() == [1]
+    assert cert.attempts[0]["start"] == "input" and not cert.attempts[0]["certified"]
+    assert cert.feasible and cert.start in ("rerouted", "prioritized") and step.fallback_steps.tolist() == [1]
+    assert step.first_start == [cert.start]
     y2 = step(y, -1, 0.002)  # its own (feasible) output again: the input itself, no fallback
-    assert step.result.certificate[0].extra["start"] == "input"
+    assert step.result.certificate[0].start == "input"
     assert step.fallback_steps.tolist() == [1] and step.calls == 2
+    assert step.origin == [cert.start]  # the warm chain keeps its origin
     assert torch.allclose(y, y2, atol=1e-6)
 
 
@@ -189,6 +194,26 @@ def shipped():
     assert DEFAULT_CHECKPOINT.is_file(), f"{DEFAULT_CHECKPOINT}: the shipped checkpoint is missing"
 
 
+class ZeroScore(torch.nn.Module):
+    """D(x; sigma) = x: the score is zero, so the PDM loop is projected noise (a negative control)."""
+
+    def __init__(self, like):
+        super().__init__()
+        self.horizon, self.sigma_min, self.sigma_max = like.horizon, like.sigma_min, like.sigma_max
+
+    def forward(self, x, sigma, cond):
+        return x
+
+
+def _the_models_own_plan(scn, out) -> bool:
+    """PDM's plan passes the referee and its first certified projection started from the
+    model's own sample, with no non-local step: what only a model that has learned the
+    instance's routes achieves (projected noise needs a re-routed or prioritized start)."""
+    return (out.trajectories is not None and referee(scn, out.trajectories).feasible
+            and out.info["certificate"]["feasible"] and out.info["first_start"] == "sample"
+            and out.info["fallback_steps"] == 0)
+
+
 @pytest.mark.parametrize("family,seed,n", [("obstacle-dense", 920_001, None), ("narrow-corridor", 920_002, None),
                                             ("circle-swap", 920_003, 8)])
 def test_pdm_with_the_shipped_checkpoint_passes_the_referee(family, seed, n):
@@ -197,7 +222,20 @@ def test_pdm_with_the_shipped_checkpoint_passes_the_referee(family, seed, n):
     out = plan("pdm", scn, seed=0)
     assert out.trajectories is not None, out.info.get("reason")
     assert referee(scn, out.trajectories).feasible and check(scn, out.trajectories).feasible
-    assert out.info["certificate"]["feasible"]
+    assert out.info["certificate"]["feasible"] and out.info["first_start"] in ("sample", "rerouted", "prioritized")
+    if family != "obstacle-dense":  # corridors and swaps: the model's own routes
+        assert _the_models_own_plan(scn, out), (out.info["first_start"], out.info["fallback_steps"])
+
+
+def test_the_plan_of_projected_noise_is_not_the_models_own():
+    # The negative control of the test above: the same loop with a zero score fails
+    # ``_the_models_own_plan`` (its first projection needs a non-local start).
+    shipped()
+    model, _, _ = load_model(None)
+    scn = generate("narrow-corridor", seed=920_002)
+    out = plan_diffusion("pdm", scn, seed=0, options=SamplerOptions(time_limit=10.0), model=ZeroScore(model))
+    assert not _the_models_own_plan(scn, out)
+    assert out.info.get("first_start") != "sample"
 
 
 def test_dm_violations_are_measured_and_reported():
@@ -226,10 +264,13 @@ def test_gdm_ends_with_less_penalty_than_dm_from_the_same_noise():
     assert gdm_pen < 0.5 * dm_pen, (gdm_pen, dm_pen)
 
 
-def test_pdm_whose_first_projection_tries_the_local_start_first_passes_the_referee():
+def test_pdm_whose_first_projection_certifies_from_the_sample_says_so():
+    # The shipped model's sample on this corridor instance projects locally: the first
+    # projection's attempts hold only the local one, and the plan's record says ``sample``.
     shipped()
     scn = generate("narrow-corridor", seed=920_002, n_agents=4)
-    out = plan_diffusion("pdm", scn, seed=0, options=SamplerOptions(first_local=0.3))
+    out = plan_diffusion("pdm", scn, seed=0)
     assert out.trajectories is not None, out.info.get("reason")
     assert referee(scn, out.trajectories).feasible and out.info["certificate"]["feasible"]
+    assert out.info["first_start"] == "sample" and out.info["fallback_steps"] == 0
     assert sum(out.info["projection_starts"].values()) == out.info["projection_calls"]

@@ -31,7 +31,13 @@ def add_arguments(p) -> None:
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
                    help="inner QP solver of --method alm and scp: proxqp (default) or clarabel")
     p.add_argument("--time-limit", type=common.time_limit, default=None, metavar="S",
-                   help=f"seconds the projection may take (default: {DEFAULT_TIME_LIMIT:g})")
+                   help=f"seconds the whole projection and its repair may take, a hard stop: the "
+                        f"best plan found by then is written and marked timed_out "
+                        f"(default: {DEFAULT_TIME_LIMIT:g})")
+    p.add_argument("--no-repair", action="store_true",
+                   help="the projection alone, from the input: no re-routed or prioritized start "
+                        "where it does not certify (the default repairs; the certificate's start "
+                        "and attempts say which start the plan came from)")
     p.add_argument("--seed", type=common.seed, default=0,
                    help="recorded in the certificate (the methods are deterministic; default: 0)")
     common.out_option(p, "plan file to write (.json)")
@@ -56,8 +62,8 @@ def check_room(scn, margin: float | None, scenario_path: str) -> None:
 
 
 def run(a) -> int:
-    from planners.projection import project
-    from planners.projection.api import DEFAULT_METHOD
+    from planners.projection.api import DEFAULT_METHOD, DEFAULT_TIME_LIMIT
+    from planners.repair import NO_REPAIR, RepairPolicy, repair
 
     from pdmsim.constraints import check
     from pdmsim.plan import Plan, save_plan
@@ -69,7 +75,8 @@ def run(a) -> int:
     kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver),
                                 ("time_limit", a.time_limit)) if v is not None}
     with spinner(f"project ({a.method or DEFAULT_METHOD})", enabled=not a.no_progress):
-        res = project(scn, pl.trajectories, margin=a.margin, seed=a.seed, **kwargs)
+        res = repair(scn, pl.trajectories, margin=a.margin, seed=a.seed,
+                     policy=NO_REPAIR if a.no_repair else RepairPolicy(), **kwargs)
     cert = res.certificate.to_dict()
     common.require_finite(res.positions, f"projection {cert['method']}")
     report = check(scn, res.positions)  # the referee's verdict on what is written
@@ -83,4 +90,10 @@ def run(a) -> int:
     print(f"with the margin {cert['margin']:.3g} m on every radius{capped}: "
           f"{'feasible' if res.feasible else 'NOT feasible'}, max violation {cert['max_violation']:.3g} m"
           + (f" ({cert['reason']})" if cert.get("reason") and not res.feasible else ""))
+    if res.timed_out:
+        print(f"stopped at the time limit ({kwargs.get('time_limit', DEFAULT_TIME_LIMIT):g} s): "
+              f"the plan written is the best found by then")
+    if cert["start"] != "input":
+        print(f"from a {cert['start']} start (the projection from the input did not certify; "
+              f"--no-repair keeps to it)")
     return 0 if report.feasible else 1

@@ -20,8 +20,7 @@ robot with an acceleration limit can follow, and the path of an agent with a cap
 keeps only the cap. Where the assembled plan keeps every constraint at the search's radii but
 breaks the acceleration family or the margins beyond those radii, it is handed to the
 projection (``planners.projection``, the hybrid: the Newton ALM, then IPOPT where it fails,
-with the same margins and without the Newton ALM's own prioritized fallback) as the target:
-the nearest plan that keeps every constraint, acceleration included, in the same homotopy
+with the same margins; a pure projection, no re-routing) as the target: the nearest plan that keeps every constraint, acceleration included, in the same homotopy
 class as a rule. The result is returned as solved only if the referee passes it (margins per
 waypoint, every family); else the call reports failure ("acceleration: ..." or "margins: ...").
 """
@@ -167,7 +166,7 @@ def _fit(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
     if left <= 0:
         return None, "time limit before the plan was fitted to amax"
     res = project(scn, traj, method="hybrid", margin=None if margin is None else float(np.max(m)),
-                  time_limit=left, prioritized=False)
+                  time_limit=left)
     if not res.feasible or not check(scn, res.positions, margins=m).feasible:
         return None, f"the projection of the plan onto the limits failed ({res.certificate.reason})"
     return res.positions, f"projected onto the constraints ({res.certificate.time_s:.2f} s, {res.certificate.reason})"

@@ -18,6 +18,7 @@ horizon is resampled in time (``conditioning.resample_time``), and ``info`` says
 from __future__ import annotations
 
 import functools
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -28,12 +29,13 @@ from pdmsim.constraints import check
 from pdmsim.errors import InputError
 from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
+from planners.outcome import PlanOutcome
 from planners.projection.api import FALLBACK_STARTS, METHODS as PROJECTION_METHODS
 
 from .conditioning import conditioning_from_scenario, resample_time
 from .guidance import Penalty
 from .langevin import Schedule, annealed_langevin, noise_levels
-from .steps import Guidance, PinEndpoints, Projection
+from .steps import Guidance, PinEndpoints, Projection, TimeLimitReached
 
 METHODS = ("pdm", "dm", "gdm")
 DEVICES = ("cpu", "cuda")
@@ -48,8 +50,11 @@ class SamplerOptions:
     levels (None: every level, Algorithm 1) and always the final denoised sample.
     step_size: alpha_i / sigma_i^2 (``langevin``). guidance_weight, guidance_steps: GDM's
     descent on the penalty after each Langevin step (guidance_final_steps after the final
-    denoising), guidance_buffer its over-ask (``guidance.Penalty.of``). time_limit: seconds
-    per projection.
+    denoising), guidance_buffer its over-ask (``guidance.Penalty.of``). time_limit: seconds,
+    the hard stop of PDM's projections over the whole plan (past it none runs and the plan is
+    the last projection's result, marked ``timed_out``). local_outer: the outer-iteration
+    budget of PDM's first projection from the model's sample before the repair's non-local
+    starts (``steps.Projection``).
     """
 
     checkpoint: str | None = None  # None: planners.diffusion.checkpoint.DEFAULT_CHECKPOINT
@@ -69,7 +74,7 @@ class SamplerOptions:
     threads: int | None = 1  # torch CPU threads while sampling (None: leave torch's setting)
     local_steps: bool = False  # PDM: the loop's projections use local starts only (steps.Projection)
     pdm_guidance: float = 0.0  # PDM: GDM's guidance weight on the levels before the projected ones (0: none)
-    first_local: float = 0.3  # PDM: seconds the first projection tries local starts only (steps.Projection)
+    local_outer: int | None = 20  # PDM: outer iterations of the first projection's local try (None: the method's)
 
     def validated(self) -> "SamplerOptions":
         """Self, or an ``InputError`` naming the option."""
@@ -95,6 +100,8 @@ class SamplerOptions:
             raise InputError(f"--threads: expected a positive integer, got {self.threads!r}")
         if not 0 <= self.pdm_guidance <= 0.25:
             raise InputError(f"pdm_guidance: expected a weight in [0, 0.25], got {self.pdm_guidance!r}")
+        if self.local_outer is not None and not (isinstance(self.local_outer, int) and self.local_outer >= 1):
+            raise InputError(f"local_outer: expected a positive integer, got {self.local_outer!r}")
         if not self.time_limit > 0:
             raise InputError(f"time_limit: expected a positive number of seconds, got {self.time_limit!r}")
         return self
@@ -118,7 +125,7 @@ def load_model(checkpoint: str | None, device: str = "cpu"):
 
 def plan_diffusion(method: str, scn: Scenario, seed: int = 0, options: SamplerOptions = SamplerOptions(),
                    model=None):
-    """Plan ``scn`` with ``method`` (pdm, dm or gdm); returns ``planners.registry.PlanOutcome``.
+    """Plan ``scn`` with ``method`` (pdm, dm or gdm); returns ``planners.outcome.PlanOutcome``.
 
     ``model``: a Denoiser to use instead of loading ``options.checkpoint`` (tests, benchmarks).
     """
@@ -127,8 +134,8 @@ def plan_diffusion(method: str, scn: Scenario, seed: int = 0, options: SamplerOp
     opt = options.validated()
     before = torch.get_num_threads()
     if opt.threads is not None:
-        # Two intra-op threads on this 2-core machine, shared with other work, made the
-        # network 5-20x slower than one (docs/diffusion-sampling.md).
+        # torch's intra-op threads compete with the projection and other work for the cores;
+        # one thread is the fast setting for these small networks (docs/diffusion-sampling.md).
         torch.set_num_threads(opt.threads)
     try:
         return _plan(method, scn, seed, opt, model)
@@ -137,8 +144,7 @@ def plan_diffusion(method: str, scn: Scenario, seed: int = 0, options: SamplerOp
 
 
 def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
-    from planners.registry import PlanOutcome
-
+    deadline = time.perf_counter() + opt.time_limit
     info = {"sampler": {k: v for k, v in asdict(opt).items() if k != "checkpoint"}}
     if model is None:
         model, meta, path = load_model(opt.checkpoint, opt.device)
@@ -167,17 +173,29 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     if method == "pdm":
         n_proj = sched.n_levels if opt.projected_levels is None else min(opt.projected_levels, sched.n_levels)
         proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
-                          local=opt.local_steps, time_limit=opt.time_limit, first_local=opt.first_local)
+                          local=opt.local_steps, local_outer=opt.local_outer, deadline=deadline)
         if opt.pdm_guidance > 0 and proj.from_level > 0:
             guide = Guidance(penalty(), opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level)
             steps.append(guide)
         steps.append(proj)
 
-    def denoise(y, sigma):
-        return model(y, torch.tensor(sigma, dtype=y.dtype, device=y.device), cond)
+    net = {"calls": 0, "time_s": 0.0}
 
-    x, trace = annealed_langevin(denoise, x, sched, gen, steps)
-    info.update(network_calls=trace.network_calls, network_time_s=round(trace.network_time_s, 4))
+    def denoise(y, sigma):
+        t0 = time.perf_counter()
+        out = model(y, torch.tensor(sigma, dtype=y.dtype, device=y.device), cond)
+        net["calls"] += 1
+        net["time_s"] += time.perf_counter() - t0
+        return out
+
+    try:
+        x, _ = annealed_langevin(denoise, x, sched, gen, steps)
+    except TimeLimitReached:  # PDM past its time limit: the plan is the last projection's result
+        info["timed_out"] = True
+    info.update(network_calls=net["calls"], network_time_s=round(net["time_s"], 4))
+    if proj is not None and proj.result is None:
+        return PlanOutcome(None, {**info, "reason": f"time limit ({opt.time_limit:g} s) reached before "
+                                                    "the first projection", "first_start": None})
 
     if proj is not None:
         P = np.asarray(proj.result.positions, float)
@@ -215,12 +233,11 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
 
 
 def _pdm_info(info: dict, proj: Projection, certs: list, k: int) -> None:
-    """The chosen sample's projection record: its final certificate and fallback steps."""
+    """The chosen sample's projection record: its final certificate and its provenance."""
     cert = certs[k]
-    start = cert.extra.get("start", "input")
-    info.update(certificate=cert.to_dict(), final_start=start,
+    info.update(certificate=cert.to_dict(), first_start=proj.first_start[k], final_start=cert.start,
                 fallback_steps=int(proj.fallback_steps[k]), infeasible_steps=int(proj.infeasible_steps[k]),
-                fallback=bool(proj.fallback_steps[k] > 0))
-    if start in FALLBACK_STARTS:
-        info["note"] = (f"the final plan came from a {start} start of the projection, a non-local "
-                        "fallback, not from the projection of the model's sample")
+                fallback=bool(proj.fallback_steps[k] > 0), timed_out=bool(proj.timed_out))
+    if proj.first_start[k] not in (None, "sample"):
+        info["note"] = (f"the plan's chain of projections began at a {proj.first_start[k]} start, a non-local "
+                        "repair, not at the projection of the model's sample")

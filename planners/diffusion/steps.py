@@ -8,8 +8,8 @@ the noise level's index (0 = the noisiest), -1 for the step after the final deno
 - ``PinEndpoints``: start and goal imposed (inpainting, as Diffuser and MPD condition); DM.
 - ``Guidance``: descent on the differentiable constraint penalty (``guidance.Penalty``); GDM.
 - ``Projection``: P_Omega (``planners.projection.project``), warm-started from the previous
-  step's result; PDM. It counts its time and the steps whose result came from a non-local
-  fallback start (``planners.projection.api.FALLBACK_STARTS``).
+  step's result, repaired where it does not certify (``planners.repair``); PDM. It records
+  its time and where each sample's plan came from (``first_start``, ``fallback_steps``).
 """
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ import torch
 from pdmsim.scenario import Scenario
 from planners.projection import project
 from planners.projection.api import FALLBACK_STARTS
+from planners.repair import RepairPolicy, repair
 
 from .conditioning import Conditioning, resample_time
 from .frame import Frame
@@ -78,6 +79,10 @@ class Guidance:
         return x
 
 
+class TimeLimitReached(Exception):
+    """Raised by ``Projection`` at the first step past its deadline: the loop stops there."""
+
+
 @dataclass
 class Projection:
     """P_Omega on each sample of the batch, from level ``from_level`` on (0: every level, as in
@@ -85,14 +90,20 @@ class Projection:
 
     The samples are mapped to metres and, where the scenario's horizon differs from the
     model's, resampled to it (``conditioning.resample_time``) and back. The first call is a
-    cold projection; each later one is warm-started from the previous result (``warm``; with
-    ``real_time`` the one-linearisation re-projection of the ``newton``/``hybrid`` methods).
-    ``result`` holds the last ProjectionResult, in the scenario's horizon and metres.
+    repair (``planners.repair``): the local projection of the sample within ``local_outer``
+    outer iterations, then re-routed and prioritized starts where it does not certify. Each
+    later call is a projection warm-started from the previous result (with ``real_time`` the
+    one-linearisation re-projection of ``newton``/``hybrid``), repaired where it does not
+    certify unless ``local`` (then only the final call, level -1, whose result is the plan, is
+    repaired). ``result`` holds the last ProjectionResult, in the scenario's horizon and metres.
 
-    ``local``: the projections inside the loop (level >= 0) use local starts only (no
-    re-routed or prioritized start): an intermediate iterate need not be feasible, only
-    moved towards the feasible set, and the next steps start from it. The final projection
-    (level -1), whose result is the plan, may use every start; a fallback there is counted.
+    Provenance per sample: ``origin`` is where its chain of warm starts began (``sample``: the
+    model's own sample, ``rerouted`` or ``prioritized``: a repair's start; a warm step
+    inherits it), ``first_start`` the origin at the first call whose result certified,
+    ``fallback_steps`` the calls whose result came from a non-local start.
+    ``deadline`` (a ``time.perf_counter()`` value) is the hard stop of the whole loop: the
+    first step past it raises ``TimeLimitReached`` (the sampler stops there, ``timed_out``)
+    and ``result`` keeps the last projection.
     """
 
     scn: Scenario
@@ -101,42 +112,57 @@ class Projection:
     from_level: int = 0
     real_time: bool = True
     local: bool = True
-    time_limit: float = 60.0
-    first_local: float = 0.0  # s: the first (cold) call tries local starts only this long first (0: off)
+    local_outer: int | None = None  # outer iterations of the first call's local try (None: the method's)
+    deadline: float = float("inf")
     result: object = None
     calls: int = 0
     time_s: float = 0.0
+    timed_out: bool = False
     fallback_steps: np.ndarray | None = None  # (B,) steps whose start was a non-local fallback
     infeasible_steps: np.ndarray | None = None  # (B,) steps whose result the referee rejected
+    origin: list = field(default_factory=list)  # (B,) where each sample's warm-start chain began
+    first_start: list = field(default_factory=list)  # (B,) origin at the first certified call (None: none yet)
     starts: dict = field(default_factory=dict)  # start kind -> count, over all samples and steps
 
     def __call__(self, x: torch.Tensor, level: int, sigma: float) -> torch.Tensor:
+        if time.perf_counter() >= self.deadline:
+            self.timed_out = True
+            raise TimeLimitReached
         if 0 <= level < self.from_level:
             return x
         t0 = time.perf_counter()
         h_model = x.shape[2]
         X = resample_time(self.frame.to_metres(x.detach().cpu().double().numpy()), self.scn.horizon)
         warm = self.result
-        rt = self.real_time and warm is not None and self.method in ("newton", "hybrid")
-        local = {"reroute": False, "prioritized": False} if self.local and level >= 0 else {}
-        res = None
-        if warm is None and self.first_local > 0:  # the sample's own start before any re-routing
-            res = project(self.scn, X, method=self.method, time_limit=self.first_local,
-                          reroute=False, prioritized=False)
-            if not all(c.feasible for c in res.certificate):
-                res = None
-        if res is None:
-            res = project(self.scn, X, method=self.method, warm=warm, real_time=rt, time_limit=self.time_limit, **local)
+        common = dict(method=self.method, deadline=self.deadline)
+        if warm is None:
+            policy = RepairPolicy(local_outer=self.local_outer, clustered_outer=self.local_outer)
+            res = repair(self.scn, X, policy=policy, **common)
+        else:
+            rt = self.real_time and self.method in ("newton", "hybrid")
+            if self.local and level >= 0:
+                res = project(self.scn, X, warm=warm, real_time=rt, **common)
+            else:
+                res = repair(self.scn, X, warm=warm, real_time=rt, **common)
         self.result = res
-        B = len(X)
-        if self.fallback_steps is None:
-            self.fallback_steps, self.infeasible_steps = np.zeros(B, int), np.zeros(B, int)
-        for k, cert in enumerate(res.certificate):
-            start = cert.extra.get("start", "input")
-            self.starts[start] = self.starts.get(start, 0) + 1
-            self.fallback_steps[k] += start in FALLBACK_STARTS
-            self.infeasible_steps[k] += not cert.feasible
-        self.calls += 1
+        self._record(res)
         Y = self.frame.to_unit(resample_time(res.positions, h_model))
         self.time_s += time.perf_counter() - t0
         return torch.as_tensor(Y, dtype=x.dtype, device=x.device)
+
+    def _record(self, res) -> None:
+        certs = res.certificates
+        if self.fallback_steps is None:
+            B = len(certs)
+            self.fallback_steps, self.infeasible_steps = np.zeros(B, int), np.zeros(B, int)
+            self.origin, self.first_start = ["sample"] * B, [None] * B
+        for k, cert in enumerate(certs):
+            self.starts[cert.start] = self.starts.get(cert.start, 0) + 1
+            if cert.start in FALLBACK_STARTS:
+                self.fallback_steps[k] += 1
+                self.origin[k] = cert.start  # a new chain; input and warm starts continue the old one
+            self.infeasible_steps[k] += not cert.feasible
+            self.timed_out |= cert.timed_out
+            if cert.feasible and self.first_start[k] is None:
+                self.first_start[k] = self.origin[k]
+        self.calls += 1

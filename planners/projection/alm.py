@@ -6,7 +6,7 @@ both of its waypoints) are relaxed into the augmented Lagrangian
 set Omega_c (start/goal, inscribed speed polygon, workspace box: hard QP rows): the hinges of
 the rows active at the current guess go into the QP's objective, and the QP is re-solved until
 that active set settles (``iterate._QPStep``, "penalty" form; the exact slack form
-``t >= c + lambda/rho, t >= 0, rho/2 t^2`` needs one QP but ProxQP took 20x longer on it).
+``t >= c + lambda/rho, t >= 0, rho/2 t^2`` needs one QP but ProxQP is far slower on it; docs/projection.md).
 After an accepted step the multipliers become ``lambda = rho t`` with t the hinge values
 (= max(0, lambda + rho c)); the penalty doubles while the worst penetration fails to halve,
 up to RHO_MAX.

@@ -159,7 +159,7 @@ def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, a
     rr = prob.box_r
     lbx = np.concatenate([np.tile(prob.lo, N * (H - 2)) + rr + ROW_EPS, np.full(2 * K, -1.0)])
     ubx = np.concatenate([np.tile(prob.hi, N * (H - 2)) - rr - ROW_EPS, np.full(2 * K, 1.0)])
-    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_cpu_time": budget,
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_wall_time": budget,
             "ipopt.max_iter": 3000, "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-10}
     w = ca.vertcat(y, nv)
     solver = ca.nlpsol("proj", "ipopt", {"x": w, "f": f, "g": ca.vertcat(*g)}, opts)
@@ -170,34 +170,46 @@ def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, a
     return wsol[:prob.n_y], {k: nsol[q] for q, k in enumerate(keys)}, solver.stats()
 
 
-def solve_ipopt(prob: Problem, X: np.ndarray, deadline: float, **_ignored) -> tuple[np.ndarray, dict]:
-    """IPOPT from the input X (scaled, pinned (N, H, 2)). Returns (Y scaled, info).
+def solve_ipopt(prob: Problem, X: np.ndarray, deadline: float, y0: np.ndarray | None = None,
+                max_rounds: int = MAX_ROUNDS) -> tuple[np.ndarray, dict]:
+    """IPOPT towards the target X from y0 (both scaled, pinned (N, H, 2); y0 None: X itself).
+    Returns (Y scaled, info).
 
     info: converged (IPOPT succeeded and no segment pair without rows touches), outer (solve
-    rounds), inner (IPOPT iterations, all rounds), reason, rows (segment pairs with rows).
+    rounds, at most ``max_rounds``), inner (IPOPT iterations, all rounds), reason, rows
+    (segment pairs with rows), timed_out (the deadline, a ``time.perf_counter()`` value, cut
+    the solve: IPOPT's wall-time limit is the time left).
     """
     if prob.n_y == 0:
-        return X.copy(), {"converged": True, "outer": 0, "inner": 0, "reason": "no free waypoints"}
+        return X.copy(), {"converged": True, "outer": 0, "inner": 0, "reason": "no free waypoints",
+                          "timed_out": False}
     x = prob.flat(X)
     pairs = _PairSet(prob)
     pairs.add(X, CAND_FACTOR * prob.reach)
-    y, n_prev, iters, rounds, status, ok = x.copy(), {}, 0, 0, "time limit", False
-    while rounds < MAX_ROUNDS:
+    if y0 is not None:
+        pairs.add(y0, CAND_FACTOR * prob.reach)
+    y = x.copy() if y0 is None else prob.flat(y0)
+    n_prev, iters, rounds, status, ok, timed_out = {}, 0, 0, "time limit", False, False
+    while rounds < max_rounds:
         budget = deadline - time.perf_counter()
         if budget <= 0.05:
+            timed_out = True
             break
         aa, ao = pairs.arrays()
         y, n_prev, st = _solve_round(prob, x, y, aa, ao, n_prev, max(budget, 0.1))
         rounds += 1
         iters += int(st.get("iter_count", 0))
         status, ok = str(st.get("return_status", "")), bool(st.get("success", False))
+        if "CpuTime" in status or "WallTime" in status:
+            timed_out = True
+            break
         # pairs the solution brought within touching distance but that had no rows yet
         if pairs.add(prob.unflat(y), CAND_FACTOR * prob.reach) and _touching_unrowed(prob, y, pairs):
             ok, status = False, f"{status}; new near pairs added"
             continue
         break
     return prob.unflat(y), {"converged": ok, "outer": rounds, "inner": iters, "reason": status,
-                            "rows": len(pairs.aa) + len(pairs.ao)}
+                            "rows": len(pairs.aa) + len(pairs.ao), "timed_out": timed_out}
 
 
 def _touching_unrowed(prob: Problem, y: np.ndarray, pairs: _PairSet) -> bool:

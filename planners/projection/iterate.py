@@ -247,9 +247,8 @@ class _QPStep:
         # The first guess of the hinge rows: the last solve's (an earlier lazy pass or a
         # rejected attempt of this linearisation), else the rows violated at yk or carrying a
         # multiplier (active at the last accepted step, though the re-linearised row and the
-        # grown penalty may put yk just inside it). Over 12 N = 8 inputs: from the rows at yk
-        # every time 2426 QPs, from the last solve's 2064 (1838 once repeats stopped), with
-        # the multipliers' rows too 892, and 13 040 ProxQP iterations against 34 109.
+        # grown penalty may put yk just inside it). Each better guess means fewer semismooth
+        # passes, hence fewer QPs (docs/projection.md has the counts).
         if self.act is not None:
             act = self.act
         else:

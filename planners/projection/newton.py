@@ -65,10 +65,8 @@ class NewtonState:
     """A warm start: the solution Y (B, N, H, 2), scaled. The next projection starts there,
     with fresh multipliers and the initial penalty: a nearby target (a small perturbation,
     a Langevin step) needs small multipliers, and this projection's, sized by its own
-    |Y - X|, pushed the next iterate far off. Over 36 sigma = 0.01 re-projections of the
-    benchmark's quick results: 2278 Newton steps, 2.4 s, summed distance 6.04; with the
-    multipliers carried 4605, 4.4 s, 6.45; with a penalty of 1e3 instead of RHO0 4562, 3.4 s,
-    6.08; cold projections of the same inputs 3361, 3.3 s, 6.26."""
+    |Y - X|, pushed the next iterate far off (fewer Newton steps and nearer results than
+    carried multipliers or a larger initial penalty: docs/projection.md has the figures)."""
 
     Y: np.ndarray
 

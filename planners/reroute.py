@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .problem import Problem
+from planners.projection.problem import Problem
 
 CLEARANCE = 0.25  # extra radius share kept from the cylinders by the re-routed path
 

@@ -1,0 +1,183 @@
+"""Repair: the projection, then non-local starts where the projection alone does not certify.
+
+The projection (``planners.projection.project``) is local: where the input threads agents
+through gaps that cannot hold them all at once (a cluster of cylinders, two agents meeting in
+one passage), every iterate derived from the input can stall in the same local minimum. A
+repair tries, in order, until one certifies:
+
+1. ``input`` (or ``warm``): the projection from the input itself (or the previous result);
+2. ``rerouted``: the agents still inside a cylinder, and those whose input lies deep in a
+   cluster of cylinders, moved onto free paths on their input's side (``reroute.reroute``),
+   then, for those still stuck, onto their shortest free paths (another homotopy class);
+3. ``prioritized``: a prioritized plan (``planners.classical.prioritized``, feasible by
+   construction, usually in another homotopy class), pulled towards the input by the Newton
+   ALM with a large initial penalty, so that the first inner problems keep its side of every
+   obstacle (PULL_RHO0S, tried in turn); if no pull certifies, the prioritized plan itself.
+
+Each stage is a projection of the same target X, so every result is still as near to X as
+the stage's start allows; the result's certificate names the start it came from
+(``Certificate.start``) and lists every attempt (``Certificate.attempts``). Stages 2 and 3
+change routes: a caller that needs the input's own neighbourhood reads ``start``.
+
+For ``hybrid`` (the Newton ALM, then IPOPT where it fails) the Newton ALM runs every stage
+and IPOPT, the slower, projects the input once every stage has failed: the order of the
+projection's own hybrid, with the repair's starts in between.
+
+All stages share one hard time limit; the work of each is an iteration budget (the
+projection's outer iterations, the prioritized planner's restarts), so a repair gives the
+same plan on an idle or a loaded machine unless the limit cuts it (``timed_out``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from pdmsim.scenario import Scenario
+from planners.projection.api import (DEFAULT_METHOD, DEFAULT_TIME_LIMIT, Certificate, ProjectionResult,
+                                     problem_of, project, validate_plan)
+from planners.reroute import clustered_agents, reroute, stuck_agents
+
+RESTARTS_PER_AGENT = 2  # new priority orders per agent before the prioritized planner gives up
+# (an instance that the local starts cannot solve may be infeasible: do not spend the whole limit)
+PULL_RHO0S = (3e3, 1e4)  # initial penalties of the pulls of a prioritized plan (scaled units)
+
+
+@dataclass(frozen=True)
+class RepairPolicy:
+    """Which stages run after the local projection, and the local try's budget.
+
+    local_outer: outer iterations of the first (local) projection (None: the method's
+    default); a smaller budget gives up on a stalled local try sooner. clustered_outer: the
+    local try's budget where the input runs an agent deep through a cluster of cylinders
+    (``reroute.clustered_agents``), where it rarely certifies and a re-routed start is at
+    hand (None: no special budget)."""
+
+    reroute: bool = True
+    prioritized: bool = True
+    local_outer: int | None = None
+    clustered_outer: int | None = 20
+
+
+NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
+
+
+def repair(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | None = None,
+           warm: ProjectionResult | None = None, real_time: bool = False, seed: int = 0,
+           time_limit: float = DEFAULT_TIME_LIMIT, deadline: float | None = None,
+           policy: RepairPolicy = RepairPolicy(), **options) -> ProjectionResult:
+    """``project(scn, X, ...)`` (same arguments and result), then, for every sample that it
+    leaves uncertified, the repair's non-local starts (module docstring) within the same time
+    limit (``time_limit`` seconds or an absolute ``deadline``, a ``time.perf_counter()`` value)."""
+    X = validate_plan(scn, X)
+    if not (policy.reroute or policy.prioritized):
+        return project(scn, X, method=method, margin=margin, warm=warm, real_time=real_time, seed=seed,
+                       time_limit=time_limit, deadline=deadline, max_outer=policy.local_outer, **options)
+    deadline = time.perf_counter() + float(time_limit) if deadline is None else float(deadline)
+    # A hybrid's second method is its last resort here too: the first runs from every start,
+    # the second from the input once they all failed (it is the slower one).
+    stage_method = HYBRID_STAGES[0] if method == "hybrid" else method
+    common = dict(method=stage_method, margin=margin, seed=seed, deadline=deadline, **options)
+    res = project(scn, X, warm=warm, real_time=real_time, max_outer=_local_budget(scn, X, warm, policy, margin),
+                  **common)
+    if res.feasible:
+        return _named(res, method)
+    batch = X.ndim == 4
+    Xs, P = (X, res.positions.copy()) if batch else (X[None], res.positions[None].copy())
+    certs, states = list(res.certificates), list(res.states)
+    for k in range(len(Xs)):
+        if certs[k].feasible:
+            continue
+        P[k], certs[k], states[k] = _repair_one(scn, Xs[k], P[k], certs[k], states[k], policy, deadline, common)
+        if method == "hybrid" and not certs[k].feasible and time.perf_counter() < deadline:
+            r = project(scn, Xs[k], **{**common, "method": HYBRID_STAGES[1]})
+            attempts = certs[k].attempts + r.certificate.attempts
+            if r.feasible:
+                P[k], states[k] = r.positions, r.states[0]
+                certs[k] = replace(r.certificate, attempts=attempts, time_s=certs[k].time_s + r.certificate.time_s)
+            else:
+                certs[k] = replace(certs[k], attempts=attempts, timed_out=certs[k].timed_out or r.timed_out)
+    return _named(ProjectionResult(P if batch else P[0], certs if batch else certs[0],
+                                   all(c.feasible for c in certs), states), method)
+
+
+def _local_budget(scn: Scenario, X: np.ndarray, warm, policy: RepairPolicy, margin) -> int | None:
+    """The local try's outer budget: ``clustered_outer`` where a cold input has an agent deep
+    in a cylinder cluster (every sample of a batch is checked), else ``local_outer``."""
+    if policy.clustered_outer is None or warm is not None or not (policy.reroute and scn.n_obstacles):
+        return policy.local_outer
+    prob, _ = problem_of(scn, margin)
+    for Xk in (X if X.ndim == 4 else X[None]):
+        Xs = prob.pin(prob.to_scaled(Xk))
+        if len(clustered_agents(prob, Xs, depth=prob.r.min())):
+            return min(policy.local_outer or policy.clustered_outer, policy.clustered_outer)
+    return policy.local_outer
+
+
+HYBRID_STAGES = ("newton", "ipopt")  # ``hybrid``'s two methods (``planners.projection.methods.make``)
+
+
+def _named(res: ProjectionResult, method: str) -> ProjectionResult:
+    """``res`` with every certificate's ``method`` the one the caller asked for."""
+    for c in res.certificates:
+        c.method = method
+    return res
+
+
+def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, state, policy: RepairPolicy,
+                deadline: float, common: dict):
+    """(positions, Certificate, state) of the repair of one sample X (N, H, 2) [m] whose local
+    projection P with ``cert`` did not certify."""
+    t0 = time.perf_counter() - cert.time_s
+    attempts = list(cert.attempts)
+    prob, _ = problem_of(scn, common["margin"])
+    Xs = prob.pin(prob.to_scaled(X))
+    best = (P, cert, state)
+
+    def done(r: ProjectionResult, **change):
+        c = replace(r.certificate, attempts=attempts, time_s=time.perf_counter() - t0, **change)
+        return r.positions, c, r.states[0]
+
+    def expired() -> bool:
+        return time.perf_counter() >= deadline
+
+    if policy.reroute and scn.n_obstacles:
+        last = prob.pin(prob.to_scaled(P))
+        agents = np.union1d(stuck_agents(prob, last), clustered_agents(prob, Xs, depth=prob.r.min()))
+        for keep_side in (True, False):  # the input's side of every cylinder, then the shortest way
+            if not len(agents) or expired():
+                break
+            Y0 = reroute(prob, last, agents, Xs, keep_side=keep_side)
+            r = project(scn, X, init=prob.plan(Y0), init_kind="rerouted", **common)
+            attempts.extend(r.certificate.attempts)
+            if r.feasible:
+                return done(r)
+            last = prob.pin(prob.to_scaled(r.positions))
+            agents = stuck_agents(prob, last)
+    if policy.prioritized and not expired():
+        from planners.classical.prioritized import plan_prioritized
+
+        pp = plan_prioritized(scn, seed=common["seed"], margin=prob.margins, time_limit=deadline - time.perf_counter(),
+                              max_restarts=RESTARTS_PER_AGENT * prob.N)
+        Q = prob.plan(prob.pin(prob.to_scaled(pp.trajectories))) if pp.solved else None
+        if Q is not None and prob.verdict(Q)[0]:  # the planner checks the same definition; trust only the referee
+            pull = {**common, "method": "newton"}
+            pull.pop("qp_solver", None)
+            for rho0 in PULL_RHO0S:
+                r = project(scn, X, init=Q, init_kind="prioritized", rho0=rho0, **pull)
+                attempts.extend(r.certificate.attempts)
+                if r.feasible:
+                    return done(r, method=cert.method, reason="feasible (pulled from a prioritized plan)")
+                if expired():
+                    break
+            feas, viol = prob.verdict(Q)
+            attempts.append({"start": "prioritized", "method": "pp", "certified": feas, "outer": 0, "inner": 0,
+                             "timed_out": False})
+            c = replace(cert, converged=False, feasible=feas, max_violation=viol, start="prioritized",
+                        distance=float(np.linalg.norm(Q - X)), attempts=attempts, timed_out=False,
+                        time_s=time.perf_counter() - t0,
+                        reason="feasible (a prioritized plan; the pull towards the input stalled)")
+            return Q, c, None
+    P, c, s = best
+    return P, replace(c, attempts=attempts, time_s=time.perf_counter() - t0, timed_out=c.timed_out or expired()), s
