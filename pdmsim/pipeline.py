@@ -90,7 +90,7 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
     registry's ``demo_methods()`` that are available, best first, until one plan is feasible.
     ``progress``: a bar over the stages on stderr (when it is a terminal).
     """
-    from planners.registry import available, demo_methods
+    from planners.registry import available, demo_methods, handles
 
     from .progress import Stages
     from .scenario import load_scenario
@@ -102,9 +102,9 @@ def run_demo(out_dir: Path, scenario_path: str | None = None, method: str | None
         scn = generate(family, seed=seed)
     else:
         scn = load_scenario(scenario_path)
-    print(f"scenario {scn.name} ({scn.family}): {scn.n_agents} agents, {scn.n_obstacles} obstacles, H={scn.horizon}")
+    print(f"scenario {scn.name} ({scn.family}): {scn.n_agents} agents, {scn.n_all_obstacles} obstacles, H={scn.horizon}")
 
-    methods = [method] if method else [m for m in demo_methods() if available(m)]
+    methods = [method] if method else [m for m in demo_methods() if available(m) and handles(m, scn)]
     stages = Stages(3, "demo", enabled=progress)  # the plan, the plot, the run
     try:
         return _plan_and_run(scn, methods, out_dir, seed, size, stages)

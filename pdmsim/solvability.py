@@ -1,8 +1,10 @@
 """Is one agent, alone in the scenario, able to reach its goal within its speed budget?
 
 The check ignores the other agents: it asks whether a free path exists from start to goal
-for the agent's disc among the static obstacles and inside the workspace, and whether that
-path is no longer than the speed budget ``(H-1) * vmax * dt`` [m].
+for the agent's disc among the static obstacles (cylinders and boxes; moving cylinders are
+left out) and inside the workspace, and whether that path is no longer than the speed budget
+``(H-1) * vmax * dt`` [m]. Boxes are ``(B, 5)`` rows ``[cx, cy, w, h, angle]``
+(``pdmsim.geometry``); every function that takes ``boxes`` treats None as no boxes.
 
 Method: an occupancy grid of the configuration space (obstacles inflated by the agent
 radius, the workspace shrunk by it), cell size at most ``r/3`` so that a corridor a few
@@ -28,6 +30,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .constraints import DENSE_PAIRS, closest_approach
+from .geometry import box_frame, box_signed_distance, segment_rect_min_sd, to_box
 from .scenario import TOL, Scenario
 
 SEGMENT_CHUNK = 50_000  # segments per KD-tree query in segments_free (bounds memory and time between deadline checks)
@@ -36,14 +39,18 @@ _CONNECT = 2  # start/goal connect to free cells within this many cells (a 5x5 b
 
 
 def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.ndarray,
-                  centers: np.ndarray, orad: np.ndarray, deadline: float | None = None) -> np.ndarray:
+                  centers: np.ndarray, orad: np.ndarray, deadline: float | None = None,
+                  boxes: np.ndarray | None = None) -> np.ndarray:
     """(K,) bool: the disc of ``radius`` sweeping straight from p[k] to q[k] stays free.
 
     p, q (K, 2) [m] (p = q tests points); workspace (2, 2); centers (M, 2), orad (M,)
-    obstacle discs. The workspace shrunk by the radius is convex, so checking both ends
-    covers the segment. Obstacles are tested only against segments near them (a KD-tree over
-    the midpoints), so many short segments cost little. ``deadline`` (``time.perf_counter()``
-    seconds): raise ``TimeoutError`` once it has passed (checked between chunks of pairs).
+    obstacle discs; boxes (B, 5) solid rotated rectangles, tested exactly (the least signed
+    distance over the segment, ``pdmsim.geometry.segment_rect_min_sd``). The workspace shrunk
+    by the radius is convex, so checking both ends covers the segment. Obstacles are tested
+    only against segments near them (a KD-tree over the midpoints; for a box, segments within
+    its circumradius), so many short segments cost little. ``deadline``
+    (``time.perf_counter()`` seconds): raise ``TimeoutError`` once it has passed (checked
+    between chunks of pairs).
     """
     p = np.atleast_2d(np.asarray(p, float))
     q = np.atleast_2d(np.asarray(q, float))
@@ -66,6 +73,22 @@ def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.nda
             i, k = first + near["i"].astype(np.int64), near["j"].astype(np.int64)
             d, _ = closest_approach(p[i] - centers[k], q[i] - centers[k])
             ok[i[d < radius + orad[k] - TOL]] = False
+    if boxes is not None and len(boxes) and len(p):
+        ok &= _clear_of_boxes(p, q, radius, boxes)
+    return ok
+
+
+def _clear_of_boxes(p: np.ndarray, q: np.ndarray, radius: float, boxes: np.ndarray) -> np.ndarray:
+    """(K,) bool: segments p -> q (K, 2) keep ``radius`` [m] from every box (B, 5)."""
+    c, half, rot = box_frame(boxes)
+    bound = np.linalg.norm(half, axis=1)  # circumradius: farther segments cannot come closer
+    ok = np.ones(len(p), bool)
+    for k in range(len(c)):
+        d, _ = closest_approach(p - c[k], q - c[k])
+        near = np.flatnonzero(d < radius + bound[k])
+        if len(near):
+            sd = segment_rect_min_sd(to_box(p[near], c[k], rot[k]), to_box(q[near], c[k], rot[k]), half[k])
+            ok[near[sd < radius - TOL]] = False
     return ok
 
 
@@ -75,8 +98,8 @@ def polyline_length(path: np.ndarray) -> float:
 
 
 def occupancy(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
-              cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Configuration-space grid for a disc of ``radius``.
+              cell: float, boxes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Configuration-space grid for a disc of ``radius`` among cylinders and boxes (B, 5).
 
     Returns (xs (nx,), ys (ny,), free (nx, ny) bool): cell-centre coordinates [m] and
     whether the disc centred there is inside the workspace and clear of every obstacle.
@@ -96,6 +119,14 @@ def occupancy(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radi
         if i0 < i1 and j0 < j1:
             d2 = (xs[i0:i1, None] - cx) ** 2 + (ys[None, j0:j1] - cy) ** 2
             free[i0:i1, j0:j1] &= d2 >= R * R
+    if boxes is not None and len(boxes):
+        c, half, _ = box_frame(boxes)
+        for k, R in enumerate(radius + np.linalg.norm(half, axis=1)):  # each box's bounding block
+            i0, i1 = np.searchsorted(xs, [c[k, 0] - R, c[k, 0] + R])
+            j0, j1 = np.searchsorted(ys, [c[k, 1] - R, c[k, 1] + R])
+            if i0 < i1 and j0 < j1:
+                pts = np.stack(np.broadcast_arrays(xs[i0:i1, None], ys[None, j0:j1]), axis=-1)
+                free[i0:i1, j0:j1] &= box_signed_distance(pts, boxes[k:k + 1])[..., 0] >= radius
     return xs, ys, free
 
 
@@ -103,16 +134,17 @@ class FreeSpace:
     """The 8-connected grid graph of one disc's configuration space, built once and searched
     for many start/goal pairs (every agent of one radius, say).
 
-    ``cell`` [m]: grid cell size, default ``radius / 3``. The grid, its edges and their CSR
-    order are computed on the first search that needs them; each search then only fills in
-    its own edge costs and its start and goal nodes.
+    ``cell`` [m]: grid cell size, default ``radius / 3``; ``boxes`` (B, 5) or None. The grid,
+    its edges and their CSR order are computed on the first search that needs them; each
+    search then only fills in its own edge costs and its start and goal nodes.
     """
 
     def __init__(self, workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
-                 cell: float | None = None):
+                 cell: float | None = None, boxes: np.ndarray | None = None):
         self.workspace = np.asarray(workspace, float)
         self.centers = np.asarray(centers, float).reshape(-1, 2)
         self.orad = np.asarray(orad, float).reshape(-1)
+        self.boxes = np.zeros((0, 5)) if boxes is None else np.asarray(boxes, float).reshape(-1, 5)
         self.radius = float(radius)
         self.cell = cell or self.radius * CELL_FRACTION
         self._graph = None
@@ -127,12 +159,12 @@ class FreeSpace:
         d / radius)`` with d its distance from the polyline, so the path passes obstacles
         on the polyline's side.
         """
-        ws, oc, orad, radius = self.workspace, self.centers, self.orad, self.radius
+        ws, oc, orad, radius, bx = self.workspace, self.centers, self.orad, self.radius, self.boxes
         start, goal = np.asarray(start, float), np.asarray(goal, float)
-        ends_ok = segments_free(np.stack([start, goal]), np.stack([start, goal]), radius, ws, oc, orad)
+        ends_ok = segments_free(np.stack([start, goal]), np.stack([start, goal]), radius, ws, oc, orad, boxes=bx)
         if not ends_ok.all():
             return None
-        if segments_free(start, goal, radius, ws, oc, orad)[0]:
+        if segments_free(start, goal, radius, ws, oc, orad, boxes=bx)[0]:
             return np.stack([start, goal])
         g = self._grid()
         cost = None
@@ -142,21 +174,22 @@ class FreeSpace:
         nodes = g.search(start, goal, limit, cost, self)
         if nodes is None:
             return None
-        return _string_pull(nodes, radius, ws, oc, orad)
+        return _string_pull(nodes, radius, ws, oc, orad, bx)
 
     def _grid(self) -> "_Grid":
         if self._graph is None:
-            self._graph = _Grid(*occupancy(self.workspace, self.centers, self.orad, self.radius, self.cell))
+            self._graph = _Grid(*occupancy(self.workspace, self.centers, self.orad, self.radius, self.cell,
+                                           self.boxes))
         return self._graph
 
 
 def free_path(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
               start: np.ndarray, goal: np.ndarray, limit: float | None = None,
               cell: float | None = None, near: np.ndarray | None = None,
-              near_weight: float = 0.5) -> np.ndarray | None:
+              near_weight: float = 0.5, boxes: np.ndarray | None = None) -> np.ndarray | None:
     """Shortest free path (K, 2) [m] from ``start`` to ``goal`` for one disc, or None
     (``FreeSpace.path`` on a grid used once)."""
-    return FreeSpace(workspace, centers, orad, radius, cell).path(start, goal, limit, near, near_weight)
+    return FreeSpace(workspace, centers, orad, radius, cell, boxes).path(start, goal, limit, near, near_weight)
 
 
 def single_agent_path(scn: Scenario, i: int, limit: float | None = None) -> np.ndarray | None:
@@ -166,7 +199,7 @@ def single_agent_path(scn: Scenario, i: int, limit: float | None = None) -> np.n
     than ``limit`` are not searched and None is returned).
     """
     return free_path(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, float(scn.radii[i]),
-                     scn.starts[i], scn.goals[i], limit=limit)
+                     scn.starts[i], scn.goals[i], limit=limit, boxes=scn.boxes)
 
 
 def single_agent_solvable(scn: Scenario, i: int) -> bool:
@@ -239,7 +272,7 @@ class _Grid:
         ends = []  # (cells, lengths) of the start's and the goal's connections, by cell
         for p in (start, goal):
             cand, dist = _connections(self.xs, self.ys, self.free, self.ids, p, space.radius,
-                                      space.workspace, space.centers, space.orad)
+                                      space.workspace, space.centers, space.orad, space.boxes)
             if len(cand) == 0:
                 return None
             k = np.argsort(cand, kind="stable")
@@ -278,7 +311,7 @@ def _shift(arr, ox, oy, dx, dy):
     return arr[ox:nx - dx + ox, y0 + oy:ny - max(0, dy) + oy]
 
 
-def _connections(xs, ys, free, ids, p, radius, workspace, centers, orad):
+def _connections(xs, ys, free, ids, p, radius, workspace, centers, orad, boxes=None):
     """Free cells near point p reachable from it in a straight free line: (ids (K,), lengths (K,))."""
     nx, ny = free.shape
     ci = int(np.clip(np.searchsorted(xs, p[0]), 0, nx - 1))
@@ -290,19 +323,19 @@ def _connections(xs, ys, free, ids, p, radius, workspace, centers, orad):
     q = np.stack([xs[bi], ys[bj]], axis=1)
     if len(q) == 0:
         return np.zeros(0, np.int64), np.zeros(0)
-    ok = segments_free(np.broadcast_to(p, q.shape), q, radius, workspace, centers, orad)
+    ok = segments_free(np.broadcast_to(p, q.shape), q, radius, workspace, centers, orad, boxes=boxes)
     d = np.maximum(np.linalg.norm(q - p, axis=1), 1e-12)  # csgraph drops explicit zeros
     return ids[bi[ok], bj[ok]], d[ok]
 
 
-def _string_pull(nodes, radius, workspace, centers, orad):
+def _string_pull(nodes, radius, workspace, centers, orad, boxes=None):
     """Greedy any-angle shortcut: from each kept vertex jump to the farthest visible one."""
     out = [nodes[0]]
     a, K = 0, len(nodes)
     while a < K - 1:
         later = nodes[a + 1:]
         vis = np.flatnonzero(segments_free(np.broadcast_to(nodes[a], later.shape), later,
-                                           radius, workspace, centers, orad))
+                                           radius, workspace, centers, orad, boxes=boxes))
         a = a + 1 + (int(vis[-1]) if vis.size else 0)
         out.append(nodes[a])
     return np.array(out)

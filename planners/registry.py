@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from pdmsim.errors import InputError
+from pdmsim.obstacle_kinds import require_obstacle_kinds
 from pdmsim.scenario import Scenario
 from planners.outcome import PlanOutcome
 
@@ -35,7 +36,9 @@ class Planner:
     method samples a trained model (the shipped one unless told). module: imported to tell
     whether the method can run here (None: always). demo_rank: the demo tries the methods
     with a rank, lowest first, and keeps the first feasible plan (None: not tried).
-    bench_default: in the benchmark's default method list. run: ``(scn, seed, **options)``.
+    bench_default: in the benchmark's default method list. boxes, movers: the method handles
+    box obstacles / moving cylinders; ``plan`` refuses a scenario with a kind it does not
+    (``pdmsim.obstacle_kinds.require_obstacle_kinds``: exit 2). run: ``(scn, seed, **options)``.
     """
 
     name: str
@@ -46,6 +49,8 @@ class Planner:
     module: str | None = None
     demo_rank: int | None = None
     bench_default: bool = False
+    boxes: bool = False
+    movers: bool = False
 
 
 _TABLE: dict[str, Planner] = {}
@@ -91,7 +96,8 @@ register("gdm", "diffusion guided by collision, obstacle and speed penalties", *
 
 
 @register("pp", "prioritized planning on a timed roadmap (the reliable choice)",
-          module="planners.classical.prioritized", demo_rank=1, bench_default=True)
+          module="planners.classical.prioritized", demo_rank=1, bench_default=True,
+          boxes=True, movers=True)
 def _pp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
     from planners.classical.prioritized import plan_prioritized
 
@@ -130,7 +136,7 @@ def _orca(scn: Scenario, seed: int) -> PlanOutcome:
 
 
 @register("straight", "the straight line at constant speed (a baseline that collides)",
-          options=(), demo_rank=3, bench_default=True)
+          options=(), demo_rank=3, bench_default=True, boxes=True, movers=True)  # ignores every kind alike
 def _straight(scn: Scenario, seed: int) -> PlanOutcome:
     return PlanOutcome(scn.straight_line(), {})
 
@@ -183,6 +189,13 @@ def available(name: str) -> bool:
     return True
 
 
+def handles(name: str, scn: Scenario) -> bool:
+    """Whether method ``name`` handles every kind of obstacle in ``scn`` (``plan`` refuses it
+    otherwise)."""
+    p = entry(name)
+    return (p.boxes or not scn.n_boxes) and (p.movers or not scn.n_movers)
+
+
 _FLAGS = {"time_limit": "--time-limit", "qp_solver": "--qp-solver"}
 
 
@@ -205,6 +218,7 @@ def plan(name: str, scn: Scenario, seed: int = 0, **options) -> PlanOutcome:
         flag = _FLAGS.get(extra[0], extra[0])
         users = [q.name for q in _TABLE.values() if extra[0] in q.options]
         raise InputError(f"{flag}: only for --method {', '.join(users) or '(none)'}, not {name}")
+    require_obstacle_kinds(scn, name, boxes=p.boxes, movers=p.movers)
     t0 = time.perf_counter()
     out = p.run(scn, seed, **options)
     out.info = {"seed": seed, "time_s": round(time.perf_counter() - t0, 4), **out.info}

@@ -35,5 +35,5 @@ def run(a) -> int:
         check_text(a.name, "--name")
     scn = generate(a.family, seed=a.seed, n_agents=a.agents, n_obstacles=a.obstacles, name=a.name)
     save_scenario(scn, a.out)
-    print(f"wrote {a.out}: {scn.family}, {scn.n_agents} agents, {scn.n_obstacles} obstacles")
+    print(f"wrote {a.out}: {scn.family}, {scn.n_agents} agents, {scn.n_all_obstacles} obstacles")
     return 0

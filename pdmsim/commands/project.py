@@ -66,12 +66,14 @@ def run(a) -> int:
     from planners.repair import NO_REPAIR, RepairPolicy, repair
 
     from pdmsim.constraints import check
+    from pdmsim.obstacle_kinds import require_obstacle_kinds
     from pdmsim.plan import Plan, save_plan
     from pdmsim.progress import spinner
 
     common.output(a.out, a.scenario)  # the plan itself may be repaired in place
     scn, pl = common.load_pair(a.scenario, a.plan)
     check_room(scn, a.margin, a.scenario)
+    require_obstacle_kinds(scn, "project")  # the projection has rows for static cylinders only
     kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver),
                                 ("time_limit", a.time_limit)) if v is not None}
     with spinner(f"project ({a.method or DEFAULT_METHOD})", enabled=not a.no_progress):

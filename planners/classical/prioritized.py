@@ -23,6 +23,13 @@ projection (``planners.projection``, the hybrid: the Newton ALM, then IPOPT wher
 with the same margins; a pure projection, no re-routing) as the target: the nearest plan that keeps every constraint, acceleration included, in the same homotopy
 class as a rule. The result is returned as solved only if the referee passes it (margins per
 waypoint, every family); else the call reports failure ("acceleration: ..." or "margins: ...").
+
+Boxes and moving cylinders. The roadmaps keep every box clear (``roadmap.build_roadmap``),
+and moving cylinders are reserved in space-time like higher-priority agents, at the agent's
+radius + margin + the cylinder's radius, between waypoints too (``accel_search.Movers``). The
+projection has no rows for either, so on such a scenario no plan is fitted afterwards: every
+agent is searched on its moves (``accel_search.search_accel``), which keep the acceleration
+limit by construction, and the assembled plan must pass the referee as it is.
 """
 from __future__ import annotations
 
@@ -37,6 +44,7 @@ from pdmsim.constraints import check
 from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 
+from .accel_search import MoveGraph, Movers, search_accel
 from .roadmap import build_roadmap
 from .spacetime import Obstacles, search
 
@@ -80,25 +88,28 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
 
     m_search = m.min(axis=1)  # (N,) the search's margin: each agent's smallest
     clear = scn.radii + m_search
+    moves = bool(scn.n_boxes or scn.n_movers)  # searched on moves, no fit (module docstring)
+    acc_step = scn.amax * scn.dt ** 2 if moves else np.full(n, np.inf)  # (N,) [m] per step^2
 
     # One roadmap per agent class; every start and goal is a vertex of its class's roadmap.
     step = scn.step_limits
-    classes: dict[tuple[float, float], list[int]] = {}
+    classes: dict[tuple[float, float, float], list[int]] = {}
     for i in range(n):
-        classes.setdefault((float(clear[i]), float(step[i])), []).append(i)
-    roadmap_of, start_v, goal_v = {}, np.zeros(n, int), np.zeros(n, int)
-    for (c, s), members in classes.items():
+        classes.setdefault((float(clear[i]), float(step[i]), float(acc_step[i])), []).append(i)
+    roadmap_of, graph_of, start_v, goal_v = {}, {}, np.zeros(n, int), np.zeros(n, int)
+    for (c, s, a), members in classes.items():
         if time.perf_counter() > deadline:
             return fail("time limit (building roadmaps)")
         special = np.concatenate([scn.starts[members], scn.goals[members]])
         try:
             rm = build_roadmap(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, c, s, special,
-                               density=density, rng=rng, deadline=deadline)
+                               density=density, rng=rng, deadline=deadline, boxes=scn.boxes)
         except TimeoutError:
             return fail("time limit (building roadmaps)")
         stats["roadmap_vertices"] += rm.n_vertices
+        graph = MoveGraph(rm, a, 0.1 * rm.spacing) if moves else None
         for k, i in enumerate(members):
-            roadmap_of[i] = rm
+            roadmap_of[i], graph_of[i] = rm, graph
             start_v[i] = rm.special[k]
             goal_v[i] = rm.special[len(members) + k]
     fields = {}
@@ -119,9 +130,15 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
         failed = None
         for i in order:
             rm = roadmap_of[i]
-            fixed = Obstacles.build(traj[done], clear[i] + clear[done], float(step[i]))
-            res = search(rm, int(start_v[i]), int(goal_v[i]), H, fixed, *fields[i],
-                         wait_cost=0.1 * rm.spacing, deadline=deadline)
+            if moves:
+                avoid = Movers.build(H, scn.dt, traj[done], clear[i] + clear[done], scn.mover_paths,
+                                     clear[i] + scn.mover_radii)
+                res = search_accel(rm, graph_of[i], int(start_v[i]), int(goal_v[i]), H, avoid,
+                                   *fields[i], deadline=deadline)
+            else:
+                fixed = Obstacles.build(traj[done], clear[i] + clear[done], float(step[i]))
+                res = search(rm, int(start_v[i]), int(goal_v[i]), H, fixed, *fields[i],
+                             wait_cost=0.1 * rm.spacing, deadline=deadline)
             stats["expanded"] += res.expanded
             if res.vertices is None:
                 failed = (int(i), res.reason)
@@ -136,6 +153,9 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
             accel = rep.violations.get("acceleration", 0) > 0
             if rep.continuous_collisions or any(v for k, v in rep.violations.items() if k != "acceleration"):
                 return fail("internal: the assembled plan does not pass check")
+            if moves:  # nothing to fit boxes or movers with (module docstring)
+                return fail("internal: the search on moves broke the acceleration limit" if accel else
+                            "margins: the plan keeps only each agent's smallest margin")
             fitted, why = _fit(scn, traj, margin, m, deadline)
             if fitted is None:
                 return fail(f"{'acceleration' if accel else 'margins'}: {why}")

@@ -1,14 +1,19 @@
-"""Roadmaps for one class of agent (one clearance, one step length) in a disc world.
+"""Roadmaps for one class of agent (one clearance, one step length) among cylinders and boxes.
 
 A roadmap is a graph whose vertices lie in the free space of a disc of radius ``clearance``
 (the agent radius plus the tracking margin) and whose edges are straight segments no longer
-than ``step`` (the agent's ``vmax * dt``) that stay in that free space all along. One edge is
-one time step, so any walk on the roadmap respects the speed limit.
+than ``step`` (the agent's ``vmax * dt``) that stay in that free space all along: clear of
+every static cylinder and of every box (the exact least signed distance of the segment to the
+solid rotated rectangle, ``pdmsim.solvability.segments_free``). One edge is one time step, so
+any walk on the roadmap respects the speed limit. Moving cylinders are not part of the
+roadmap: the space-time search avoids them.
 
 Vertices: a triangular lattice of spacing ``step / density`` (isotropic: about 30 headings at
-density 3), plus points on the centre lines of narrow gaps between two obstacles or between an
-obstacle and a wall (a lattice coarser than the gap would miss the passage), plus any
-``special`` points (the agents' starts and goals), which are always kept.
+density 3), plus points on the centre lines of narrow gaps between two cylinders or between a
+cylinder and a wall (a lattice coarser than the gap would miss the passage), plus any
+``special`` points (the agents' starts and goals), which are always kept. Gaps next to boxes
+get no extra points: the lattice alone must cover them (at density 3 its spacing is a third
+of a step, well under the free width of the generators' aisles and doors).
 
 Units: metres. Shapes are given in each docstring.
 """
@@ -122,10 +127,12 @@ def _gap_points(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, cl
 
 def build_roadmap(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, clearance: float,
                   step: float, special: np.ndarray, *, density: float = 3.0,
-                  rng: np.random.Generator | None = None, deadline: float | None = None) -> Roadmap:
+                  rng: np.random.Generator | None = None, deadline: float | None = None,
+                  boxes: np.ndarray | None = None) -> Roadmap:
     """Roadmap for a disc of radius ``clearance`` [m] moving at most ``step`` [m] per edge.
 
-    ``workspace`` (2, 2), ``centers`` (M, 2), ``orad`` (M,), ``special`` (S, 2) points that
+    ``workspace`` (2, 2), ``centers`` (M, 2), ``orad`` (M,), ``boxes`` (B, 5) or None,
+    ``special`` (S, 2) points that
     become vertices whether or not a lattice point is near (the caller checks they are free).
     ``rng`` shifts the lattice by a random offset (a new roadmap per seed); None: no shift.
     ``deadline`` (``time.perf_counter()`` seconds): ``TimeoutError`` once passed.
@@ -143,18 +150,18 @@ def build_roadmap(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, 
     pts = _lattice(workspace, spacing, offset)
     gaps = _gap_points(workspace, centers, orad, clearance, spacing, reach=1.5 * step)
     cand = np.concatenate([pts, gaps])
-    cand = cand[segments_free(cand, cand, clearance + _EPS, workspace, centers, orad, deadline)]
+    cand = cand[segments_free(cand, cand, clearance + _EPS, workspace, centers, orad, deadline, boxes)]
     # Special points first so their indices are known; identical special points share a vertex.
     sp_unique, sp_index = np.unique(special, axis=0, return_inverse=True)
     xy = np.concatenate([sp_unique, cand])
     pairs = cKDTree(xy).query_pairs(step * (1 - 1e-9), output_type="ndarray")
     a, b = pairs[:, 0], pairs[:, 1]
-    keep = segments_free(xy[a], xy[b], clearance + _EPS, workspace, centers, orad, deadline)
+    keep = segments_free(xy[a], xy[b], clearance + _EPS, workspace, centers, orad, deadline, boxes)
     # A start or goal may lie exactly at the clearance (a margin capped to its endpoint's
     # clearance, ``pdmsim.margins``): its edges need only keep the clearance itself (within
     # segments_free's tolerance, the referee's), else it would have none.
     sp = ~keep & ((a < len(sp_unique)) | (b < len(sp_unique)))
-    keep[sp] = segments_free(xy[a[sp]], xy[b[sp]], clearance, workspace, centers, orad, deadline)
+    keep[sp] = segments_free(xy[a[sp]], xy[b[sp]], clearance, workspace, centers, orad, deadline, boxes)
     a, b = a[keep], b[keep]
     length = np.linalg.norm(xy[a] - xy[b], axis=1)
     n = len(xy)
