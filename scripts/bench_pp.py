@@ -3,6 +3,7 @@
     python scripts/bench_pp.py            # the full run (tens of minutes on 2 loaded cores)
     python scripts/bench_pp.py --quick    # a few minutes
     python scripts/bench_pp.py --json out.json
+    python scripts/bench_pp.py --worlds   # boxes and moving cylinders: suites WH1, RM1, CX1
 
 Suites (seeded, so every run plans the same instances):
 
@@ -17,6 +18,14 @@ Suites (seeded, so every run plans the same instances):
   hours a 10 000-instance build would take at that rate.
 
 Every solved plan is re-checked here with ``pdmsim.constraints.check`` (margin-inflated radii).
+
+``--worlds`` (``run_worlds``): every instance of the suites WH1, RM1, CX1 (or their first
+``--instances``) planned by pp (seed 0, 60 s limit): % feasible with the margins, time per plan,
+and each plan run in MuJoCo (``pdmsim.execute.simulate``: contact events, goals reached). For
+WH1 and RM1 also the same instance with every box replaced by a cylinder of the same area at
+its centre (``boxes_as_cylinders``; an instance whose start or goal that cylinder covers is
+skipped and counted), planned by pp as it plans cylinder maps (the search, then the fit by
+projection) and on moves as it plans boxes (``on_moves=True``): the box time over each.
 """
 from __future__ import annotations
 
@@ -107,13 +116,87 @@ def throughput(count: int, workers: int) -> dict:
             "instances_per_hour": rate, "hours_for_10000": 10000.0 / rate}
 
 
+def boxes_as_cylinders(scn: Scenario) -> Scenario | None:
+    """``scn`` with each box replaced by a cylinder of the same area at its centre (radius
+    sqrt(w h / pi)), or None where that is not a valid scenario (a start or goal covered)."""
+    import dataclasses
+
+    from pdmsim.errors import InputError
+
+    r = np.sqrt(scn.boxes[:, 2] * scn.boxes[:, 3] / np.pi)
+    out = dataclasses.replace(
+        scn, obstacle_centers=np.concatenate([scn.obstacle_centers, scn.boxes[:, :2]]),
+        obstacle_radii=np.concatenate([scn.obstacle_radii, r]), boxes=np.zeros((0, 5)),
+        cylinder_ids=None, box_ids=None, mover_ids=None)
+    try:
+        return out.validate()
+    except InputError:
+        return None
+
+
+def run_worlds(names=("WH1", "RM1", "CX1"), instances: int | None = None, time_limit: float = 60.0) -> list:
+    from pdmsim.bench.suites import load_suite
+    from pdmsim.execute import simulate
+
+    out = []
+    for name in names:
+        scns = load_suite(name).scenarios[:instances]
+        times, feas, clean, ratio_pp, ratio_moves, skipped, reasons = [], 0, 0, [], [], 0, {}
+        for scn in scns:
+            t0 = time.perf_counter()
+            res = plan_prioritized(scn, seed=0, time_limit=time_limit)
+            times.append(time.perf_counter() - t0)
+            ok = res.solved and check(scn, res.trajectories, margins=resolve_margins(scn)).feasible
+            feas += ok
+            line = f"  {scn.name}: {'feasible' if ok else 'FAILED ' + res.stats.get('reason', '')} in {times[-1]:.2f} s"
+            if ok:
+                ex = simulate(scn, res.trajectories)
+                clean += ex.contacts == 0 and ex.goals_reached == scn.n_agents
+                line += f", MuJoCo {ex.contacts} contacts, goals {ex.goals_reached}/{scn.n_agents}"
+            else:
+                key = res.stats.get("reason", "?").split(" (")[0]
+                reasons[key] = reasons.get(key, 0) + 1
+            if scn.n_boxes:
+                cyl = boxes_as_cylinders(scn)
+                if cyl is None:
+                    skipped += 1
+                else:
+                    for on_moves, acc in ((None, ratio_pp), (True, ratio_moves)):
+                        t1 = time.perf_counter()
+                        plan_prioritized(cyl, seed=0, time_limit=time_limit, on_moves=on_moves)
+                        acc.append(times[-1] / (time.perf_counter() - t1))
+                    line += f"; boxes / cylinders time {ratio_pp[-1]:.2f} (pp), {ratio_moves[-1]:.2f} (on moves)"
+            print(line, file=sys.stderr, flush=True)
+        row = {"suite": name, "instances": len(scns), "feasible_pct": 100.0 * feas / len(scns),
+               "mujoco_clean": clean, "median_time_s": float(np.median(times)),
+               "max_time_s": float(np.max(times)), "failures": reasons}
+        if ratio_pp:
+            row.update(cylinder_instances=len(ratio_pp), skipped_cylinder=skipped,
+                       median_ratio_vs_pp=float(np.median(ratio_pp)), max_ratio_vs_pp=float(np.max(ratio_pp)),
+                       median_ratio_vs_moves=float(np.median(ratio_moves)),
+                       max_ratio_vs_moves=float(np.max(ratio_moves)))
+        out.append(row)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer instances (a few minutes)")
     ap.add_argument("--json", default=None, help="also write the results to this file")
     ap.add_argument("--workers", type=int, default=2, help="processes for the throughput run")
+    ap.add_argument("--worlds", action="store_true",
+                    help="boxes and moving cylinders instead: the suites WH1, RM1, CX1 (run_worlds)")
+    ap.add_argument("--instances", type=int, default=None, help="with --worlds: the first K of each suite")
     a = ap.parse_args(argv)
     from pdmsim.generators import generate
+
+    if a.worlds:
+        results = run_worlds(instances=a.instances)
+        for r in results:
+            print(json.dumps(r))
+        if a.json:
+            Path(a.json).write_text(json.dumps(results, indent=1) + "\n")
+        return 0
 
     n_od, n_ctrm, n_nc, n_tp = (20, 5, 20, 20) if a.quick else (100, 30, 100, 100)
     results = [

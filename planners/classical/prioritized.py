@@ -65,13 +65,15 @@ class PPResult:
 
 def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
                      margin: float | None = None, density: float = 3.0,
-                     max_restarts: int | None = None) -> PPResult:
+                     max_restarts: int | None = None, on_moves: bool | None = None) -> PPResult:
     """Plan every agent of ``scn``; see the module docstring.
 
     ``seed`` fixes the lattice offset and the priority orders; ``time_limit`` [s] bounds the
     whole call; ``margin`` [m], a number, (N,) per agent or (N, H) per waypoint, resolved by
     ``pdmsim.margins.resolve_margins`` (None: the tracker's error bound); ``density`` lattice points
-    per step length; ``max_restarts`` caps the restarts (None: until the time limit).
+    per step length; ``max_restarts`` caps the restarts (None: until the time limit);
+    ``on_moves`` searches on moves without a fit (None: exactly where the scenario has boxes or
+    moving cylinders; True elsewhere too, to compare the two).
     ``stats``: restarts, expanded (search states expanded, all attempts), time_s, roadmap_vertices,
     margin, and ``reason`` when unsolved.
     """
@@ -88,7 +90,7 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
 
     m_search = m.min(axis=1)  # (N,) the search's margin: each agent's smallest
     clear = scn.radii + m_search
-    moves = bool(scn.n_boxes or scn.n_movers)  # searched on moves, no fit (module docstring)
+    moves = bool(scn.n_boxes or scn.n_movers) if on_moves is None else bool(on_moves)  # module docstring
     acc_step = scn.amax * scn.dt ** 2 if moves else np.full(n, np.inf)  # (N,) [m] per step^2
 
     # One roadmap per agent class; every start and goal is a vertex of its class's roadmap.

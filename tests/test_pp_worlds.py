@@ -1,0 +1,95 @@
+"""The prioritized planner on boxes and moving cylinders: its geometry (box-clear segments,
+free space among boxes, movers reserved between waypoints), its plans (the referee and MuJoCo),
+and the registry's capability check."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pdmsim.constraints import check
+from pdmsim.errors import InputError
+from pdmsim.execute import simulate
+from pdmsim.generators import generate
+from pdmsim.margins import resolve_margins
+from pdmsim.solvability import FreeSpace, polyline_length, segments_free
+from planners.classical.accel_search import Movers
+from planners.classical.prioritized import plan_prioritized
+from planners.registry import entry, handles, plan
+
+WS = np.array([[0.0, 0.0], [1.0, 1.0]])
+NO_C, NO_R = np.zeros((0, 2)), np.zeros(0)
+WALL = np.array([[0.5, 0.5, 0.02, 0.6, 0.0]])  # a thin vertical wall, x in [0.49, 0.51]
+
+
+def test_segment_through_a_thin_wall_is_refused_both_ends_free():
+    p, q = np.array([[0.45, 0.5]]), np.array([[0.55, 0.5]])
+    assert segments_free(p, p, 0.02, WS, NO_C, NO_R, boxes=WALL)[0]
+    assert segments_free(q, q, 0.02, WS, NO_C, NO_R, boxes=WALL)[0]
+    assert not segments_free(p, q, 0.02, WS, NO_C, NO_R, boxes=WALL)[0]  # tunnels through
+    assert segments_free(p, q, 0.02, WS, NO_C, NO_R)[0]  # without the wall: free
+
+
+def test_segment_past_a_rotated_corner_exact():
+    box = np.array([[0.5, 0.5, 0.2, 0.2, np.pi / 4]])  # a diamond, right corner at x = 0.5 + 0.1 sqrt 2
+    corner = 0.5 + 0.1 * np.sqrt(2)
+    r = 0.03
+    up = lambda x: (np.array([[x, 0.3]]), np.array([[x, 0.7]]))  # noqa: E731 - vertical segments
+    assert segments_free(*up(corner + r + 1e-4), r, WS, NO_C, NO_R, boxes=box)[0]
+    assert not segments_free(*up(corner + r - 1e-4), r, WS, NO_C, NO_R, boxes=box)[0]  # grazes
+
+
+def test_free_space_goes_around_a_wall():
+    fs = FreeSpace(WS, NO_C, NO_R, 0.025, boxes=WALL)
+    path = fs.path(np.array([0.3, 0.5]), np.array([0.7, 0.5]))
+    assert path is not None and polyline_length(path) > 0.7  # around an end, not 0.4 straight
+    assert segments_free(path[:-1], path[1:], 0.025, WS, NO_C, NO_R, boxes=WALL).all()
+    closed = np.array([[0.5, 0.5, 0.02, 1.0, 0.0]])  # floor to ceiling
+    assert FreeSpace(WS, NO_C, NO_R, 0.025, boxes=closed).path(np.array([0.3, 0.5]), np.array([0.7, 0.5])) is None
+
+
+def test_a_mover_that_turns_inside_a_step_blocks_a_waiting_agent():
+    # Out to x = 0.5 and back within one step (0.1 s): both waypoints see it far away.
+    path = np.array([[0.0, 0.2, 0.5], [0.05, 0.5, 0.5], [0.1, 0.2, 0.5]])
+    mv = Movers.build(3, 0.1, np.zeros((0, 3, 2)), np.zeros(0), [path], np.array([0.05]))
+    here = np.array([[0.5, 0.5]])
+    assert mv.blocked(0, here, here)[0]
+    assert not mv.blocked(1, here, here)[0]  # it rests at x = 0.2 afterwards
+    far = np.array([[0.5, 0.9]])
+    assert not mv.blocked(0, far, far)[0]
+
+
+def _planned_and_run(scn):
+    res = plan_prioritized(scn, seed=0, time_limit=120)
+    assert res.solved, res.stats
+    assert check(scn, res.trajectories).feasible
+    assert check(scn, res.trajectories, margins=resolve_margins(scn, None)).feasible
+    ex = simulate(scn, res.trajectories)
+    assert ex.contacts == 0 and ex.goals_reached == scn.n_agents and ex.ok, ex.causes
+    return res
+
+
+def test_pp_on_a_warehouse_runs_in_mujoco_without_contact():
+    scn = generate("warehouse", seed=11)
+    assert scn.n_boxes and check(scn, scn.straight_line()).continuous_collisions  # boxes in the way
+    _planned_and_run(scn)
+
+
+def test_pp_on_a_crossing_keeps_clear_of_the_movers_and_runs_without_contact():
+    scn = generate("crossing", seed=11)
+    assert scn.n_movers
+    # the straight line crosses the lanes regardless of the movers and is caught
+    assert not check(scn, scn.straight_line()).feasible
+    _planned_and_run(scn)
+
+
+def test_registry_refuses_the_kinds_a_planner_does_not_handle():
+    wh = generate("warehouse", seed=3)
+    cx = generate("crossing", seed=3)
+    assert entry("pp").boxes and entry("pp").movers and handles("pp", wh) and handles("pp", cx)
+    for name in ("scp", "project"):
+        assert not handles(name, wh)
+        with pytest.raises(InputError, match="box obstacles are not supported"):
+            plan(name, wh)
+        with pytest.raises(InputError, match="moving obstacles are not supported"):
+            plan(name, cx)
+    assert plan("straight", cx).trajectories is not None  # the baseline ignores every obstacle
