@@ -23,7 +23,8 @@ crossing, well inside the slack below. Families:
 - ``obstacle-dense``: 20 cylinders of radius 0.04-0.08 m placed at random (they may overlap),
   4 agents with start-goal distance >= 0.5 m.
 - ``agent-dense``: 16 agents (up to 256) with radius 0.02-0.03 m and vmax 0.45-0.55 m/s scaled
-  by the side, 4 cylinders (0 above 32 agents). The workspace is a square of side
+  by the side, 4 cylinders by default (0 above 32 agents; up to 100 on request, as in the
+  suites SCALE128 and SCALE256: 6.25 cylinders per square metre). The workspace is a square of side
   ``max(1, sqrt(N/16))`` m so the agent density stays at 16 per square metre as N grows
   (what the projection benchmark scales); vmax is multiplied by the side so the time budget
   still covers a crossing. Start-goal distance >= 0.4 * side.
@@ -65,7 +66,7 @@ PAIR_TRIES = 60  # start/goal redraws per agent within one attempt
 # count limits: (default, min, max); None default = family-dependent
 _AGENT_LIMITS = {"narrow-corridor": (2, 2, 8), "obstacle-dense": (4, 1, 16),
                  "agent-dense": (16, 1, 256), "circle-swap": (8, 2, 64), **world_families.AGENT_LIMITS}
-_OBSTACLE_LIMITS = {"obstacle-dense": (20, 0, 60), "agent-dense": (None, 0, 20),
+_OBSTACLE_LIMITS = {"obstacle-dense": (20, 0, 60), "agent-dense": (None, 0, 100),
                     "circle-swap": (0, 0, 10), **world_families.OBSTACLE_LIMITS}
 
 

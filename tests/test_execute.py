@@ -363,3 +363,27 @@ def test_check_and_simulate_number_obstacles_alike():
            for p in ex.pairs if p["kind"] == "agent_obstacle"}
     assert chk == {(0, 2), (1, 1), (2, 3), (3, 0)}
     assert sim == chk
+
+
+def test_a_planted_collision_among_256_agents_is_caught_and_only_it():
+    # 256 agents on a 16 x 16 grid (pitch 0.1 m: neighbours 0.05 m apart, at the edge of the
+    # clearance gap) hold their starts; agent 0 drives into its right-hand neighbour and agent
+    # 255 into a cylinder beside it. Exactly those two pairs must be reported.
+    side, pitch = 16, 0.1
+    ij = np.array([(k % side, k // side) for k in range(side * side)], float)
+    starts = 0.1 + ij * pitch
+    ws = np.array([[0.0, 0.0], [0.2 + (side - 1) * pitch, 0.2 + (side - 1) * pitch]])
+    obstacle = starts[255] + [0.0, 0.08]
+    n, H = len(starts), 11
+    scn = Scenario(name="grid256", family="test", workspace=ws, horizon=H, dt=0.1, starts=starts,
+                   goals=starts.copy(), radii=np.full(n, R), vmax=np.full(n, 1.0),
+                   obstacle_centers=obstacle[None], obstacle_radii=np.array([0.04]))
+    plan = np.repeat(starts[:, None], H, axis=1)
+    out = np.sin(np.linspace(0, np.pi, H))[:, None]  # out and back to the start
+    plan[0] = starts[0] + out * [0.06, 0.0]        # 0.01 m into agent 1
+    plan[255] = starts[255] + out * [0.0, 0.03]    # 0.015 m into the cylinder
+    ex = simulate(scn, plan)
+    got = sorted((p["geoms"][0], p["geoms"][1], p["kind"]) for p in ex.pairs)
+    assert got == [("agent_0", "agent_1", "agent_agent"), ("agent_255", "obstacle_0", "agent_obstacle")]
+    assert ex.contacts == 2 and not ex.ok
+    assert ex.min_clearance["agent_agent"] < -TOUCH_TOL and ex.min_clearance["agent_obstacle"] < -TOUCH_TOL

@@ -1,0 +1,305 @@
+"""Time and peak memory of every stage of the stack at fleet size (issue 25), in one run.
+
+    python scripts/bench_scale.py [--agents 16 64 128 256] [--stages check,project-newton,...]
+                                  [--limit S] [--quick] [--json FILE]
+
+Instances: for N = 128 and 256 instance 0 of the suites SCALE128 / SCALE256 (agent-dense,
+16 agents and 6.25 cylinders per square metre, amax on every robot); for other N
+``generate("agent-dense", seed=0, n_agents=N, n_obstacles=round(6.25 * side^2))``, the same
+densities (side = max(1, sqrt(N / 16)) m).
+
+Stages (``--stages``, comma-separated, in this order):
+
+- ``check``: the referee on the straight line (infeasible: many near pairs and violations).
+- ``project-newton``, ``project``: ``planners.projection.project`` of the straight line with
+  ``method="newton"`` and with the default method, cold (the first projection in a fresh
+  process); then warm (``warm=`` the cold result) where the cold one took under a quarter of
+  the limit. Feasible = ``check`` passes on the result.
+- ``pp``, ``pdm``, ``dm``: the registry's planners (``time_limit`` = the limit; for pdm/dm it
+  bounds each projection of the sampling loop, so their wall time can pass it; the hard stop
+  below ends them).
+- ``world``: ``build_world`` (MJCF text and MuJoCo's compile).
+- ``execute``: ``simulate`` of the first feasible plan of the stages above (else the straight
+  line, marked ``straight``: it collides), recording frames at the video rate; reports sim time
+  / wall time and the contact events.
+- ``render``: the frames of that run at 320x240 as ``simulate --video`` draws them (plan,
+  trails, numbers, clock), seconds per frame after the first (GL set-up) frame.
+- ``plot``: ``plot_plan`` of that plan to a PNG.
+
+Each stage runs in a child process (forked), so a stage's memory is its own: ``peak`` is the
+child's peak resident set (MiB, the interpreter and libraries included) and ``+MiB`` its growth
+above the child's resident set before the stage; ``stage CPU`` is the child's CPU time for the
+whole stage (set-up included), which a loaded machine inflates less than wall time. ``--limit`` [s] is each planner's time limit;
+a stage still running at 1.5 x limit + 30 s is killed and reported as ``killed``. Growth
+exponents: log(t_b / t_a) / log(N_b / N_a) between 64 and 256 agents (or the two largest
+sizes measured). Wall time on a shared machine: compare figures of one run only.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pdmsim.scenario import Scenario  # noqa: E402
+
+STAGES = ("check", "project-newton", "project", "pp", "pdm", "dm", "world", "execute", "render", "plot")
+PLANNING = ("project-newton", "project", "pp", "pdm", "dm")
+SUITE_OF = {128: "SCALE128", 256: "SCALE256"}
+CYLINDERS_PER_M2 = 6.25
+RENDER_FRAMES = 20
+
+
+def instance(n: int) -> Scenario:
+    """The scenario measured at ``n`` agents (module docstring)."""
+    from pdmsim.bench.suites import SUITES_DIR, load_suite
+
+    name = SUITE_OF.get(n)
+    if name and (SUITES_DIR / f"{name}.json").exists():
+        return load_suite(name).scenarios[0]
+    from pdmsim.generators import generate
+
+    side = max(1.0, math.sqrt(n / 16.0))
+    return generate("agent-dense", seed=0, n_agents=n, n_obstacles=round(CYLINDERS_PER_M2 * side * side))
+
+
+# ---------------------------------------------------------------------------- stages
+# Each returns a dict: "time" [s] (the measured part), optional "plan" (N, H, 2) feasible or
+# None, and "note" (what else was seen).
+
+
+def _feasible(scn, P) -> bool:
+    from pdmsim.constraints import check
+
+    return P is not None and bool(check(scn, P).feasible)
+
+
+def st_check(scn, limit, plan):
+    from pdmsim.constraints import check
+
+    X = scn.straight_line()
+    t = time.perf_counter()
+    rep = check(scn, X)
+    return {"time": time.perf_counter() - t, "note": f"straight line feasible={rep.feasible}"}
+
+
+def _project(scn, limit, method):
+    from planners.projection import project
+
+    kw = {} if method is None else {"method": method}
+    X = scn.straight_line()
+    t = time.perf_counter()
+    res = project(scn, X, time_limit=limit, **kw)
+    cold = time.perf_counter() - t
+    ok = _feasible(scn, res.positions)
+    note = f"feasible={ok} ({res.certificate.method})"
+    if cold < limit / 4:
+        t = time.perf_counter()
+        warm = project(scn, X, time_limit=limit, warm=res, **kw)
+        note += f"; warm {time.perf_counter() - t:.2f} s feasible={_feasible(scn, warm.positions)}"
+    return {"time": cold, "plan": res.positions if ok else None, "note": note, "feasible": ok}
+
+
+def _planner(name):
+    def run(scn, limit, plan):
+        from planners import registry
+
+        if not registry.available(name):
+            return {"time": None, "note": "not available here"}
+        t = time.perf_counter()
+        out = registry.plan(name, scn, seed=0, time_limit=limit)
+        el = time.perf_counter() - t
+        ok = _feasible(scn, out.trajectories)
+        return {"time": el, "plan": out.trajectories if ok else None, "feasible": ok,
+                "note": f"feasible={ok}" + ("" if out.trajectories is not None else " (no plan)")}
+    return run
+
+
+def st_world(scn, limit, plan):
+    from pdmsim.world import build_world
+
+    t = time.perf_counter()
+    w = build_world(scn)
+    return {"time": time.perf_counter() - t, "note": f"{w.model.ngeom} geoms"}
+
+
+def _run(scn, plan):
+    from pdmsim.execute import simulate
+    from pdmsim.pipeline import VIDEO_FPS
+    from pdmsim.world import TIMESTEP, build_world
+
+    w = build_world(scn)
+    every = max(1, int(round(1.0 / (VIDEO_FPS * TIMESTEP))))
+    return w, simulate(scn, plan, world=w, record_every=every)
+
+
+def st_execute(scn, limit, plan):
+    w, ex = _run(scn, plan)
+    cpu = time.process_time()
+    return {"time": ex.wall_time_s, "ratio": ex.sim_time_s / ex.wall_time_s,
+            "note": f"{ex.sim_time_s:.2f} s simulated: {ex.sim_time_s / ex.wall_time_s:.2f}x real "
+                    f"time (loop {ex.sim_time_s / ex.loop_wall_time_s:.2f}x, process CPU "
+                    f"{cpu:.1f} s), {ex.contacts} contact events"}
+
+
+def st_render(scn, limit, plan):
+    from pdmsim.playback import execution_frames
+
+    w, ex = _run(scn, plan)
+    frames = execution_frames(w, ex, width=320, height=240, plan=plan)
+    next(frames)  # GL context and scene set-up
+    t = time.perf_counter()
+    k = 0
+    for k, _ in enumerate(frames, 1):
+        if k >= RENDER_FRAMES:
+            break
+    el = time.perf_counter() - t
+    return {"time": el / max(k, 1), "note": f"s per frame over {k} frames at 320x240"}
+
+
+def st_plot(scn, limit, plan):
+    from pdmsim.plot import plot_plan
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        plot_plan(scn, plan, Path(tmp) / "plan.png")
+        return {"time": time.perf_counter() - t, "note": "PNG"}
+
+
+RUNNERS = {"check": st_check, "project-newton": lambda s, l, p: _project(s, l, "newton"),
+           "project": lambda s, l, p: _project(s, l, None), "pp": _planner("pp"),
+           "pdm": _planner("pdm"), "dm": _planner("dm"), "world": st_world,
+           "execute": st_execute, "render": st_render, "plot": st_plot}
+
+
+# ---------------------------------------------------------------------------- harness
+
+
+def _rss_mib() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _child(conn, stage, scn, limit, plan):
+    try:
+        before = _rss_mib()
+        cpu = time.process_time()
+        out = RUNNERS[stage](scn, limit, plan)
+        out["cpu"] = time.process_time() - cpu
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        out.update(peak=peak, grew=max(peak - before, 0.0))
+    except Exception as err:  # a stage that fails is reported, the others still run
+        out = {"time": None, "note": f"error: {type(err).__name__}: {str(err)[:120]}"}
+    conn.send(out)
+    conn.close()
+
+
+def run_stage(stage, scn, limit, plan) -> dict:
+    """Run one stage in a forked child; kill it at 1.5 x limit + 30 s."""
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    p = ctx.Process(target=_child, args=(send, stage, scn, limit, plan), daemon=True)
+    t = time.perf_counter()
+    p.start()
+    send.close()
+    hard = 1.5 * limit + 30.0
+    out = None
+    if recv.poll(hard):
+        try:
+            out = recv.recv()
+        except EOFError:
+            out = None
+    p.join(5.0)
+    if p.is_alive():
+        p.kill()
+        p.join()
+    if out is None:
+        out = {"time": None, "note": f"killed after {time.perf_counter() - t:.0f} s"
+               if time.perf_counter() - t >= hard else f"child died (exit {p.exitcode})"}
+    return out
+
+
+def exponent(t_a, t_b, n_a, n_b):
+    if not t_a or not t_b:
+        return None
+    return math.log(t_b / t_a) / math.log(n_b / n_a)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--agents", type=int, nargs="+", default=None, help="sizes (default 16 64 128 256)")
+    ap.add_argument("--stages", default=None, help=f"comma-separated, of {','.join(STAGES)} (default: all)")
+    ap.add_argument("--limit", type=float, default=None, help="planner time limit [s] (default 45; --quick 15)")
+    ap.add_argument("--quick", action="store_true", help="sizes 16 64, no pdm/dm, limit 15 s (about 3 minutes)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
+    args = ap.parse_args(argv)
+    sizes = args.agents or ([16, 64] if args.quick else [16, 64, 128, 256])
+    limit = args.limit or (15.0 if args.quick else 45.0)
+    default = [s for s in STAGES if not (args.quick and s in ("pdm", "dm"))]
+    stages = args.stages.split(",") if args.stages else default
+    bad = [s for s in stages if s not in STAGES]
+    if bad or any(n < 1 for n in sizes):
+        ap.error(f"--stages: unknown {', '.join(bad)}" if bad else "--agents: positive integers")
+    stages = [s for s in STAGES if s in stages]
+
+    results: dict[int, dict] = {}
+    t0 = time.perf_counter()
+    for n in sizes:
+        t = time.perf_counter()
+        scn = instance(n)
+        print(f"N={n}: {scn.name}, {scn.n_obstacles} cylinders, side {scn.workspace[1, 0]:.2f} m "
+              f"({time.perf_counter() - t:.1f} s to load or generate)", flush=True)
+        plan, plan_from = None, None
+        results[n] = {}
+        for stage in stages:
+            use = plan if plan is not None else scn.straight_line()
+            r = run_stage(stage, scn, limit, use if stage in ("execute", "render", "plot") else None)
+            if stage in ("execute", "render", "plot"):
+                r["note"] = f"[{plan_from or 'straight'}] " + r.get("note", "")
+            got = r.pop("plan", None)
+            if got is not None and plan is None:
+                plan, plan_from = got, stage
+            results[n][stage] = r
+            tt = "-" if r.get("time") is None else f"{r['time']:.3f} s (stage CPU {r['cpu']:.1f} s)"
+            mem = "" if "peak" not in r else f", peak {r['peak']:.0f} MiB (+{r['grew']:.0f})"
+            print(f"  {stage:15s} {tt}{mem}  {r.get('note', '')}", flush=True)
+    total = time.perf_counter() - t0
+
+    a, b = (64, 256) if {64, 256} <= set(sizes) else (sorted(sizes)[-2:] if len(sizes) > 1 else (None, None))
+    print(f"\nseconds (s per frame for render) and peak MiB; growth exponent N={a}->{b}; "
+          f"planner limit {limit:g} s; total {total:.0f} s")
+    head = f"{'stage':15s}" + "".join(f"{f'N={n}':>16s}" for n in sizes) + f"{'exp':>7s}"
+    print(head)
+    for stage in stages:
+        cells = []
+        for n in sizes:
+            r = results[n][stage]
+            if r.get("time") is None:
+                cells.append(f"{'-':>16s}")
+            else:
+                flag = {True: "", False: "*"}.get(r.get("feasible"), "")
+                cells.append(f"{r['time']:>9.3f}{flag:1s}{r.get('peak', 0):>5.0f}M")
+        e = exponent(results[a][stage].get("time"), results[b][stage].get("time"), a, b) if a else None
+        print(f"{stage:15s}" + "".join(cells) + (f"{e:>7.2f}" if e is not None else f"{'-':>7s}"))
+    print("* = no feasible plan (see the notes above)")
+    if args.json:
+        from pdmsim.fileio import write_text_atomic
+
+        write_text_atomic(args.json, json.dumps({"limit_s": limit, "total_s": total,
+                                                  "results": {str(n): r for n, r in results.items()}},
+                                                 indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
