@@ -11,7 +11,7 @@ SAVES_PROGRESS = True  # rows.jsonl grows as plans finish; a rerun resumes from 
 
 
 def add_arguments(p) -> None:
-    from planners.registry import bench_methods
+    from planners.registry import ALL_METHODS, bench_methods
 
     from pdmsim.bench.runner import EXECUTORS
 
@@ -27,8 +27,7 @@ def add_arguments(p) -> None:
                         "SCALE64), a folder of scenario files (one suite named after the folder), "
                         "or scenario files (together one suite named 'scenarios')")
     p.add_argument("--methods", default=default,
-                   help=f"comma-separated, from: {', '.join(sorted(set(default.split(',')) | {'scp'}))} "
-                        f"(default: {default})")
+                   help=f"comma-separated, from: {', '.join(ALL_METHODS)} (default: {default})")
     p.add_argument("--instances", type=common.int_in(1, 100_000, "instances"), default=None,
                    metavar="K", help="the first K instances of each suite (default: all)")
     p.add_argument("--workers", type=common.int_in(1, 1024, "workers"), default=None,
