@@ -19,7 +19,7 @@ from pdmsim.scenario import Scenario
 from planners.outcome import PlanOutcome
 
 TIME_LIMIT_S = 60.0  # per plan: a planner that needs longer reports failure
-PROJECTION_TIME_LIMIT_S = 30.0  # pdm, dm, gdm: per projection of the sampling loop
+PROJECTION_TIME_LIMIT_S = 30.0  # pdm: the hard stop of the whole sampling loop with its projections
 
 # Options of the diffusion samplers: the fields of planners.diffusion.sample.SamplerOptions
 # that the command exposes (docs/diffusion-sampling.md measures their defaults).

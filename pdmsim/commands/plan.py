@@ -97,9 +97,10 @@ def add_arguments(p) -> None:
                         "unless --checkpoint names another)")
     p.add_argument("--seed", type=common.seed, default=0, help="random seed (default: 0)")
     p.add_argument("--time-limit", type=common.time_limit, default=None, metavar="S",
-                   help=f"seconds the planner may take (default: {TIME_LIMIT_S:g}); for pdm, dm "
-                        f"and gdm the seconds of each projection in the loop (default: "
-                        f"{PROJECTION_TIME_LIMIT_S:g}); straight and orca take none")
+                   help=f"seconds the planner may take, a hard stop (default: {TIME_LIMIT_S:g}); for "
+                        f"pdm the whole sampling loop with its projections (default: "
+                        f"{PROJECTION_TIME_LIMIT_S:g}): at the limit it stops with the last "
+                        f"projection's plan and says so; straight and orca take none")
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
                    help="inner QP solver of --method scp: proxqp (the paper's, default) or clarabel "
                         "(faster here)")
@@ -136,4 +137,6 @@ def run(a) -> int:
     save_plan(Plan(scn.name, a.method, scn.dt, out.trajectories, info), a.out)
     print(f"wrote {a.out}: {a.method}, path length {report.path_length:.4f} m, "
           f"{'feasible' if report.feasible else 'INFEASIBLE'}")
+    if out.info.get("timed_out"):
+        print("stopped at the time limit: the plan written is the last projection's")
     return 0 if report.feasible else 1
