@@ -194,6 +194,7 @@ def search_accel(rm: Roadmap, graph: MoveGraph, start: int, goal: int, horizon: 
     cost = np.full(S, np.inf)
     cost[E + start] = 0.0
     parent = np.full((H, S), -1, np.int32)
+    hops_left, len_left = h_hops[graph.to], h_len[graph.to]  # (S,) after each move
     best_t, best_g, expanded = -1, np.inf, 0
     for t in range(H):
         live = np.isfinite(cost)
@@ -202,7 +203,7 @@ def search_accel(rm: Roadmap, graph: MoveGraph, start: int, goal: int, horizon: 
             best_t, best_g = t, float(cost[goal_move])
             # no path through a move whose cost plus the roadmap distance left reaches the
             # best can beat it (the distance is a lower bound on what is left to pay)
-            cost[cost + h_len[graph.to] >= best_g] = np.inf
+            cost[cost + len_left >= best_g] = np.inf
             live = np.isfinite(cost)
         if t == H - 1 or not live.any():
             break
@@ -211,16 +212,17 @@ def search_accel(rm: Roadmap, graph: MoveGraph, start: int, goal: int, horizon: 
         # only the transitions out of reached moves, still grouped by the move they enter
         tr = np.flatnonzero(live[graph.src])
         src, dst = graph.src[tr], graph.dst[tr]
+        cs = cost[src] + graph.cost[dst]
         new = np.full(S, np.inf)
         if len(tr):
             starts = np.flatnonzero(np.r_[True, dst[1:] != dst[:-1]])
-            new[dst[starts]] = np.minimum.reduceat(cost[src], starts)
-        new += graph.cost
-        new[h_hops[graph.to] > H - 2 - t] = np.inf  # cannot reach the goal in the steps left
+            new[dst[starts]] = np.minimum.reduceat(cs, starts)
+        new[hops_left > H - 2 - t] = np.inf  # cannot reach the goal in the steps left
         if np.isfinite(best_g):
-            new[new + h_len[graph.to] >= best_g] = np.inf
+            new[new + len_left >= best_g] = np.inf
         avoid.block(t, tree, rm.step, rm.xy, graph, rm, new)
-        hit = np.flatnonzero(np.isfinite(new[dst]) & (cost[src] + graph.cost[dst] == new[dst]))
+        nd = new[dst]
+        hit = np.flatnonzero((cs == nd) & np.isfinite(nd))
         d = dst[hit]
         first = np.ones(len(d), bool)
         first[1:] = d[1:] != d[:-1]
@@ -240,7 +242,11 @@ def search_accel(rm: Roadmap, graph: MoveGraph, start: int, goal: int, horizon: 
 
 def _hold_ok(goal: np.ndarray, avoid: Movers, H: int) -> np.ndarray:
     """(H,) bool: standing at ``goal`` (2,) from waypoint t to H-1 clears every disc."""
-    step_ok = np.array([not avoid.blocked(t, goal[None], goal[None])[0] for t in range(H - 1)], bool)
+    step_ok = np.ones(H - 1, bool)
+    for t, (_, _, q0, q1, sep) in enumerate(avoid.pieces):  # a point against each piece
+        if len(sep):
+            d, _ = closest_approach(goal - q0, goal - q1)
+            step_ok[t] = bool(np.all(d >= sep))
     end_ok = bool(np.all(np.linalg.norm(avoid.final - goal, axis=1) >= avoid.final_sep))
     ok = np.empty(H, bool)
     ok[-1] = end_ok
