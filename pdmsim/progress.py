@@ -44,13 +44,17 @@ class _Ticker:
 
     def __init__(self, b):
         self.b, self.done = b, threading.Event()
+        self.drawing = True  # off between stages, so that what they print has its own lines
+        self.lock = threading.Lock()
         self.thread = threading.Thread(target=self._tick, daemon=True)
         if not b.disable:
             self.thread.start()
 
     def _tick(self):
         while not self.done.wait(REFRESH_S):
-            self.b.refresh()
+            with self.lock:
+                if self.drawing:
+                    self.b.refresh()
 
     def close(self):
         self.done.set()
@@ -81,13 +85,21 @@ class Stages:
 
     @contextlib.contextmanager
     def step(self, name: str, count: bool = True) -> Iterator[None]:
-        self.bar.set_description_str(f"{self.desc}: {name}", refresh=True)
-        yield
-        if count:
-            self.bar.update(1)
+        """Draw the bar while the stage runs; clear it after, for the stage's own lines."""
+        with self.ticker.lock:
+            self.ticker.drawing = True
+            self.bar.set_description_str(f"{self.desc}: {name}", refresh=True)
+        try:
+            yield
+        finally:
+            with self.ticker.lock:
+                self.ticker.drawing = False
+                if count:
+                    self.bar.n += 1  # drawn when the next stage starts
+                self.bar.clear()
 
     def advance(self) -> None:
-        self.bar.update(1)
+        self.bar.n += 1
 
     def close(self) -> None:
         self.ticker.close()

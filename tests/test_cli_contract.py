@@ -303,3 +303,16 @@ def test_an_interrupted_train_leaves_an_existing_output_alone(tmp_path, capsys, 
                "--save-every", "2", "--no-progress")[0] == 0
     assert read_checkpoint(out)["meta"]["steps"] == 5
     only(tmp_path, "cs.npz", "model.pt", "model.partial.pt")
+
+
+def test_progress_is_drawn_only_on_a_terminal_or_when_asked(tmp_path, capsys, write_json, monkeypatch):
+    scn = write_json(scenario_dict(), "s.json")
+    plan = straight_plan(tmp_path, capsys, scn)
+    argv = ["project", scn, plan, "-o", tmp_path / "r.json"]
+    _, out, err = run(capsys, *argv)  # stderr is not a terminal here: no bar
+    assert "elapsed" not in err and "wrote" in out
+    monkeypatch.setenv("PDMSIM_PROGRESS", "1")
+    _, out, err = run(capsys, *argv)
+    assert "project (" in err and "elapsed" in err and "elapsed" not in out
+    _, _, err = run(capsys, *argv, "--no-progress")
+    assert "elapsed" not in err
