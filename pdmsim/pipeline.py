@@ -54,7 +54,7 @@ def simulate_and_render(scn: Scenario, trajectories: np.ndarray, *, video: str |
                          f"than {MAX_FORCE_N:g} N, beyond which MuJoCo's integration is unstable")
     if video is None:
         return simulate(scn, trajectories, world=world)
-    from .render import render_execution
+    from .playback import render_execution
 
     every = max(1, int(round(1.0 / (VIDEO_FPS * world.model.opt.timestep))))
     ex = simulate(scn, trajectories, world=world, record_every=every)

@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from .errors import InputError
+from .render import _agent_geoms, iter_frames
 from .video import write_video
 
 CONTACT_HOLD_S = 0.3     # s: a contact's ring stays this long after the pair separates, so a
@@ -81,7 +82,6 @@ def execution_frames(world, execution, *, camera: str = "top", width: int = 320,
     if show_time:
         labels = [f"t = {t:5.2f} s" + ("   contact" if rings is not None and len(rings[f]) else "")
                   for f, t in enumerate(times)]
-    from .render import iter_frames
 
     return iter_frames(model, qpos, camera=camera, width=width, height=height,
                        trails=xy if trails else None, rings=rings, labels=labels, plan=plan,
@@ -142,7 +142,6 @@ def contact_rings(model: mujoco.MjModel, execution, *, times: np.ndarray | None 
     xy = np.asarray(execution.frame_xy if xy is None else xy, dtype=float)  # (F, N, 2)
     out = [[] for _ in times]
     n = xy.shape[1]
-    from .render import _agent_geoms
 
     agents = _agent_geoms(model, n)
     top = max((model.body_pos[model.geom_bodyid[g]][2] + model.geom_size[g][1] for g in agents
@@ -236,7 +235,6 @@ def bench_render(n_agents: int = 8, *, n_frames: int = 20, width: int = 320,
     s = np.linspace(0.0, 1.0, n_frames + 1)[:, None, None]
     xy = scn.starts[None] * (1 - s) + scn.goals[None] * s  # (F, N, 2)
     qpos = _bench_qpos(world, model, xy)
-    from .render import iter_frames
 
     extra = {}
     if overlays:

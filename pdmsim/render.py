@@ -315,11 +315,3 @@ def _check_colors(colors, n) -> np.ndarray:
     if c.shape[1] == 3:
         c = np.concatenate([c, np.ones((n, 1))], axis=1)
     return np.clip(c, 0.0, 1.0)
-
-
-# --------------------------------------------------------------------------------------------
-# Executions: pdmsim.playback (re-exported here, where callers have always found them)
-
-from .playback import (CONTACT_HOLD_S, bench_render, contact_rings, execution_fps,  # noqa: E402,F401
-                       execution_frames, mover_mocap, render_execution,
-                       resample_from_zero)

@@ -93,7 +93,7 @@ def bench_sim(n: int, repeats: int) -> dict:
 def bench_render_ms(n: int) -> float | str:
     # ----------------------------------------------------------------- rendering (pdmsim/render.py)
     try:
-        from pdmsim.render import bench_render
+        from pdmsim.playback import bench_render
     except ImportError as err:  # render.py not there yet: the lead finishes this section
         return f"n/a ({err})"
     try:

@@ -32,7 +32,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from pdmsim.constraints import check  # noqa: E402
 from pdmsim.execute import simulate  # noqa: E402
 from pdmsim.plot import plot_plan, verdict_title  # noqa: E402
-from pdmsim.render import execution_frames, write_video  # noqa: E402
+from pdmsim.playback import execution_frames
+from pdmsim.video import write_video  # noqa: E402
 from pdmsim.scenario import load_scenario  # noqa: E402
 from pdmsim.world import build_world  # noqa: E402
 from planners.registry import plan  # noqa: E402

@@ -106,16 +106,6 @@ def test_the_detector_finds_a_function_level_cycle(tmp_path):
     assert cycles(g) == [["planners.a", "planners.b"]]
 
 
-# Cycles another change is removing, with what is pending; each must go (then delete it here).
-PENDING = {("pdmsim.playback", "pdmsim.render"): "render re-exports playback, which imports render's frame "
-                                                 "iterator inside functions"}
-
-
 def test_no_import_cycle():
-    found = [c for c in cycles(import_graph()) if tuple(c) not in PENDING]
+    found = cycles(import_graph())
     assert not found, "import cycles: " + "; ".join(" <-> ".join(c) for c in found)
-
-
-@pytest.mark.xfail(reason="; ".join(PENDING.values()) or "none pending", strict=False)
-def test_no_pending_import_cycle():
-    assert not cycles(import_graph())

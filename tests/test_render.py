@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pdmsim import gl, render
+from pdmsim import gl, playback, render
 from pdmsim.errors import InputError
 
 W, H = 160, 120
@@ -285,10 +285,10 @@ def test_bad_fps_and_empty(tmp_path):
 # ----------------------------------------------------------------------------- executions
 
 def test_execution_fps_is_real_time():
-    assert render.execution_fps(np.arange(10) * 0.04) == pytest.approx(25.0)
-    assert render.execution_fps([0.0]) == 25.0
+    assert playback.execution_fps(np.arange(10) * 0.04) == pytest.approx(25.0)
+    assert playback.execution_fps([0.0]) == 25.0
     with pytest.raises(InputError, match=r"frame times must increase"):
-        render.execution_fps([0.0, 0.0, 0.0])
+        playback.execution_fps([0.0, 0.0, 0.0])
 
 
 def test_render_execution_writes_a_real_time_video(model, gl_ok, tmp_path):
@@ -296,7 +296,7 @@ def test_render_execution_writes_a_real_time_video(model, gl_ok, tmp_path):
     execution = types.SimpleNamespace(frames_qpos=qpos_of(xy), frame_times=np.arange(4) * 0.1,
                                       frame_xy=xy)
     world = types.SimpleNamespace(model=model)
-    out = render.render_execution(world, execution, tmp_path / "run.mp4", width=W, height=H)
+    out = playback.render_execution(world, execution, tmp_path / "run.mp4", width=W, height=H)
     back, meta = read_mp4(out)
     assert back.shape == (4, H, W, 3)
     assert meta["fps"] == pytest.approx(10.0, rel=1e-3)
@@ -318,7 +318,7 @@ def test_render_execution_of_a_simulated_plan(gl_ok, tmp_path):
     world = build_world(scn)
     every = int(round(0.4 / world.model.opt.timestep))  # a frame per 0.4 s of sim time
     ex = simulate(scn, scn.straight_line(), world=world, record_every=every)
-    out = render.render_execution(world, ex, tmp_path / "run.gif", width=W, height=H)
+    out = playback.render_execution(world, ex, tmp_path / "run.gif", width=W, height=H)
     back = iio.imread(out, index=None)[..., :3]
     assert back.shape[1:3] == (H, W) and 2 <= len(back) <= len(ex.frame_times)
     assert iio.immeta(out, index=0)["duration"] == pytest.approx(400, abs=10)  # real time
@@ -337,7 +337,7 @@ def test_render_execution_of_a_simulated_plan(gl_ok, tmp_path):
         dist = [min(abs(h - hk), 1 - abs(h - hk)) for hk in hues]
         assert int(np.argmin(dist)) == i, (i, last[row, col], hues)
     with pytest.raises(InputError, match=r"record_every"):
-        render.render_execution(world, simulate(scn, scn.straight_line(), world=world),
+        playback.render_execution(world, simulate(scn, scn.straight_line(), world=world),
                                 tmp_path / "none.mp4")
     assert not (tmp_path / "none.mp4").exists()
 
@@ -351,7 +351,7 @@ def test_contact_rings_mark_each_event_where_and_when():
 
     scn = Scenario.from_dict(scenario_dict(obstacles=[]))  # a head-on swap
     ex = simulate(scn, scn.straight_line(), record_every=10)
-    rings = render.contact_rings(ex.world.model, ex)
+    rings = playback.contact_rings(ex.world.model, ex)
     assert len(rings) == len(ex.frame_times)
     event = next(p for p in ex.pairs if p["kind"] == "agent_agent")
     t = ex.frame_times
@@ -363,7 +363,7 @@ def test_contact_rings_mark_each_event_where_and_when():
         x, y, r, _ = rings[f][0]
         mid = ex.frame_xy[f].mean(axis=0)  # the two discs touch near their midpoint
         assert np.hypot(x - mid[0], y - mid[1]) < 0.02 and r == pytest.approx(1.2 * 0.05)
-    after = np.flatnonzero(t > max(p["end_s"] for p in ex.pairs) + render.CONTACT_HOLD_S)
+    after = np.flatnonzero(t > max(p["end_s"] for p in ex.pairs) + playback.CONTACT_HOLD_S)
     assert all(len(rings[f]) == 0 for f in after)
 
 
@@ -385,10 +385,10 @@ def test_resampled_clock_starts_at_zero():
     times = -0.05 + 0.04 * np.arange(6)             # -0.05, -0.01, 0.03, ...
     xy = np.zeros((6, 1, 2))
     xy[:, 0, 0] = times                               # x moves with the clock
-    t, q, p = render.resample_from_zero(times, xy.reshape(6, 2), xy)
+    t, q, p = playback.resample_from_zero(times, xy.reshape(6, 2), xy)
     assert t[0] == 0.0 and np.allclose(np.diff(t), 0.04) and t[-1] <= times[-1] + 1e-9
     assert np.allclose(p[:, 0, 0], t) and np.allclose(q[:, 0], t)  # linear in time
-    same = render.resample_from_zero(np.arange(3) * 0.1, xy[:3].reshape(3, 2), xy[:3])
+    same = playback.resample_from_zero(np.arange(3) * 0.1, xy[:3].reshape(3, 2), xy[:3])
     assert np.array_equal(same[0], np.arange(3) * 0.1)
 
 
@@ -437,8 +437,8 @@ def test_execution_video_overlays(gl_ok, tmp_path):
     world = build_world(scn)
     ex = simulate(scn, scn.straight_line(), world=world, record_every=20)
     assert any(p["geoms"] == ["agent_3", "obstacle_0"] for p in ex.pairs)
-    frames = list(render.execution_frames(world, ex, width=320, height=320, plan=scn.straight_line()))
-    bare = list(render.iter_frames(world.model, render.resample_from_zero(
+    frames = list(playback.execution_frames(world, ex, width=320, height=320, plan=scn.straight_line()))
+    bare = list(render.iter_frames(world.model, playback.resample_from_zero(
         ex.frame_times, ex.frames_qpos, ex.frame_xy)[1], width=320, height=320, fit_arena=True))
     span = render.arena_fovy(world.model, 320, 320)
 
@@ -458,10 +458,10 @@ def test_execution_video_overlays(gl_ok, tmp_path):
     centre = first[px(0.38, 0.9)].astype(int)
     assert centre.min() > 200 or centre.max() < 60
     # the contact ring around agent 3 has dark pixels beside red ones
-    f = next(k for k, t in enumerate(render.resample_from_zero(ex.frame_times, ex.frames_qpos,
+    f = next(k for k, t in enumerate(playback.resample_from_zero(ex.frame_times, ex.frames_qpos,
                                                               ex.frame_xy)[0])
              if t > next(p["start_s"] for p in ex.pairs if p["geoms"][0] == "agent_3"))
-    r0, c0 = px(*render.resample_from_zero(ex.frame_times, ex.frames_qpos, ex.frame_xy)[2][f, 3])
+    r0, c0 = px(*playback.resample_from_zero(ex.frame_times, ex.frames_qpos, ex.frame_xy)[2][f, 3])
     patch = frames[f][r0 - 16: r0 + 17, c0 - 16: c0 + 17].reshape(-1, 3).astype(int)
     assert (patch.max(axis=1) < 50).sum() > 5             # the dark casing
     assert ((patch[:, 0] > 200) & (patch[:, 1] < 40)).sum() > 5  # the red ring
@@ -496,7 +496,7 @@ def test_movers_move_and_rings_find_box_and_mover_points(gl_ok):
                                     [np.stack([0.2 + 0.5 * np.asarray(t), np.full(len(t), 0.2)], 1)], 1))
     # (the three members of pdmsim.scenario.Scenario that mover_mocap reads)
     times = np.array([0.0, 1.0])
-    mocap = render.mover_mocap(model, scn, times)
+    mocap = playback.mover_mocap(model, scn, times)
     assert mocap.shape == (2, 1, 3) and np.allclose(mocap[:, 0], [[0.2, 0.2, 0.05], [0.7, 0.2, 0.05]])
     q = np.array([[0.2, 0.8], [0.2, 0.8]])
     frames = list(render.iter_frames(model, q, width=W, height=H, mocap=mocap))
@@ -507,7 +507,7 @@ def test_movers_move_and_rings_find_box_and_mover_points(gl_ok):
     ex = types.SimpleNamespace(pairs=[{"geoms": ["agent_0", "obstacle_0"], "start_s": 0.0, "end_s": 0.0},
                                       {"geoms": ["agent_0", "obstacle_1"], "start_s": 1.0, "end_s": 1.0}],
                                frame_times=times, frame_xy=np.array([[[0.5, 0.5]], [[0.7, 0.32]]]))
-    rings = render.contact_rings(model, ex, mocap=mocap)
+    rings = playback.contact_rings(model, ex, mocap=mocap)
     # frame 0: the agent at (0.5, 0.5); the box (centre (0.7, 0.5), turned 45 degrees) is
     # nearest at (0.579, 0.422), below-right: the ring sits on the agent's rim that way, not
     # towards the box's centre (which would leave y at 0.5)
@@ -520,4 +520,4 @@ def test_movers_move_and_rings_find_box_and_mover_points(gl_ok):
     # frame 1: the mover is at (0.7, 0.2), straight below the agent: the ring is below it
     x, y, _, _ = [ring for ring in rings[1] if ring[1] < 0.32][0]
     assert x == pytest.approx(0.7, abs=1e-9) and y == pytest.approx(0.32 - 0.05)
-    assert render.mover_mocap(model, None, times) is None
+    assert playback.mover_mocap(model, None, times) is None
