@@ -233,7 +233,7 @@ def test_proxqp_warm_start_gives_the_cold_answer_in_fewer_iterations():
     # warm-started object must land where a fresh one does, and sooner.
     prob, X, st, step, A, lo, hi, act = _alm_inner_qp(generate("obstacle-dense", 1, n_agents=4, n_obstacles=20))
     first = step.penalty_objective(prob.flat(X), act)
-    st.rho = 200.0  # the penalty grows between solves: same pattern, new values
+    st.rho = 50.0  # the penalty grows between solves: same pattern, new values
     H, g = step.penalty_objective(prob.flat(X), act)
     warm = QPSolver(guard=True, warm=True)
     assert warm.solve(*first, A, lo, hi, key="p").ok

@@ -19,7 +19,7 @@ from .iterate import Linearisation, State
 from .problem import segment_excess
 
 RHO0 = 10.0
-BUFFER = 1e-5  # scaled: rows aim this far outside contact, so approximate satisfaction is exact
+BUFFER = 2e-5  # scaled: rows aim this far outside contact, so approximate satisfaction is exact
 RHO_MAX = 1e4  # scaled units; cold ProxQP misreported infeasibility there, warm-started it copes
 
 

@@ -160,7 +160,7 @@ def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, a
     lbx = np.concatenate([np.tile(prob.lo, N * (H - 2)) + rr + ROW_EPS, np.full(2 * K, -1.0)])
     ubx = np.concatenate([np.tile(prob.hi, N * (H - 2)) - rr - ROW_EPS, np.full(2 * K, 1.0)])
     opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_wall_time": budget,
-            "ipopt.max_iter": 3000, "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-10}
+            "ipopt.max_iter": 3000, "ipopt.tol": 2e-8, "ipopt.constr_viol_tol": 2e-10}
     w = ca.vertcat(y, nv)
     solver = ca.nlpsol("proj", "ipopt", {"x": w, "f": f, "g": ca.vertcat(*g)}, opts)
     w0 = np.clip(np.concatenate([y0, n0.reshape(-1)]), lbx, ubx)

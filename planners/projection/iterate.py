@@ -33,8 +33,8 @@ from .qp import QPSolver
 
 SS_PASSES = 6  # semismooth passes per step (hinge active set re-guessed from the last solution)
 SS_GROW_FROM = 4  # from this pass on the active set only grows
-SS_KINK = 1e-6  # scaled: rows this close to their kink count as settled either way
-MERIT_W = 20.0  # exact-penalty weight of the merit (scaled units; above any multiplier seen)
+SS_KINK = 2e-6  # scaled: rows this close to their kink count as settled either way
+MERIT_W = 40.0  # exact-penalty weight of the merit (scaled units, per unit length; above any multiplier seen)
 # A speed face enters a QP once the iterate's step reaches this share of its offset; the faces
 # a solution then crosses join for the rest of that linearisation. ProxQP's time grows with
 # its row count far faster than linearly, so the QPs hold only the faces a step approaches.

@@ -39,7 +39,7 @@ from .iterate import linearise
 from .problem import Problem, Rows
 
 DELTA_M = 2e-5  # metres: every row aims this far inside its bound
-RHO0 = 10.0  # penalty, scaled units (lengths / the workspace's longest side)
+RHO0 = 10.0  # penalty (dimensionless: phi's terms are all squared lengths, so any unit frame gives the same)
 RHO_MAX = 1e4
 RHO_GROW = 10.0
 MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
@@ -212,7 +212,7 @@ class _Factor:
 
 
 def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.ndarray, y: np.ndarray,
-           deadline: float, stats: NewtonStats, near, tol: float = 1e-8,
+           deadline: float, stats: NewtonStats, near, tol: float = 2e-8,
            fac: _Factor | None = None) -> np.ndarray:
     """The minimiser of phi (module docstring, with ``1/2 sum w (y - x)^2`` as the objective)
     from y, by semismooth Newton with exact steps.
@@ -252,7 +252,7 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
         alpha = _exact_step(r, d, wd, z, rho, a)
         # g and r are linear in y: update them along the step instead of recomputing
         y, g, r = y + alpha * d, g + alpha * a, r + alpha * wd
-        if alpha * np.abs(d).max(initial=0.0) < 1e-13:
+        if alpha * np.abs(d).max(initial=0.0) < 2e-13:
             break
     return y
 

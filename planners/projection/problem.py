@@ -1,6 +1,7 @@
 """The projection problem P_Omega set up once per scenario: variables, convex rows, collision rows.
 
-Everything here works in *scaled* units (metres divided by the workspace's longest side ``L``)
+Everything here works in *scaled* units, the unit frame of ``pdmsim.frame`` (the diffusion
+model's: metres about the workspace centre divided by ``L``, half the larger workspace side),
 so that the QPs are well conditioned whatever the arena size; ``Problem.to_metres`` undoes it.
 
 Variables: the free waypoints Y[i, h] for 1 <= h <= H-2 (start and goal are fixed, hence
@@ -25,12 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from pdmsim import constraints as C
+from pdmsim.frame import frame_of
 from pdmsim.scenario import Scenario
 from pdmsim.solvability import FreeSpace
 
 N_FACES = 16  # inscribed polygon of the speed disc; its faces lie at cos(pi/16) = 0.981 of vmax*dt
 FACE_GAMMA = 0.35  # a face enters the QP once the current step reaches this share of its offset
-ROW_EPS = 1e-7  # scaled units: rows aim this far inside so round-off never crosses TOL
+ROW_EPS = 2e-7  # scaled units (0.1 micrometre per metre of the larger workspace side): rows aim this far inside so round-off never crosses TOL
 
 
 @dataclass
@@ -77,8 +79,8 @@ class Problem:
         m = np.asarray(margins, float)
         self.margins = np.repeat(m[:, None], self.H, axis=1) if m.ndim == 1 else m  # (N, H) [m]
         ws = scn.workspace
-        self.L = float(np.max(ws[1] - ws[0]))
-        self.origin = ws[0].copy()
+        self.frame = frame_of(scn)
+        self.L = self.frame.scale  # metres per scaled unit
         self.R = (scn.radii[:, None] + self.margins) / self.L  # (N, H) inflated radii, scaled
         self.r = self.R.min(axis=1)  # (N,) each agent's smallest inflated radius (for heuristics)
         # (n_y,) the inflated radius of each free coordinate, time-major as ``flat``
@@ -86,11 +88,11 @@ class Problem:
         self.step = scn.step_limits / self.L  # (N,) vmax*dt, scaled
         self.accel = scn.accel_limits / self.L  # (N,) amax*dt^2, scaled (inf: no limit)
         self.accel_agents = np.flatnonzero(scn.has_amax)  # (N_a,)
-        self.lo = np.zeros(2)
-        self.hi = (ws[1] - ws[0]) / self.L
-        self.start = (scn.starts - self.origin) / self.L
-        self.goal = (scn.goals - self.origin) / self.L
-        self.centers = (scn.obstacle_centers - self.origin) / self.L
+        self.lo = self.frame.to_unit(np.asarray(ws[0], float))
+        self.hi = self.frame.to_unit(np.asarray(ws[1], float))
+        self.start = self.frame.to_unit(scn.starts)
+        self.goal = self.frame.to_unit(scn.goals)
+        self.centers = self.frame.to_unit(np.asarray(scn.obstacle_centers, float).reshape(-1, 2))
         self.orad = scn.obstacle_radii / self.L
         self.n_y = self.N * max(self.H - 2, 0) * 2
         self.reach = 1.0 * self.step.max() + 2.0 * self.R.max()  # active-set margin
@@ -126,10 +128,10 @@ class Problem:
     # ---------------------------------------------------------------- conversions
 
     def to_scaled(self, P: np.ndarray) -> np.ndarray:
-        return (np.asarray(P, float) - self.origin) / self.L
+        return self.frame.to_unit(np.asarray(P, float))
 
     def to_metres(self, Y: np.ndarray) -> np.ndarray:
-        return Y * self.L + self.origin
+        return self.frame.to_metres(Y)
 
     def pin(self, Y: np.ndarray) -> np.ndarray:
         """Copy of Y (N, H, 2) with the exact start and goal."""
