@@ -1,7 +1,7 @@
 """Time and peak memory of every stage of the stack at fleet size (issue 25), in one run.
 
     python scripts/bench_scale.py [--agents 16 64 128 256] [--stages check,project-newton,...]
-                                  [--limit S] [--quick] [--json FILE]
+                                  [--limit S] [--stage-limit S] [--quick] [--json FILE]
 
 Instances: for N = 128 and 256 instance 0 of the suites SCALE128 / SCALE256 (agent-dense,
 16 agents and 6.25 cylinders per square metre, amax on every robot); for other N
@@ -23,14 +23,16 @@ Stages (``--stages``, comma-separated, in this order):
   line, marked ``straight``: it collides), recording frames at the video rate; reports sim time
   / wall time and the contact events.
 - ``render``: the frames of that run at 320x240 as ``simulate --video`` draws them (plan,
-  trails, numbers, clock), seconds per frame after the first (GL set-up) frame.
+  trails, numbers, clock), seconds per frame after the first (GL set-up) frame; with
+  ``execute`` in the same child as its simulation (the two share its time and memory).
 - ``plot``: ``plot_plan`` of that plan to a PNG.
 
 Each stage runs in a child process (forked), so a stage's memory is its own: ``peak`` is the
 child's peak resident set (MiB, the interpreter and libraries included) and ``+MiB`` its growth
 above the child's resident set before the stage; ``stage CPU`` is the child's CPU time for the
 whole stage (set-up included), which a loaded machine inflates less than wall time. ``--limit`` [s] is each planner's time limit;
-a stage still running at 1.5 x limit + 30 s is killed and reported as ``killed``. Growth
+a planner still running at 1.5 x limit + 30 s, any other stage at ``--stage-limit`` s, is
+killed and reported as ``killed``. Growth
 exponents: log(t_b / t_a) / log(N_b / N_a) between 64 and 256 agents (or the two largest
 sizes measured). Wall time on a shared machine: compare figures of one run only.
 """
@@ -57,7 +59,7 @@ STAGES = ("check", "project-newton", "project", "pp", "pdm", "dm", "world", "exe
 PLANNING = ("project-newton", "project", "pp", "pdm", "dm")
 SUITE_OF = {128: "SCALE128", 256: "SCALE256"}
 CYLINDERS_PER_M2 = 6.25
-RENDER_FRAMES = 20
+RENDER_FRAMES = 10
 
 
 def instance(n: int) -> Scenario:
@@ -143,28 +145,34 @@ def _run(scn, plan):
     return w, simulate(scn, plan, world=w, record_every=every)
 
 
-def st_execute(scn, limit, plan):
+def st_execute(scn, limit, plan, render=False):
+    c0 = time.process_time()
     w, ex = _run(scn, plan)
-    cpu = time.process_time()
-    return {"time": ex.wall_time_s, "ratio": ex.sim_time_s / ex.wall_time_s,
+    cpu = time.process_time() - c0  # world and simulation
+    out = {"render": _frames(w, ex, plan)} if render else {}
+    return {**out, "time": ex.wall_time_s, "ratio": ex.sim_time_s / ex.wall_time_s, "cpu": cpu,
             "note": f"{ex.sim_time_s:.2f} s simulated: {ex.sim_time_s / ex.wall_time_s:.2f}x real "
-                    f"time (loop {ex.sim_time_s / ex.loop_wall_time_s:.2f}x, process CPU "
-                    f"{cpu:.1f} s), {ex.contacts} contact events"}
+                    f"time (loop {ex.sim_time_s / ex.loop_wall_time_s:.2f}x; "
+                    f"{ex.sim_time_s / cpu:.2f}x on CPU), {ex.contacts} contact events"}
 
 
 def st_render(scn, limit, plan):
+    return _frames(*_run(scn, plan), plan)
+
+
+def _frames(w, ex, plan):
     from pdmsim.playback import execution_frames
 
-    w, ex = _run(scn, plan)
     frames = execution_frames(w, ex, width=320, height=240, plan=plan)
     next(frames)  # GL context and scene set-up
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     k = 0
     for k, _ in enumerate(frames, 1):
         if k >= RENDER_FRAMES:
             break
     el = time.perf_counter() - t
-    return {"time": el / max(k, 1), "note": f"s per frame over {k} frames at 320x240"}
+    return {"time": el / max(k, 1), "cpu": (time.process_time() - cpu) / max(k, 1),
+            "note": f"s per frame over {k} frames at 320x240 (CPU per frame in the CPU column)"}
 
 
 def st_plot(scn, limit, plan):
@@ -194,8 +202,11 @@ def _child(conn, stage, scn, limit, plan):
     try:
         before = _rss_mib()
         cpu = time.process_time()
-        out = RUNNERS[stage](scn, limit, plan)
-        out["cpu"] = time.process_time() - cpu
+        if stage == "execute+render":  # one simulation for both
+            out = st_execute(scn, limit, plan, render=True)
+        else:
+            out = RUNNERS[stage](scn, limit, plan)
+        out.setdefault("cpu", time.process_time() - cpu)
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         out.update(peak=peak, grew=max(peak - before, 0.0))
     except Exception as err:  # a stage that fails is reported, the others still run
@@ -204,15 +215,16 @@ def _child(conn, stage, scn, limit, plan):
     conn.close()
 
 
-def run_stage(stage, scn, limit, plan) -> dict:
-    """Run one stage in a forked child; kill it at 1.5 x limit + 30 s."""
+def run_stage(stage, scn, limit, plan, other_limit=150.0) -> dict:
+    """Run one stage in a forked child; kill a planner at 1.5 x limit + 30 s, any other
+    stage at ``other_limit`` [s]."""
     ctx = mp.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
     p = ctx.Process(target=_child, args=(send, stage, scn, limit, plan), daemon=True)
     t = time.perf_counter()
     p.start()
     send.close()
-    hard = 1.5 * limit + 30.0
+    hard = 1.5 * limit + 30.0 if stage in PLANNING else other_limit
     out = None
     if recv.poll(hard):
         try:
@@ -239,12 +251,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, nargs="+", default=None, help="sizes (default 16 64 128 256)")
     ap.add_argument("--stages", default=None, help=f"comma-separated, of {','.join(STAGES)} (default: all)")
-    ap.add_argument("--limit", type=float, default=None, help="planner time limit [s] (default 45; --quick 15)")
-    ap.add_argument("--quick", action="store_true", help="sizes 16 64, no pdm/dm, limit 15 s (about 3 minutes)")
+    ap.add_argument("--limit", type=float, default=None, help="planner time limit [s] (default 10; --quick 5)")
+    ap.add_argument("--stage-limit", type=float, default=None,
+                    help="hard stop of the other stages [s] (default 150; --quick 60)")
+    ap.add_argument("--quick", action="store_true", help="sizes 16 64, no pdm/dm, limit 5 s (about 3 minutes)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     args = ap.parse_args(argv)
     sizes = args.agents or ([16, 64] if args.quick else [16, 64, 128, 256])
-    limit = args.limit or (15.0 if args.quick else 45.0)
+    limit = args.limit or (5.0 if args.quick else 10.0)
+    other = args.stage_limit or (60.0 if args.quick else 150.0)
     default = [s for s in STAGES if not (args.quick and s in ("pdm", "dm"))]
     stages = args.stages.split(",") if args.stages else default
     bad = [s for s in stages if s not in STAGES]
@@ -261,9 +276,17 @@ def main(argv=None) -> int:
               f"({time.perf_counter() - t:.1f} s to load or generate)", flush=True)
         plan, plan_from = None, None
         results[n] = {}
+        pending = {}
         for stage in stages:
             use = plan if plan is not None else scn.straight_line()
-            r = run_stage(stage, scn, limit, use if stage in ("execute", "render", "plot") else None)
+            if stage in pending:
+                r = pending.pop(stage)
+            elif stage == "execute" and "render" in stages:
+                r = run_stage("execute+render", scn, limit, use, other)
+                sub = r.pop("render", None) or {"time": None, "note": r.get("note", "")}
+                pending["render"] = {**sub, **{k: r[k] for k in ("peak", "grew") if k in r}}
+            else:
+                r = run_stage(stage, scn, limit, use if stage in ("execute", "render", "plot") else None, other)
             if stage in ("execute", "render", "plot"):
                 r["note"] = f"[{plan_from or 'straight'}] " + r.get("note", "")
             got = r.pop("plan", None)

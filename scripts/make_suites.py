@@ -45,11 +45,21 @@ SUITES = {
     "RM1": ("rooms", 901_000, 4, 2, "4 agents move between four rooms through doors in box walls"),
     "CX1": ("crossing", 901_100, 6, 6, "6 agents cross three lanes of 6 moving cylinders"),
 }
+# Fleet-size suites (16 agents and 6.25 cylinders per square metre, amax on every robot):
+# written only when named with --only; not shipped yet, because the generator's solvability
+# check (one grid search per agent radius, pdmsim.solvability) makes a 256-agent instance
+# cost over a minute of CPU, about half an hour for SCALE256.
+SCALE_SUITES = {
+    "SCALE128": ("agent-dense", 901_200, 128, 50,
+                 "128 agents with amax among 50 cylinders, 2.83 m square (SCALE256's densities)"),
+    "SCALE256": ("agent-dense", 901_300, 256, 100,
+                 "256 agents with amax among 100 cylinders, 4 m square: 16 agents and 6.25 cylinders per m^2"),
+}
 
 
 def build_suite(name: str, count: int = COUNT) -> dict:
     """The suite ``name`` as the dict written to assets/suites/NAME.json."""
-    family, base, n, m, what = SUITES[name]
+    family, base, n, m, what = {**SUITES, **SCALE_SUITES}[name]
     assert base >= SUITE_SEED_MIN
     scenarios, indices, skipped = [], [], []
     j = 0
@@ -87,7 +97,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--check", action="store_true", help="compare with the shipped files, write nothing")
-    ap.add_argument("--only", nargs="*", default=None, help="suite names (default: all)")
+    ap.add_argument("--only", nargs="*", default=None, choices=[*SUITES, *SCALE_SUITES],
+                    help="suite names (default: all shipped ones; SCALE128 and SCALE256 only when named)")
     args = ap.parse_args(argv)
     stale = []
     for name in args.only or SUITES:
