@@ -4,6 +4,7 @@
     python scripts/bench_pp.py --quick    # a few minutes
     python scripts/bench_pp.py --json out.json
     python scripts/bench_pp.py --worlds   # boxes and moving cylinders: suites WH1, RM1, CX1
+    python scripts/bench_pp.py --worlds --fresh 20   # new seeds of warehouse, rooms, crossing
 
 Suites (seeded, so every run plans the same instances):
 
@@ -134,13 +135,23 @@ def boxes_as_cylinders(scn: Scenario) -> Scenario | None:
         return None
 
 
-def run_worlds(names=("WH1", "RM1", "CX1"), instances: int | None = None, time_limit: float = 60.0) -> list:
+FRESH_BASE = 700_000  # --fresh: seeds FRESH_BASE + k of each family (the suites use >= 900 000)
+
+
+def run_worlds(names=("WH1", "RM1", "CX1"), instances: int | None = None, time_limit: float = 60.0,
+               fresh: int | None = None, agents: int | None = None) -> list:
+    """The rows of ``--worlds``; ``fresh`` K: instead of the suites, K new instances of each
+    family (``generate(family, seed=FRESH_BASE + k, n_agents=agents)``, None: default sizes)."""
     from pdmsim.bench.suites import load_suite
     from pdmsim.execute import simulate
+    from pdmsim.generators import generate
 
+    if fresh:
+        sets = [(f, [generate(f, seed=FRESH_BASE + k, n_agents=agents) for k in range(fresh)]) for f in ("warehouse", "rooms", "crossing")]
+    else:
+        sets = [(name, load_suite(name).scenarios[:instances]) for name in names]
     out = []
-    for name in names:
-        scns = load_suite(name).scenarios[:instances]
+    for name, scns in sets:
         times, feas, clean, ratio_pp, ratio_moves, skipped, reasons = [], 0, 0, [], [], 0, {}
         for scn in scns:
             t0 = time.perf_counter()
@@ -187,11 +198,14 @@ def main(argv=None) -> int:
     ap.add_argument("--worlds", action="store_true",
                     help="boxes and moving cylinders instead: the suites WH1, RM1, CX1 (run_worlds)")
     ap.add_argument("--instances", type=int, default=None, help="with --worlds: the first K of each suite")
+    ap.add_argument("--fresh", type=int, default=None, metavar="K",
+                    help="with --worlds: K new instances of each family instead of the suites")
+    ap.add_argument("--agents", type=int, default=None, help="with --fresh: agents per instance (default: the family's)")
     a = ap.parse_args(argv)
     from pdmsim.generators import generate
 
     if a.worlds:
-        results = run_worlds(instances=a.instances)
+        results = run_worlds(instances=a.instances, fresh=a.fresh, agents=a.agents)
         for r in results:
             print(json.dumps(r))
         if a.json:

@@ -93,3 +93,13 @@ def test_registry_refuses_the_kinds_a_planner_does_not_handle():
         with pytest.raises(InputError, match="moving obstacles are not supported"):
             plan(name, cx)
     assert plan("straight", cx).trajectories is not None  # the baseline ignores every obstacle
+
+
+def test_pp_among_boxes_without_an_acceleration_limit():
+    import dataclasses
+
+    scn = dataclasses.replace(generate("rooms", seed=4, n_agents=1), amax=None).validate()
+    assert np.isinf(scn.amax).all()
+    res = plan_prioritized(scn, seed=0, time_limit=120)
+    assert res.solved and check(scn, res.trajectories, margins=resolve_margins(scn, None)).feasible
+    assert not check(scn, scn.straight_line()).feasible  # a wall is in the way
