@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from conftest import scenario_dict
-from pdmsim.bench.runner import read_rows, run_bench
+from pdmsim.bench.runner import read_rows, run_bench, run_one, unavailable_reason
 from pdmsim.bench.suites import SUITE_FORMAT, SUITES_DIR, load_suite, suite_text
 from pdmsim.constraints import check
 from pdmsim.dataset import instance_seed
@@ -95,6 +95,34 @@ def test_unavailable_method_is_reported_not_fatal(tmp_path, monkeypatch):
     assert "checkpoint" in res["unavailable"]["pdm"]
     assert {r["method"] for r in read_rows(out / "rows.jsonl")} == {"straight"}
     assert [s["method"] for s in res["summary"]] == ["straight"]
+
+
+def test_row_counts_every_obstacle_kind():
+    d = scenario_dict(name="mixed")
+    d["obstacles"] = [{"center": [0.5, 0.45], "radius": 0.06},
+                      {"shape": "box", "center": [0.5, 0.8], "size": [0.1, 0.05]}]
+    row = run_one(("mixed", 0, "straight", 0, d))
+    assert row["n_obstacles"] == 2
+
+
+def test_unavailable_reason_names_the_method_once(tmp_path, monkeypatch, capsys):
+    import dataclasses
+
+    import planners.registry as registry
+    from pdmsim.cli import main
+
+    assert unavailable_reason("orca", ImportError("no module named rvo2")) == "no module named rvo2"
+    assert unavailable_reason("pdm", InputError("pdm: no checkpoint")) == "no checkpoint"
+
+    def missing(scn, seed, **options):
+        raise InputError("--method pdm: no trained checkpoint in assets/")
+
+    monkeypatch.setitem(registry._TABLE, "pdm", dataclasses.replace(registry.entry("pdm"), run=missing))
+    out = tmp_path / "out"
+    assert main(["bench", str(tiny_suite(tmp_path)), "--methods", "straight,pdm", "--workers", "1",
+                 "--no-progress", "-o", str(out)]) == 0
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("unavailable")]
+    assert lines == ["unavailable: pdm: no trained checkpoint in assets/"]
 
 
 def test_cli_bench_bad_method_is_exit_2_with_no_output(tmp_path, capsys):

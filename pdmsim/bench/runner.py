@@ -101,19 +101,26 @@ def evaluate(scn: Scenario, trajectories: np.ndarray | None) -> dict:
     return row
 
 
+def unavailable_reason(method: str, err: Exception) -> str:
+    """Why ``method`` cannot run, without a leading method name (the summary names it once)."""
+    why = str(err)
+    for prefix in (f"--method {method}: ", f"{method}: "):
+        if why.startswith(prefix):
+            return why[len(prefix):]
+    return why
+
+
 def run_one(task: tuple) -> dict:
     """Plan, check and execute one (suite, instance, method); runs in a worker process."""
     suite, k, method, seed, scn_dict = task
     scn = Scenario.from_dict(scn_dict, source=f"{suite} instance {k}")
     row = {"suite": suite, "instance": scn.name, "index": k, "method": method, "seed": seed,
-           "status": "ok", "reason": "", "n_agents": scn.n_agents, "n_obstacles": scn.n_obstacles}
+           "status": "ok", "reason": "", "n_agents": scn.n_agents, "n_obstacles": scn.n_all_obstacles}
     t0 = time.perf_counter()
     try:
         traj, info = plan_method(method, scn, seed)
-    except InputError as err:
-        return {**row, "status": "unavailable", "reason": str(err)}
-    except ImportError as err:  # e.g. orca without pyrvo
-        return {**row, "status": "unavailable", "reason": f"{method}: {err}"}
+    except (InputError, ImportError) as err:  # e.g. no checkpoint; orca without pyrvo
+        return {**row, "status": "unavailable", "reason": unavailable_reason(method, err)}
     except Exception as err:  # a planner crash is a result of this row, not of the run
         return {**row, "status": "error", "reason": f"{type(err).__name__}: {err}"}
     row["plan_time_s"] = time.perf_counter() - t0
