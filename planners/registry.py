@@ -106,7 +106,8 @@ def _pp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutco
 
 
 @register("scp", "the straight line projected by sequential convex programming",
-          options=("time_limit", "qp_solver"), module="planners.projection", demo_rank=2)
+          options=("time_limit", "qp_solver"), module="planners.projection", demo_rank=2,
+          boxes=True, movers=True)
 def _scp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S,
          qp_solver: str = "proxqp") -> PlanOutcome:
     from planners.repair import RepairPolicy, repair
@@ -118,7 +119,8 @@ def _scp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S,
 
 
 @register("project", "the straight line projected with the default projection and the "
-          "tracker's margins", module="planners.projection", bench_default=True)
+          "tracker's margins", module="planners.projection", bench_default=True,
+          boxes=True, movers=True)
 def _project(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
     from planners.repair import repair
 

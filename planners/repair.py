@@ -37,6 +37,7 @@ import numpy as np
 from pdmsim.scenario import Scenario
 from planners.projection.api import (DEFAULT_METHOD, DEFAULT_TIME_LIMIT, Certificate, ProjectionResult,
                                      problem_of, project, validate_plan)
+from planners.projection.methods import supports
 from planners.reroute import clustered_agents, reroute, stuck_agents
 
 RESTARTS_PER_AGENT = 2  # new priority orders per agent before the prioritized planner gives up
@@ -90,7 +91,8 @@ def repair(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | No
         if certs[k].feasible:
             continue
         P[k], certs[k], states[k] = _repair_one(scn, Xs[k], P[k], certs[k], states[k], policy, deadline, common)
-        if method == "hybrid" and not certs[k].feasible and time.perf_counter() < deadline:
+        if (method == "hybrid" and not certs[k].feasible and time.perf_counter() < deadline
+                and supports(HYBRID_STAGES[1], scn)):
             r = project(scn, Xs[k], **{**common, "method": HYBRID_STAGES[1]})
             attempts = certs[k].attempts + r.certificate.attempts
             if r.feasible:
@@ -142,7 +144,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
     def expired() -> bool:
         return time.perf_counter() >= deadline
 
-    if policy.reroute and scn.n_obstacles:
+    if policy.reroute and (scn.n_obstacles or scn.n_boxes):
         last = prob.pin(prob.to_scaled(P))
         agents = np.union1d(stuck_agents(prob, last), clustered_agents(prob, Xs, depth=prob.r.min()))
         for keep_side in (True, False):  # the input's side of every cylinder, then the shortest way

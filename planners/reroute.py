@@ -1,4 +1,4 @@
-"""Obstacle-free starting paths for agents stuck in a cylinder cluster.
+"""Obstacle-free starting paths for agents stuck in a cylinder cluster or against a box.
 
 A projection that starts from a path through a cluster of cylinders can stall there: the
 half-planes of neighbouring cylinders point different ways and the speed bound keeps the path
@@ -17,25 +17,32 @@ CLEARANCE = 0.25  # extra radius share kept from the cylinders by the re-routed 
 
 
 def stuck_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.ndarray:
-    """Agents whose path (scaled Y) still penetrates a cylinder by more than ``depth`` (scaled)."""
+    """Agents whose path (scaled Y) still penetrates an obstacle by more than ``depth`` (scaled)."""
     _, (_, io, _, po) = prob.penetrations(Y)
     return np.unique(io[po > depth])
 
 
 def clustered_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.ndarray:
     """Agents (of scaled Y) that penetrate, by more than ``depth``, a cylinder with a neighbour
-    closer than the agent's diameter: a gap the agent cannot pass, where the projection's
-    pushes from the two cylinders cancel. An isolated cylinder is left to the projection,
-    which passes it on the near side."""
+    closer than the agent's diameter (a gap the agent cannot pass, where the projection's
+    pushes from the two cylinders cancel), or a box (a wall or shelf: the way round it is
+    as long as the box, farther than a local step reaches). An isolated cylinder is left to
+    the projection, which passes it on the near side; moving cylinders too (a free path
+    among the static obstacles does not know them)."""
     _, (_, io, ko, po) = prob.penetrations(Y)
     hit = po > depth
     io, ko = io[hit], ko[hit]
     if not len(io):
         return io
-    gap = np.linalg.norm(prob.centers[:, None] - prob.centers[None], axis=-1) - prob.orad[:, None] - prob.orad[None]
-    np.fill_diagonal(gap, np.inf)
-    tight = gap[ko].min(axis=1) < 2 * prob.r[io]
-    return np.unique(io[tight])
+    M = len(prob.orad)
+    boxed = (ko >= M) & (ko < M + prob.obs.B)
+    cyl = ko < M
+    tight = np.zeros(len(io), bool)
+    if np.any(cyl):
+        gap = np.linalg.norm(prob.centers[:, None] - prob.centers[None], axis=-1) - prob.orad[:, None] - prob.orad[None]
+        np.fill_diagonal(gap, np.inf)
+        tight[cyl] = gap[ko[cyl]].min(axis=1, initial=np.inf) < 2 * prob.r[io[cyl]]
+    return np.unique(io[tight | boxed])
 
 
 def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray | None = None,

@@ -63,6 +63,7 @@ def check_room(scn, margin: float | None, scenario_path: str) -> None:
 
 def run(a) -> int:
     from planners.projection.api import DEFAULT_METHOD, DEFAULT_TIME_LIMIT
+    from planners.projection.methods import OBSTACLE_KINDS
     from planners.repair import NO_REPAIR, RepairPolicy, repair
 
     from pdmsim.constraints import check
@@ -73,7 +74,8 @@ def run(a) -> int:
     common.output(a.out, a.scenario)  # the plan itself may be repaired in place
     scn, pl = common.load_pair(a.scenario, a.plan)
     check_room(scn, a.margin, a.scenario)
-    require_obstacle_kinds(scn, "project")  # the projection has rows for static cylinders only
+    boxes, movers = OBSTACLE_KINDS[a.method or DEFAULT_METHOD]  # the kinds the method has rows for
+    require_obstacle_kinds(scn, f"project --method {a.method or DEFAULT_METHOD}", boxes=boxes, movers=movers)
     kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver),
                                 ("time_limit", a.time_limit)) if v is not None}
     with spinner(f"project ({a.method or DEFAULT_METHOD})", enabled=not a.no_progress):

@@ -61,9 +61,8 @@ class ALM:
         ga = segment_excess(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1],
                             *(R + b for R in prob.pair_radii(h, i, j)))
         la = st.lam_aa[0, h, i, j] + st.lam_aa[1, h, i, j]
-        c = prob.centers[ko]
-        go = segment_excess(Y[io, ho] - c, Y[io, ho + 1] - c, *(R + b for R in prob.obstacle_radii(ho, io, ko)))
-        lo = st.lam_ao[0, ho, io, ko] + st.lam_ao[1, ho, io, ko]
+        go = prob.obs.excess(Y, prob.R, ho, io, ko, b)
+        lo = st.lam_ao[:, ho, io, ko].sum(axis=0)
         g, lam = np.concatenate([ga, go]), np.concatenate([la, lo])
         obj = float(np.sum((Y - X) ** 2))
         phi = obj + 0.5 * st.rho * float(np.sum(np.maximum(0.0, g + lam / st.rho) ** 2))

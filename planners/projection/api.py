@@ -14,9 +14,10 @@ import numpy as np
 from pdmsim.constraints import TOL, speed_excess
 from pdmsim.errors import InputError
 from pdmsim.margins import resolve_margins
+from pdmsim.obstacle_kinds import require_obstacle_kinds
 from pdmsim.scenario import Scenario
 
-from .methods import METHODS, QP_SOLVERS, START_KINDS, Budget, Start, make
+from .methods import METHODS, OBSTACLE_KINDS, QP_SOLVERS, START_KINDS, Budget, Start, make
 from .problem import Problem, certify  # noqa: F401 - certify is part of this module's API
 
 DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (docs/projection.md)
@@ -128,6 +129,8 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     certificate cut by it says ``timed_out``. ``seed`` is recorded (the methods are deterministic).
     """
     check_options(method, real_time, qp_solver)
+    boxes, movers = OBSTACLE_KINDS[method]
+    require_obstacle_kinds(scn, f"projection method {method}", boxes=boxes, movers=movers)
     X = validate_plan(scn, X)
     prob, margin = problem_of(scn, margin)
     kw = {"qp_solver": qp_solver, "solver": solver, "guard": guard}

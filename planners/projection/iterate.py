@@ -51,19 +51,20 @@ class State:
 
     Y: np.ndarray  # (N, H, 2) last iterate
     lam_aa: np.ndarray  # (2, H-1, N, N) multipliers of the agent rows, [end, h, i, j]
-    lam_ao: np.ndarray  # (2, H-1, N, M)
+    lam_ao: np.ndarray  # (E, H-1, N, M_all) [row identity e (``obstacles.py``), h, i, k]
     sticky: np.ndarray  # (n_y,) bool: coordinates that carry their box rows
     rho: float
     mu: float
 
     @staticmethod
     def fresh(prob: Problem, Y: np.ndarray, rho: float, mu: float) -> "State":
-        N, H, M = prob.N, prob.H, len(prob.orad)
-        return State(Y.copy(), np.zeros((2, H - 1, N, N)), np.zeros((2, H - 1, N, M)),
+        N, H, M = prob.N, prob.H, prob.n_obs
+        return State(Y.copy(), np.zeros((2, H - 1, N, N)), np.zeros((prob.obs.E, H - 1, N, M)),
                      np.zeros(prob.n_y, bool), rho, mu)
 
     def compatible(self, prob: Problem) -> bool:
-        return self.Y.shape == (prob.N, prob.H, 2) and self.lam_ao.shape[-1] == len(prob.orad)
+        return (self.Y.shape == (prob.N, prob.H, 2) and self.lam_ao.shape[0] == prob.obs.E
+                and self.lam_ao.shape[-1] == prob.n_obs)
 
 
 @dataclass
@@ -100,7 +101,9 @@ class Linearisation:
 
 
 def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn, buffer: float = 0.0) -> Linearisation:
-    """Collision rows at Y (one normal per active segment, at both ends). shift_fn(e, h, i, j, kind) -> (K,).
+    """Collision rows at Y (one normal per active segment, at both ends; a moving obstacle's
+    rows also at its path times inside the segment: ``obstacles.py``).
+    shift_fn(e, h, i, j, kind) -> (K,).
 
     ``buffer`` (scaled) is added to every required distance (the ALM only meets its rows in
     the limit, so it aims a hair outside).
@@ -109,29 +112,20 @@ def linearise(prob: Problem, Y: np.ndarray, st: State, shift_fn, buffer: float =
     # agent pairs: each row at its own waypoint's distance, the normal for the segment's smaller one
     R0, R1 = (R + ROW_EPS + buffer for R in prob.pair_radii(h, i, j))
     n, _ = normals(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1], np.minimum(R0, R1))
-    # obstacles
-    Ro0, Ro1 = (R + ROW_EPS + buffer for R in prob.obstacle_radii(ho, io, ko))
-    c = prob.centers[ko]
-    no, _ = normals(Y[io, ho] - c, Y[io, ho + 1] - c, np.minimum(Ro0, Ro1))
+    # obstacles, every kind: a0 . Y[i, h] + a1 . Y[i, h+1] >= lo
+    e_o, h_o, i_o, k_o, a0, a1, lo_o = prob.obs.rows(Y, prob.R, ho, io, ko, ROW_EPS + buffer, normals)
 
     e_a = np.repeat([0, 1], len(h))
     h_a, i_a, j_a, na, Ra = np.tile(h, 2), np.tile(i, 2), np.tile(j, 2), np.tile(n, (2, 1)), np.concatenate([R0, R1])
-    e_o = np.repeat([0, 1], len(ho))
-    h_o, i_o, k_o, nob = np.tile(ho, 2), np.tile(io, 2), np.tile(ko, 2), np.tile(no, (2, 1))
-    Rob = np.concatenate([Ro0, Ro1])
-    wa, wo = h_a + e_a, h_o + e_o
-    lo = np.concatenate([Ra + shift_fn(e_a, h_a, i_a, j_a, "aa"),
-                         Rob + np.einsum("kc,kc->k", nob, prob.centers[k_o]) + shift_fn(e_o, h_o, i_o, k_o, "ao")])
+    wa = h_a + e_a
+    lo = np.concatenate([Ra + shift_fn(e_a, h_a, i_a, j_a, "aa"), lo_o + shift_fn(e_o, h_o, i_o, k_o, "ao")])
     ka, ko_ = len(h_a), len(h_o)
-    ii = np.concatenate([i_a, i_o])
-    ww = np.concatenate([wa, wo])
-    aa = np.concatenate([na, nob])
-    # the j-terms only exist for agent rows: pad obstacle rows with a zero coefficient on i
-    rows = prob.linear_rows(
-        [(ii, ww, aa, 1.0),
-         (np.concatenate([j_a, i_o]), ww, aa, np.concatenate([-np.ones(ka), np.zeros(ko_)]))],
-        lo, np.full(ka + ko_, np.inf))
-    keep = rows.val != 0
+    agent = prob.linear_rows([(i_a, wa, na, 1.0), (j_a, wa, na, -1.0)], lo[:ka], np.full(ka, np.inf))
+    obst = prob.linear_rows([(i_o, h_o, a0, 1.0), (i_o, h_o + 1, a1, 1.0)], lo[ka:], np.full(ko_, np.inf))
+    rows = Rows(np.concatenate([agent.row, obst.row + ka]), np.concatenate([agent.col, obst.col]),
+                np.concatenate([agent.val, obst.val]), np.concatenate([agent.lo, obst.lo]),
+                np.concatenate([agent.hi, obst.hi]))
+    keep = rows.val != 0  # a waypoint's row has no term on the segment's other end
     rows = Rows(rows.row[keep], rows.col[keep], rows.val[keep], rows.lo, rows.hi)
     return Linearisation(rows, e_a, h_a, i_a, j_a, e_o, h_o, i_o, k_o)
 

@@ -248,7 +248,7 @@ class Hybrid:
 
     def solve(self, prob: Problem, X: np.ndarray, start: Start, budget: Budget) -> Solution:
         a = self.first.solve(prob, X, start, budget)
-        if a.certified or budget.expired():
+        if a.certified or budget.expired() or not supports(self.second.name, prob.scn):
             return _with(a, stage=self.first.name)
         b = self.second.solve(prob, X, start, budget)
         if not b.certified:
@@ -272,6 +272,16 @@ def _with(sol: Solution, state=None, timed_out=None, **info) -> Solution:
 
 
 METHODS = ("newton", "alm", "scp", "ipopt", "hybrid")
+# (boxes, moving cylinders) each method has rows for; a hybrid runs its IPOPT stage only on
+# the scenarios IPOPT supports (its formulation has static cylinders only)
+OBSTACLE_KINDS = {"newton": (True, True), "alm": (True, True), "scp": (True, True),
+                  "ipopt": (False, False), "hybrid": (True, True)}
+
+
+def supports(method: str, scn) -> bool:
+    """Whether ``method`` has rows for every obstacle kind of ``scn`` (a Scenario)."""
+    boxes, movers = OBSTACLE_KINDS[method]
+    return (boxes or not scn.n_boxes) and (movers or not scn.n_movers)
 QP_SOLVERS = ("proxqp", "clarabel")  # inner QP solvers of ``alm`` and ``scp``
 
 

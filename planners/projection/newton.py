@@ -111,7 +111,7 @@ def _rows_at(prob: Problem, Y: np.ndarray, delta: float, also: np.ndarray | None
     lin = linearise(prob, Y, None, lambda e, h, i, j, kind: 0.0, delta)
     ka = len(lin.h_a)
     key_a = ((lin.e_a * (H - 1) + lin.h_a) * N + lin.i_a) * N + lin.j_a
-    key_o = ((lin.e_o * (H - 1) + lin.h_o) * N + lin.i_o) * max(len(prob.orad), 1) + lin.k_o
+    key_o = ((lin.e_o * (H - 1) + lin.h_o) * N + lin.i_o) * max(prob.n_obs, 1) + lin.k_o
     parts = _one_sided(speed, speed.key, 0, delta) + _one_sided(box, box.key, 1, delta)
     if accel.n:
         parts += _one_sided(accel, accel.key, 4, delta)

@@ -30,6 +30,8 @@ from pdmsim.frame import frame_of
 from pdmsim.scenario import Scenario
 from pdmsim.solvability import FreeSpace
 
+from .obstacles import ObstacleSet
+
 N_FACES = 16  # inscribed polygon of the speed disc; its faces lie at cos(pi/16) = 0.981 of vmax*dt
 FACE_GAMMA = 0.35  # a face enters the QP once the current step reaches this share of its offset
 ROW_EPS = 2e-7  # scaled units (0.1 micrometre per metre of the larger workspace side): rows aim this far inside so round-off never crosses TOL
@@ -94,6 +96,9 @@ class Problem:
         self.goal = self.frame.to_unit(scn.goals)
         self.centers = self.frame.to_unit(np.asarray(scn.obstacle_centers, float).reshape(-1, 2))
         self.orad = scn.obstacle_radii / self.L
+        # every obstacle kind, one column space: cylinders, boxes, movers (``obstacles.py``)
+        self.obs = ObstacleSet(scn, self.origin, self.L)
+        self.n_obs = self.obs.n_cols
         self.n_y = self.N * max(self.H - 2, 0) * 2
         self.reach = 1.0 * self.step.max() + 2.0 * self.R.max()  # active-set margin
         self._spaces: dict[float, FreeSpace] = {}
@@ -118,11 +123,13 @@ class Problem:
         return self._verdicts[key]
 
     def free_space(self, radius: float) -> FreeSpace:
-        """The free-space grid graph of a disc of ``radius`` [m] among the cylinders, built once
-        per radius (re-routed starts search it for every stuck agent)."""
+        """The free-space grid graph of a disc of ``radius`` [m] among the cylinders and boxes,
+        built once per radius (re-routed starts search it for every stuck agent; moving
+        cylinders are left to the projection)."""
         if radius not in self._spaces:
             scn = self.scn
-            self._spaces[radius] = FreeSpace(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, radius)
+            self._spaces[radius] = FreeSpace(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, radius,
+                                             boxes=scn.boxes)
         return self._spaces[radius]
 
     # ---------------------------------------------------------------- conversions
@@ -308,9 +315,10 @@ class Problem:
     # ------------------------------------------------------------- collision rows
 
     def near(self, Y: np.ndarray, margin: float):
-        """Active sets (h, i, j) agent pairs and (h, i, k) agent-obstacle over segments h->h+1."""
+        """Active sets (h, i, j) agent pairs and (h, i, k) agent-obstacle over segments h->h+1,
+        k in the obstacle column space of ``obstacles.py`` (cylinders first)."""
         aa = C.near_agent_pairs(Y, self.R, margin)
-        ao = C.near_obstacle_pairs(Y, self.R, self.centers, self.orad, margin)
+        ao = self.obs.near(Y, self.R, margin)
         return aa, ao
 
     def pair_radii(self, h, i, j):
@@ -318,7 +326,8 @@ class Problem:
         return self.R[i, h] + self.R[j, h], self.R[i, h + 1] + self.R[j, h + 1]
 
     def obstacle_radii(self, h, i, k):
-        """((K,), (K,)) the required distances of agent i to obstacle k at waypoints h and h+1 (scaled)."""
+        """((K,), (K,)) the required distances of agent i to static cylinder k at waypoints h
+        and h+1 (scaled)."""
         return self.R[i, h] + self.orad[k], self.R[i, h + 1] + self.orad[k]
 
     def penetrations(self, Y: np.ndarray):
@@ -329,8 +338,7 @@ class Problem:
         """
         (h, i, j), (ho, io, ko) = self.near(Y, 0.0)
         pa = segment_excess(Y[i, h] - Y[j, h], Y[i, h + 1] - Y[j, h + 1], *self.pair_radii(h, i, j))
-        c = self.centers[ko]
-        po = segment_excess(Y[io, ho] - c, Y[io, ho + 1] - c, *self.obstacle_radii(ho, io, ko))
+        po = self.obs.excess(Y, self.R, ho, io, ko)
         a, o = pa > 0, po > 0
         return (h[a], i[a], j[a], pa[a]), (ho[o], io[o], ko[o], po[o])
 

@@ -1,0 +1,275 @@
+"""Agent-obstacle rows of the projection for every obstacle kind: static cylinders, solid
+rotated boxes and moving cylinders, in the problem's scaled units (``problem.Problem``).
+
+Obstacles are numbered in one *column* space: the M static cylinders 0 .. M-1, then the B
+boxes M .. M+B-1, then the moving cylinders M+B .. (the order of ``Scenario.obstacle_ids``).
+
+Every row is a half-plane of one agent's positions over a segment h -> h+1:
+
+    a0 . Y[i, h] + a1 . Y[i, h+1] >= lo,
+
+chosen so that the rows of a segment together imply the referee's constraint on it
+(``pdmsim.constraints.check``: each waypoint at its own radius, the points between at the
+smaller one):
+
+- cylinder: the normal n of the relative segment's closest point (``problem.normals``), at
+  both waypoints: ``n . Y >= n . c + rho + R``.
+- box: a separating direction n of the segment and the rectangle (towards the segment's point
+  nearest the box when they are apart; the separating axis of least overlap when they meet)
+  and the box's support ``s(n) = max_q n . q`` over its points: ``n . Y >= s(n) + R`` at both
+  waypoints puts the whole segment at distance >= R from the box. Outside the box the normal
+  turns continuously round a corner (it is the gradient of the distance to the rectangle).
+- mover: the relative motion Y_i(t) - c(t) is linear between the waypoint times and the
+  mover's path times (``pdmsim.obstacle_rows.mover_pieces``); each piece is a cylinder's
+  segment: its own normal n (towards its closest point), a row at each of its two ends, an
+  end at time t = (h + f) dt being the interpolated position:
+  ``(1 - f) n . Y[i, h] + f n . Y[i, h+1] >= n . c(t) + rho + R`` (R: the waypoint's radius
+  at a waypoint, the segment's smaller one between).
+
+Row identity within a segment: ``e`` = 2 q + end for the q-th piece of the segment (end 0 or
+1; cylinders and boxes have one piece: e = 0 at waypoint h, 1 at h+1).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pdmsim.active_sets import near_obstacle_pairs
+from pdmsim.geometry import box_frame, closest_approach, mover_positions, rect_signed_distance
+from pdmsim.obstacle_rows import mover_pieces
+
+
+class ObstacleSet:
+    """Scaled obstacles of one problem. ``origin`` (2,), ``L`` [m]: the problem's scaling;
+    ``H``: waypoints; ``dt`` [s]."""
+
+    def __init__(self, scn, origin: np.ndarray, L: float):
+        self.H, self.dt = scn.horizon, float(scn.dt)
+        self.centers = (scn.obstacle_centers - origin) / L  # (M, 2)
+        self.orad = scn.obstacle_radii / L  # (M,)
+        b = np.array(scn.boxes, float).reshape(-1, 5)
+        b[:, :2] = (b[:, :2] - origin) / L
+        b[:, 2:4] /= L
+        self.bc, self.bhalf, self.brot = box_frame(b)  # (B, 2), (B, 2), (B, 2, 2)
+        self.bcirc = np.linalg.norm(self.bhalf, axis=1)  # (B,) circumradius
+        self.mrad = scn.mover_radii / L  # (Mm,)
+        self.mpaths = [np.column_stack([p[:, 0], (p[:, 1:] - origin) / L]) for p in scn.mover_paths]
+        self.M, self.B, self.Mm = len(self.orad), len(self.bc), len(self.mrad)
+        self.n_cols = self.M + self.B + self.Mm
+        # per mover: pieces (seg, frac, times, ``mover_pieces``), its centre at each piece end
+        self.pieces = []
+        e_max = 2
+        for p in self.mpaths:
+            seg, frac, t = mover_pieces(self.H, self.dt, p)
+            c = mover_positions([p], t)[:, 0]
+            is_way = (frac == 0.0) | ((frac == 1.0) & (seg == self.H - 2))
+            per_seg = np.bincount(seg[:-1], minlength=self.H - 1)  # pieces inside each segment
+            e_max = max(e_max, 2 * int(per_seg.max(initial=1)))
+            self.pieces.append((seg, frac, c, None, is_way))
+        self.E = e_max  # row identities per segment
+
+    # --------------------------------------------------------------- active sets
+
+    def near(self, Y: np.ndarray, R: np.ndarray, margin: float):
+        """(h, i, k) segments of agents Y (N, H, 2) with radii R (N, H) within ``margin`` of
+        an obstacle, k in the column space (boxes through their circumcircle)."""
+        parts = [near_obstacle_pairs(Y, R, self.centers, self.orad, margin)]
+        if self.B:
+            h, i, k = near_obstacle_pairs(Y, R, self.bc, self.bcirc, margin)
+            parts.append((h, i, k + self.M))
+        for m in range(self.Mm):
+            d = self._mover_segment_distance(Y, m)  # (N, H-1)
+            Rs = np.minimum(R[:, :-1], R[:, 1:])
+            i, h = np.nonzero(d < Rs + self.mrad[m] + margin)
+            parts.append((h, i, np.full(len(h), self.M + self.B + m)))
+        return tuple(np.concatenate(x).astype(int) for x in zip(*parts))
+
+    def _mover_rel(self, Y: np.ndarray, m: int) -> np.ndarray:
+        """(N, T, 2) agents' positions relative to mover m at its piece ends."""
+        seg, frac, c, _, _ = self.pieces[m]
+        f = frac[:, None]
+        return (1.0 - f) * Y[:, seg] + f * Y[:, seg + 1] - c
+
+    def _mover_segment_distance(self, Y: np.ndarray, m: int) -> np.ndarray:
+        """(N, H-1) the closest approach of every agent segment to mover m (over its pieces)."""
+        seg = self.pieces[m][0]
+        rel = self._mover_rel(Y, m)
+        dist, _ = closest_approach(rel[:, :-1], rel[:, 1:])  # (N, T-1); piece q lies in seg[q]
+        out = np.full((Y.shape[0], self.H - 1), np.inf)
+        for q in range(dist.shape[1]):
+            out[:, seg[q]] = np.minimum(out[:, seg[q]], dist[:, q])
+        return out
+
+    # ------------------------------------------------------------- excesses
+
+    def excess(self, Y: np.ndarray, R: np.ndarray, h, i, k, buffer: float = 0.0) -> np.ndarray:
+        """(K,) how far segment h of agent i comes inside obstacle k's required distance
+        (R (N, H) inflated radii, plus ``buffer``): each waypoint at its own radius, between
+        them the smaller; continuous time exact for every kind. <= 0 where it holds."""
+        from .problem import segment_excess
+
+        out = np.empty(len(h))
+        R0, R1 = R[i, h] + buffer, R[i, h + 1] + buffer
+        cyl = k < self.M
+        if np.any(cyl):
+            kk = k[cyl]
+            c = self.centers[kk]
+            out[cyl] = segment_excess(Y[i[cyl], h[cyl]] - c, Y[i[cyl], h[cyl] + 1] - c,
+                                      R0[cyl] + self.orad[kk], R1[cyl] + self.orad[kk])
+        box = (k >= self.M) & (k < self.M + self.B)
+        if np.any(box):
+            b = k[box] - self.M
+            q0, q1 = self._in_box(Y[i[box], h[box]], b), self._in_box(Y[i[box], h[box] + 1], b)
+            half = self.bhalf[b]
+            u = _segment_rect_argmin(q0, q1, half)
+            sd = rect_signed_distance(q0 + u[:, None] * (q1 - q0), half)
+            out[box] = np.maximum.reduce([R0[box] - rect_signed_distance(q0, half),
+                                          R1[box] - rect_signed_distance(q1, half),
+                                          np.minimum(R0[box], R1[box]) - sd])
+        mov = k >= self.M + self.B
+        for m in np.unique(k[mov]) - self.M - self.B:
+            sel = k == self.M + self.B + m
+            out[sel] = self._mover_excess(Y, m, h[sel], i[sel], R0[sel], R1[sel])
+        return out
+
+    def _in_box(self, p: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.einsum("kc,kcd->kd", p - self.bc[b], self.brot[b])
+
+    def _mover_excess(self, Y, m, h, i, R0, R1) -> np.ndarray:
+        seg, _, _, _, is_way = self.pieces[m]
+        rho = self.mrad[m]
+        rel = self._mover_rel(Y, m)  # (N, T, 2)
+        dist, _ = closest_approach(rel[:, :-1], rel[:, 1:])
+        way_pos = np.flatnonzero(is_way)  # piece ends at waypoints 0 .. H-1
+        a = R0 + rho - np.linalg.norm(rel[i, way_pos[h]], axis=-1)
+        b = R1 + rho - np.linalg.norm(rel[i, way_pos[h + 1]], axis=-1)
+        dmin = np.full(len(h), np.inf)
+        for q in range(dist.shape[1]):
+            on = seg[q] == h
+            dmin[on] = np.minimum(dmin[on], dist[i[on], q])
+        return np.maximum.reduce([a, b, np.minimum(R0, R1) + rho - dmin])
+
+    # ---------------------------------------------------------------- rows
+
+    def rows(self, Y: np.ndarray, R: np.ndarray, h, i, k, extra: float, normals_fn):
+        """Linearised rows of the near segments (h, i, k) at Y, required distances R (N, H)
+        plus ``extra`` (scaled). normals_fn: ``problem.normals``.
+
+        Returns (e, h, i, k, a0 (K, 2), a1 (K, 2), lo (K,)) with the rows
+        ``a0 . Y[i, h] + a1 . Y[i, h+1] >= lo``.
+        """
+        out = []
+        R0, R1 = R[i, h] + extra, R[i, h + 1] + extra
+        cyl = k < self.M
+        box = (k >= self.M) & (k < self.M + self.B)
+        if np.any(cyl):
+            hh, ii, kk = h[cyl], i[cyl], k[cyl]
+            c = self.centers[kk]
+            r0, r1 = R0[cyl] + self.orad[kk], R1[cyl] + self.orad[kk]
+            n, _ = normals_fn(Y[ii, hh] - c, Y[ii, hh + 1] - c, np.minimum(r0, r1))
+            s = np.einsum("kc,kc->k", n, c)
+            out.append(_two_ends(hh, ii, kk, n, s + r0, s + r1))
+        if np.any(box):
+            hh, ii, kk = h[box], i[box], k[box]
+            b = kk - self.M
+            n = self._box_normals(self._in_box(Y[ii, hh], b), self._in_box(Y[ii, hh + 1], b), b)
+            s = np.einsum("kc,kc->k", n, self.bc[b]) + np.einsum(
+                "kd,kd->k", np.abs(np.einsum("kc,kcd->kd", n, self.brot[b])), self.bhalf[b])
+            out.append(_two_ends(hh, ii, kk, n, s + R0[box], s + R1[box]))
+        mov = k >= self.M + self.B
+        for m in np.unique(k[mov]) - self.M - self.B:
+            sel = k == self.M + self.B + m
+            out.append(self._mover_rows(Y, m, h[sel], i[sel], R0[sel], R1[sel], normals_fn))
+        if not out:
+            z = np.zeros(0, int)
+            return z, z, z, z, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
+        return tuple(np.concatenate(x) for x in zip(*out))
+
+    def _box_normals(self, q0: np.ndarray, q1: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(K, 2) separating directions (world frame) of segments q0 -> q1 (K, 2, box frames)
+        from boxes b: towards the segment's nearest point where they are apart, else the
+        separating axis of least overlap among the box's axes and the segment's normal."""
+        half = self.bhalf[b]
+        u = _segment_rect_argmin(q0, q1, half)
+        p = q0 + u[:, None] * (q1 - q0)
+        gap = p - np.clip(p, -half, half)
+        dist = np.linalg.norm(gap, axis=1)
+        n = gap / np.maximum(dist, 1e-300)[:, None]
+        inside = dist <= 1e-12
+        if np.any(inside):
+            n[inside] = _least_overlap_axis(q0[inside], q1[inside], half[inside])
+        return np.einsum("kd,kcd->kc", n, self.brot[b])  # back to the world frame
+
+    def _mover_rows(self, Y, m, h, i, R0, R1, normals_fn):
+        seg, frac, c, _, _ = self.pieces[m]
+        rho = self.mrad[m]
+        rel = self._mover_rel(Y, m)  # (N, T, 2)
+        first = np.searchsorted(seg, np.arange(self.H - 1), side="left")  # each segment's first piece
+        out = []
+        for q in range(rel.shape[1] - 1):  # piece q: from end q to end q + 1, inside segment seg[q]
+            idx = np.flatnonzero(h == seg[q])
+            if not len(idx):
+                continue
+            ii = i[idx]
+            r0, r1 = R0[idx], R1[idx]
+            f0 = np.full(len(idx), frac[q])
+            # the piece's far end: the next waypoint (f = 1) unless a path time inside the segment
+            f1 = np.full(len(idx), frac[q + 1] if seg[q + 1] == seg[q] and frac[q + 1] > frac[q] else 1.0)
+            ra = np.where(f0 == 0.0, r0, np.minimum(r0, r1)) + rho
+            rb = np.where(f1 == 1.0, r1, np.minimum(r0, r1)) + rho
+            n, _ = normals_fn(rel[ii, q], rel[ii, q + 1], np.minimum(ra, rb))
+            e0 = 2 * (q - first[seg[q]])
+            for f, cc, r, e in ((f0, c[q], ra, e0), (f1, c[q + 1], rb, e0 + 1)):
+                out.append((np.full(len(idx), e), h[idx], ii, np.full(len(idx), self.M + self.B + m),
+                            (1.0 - f)[:, None] * n, f[:, None] * n, n @ cc + r))
+        return tuple(np.concatenate(x) for x in zip(*out))
+
+
+def _two_ends(h, i, k, n, lo0, lo1):
+    """Rows ``n . Y[i, h] >= lo0`` (e = 0) and ``n . Y[i, h+1] >= lo1`` (e = 1)."""
+    z = np.zeros_like(n)
+    return (np.repeat([0, 1], len(h)), np.tile(h, 2), np.tile(i, 2), np.tile(k, 2),
+            np.concatenate([n, z]), np.concatenate([z, n]), np.concatenate([lo0, lo1]))
+
+
+def _segment_rect_argmin(q0: np.ndarray, q1: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """(K,) the parameter u in [0, 1] where segment q0 -> q1 (K, 2) comes nearest (least
+    signed distance) to the rectangle [-a, a] x [-b, b] (half (K, 2)): the candidates of
+    ``pdmsim.geometry.segment_rect_min_sd`` (piece boundaries of the convex, piecewise simple
+    signed distance along the segment), the first best."""
+    d = q1 - q0
+    a, b = half[:, 0], half[:, 1]
+    x0, y0, dx, dy = q0[:, 0], q0[:, 1], d[:, 0], d[:, 1]
+    cands = [np.zeros_like(x0), np.ones_like(x0)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for v0, dv, lim in ((x0, dx, a), (y0, dy, b)):
+            for target in (-lim, 0.0 * lim, lim):
+                cands.append((target - v0) / dv)
+        for sx in (-1.0, 1.0):
+            for sy in (-1.0, 1.0):
+                cands.append(((a - b) - (sx * x0 - sy * y0)) / (sx * dx - sy * dy))
+        dd = dx * dx + dy * dy
+        for sx in (-1.0, 1.0):
+            for sy in (-1.0, 1.0):
+                cands.append(-((x0 - sx * a) * dx + (y0 - sy * b) * dy) / dd)
+    u = np.clip(np.nan_to_num(np.stack(cands, axis=1), nan=0.0, posinf=0.0, neginf=0.0), 0.0, 1.0)
+    q = q0[:, None] + u[..., None] * d[:, None]
+    sd = rect_signed_distance(q, half[:, None])
+    return u[np.arange(len(u)), np.argmin(sd, axis=1)]
+
+
+def _least_overlap_axis(q0: np.ndarray, q1: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """(K, 2) box-frame unit axis n among +-x, +-y and +- the segment's normal that needs the
+    least motion to separate segment q0 -> q1 from the rectangle: the smallest
+    ``max_rect n . q - min(n . q0, n . q1)``."""
+    d = q1 - q0
+    dn = np.linalg.norm(d, axis=1)
+    perp = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(dn, 1e-300)[:, None]
+    K = len(q0)
+    axes = [np.broadcast_to(v, (K, 2)) for v in ([1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0])]
+    axes += [perp, -perp]
+    A = np.stack(axes, axis=1)  # (K, 6, 2)
+    support = np.einsum("kac,kc->ka", np.abs(A), half)
+    low = np.minimum(np.einsum("kac,kc->ka", A, q0), np.einsum("kac,kc->ka", A, q1))
+    over = support - low
+    over[:, 4:][dn <= 1e-12] = np.inf  # a point has no segment normal
+    return A[np.arange(K), np.argmin(over, axis=1)]
