@@ -105,8 +105,6 @@ class ObstacleSet:
         """(K,) how far segment h of agent i comes inside obstacle k's required distance
         (R (N, H) inflated radii, plus ``buffer``): each waypoint at its own radius, between
         them the smaller; continuous time exact for every kind. <= 0 where it holds."""
-        from .problem import segment_excess
-
         out = np.empty(len(h))
         R0, R1 = R[i, h] + buffer, R[i, h + 1] + buffer
         cyl = k < self.M
@@ -222,6 +220,21 @@ class ObstacleSet:
                 out.append((np.full(len(idx), e), h[idx], ii, np.full(len(idx), self.M + self.B + m),
                             (1.0 - f)[:, None] * n, f[:, None] * n, n @ cc + r))
         return tuple(np.concatenate(x) for x in zip(*out))
+
+
+def segment_excess(rel0: np.ndarray, rel1: np.ndarray, R0: np.ndarray, R1: np.ndarray) -> np.ndarray:
+    """(K,) how far relative segments rel0 -> rel1 (K, 2) come inside their required distances
+    R0 at the first waypoint, R1 at the second and min(R0, R1) between (the referee's radii).
+
+    Where R0 == R1 it is R0 minus the closest approach (which no waypoint can exceed).
+    """
+    d, _ = closest_approach(rel0, rel1)
+    cont = np.minimum(R0, R1) - d
+    vary = R0 != R1
+    if not np.any(vary):
+        return cont
+    way = np.maximum(R0 - np.linalg.norm(rel0, axis=-1), R1 - np.linalg.norm(rel1, axis=-1))
+    return np.where(vary, np.maximum(cont, way), cont)
 
 
 def _two_ends(h, i, k, n, lo0, lo1):

@@ -30,7 +30,7 @@ from pdmsim.frame import frame_of
 from pdmsim.scenario import Scenario
 from pdmsim.solvability import FreeSpace
 
-from .obstacles import ObstacleSet
+from .obstacles import ObstacleSet, segment_excess  # noqa: F401 (part of this module's API)
 
 N_FACES = 16  # inscribed polygon of the speed disc; its faces lie at cos(pi/16) = 0.981 of vmax*dt
 FACE_GAMMA = 0.35  # a face enters the QP once the current step reaches this share of its offset
@@ -341,21 +341,6 @@ class Problem:
         po = self.obs.excess(Y, self.R, ho, io, ko)
         a, o = pa > 0, po > 0
         return (h[a], i[a], j[a], pa[a]), (ho[o], io[o], ko[o], po[o])
-
-
-def segment_excess(rel0: np.ndarray, rel1: np.ndarray, R0: np.ndarray, R1: np.ndarray) -> np.ndarray:
-    """(K,) how far relative segments rel0 -> rel1 (K, 2) come inside their required distances
-    R0 at the first waypoint, R1 at the second and min(R0, R1) between (the referee's radii).
-
-    Where R0 == R1 it is R0 minus the closest approach (which no waypoint can exceed).
-    """
-    d, _ = C.closest_approach(rel0, rel1)
-    cont = np.minimum(R0, R1) - d
-    vary = R0 != R1
-    if not np.any(vary):
-        return cont
-    way = np.maximum(R0 - np.linalg.norm(rel0, axis=-1), R1 - np.linalg.norm(rel1, axis=-1))
-    return np.where(vary, np.maximum(cont, way), cont)
 
 
 def _face_angles() -> np.ndarray:
