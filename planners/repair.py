@@ -106,8 +106,8 @@ def repair(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | No
 
 def _local_budget(scn: Scenario, X: np.ndarray, warm, policy: RepairPolicy, margin) -> int | None:
     """The local try's outer budget: ``clustered_outer`` where a cold input has an agent deep
-    in a cylinder cluster (every sample of a batch is checked), else ``local_outer``."""
-    if policy.clustered_outer is None or warm is not None or not (policy.reroute and scn.n_obstacles):
+    in a cylinder cluster or in a box (every sample of a batch is checked), else ``local_outer``."""
+    if policy.clustered_outer is None or warm is not None or not (policy.reroute and (scn.n_obstacles or scn.n_boxes)):
         return policy.local_outer
     prob, _ = problem_of(scn, margin)
     for Xk in (X if X.ndim == 4 else X[None]):
