@@ -39,20 +39,22 @@ from pdmsim.obstacle_rows import mover_pieces
 
 
 class ObstacleSet:
-    """Scaled obstacles of one problem. ``origin`` (2,), ``L`` [m]: the problem's scaling;
-    ``H``: waypoints; ``dt`` [s]."""
+    """Scaled obstacles of one problem: ``frame`` (``pdmsim.frame``) maps metres to the
+    problem's unit coordinates (lengths divided by ``frame.scale``)."""
 
-    def __init__(self, scn, origin: np.ndarray, L: float):
+    def __init__(self, scn, frame):
         self.H, self.dt = scn.horizon, float(scn.dt)
-        self.centers = (scn.obstacle_centers - origin) / L  # (M, 2)
+        L = frame.scale
+        unit = lambda x: frame.to_unit(np.asarray(x, float).reshape(-1, 2))  # noqa: E731
+        self.centers = unit(scn.obstacle_centers)  # (M, 2)
         self.orad = scn.obstacle_radii / L  # (M,)
         b = np.array(scn.boxes, float).reshape(-1, 5)
-        b[:, :2] = (b[:, :2] - origin) / L
+        b[:, :2] = unit(b[:, :2])
         b[:, 2:4] /= L
         self.bc, self.bhalf, self.brot = box_frame(b)  # (B, 2), (B, 2), (B, 2, 2)
         self.bcirc = np.linalg.norm(self.bhalf, axis=1)  # (B,) circumradius
         self.mrad = scn.mover_radii / L  # (Mm,)
-        self.mpaths = [np.column_stack([p[:, 0], (p[:, 1:] - origin) / L]) for p in scn.mover_paths]
+        self.mpaths = [np.column_stack([p[:, 0], unit(p[:, 1:])]) for p in scn.mover_paths]
         self.M, self.B, self.Mm = len(self.orad), len(self.bc), len(self.mrad)
         self.n_cols = self.M + self.B + self.Mm
         # per mover: pieces (seg, frac, times, ``mover_pieces``), its centre at each piece end

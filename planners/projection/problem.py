@@ -97,7 +97,7 @@ class Problem:
         self.centers = self.frame.to_unit(np.asarray(scn.obstacle_centers, float).reshape(-1, 2))
         self.orad = scn.obstacle_radii / self.L
         # every obstacle kind, one column space: cylinders, boxes, movers (``obstacles.py``)
-        self.obs = ObstacleSet(scn, self.origin, self.L)
+        self.obs = ObstacleSet(scn, self.frame)
         self.n_obs = self.obs.n_cols
         self.n_y = self.N * max(self.H - 2, 0) * 2
         self.reach = 1.0 * self.step.max() + 2.0 * self.R.max()  # active-set margin
