@@ -1,5 +1,4 @@
-"""The MuJoCo world of a scenario, written as MJCF text (``pdmsim.mjcf_text``) and compiled:
-``build_world(scn) -> World``.
+"""The MuJoCo world of a scenario, built with dm_control's ``mjcf``: ``build_world(scn) -> World``.
 
 What is in it (names are the contract with ``execute.py`` and ``render.py``):
 
@@ -62,8 +61,9 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from dm_control import mjcf
+
 from controllers.tracker import force_limit
-from .mjcf_text import Element
 from .palette import agent_color  # noqa: F401  (re-exported: the world paints agents with it)
 from .scenario import Scenario
 
@@ -94,8 +94,7 @@ def agent_mass(radii: np.ndarray) -> np.ndarray:
 
 @dataclass(eq=False)
 class World:
-    """A scenario's MJCF model (``mjcf``, an element tree), its compiled ``MjModel`` and the
-    index maps execution needs.
+    """A scenario's MJCF model, its compiled ``MjModel`` and the index maps execution needs.
 
     Index arrays (ids into the compiled model):
 
@@ -114,7 +113,7 @@ class World:
     """
 
     scenario: Scenario
-    mjcf: Element
+    mjcf_model: mjcf.RootElement
     mass: np.ndarray
     force_limit: np.ndarray
     _model: mujoco.MjModel | None = field(default=None, repr=False)
@@ -129,7 +128,8 @@ class World:
 
     def compile(self) -> mujoco.MjModel:
         """Compile the MJCF model (again) and rebuild the index maps."""
-        self._model = mujoco.MjModel.from_xml_string(self.mjcf.xml())
+        xml = self.mjcf_model.to_xml_string()
+        self._model = mujoco.MjModel.from_xml_string(xml, assets=self.mjcf_model.get_assets())
         self._index(self._model)
         return self._model
 
@@ -194,27 +194,30 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     w, h = xmax - xmin, ymax - ymin
     rmax = float(scn.radii.max())
 
-    root = Element("mujoco", model=scn.name or "pdmsim")
-    root.add("compiler", angle="radian")
-    root.add("option", timestep=TIMESTEP, gravity=[0.0, 0.0, 0.0], ccd_tolerance=CCD_TOLERANCE,
-             ccd_iterations=CCD_ITERATIONS)
-    visual = root.add("visual")
+    root = mjcf.RootElement(model=scn.name or "pdmsim")
+    root.compiler.angle = "radian"
+    root.option.timestep = TIMESTEP
+    root.option.gravity = [0.0, 0.0, 0.0]
+    root.option.ccd_tolerance = CCD_TOLERANCE
+    root.option.ccd_iterations = CCD_ITERATIONS
     # off-screen buffer large enough for 1080p video; the renderer picks its own size within it
-    visual.add("global", offwidth=1920, offheight=1080)
+    vis_global = getattr(root.visual, "global")  # 'global' is a Python keyword
+    vis_global.offwidth, vis_global.offheight = 1920, 1080
     # soft, not saturating: the top camera looks straight along the light onto flat faces
-    visual.add("headlight", ambient=[0.35, 0.35, 0.35], diffuse=[0.25, 0.25, 0.25],
-               specular=[0.0, 0.0, 0.0])
-    root.add("default").add("geom", contype=0, conaffinity=0, solref=list(CONTACT_SOLREF))
-    asset = root.add("asset")
-    asset.add("texture", name="sky", type="skybox", builtin="gradient", width=256, height=256,
+    root.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    root.visual.headlight.diffuse = [0.25, 0.25, 0.25]
+    root.visual.headlight.specular = [0.0, 0.0, 0.0]
+    root.asset.add("texture", name="sky", type="skybox", builtin="gradient", width=256, height=256,
                    rgb1=[0.85, 0.9, 0.97], rgb2=[0.55, 0.62, 0.72])
-    asset.add("texture", name="grid", type="2d", builtin="checker", width=512, height=512,
+    root.asset.add("texture", name="grid", type="2d", builtin="checker", width=512, height=512,
                    rgb1=[0.93, 0.93, 0.93], rgb2=[0.86, 0.86, 0.86])
-    asset.add("material", name="floor", texture="grid",
-              texrepeat=[max(w, h) / 0.1, max(w, h) / 0.1], reflectance=0.0)
+    root.asset.add("material", name="floor", texture="grid",
+                   texrepeat=[max(w, h) / 0.1, max(w, h) / 0.1], reflectance=0.0)
+    root.default.geom.contype = 0
+    root.default.geom.conaffinity = 0
+    root.default.geom.solref = list(CONTACT_SOLREF)
 
-    wb = root.add("worldbody")
-    actuators = root.add("actuator")
+    wb = root.worldbody
     wb.add("light", name="sun", pos=[cx, cy, 3 * max(w, h)], dir=[0.3, 0.4, -1], directional=True,
            diffuse=[0.45, 0.45, 0.45], specular=[0.1, 0.1, 0.1], castshadow=False)  # shadows cost 6x per frame on llvmpipe
     wb.add("geom", name="floor", type="plane", pos=[cx, cy, 0], size=[w, h, 0.1],
@@ -225,9 +228,9 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     for i in range(n):
         _markers(wb, i, scn.starts[i], scn.goals[i], scn.radii[i])
     for i in range(n):  # agents last and in order: qpos, qvel and ctrl are then (N, 2) blocks
-        _agent(wb, actuators, i, scn.radii[i], AGENT_HEIGHT_RADII * rmax / 2, mass[i], flim[i])
+        _agent(root, i, scn.radii[i], AGENT_HEIGHT_RADII * rmax / 2, mass[i], flim[i])
 
-    world = World(scenario=scn, mjcf=root, mass=mass, force_limit=flim)
+    world = World(scenario=scn, mjcf_model=root, mass=mass, force_limit=flim)
     world.compile()
     return world
 
@@ -235,8 +238,8 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
 # ---------------------------------------------------------------------------- parts
 
 
-def _agent(wb, actuators, i: int, r: float, hz: float, m: float, fmax: float) -> None:
-    body = wb.add("body", name=f"agent_{i}", pos=[0, 0, LIFT + hz])
+def _agent(root, i: int, r: float, hz: float, m: float, fmax: float) -> None:
+    body = root.worldbody.add("body", name=f"agent_{i}", pos=[0, 0, LIFT + hz])
     body.add("joint", name=f"agent_{i}_x", type="slide", axis=[1, 0, 0], damping=0.0)
     body.add("joint", name=f"agent_{i}_y", type="slide", axis=[0, 1, 0], damping=0.0)
     # joint damping 0: the tracker is the only damping, so its feedforward is exact
@@ -244,9 +247,9 @@ def _agent(wb, actuators, i: int, r: float, hz: float, m: float, fmax: float) ->
              contype=1, conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2,
              rgba=list(agent_color(i)))
     for a in "xy":
-        actuators.add("general", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],
-                      gainprm=[1], biastype="affine", biasprm=[0, 0, 0], ctrllimited=False,
-                      forcelimited=True, forcerange=[-fmax, fmax])
+        root.actuator.add("general", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],
+                          gainprm=[1], biastype="affine", biasprm=[0, 0, 0], ctrllimited=False,
+                          forcelimited=True, forcerange=[-fmax, fmax])
 
 
 OBSTACLE_RGBA = [0.35, 0.37, 0.42, 1.0]

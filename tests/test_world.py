@@ -194,8 +194,8 @@ def test_boxes_and_movers_are_geoms_named_by_their_file_index():
         assert min(c[2] for c in near) == pytest.approx(expect, abs=1e-6)
 
 
-def test_mjcf_text_carries_every_number_exactly():
-    # the world is written as text: a radius, a position and a speed that need all 17 digits
+def test_the_world_carries_every_number_exactly():
+    # a radius, a position and a speed that need all 17 digits reach the compiled model unrounded
     r, x, v = 0.1 / 3, 0.2 + 1e-16 * 7, 0.7 / 3
     scn = make_scenario([[x, 0.5], [0.5, 0.5]], r=[r, 0.025], vmax=v, obstacles=[[0.8, 0.8]], orad=[2 / 30])
     w = build_world(scn)
@@ -206,4 +206,3 @@ def test_mjcf_text_carries_every_number_exactly():
     assert m.geom_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "obstacle_0")][0] == 2 / 30
     flim = force_limit(w.mass, scn.vmax, amax=scn.amax)
     assert m.actuator_forcerange[w.actuator[0, 0], 1] == flim[0]
-    assert w.mjcf.xml().startswith('<mujoco model="w">')
