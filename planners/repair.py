@@ -38,7 +38,7 @@ from pdmsim.scenario import Scenario
 from planners.projection.api import (DEFAULT_METHOD, DEFAULT_TIME_LIMIT, Certificate, ProjectionResult,
                                      problem_of, project, validate_plan)
 from planners.projection.methods import supports
-from planners.reroute import clustered_agents, reroute, stuck_agents
+from planners.reroute import boxed_agents, clustered_agents, reroute, stuck_agents
 
 RESTARTS_PER_AGENT = 2  # new priority orders per agent before the prioritized planner gives up
 # (an instance that the local starts cannot solve may be infeasible: do not spend the whole limit)
@@ -53,12 +53,15 @@ class RepairPolicy:
     default); a smaller budget gives up on a stalled local try sooner. clustered_outer: the
     local try's budget where the input runs an agent deep through a cluster of cylinders
     (``reroute.clustered_agents``), where it rarely certifies and a re-routed start is at
-    hand (None: no special budget)."""
+    hand (None: no special budget). boxed_outer: the same where it runs an agent deep through
+    a box (a wall or shelf: the local try from there is spent before re-routing; None: as
+    clustered)."""
 
     reroute: bool = True
     prioritized: bool = True
     local_outer: int | None = None
     clustered_outer: int | None = 20
+    boxed_outer: int | None = 0
 
 
 NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
@@ -112,6 +115,8 @@ def _local_budget(scn: Scenario, X: np.ndarray, warm, policy: RepairPolicy, marg
     prob, _ = problem_of(scn, margin)
     for Xk in (X if X.ndim == 4 else X[None]):
         Xs = prob.pin(prob.to_scaled(Xk))
+        if policy.boxed_outer is not None and len(boxed_agents(prob, Xs, depth=prob.r.min())):
+            return min(policy.local_outer or policy.boxed_outer, policy.boxed_outer)
         if len(clustered_agents(prob, Xs, depth=prob.r.min())):
             return min(policy.local_outer or policy.clustered_outer, policy.clustered_outer)
     return policy.local_outer

@@ -45,6 +45,13 @@ def clustered_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.nda
     return np.unique(io[tight | boxed])
 
 
+def boxed_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.ndarray:
+    """Agents (of scaled Y) that penetrate a box by more than ``depth`` (scaled)."""
+    _, (_, io, ko, po) = prob.penetrations(Y)
+    M = len(prob.orad)
+    return np.unique(io[(po > depth) & (ko >= M) & (ko < M + prob.obs.B)])
+
+
 def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray | None = None,
             keep_side: bool = True) -> np.ndarray:
     """Copy of Y (scaled) with ``agents`` moved onto free paths where one exists.
