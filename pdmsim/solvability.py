@@ -176,6 +176,22 @@ class FreeSpace:
             return None
         return _string_pull(nodes, radius, ws, oc, orad, bx)
 
+    def grid_lengths(self, start: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """(G,) grid path lengths [m] from the cell holding ``start`` (2,) to the cells holding
+        ``goals`` (G, 2): one Dijkstra over the free cells, 8-connected, no corner cutting;
+        inf where a cell is blocked or cut off. No string pulling: an upper bound on the
+        shortest path between the cell centres."""
+        g = self._grid()
+        if g.csr is None:
+            g.csr = csr_matrix((g.len, g.dst, np.concatenate([[0], g.row_end])), shape=(g.n, g.n))
+        s, ends = g.node(start), np.array([g.node(q) for q in np.asarray(goals, float).reshape(-1, 2)])
+        out = np.full(len(ends), np.inf)
+        if s < 0:
+            return out
+        dist = dijkstra(g.csr, directed=True, indices=s)
+        out[ends >= 0] = dist[ends[ends >= 0]]
+        return out
+
     def _grid(self) -> "_Grid":
         if self._graph is None:
             self._graph = _Grid(*occupancy(self.workspace, self.centers, self.orad, self.radius, self.cell,
@@ -260,6 +276,12 @@ class _Grid:
         self.src, self.dst, self.len = rows[order], cols[order], lens[order]
         self.row_end = np.searchsorted(self.src, np.arange(self.n), side="right")
         self.fi, self.fj = np.nonzero(free)  # same order as ids
+        self.csr = None  # the free cells' graph alone, built by FreeSpace.grid_lengths
+
+    def node(self, p: np.ndarray) -> int:
+        """The id of the free cell holding point ``p`` [m], or -1 (a blocked cell)."""
+        i, j = (int(np.abs(c - v).argmin()) for c, v in ((self.xs, p[0]), (self.ys, p[1])))
+        return int(self.ids[i, j])
 
     def search(self, start, goal, limit, cost, space: FreeSpace) -> np.ndarray | None:
         """Dijkstra from ``start`` to ``goal`` [m] over the free cells; (K, 2) or None.

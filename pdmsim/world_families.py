@@ -28,10 +28,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from .geometry import box_signed_distance
+from .solvability import FreeSpace
 
 SETTING = dict(HORIZON=64, DT=0.1, RADIUS=0.025, VMAX=0.5, AMAX_PER_VMAX=4.0, MARGIN=0.01,
                TRACKING_MARGIN=0.003, SLACK_STRAIGHT=1.5, SLACK_PATH=1.3)
@@ -69,55 +68,16 @@ def _parts(starts, goals, oc=(), orad=(), boxes=(), mover_radii=(), mover_paths=
 # ---------------------------------------------------------------- static free space
 
 
-class _Grid:
-    """Occupancy grid of the free space of a disc of radius ``rad`` among boxes and cylinders
-    in the unit square: cells of rad / 3, a cell free when its centre keeps the disc clear."""
+def _free_space(boxes, oc, orad, rad):
+    """The free space of a disc of radius ``rad`` among boxes and cylinders in the unit square."""
+    return FreeSpace(_square(), np.asarray(oc, float).reshape(-1, 2), np.asarray(orad, float).reshape(-1),
+                     rad, boxes=np.asarray(boxes, float).reshape(-1, 5))
 
-    def __init__(self, boxes, oc, orad, rad):
-        self.h = rad / 3.0
-        k = int(math.ceil(1.0 / self.h))
-        self.xs = (np.arange(k) + 0.5) / k
-        X, Y = np.meshgrid(self.xs, self.xs, indexing="ij")
-        pts = np.stack([X, Y], -1).reshape(-1, 2)
-        free = np.all((pts >= rad) & (pts <= 1.0 - rad), axis=1)
-        if len(boxes):
-            free &= box_signed_distance(pts, np.asarray(boxes)).min(axis=1) > rad
-        if len(orad):
-            free &= (np.linalg.norm(pts[:, None] - np.asarray(oc), axis=-1) - np.asarray(orad)).min(axis=1) > rad
-        self.k, self.free = k, free.reshape(k, k)
-        self._graph = self._edges()
 
-    def _edges(self):
-        """The 8-connected graph of free cells (no corner cutting), edge weights in metres."""
-        k, f = self.k, self.free
-        ids = np.arange(k * k).reshape(k, k)
-
-        def src(d):  # cells whose neighbour at offset d exists
-            return slice(max(0, -d), k - max(0, d))
-
-        def dst(d):  # those neighbours
-            return slice(max(0, d), k - max(0, -d))
-
-        rows, cols, w = [], [], []
-        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
-            ok = f[src(dx), src(dy)] & f[dst(dx), dst(dy)]
-            if dx and dy:  # no corner cutting: both side cells free too
-                ok &= f[dst(dx), src(dy)] & f[src(dx), dst(dy)]
-            rows.append(ids[src(dx), src(dy)][ok])
-            cols.append(ids[dst(dx), dst(dy)][ok])
-            w.append(np.full(int(ok.sum()), math.hypot(dx, dy) * self.h))
-        r, c, v = (np.concatenate(x) for x in (rows, cols, w))
-        return coo_matrix((np.concatenate([v, v]), (np.concatenate([r, c]), np.concatenate([c, r]))),
-                          shape=(k * k, k * k)).tocsr()
-
-    def cell(self, p):
-        i, j = (np.clip((np.asarray(p) * self.k).astype(int), 0, self.k - 1))
-        return i * self.k + j
-
-    def lengths(self, s, goals) -> np.ndarray:
-        """Grid path lengths [m] from point s to each of goals (G, 2) (inf where cut off)."""
-        d = dijkstra(self._graph, indices=self.cell(s))
-        return np.array([d[self.cell(g)] for g in goals]) + self.h * math.sqrt(2)
+def _path_lengths(space, s, goals) -> np.ndarray:
+    """(G,) grid path lengths [m] from point s to each of goals (G, 2) (inf where cut off),
+    plus one cell diagonal for the ends' offsets from their cell centres."""
+    return space.grid_lengths(s, goals) + space.cell * math.sqrt(2)
 
 
 def _clear(c, boxes, oc, orad, taken):
@@ -137,7 +97,7 @@ def _clear(c, boxes, oc, orad, taken):
 def _agents_among(rng, n, boxes, oc, orad, start_ok=None, pair_ok=None):
     """Draw n start/goal pairs clear of the static obstacles, each with a free path its budget
     covers SLACK_PATH times (and the straight line SLACK_STRAIGHT times); None if one fails."""
-    grid = _Grid(boxes, oc, orad, R + TRACK)
+    space = _free_space(boxes, oc, orad, R + TRACK)
     reach = (H - 1) * VMAX * DT
     starts, goals = [], []
     for _ in range(n):
@@ -155,7 +115,7 @@ def _agents_among(rng, n, boxes, oc, orad, start_ok=None, pair_ok=None):
             idx = np.flatnonzero(ok)[:8]
             if not idx.size:
                 continue
-            length = grid.lengths(s, c[idx])
+            length = _path_lengths(space, s, c[idx])
             good = np.flatnonzero(SETTING["SLACK_PATH"] * length <= reach)
             if good.size:
                 starts.append(s)

@@ -297,13 +297,13 @@ def test_world_families_are_valid_seeded_and_have_their_obstacles(family, seed):
 def test_box_free_space_grid_finds_the_door_and_nothing_else():
     """The grid search goes through a door just wide enough and is cut off when the door is
     narrower than the disc (the budget test cannot pass through walls)."""
-    from pdmsim.world_families import _Grid
+    from pdmsim.world_families import _free_space, _path_lengths
 
     r = 0.025 + 0.003
     for door, open_ in ((2 * r + 0.02, True), (2 * r - 0.01, False)):
         lo, hi = 0.5 - door / 2, 0.5 + door / 2
         boxes = [[0.5, lo / 2, 0.03, lo, 0.0], [0.5, (1 + hi) / 2, 0.03, 1 - hi, 0.0]]
-        length = _Grid(boxes, (), (), r).lengths(np.array([0.2, 0.2]), np.array([[0.8, 0.2]]))[0]
+        length = _path_lengths(_free_space(boxes, (), (), r), np.array([0.2, 0.2]), np.array([[0.8, 0.2]]))[0]
         if open_:
             straight = 2 * np.hypot(0.3, 0.3)
             assert straight <= length <= 1.1 * straight
