@@ -58,15 +58,6 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("label,d,needle", BAD, ids=[b[0] for b in BAD])
-def test_refuses_bad_input(label, d, needle):
-    with pytest.raises(InputError) as err:
-        Scenario.from_dict(d, source="s.json")
-    msg = str(err.value)
-    assert "\n" not in msg and msg.startswith("s.json")
-    assert needle in msg
-
-
 def test_refuses_nan_and_malformed_json(write_json):
     text = json.dumps(scenario_dict()).replace("0.05,", "NaN,", 1)
     with pytest.raises(InputError, match="non-finite"):
@@ -225,8 +216,10 @@ BAD_SHAPES = [
 ]
 
 
-@pytest.mark.parametrize("label,d,needle", BAD_SHAPES, ids=[b[0] for b in BAD_SHAPES])
-def test_refuses_bad_boxes_and_movers(label, d, needle):
+@pytest.mark.parametrize("label,d,needle", BAD + BAD_SHAPES, ids=[b[0] for b in BAD + BAD_SHAPES])
+def test_refuses_bad_input(label, d, needle):
+    """Every bad field, cylinders' and agents' (BAD) and boxes' and movers' (BAD_SHAPES): one
+    line naming the file first."""
     with pytest.raises(InputError) as err:
         Scenario.from_dict(d, source="s.json")
     msg = str(err.value)
