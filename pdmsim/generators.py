@@ -41,13 +41,14 @@ import numbers
 import numpy as np
 
 from .errors import InputError
+from . import wide
 from .scenario import Scenario
 from .solvability import free_path, polyline_length, segments_free
 from . import world_families
 
-FAMILIES = ("narrow-corridor", "obstacle-dense", "agent-dense", "circle-swap", *world_families.BUILDERS)
+FAMILIES = ("narrow-corridor", "obstacle-dense", "agent-dense", "circle-swap", *world_families.BUILDERS, "wide")
 PREFIX = {"narrow-corridor": "nc", "obstacle-dense": "od", "agent-dense": "ad", "circle-swap": "cs",
-          **world_families.PREFIX}
+          **world_families.PREFIX, "wide": "wd"}
 
 HORIZON = 64
 DT = 0.1  # s
@@ -65,9 +66,11 @@ PAIR_TRIES = 60  # start/goal redraws per agent within one attempt
 
 # count limits: (default, min, max); None default = family-dependent
 _AGENT_LIMITS = {"narrow-corridor": (2, 2, 8), "obstacle-dense": (4, 1, 16),
-                 "agent-dense": (16, 1, 256), "circle-swap": (8, 2, 64), **world_families.AGENT_LIMITS}
+                 "agent-dense": (16, 1, 256), "circle-swap": (8, 2, 64), **world_families.AGENT_LIMITS,
+                 "wide": (None, 2, 64)}
 _OBSTACLE_LIMITS = {"obstacle-dense": (20, 0, 60), "agent-dense": (None, 0, 100),
-                    "circle-swap": (0, 0, 10), **world_families.OBSTACLE_LIMITS}
+                    "circle-swap": (0, 0, 10), **world_families.OBSTACLE_LIMITS, "wide": (None, 0, 40)}
+_DRAWS_COUNTS = ("wide",)  # families whose builder draws the counts left unset (None)
 
 
 def generate(family: str, seed: int = 0, n_agents: int | None = None,
@@ -90,7 +93,8 @@ def generate(family: str, seed: int = 0, n_agents: int | None = None,
         m = 0
     else:
         default_m, lo_m, hi_m = _OBSTACLE_LIMITS[family]
-        if default_m is None:  # agent-dense: few cylinders, none once the crowd is large
+        if default_m is None and family not in _DRAWS_COUNTS:
+            # agent-dense: few cylinders, none once the crowd is large
             default_m = 4 if n <= 32 else 0
         m = default_m if n_obstacles is None else _count(n_obstacles, "n_obstacles", lo_m, hi_m)
     if name is not None and not isinstance(name, str):
@@ -225,7 +229,8 @@ def _circle_swap(rng, n, m):
 
 
 _BUILDERS = {"narrow-corridor": _narrow_corridor, "obstacle-dense": _obstacle_dense,
-             "agent-dense": _agent_dense, "circle-swap": _circle_swap, **world_families.BUILDERS}
+             "agent-dense": _agent_dense, "circle-swap": _circle_swap, **world_families.BUILDERS,
+             "wide": wide.build}
 
 
 # ---------------------------------------------------------------- helpers

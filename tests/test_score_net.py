@@ -5,10 +5,11 @@ import torch
 
 from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
-from planners.diffusion.conditioning import Conditioning, collate, conditioning_from_scenario, resample_time
+from planners.diffusion.conditioning import (TOKEN_DIM, Conditioning, collate, conditioning_from_scenario,
+                                            resample_time)
 from planners.diffusion.denoiser import Denoiser, ModelConfig
 from planners.diffusion.frame import frame_of
-from planners.diffusion.score_net import NetConfig
+from planners.diffusion.score_net import NetConfig, widen_token_weights
 
 TINY = ModelConfig(horizon=16, sigma_data=0.3, net=NetConfig(channels=(8, 8, 16), emb=16, heads=2, groups=4))
 
@@ -100,9 +101,10 @@ def test_frame_and_conditioning_of_a_scenario():
     assert np.allclose(f.to_unit(scn.workspace), [[-1.0, -0.5], [1.0, 0.5]])
     assert np.allclose(f.to_metres(f.to_unit(scn.starts)), scn.starts)
     cond, f2 = conditioning_from_scenario(scn, batch=3)
-    assert cond.starts.shape == (3, 2, 2) and cond.obstacles.shape == (3, 1, 3)
+    assert cond.starts.shape == (3, 2, 2) and cond.obstacles.shape == (3, 1, TOKEN_DIM)
     assert torch.allclose(cond.steps[0], torch.tensor([0.1, 0.2]))
-    assert torch.allclose(cond.obstacles[0, 0], torch.tensor([0.0, 0.4, 0.05]))
+    assert torch.allclose(cond.obstacles[0, 0, :3], torch.tensor([0.0, 0.4, 0.05]))
+    assert not cond.obstacles[0, 0, 3:].any()  # a cylinder fills the bounding disc only
     t = f2.to_metres(torch.zeros(2))
     assert torch.allclose(t, torch.tensor([2.0, 2.5], dtype=t.dtype))
 
@@ -118,3 +120,29 @@ def test_resample_time_keeps_endpoints_and_lines():
     assert np.allclose(resample_time(line, 33), np.linspace(0, 1, 33)[None, :, None])
     back = resample_time(resample_time(torch.as_tensor(x), 127), 64)  # 127 = 2*64-1 holds every sample
     assert torch.allclose(back, torch.as_tensor(x))
+
+
+def test_widened_token_weights_keep_the_outputs_and_new_fields_then_count():
+    """A network that read (cx, cy, rho) only, widened to every token field with zero weights,
+    computes the same; once the new weights are non-zero, box fields change the output."""
+    torch.manual_seed(0)
+    old_cfg = ModelConfig(horizon=16, sigma_data=0.3, net=NetConfig(channels=(16, 16, 16), emb=32, token_dim=3))
+    old = Denoiser(old_cfg).eval()
+    for p in old.parameters():  # the output layer starts at zero: give every weight a value
+        p.data.normal_(0.0, 0.2)
+    net, sd = widen_token_weights(old_cfg.net, old.state_dict())
+    assert net.token_dim == TOKEN_DIM and NetConfig.from_dict({"channels": [8, 8, 8]}).token_dim == 3
+    new = Denoiser(ModelConfig(horizon=16, sigma_data=0.3, net=net)).eval()
+    new.load_state_dict(sd)
+    scn = Scenario(name="t", family="t", workspace=np.array([[0.0, 0.0], [1.0, 1.0]]), horizon=16, dt=0.1,
+                   starts=np.array([[0.1, 0.5], [0.9, 0.5]]), goals=np.array([[0.9, 0.5], [0.1, 0.5]]),
+                   radii=np.array([0.05, 0.05]), vmax=np.array([1.0, 1.0]),
+                   obstacle_centers=np.array([[0.5, 0.6]]), obstacle_radii=np.array([0.1]))
+    cond, _ = conditioning_from_scenario(scn)
+    x = cond.straight_line(16) + 0.05 * torch.randn(1, 2, 16, 2)
+    with torch.no_grad():
+        torch.testing.assert_close(new(x, 0.3, cond), old(x, 0.3, cond), rtol=0, atol=1e-6)
+        new.net.obstacle_mlp[0].weight.data[:, 3:].normal_(0.0, 0.5)
+        boxed = Conditioning(**{**cond.__dict__, "obstacles": cond.obstacles.clone()})
+        boxed.obstacles[0, 0, 3:6] = torch.tensor([1.0, 0.1, 0.05])
+        assert (new(x, 0.3, boxed) - new(x, 0.3, cond)).abs().max() > 1e-4

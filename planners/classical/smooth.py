@@ -16,6 +16,12 @@ every radius inflated by its margin (``pdmsim.margins``) and its total path leng
 above the plan it started from. ``rounds`` repeats smooth-then-project from the last kept
 plan, stopping at the first refused round; when the first round is refused the input plan
 is returned unchanged, with the reason.
+
+``shorten_rounds`` then goes on shortening from the kept plan: smooth-then-project rounds
+kept only when feasible and shorter by at least ``MIN_GAIN``; a refused round halves the
+passes (a gentler pull, which keeps the homotopy the stronger one lost) until one pass is
+refused. The projection minimises the distance to the smoothed plan while it keeps every
+constraint, so each kept round is a projected step down the path length.
 """
 from __future__ import annotations
 
@@ -33,6 +39,8 @@ DEFAULT_PASSES = 4
 DEFAULT_WEIGHT = 0.5
 DEFAULT_ROUNDS = 3
 DEFAULT_TIME_LIMIT = 10.0  # seconds for the projection of one plan
+DEFAULT_SHORTEN_ROUNDS = 8
+MIN_GAIN = 1e-4  # relative length gain a shortening round must bring
 
 
 @dataclass
@@ -67,11 +75,13 @@ def time_smooth(X: np.ndarray, passes: int = DEFAULT_PASSES, weight: float = DEF
 
 def smooth_plan(scn: Scenario, X: np.ndarray, *, passes: int = DEFAULT_PASSES,
                 weight: float = DEFAULT_WEIGHT, rounds: int = DEFAULT_ROUNDS,
-                margin: float | None = None, time_limit: float = DEFAULT_TIME_LIMIT) -> SmoothResult:
+                margin: float | None = None, time_limit: float = DEFAULT_TIME_LIMIT,
+                shorten_rounds: int = DEFAULT_SHORTEN_ROUNDS) -> SmoothResult:
     """Smooth and re-project the feasible plan X (N, H, 2) [m] of ``scn`` (module docstring).
 
     ``margin`` [m] as ``pdmsim.margins.resolve_margins`` (None: the tracker's bound), used by
-    the projection and by the check; ``time_limit`` [s] bounds each round's projection.
+    the projection and by the check; ``time_limit`` [s] bounds each round's projection;
+    ``shorten_rounds``: the most shortening rounds after the smoothing (0: none).
     """
     from planners.projection import project
 
@@ -79,17 +89,29 @@ def smooth_plan(scn: Scenario, X: np.ndarray, *, passes: int = DEFAULT_PASSES,
     X = np.asarray(X, dtype=float)
     margins = resolve_margins(scn, margin)
     before = float(path_length(X))
-    best, best_len, kept, reason = X, before, 0, ""
-    for _ in range(int(rounds)):
-        res = project(scn, time_smooth(best, passes, weight), margin=margin, time_limit=time_limit)
+    def attempt(start, p):
+        res = project(scn, time_smooth(start, p, weight), margin=margin, time_limit=time_limit)
         Y = np.array(res.positions, dtype=float)
         Y[:, 0], Y[:, -1] = scn.starts, scn.goals
         if not check(scn, Y, margins=margins).feasible:
-            reason = "projection infeasible" if not res.feasible else "check failed"
-            break
-        length = float(path_length(Y))
-        if length > best_len:
-            reason = "longer"
+            return None, float("inf"), "projection infeasible" if not res.feasible else "check failed"
+        return Y, float(path_length(Y)), ""
+
+    best, best_len, kept, reason = X, before, 0, ""
+    for _ in range(int(rounds)):
+        Y, length, why = attempt(best, passes)
+        if Y is None or length > best_len:
+            reason = why or "longer"
             break
         best, best_len, kept = Y, length, kept + 1
+    if kept:
+        p = int(passes)
+        for _ in range(int(shorten_rounds)):
+            Y, length, _why = attempt(best, p)
+            if Y is not None and length < best_len * (1 - MIN_GAIN):
+                best, best_len, kept = Y, length, kept + 1
+            elif p > 1:
+                p //= 2
+            else:
+                break
     return SmoothResult(best, kept > 0, before, best_len, kept, reason, time.perf_counter() - t0)

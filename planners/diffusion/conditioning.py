@@ -5,10 +5,22 @@
 - ``starts``, ``goals``  (B, N, 2)
 - ``radii``, ``steps``   (B, N)     disc radius and step limit vmax*dt, both / scale
 - ``agent_mask``         (B, N)     bool, True for a real agent (False: padding)
-- ``obstacles``          (B, M, 3)  (cx, cy, rho) per cylinder; M may be 0
+- ``obstacles``          (B, M, TOKEN_DIM) one token per obstacle (layout below); M may be 0
 - ``obstacle_mask``      (B, M)     bool, True for a real obstacle
 
 Padded entries hold finite values (zeros) so that no NaN reaches the network.
+
+Obstacle token layout (``TOKEN_FIELDS``; unit coordinates, a field unused by a kind is 0):
+
+- 0-2 ``cx, cy, rho``: centre and radius of the disc that bounds the obstacle (a cylinder's
+  own; what the nearest-obstacle input channels measure clearance to);
+- 3-7 ``box, hw, hh, cos2a, sin2a``: a box (flag 1) of half-width hw and half-height hh about
+  the centre, rotated by a (doubled, as a rectangle is the same at a + pi);
+- 8 ``moving``: flag of a moving cylinder, and 9-24 its displacement from (cx, cy) at
+  ``MOVING_SAMPLES`` equally spaced times over the plan's horizon (dx0, dy0, dx1, dy1, ...).
+
+Cylinders fill 0-2 only, so a network whose token weights for fields 3-24 are zero computes
+what a network that saw (cx, cy, rho) alone did (``score_net.widen_token_weights``).
 """
 from __future__ import annotations
 
@@ -20,6 +32,11 @@ import torch
 from pdmsim.scenario import Scenario
 
 from .frame import Frame, frame_of
+
+MOVING_SAMPLES = 8
+TOKEN_FIELDS = ("cx", "cy", "rho", "box", "hw", "hh", "cos2a", "sin2a", "moving") + tuple(
+    f"d{axis}{k}" for k in range(MOVING_SAMPLES) for axis in "xy")
+TOKEN_DIM = len(TOKEN_FIELDS)
 
 
 @dataclass
@@ -57,7 +74,7 @@ def conditioning_from_arrays(frame: Frame, starts, goals, radii, vmax, dt, obsta
     dt [s], (M,2), (M,)."""
     f32 = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32)[None]  # noqa: E731
     n, m = len(starts), len(obstacle_radii)
-    obs = np.zeros((m, 3))
+    obs = np.zeros((m, TOKEN_DIM))
     if m:
         obs[:, :2] = frame.to_unit(np.asarray(obstacle_centers, float).reshape(m, 2))
         obs[:, 2] = frame.length_to_unit(np.asarray(obstacle_radii, float))

@@ -12,7 +12,8 @@ Every agent's trajectory goes through the same convolutions (agents are a batch 
 agents meet only in (a) self-attention across agents at each time step, with padded agents
 masked out, and (b) the nearest-neighbour input features below, which are computed from the
 set of other agents. There is no positional encoding over agents, so permuting the agents
-permutes the output (up to float rounding). Obstacles enter as a set of tokens (cx, cy, rho)
+permutes the output (up to float rounding). Obstacles enter as a set of tokens
+(``conditioning.TOKEN_FIELDS``: a bounding disc (cx, cy, rho), box and moving-cylinder fields)
 by cross-attention (plus a learned null token, so M = 0 works) and through nearest-obstacle
 input features; any N >= 1 and any M >= 0 are accepted. H must be a multiple of 4.
 
@@ -24,13 +25,13 @@ likewise (3 K_AGT), clearance = centre distance - both radii, clamped to [-1, 1]
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as Fn
 from torch import nn
 
-from .conditioning import Conditioning
+from .conditioning import TOKEN_DIM, Conditioning
 
 K_OBS = 4
 K_AGT = 2
@@ -46,6 +47,7 @@ class NetConfig:
     emb: int = 128  # noise-embedding width
     heads: int = 4
     groups: int = 8  # GroupNorm groups
+    token_dim: int = TOKEN_DIM  # obstacle token fields read (checkpoints before the layout: 3)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -56,6 +58,7 @@ class NetConfig:
     def from_dict(cls, d: dict) -> "NetConfig":
         d = dict(d)
         d["channels"] = tuple(d["channels"])
+        d.setdefault("token_dim", 3)  # written before the token layout: (cx, cy, rho) only
         return cls(**d)
 
 
@@ -175,7 +178,9 @@ class ScoreNet(nn.Module):
         c0, c1, c2 = config.channels
         e, g, nh = config.emb, config.groups, config.heads
         self.embed = FourierEmbedding(e)
-        self.obstacle_mlp = nn.Sequential(nn.Linear(3, c2), nn.SiLU(), nn.Linear(c2, c2))
+        if not 3 <= config.token_dim <= TOKEN_DIM:
+            raise ValueError(f"token_dim: must be 3-{TOKEN_DIM}, got {config.token_dim}")
+        self.obstacle_mlp = nn.Sequential(nn.Linear(config.token_dim, c2), nn.SiLU(), nn.Linear(c2, c2))
         self.null_token = nn.Parameter(torch.zeros(1, 1, c2))
         self.obstacle_proj1 = nn.Linear(c2, c1)
         self.inp = nn.Conv1d(N_INPUT, c0, 3, padding=1)
@@ -209,7 +214,10 @@ class ScoreNet(nn.Module):
                            geometry_features(x, cond)], dim=-1)
         z = feats.reshape(b * n, h, N_INPUT).transpose(1, 2)
         e = self.embed(c_noise)[:, None, :].expand(b, n, -1).reshape(b * n, -1)
-        tok = torch.cat([self.null_token.expand(b, 1, -1), self.obstacle_mlp(cond.obstacles)], dim=1)
+        fields = cond.obstacles[..., :self.config.token_dim]
+        if fields.shape[-1] < self.config.token_dim:
+            fields = Fn.pad(fields, (0, self.config.token_dim - fields.shape[-1]))
+        tok = torch.cat([self.null_token.expand(b, 1, -1), self.obstacle_mlp(fields)], dim=1)
         tok_pad = torch.cat([torch.zeros(b, 1, dtype=torch.bool, device=y.device), ~cond.obstacle_mask], dim=1)
         tok1 = self.obstacle_proj1(tok)
         mask = cond.agent_mask
@@ -224,3 +232,15 @@ class ScoreNet(nn.Module):
         u = self.up0(torch.cat([self.unpool0(u), h0], dim=1), e)
         out = self.out(Fn.silu(self.out_norm(u)))
         return out.transpose(1, 2).reshape(b, n, h, 2)
+
+
+def widen_token_weights(config: NetConfig, state_dict: dict) -> tuple[NetConfig, dict]:
+    """(config, weights) of a network that reads every ``TOKEN_DIM`` token field, from one
+    that read the first ``config.token_dim``: the new input columns of the token MLP are zero,
+    so the widened network's output equals the original's on every input."""
+    if config.token_dim >= TOKEN_DIM:
+        return config, state_dict
+    sd = dict(state_dict)
+    w = sd["net.obstacle_mlp.0.weight"]
+    sd["net.obstacle_mlp.0.weight"] = torch.cat([w, w.new_zeros(w.shape[0], TOKEN_DIM - w.shape[1])], dim=1)
+    return replace(config, token_dim=TOKEN_DIM), sd

@@ -22,6 +22,7 @@ the denoiser is close to the identity (c_skip -> 1), so they need few samples.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shlex
@@ -39,7 +40,7 @@ from .checkpoint import build_model, read_checkpoint, save_checkpoint
 from .conditioning import Conditioning
 from .data import Batcher, Item, deviation_std, load_training_set, make_batch, sha256, split, to_unit
 from .denoiser import Denoiser, ModelConfig
-from .score_net import NetConfig
+from .score_net import NetConfig, widen_token_weights
 
 P_STD = 1.4
 SIGMA_MIN = 0.002
@@ -161,7 +162,10 @@ def run_train(args) -> int:
             raise InputError(f"{args.resume}: --device: the run was trained on {saved['device']}; "
                              "resume it there (its random streams are the device's)")
     elif init is not None:
-        config = init["config"]  # sigma_data too: the preconditioning the weights were trained with
+        # sigma_data too: the preconditioning the weights were trained with; a start that read
+        # fewer obstacle token fields gets zero weights for the others (same outputs)
+        net, init["state_dict"] = widen_token_weights(init["config"].net, init["state_dict"])
+        config = dataclasses.replace(init["config"], net=net)
     else:
         try:
             channels = tuple(int(c) for c in args.channels.split(","))
