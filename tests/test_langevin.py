@@ -66,3 +66,28 @@ def test_seed_fixes_the_run_and_step_functions_see_every_level_then_the_final():
     levels = [lv for lv, _ in seen[: 4 * 3 + 1]]
     assert levels == [0] * 3 + [1] * 3 + [2] * 3 + [3] * 3 + [-1]
     assert seen[12][1] == pytest.approx(0.01)
+
+
+def test_settle_puts_dwells_on_the_endpoints_and_leaves_motion_alone():
+    from planners.diffusion.conditioning import conditioning_from_scenario
+    from planners.diffusion.settle import settle, turn_backs
+    from pdmsim.scenario import Scenario
+
+    scn = Scenario("rest", "test", np.array([[0.0, 0.0], [1.0, 1.0]]), 32, 0.1,
+                   np.array([[0.2, 0.2], [0.2, 0.8]]), np.array([[0.8, 0.2], [0.8, 0.8]]),
+                   np.full(2, 0.025), np.full(2, 0.5)).validate()
+    rng = np.random.default_rng(0)
+    P = scn.straight_line()
+    P[:, :24] = scn.starts[:, None] + (scn.goals - scn.starts)[:, None] * np.linspace(0, 1, 24)[None, :, None]
+    P[:, 24:] = scn.goals[:, None]  # arrives at waypoint 23, then dwells
+    P[:, 20:-1] += 0.001 * rng.standard_normal((2, 11, 2))  # the sampler's residual noise
+    P[1, 1:4] = scn.starts[1] + 0.001 * rng.standard_normal((3, 2))  # agent 1 dwells at its start
+    assert turn_backs(P, scn.goals).min() >= 3  # dithering at the goal
+    cond, frame = conditioning_from_scenario(scn)
+    x = torch.as_tensor(frame.to_unit(P), dtype=torch.float32)[None]
+    Q = frame.to_metres(settle(x, cond)[0].double().numpy())
+    assert turn_backs(Q, scn.goals).max() == 0 and turn_backs(Q, scn.starts).max() == 0
+    np.testing.assert_allclose(Q[:, 24:], np.broadcast_to(scn.goals[:, None], (2, 8, 2)), atol=1e-6)
+    np.testing.assert_allclose(Q[1, :4], np.broadcast_to(scn.starts[1], (4, 2)), atol=1e-6)
+    # waypoints in motion (farther than eps from both endpoints) are untouched
+    np.testing.assert_allclose(Q[:, 4:20], P[:, 4:20], atol=1e-6)

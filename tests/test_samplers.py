@@ -124,10 +124,31 @@ def test_penalty_terms_are_the_referees_violations_squared(case):
     terms = Penalty.of(scn, frame, dtype=torch.float64).terms(torch.as_tensor(frame.to_unit(P))[None])
     amounts = violation_amounts(scn, P, margins=resolve_margins(scn))
     for term, kind in (("agent_agent", "agent_agent"), ("agent_obstacle", "agent_obstacle"),
-                       ("speed", "velocity"), ("workspace", "workspace")):
-        expected = float((np.maximum(amounts[kind], 0.0) ** 2).sum())
+                       ("speed", "velocity"), ("workspace", "workspace"), ("acceleration", "acceleration")):
+        expected = float((np.maximum(amounts.get(kind, np.zeros(0)), 0.0) ** 2).sum())  # no amax: none
         assert float(terms[term][0]) * frame.scale**2 == pytest.approx(expected, rel=1e-9, abs=1e-15)
     assert float(terms["agent_agent"][0]) > 0 and float(terms["speed"][0]) > 0
+    assert (float(terms["acceleration"][0]) > 0) == scn.has_amax.any()
+
+
+def test_penalty_sees_what_happens_between_waypoints():
+    # A step that jumps over a cylinder and two agents that swap places within one step: no
+    # waypoint violates anything, the referee's continuous check does, and so does the penalty.
+    scn = Scenario("tunnel", "test", np.array([[0.0, 0.0], [1.0, 1.0]]), 3, 0.1,
+                   np.array([[0.3, 0.5], [0.3, 0.8]]), np.array([[0.7, 0.5], [0.7, 0.8]]),
+                   np.full(2, 0.02), np.full(2, 3.0), np.array([[0.5, 0.5]]), np.array([0.05])).validate()
+    P = np.array([[[0.3, 0.5], [0.7, 0.5], [0.7, 0.5]],
+                  [[0.3, 0.8], [0.3, 0.8], [0.7, 0.8]]])
+    rep = check(scn, P, margins=0.0)
+    assert rep.violations["agent_obstacle"] == 0 and rep.continuous_collisions >= 1 and not rep.feasible
+    frame = frame_of(scn)
+    terms = Penalty.of(scn, frame, margin=0.0, dtype=torch.float64).terms(torch.as_tensor(frame.to_unit(P))[None])
+    assert float(terms["agent_obstacle"][0]) == 0 and float(terms["agent_obstacle_between"][0]) > 0
+    swap = np.array([[[0.3, 0.5], [0.6, 0.5], [0.7, 0.5]],
+                     [[0.6, 0.52], [0.3, 0.52], [0.7, 0.8]]])  # agents cross within step 0 -> 1
+    # (not a valid plan of the scenario: only the pair term is read)
+    t = Penalty.of(scn, frame, margin=0.0, dtype=torch.float64).terms(torch.as_tensor(frame.to_unit(swap))[None])
+    assert float(t["agent_agent"][0]) == 0 and float(t["agent_agent_between"][0]) > 0
 
 
 def test_penalty_margins_follow_the_plans_horizon():

@@ -35,6 +35,7 @@ from planners.projection.api import FALLBACK_STARTS, METHODS as PROJECTION_METHO
 from .conditioning import conditioning_from_scenario, resample_time
 from .guidance import Penalty
 from .langevin import Schedule, annealed_langevin, noise_levels
+from .settle import Settle
 from .steps import Guidance, PinEndpoints, Projection, TimeLimitReached
 
 METHODS = ("pdm", "dm", "gdm")
@@ -164,7 +165,7 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     def penalty() -> Penalty:  # GDM's penalty, on plans at the model's horizon
         return Penalty.of(scn, frame, device=opt.device, buffer=opt.guidance_buffer, horizon=H)
 
-    steps = [PinEndpoints(cond)]
+    steps = [PinEndpoints(cond), Settle(cond)]  # Settle: dwells at the endpoints at rest (settle.py)
     guide = proj = None
     if method == "gdm":
         guide = Guidance(penalty(), opt.guidance_weight, opt.guidance_steps,
