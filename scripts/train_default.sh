@@ -1,27 +1,28 @@
 #!/bin/bash
 # How assets/checkpoints/pdm-default.pt is made: the exact commands (figures: docs/diffusion-model.md).
 #
-# 1. Data: nine pdmsim.dataset/1 files in $DATA (default data/train, ignored by git), built with
-#    `pdmsim dataset` (26 min on one core in all; the generators' robots have amax = 4 vmax), in this order:
-#      pdmsim dataset obstacle-dense:4    --count 2200 --seed 2001 --workers 1 -o $DATA/od4.npz  --summary $DATA/od4.json
-#      pdmsim dataset narrow-corridor:2   --count 700  --seed 2002 --workers 1 -o $DATA/nc2.npz  --summary $DATA/nc2.json
-#      pdmsim dataset narrow-corridor:4   --count 400  --seed 2003 --workers 1 -o $DATA/nc4.npz  --summary $DATA/nc4.json
-#      pdmsim dataset obstacle-dense:8    --count 300  --seed 2004 --workers 1 -o $DATA/od8.npz  --summary $DATA/od8.json
-#      pdmsim dataset circle-swap:8       --count 160  --seed 2005 --workers 1 -o $DATA/cs8.npz  --summary $DATA/cs8.json
-#      pdmsim dataset agent-dense:16      --count 150  --seed 2006 --workers 1 -o $DATA/ad16.npz --summary $DATA/ad16.json
-#      pdmsim dataset circle-swap:16      --count 50   --seed 2007 --workers 1 -o $DATA/cs16.npz --summary $DATA/cs16.json
-#      pdmsim dataset agent-dense:32      --count 40   --seed 2008 --workers 1 -o $DATA/ad32.npz --summary $DATA/ad32.json
-#      pdmsim dataset agent-dense:64      --count 12   --seed 2009 --workers 1 -o $DATA/ad64.npz --summary $DATA/ad64.json
-#    The checkpoint's meta lists the files it was trained on, with their sha256 (FILES below).
-# 2. Train (resumable run file in $RUN; rerun with --resume $RUN_FILE to continue after a stop).
-#    INIT=CKPT starts from that checkpoint's weights (--init): the shipped file is the first
-#    shipped model (48 min on velocity-limited data, its provenance in meta.init) trained on
-#    for MINUTES=65 more with INIT=<that file> and SEED=1 (the file: git show
-#    76c8e79:assets/checkpoints/pdm-default.pt > data/ckpt/pdm-default-v1.pt). Without INIT the run starts from scratch.
+# 1. Data: pdmsim.dataset/1 files in $DATA (default data/train, ignored by git), built with
+#    `pdmsim dataset ... --workers 1 -o $DATA/NAME.npz --summary $DATA/NAME.json` (figures: docs/dataset.md).
+#    The current fine-tuning set (22 Dec; od4 and nc4 with the code of e65ebc6, whose smoothing
+#    did not yet shorten: `git archive e65ebc6` to rebuild them bit for bit):
+#      od4:  obstacle-dense:4   --count 800 --seed 3001
+#      nc4:  narrow-corridor:4  --count 42  --seed 3002
+#      wd4:  wide:4             --count 449 --seed 3104 --time-limit 20
+#    `scripts/train_default.sh --data` builds them (about 40 min on one core).
+#    The set of the run before (18 Dec), in this order: od4 obstacle-dense:4 2200 / 2001,
+#    nc2 narrow-corridor:2 700 / 2002, nc4 narrow-corridor:4 400 / 2003, od8 obstacle-dense:8
+#    300 / 2004, cs8 circle-swap:8 160 / 2005, ad16 agent-dense:16 150 / 2006, cs16
+#    circle-swap:16 50 / 2007, ad32 agent-dense:32 40 / 2008, ad64 agent-dense:64 12 / 2009
+#    (count / seed); the checkpoint's meta (and meta.init) list every file with its sha256.
+# 2. Train (resumable run file in $RUN; rerun with RESUME=1 to continue after a stop, on the
+#    same DATA files). INIT=CKPT starts from that checkpoint's weights (--init; a checkpoint that
+#    read 3 obstacle-token fields gets zero weights for the others). The 22 Dec run:
+#    INIT=<the 18 Dec file: git show e65ebc6:assets/checkpoints/pdm-default.pt> SEED=2 MINUTES=72.
 # 3. Ship: re-write the run's EMA weights without the training state into assets/.
 #
-# Usage: [INIT=CKPT] [MINUTES=M] [SEED=S] scripts/train_default.sh [FILE...]
-#        (default FILEs: the files of step 1 that exist in $DATA)
+# Usage: scripts/train_default.sh --data                 (build step 1's files)
+#        [INIT=CKPT] [MINUTES=M] [SEED=S] [RESUME=1] scripts/train_default.sh [FILE...]
+#        (default FILEs: od4 nc4 wd4 in $DATA)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/train}
@@ -31,13 +32,27 @@ SEED=${SEED:-0}
 INIT_ARGS=(); if [ -n "${INIT:-}" ]; then INIT_ARGS=(--init "$INIT"); fi
 PY=${PY:-.venv/bin/python}
 PDMSIM=${PDMSIM:-"env OMP_NUM_THREADS=1 nice -n 5 $PY -m pdmsim"}
+if [ "${1:-}" = "--data" ]; then
+  mkdir -p "$DATA"
+  build() { $PDMSIM dataset "$1" --count "$2" --seed "$3" --workers 1 ${4:+--time-limit $4} \
+      -o "$DATA/$5.npz" --summary "$DATA/$5.json" --force; }
+  build obstacle-dense:4 800 3001 "" od4
+  build narrow-corridor:4 42 3002 "" nc4
+  build wide:4 449 3104 20 wd4
+  exit 0
+fi
 if [ $# -gt 0 ]; then FILES=("$@"); else
-  FILES=(); for f in od4 nc2 nc4 od8 cs8 ad16 cs16 ad32 ad64; do [ -f "$DATA/$f.npz" ] && FILES+=("$DATA/$f.npz"); done
+  FILES=(); for f in od4 nc4 wd4; do [ -f "$DATA/$f.npz" ] && FILES+=("$DATA/$f.npz"); done
 fi
 mkdir -p "$RUN"
 # One thread: on the shared 2-core machine two threads were 10x slower per step under load.
-$PDMSIM train "${FILES[@]}" -o "$RUN/default-run.pt" "${INIT_ARGS[@]}" --steps 100000 --minutes "$MINUTES" \
-    --threads 1 --seed "$SEED" --eval-every 250 --save-every 250
+if [ -n "${RESUME:-}" ]; then
+  $PDMSIM train "${FILES[@]}" -o "$RUN/default-run.pt" --resume "$RUN/default-run.pt" --steps 100000 \
+      --minutes "$MINUTES" --threads 1
+else
+  $PDMSIM train "${FILES[@]}" -o "$RUN/default-run.pt" "${INIT_ARGS[@]}" --steps 100000 --minutes "$MINUTES" \
+      --threads 1 --seed "$SEED" --eval-every 250 --save-every 250
+fi
 STEPS=$($PY -c "import torch,sys; print(torch.load(sys.argv[1], weights_only=True)['meta']['steps'])" "$RUN/default-run.pt")
 $PDMSIM train "${FILES[@]}" -o assets/checkpoints/pdm-default.pt --resume "$RUN/default-run.pt" \
     --steps "$STEPS" --weights-only --threads 1 --no-progress

@@ -123,6 +123,24 @@ def test_init_starts_a_new_run_from_a_checkpoints_weights(datasets, tmp_path):
     assert any(not torch.equal(a["state_dict"][k], c["state_dict"][k]) for k in a["state_dict"])
 
 
+def test_init_optimizer_carries_a_runs_moments_to_new_data(datasets, tmp_path, capsys):
+    run, tuned = tmp_path / "run.pt", tmp_path / "tuned.pt"
+    assert _train(datasets, run, "--steps", "3") == 0
+    assert _train(datasets[:1], tuned, "--steps", "1", "--init", str(run), "--init-optimizer", "--lr", "0") == 0
+    a, b = read_checkpoint(run), read_checkpoint(tuned)
+    # the online weights are the run's (lr 0 keeps them), and so are Adam's moments, advanced one step
+    assert all(torch.equal(a["train_state"]["model"][k], b["train_state"]["model"][k]) for k in a["state_dict"])
+    sa, sb = a["train_state"]["optimizer"]["state"], b["train_state"]["optimizer"]["state"]
+    assert int(sb[0]["step"]) == int(sa[0]["step"]) + 1 and b["meta"]["init"]["optimizer"] is True
+    shipped_like = tmp_path / "w.pt"
+    assert _train(datasets, shipped_like, "--steps", "1", "--weights-only") == 0
+    capsys.readouterr()
+    assert _train(datasets, tuned, "--init", str(shipped_like), "--init-optimizer") == 2
+    assert _train(datasets, tuned, "--init-optimizer") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "training state" in err[0] and "--init" in err[1]
+
+
 def test_train_refuses_bad_input_with_one_line(datasets, tmp_path, capsys):
     out = tmp_path / "x.pt"
     assert _train(datasets, out, "--steps", "0") == 2

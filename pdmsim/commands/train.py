@@ -73,6 +73,10 @@ def add_arguments(p) -> None:
     p.add_argument("--init", default=None,
                    help="start a new run from this checkpoint's weights and model config (fine-tuning: "
                         "a fresh optimizer, warm-up and split; --horizon and --channels are the checkpoint's)")
+    p.add_argument("--init-optimizer", action="store_true",
+                   help="with --init of a run file (one with training state): also start from its online "
+                        "weights and optimizer moments, so a fine-tune on new data goes on where that run's "
+                        "optimizer was (the EMA starts from the file's EMA weights)")
     p.add_argument("--weights-only", action="store_true",
                    help="write no training state (a smaller file that cannot be resumed); with --resume "
                         "and --steps at or below its step, this only re-writes the checkpoint without "

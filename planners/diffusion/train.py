@@ -128,6 +128,22 @@ def _command_line() -> str | None:
     return None
 
 
+def _load_moments(opt: torch.optim.Optimizer, state: dict, path) -> None:
+    """The optimizer's state from another run, refused in one line unless every moment fits
+    its parameter (a run of another network shape)."""
+    params = [p for g in opt.param_groups for p in g["params"]]
+    saved = state.get("state", {})
+    for i, p in enumerate(params):
+        m = saved.get(i, {}).get("exp_avg")
+        if m is not None and tuple(m.shape) != tuple(p.shape):
+            raise InputError(f"{path}: --init-optimizer: its optimizer state does not fit this network "
+                             f"(parameter {i}: {tuple(m.shape)} against {tuple(p.shape)})")
+    try:
+        opt.load_state_dict(state)
+    except (ValueError, KeyError) as err:
+        raise InputError(f"{path}: --init-optimizer: unreadable optimizer state ({err})") from None
+
+
 def run_train(args) -> int:
     """The ``pdmsim train`` command; 0 when done, 130 when interrupted (state saved)."""
     steps = _positive_int(args.steps, "--steps")
@@ -149,6 +165,10 @@ def run_train(args) -> int:
         raise InputError("--init: a resumed run keeps its own start; give --resume or --init, not both")
     resume = read_checkpoint(args.resume) if args.resume else None
     init = read_checkpoint(args.init) if args.init else None
+    if args.init_optimizer and init is None:
+        raise InputError("--init-optimizer: give the run file to start from with --init")
+    if args.init_optimizer and "train_state" not in init:
+        raise InputError(f"{args.init}: --init-optimizer: holds no training state (written with --weights-only)")
     if resume is not None and "train_state" not in resume:
         raise InputError(f"{args.resume}: holds no training state (written with --weights-only)")
     if resume is not None:
@@ -206,6 +226,10 @@ def run_train(args) -> int:
         if init is not None:
             model.load_state_dict(build_model(args.init, config, init["state_dict"]).state_dict())
         ema.load_state_dict(model.state_dict())
+        if args.init_optimizer:
+            ts = init["train_state"]
+            model.load_state_dict(build_model(args.init, config, ts["model"]).state_dict())
+            _load_moments(opt, ts["optimizer"], args.init)
     ema.eval()
     for p in ema.parameters():
         p.requires_grad_(False)
@@ -218,7 +242,8 @@ def run_train(args) -> int:
     start = resume["meta"].get("init") if resume is not None else None
     if init is not None:
         start = {"path": str(args.init), "sha256": sha256(args.init), "steps": init["meta"].get("steps"),
-                 "datasets": init["meta"].get("datasets", []), "commands": init["meta"].get("commands")}
+                 "datasets": init["meta"].get("datasets", []), "commands": init["meta"].get("commands"),
+                 "optimizer": bool(args.init_optimizer), "init": init["meta"].get("init")}
     batcher = Batcher(train_items, args.agents_per_batch, rng)
     n_params = sum(p.numel() for p in model.parameters())
 
