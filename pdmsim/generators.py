@@ -230,7 +230,7 @@ def _circle_swap(rng, n, m):
 
 _BUILDERS = {"narrow-corridor": _narrow_corridor, "obstacle-dense": _obstacle_dense,
              "agent-dense": _agent_dense, "circle-swap": _circle_swap, **world_families.BUILDERS,
-             "wide": wide.build}
+             "wide": lambda rng, n, m: wide.build(rng, n, m, _random_agents)}
 
 
 # ---------------------------------------------------------------- helpers

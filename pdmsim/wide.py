@@ -36,11 +36,11 @@ def _log_uniform(rng, lo: float, hi: float) -> float:
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
 
-def build(rng: np.random.Generator, n: int | None, m: int | None):
+def build(rng: np.random.Generator, n: int | None, m: int | None, place_agents):
     """One draw of the family (module docstring): the parts of a ``Scenario`` or None when
-    the agents could not be placed (the caller redraws)."""
-    from .generators import _parts, _random_agents
-
+    the agents could not be placed (the caller redraws). ``place_agents(rng, workspace,
+    centers, radii_obstacles, radii, vmax, min_dist)`` is the generators' start/goal placement
+    (it returns the parts or None)."""
     big = _log_uniform(rng, 1.0, 4.0)
     small = big if rng.uniform() < 0.5 else big / rng.uniform(1.0, 2.0)
     w, h = (big, small) if rng.uniform() < 0.5 else (small, big)
@@ -74,5 +74,4 @@ def build(rng: np.random.Generator, n: int | None, m: int | None):
         oc = np.clip(oc, lo, hi)
     else:
         oc = rng.uniform(lo, hi, (k, 2)) if k else np.zeros((0, 2))
-    parts = _random_agents(rng, ws, oc, orad, radii, vmax, min_dist=0.3 * min(w, h))
-    return parts
+    return place_agents(rng, ws, oc, orad, radii, vmax, min_dist=0.3 * min(w, h))

@@ -11,8 +11,8 @@ checkpoint and case:
   error (sigma = 0.5 unit; seeded noise; lower is better; 1.33 for D(x) = x on obstacle-dense);
 - ``dm_entry``: share of DM's agents whose centre enters a cylinder at some waypoint;
 - ``pdm_ok``, ``pdm_len_pp`` (total PDM length over pp's, instances both solve),
-  ``pdm_sample`` (share of PDM plans without a fallback step: every projection certified from
-  a local start, so the first came from the sample), ``pdm_s`` (mean time per plan).
+  ``pdm_sample`` (share of feasible PDM plans with ``info.first_start == "sample"``: the first
+  projection certified from the model's own sample), ``pdm_s`` (mean time per plan).
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ from pdmsim.margins import resolve_margins  # noqa: E402
 from planners.classical.prioritized import plan_prioritized  # noqa: E402
 from planners.diffusion.checkpoint import load_checkpoint  # noqa: E402
 from planners.diffusion.conditioning import conditioning_from_scenario  # noqa: E402
-from planners.diffusion.sample import plan_diffusion  # noqa: E402
+from planners.diffusion.sample import SamplerOptions, plan_diffusion  # noqa: E402
 
 BASE_SEED = 7_000_000
 
@@ -56,10 +56,12 @@ def main() -> int:
     ap.add_argument("--cases", default="obstacle-dense:4,narrow-corridor:4,wide:4")
     ap.add_argument("--instances", type=int, default=3)
     ap.add_argument("--no-pdm", action="store_true")
+    ap.add_argument("--time-limit", type=float, default=None, help="PDM's time limit [s] (default: the sampler's)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     torch.set_num_threads(1)
     models = {c: load_checkpoint(c)[0] for c in a.checkpoints}
+    opt = SamplerOptions() if a.time_limit is None else SamplerOptions(time_limit=a.time_limit)
     rows = []
     for case in a.cases.split(","):
         fam, n = case.split(":")
@@ -82,12 +84,12 @@ def main() -> int:
                 if a.no_pdm:
                     continue
                 t0 = time.perf_counter()
-                out = plan_diffusion("pdm", scn, seed=0, model=model)
+                out = plan_diffusion("pdm", scn, seed=0, model=model, options=opt)
                 times.append(time.perf_counter() - t0)
                 good = out.trajectories is not None and check(scn, out.trajectories,
                                                               margins=resolve_margins(scn)).feasible
                 ok.append(good)
-                sample.append(good and not out.info.get("fallback", True))
+                sample.append(good and out.info.get("first_start") == "sample")
                 if good and X is not None:
                     lens.append(path_length(out.trajectories))
                     pp_lens.append(path_length(X))
