@@ -80,7 +80,8 @@ def segment_rect_min_sd(q0: np.ndarray, q1: np.ndarray, half: np.ndarray) -> np.
     a, b = half[..., 0], half[..., 1]
     x0, y0, dx, dy = q0[..., 0], q0[..., 1], d[..., 0], d[..., 1]
     cands = [np.zeros_like(x0), np.ones_like(x0)]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # a segment nearly parallel to a line gives huge or infinite candidates: clipped below
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for v0, dv, lim in ((x0, dx, a), (y0, dy, b)):
             for target in (-lim, 0.0 * lim, lim):  # crossing a side's line or the axis
                 cands.append((target - v0) / dv)
