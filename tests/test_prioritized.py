@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 
+from pdmsim.generators import generate
 from pdmsim.constraints import check, closest_approach
 from pdmsim.errors import InputError
 from pdmsim.scenario import Scenario
@@ -73,8 +74,7 @@ def test_random_plans_pass_check_with_margin(seed):
 
 @pytest.mark.parametrize("family", ["obstacle-dense", "narrow-corridor", "circle-swap"])
 def test_generated_families_pass_check(family):
-    generators = pytest.importorskip("pdmsim.generators")
-    scn = generators.generate(family, seed=3)
+    scn = generate(family, seed=3)
     res = plan_prioritized(scn, seed=3, time_limit=20)  # the tracker's margin
     assert res.solved, res.stats
 

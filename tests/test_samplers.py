@@ -260,17 +260,18 @@ def test_the_plan_of_projected_noise_is_not_the_models_own():
 
 
 def test_dm_violations_are_measured_and_reported():
+    # DM returns its sample as it is: on these circle swaps of 8 it collides, and the plan's
+    # record says so with the referee's own rate. A DM that projected, or hid a failed
+    # sample behind a feasible one, would report 0 here.
     shipped()
-    rates = []
     for seed in (920_011, 920_012):
         scn = generate("circle-swap", seed=seed, n_agents=8)
         out = plan("dm", scn, seed=0)
         assert out.trajectories is not None  # DM returns its sample, feasible or not
-        rep = referee(scn, out.trajectories)
-        assert out.info["violation_rate_with_margins"] == pytest.approx(rep.violation_rate)
-        assert (out.info["feasible_samples"] > 0) == rep.feasible
-        rates.append(rep.violation_rate)
-    assert all(np.isfinite(rates))
+        rep = check(scn, out.trajectories, margins=resolve_margins(scn))
+        assert not rep.feasible and rep.violation_rate > 0.1
+        assert out.info["violation_rate_with_margins"] == pytest.approx(rep.violation_rate, abs=1e-5)
+        assert out.info["feasible_samples"] == 0
 
 
 def test_gdm_ends_with_less_penalty_than_dm_from_the_same_noise():
