@@ -71,9 +71,8 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import atomic_path, check_output_path
-from .scenario import Scenario
+from .dataset_file import FORMAT, Instance, load_dataset, npz_arrays, save_npz  # noqa: F401  (the file's format)
 
-FORMAT = "pdmsim.dataset/1"
 DEFAULT_TIME_LIMIT = 30.0  # seconds per instance (the planner)
 MAX_TIME_LIMIT = 3600.0  # seconds per instance
 MAX_COUNT = 1_000_000  # instances per spec (about 12 h of obstacle-dense maps on 2 cores)
@@ -123,25 +122,6 @@ def parse_spec(text: str) -> Spec:
             raise InputError(f"spec {text!r}: {name}: expected an integer, got {value!r}") from None
     counts += [None] * (2 - len(counts))
     return Spec(parts[0], *counts)
-
-
-@dataclass
-class Instance:
-    """One kept instance: its scenario, the plan ``trajectories`` (N, H, 2) [m], and provenance.
-
-    ``length_before`` / ``length_after`` [m]: total path length of the planner's plan and of
-    ``trajectories``; ``smoothed``: ``trajectories`` is the smoothed plan.
-    """
-
-    scenario: Scenario
-    trajectories: np.ndarray
-    index: int
-    seed: int
-    stats: dict
-    spec: str = ""
-    length_before: float = float("nan")
-    length_after: float = float("nan")
-    smoothed: bool = False
 
 
 # ------------------------------------------------------------------ one instance
@@ -232,11 +212,15 @@ def _probe(spec: Spec, seed: int) -> None:
     from .generators import generate
 
     try:
-        generate(spec.family, seed=seed, n_agents=spec.n_agents, n_obstacles=spec.n_obstacles)
+        scn = generate(spec.family, seed=seed, n_agents=spec.n_agents, n_obstacles=spec.n_obstacles)
     except InputError as err:
         if str(err).split(":")[0] in ("n_agents", "n_obstacles", "seed"):
             raise InputError(f"spec {spec}: {err}") from None
-        # any other refusal (no solvable draw for this seed) is one failed instance, not bad input
+        return  # any other refusal (no solvable draw for this seed) is one failed instance, not bad input
+    # the file stores static cylinders only: a family of boxes or moving cylinders would lose them
+    if scn.n_boxes or scn.n_movers:
+        kind = "box" if scn.n_boxes else "moving"
+        raise InputError(f"spec {spec}: dataset files do not store {kind} obstacles yet")
 
 
 # ------------------------------------------------------------------ the build
@@ -336,7 +320,7 @@ def _write_new(first: Path, specs, seed, kept, passes) -> Path:
     try:
         # Written in place: the private temporary is published by a hard link, not a rename,
         # so it must not go through atomic_path (whose rename a running command defers).
-        _save_npz(tmp, _npz_arrays(specs, seed, kept, passes))
+        save_npz(tmp, npz_arrays(_normalise_specs(specs, None, None), seed, kept, passes))
         for n in range(1000):
             target = first if n == 0 else first.with_name(f"{first.stem}.{n}.npz")
             try:
@@ -393,100 +377,6 @@ def write_npz(out: str | Path, specs, base_seed: int, kept: list[dict], smooth_p
     """Write kept results atomically: dicts with scenario, trajectories, index, seed, stats
     and optionally spec, length_before, length_after, smoothed. ``specs``: the build's Specs
     (or one family name)."""
-    arr = _npz_arrays(specs, base_seed, kept, smooth_passes)
+    arr = npz_arrays(_normalise_specs(specs, None, None), base_seed, kept, smooth_passes)
     with atomic_path(out) as tmp:
-        _save_npz(tmp, arr)
-
-
-def _save_npz(path, arr: dict) -> None:
-    # A file object, not a name: np.savez would append ".npz" to a name without it.
-    with open(path, "wb") as fh:
-        np.savez_compressed(fh, **arr)
-
-
-def _npz_arrays(specs, base_seed: int, kept: list[dict], smooth_passes: int) -> dict:
-    """The npz's arrays (the table in the module docstring)."""
-    specs = _normalise_specs(specs, None, None)
-    K = len(kept)
-    scns = [r["scenario"] for r in kept]
-    nmax = max((s.n_agents for s in scns), default=0)
-    mmax = max((s.n_obstacles for s in scns), default=0)
-    hmax = max((s.horizon for s in scns), default=0)
-    f = lambda *shape: np.full(shape, np.nan)  # noqa: E731 - padded float arrays
-    arr = {
-        "trajectories": f(K, nmax, hmax, 2), "starts": f(K, nmax, 2), "goals": f(K, nmax, 2),
-        "radii": f(K, nmax), "vmax": f(K, nmax), "amax": f(K, nmax), "obstacle_centers": f(K, mmax, 2),
-        "obstacle_radii": f(K, mmax), "workspace": f(K, 2, 2), "dt": f(K),
-    }
-    for k, (r, s) in enumerate(zip(kept, scns)):
-        n, m, h = s.n_agents, s.n_obstacles, s.horizon
-        arr["trajectories"][k, :n, :h] = r["trajectories"]
-        arr["starts"][k, :n] = s.starts
-        arr["goals"][k, :n] = s.goals
-        arr["radii"][k, :n] = s.radii
-        arr["vmax"][k, :n] = s.vmax
-        arr["amax"][k, :n] = s.amax  # inf: no acceleration limit
-        arr["obstacle_centers"][k, :m] = s.obstacle_centers
-        arr["obstacle_radii"][k, :m] = s.obstacle_radii
-        arr["workspace"][k] = s.workspace
-        arr["dt"][k] = s.dt
-    ints = lambda vals: np.array(vals, dtype=np.int64).reshape(K)  # noqa: E731
-    floats = lambda vals: np.array(vals, dtype=float).reshape(K)  # noqa: E731
-    strs = lambda vals: np.array(vals, dtype=str).reshape(K)  # noqa: E731
-    lengths = [float(np.linalg.norm(np.diff(r["trajectories"], axis=1), axis=-1).sum()) for r in kept]
-    families = sorted({s.family for s in specs})
-    arr.update(
-        format=np.array(FORMAT), family=np.array(families[0] if len(families) == 1 else "mixed"),
-        base_seed=np.array(int(base_seed)),
-        index=ints([r["index"] for r in kept]), seed=ints([r["seed"] for r in kept]),
-        families=strs([s.family for s in scns]),
-        specs=strs([r.get("spec", s.family) for r, s in zip(kept, scns)]),
-        n_agents=ints([s.n_agents for s in scns]), n_obstacles=ints([s.n_obstacles for s in scns]),
-        horizon=ints([s.horizon for s in scns]),
-        time_s=floats([r["stats"].get("time_s", np.nan) for r in kept]),
-        restarts=ints([r["stats"].get("restarts", 0) for r in kept]),
-        expanded=ints([r["stats"].get("expanded", 0) for r in kept]),
-        stats_json=strs([json.dumps(r["stats"]) for r in kept]),
-        names=strs([s.name for s in scns]),
-        length_before=floats([r.get("length_before", L) for r, L in zip(kept, lengths)]),
-        length_after=floats(lengths),
-        smoothed=np.array([bool(r.get("smoothed", False)) for r in kept], dtype=bool).reshape(K),
-        smooth_passes=np.array(int(smooth_passes)),
-    )
-    return arr
-
-
-def load_dataset(path: str | Path) -> list[Instance]:
-    """Read a ``pdmsim.dataset/1`` file back into ``Instance`` objects (padding removed)."""
-    try:
-        z = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, ValueError):
-        raise InputError(f"{path}: not a readable npz file") from None
-    with z:
-        if "format" not in z.files or str(z["format"]) != FORMAT:
-            raise InputError(f"{path}: format: expected {FORMAT!r}")
-        d = {k: z[k] for k in z.files}
-    K = len(d["index"])
-    families = d.get("families", np.full(K, str(d["family"])))
-    out = []
-    for k in range(K):
-        n, m, h = int(d["n_agents"][k]), int(d["n_obstacles"][k]), int(d["horizon"][k])
-        scn = Scenario(
-            name=str(d["names"][k]), family=str(families[k]), workspace=d["workspace"][k].copy(),
-            horizon=h, dt=float(d["dt"][k]), starts=d["starts"][k, :n].copy(),
-            goals=d["goals"][k, :n].copy(), radii=d["radii"][k, :n].copy(),
-            vmax=d["vmax"][k, :n].copy(),
-            amax=d["amax"][k, :n].copy() if "amax" in d else None,
-            obstacle_centers=d["obstacle_centers"][k, :m].reshape(m, 2).copy(),
-            obstacle_radii=d["obstacle_radii"][k, :m].copy())
-        X = d["trajectories"][k, :n, :h].copy()
-        length = float(np.linalg.norm(np.diff(X, axis=1), axis=-1).sum())
-        out.append(Instance(
-            scn, X, int(d["index"][k]), int(d["seed"][k]), json.loads(str(d["stats_json"][k])),
-            spec=str(d["specs"][k]) if "specs" in d else scn.family,
-            length_before=float(d["length_before"][k]) if "length_before" in d else length,
-            length_after=float(d["length_after"][k]) if "length_after" in d else length,
-            smoothed=bool(d["smoothed"][k]) if "smoothed" in d else False))
-    return out
+        save_npz(tmp, arr)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pdmsim.dataset import load_dataset
+from pdmsim.dataset_file import load_dataset
 from pdmsim.errors import InputError
 
 from .augment import Sample, random_augment
