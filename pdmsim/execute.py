@@ -14,7 +14,7 @@ of the agents' actuator forces, a copy of the agent positions and, if MuJoCo rep
 contact, a copy of the contact geoms and distances. Everything else (events, clearances,
 tracking error) is computed afterwards from those records, vectorised.
 
-Definitions (``Execution.to_json``, DESIGN.md's ``simulate --json``):
+Definitions (``Execution.to_json``, ``simulate --json`` in docs/formats.md):
 
 - A geom pair *touches* at a step when MuJoCo's contact distance is below ``-TOUCH_TOL``
   (1e-6 m, the project's tolerance; a disc resting exactly on a wall reads 0, not contact).
@@ -136,7 +136,7 @@ class Execution:
         return float((self.max_force / self.force_limit).max(initial=0.0))
 
     def to_json(self) -> dict:
-        """DESIGN.md's ``simulate --json`` object (plus n_agents, wall time and two extras)."""
+        """The ``simulate --json`` object of docs/formats.md (plus n_agents, wall time and two extras)."""
         return {
             "contacts": int(self.contacts),
             "contact_steps": int(self.contact_steps),
