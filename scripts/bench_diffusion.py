@@ -53,6 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pdmsim.constraints import check  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
 from pdmsim.margins import resolve_margins  # noqa: E402
+from planners.diffusion.denoiser import ZeroScore  # noqa: E402
 from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion  # noqa: E402
 from planners.projection.api import FALLBACK_STARTS  # noqa: E402
 from planners.repair import repair  # noqa: E402
@@ -65,17 +66,6 @@ MODEL_FREE = ("pp", "line-proj", "zero-score")  # rows that do not depend on the
 TARGETS = {"obstacle-dense:4": 99, "narrow-corridor:4": 99, "circle-swap:8": 97, "circle-swap:16": 97,
            "agent-dense:16": 95, "agent-dense:32": 95, "agent-dense:64": 90}
 TIME_TARGETS = {4: 3.0, 16: 15.0, 32: 40.0, 64: 120.0}
-
-
-class ZeroScore(torch.nn.Module):
-    """D(x; sigma) = x: the score is zero, so the loop is noise and projections only."""
-
-    def __init__(self, like):
-        super().__init__()
-        self.horizon, self.sigma_min, self.sigma_max = like.horizon, like.sigma_min, like.sigma_max
-
-    def forward(self, x, sigma, cond):
-        return x
 
 
 def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> dict:

@@ -12,21 +12,10 @@ import torch
 from pdmsim.generators import generate
 from planners.classical.prioritized import plan_prioritized
 from planners.diffusion.conditioning import conditioning_from_scenario
-from planners.diffusion.denoiser import Denoiser
+from planners.diffusion.denoiser import Denoiser, ZeroScore
 from planners.diffusion.sample import load_model, plan_diffusion
 
 SEEDS = [7_400_000 + k for k in range(4)]
-
-
-class ZeroScore(torch.nn.Module):
-    """D(x; sigma) = x: a zero score (the loop is noise and pinning only)."""
-
-    def __init__(self, like):
-        super().__init__()
-        self.horizon, self.sigma_min, self.sigma_max = like.horizon, like.sigma_min, like.sigma_max
-
-    def forward(self, x, sigma, cond):
-        return x
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ from pdmsim.scenario import Scenario
 from pdmsim.scenario import save_scenario
 from planners.diffusion.checkpoint import DEFAULT_CHECKPOINT, save_checkpoint
 from planners.diffusion.conditioning import conditioning_from_scenario
-from planners.diffusion.denoiser import Denoiser, ModelConfig
+from planners.diffusion.denoiser import Denoiser, ModelConfig, ZeroScore
 from planners.diffusion.frame import frame_of
 from planners.diffusion.guidance import Penalty
 from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion
@@ -213,17 +213,6 @@ def test_cli_plan_with_a_checkpoint_file_and_its_options(tmp_path, capsys, tiny_
 
 def shipped():
     assert DEFAULT_CHECKPOINT.is_file(), f"{DEFAULT_CHECKPOINT}: the shipped checkpoint is missing"
-
-
-class ZeroScore(torch.nn.Module):
-    """D(x; sigma) = x: the score is zero, so the PDM loop is projected noise (a negative control)."""
-
-    def __init__(self, like):
-        super().__init__()
-        self.horizon, self.sigma_min, self.sigma_max = like.horizon, like.sigma_min, like.sigma_max
-
-    def forward(self, x, sigma, cond):
-        return x
 
 
 def _the_models_own_plan(scn, out) -> bool:

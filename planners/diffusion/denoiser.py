@@ -108,3 +108,16 @@ class Denoiser(nn.Module):
         err = (w * (d - x0) ** 2).sum(-1)[:, :, 1:-1]  # endpoints are pinned, no signal there
         mask = cond.agent_mask[:, :, None].to(err.dtype).expand_as(err)
         return (err * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+class ZeroScore(nn.Module):
+    """D(x; sigma) = x: a denoiser whose score is zero, so a sampling loop with it is noise,
+    pinning and projections only — the negative control for what the trained network adds.
+    Takes the horizon and noise range of the model ``like``."""
+
+    def __init__(self, like: Denoiser):
+        super().__init__()
+        self.horizon, self.sigma_min, self.sigma_max = like.horizon, like.sigma_min, like.sigma_max
+
+    def forward(self, x: torch.Tensor, sigma, cond: Conditioning) -> torch.Tensor:
+        return x
