@@ -113,10 +113,3 @@ def mover_positions(paths, t: np.ndarray) -> np.ndarray:
         out[:, m, 0] = np.interp(t, p[:, 0], p[:, 1])
         out[:, m, 1] = np.interp(t, p[:, 0], p[:, 2])
     return out
-
-
-def mover_bounds(paths) -> tuple[np.ndarray, np.ndarray]:
-    """((M, 2), (M, 2)) the lower and upper corners of each moving centre's whole path."""
-    lo = np.array([p[:, 1:].min(axis=0) for p in paths]).reshape(-1, 2)
-    hi = np.array([p[:, 1:].max(axis=0) for p in paths]).reshape(-1, 2)
-    return lo, hi
