@@ -23,13 +23,20 @@ Methods (one model, the same seed and sampler settings for every diffusion row):
   (D(x) = x: projected noise);
 - ``pp``: the prioritized planner (the training data's planner), the length reference.
 
-Columns: success %; mean violation rate % (the paper's metric, with the margins); total path
-length over the instances both solve, against pp's and against pdm's; mean and max time per
-plan; the mean split network / projection [s]; the share of plans with a fallback step
-(a projection whose result came from a re-routed or prioritized start); the share of plans
-whose first certified projection started from the model's own sample (``first_start ==
-sample``; for line-proj and dm-proj: the projection certified from its input); and for pdm,
-the median over instances of pdm's time over dm's.
+Columns: success % (feasible with the margins, continuous time included); mean violation rate
+% (the paper's metric, with the margins); total path length over the instances both solve,
+against pp's, against the projected straight line's (line-proj) and against pdm's; mean and
+max time per plan; the mean split network / projection [s]; the share of plans with a
+fallback step (a projection whose result came from a re-routed or prioritized start) and the
+mean number of such steps per plan (``info.fallback_steps``); the share of plans whose first
+certified projection started from the model's own sample (``first_start == sample``; for
+line-proj and dm-proj: the projection certified from its input); per agent, over every plan
+returned (feasible or not; ``pdmsim.plan_metrics``): the share whose centre enters a cylinder
+and whose disc touches one (for dm: the unprojected sample), the share whose path is longer
+than 1.3x its own shortest free path (loops), and the count of agents that turn back on
+themselves three or more times within 5 cm of an endpoint (dithering); and for pdm, the median
+over instances of pdm's time over dm's. Above each table: issue 22's targets for the case
+(time: the bound of the smallest agent count at or above the case's).
 
 ``--reuse OLD.json`` takes the rows of pp, line-proj and zero-score (which do not depend on the
 network's weights; zero-score uses only the checkpoint's noise range) from the --json file of
@@ -53,6 +60,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pdmsim.constraints import check  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
 from pdmsim.margins import resolve_margins  # noqa: E402
+from pdmsim.plan_metrics import cylinder_entry, dithering, loops, shortest_free_lengths  # noqa: E402
 from planners.diffusion.denoiser import ZeroScore  # noqa: E402
 from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion  # noqa: E402
 from planners.projection.api import FALLBACK_STARTS  # noqa: E402
@@ -63,16 +71,28 @@ CASES = ("obstacle-dense:4", "narrow-corridor:4", "circle-swap:8", "circle-swap:
          "agent-dense:32", "agent-dense:64")
 METHODS = ("pdm", "dm", "gdm", "pp", "line-proj", "dm-proj", "zero-score", "pdm-alm")
 MODEL_FREE = ("pp", "line-proj", "zero-score")  # rows that do not depend on the network's weights
-TARGETS = {"obstacle-dense:4": 99, "narrow-corridor:4": 99, "circle-swap:8": 97, "circle-swap:16": 97,
-           "agent-dense:16": 95, "agent-dense:32": 95, "agent-dense:64": 90}
-TIME_TARGETS = {4: 3.0, 16: 15.0, 32: 40.0, 64: 120.0}
+SUCCESS_TARGET = 99  # % feasible with the margins, continuous time included, on every family (issue 22)
+SAMPLE_TARGETS = {"narrow-corridor": 100, "circle-swap": 100}  # % first_start = sample; 90 elsewhere
+TIME_TARGETS = {4: 2.0, 9: 10.0, 64: 30.0}  # agents -> s per PDM plan (the smallest bound at or above N)
+LOOP_TARGET, ENTRY_TARGET = 5, 10  # % of agents looping (every family); % of DM agents entering (obstacle-dense)
+
+
+def measures(scn, P, shortest: np.ndarray) -> dict:
+    """Per-agent measures of a returned plan P (N, H, 2) [m], as counts over its agents
+    (``pdmsim.plan_metrics``): centres entering a cylinder, discs touching one, paths
+    looping (of the agents with a free path), agents dithering near an endpoint."""
+    entered, touched = cylinder_entry(scn, P)
+    return {"agents": scn.n_agents, "entered": int(entered.sum()), "touched": int(touched.sum()),
+            "loops": int(loops(scn, P, shortest).sum()), "loop_agents": int(np.isfinite(shortest).sum()),
+            "dither": int(dithering(scn, P).sum())}
 
 
 def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> dict:
-    """One plan: {ok, violation_rate, length, time_s, network_s, projection_s, fallback, sample_start}."""
+    """One plan: {ok, violation_rate, length, time_s, network_s, projection_s, fallback,
+    fallback_steps, sample_start} and the plan itself under "P" (None if none came back)."""
     t0 = time.perf_counter()
     net = proj_s = 0.0
-    fallback, sample_start = False, None
+    fallback, sample_start, fallback_steps = False, None, None
     if name in ("pdm", "dm", "gdm", "pdm-alm", "pdm-all", "pdm-p4", "pdm-g", "pdm-l1", "zero-score", "dm-proj"):
         method = "dm" if name == "dm-proj" else name if name in ("dm", "gdm") else "pdm"
         o = {"pdm-alm": replace(opt, projection="alm"), "pdm-all": replace(opt, projected_levels=None),
@@ -83,6 +103,7 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
         P = out.trajectories
         net, proj_s = out.info.get("network_time_s", 0.0), out.info.get("projection_time_s", 0.0)
         fallback = bool(out.info.get("fallback", False))
+        fallback_steps = out.info.get("fallback_steps")
         if "first_start" in out.info:
             sample_start = out.info["first_start"] == "sample"
         if name == "dm-proj":
@@ -90,13 +111,13 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
             res = repair(scn, P, method=opt.projection, time_limit=opt.time_limit)
             proj_s = time.perf_counter() - t1
             fallback = res.certificate.start in FALLBACK_STARTS
-            sample_start = res.feasible and not fallback
+            sample_start, fallback_steps = res.feasible and not fallback, int(fallback)
             P = res.positions if res.feasible else None
     elif name == "line-proj":
         res = repair(scn, scn.straight_line(), method=opt.projection, time_limit=opt.time_limit)
         proj_s = time.perf_counter() - t0
         fallback = res.certificate.start in FALLBACK_STARTS
-        sample_start = res.feasible and not fallback
+        sample_start, fallback_steps = res.feasible and not fallback, int(fallback)
         P = res.positions if res.feasible else None
     elif name == "pp":
         from planners.classical.prioritized import plan_prioritized
@@ -105,15 +126,13 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
         P = res.trajectories if res.solved else None
     else:
         raise SystemExit(f"unknown method {name}")
-    dt = time.perf_counter() - t0
+    row = {"time_s": time.perf_counter() - t0, "network_s": net, "projection_s": proj_s, "fallback": fallback,
+           "fallback_steps": fallback_steps, "sample_start": sample_start, "P": P}
     if P is None:
-        return {"ok": False, "violation_rate": None, "length": None, "raw_length": None, "time_s": dt,
-                "network_s": net, "projection_s": proj_s, "fallback": fallback, "sample_start": sample_start}
+        return {"ok": False, "violation_rate": None, "length": None, "raw_length": None, **row}
     rep = check(scn, P, margins=resolve_margins(scn))
     return {"ok": bool(rep.feasible), "violation_rate": rep.violation_rate,
-            "length": rep.path_length if rep.feasible else None, "raw_length": rep.path_length,
-            "time_s": dt, "network_s": net, "projection_s": proj_s, "fallback": fallback,
-            "sample_start": sample_start}
+            "length": rep.path_length if rep.feasible else None, "raw_length": rep.path_length, **row}
 
 
 def summarise(case: str, rows: dict) -> list[dict]:
@@ -138,13 +157,46 @@ def summarise(case: str, rows: dict) -> list[dict]:
              "time_mean": float(np.mean([r["time_s"] for r in rs])), "time_max": float(np.max([r["time_s"] for r in rs])),
              "network_s": float(np.mean([r["network_s"] for r in rs])),
              "projection_s": float(np.mean([r["projection_s"] for r in rs])),
-             "fallback_pct": 100.0 * np.mean([r["fallback"] for r in rs])}
+             "fallback_pct": 100.0 * np.mean([r["fallback"] for r in rs]),
+             "length_vs_line": common_len(m, "line-proj") if "line-proj" in rows else float("nan")}
+        steps = [r["fallback_steps"] for r in rs if r.get("fallback_steps") is not None]
+        d["fallback_steps"] = float(np.mean(steps)) if steps else float("nan")
+        got = [r for r in rs if "agents" in r]  # rows with a plan (and, from older --reuse files, measured)
+        agents, free = sum(r["agents"] for r in got), sum(r["loop_agents"] for r in got)
+        share = (lambda key, of: 100.0 * sum(r[key] for r in got) / of if of else float("nan"))
+        d.update(entered_pct=share("entered", agents), touched_pct=share("touched", agents),
+                 loops_pct=share("loops", free), dither_agents=sum(r["dither"] for r in got) if got else None,
+                 measured_agents=agents)
         ss = [r.get("sample_start") for r in rs if r.get("sample_start") is not None]
         d["sample_start_pct"] = 100.0 * np.mean(ss) if ss else float("nan")
         if m == "pdm" and "dm" in rows:
             d["pdm_over_dm_time"] = float(np.median([a["time_s"] / b["time_s"] for a, b in zip(rs, rows["dm"])]))
         out.append(d)
     return out
+
+
+def print_table(case: str, summary: list[dict]) -> None:
+    """The case's table (markdown) under a line of issue 22's targets for it."""
+    fam, n = case.split(":")
+    bound = min((t for k, t in TIME_TARGETS.items() if k >= int(n)), default=float("nan"))
+    print(f"\n{case} (targets: success >= {SUCCESS_TARGET} %; pdm: first start = sample >= "
+          f"{SAMPLE_TARGETS.get(fam, 90)} %, length / pp <= 1.00 and / line-proj < 1, loops <= {LOOP_TARGET} %, "
+          f"0 dithering agents, time <= {bound:g} s, pdm / dm time <= 3; dm entry <= {ENTRY_TARGET} % on "
+          "obstacle-dense)")
+    cols = [("method", "{method}"), ("n", "{n}"), ("success %", "{success_pct:.0f}"),
+            ("viol. rate %", "{violation_rate:.4g}"), ("length / pp", "{length_vs_pp:.3f}"),
+            ("any plan's length / pp", "{raw_length_vs_pp:.3f}"), ("length / line-proj", "{length_vs_line:.3f}"),
+            ("length / pdm", "{length_vs_pdm:.3f}"), ("time mean [s]", "{time_mean:.2f}"),
+            ("time max [s]", "{time_max:.2f}"), ("network [s]", "{network_s:.2f}"),
+            ("projection [s]", "{projection_s:.2f}"), ("fallback %", "{fallback_pct:.0f}"),
+            ("fallback steps", "{fallback_steps:.2f}"), ("first start = sample %", "{sample_start_pct:.0f}"),
+            ("entry %", "{entered_pct:.0f}"), ("touch %", "{touched_pct:.0f}"), ("loops %", "{loops_pct:.1f}"),
+            ("dithering agents", "{dither_agents}"), ("pdm / dm time", "{pdm_over_dm_time:.2f}")]
+    print("| " + " | ".join(c for c, _ in cols) + " |")
+    print("|" + "---|" * len(cols))
+    for d in summary:
+        d = {"pdm_over_dm_time": float("nan"), **d}
+        print("| " + " | ".join(f.format(**d) for _, f in cols) + " |", flush=True)
 
 
 def main(argv=None) -> int:
@@ -188,29 +240,21 @@ def main(argv=None) -> int:
         rows = {m: [] for m in methods}
         for i in range(a.instances):
             scn = generate(fam, seed=BASE_SEED + i, n_agents=int(n))
+            shortest = shortest_free_lengths(scn)
             for m in methods:
                 prev = old.get(case, {}).get(m, [])
                 if m in MODEL_FREE and i < len(prev):
                     rows[m].append(prev[i])
-                else:
-                    rows[m].append(run_method(m, scn, a.seed, opt, model, zero))
+                    continue
+                row = run_method(m, scn, a.seed, opt, model, zero)
+                P = row.pop("P")
+                rows[m].append(row if P is None else {**row, **measures(scn, P, shortest)})
             ok = " ".join(f"{m}:{'ok' if rows[m][-1]['ok'] else '--'}{rows[m][-1]['time_s']:.1f}s" for m in methods)
             print(f"  {case} #{i}: {ok}", flush=True)
         summary = summarise(case, rows)
         table += summary
         instances[case] = rows
-        bound = min((t for k, t in TIME_TARGETS.items() if k >= int(n)), default=float("nan"))
-        print(f"\n{case} (targets: success >= {TARGETS.get(case, '?')} %, pdm time <= {bound:g} s)")
-        print("| method | n | success % | viol. rate % | length / pp | any plan's length / pp | length / pdm "
-              "| time mean [s] | time max [s] | network [s] | projection [s] | fallback % | first start = sample % "
-              "| pdm / dm time |")
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for d in summary:
-            print(f"| {d['method']} | {d['n']} | {d['success_pct']:.0f} | {d['violation_rate']:.4g} | "
-                  f"{d['length_vs_pp']:.3f} | {d['raw_length_vs_pp']:.3f} | {d['length_vs_pdm']:.3f} | "
-                  f"{d['time_mean']:.2f} | {d['time_max']:.2f} | "
-                  f"{d['network_s']:.2f} | {d['projection_s']:.2f} | {d['fallback_pct']:.0f} | {d['sample_start_pct']:.0f} | "
-                  f"{d.get('pdm_over_dm_time', float('nan')):.2f} |", flush=True)
+        print_table(case, summary)
     print(f"\nwall time {time.perf_counter() - t_all:.0f} s")
     if a.json:
         Path(a.json).write_text(json.dumps({"options": str(opt), "checkpoint": path, "rows": table,

@@ -9,7 +9,9 @@ checkpoint and case:
 
 - ``denoise``: RMS error of D(x0 + sigma n; sigma) on pp's plans over the straight line's
   error (sigma = 0.5 unit; seeded noise; lower is better; 1.33 for D(x) = x on obstacle-dense);
-- ``dm_entry``: share of DM's agents whose centre enters a cylinder at some waypoint;
+- ``dm_entry``, ``dm_touch``: share of DM's agents whose centre enters a cylinder, and whose
+  disc touches one, on the unprojected sample's path (``pdmsim.plan_metrics.cylinder_entry``:
+  between waypoints too);
 - ``pdm_ok``, ``pdm_len_pp`` (total PDM length over pp's, instances both solve),
   ``pdm_sample`` (share of feasible PDM plans with ``info.first_start == "sample"``: the first
   projection certified from the model's own sample), ``pdm_s`` (mean time per plan).
@@ -30,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pdmsim.constraints import check, path_length  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
 from pdmsim.margins import resolve_margins  # noqa: E402
+from pdmsim.plan_metrics import cylinder_entry  # noqa: E402
 from planners.classical.prioritized import plan_prioritized  # noqa: E402
 from planners.diffusion.checkpoint import load_checkpoint  # noqa: E402
 from planners.diffusion.conditioning import conditioning_from_scenario  # noqa: E402
@@ -72,15 +75,15 @@ def main() -> int:
             inst.append((scn, res.trajectories if res.solved else None))
         for ck, model in models.items():
             num = den = 0.0
-            entered, ok, lens, pp_lens, sample, times = [], [], [], [], [], []
+            entered, touched, ok, lens, pp_lens, sample, times = [], [], [], [], [], [], []
             for scn, X in inst:
                 if X is not None:
                     e, l0 = denoise_ratio(model, scn, X)
                     num, den = num + e, den + l0
                 P = plan_diffusion("dm", scn, seed=0, model=model).trajectories
                 if scn.n_obstacles:
-                    inside = np.linalg.norm(P[:, :, None] - scn.obstacle_centers, axis=-1) < scn.obstacle_radii
-                    entered += list(inside.any(axis=(1, 2)))
+                    e, t = cylinder_entry(scn, P)
+                    entered, touched = entered + e.tolist(), touched + t.tolist()
                 if a.no_pdm:
                     continue
                 t0 = time.perf_counter()
@@ -94,7 +97,8 @@ def main() -> int:
                     lens.append(path_length(out.trajectories))
                     pp_lens.append(path_length(X))
             row = {"case": case, "checkpoint": ck, "denoise": (num / den) ** 0.5 if den else None,
-                   "dm_entry": float(np.mean(entered)) if entered else None}
+                   "dm_entry": float(np.mean(entered)) if entered else None,
+                   "dm_touch": float(np.mean(touched)) if touched else None}
             if not a.no_pdm:
                 row.update(pdm_ok=float(np.mean(ok)), pdm_len_pp=sum(lens) / sum(pp_lens) if lens else None,
                            pdm_sample=float(np.mean(sample)), pdm_s=float(np.mean(times)))

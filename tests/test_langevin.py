@@ -70,7 +70,8 @@ def test_seed_fixes_the_run_and_step_functions_see_every_level_then_the_final():
 
 def test_settle_puts_dwells_on_the_endpoints_and_leaves_motion_alone():
     from planners.diffusion.conditioning import conditioning_from_scenario
-    from planners.diffusion.settle import settle, turn_backs
+    from pdmsim.plan_metrics import turn_backs
+    from planners.diffusion.settle import settle
     from pdmsim.scenario import Scenario
 
     scn = Scenario("rest", "test", np.array([[0.0, 0.0], [1.0, 1.0]]), 32, 0.1,

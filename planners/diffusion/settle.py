@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from .conditioning import Conditioning
@@ -55,16 +54,3 @@ class Settle:
     def __call__(self, x: torch.Tensor, level: int, sigma: float) -> torch.Tensor:
         return settle(x, self.cond) if level < 0 else x
 
-
-def turn_backs(P: np.ndarray, endpoints: np.ndarray, radius: float = 0.05, move: float = 0.01) -> np.ndarray:
-    """(N,) how often each agent's path turns back on itself near ``endpoints`` (N, 2) [m]:
-    pairs of consecutive steps, both non-zero and shorter than ``move`` [m], more than 90
-    degrees apart, whose middle waypoint lies within ``radius`` [m] of the endpoint. P (N, H, 2)
-    [m]. (Issue 22's dithering count: three or more near a start or goal is dithering.)"""
-    P = np.asarray(P, float)
-    d = np.diff(P, axis=1)  # (N, H-1, 2)
-    length = np.linalg.norm(d, axis=-1)
-    small = (length > 1e-9) & (length < move)
-    near = np.linalg.norm(P[:, 1:-1] - np.asarray(endpoints, float)[:, None], axis=-1) <= radius
-    back = (d[:, :-1] * d[:, 1:]).sum(-1) < 0
-    return (small[:, :-1] & small[:, 1:] & back & near).sum(axis=1)
