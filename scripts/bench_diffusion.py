@@ -216,10 +216,13 @@ def main(argv=None) -> int:
     ap.add_argument("--pdm-guidance", type=float, default=None)
     ap.add_argument("--sigma-max", type=float, default=None)
     ap.add_argument("--projection", default=None)
+    ap.add_argument("--time-limit", type=float, default=None,
+                    help="hard stop of each diffusion plan and projection [s] (default: the sampler's); raise it on a "
+                         "loaded machine, where a plan stopped at the limit is the loop's last projection, not its end")
     ap.add_argument("--all-levels", action="store_true", help="project every level (Algorithm 1)")
     a = ap.parse_args(argv)
     over = {f: getattr(a, f) for f in ("samples", "levels", "steps_per_level", "projected_levels", "step_size",
-                                        "sigma_max", "projection", "pdm_guidance") if getattr(a, f) is not None}
+                                        "sigma_max", "projection", "pdm_guidance", "time_limit") if getattr(a, f) is not None}
     if a.all_levels:
         over["projected_levels"] = None
     opt = replace(SamplerOptions(checkpoint=a.checkpoint), **over).validated()
