@@ -285,3 +285,14 @@ def test_pdm_whose_first_projection_certifies_from_the_sample_says_so():
     assert referee(scn, out.trajectories).feasible and out.info["certificate"]["feasible"]
     assert out.info["first_start"] == "sample" and out.info["fallback_steps"] == 0
     assert sum(out.info["projection_starts"].values()) == out.info["projection_calls"]
+
+
+def test_device_auto_picks_cuda_only_where_torch_sees_it():
+    import torch
+
+    from planners.diffusion.sample import SamplerOptions
+
+    want = "cuda" if torch.cuda.is_available() else "cpu"
+    assert SamplerOptions().device == "auto"
+    assert SamplerOptions().validated().device == want
+    assert SamplerOptions(device="cpu").validated().device == "cpu"

@@ -58,7 +58,8 @@ def add_sampler_arguments(p) -> None:
         "pdm: project the steps of the last this many levels, or 'all' (Algorithm 1)")
     add("--sigma-max", "sigma_max", f"largest noise level, unit coordinates, at most {MAX_SIGMA:g}",
         type=common.float_in(0.0, MAX_SIGMA, "sigma max", open_lo=True))
-    add("--device", "device", "where the network runs", choices=("cpu", "cuda"))
+    add("--device", "device", "where the network runs: auto (a CUDA GPU when torch sees one, else the CPU), "
+        "cpu or cuda", choices=("auto", "cpu", "cuda"))
 
 
 def sampler_options(a) -> dict:

@@ -63,7 +63,8 @@ def add_arguments(p) -> None:
                    help="steps between resumable checkpoints (default: 500)")
     p.add_argument("--seed", type=common.seed, default=0,
                    help="seed of the split, the batches, the noise and the weights (default: 0)")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where to train (default: cpu)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="where to train (default: auto, a CUDA GPU when torch sees one, else the CPU)")
     p.add_argument("--threads", type=common.int_in(1, 1024, "threads"), default=1,
                    help="torch CPU threads (default: 1, the fastest setting measured on small "
                         "CPU machines; docs/diffusion-model.md)")

@@ -86,3 +86,10 @@ def load_checkpoint(path: str | Path = DEFAULT_CHECKPOINT, device="cpu") -> tupl
     meta["config"] = obj["config"].to_dict()
     meta["path"] = str(path)
     return model, meta
+
+
+def resolve_device(name: str) -> str:
+    """"auto" -> "cuda" when torch sees a GPU, else "cpu"; other names unchanged."""
+    if name != "auto":
+        return name
+    return "cuda" if torch.cuda.is_available() else "cpu"

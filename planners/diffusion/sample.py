@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import functools
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,7 @@ from pdmsim.scenario import Scenario
 from planners.outcome import PlanOutcome
 from planners.projection.api import FALLBACK_STARTS, METHODS as PROJECTION_METHODS
 
+from .checkpoint import resolve_device
 from .conditioning import conditioning_from_scenario, resample_time
 from .guidance import Penalty
 from .langevin import Schedule, annealed_langevin, noise_levels
@@ -39,7 +40,7 @@ from .settle import Settle
 from .steps import Guidance, PinEndpoints, Projection, TimeLimitReached
 
 METHODS = ("pdm", "dm", "gdm")
-DEVICES = ("cpu", "cuda")
+DEVICES = ("auto", "cpu", "cuda")
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ class SamplerOptions:
     step_size: float = 0.9
     projected_levels: int | None = 8
     sigma_max: float | None = None
-    device: str = "cpu"
+    device: str = "auto"  # auto: CUDA when torch sees a GPU, else the CPU
     guidance_weight: float = 0.2
     guidance_steps: int = 2
     guidance_final_steps: int = 20  # GDM: descent steps after the final denoising
@@ -94,7 +95,7 @@ class SamplerOptions:
         if self.sigma_max is not None and not self.sigma_max > 0:
             raise InputError(f"--sigma-max: expected a positive number, got {self.sigma_max!r}")
         if self.device not in DEVICES:
-            raise InputError(f"--device: expected cpu or cuda, got {self.device!r}")
+            raise InputError(f"--device: expected auto, cpu or cuda, got {self.device!r}")
         if self.device == "cuda" and not torch.cuda.is_available():
             raise InputError("--device cuda: no CUDA device is available to torch here; use --device cpu")
         if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
@@ -105,7 +106,8 @@ class SamplerOptions:
             raise InputError(f"local_outer: expected a positive integer, got {self.local_outer!r}")
         if not self.time_limit > 0:
             raise InputError(f"time_limit: expected a positive number of seconds, got {self.time_limit!r}")
-        return self
+        return replace(self, device=resolve_device(self.device)) if self.device == "auto" else self
+
 
 
 @functools.lru_cache(maxsize=4)

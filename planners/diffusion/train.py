@@ -36,7 +36,7 @@ import torch
 from pdmsim.errors import InputError
 from pdmsim.fileio import immediate_commits
 
-from .checkpoint import build_model, read_checkpoint, save_checkpoint
+from .checkpoint import build_model, read_checkpoint, resolve_device, save_checkpoint
 from .conditioning import Conditioning
 from .data import Batcher, Item, deviation_std, load_training_set, make_batch, sha256, split, to_unit
 from .denoiser import Denoiser, ModelConfig
@@ -61,6 +61,7 @@ def _positive_int(value, name: str) -> int:
 
 
 def _device(name: str) -> torch.device:
+    name = resolve_device(name)
     if name == "cuda" and not torch.cuda.is_available():
         raise InputError("--device cuda: torch sees no CUDA GPU on this machine; use --device cpu")
     return torch.device(name)
@@ -157,6 +158,7 @@ def run_train(args) -> int:
     if args.threads is not None:
         torch.set_num_threads(_positive_int(args.threads, "--threads"))
     device = _device(args.device)
+    args.device = device.type  # "auto" resolved: the run file records where it trained
     out = Path(args.out)
     # periodic and interrupted checkpoints (the command puts them beside an existing -o)
     progress_out = Path(getattr(args, "progress_out", None) or out)
