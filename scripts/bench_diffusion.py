@@ -34,7 +34,10 @@ line-proj and dm-proj: the projection certified from its input); per agent, over
 returned (feasible or not; ``pdmsim.plan_metrics``): the share whose centre enters a cylinder
 and whose disc touches one (for dm: the unprojected sample), the share whose path is longer
 than 1.3x its own shortest free path (loops), and the count of agents that turn back on
-themselves three or more times within 5 cm of an endpoint (dithering); and for pdm, the median
+themselves three or more times within 5 cm of an endpoint (dithering), and the count of agents
+with a start or goal closer to a wall, a cylinder or another agent's endpoint than the full
+margin allows (capped: the margins' endpoint ramp forbids them to wait there; a property of the
+instance, the same in every row); and for pdm, the median
 over instances of pdm's time over dm's. Above each table: issue 22's targets for the case
 (time: the bound of the smallest agent count at or above the case's).
 
@@ -59,7 +62,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pdmsim.constraints import check  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
-from pdmsim.margins import resolve_margins  # noqa: E402
+from pdmsim.margins import endpoint_clearances, resolve_margins, tracking_margins  # noqa: E402
 from pdmsim.plan_metrics import cylinder_entry, dithering, loops, shortest_free_lengths  # noqa: E402
 from planners.diffusion.denoiser import ZeroScore  # noqa: E402
 from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion  # noqa: E402
@@ -80,9 +83,12 @@ LOOP_TARGET, ENTRY_TARGET = 5, 10  # % of agents looping (every family); % of DM
 def measures(scn, P, shortest: np.ndarray) -> dict:
     """Per-agent measures of a returned plan P (N, H, 2) [m], as counts over its agents
     (``pdmsim.plan_metrics``): centres entering a cylinder, discs touching one, paths
-    looping (of the agents with a free path), agents dithering near an endpoint."""
+    looping (of the agents with a free path), agents dithering near an endpoint; and the
+    agents with an endpoint whose clearance is below the full margin (those the margins'
+    endpoint ramp forbids to wait there)."""
     entered, touched = cylinder_entry(scn, P)
-    return {"agents": scn.n_agents, "entered": int(entered.sum()), "touched": int(touched.sum()),
+    capped = (endpoint_clearances(scn) < tracking_margins(scn)[:, None]).any(axis=1)
+    return {"agents": scn.n_agents, "capped": int(capped.sum()), "entered": int(entered.sum()), "touched": int(touched.sum()),
             "loops": int(loops(scn, P, shortest).sum()), "loop_agents": int(np.isfinite(shortest).sum()),
             "dither": int(dithering(scn, P).sum())}
 
@@ -166,6 +172,7 @@ def summarise(case: str, rows: dict) -> list[dict]:
         share = (lambda key, of: 100.0 * sum(r[key] for r in got) / of if of else float("nan"))
         d.update(entered_pct=share("entered", agents), touched_pct=share("touched", agents),
                  loops_pct=share("loops", free), dither_agents=sum(r["dither"] for r in got) if got else None,
+                 capped_agents=sum(r.get("capped", 0) for r in got) if got else None,
                  measured_agents=agents)
         ss = [r.get("sample_start") for r in rs if r.get("sample_start") is not None]
         d["sample_start_pct"] = 100.0 * np.mean(ss) if ss else float("nan")
@@ -191,7 +198,7 @@ def print_table(case: str, summary: list[dict]) -> None:
             ("projection [s]", "{projection_s:.2f}"), ("fallback %", "{fallback_pct:.0f}"),
             ("fallback steps", "{fallback_steps:.2f}"), ("first start = sample %", "{sample_start_pct:.0f}"),
             ("entry %", "{entered_pct:.0f}"), ("touch %", "{touched_pct:.0f}"), ("loops %", "{loops_pct:.1f}"),
-            ("dithering agents", "{dither_agents}"), ("pdm / dm time", "{pdm_over_dm_time:.2f}")]
+            ("dithering agents", "{dither_agents}"), ("capped agents", "{capped_agents}"), ("pdm / dm time", "{pdm_over_dm_time:.2f}")]
     print("| " + " | ".join(c for c, _ in cols) + " |")
     print("|" + "---|" * len(cols))
     for d in summary:
