@@ -42,13 +42,16 @@ BASE_SEED = 7_000_000
 
 
 def denoise_ratio(model, scn, X, sigma=0.5, seed=0) -> tuple[float, float]:
-    """(squared error of D, squared error of the straight line), interior waypoints, unit."""
-    cond, frame = conditioning_from_scenario(scn)
+    """(squared error of D, squared error of the straight line), interior waypoints, unit; on
+    the model's device (the noise is drawn on the CPU, the same on every device)."""
+    dev = next(model.parameters()).device
+    cond, frame = conditioning_from_scenario(scn, device=dev)
     x0 = torch.as_tensor(frame.to_unit(X), dtype=torch.float32)[None]
     g = torch.Generator().manual_seed(seed)
-    x = x0 + sigma * torch.randn(x0.shape, generator=g)
+    x = (x0 + sigma * torch.randn(x0.shape, generator=g)).to(dev)
+    x0 = x0.to(dev)
     with torch.no_grad():
-        d = model(x, torch.tensor(sigma), cond)
+        d = model(x, torch.tensor(sigma, device=dev), cond)
     line = cond.straight_line(x0.shape[2])
     return float((d - x0)[:, :, 1:-1].square().sum()), float((line - x0)[:, :, 1:-1].square().sum())
 
