@@ -26,7 +26,6 @@ first point (times are >= 0, so it rests there from t = 0 until the first time).
 from __future__ import annotations
 
 import math
-import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,28 +35,23 @@ from .errors import InputError
 from .fileio import read_json, write_json_atomic
 from .geometry import mover_positions
 from .obstacle_kinds import endpoint_gaps, require_obstacle_kinds  # noqa: F401 (part of this API)
+from .scenario_fields import (MAX_ABS, MAX_NAME, MAX_PATH_POINTS, TOL, check_keys, check_text,  # noqa: F401
+                              number, obstacle, point, positive)
 
 FORMAT = "pdmsim.scenario/1"
-TOL = 1e-6  # metres; the same tolerance as the constraint check
 
 # Limits on every number, so that no later stage meets an overflow, an infinite size or an
-# array that cannot fit in memory (each message names the limit it enforces).
-MAX_ABS = 1e6            # |coordinate|, radius, vmax, dt [m, m/s, s]
+# array that cannot fit in memory (each message names the limit it enforces; the limits on
+# one value, MAX_ABS, MAX_NAME and MAX_PATH_POINTS, are in ``scenario_fields``).
 MIN_DT = 1e-4            # s
 MAX_HORIZON = 10_000     # waypoints
 MAX_AGENTS = 1_000
 MAX_OBSTACLES = 500       # the prioritized planner's roadmap takes about 3 s at 500 small cylinders
-MAX_NAME = 200           # characters of a name or family
 MAX_SCALE = 1e4          # workspace extent over the smallest radius, and over the smallest vmax*dt
-MAX_PATH_POINTS = 1_000  # points of one moving cylinder's path
 
 _TOP_KEYS = {"format", "name", "family", "workspace", "horizon", "dt", "agents", "obstacles"}
 _AGENT_KEYS = {"start", "goal", "radius", "vmax"}
 _AGENT_OPTIONAL = {"amax"}
-_OBSTACLE_KEYS = {"center", "radius"}
-_CYLINDER_OPTIONAL = {"shape", "path"}
-_BOX_KEYS = {"shape", "center", "size"}
-_BOX_OPTIONAL = {"angle"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -205,57 +199,6 @@ def save_scenario(scenario: Scenario, path: str | Path) -> None:
 # ---------------------------------------------------------------- validation
 
 
-def check_keys(obj, required: set, where: str, optional: set = frozenset()) -> None:
-    """Refuse a non-object, an unknown key or a missing required key, naming ``where``."""
-    if not isinstance(obj, dict):
-        raise InputError(f"{where}: expected an object")
-    unknown = sorted(set(obj) - required - optional)
-    if unknown:
-        raise InputError(f"{where}: unknown key {unknown[0]!r}")
-    missing = sorted(required - set(obj))
-    if missing:
-        raise InputError(f"{where}: missing key {missing[0]!r}")
-
-
-def check_text(x, where: str) -> str:
-    """A name: a string of at most MAX_NAME characters, none of them a control character
-    (newlines included) or a lone surrogate, so that it prints on one line and goes into
-    MuJoCo's XML as it is."""
-    if not isinstance(x, str):
-        raise InputError(f"{where}: expected a string")
-    if len(x) > MAX_NAME:
-        raise InputError(f"{where}: {len(x)} characters, more than the limit {MAX_NAME}")
-    bad = next((c for c in x if unicodedata.category(c) in ("Cc", "Cs")), None)
-    if bad is not None:
-        raise InputError(f"{where}: contains the control character {ascii(bad)}; names are one "
-                         "line of printable text")
-    return x
-
-
-def _number(x, where: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise InputError(f"{where}: expected a number, got {type(x).__name__}")
-    if isinstance(x, float) and not math.isfinite(x):
-        raise InputError(f"{where}: non-finite number {x}")
-    if not abs(x) <= MAX_ABS:  # before float(): an integer may be too large for one
-        shown = f"{x:.4g}" if isinstance(x, float) else f"an integer of {x.bit_length()} bits"
-        raise InputError(f"{where}: {shown} is outside the limit |x| <= {MAX_ABS:g}")
-    return float(x)
-
-
-def _positive(x, where: str) -> float:
-    v = _number(x, where)
-    if v <= 0:
-        raise InputError(f"{where}: must be positive, got {v:g}")
-    return v
-
-
-def _point(x, where: str) -> np.ndarray:
-    if not isinstance(x, (list, tuple)) or len(x) != 2:
-        raise InputError(f"{where}: expected [x, y]")
-    return np.array([_number(x[0], where), _number(x[1], where)])
-
-
 def _parse(d, src: str) -> Scenario:
     check_keys(d, _TOP_KEYS, src)
     if d["format"] != FORMAT:
@@ -265,7 +208,7 @@ def _parse(d, src: str) -> Scenario:
     ws = d["workspace"]
     if not isinstance(ws, list) or len(ws) != 2:
         raise InputError(f"{src}: workspace: expected [[xmin, ymin], [xmax, ymax]]")
-    workspace = np.stack([_point(ws[0], f"{src}: workspace"), _point(ws[1], f"{src}: workspace")])
+    workspace = np.stack([point(ws[0], f"{src}: workspace"), point(ws[1], f"{src}: workspace")])
     if np.any(workspace[1] <= workspace[0]):
         raise InputError(f"{src}: workspace: max corner must exceed min corner")
     h = d["horizon"]
@@ -273,7 +216,7 @@ def _parse(d, src: str) -> Scenario:
         raise InputError(f"{src}: horizon: expected an integer")
     if not 2 <= h <= MAX_HORIZON:
         raise InputError(f"{src}: horizon: must be between 2 and {MAX_HORIZON}, got {h}")
-    dt = _positive(d["dt"], f"{src}: dt")
+    dt = positive(d["dt"], f"{src}: dt")
     if dt < MIN_DT:
         raise InputError(f"{src}: dt: must be at least {MIN_DT:g} s, got {dt:g}")
 
@@ -285,18 +228,18 @@ def _parse(d, src: str) -> Scenario:
     for i, a in enumerate(d["agents"]):
         w = f"{src}: agent {i}"
         check_keys(a, _AGENT_KEYS, w, _AGENT_OPTIONAL)
-        starts.append(_point(a["start"], f"{w}: start"))
-        goals.append(_point(a["goal"], f"{w}: goal"))
-        radii.append(_positive(a["radius"], f"{w}: radius"))
-        vmax.append(_positive(a["vmax"], f"{w}: vmax"))
-        amax.append(_positive(a["amax"], f"{w}: amax") if "amax" in a else math.inf)
+        starts.append(point(a["start"], f"{w}: start"))
+        goals.append(point(a["goal"], f"{w}: goal"))
+        radii.append(positive(a["radius"], f"{w}: radius"))
+        vmax.append(positive(a["vmax"], f"{w}: vmax"))
+        amax.append(positive(a["amax"], f"{w}: amax") if "amax" in a else math.inf)
     if not isinstance(d["obstacles"], list):
         raise InputError(f"{src}: obstacles: expected a list")
     if len(d["obstacles"]) > MAX_OBSTACLES:
         raise InputError(f"{src}: obstacles: {len(d['obstacles'])} obstacles, more than the limit {MAX_OBSTACLES}")
     obs = {"cylinder": ([], []), "box": ([], []), "mover": ([], [], [])}  # ids, data (, paths)
     for k, o in enumerate(d["obstacles"]):
-        kind, data = _obstacle(o, f"{src}: obstacle {k}")
+        kind, data = obstacle(o, f"{src}: obstacle {k}")
         obs[kind][0].append(k)
         if kind == "mover":
             obs[kind][1].append(data[0])
@@ -315,52 +258,6 @@ def _parse(d, src: str) -> Scenario:
     )
     _check_geometry(scn, src)
     return scn
-
-
-def _obstacle(o, w: str):
-    """("cylinder", [x, y, r]), ("box", [cx, cy, w, h, angle]) or ("mover", (r, path (K, 3)))
-    of one obstacle object; ``w`` names it ("file: obstacle k") in every refusal."""
-    if not isinstance(o, dict):
-        raise InputError(f"{w}: expected an object")
-    shape = o.get("shape", "cylinder")
-    if shape not in ("cylinder", "box"):
-        raise InputError(f"{w}: shape: expected 'cylinder' or 'box', got {shape!r}")
-    if shape == "box":
-        check_keys(o, _BOX_KEYS, w, _BOX_OPTIONAL)
-        c = _point(o["center"], f"{w}: center")
-        size = o["size"]
-        if not isinstance(size, (list, tuple)) or len(size) != 2:
-            raise InputError(f"{w}: size: expected [w, h]")
-        wh = [_positive(v, f"{w}: size") for v in size]
-        angle = _number(o.get("angle", 0.0), f"{w}: angle")
-        return "box", [c[0], c[1], wh[0], wh[1], angle]
-    check_keys(o, _OBSTACLE_KEYS, w, _CYLINDER_OPTIONAL)
-    c = _point(o["center"], f"{w}: center")
-    r = _positive(o["radius"], f"{w}: radius")
-    if "path" not in o:
-        return "cylinder", [c[0], c[1], r]
-    path = o["path"]
-    if not isinstance(path, list) or not path:
-        raise InputError(f"{w}: path: expected a non-empty list of [t, x, y]")
-    if len(path) > MAX_PATH_POINTS:
-        raise InputError(f"{w}: path: {len(path)} points, more than the limit {MAX_PATH_POINTS}")
-    pts = []
-    for q, pt in enumerate(path):
-        if not isinstance(pt, (list, tuple)) or len(pt) != 3:
-            raise InputError(f"{w}: path: point {q}: expected [t, x, y]")
-        pts.append([_number(v, f"{w}: path: point {q}") for v in pt])
-    pts = np.array(pts)
-    if pts[0, 0] < 0:
-        raise InputError(f"{w}: path: point 0: time {pts[0, 0]:g} s is before the plan's start (t >= 0)")
-    back = np.flatnonzero(np.diff(pts[:, 0]) <= 0)
-    if back.size:
-        q = int(back[0]) + 1
-        raise InputError(f"{w}: path: point {q}: times must increase, got {pts[q, 0]:g} s after {pts[q - 1, 0]:g} s")
-    if np.linalg.norm(c - pts[0, 1:]) > TOL:
-        raise InputError(f"{w}: center: {c.tolist()} must equal the path's first point "
-                         f"{pts[0, 1:].tolist()} (where the cylinder starts)")
-    return "mover", (r, pts)
-
 
 def _check_scale(s: Scenario, src: str) -> None:
     """Refuse sizes whose ratio to the workspace no grid, roadmap or camera can resolve."""

@@ -23,7 +23,8 @@ by the referee's check (``certify_fn``). ``solve_newton`` also takes a batch as 
 block-diagonal problem (each sample with its own penalty and test, finished samples leaving
 it); ``api.project`` solves a batch's samples one by one, which is faster (docs/projection.md).
 ``solve_real_time`` is the cheap re-projection
-for a nearby target: the same rows, linearised once at the previous solution.
+for a nearby target: the same rows, linearised once at the previous solution. The rows
+themselves, with the keys their multipliers follow, are built in ``newton_rows.py``.
 """
 from __future__ import annotations
 
@@ -31,12 +32,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 import qdldl
 
 from .gram import Gram
-from .iterate import linearise
-from .problem import Problem, Rows
+from .newton_rows import _Multipliers, _Rows  # noqa: F401 - _Rows is part of this module's API
+from .problem import Problem
 
 DELTA_M = 2e-5  # metres: every row aims this far inside its bound
 RHO0 = 10.0  # penalty (dimensionless: phi's terms are all squared lengths, so any unit frame gives the same)
@@ -50,14 +50,10 @@ MU_STEP, MU_GROW, MU_SHRINK, MU_MAX = 0.5, 4.0, 0.5, 1e3  # the proximal weight'
 MAX_RESTARTS = 3  # after a stall: fresh multipliers and penalty, from where it stalled
 NEAR_ACTIVE = 0.5  # of the smallest radius: rows this close to active join the Hessian's pattern
 RHO_PROGRESS = 0.25  # the penalty grows unless the violation fell below this share of the last
-# An acceleration face enters the rows once the second difference reaches this share of its
-# offset (speed faces: ``problem.FACE_GAMMA``).
-ACCEL_GAMMA = 0.9
 # Acceleration rows join the Hessian's pattern within this share of their own offset of
 # their bound (other rows: NEAR_ACTIVE of the smallest radius, which is larger than the whole
 # acceleration disc at the generated scales and would put every acceleration face in it).
 ACCEL_NEAR = 0.5
-KINDS = 5  # row families in the keys: speed, box, agent pairs, obstacles, acceleration
 
 
 @dataclass
@@ -81,96 +77,6 @@ class NewtonStats:
     factor_time: float = 0.0
     converged: list = field(default_factory=list)
     reason: list = field(default_factory=list)
-
-
-def _one_sided(rows: Rows, key: np.ndarray, kind: int, delta: float):
-    """COO (row, col, val), constant c and key of the rows ``g = a . z + c <= 0`` of a
-    two-sided block ``lo <= A z <= hi``, each side tightened by ``delta``."""
-    out = []
-    for side, bound, sign in ((0, rows.hi, 1.0), (1, rows.lo, -1.0)):
-        fin = np.isfinite(bound)
-        if not np.any(fin):
-            continue
-        keep = fin[rows.row]
-        new_id = np.cumsum(fin) - 1
-        out.append((new_id[rows.row[keep]], rows.col[keep], sign * rows.val[keep],
-                    -sign * bound[fin] + delta, (key[fin] * 2 + side) * KINDS + kind))
-    return out
-
-
-def _rows_at(prob: Problem, Y: np.ndarray, delta: float, also: np.ndarray | None = None,
-             full: np.ndarray | None = None, full_a: np.ndarray | None = None):
-    """All linearised rows of one sample at Y (N, H, 2): COO parts and keys. ``also`` (N, H, 2):
-    a second plan whose steps choose speed and acceleration faces too; ``full`` (N, H-1) bool:
-    segments with every speed face (``Problem.speed_rows``), ``full_a`` (N_a, H) bool:
-    waypoints with every acceleration face (``Problem.accel_rows``)."""
-    N, H = prob.N, prob.H
-    speed = prob.speed_rows(Y, np.zeros((N, H - 1), bool) if full is None else full, also)
-    accel = prob.accel_rows(Y, full_a, also, gamma=ACCEL_GAMMA)
-    box = prob.box_rows(Y, np.zeros(prob.n_y, bool))  # coordinates near a wall only
-    lin = linearise(prob, Y, None, lambda e, h, i, j, kind: 0.0, delta)
-    ka = len(lin.h_a)
-    key_a = ((lin.e_a * (H - 1) + lin.h_a) * N + lin.i_a) * N + lin.j_a
-    key_o = ((lin.e_o * (H - 1) + lin.h_o) * N + lin.i_o) * max(prob.n_obs, 1) + lin.k_o
-    parts = _one_sided(speed, speed.key, 0, delta) + _one_sided(box, box.key, 1, delta)
-    if accel.n:
-        parts += _one_sided(accel, accel.key, 4, delta)
-    coll = _one_sided(lin.rows, np.concatenate([key_a, key_o]), 2, 0.0)
-    for r, c, v, const, key in coll:  # obstacle rows are kind 3
-        key = key + (np.arange(len(key)) >= ka)
-        parts.append((r, c, v, const, key))
-    return parts
-
-
-class _Rows:
-    """The rows of some samples at one linearisation: g = J y + c, y their free variables
-    stacked; keys are unique over the whole batch (``key * B + sample``)."""
-
-    def __init__(self, prob: Problem, Ys: np.ndarray, samples: np.ndarray, B: int, delta: float,
-                 also: np.ndarray | None = None, full: np.ndarray | None = None,
-                 full_a: np.ndarray | None = None):
-        rr, cc, vv, consts, keys, samp = [], [], [], [], [], []
-        n0 = 0
-        for pos, b in enumerate(samples):
-            parts = _rows_at(prob, Ys[pos], delta, None if also is None else also[pos],
-                             None if full is None else full[pos], None if full_a is None else full_a[pos])
-            for r, c, v, const, key in parts:
-                rr.append(r + n0), cc.append(c + pos * prob.n_y), vv.append(v)
-                consts.append(const), keys.append(key * B + b), samp.append(np.full(len(const), pos))
-                n0 += len(const)
-        cat = (lambda x, dt=float: np.concatenate(x) if x else np.zeros(0, dt))  # noqa: E731
-        rr = cat(rr, int)
-        has = np.bincount(rr, minlength=n0) > 0  # rows on fixed waypoints only are constants: drop them
-        renum = np.cumsum(has) - 1
-        self.J = sp.csr_matrix((cat(vv), (renum[rr], cat(cc, int))), shape=(int(has.sum()), len(samples) * prob.n_y))
-        self.c = cat(consts)[has]
-        self.key = cat(keys, np.int64)[has]
-        self.sample = cat(samp, int)[has]  # position in ``samples``
-        self.kind = (self.key // B) % KINDS  # row family (``_rows_at``): 4 = acceleration
-        self.JT = self.J.T.tocsr()  # for the gradients of every inner problem on these rows
-
-
-class _Multipliers:
-    """Multipliers of a batch by row key (rows come and go between linearisations)."""
-
-    def __init__(self, B: int):
-        self.B = B
-        self.keys = np.zeros(0, np.int64)
-        self.lams = np.zeros(0)
-
-    def get(self, keys: np.ndarray) -> np.ndarray:
-        if not len(self.keys):
-            return np.zeros(len(keys))
-        pos = np.clip(np.searchsorted(self.keys, keys), 0, len(self.keys) - 1)
-        return np.where(self.keys[pos] == keys, self.lams[pos], 0.0)
-
-    def put(self, samples: np.ndarray, keys: np.ndarray, lams: np.ndarray) -> None:
-        """Replace the multipliers of ``samples`` by (keys, lams)."""
-        keep = ~np.isin(self.keys % self.B, samples)
-        k = np.concatenate([self.keys[keep], keys])
-        v = np.concatenate([self.lams[keep], lams])
-        order = np.argsort(k)
-        self.keys, self.lams = k[order], v[order]
 
 
 def _exact_step(r0: np.ndarray, d: np.ndarray, wd: np.ndarray, z: np.ndarray, rho: np.ndarray,
