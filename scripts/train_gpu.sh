@@ -9,7 +9,9 @@
 # Usage: [OUT=DIR] [WORKERS=W] [BATCH=A] [EVAL_CASES=...] [EVAL_INSTANCES=K] [PY=python]
 #        scripts/train_gpu.sh [FACTOR [MINUTES]]            (defaults: FACTOR 10, MINUTES 8)
 #        SMOKE=1 scripts/train_gpu.sh                       (a few instances, 20 steps, CPU: the
-#                                                            script's own check, a minute or two)
+#                                                            script's own check, a few minutes)
+#        LIST_DATA=1 scripts/train_gpu.sh                   (print the parsed training set:
+#                                                            spec|count|seed|time limit|name)
 # Writes to $OUT (default out/gpu-run): pdm-gpu.pt (EMA weights, no training state), eval.json
 # (eval_checkpoint's rows, the shipped checkpoint first), data.json (each file's build
 # summary), train.log, eval.log, run.json (the settings, device, times). Working files (the
@@ -31,6 +33,13 @@ if [ -n "${SMOKE:-}" ]; then
   COUNT_OVERRIDE=3 STEPS=20 MINUTES=5 DEVICE=cpu
   EVAL_CASES=${SMOKE_CASES:-obstacle-dense:4} EVAL_INSTANCES=1
 fi
+# 1. Data: the families, counts, seeds and time limits of train_default.sh's `build` lines
+# (one list of the training set), counts times FACTOR; instance k of a seed is the same
+# whatever the count, so the default set is the first part of each file.
+mapfile -t SPECS < <(sed -n 's/^ *build \([a-z-]*:[0-9]*\) \([0-9]*\) \([0-9]*\) "\{0,1\}\([0-9]*\)"\{0,1\} \([a-z0-9]*\)$/\1|\2|\3|\4|\5/p' \
+    scripts/train_default.sh)
+[ ${#SPECS[@]} -gt 0 ] || { echo "train_gpu.sh: no 'build' lines found in scripts/train_default.sh" >&2; exit 2; }
+if [ "${LIST_DATA:-}" ]; then printf '%s\n' "${SPECS[@]}"; exit 0; fi  # the parsed training set, nothing built
 DEVICE=${DEVICE:-$($PY -c "import torch; print('cuda' if torch.cuda.is_available() else 'cpu')")}
 # A larger batch where there is a GPU: the step costs about the same, the gradient is less noisy.
 BATCH=${BATCH:-$([ "$DEVICE" = cuda ] && echo 1024 || echo 128)}
@@ -38,12 +47,6 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH}
 mkdir -p "$OUT" "$WORK"
 T0=$(date +%s)
 
-# 1. Data: the families, counts, seeds and time limits of train_default.sh's `build` lines
-# (one list of the training set), counts times FACTOR; instance k of a seed is the same
-# whatever the count, so the default set is the first part of each file.
-mapfile -t SPECS < <(sed -n 's/^ *build \([a-z-]*:[0-9]*\) \([0-9]*\) \([0-9]*\) "\{0,1\}\([0-9]*\)"\{0,1\} \([a-z0-9]*\)$/\1|\2|\3|\4|\5/p' \
-    scripts/train_default.sh)
-[ ${#SPECS[@]} -gt 0 ] || { echo "train_gpu.sh: no 'build' lines found in scripts/train_default.sh" >&2; exit 2; }
 FILES=()
 for line in "${SPECS[@]}"; do
   IFS="|" read -r spec count seed limit name <<<"$line"
