@@ -6,7 +6,7 @@
 # it trains on the CPU where torch sees no GPU. How to run it and what it writes:
 # docs/diffusion-model.md#one-gpu-run.
 #
-# Usage: [OUT=DIR] [WORKERS=W] [BATCH=A] [EVAL_CASES=...] [EVAL_INSTANCES=K] [PY=python]
+# Usage: [OUT=DIR] [WORK=DIR] [WORKERS=W] [BATCH=A] [EVAL_CASES=...] [EVAL_INSTANCES=K] [PY=python] [WHEELS=DIR]
 #        scripts/train_gpu.sh [FACTOR [MINUTES]]            (defaults: FACTOR 10, MINUTES 8)
 #        SMOKE=1 scripts/train_gpu.sh                       (a few instances, 20 steps, CPU: the
 #                                                            script's own check, a few minutes)
@@ -24,10 +24,17 @@ MINUTES=${2:-8}
 OUT=${OUT:-out/gpu-run}
 WORK=${WORK:-$OUT/work}
 if [ -z "${PY:-}" ]; then if [ -x .venv/bin/python ]; then PY=.venv/bin/python; else PY=python3; fi; fi
+# WHEELS=DIR: install the wheels there first (no index; for a machine without network whose
+# Python lacks a dependency of the run, e.g. qdldl, which the default projection needs)
+if [ -n "${WHEELS:-}" ]; then
+  $PY -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target /tmp/pdmsim-site "$WHEELS"/*.whl
+  export PYTHONPATH=/tmp/pdmsim-site${PYTHONPATH:+:$PYTHONPATH}
+fi
 WORKERS=${WORKERS:-$(nproc)}
 INIT=${INIT:-assets/checkpoints/pdm-default.pt}
 EVAL_CASES=${EVAL_CASES:-obstacle-dense:4,narrow-corridor:4,circle-swap:8,agent-dense:16,wide:4}
 EVAL_INSTANCES=${EVAL_INSTANCES:-8}
+EVAL_TIME_LIMIT=${EVAL_TIME_LIMIT:-300}  # PDM's hard stop per plan [s]: a stop, not a budget
 STEPS=${STEPS:-10000000}  # the minutes stop the run
 if [ -n "${SMOKE:-}" ]; then
   COUNT_OVERRIDE=3 STEPS=20 MINUTES=5 DEVICE=cpu
@@ -82,7 +89,7 @@ pids=()
 IFS=, read -ra CASES <<<"$EVAL_CASES"
 for c in "${CASES[@]}"; do
   OMP_NUM_THREADS=1 $PY scripts/eval_checkpoint.py "$INIT" "$OUT/pdm-gpu.pt" --cases "$c" \
-      --instances "$EVAL_INSTANCES" --json "$WORK/eval-${c//:/-}.json" > "$WORK/eval-${c//:/-}.log" 2>&1 &
+      --instances "$EVAL_INSTANCES" --time-limit "$EVAL_TIME_LIMIT" --json "$WORK/eval-${c//:/-}.json" > "$WORK/eval-${c//:/-}.log" 2>&1 &
   pids+=($!)
 done
 status=0
