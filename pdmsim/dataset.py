@@ -5,8 +5,8 @@ family and optionally its agent and obstacle counts, written ``FAMILY[:N[:M]]``)
 ``pdmsim.generators.generate``, solves each with ``planners.classical.prioritized`` in
 worker processes (all cores by default), smooths each solved plan while it stays feasible
 (``planners.classical.smooth``; ``smooth=False`` keeps the planner's lattice paths), and
-writes the solved ones to ``out``, one compressed npz (format ``pdmsim.dataset/1``, below),
-atomically. It returns a summary dict (attempted, solved, failures by reason, time, rate,
+writes the solved ones to ``out``, one compressed npz (format ``pdmsim.dataset/1``, or
+``pdmsim.dataset/2`` when an instance has boxes or moving cylinders; below), atomically. It returns a summary dict (attempted, solved, failures by reason, time, rate,
 path lengths before and after smoothing, per spec); writing it anywhere is the caller's job.
 
 Instance ``k`` of the build (numbered across the specs in order: spec ``j``'s instances are
@@ -29,7 +29,8 @@ padding is NaN, integer padding 0; ``n_agents``/``n_obstacles``/``horizon`` give
 ====================  ===================  =============================================
 key                   shape                meaning
 ====================  ===================  =============================================
-format, family        ()                   ``"pdmsim.dataset/1"``; the family, or
+format, family        ()                   ``"pdmsim.dataset/1"`` (``/2``: with the world
+                                           keys below); the family, or
                                            ``"mixed"`` when the build spans several
 base_seed             ()                   the ``seed`` given to ``build_dataset``
 index, seed           (K,) int64           instance number in the build, its seed
@@ -54,6 +55,21 @@ smooth_passes         ()  int              smoothing passes (0: smoothing was of
 
 The keys from ``families`` to ``smooth_passes`` (``families``, ``specs``, the lengths,
 ``smoothed``, ``smooth_passes``) are additions; ``load_dataset`` reads files without them.
+
+World keys, only in a ``pdmsim.dataset/2`` file (Bmax boxes, Vmax moving cylinders, Pmax path
+points, Amax = the most obstacles of all kinds in one instance; ``obstacle_centers`` /
+``obstacle_radii`` / ``n_obstacles`` stay the static cylinders):
+
+====================  ===================  =============================================
+n_boxes, n_movers     (K,) int64           boxes and moving cylinders per instance
+boxes                 (K, Bmax, 5)         ``[cx, cy, w, h, angle]`` [m, rad]
+mover_radii           (K, Vmax)            [m]
+mover_points          (K, Vmax) int64      points of each mover's path
+mover_paths           (K, Vmax, Pmax, 3)   ``[t, x, y]`` [s, m], piecewise linear
+obstacle_ids          (K, Amax) int64      each obstacle's index in the scenario file,
+                                           cylinders, then boxes, then movers
+                                           (``Scenario.obstacle_ids``)
+====================  ===================  =============================================
 """
 from __future__ import annotations
 
@@ -71,7 +87,7 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import atomic_path, check_output_path
-from .dataset_file import FORMAT, Instance, load_dataset, npz_arrays, save_npz  # noqa: F401  (the file's format)
+from .dataset_file import FORMAT, FORMAT_WORLDS, Instance, load_dataset, npz_arrays, save_npz  # noqa: F401  (the file's format)
 
 DEFAULT_TIME_LIMIT = 30.0  # seconds per instance (the planner)
 MAX_TIME_LIMIT = 3600.0  # seconds per instance
@@ -212,15 +228,11 @@ def _probe(spec: Spec, seed: int) -> None:
     from .generators import generate
 
     try:
-        scn = generate(spec.family, seed=seed, n_agents=spec.n_agents, n_obstacles=spec.n_obstacles)
+        generate(spec.family, seed=seed, n_agents=spec.n_agents, n_obstacles=spec.n_obstacles)
     except InputError as err:
         if str(err).split(":")[0] in ("n_agents", "n_obstacles", "seed"):
             raise InputError(f"spec {spec}: {err}") from None
         return  # any other refusal (no solvable draw for this seed) is one failed instance, not bad input
-    # the file stores static cylinders only: a family of boxes or moving cylinders would lose them
-    if scn.n_boxes or scn.n_movers:
-        kind = "box" if scn.n_boxes else "moving"
-        raise InputError(f"spec {spec}: dataset files do not store {kind} obstacles yet")
 
 
 # ------------------------------------------------------------------ the build
@@ -356,7 +368,8 @@ def _summary(specs, count, out, written, seed, results, kept, interrupted, worke
     families = sorted({s.family for s in specs})
     smooth_times = [r["smooth_time_s"] for r in kept if "smooth_time_s" in r]
     return {
-        "format": FORMAT, "family": families[0] if len(families) == 1 else "mixed",
+        "format": FORMAT_WORLDS if any(r["scenario"].n_boxes or r["scenario"].n_movers for r in kept)
+        else FORMAT, "family": families[0] if len(families) == 1 else "mixed",
         "specs": per_spec, "file": None if written is None else str(written),
         "output": str(out), "partial": bool(interrupted and written is not None),
         "base_seed": int(seed), "requested": int(count) * len(specs), "attempted": len(results),

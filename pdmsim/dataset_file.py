@@ -1,8 +1,12 @@
-"""The ``pdmsim.dataset/1`` file: ``Instance`` records, writing the arrays, reading them back.
+"""The dataset file: ``Instance`` records, writing the arrays, reading them back.
 
 The arrays and their padding are listed in ``pdmsim.dataset``'s docstring; a build writes
 them through ``pdmsim.dataset.write_npz`` (atomically), training reads them with
-``load_dataset``.
+``load_dataset``. A file whose instances are static cylinders only is ``pdmsim.dataset/1``
+(its keys as before boxes and moving cylinders existed); a file with a box or a moving
+cylinder in any instance is ``pdmsim.dataset/2``, which adds the ``WORLD_KEYS`` (so a reader
+that knows only ``/1`` refuses it instead of dropping its obstacles). ``load_dataset`` reads
+both.
 """
 from __future__ import annotations
 
@@ -16,6 +20,10 @@ from .errors import InputError
 from .scenario import Scenario
 
 FORMAT = "pdmsim.dataset/1"
+FORMAT_WORLDS = "pdmsim.dataset/2"  # FORMAT plus WORLD_KEYS: boxes and moving cylinders
+FORMATS = (FORMAT, FORMAT_WORLDS)
+WORLD_KEYS = ("n_boxes", "boxes", "n_movers", "mover_radii", "mover_points", "mover_paths",
+              "obstacle_ids")
 
 
 @dataclass
@@ -92,11 +100,39 @@ def npz_arrays(specs, base_seed: int, kept: list[dict], smooth_passes: int) -> d
         smoothed=np.array([bool(r.get("smoothed", False)) for r in kept], dtype=bool).reshape(K),
         smooth_passes=np.array(int(smooth_passes)),
     )
+    if any(s.n_boxes or s.n_movers for s in scns):
+        arr.update(world_arrays(scns))
+        arr["format"] = np.array(FORMAT_WORLDS)
+    return arr
+
+
+def world_arrays(scns) -> dict:
+    """The ``WORLD_KEYS`` arrays of scenarios ``scns`` (the table in ``pdmsim.dataset``)."""
+    K = len(scns)
+    bmax = max((s.n_boxes for s in scns), default=0)
+    vmax = max((s.n_movers for s in scns), default=0)
+    pmax = max((len(p) for s in scns for p in s.mover_paths), default=0)
+    amax = max((s.n_all_obstacles for s in scns), default=0)
+    arr = {"n_boxes": np.array([s.n_boxes for s in scns], dtype=np.int64).reshape(K),
+           "boxes": np.full((K, bmax, 5), np.nan),
+           "n_movers": np.array([s.n_movers for s in scns], dtype=np.int64).reshape(K),
+           "mover_radii": np.full((K, vmax), np.nan), "mover_points": np.zeros((K, vmax), np.int64),
+           "mover_paths": np.full((K, vmax, pmax, 3), np.nan),
+           "obstacle_ids": np.zeros((K, amax), np.int64)}
+    for k, s in enumerate(scns):
+        arr["boxes"][k, :s.n_boxes] = s.boxes
+        arr["mover_radii"][k, :s.n_movers] = s.mover_radii
+        for j, p in enumerate(s.mover_paths):
+            arr["mover_points"][k, j] = len(p)
+            arr["mover_paths"][k, j, :len(p)] = p
+        arr["obstacle_ids"][k, :s.n_all_obstacles] = s.obstacle_ids
     return arr
 
 
 def load_dataset(path: str | Path) -> list[Instance]:
-    """Read a ``pdmsim.dataset/1`` file back into ``Instance`` objects (padding removed)."""
+    """Read a ``pdmsim.dataset/1`` or ``/2`` file back into ``Instance`` objects (padding
+    removed). A field that cannot be read raises ``InputError`` naming the file, the
+    instance and the field."""
     try:
         z = np.load(path, allow_pickle=False)
     except FileNotFoundError:
@@ -104,9 +140,14 @@ def load_dataset(path: str | Path) -> list[Instance]:
     except (OSError, ValueError):
         raise InputError(f"{path}: not a readable npz file") from None
     with z:
-        if "format" not in z.files or str(z["format"]) != FORMAT:
-            raise InputError(f"{path}: format: expected {FORMAT!r}")
+        if "format" not in z.files or str(z["format"]) not in FORMATS:
+            raise InputError(f"{path}: format: expected {FORMAT!r} or {FORMAT_WORLDS!r}")
         d = {k: z[k] for k in z.files}
+    worlds = str(d["format"]) == FORMAT_WORLDS
+    if worlds:
+        missing = [k for k in WORLD_KEYS if k not in d]
+        if missing:
+            raise InputError(f"{path}: {missing[0]}: missing (a {FORMAT_WORLDS} file holds {', '.join(WORLD_KEYS)})")
     K = len(d["index"])
     families = d.get("families", np.full(K, str(d["family"])))
     out = []
@@ -119,7 +160,8 @@ def load_dataset(path: str | Path) -> list[Instance]:
             vmax=d["vmax"][k, :n].copy(),
             amax=d["amax"][k, :n].copy() if "amax" in d else None,
             obstacle_centers=d["obstacle_centers"][k, :m].reshape(m, 2).copy(),
-            obstacle_radii=d["obstacle_radii"][k, :m].copy())
+            obstacle_radii=d["obstacle_radii"][k, :m].copy(),
+            **(_world_fields(d, k, m, f"{path}: instance {int(d['index'][k])}") if worlds else {}))
         X = d["trajectories"][k, :n, :h].copy()
         length = float(np.linalg.norm(np.diff(X, axis=1), axis=-1).sum())
         out.append(Instance(
@@ -129,3 +171,33 @@ def load_dataset(path: str | Path) -> list[Instance]:
             length_after=float(d["length_after"][k]) if "length_after" in d else length,
             smoothed=bool(d["smoothed"][k]) if "smoothed" in d else False))
     return out
+
+
+def _world_fields(d: dict, k: int, m: int, where: str) -> dict:
+    """Instance ``k``'s boxes and moving cylinders as ``Scenario`` keyword arguments; a count
+    beyond its array, a non-finite or non-positive size, path times that do not increase, or
+    obstacle ids that do not number 0 .. M-1 once each raise ``InputError`` naming the field."""
+    nb, nv = int(d["n_boxes"][k]), int(d["n_movers"][k])
+    for name, n, arr in (("n_boxes", nb, d["boxes"]), ("n_movers", nv, d["mover_radii"])):
+        if not 0 <= n <= arr.shape[1]:
+            raise InputError(f"{where}: {name}: {n} is outside 0 .. {arr.shape[1]}")
+    boxes = d["boxes"][k, :nb].reshape(nb, 5).copy()
+    if not np.all(np.isfinite(boxes)) or np.any(boxes[:, 2:4] <= 0):
+        raise InputError(f"{where}: boxes: every box needs finite [cx, cy, w, h, angle] with w, h > 0")
+    radii = d["mover_radii"][k, :nv].copy()
+    if not np.all(np.isfinite(radii) & (radii > 0)):
+        raise InputError(f"{where}: mover_radii: every radius must be finite and > 0")
+    paths = []
+    for j in range(nv):
+        q = int(d["mover_points"][k, j])
+        p = d["mover_paths"][k, j, :q].reshape(q, 3).copy() if 1 <= q <= d["mover_paths"].shape[2] else None
+        if p is None or not np.all(np.isfinite(p)) or p[0, 0] < 0 or np.any(np.diff(p[:, 0]) <= 0):
+            raise InputError(f"{where}: mover_paths: mover {j}: expected 1 .. {d['mover_paths'].shape[2]} "
+                             f"finite [t, x, y] points, times >= 0 and increasing")
+        paths.append(p)
+    ids = d["obstacle_ids"][k, :m + nb + nv].astype(np.int64)
+    if len(ids) != m + nb + nv or not np.array_equal(np.sort(ids), np.arange(m + nb + nv)):
+        raise InputError(f"{where}: obstacle_ids: must number the instance's {m + nb + nv} obstacles "
+                         f"0 .. {m + nb + nv - 1} once each")
+    return dict(boxes=boxes, mover_radii=radii, mover_paths=tuple(paths), cylinder_ids=ids[:m],
+                box_ids=ids[m:m + nb], mover_ids=ids[m + nb:])

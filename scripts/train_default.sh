@@ -8,7 +8,12 @@
 #      od4:  obstacle-dense:4   --count 800 --seed 3001
 #      nc4:  narrow-corridor:4  --count 42  --seed 3002
 #      wd4:  wide:4             --count 449 --seed 3104 --time-limit 20
-#    `scripts/train_default.sh --data` builds them (about 40 min on one core).
+#    Boxes and moving cylinders (pdmsim.dataset/2 files; rates in docs/dataset.md, about
+#    75 min for the three on one loaded core):
+#      wh6:  warehouse          --count 300 --seed 3201
+#      rm4:  rooms              --count 200 --seed 3202
+#      cx6:  crossing           --count 120 --seed 3203
+#    `scripts/train_default.sh --data` builds all six (about 2 h on one core).
 #    The set of the run before (18 Dec), in this order: od4 obstacle-dense:4 2200 / 2001,
 #    nc2 narrow-corridor:2 700 / 2002, nc4 narrow-corridor:4 400 / 2003, od8 obstacle-dense:8
 #    300 / 2004, cs8 circle-swap:8 160 / 2005, ad16 agent-dense:16 150 / 2006, cs16
@@ -22,7 +27,7 @@
 #
 # Usage: scripts/train_default.sh --data                 (build step 1's files)
 #        [INIT=CKPT] [MINUTES=M] [SEED=S] [RESUME=1] scripts/train_default.sh [FILE...]
-#        (default FILEs: od4 nc4 wd4 in $DATA)
+#        (default FILEs: od4 nc4 wd4 wh6 rm4 cx6, those of them in $DATA)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/train}
@@ -39,10 +44,13 @@ if [ "${1:-}" = "--data" ]; then
   build obstacle-dense:4 800 3001 "" od4
   build narrow-corridor:4 42 3002 "" nc4
   build wide:4 449 3104 20 wd4
+  build warehouse 300 3201 "" wh6
+  build rooms 200 3202 "" rm4
+  build crossing 120 3203 "" cx6
   exit 0
 fi
 if [ $# -gt 0 ]; then FILES=("$@"); else
-  FILES=(); for f in od4 nc4 wd4; do [ -f "$DATA/$f.npz" ] && FILES+=("$DATA/$f.npz"); done
+  FILES=(); for f in od4 nc4 wd4 wh6 rm4 cx6; do [ -f "$DATA/$f.npz" ] && FILES+=("$DATA/$f.npz"); done
 fi
 mkdir -p "$RUN"
 # One thread: on the shared 2-core machine two threads were 10x slower per step under load.

@@ -320,12 +320,3 @@ def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(t
         assert check(scn, d.trajectories).feasible
     # No temporary files are left beside them.
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz", "d.partial.npz"]
-
-
-@pytest.mark.parametrize("family, kind", [("warehouse", "box"), ("crossing", "moving")])
-def test_families_the_file_cannot_store_are_refused_before_any_work(tmp_path, family, kind):
-    # the format holds static cylinders only: boxes or movers would be dropped silently
-    out = tmp_path / "d.npz"
-    with pytest.raises(InputError, match=f"spec {family}: dataset files do not store {kind} obstacles"):
-        build_dataset([family], 2, out, workers=1)
-    assert not out.exists()

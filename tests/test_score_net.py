@@ -146,3 +146,36 @@ def test_widened_token_weights_keep_the_outputs_and_new_fields_then_count():
         boxed = Conditioning(**{**cond.__dict__, "obstacles": cond.obstacles.clone()})
         boxed.obstacles[0, 0, 3:6] = torch.tensor([1.0, 0.1, 0.05])
         assert (new(x, 0.3, boxed) - new(x, 0.3, cond)).abs().max() > 1e-4
+
+
+def test_obstacle_features_measure_boxes_and_movers_as_they_are():
+    """The nearest-obstacle gaps: a box's signed distance (not its bounding disc) and a moving
+    cylinder's distance where it is at each waypoint's time; a cylinder's as before."""
+    from pdmsim.generators import generate
+    from pdmsim.geometry import box_signed_distance, mover_positions
+    from planners.diffusion.token_geometry import obstacle_offsets
+
+    for family in ("rooms", "crossing"):
+        scn = generate(family, seed=4)
+        cond, frame = conditioning_from_scenario(scn)
+        x = scn.straight_line()  # (N, H, 2) [m]
+        direction, gap = obstacle_offsets(torch.as_tensor(frame.to_unit(x), dtype=torch.float32)[None],
+                                          cond.obstacles)
+        gap = frame.length_to_metres(gap[0].double().numpy())  # (N, H, M) [m]
+        m, nb = scn.n_obstacles, scn.n_boxes
+        disc = np.linalg.norm(x[:, :, None] - scn.obstacle_centers, axis=-1) - scn.obstacle_radii
+        assert np.allclose(gap[..., :m], disc, atol=1e-5)
+        if nb:
+            sdf = box_signed_distance(x.reshape(-1, 2), scn.boxes).reshape(*x.shape[:2], nb)
+            assert np.allclose(gap[..., m:m + nb], sdf, atol=1e-5)
+        if scn.n_movers:
+            # exact at the token's sample times (waypoints 0, 3, ..., 63 of H = 64), within
+            # the linear interpolation's error between them (a turn: speed x 0.15 s)
+            t = np.arange(scn.horizon) * scn.dt
+            c = mover_positions(scn.mover_paths, t)  # (H, V, 2)
+            true = np.linalg.norm(x[:, :, None] - c[None], axis=-1) - scn.mover_radii
+            on = list(range(0, 64, 3))
+            assert np.allclose(gap[:, on, m + nb:], true[:, on], atol=1e-5)
+            assert np.abs(gap[..., m + nb:] - true).max() < 0.25 * 0.15 + 1e-6
+            assert np.abs(gap[..., m + nb:] - true).max() > 1e-4  # the mover does move
+        assert np.allclose(np.linalg.norm(direction[0].numpy(), axis=-1), 1.0, atol=1e-4)

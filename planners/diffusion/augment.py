@@ -6,13 +6,15 @@ square workspace maps onto itself), and when the agents are relabelled. So the t
 draws one of these maps per sample instead of storing 8 x N! copies.
 
 A ``Sample`` holds one instance as arrays: trajectories (N, H, 2), starts, goals (N, 2),
-radii, vmax (N,), obstacle_centers (M, 2), obstacle_radii (M,); units metres and m/s.
+radii, vmax (N,), obstacle_centers (M, 2), obstacle_radii (M,), boxes (B, 5) ``[cx, cy, w, h,
+angle]``, mover_radii (V,) and mover_paths (V arrays (K, 3) ``[t, x, y]``); units metres,
+seconds, radians. A symmetry moves every centre and path point and turns each box's axis.
 Element ``k`` of D4 is ``MATRICES[k]`` (2, 2): k = 0..3 rotate by k * 90 degrees
 counter-clockwise, k = 4..7 mirror x -> -x (about the centre) and then rotate by (k-4) * 90.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -36,16 +38,21 @@ class Sample:
     vmax: np.ndarray
     obstacle_centers: np.ndarray
     obstacle_radii: np.ndarray
+    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    mover_radii: np.ndarray = field(default_factory=lambda: np.zeros((0,)))
+    mover_paths: tuple = ()
 
     @classmethod
     def from_scenario(cls, scn: Scenario, trajectories: np.ndarray) -> "Sample":
         return cls(np.asarray(trajectories, float), scn.starts, scn.goals, scn.radii, scn.vmax,
-                   scn.obstacle_centers, scn.obstacle_radii)
+                   scn.obstacle_centers, scn.obstacle_radii, scn.boxes, scn.mover_radii, scn.mover_paths)
 
     def to_scenario(self, like: Scenario) -> Scenario:
-        """The scenario of this sample, with ``like``'s workspace, horizon, dt, name, family."""
+        """The scenario of this sample, with ``like``'s workspace, horizon, dt, name, family
+        and obstacle numbering."""
         return replace(like, starts=self.starts, goals=self.goals, radii=self.radii, vmax=self.vmax,
-                       obstacle_centers=self.obstacle_centers, obstacle_radii=self.obstacle_radii)
+                       obstacle_centers=self.obstacle_centers, obstacle_radii=self.obstacle_radii,
+                       boxes=self.boxes, mover_radii=self.mover_radii, mover_paths=self.mover_paths)
 
 
 def compose(a: int, b: int) -> int:
@@ -79,8 +86,14 @@ def apply_symmetry(s: Sample, k: int, workspace: np.ndarray = UNIT_SQUARE) -> Sa
     if not 0 <= int(k) < N_SYMMETRIES:
         raise InputError(f"augment: symmetry index must be 0..7, got {k}")
     t = lambda x: transform_points(x, int(k), workspace)  # noqa: E731
+    boxes = np.array(s.boxes, float).reshape(-1, 5)
+    if len(boxes):
+        axis = np.stack([np.cos(boxes[:, 4]), np.sin(boxes[:, 4])], 1) @ MATRICES[int(k)].T
+        boxes[:, :2] = t(boxes[:, :2])
+        boxes[:, 4] = np.arctan2(axis[:, 1], axis[:, 0])  # the w side's direction, turned
+    paths = tuple(np.concatenate([p[:, :1], t(p[:, 1:])], axis=1) for p in s.mover_paths)
     return replace(s, trajectories=t(s.trajectories), starts=t(s.starts), goals=t(s.goals),
-                   obstacle_centers=t(s.obstacle_centers).reshape(-1, 2))
+                   obstacle_centers=t(s.obstacle_centers).reshape(-1, 2), boxes=boxes, mover_paths=paths)
 
 
 def permute_agents(s: Sample, perm: np.ndarray) -> Sample:

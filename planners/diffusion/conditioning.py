@@ -13,14 +13,22 @@ Padded entries hold finite values (zeros) so that no NaN reaches the network.
 Obstacle token layout (``TOKEN_FIELDS``; unit coordinates, a field unused by a kind is 0):
 
 - 0-2 ``cx, cy, rho``: centre and radius of the disc that bounds the obstacle (a cylinder's
-  own; what the nearest-obstacle input channels measure clearance to);
+  own; a moving one's where it starts); the nearest-obstacle input channels measure a
+  cylinder's disc, a box's rectangle and a mover where it is (``token_geometry``);
 - 3-7 ``box, hw, hh, cos2a, sin2a``: a box (flag 1) of half-width hw and half-height hh about
   the centre, rotated by a (doubled, as a rectangle is the same at a + pi);
-- 8 ``moving``: flag of a moving cylinder, and 9-24 its displacement from (cx, cy) at
-  ``MOVING_SAMPLES`` equally spaced times over the plan's horizon (dx0, dy0, dx1, dy1, ...).
+- 8 ``moving``: flag of a moving cylinder, and 9-52 its displacement from (cx, cy) at
+  ``MOVING_SAMPLES`` equally spaced times over the plan's horizon (dx0, dy0, dx1, dy1, ...;
+  the first time is the plan's start and the last its end, so dx0 = dy0 = 0 and (cx, cy) is
+  where it starts).
 
-Cylinders fill 0-2 only, so a network whose token weights for fields 3-24 are zero computes
-what a network that saw (cx, cy, rho) alone did (``score_net.widen_token_weights``).
+Token order is the static cylinders, then the boxes, then the moving cylinders
+(``obstacle_tokens``); a box's rho is its half-diagonal.
+
+Cylinders fill 0-2 only, so a network whose token weights for fields 3-52 are zero computes
+what a network that saw (cx, cy, rho) alone did (``score_net.widen_token_weights``). A
+checkpoint trained on boxes or movers fixes this layout: from then on fields may only be
+appended (a checkpoint reads its first ``token_dim`` fields).
 """
 from __future__ import annotations
 
@@ -33,7 +41,7 @@ from pdmsim.scenario import Scenario
 
 from .frame import Frame, frame_of
 
-MOVING_SAMPLES = 8
+MOVING_SAMPLES = 22  # every third waypoint of a 64-waypoint plan
 TOKEN_FIELDS = ("cx", "cy", "rho", "box", "hw", "hh", "cos2a", "sin2a", "moving") + tuple(
     f"d{axis}{k}" for k in range(MOVING_SAMPLES) for axis in "xy")
 TOKEN_DIM = len(TOKEN_FIELDS)
@@ -68,16 +76,49 @@ class Conditioning:
         return self.starts[:, :, None, :] * (1 - s) + self.goals[:, :, None, :] * s
 
 
-def conditioning_from_arrays(frame: Frame, starts, goals, radii, vmax, dt, obstacle_centers,
-                             obstacle_radii) -> Conditioning:
-    """A batch-1 ``Conditioning`` from one instance's arrays in metres (N,2),(N,2),(N,),(N,),
-    dt [s], (M,2), (M,)."""
-    f32 = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32)[None]  # noqa: E731
-    n, m = len(starts), len(obstacle_radii)
-    obs = np.zeros((m, TOKEN_DIM))
+def obstacle_tokens(frame: Frame, obstacle_centers, obstacle_radii, boxes=(), mover_radii=(),
+                    mover_paths=(), duration: float = 0.0) -> np.ndarray:
+    """(M_all, TOKEN_DIM) tokens in unit coordinates: the static cylinders (M, 2), (M,), then
+    the boxes (B, 5) ``[cx, cy, w, h, angle]``, then the moving cylinders (radii (V,), paths V
+    arrays (K, 3) ``[t, x, y]``), all in metres and seconds. A mover's displacements are
+    sampled at ``MOVING_SAMPLES`` times ``k * duration / (MOVING_SAMPLES - 1)`` [s] (duration:
+    the plan's (H - 1) * dt)."""
+    from pdmsim.geometry import mover_positions
+
+    m = len(obstacle_radii)
+    boxes = np.asarray(boxes, float).reshape(-1, 5)
+    mover_radii = np.asarray(mover_radii, float).reshape(-1)
+    nb, nv = len(boxes), len(mover_radii)
+    tok = np.zeros((m + nb + nv, TOKEN_DIM))
     if m:
-        obs[:, :2] = frame.to_unit(np.asarray(obstacle_centers, float).reshape(m, 2))
-        obs[:, 2] = frame.length_to_unit(np.asarray(obstacle_radii, float))
+        tok[:m, :2] = frame.to_unit(np.asarray(obstacle_centers, float).reshape(m, 2))
+        tok[:m, 2] = frame.length_to_unit(np.asarray(obstacle_radii, float))
+    if nb:
+        b = tok[m:m + nb]
+        b[:, :2] = frame.to_unit(boxes[:, :2])
+        b[:, 2] = frame.length_to_unit(0.5 * np.hypot(boxes[:, 2], boxes[:, 3]))
+        b[:, 3] = 1.0
+        b[:, 4:6] = frame.length_to_unit(0.5 * boxes[:, 2:4])
+        b[:, 6], b[:, 7] = np.cos(2 * boxes[:, 4]), np.sin(2 * boxes[:, 4])
+    if nv:
+        v = tok[m + nb:]
+        t = np.linspace(0.0, float(duration), MOVING_SAMPLES)
+        pos = frame.to_unit(mover_positions(mover_paths, t))  # (S, V, 2)
+        v[:, :2] = pos[0]
+        v[:, 2] = frame.length_to_unit(mover_radii)
+        v[:, 8] = 1.0
+        v[:, 9:] = (pos - pos[:1]).transpose(1, 0, 2).reshape(nv, 2 * MOVING_SAMPLES)
+    return tok
+
+
+def conditioning_from_arrays(frame: Frame, starts, goals, radii, vmax, dt, obstacle_centers,
+                             obstacle_radii, boxes=(), mover_radii=(), mover_paths=(),
+                             duration: float = 0.0) -> Conditioning:
+    """A batch-1 ``Conditioning`` from one instance's arrays in metres (N,2),(N,2),(N,),(N,),
+    dt [s], (M,2), (M,), and the boxes and moving cylinders of ``obstacle_tokens``."""
+    f32 = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32)[None]  # noqa: E731
+    n = len(starts)
+    obs = obstacle_tokens(frame, obstacle_centers, obstacle_radii, boxes, mover_radii, mover_paths, duration)
     return Conditioning(
         starts=f32(frame.to_unit(np.asarray(starts, float))),
         goals=f32(frame.to_unit(np.asarray(goals, float))),
@@ -85,14 +126,15 @@ def conditioning_from_arrays(frame: Frame, starts, goals, radii, vmax, dt, obsta
         steps=f32(frame.length_to_unit(np.asarray(vmax, float) * dt)),
         agent_mask=torch.ones(1, n, dtype=torch.bool),
         obstacles=f32(obs),
-        obstacle_mask=torch.ones(1, m, dtype=torch.bool))
+        obstacle_mask=torch.ones(1, len(obs), dtype=torch.bool))
 
 
 def conditioning_from_scenario(scn: Scenario, batch: int = 1, device="cpu") -> tuple[Conditioning, Frame]:
     """The scenario's conditioning tiled to ``batch``, and its frame (to map samples back)."""
     frame = frame_of(scn)
     cond = conditioning_from_arrays(frame, scn.starts, scn.goals, scn.radii, scn.vmax, scn.dt,
-                                    scn.obstacle_centers, scn.obstacle_radii)
+                                    scn.obstacle_centers, scn.obstacle_radii, scn.boxes,
+                                    scn.mover_radii, scn.mover_paths, (scn.horizon - 1) * scn.dt)
     return cond.repeat(batch).to(device), frame
 
 

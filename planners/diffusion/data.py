@@ -90,8 +90,10 @@ def split(items: list[Item], val_fraction: float, seed: int) -> tuple[list[Item]
 def to_unit(item: Item, sample: Sample) -> tuple[torch.Tensor, Conditioning]:
     """(x0 (1, N, H, 2), cond) of ``sample`` (an augmented copy of ``item.sample``)."""
     frame = frame_of_workspace(item.workspace)
+    duration = (sample.trajectories.shape[1] - 1) * item.dt
     cond = conditioning_from_arrays(frame, sample.starts, sample.goals, sample.radii, sample.vmax,
-                                    item.dt, sample.obstacle_centers, sample.obstacle_radii)
+                                    item.dt, sample.obstacle_centers, sample.obstacle_radii, sample.boxes,
+                                    sample.mover_radii, sample.mover_paths, duration)
     x0 = torch.as_tensor(frame.to_unit(sample.trajectories), dtype=torch.float32)[None]
     return x0, cond
 

@@ -19,8 +19,10 @@ input features; any N >= 1 and any M >= 0 are accepted. H must be a multiple of 
 
 Input channels per agent and time step (``N_INPUT``): y (2), the straight-line position (2),
 start and goal (4), radius and step limit (2, x10 to be O(1)), the time fraction (1), the K_OBS
-nearest obstacles as (direction dx, dy, clearance) (3 K_OBS) and the K_AGT nearest other agents
-likewise (3 K_AGT), clearance = centre distance - both radii, clamped to [-1, 1] unit.
+nearest obstacles as (direction dx, dy, clearance) (3 K_OBS; clearance to a box's rectangle and
+to a moving cylinder where it is at that waypoint's time: ``token_geometry``) and the K_AGT
+nearest other agents likewise (3 K_AGT), clearance = centre distance - both radii, clamped to
+[-1, 1] unit.
 """
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ import torch.nn.functional as Fn
 from torch import nn
 
 from .conditioning import TOKEN_DIM, Conditioning
+from .token_geometry import obstacle_offsets
 
 K_OBS = 4
 K_AGT = 2
@@ -154,12 +157,10 @@ def geometry_features(x: torch.Tensor, cond: Conditioning) -> torch.Tensor:
     inf = torch.tensor(float("inf"), dtype=x.dtype, device=x.device)
     r = cond.radii[:, :, None]  # (B, N, 1)
     # obstacles: (B, N, H, M)
-    o = cond.obstacles
-    d_o = x[:, :, :, None, :] - o[:, None, None, :, :2]
-    dist_o = d_o.norm(dim=-1).clamp_min(1e-6)
-    clear_o = dist_o - o[:, None, None, :, 2] - r[..., None]
+    dir_o, gap_o = obstacle_offsets(x, cond.obstacles)  # boxes and moving cylinders as they are
+    clear_o = gap_o - r[..., None]
     clear_o = torch.where(cond.obstacle_mask[:, None, None, :], clear_o, inf)
-    f_obs = _nearest(d_o / dist_o[..., None], clear_o, K_OBS)
+    f_obs = _nearest(dir_o, clear_o, K_OBS)
     # other agents at the same time step: (B, H, N, N)
     xt = x.transpose(1, 2)
     d_a = xt[:, :, :, None, :] - xt[:, :, None, :, :]
