@@ -10,9 +10,9 @@
 #      wd4:  wide:4             --count 449 --seed 3104 --time-limit 20
 #    Boxes and moving cylinders (pdmsim.dataset/2 files; rates in docs/dataset.md, about
 #    75 min for the three on one loaded core):
-#      wh6:  warehouse          --count 300 --seed 3201
-#      rm4:  rooms              --count 200 --seed 3202
-#      cx6:  crossing           --count 120 --seed 3203
+#      wh6:  warehouse:6        --count 300 --seed 3201
+#      rm4:  rooms:4            --count 200 --seed 3202
+#      cx6:  crossing:6         --count 120 --seed 3203
 #    `scripts/train_default.sh --data` builds all six (about 2 h on one core).
 #    The set of the run before (18 Dec), in this order: od4 obstacle-dense:4 2200 / 2001,
 #    nc2 narrow-corridor:2 700 / 2002, nc4 narrow-corridor:4 400 / 2003, od8 obstacle-dense:8
@@ -44,9 +44,9 @@ if [ "${1:-}" = "--data" ]; then
   build obstacle-dense:4 800 3001 "" od4
   build narrow-corridor:4 42 3002 "" nc4
   build wide:4 449 3104 20 wd4
-  build warehouse 300 3201 "" wh6
-  build rooms 200 3202 "" rm4
-  build crossing 120 3203 "" cx6
+  build warehouse:6 300 3201 "" wh6
+  build rooms:4 200 3202 "" rm4
+  build crossing:6 120 3203 "" cx6
   exit 0
 fi
 if [ $# -gt 0 ]; then FILES=("$@"); else
