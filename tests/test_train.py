@@ -141,6 +141,30 @@ def test_init_optimizer_carries_a_runs_moments_to_new_data(datasets, tmp_path, c
     assert len(err) == 2 and "training state" in err[0] and "--init" in err[1]
 
 
+def test_init_optimizer_widens_a_narrower_runs_weights_and_moments(datasets, tmp_path):
+    """A run whose network read fewer obstacle token fields starts a fine-tune with its online
+    weights and Adam moments carried over, the new columns at zero (weights and moments)."""
+    from planners.diffusion.score_net import TOKEN_WEIGHT
+
+    run, narrow, tuned = tmp_path / "run.pt", tmp_path / "narrow.pt", tmp_path / "tuned.pt"
+    assert _train(datasets, run, "--steps", "2") == 0
+    ck = torch.load(run, weights_only=False)
+    ck["config"]["net"]["token_dim"] = 3
+    ck["state_dict"][TOKEN_WEIGHT] = ck["state_dict"][TOKEN_WEIGHT][:, :3].clone()
+    ts = ck["train_state"]
+    ts["model"][TOKEN_WEIGHT] = ts["model"][TOKEN_WEIGHT][:, :3].clone()
+    index = list(n for n, _ in Denoiser(read_checkpoint(run)["config"]).named_parameters()).index(TOKEN_WEIGHT)
+    for key in ("exp_avg", "exp_avg_sq"):
+        ts["optimizer"]["state"][index][key] = ts["optimizer"]["state"][index][key][:, :3].clone()
+    torch.save(ck, narrow)
+    assert _train(datasets, tuned, "--steps", "1", "--init", str(narrow), "--init-optimizer", "--lr", "0") == 0
+    out = read_checkpoint(tuned)
+    w = out["train_state"]["model"][TOKEN_WEIGHT]
+    assert torch.equal(w[:, :3], ts["model"][TOKEN_WEIGHT]) and not w[:, 3:].any()
+    moments = out["train_state"]["optimizer"]["state"][index]
+    assert moments["exp_avg"].shape == w.shape and not moments["exp_avg_sq"][:, 3:].any()
+
+
 def test_train_refuses_bad_input_with_one_line(datasets, tmp_path, capsys):
     out = tmp_path / "x.pt"
     assert _train(datasets, out, "--steps", "0") == 2

@@ -235,6 +235,9 @@ class ScoreNet(nn.Module):
         return out.transpose(1, 2).reshape(b, n, h, 2)
 
 
+TOKEN_WEIGHT = "net.obstacle_mlp.0.weight"  # the weight that reads the obstacle token fields
+
+
 def widen_token_weights(config: NetConfig, state_dict: dict) -> tuple[NetConfig, dict]:
     """(config, weights) of a network that reads every ``TOKEN_DIM`` token field, from one
     that read the first ``config.token_dim``: the new input columns of the token MLP are zero,
@@ -242,6 +245,6 @@ def widen_token_weights(config: NetConfig, state_dict: dict) -> tuple[NetConfig,
     if config.token_dim >= TOKEN_DIM:
         return config, state_dict
     sd = dict(state_dict)
-    w = sd["net.obstacle_mlp.0.weight"]
-    sd["net.obstacle_mlp.0.weight"] = torch.cat([w, w.new_zeros(w.shape[0], TOKEN_DIM - w.shape[1])], dim=1)
+    w = sd[TOKEN_WEIGHT]
+    sd[TOKEN_WEIGHT] = torch.cat([w, w.new_zeros(w.shape[0], TOKEN_DIM - w.shape[1])], dim=1)
     return replace(config, token_dim=TOKEN_DIM), sd

@@ -40,7 +40,7 @@ from .checkpoint import build_model, read_checkpoint, resolve_device, save_check
 from .conditioning import Conditioning
 from .data import Batcher, Item, deviation_std, load_training_set, make_batch, sha256, split, to_unit
 from .denoiser import Denoiser, ModelConfig
-from .score_net import NetConfig, widen_token_weights
+from .score_net import TOKEN_WEIGHT, NetConfig, widen_token_weights
 
 P_STD = 1.4
 SIGMA_MIN = 0.002
@@ -129,6 +129,20 @@ def _command_line() -> str | None:
     return None
 
 
+def _widen_train_state(narrow: NetConfig, ts: dict, model: torch.nn.Module) -> None:
+    """A run file's online weights and Adam moments for ``model``, which reads every obstacle
+    token field, in place: the new input columns get zero weights and zero moments (no history),
+    the same widening ``widen_token_weights`` gives the EMA weights."""
+    ts["model"] = widen_token_weights(narrow, ts["model"])[1]
+    index = [n for n, _ in model.named_parameters()].index(TOKEN_WEIGHT)
+    width = ts["model"][TOKEN_WEIGHT].shape[1]
+    state = ts["optimizer"].get("state", {}).get(index, {})
+    for key in ("exp_avg", "exp_avg_sq"):
+        if key in state:
+            m = state[key]
+            state[key] = torch.cat([m, m.new_zeros(m.shape[0], width - m.shape[1])], dim=1)
+
+
 def _load_moments(opt: torch.optim.Optimizer, state: dict, path) -> None:
     """The optimizer's state from another run, refused in one line unless every moment fits
     its parameter (a run of another network shape)."""
@@ -186,7 +200,8 @@ def run_train(args) -> int:
     elif init is not None:
         # sigma_data too: the preconditioning the weights were trained with; a start that read
         # fewer obstacle token fields gets zero weights for the others (same outputs)
-        net, init["state_dict"] = widen_token_weights(init["config"].net, init["state_dict"])
+        narrow = init["config"].net
+        net, init["state_dict"] = widen_token_weights(narrow, init["state_dict"])
         config = dataclasses.replace(init["config"], net=net)
     else:
         try:
@@ -230,6 +245,8 @@ def run_train(args) -> int:
         ema.load_state_dict(model.state_dict())
         if args.init_optimizer:
             ts = init["train_state"]
+            if config.net.token_dim > narrow.token_dim:
+                _widen_train_state(narrow, ts, model)
             model.load_state_dict(build_model(args.init, config, ts["model"]).state_dict())
             _load_moments(opt, ts["optimizer"], args.init)
     ema.eval()
