@@ -109,7 +109,7 @@ def _pp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutco
           options=("time_limit", "qp_solver"), module="planners.projection", demo_rank=2,
           boxes=True, movers=True)
 def _scp(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S,
-         qp_solver: str = "proxqp") -> PlanOutcome:
+         qp_solver: str = "clarabel") -> PlanOutcome:
     from planners.repair import RepairPolicy, repair
 
     # re-routed starts where the projection stalls in a cylinder cluster, no prioritized plan

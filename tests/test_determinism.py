@@ -4,6 +4,7 @@ Decisions inside the planners hang on iteration and work budgets, never on the c
 time is only a hard stop. Each plan below is made twice, the second time beside a process
 that keeps a core busy, and must come out identical.
 """
+import contextlib
 import subprocess
 import sys
 
@@ -22,19 +23,19 @@ def _twice(make, hog_factory):
     return first, second
 
 
+@contextlib.contextmanager
+def hog():
+    """Two processes that keep a core busy each, for the length of the block."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
 def test_pdm_and_the_projection_give_the_same_plan_beside_a_cpu_hog():
-    import contextlib
-
-    @contextlib.contextmanager
-    def hog():
-        procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
-        try:
-            yield
-        finally:
-            for p in procs:
-                p.kill()
-                p.wait()
-
     od = generate("obstacle-dense", seed=7_000_002, n_agents=4)
     # a generous hard stop: the test is about the decisions, which must not hang on the clock
     a, b = _twice(lambda: plan("pdm", od, seed=0, time_limit=600.0), hog)
@@ -50,6 +51,22 @@ def test_pdm_and_the_projection_give_the_same_plan_beside_a_cpu_hog():
         assert p.certificate.attempts == q.certificate.attempts and not p.timed_out
 
 
+def test_the_paper_alm_with_proxqp_gives_the_same_projection_beside_a_cpu_hog():
+    # The ALM's inner QPs go to ProxQP in its guard process, and to Clarabel only where
+    # ProxQP reports a QP unsolved within its iteration budget: the choice, and so the plan,
+    # is the same on a loaded machine.
+    scn = generate("obstacle-dense", seed=0, n_agents=4)
+    X = scn.straight_line() + np.random.default_rng(0).normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
+    p, q = _twice(lambda: project(scn, X, method="alm", qp_solver="proxqp", time_limit=600.0), hog)
+    assert p.feasible and not p.timed_out and not q.timed_out
+    assert set(a_solvers := p.certificate.extra["qp_solvers"]) <= {"proxqp-sparse", "proxqp-dense", "clarabel"}
+    assert any(k.startswith("proxqp") for k in a_solvers)
+    np.testing.assert_array_equal(p.positions, q.positions)
+    a, b = p.certificate, q.certificate
+    assert a.extra["qp_solvers"] == b.extra["qp_solvers"] and a.extra["qp_iterations"] == b.extra["qp_iterations"]
+    assert (a.outer_iterations, a.inner_iterations) == (b.outer_iterations, b.inner_iterations)
+
+
 def test_a_time_limit_is_a_hard_stop_that_the_result_reports():
     # A limit that has passed before any work: the projection returns its start, marked
     # timed_out; PDM stops at its first step and says why there is no plan.
@@ -58,6 +75,8 @@ def test_a_time_limit_is_a_hard_stop_that_the_result_reports():
     scn = generate("circle-swap", seed=7_000_001, n_agents=8)
     res = project(scn, scn.straight_line(), time_limit=1e-9)
     assert res.timed_out and res.certificate.timed_out and not res.feasible
+    alm = project(scn, scn.straight_line(), method="alm", time_limit=1e-9)
+    assert alm.timed_out and alm.certificate.reason == "time limit" and not alm.feasible
     full = project(scn, scn.straight_line())
     assert full.feasible and not full.timed_out
     out = plan_diffusion("pdm", scn, seed=0, options=SamplerOptions(time_limit=1e-9))

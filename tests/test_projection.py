@@ -3,6 +3,8 @@ are exact, feasible inputs are fixed points, infeasibility is reported, and Prox
 second QP solver on an inner QP."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -257,36 +259,72 @@ def test_bad_input_raises_input_error():
         project(scn, scn.straight_line(), method="alm", qp_solver="nope")
     with pytest.raises(InputError):
         project(scn, scn.straight_line(), method="newton", qp_solver="clarabel")
+    with pytest.raises(InputError):
+        project(scn, scn.straight_line(), method="hybrid", qp_solver="proxqp")
 
 
 def test_alm_with_clarabel_as_its_inner_solver_matches_proxqp():
     scn = random_scenario(1)
     X = scn.straight_line() + np.random.default_rng(1).normal(0, 0.02, (scn.n_agents, scn.horizon, 2))
-    prox = project(scn, X, method="alm", margin=0.0, time_limit=30)
-    clar = project(scn, X, method="alm", margin=0.0, time_limit=30, qp_solver="clarabel")
+    prox = project(scn, X, method="alm", margin=0.0, time_limit=30, qp_solver="proxqp")
+    clar = project(scn, X, method="alm", margin=0.0, time_limit=30)  # Clarabel: the default
     assert_feasible(scn, clar, X)
     assert set(clar.certificate.extra["qp_solvers"]) == {"clarabel"}  # not one QP went to ProxQP
     assert "proxqp-sparse" in prox.certificate.extra["qp_solvers"] or "proxqp-dense" in prox.certificate.extra["qp_solvers"]
     assert abs(clar.certificate.distance - prox.certificate.distance) <= 0.02 * prox.certificate.distance
 
 
-def test_watchdog_kills_a_slow_solve_and_falls_back():
-    # A budget no solve can meet (zero seconds): the worker is killed and the second solver
-    # answers; the standby worker then serves the next solve.
-    _Worker.kill()
-    H = sp.diags(np.full(4, 2.0), format="csc")
-    g = -2.0 * np.array([1.0, 2.0, 3.0, 4.0])
-    C = sp.csc_matrix(np.eye(4))
-    solver = QPSolver(guard=True, time_budget=0.0)
-    res = solver.solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))
-    assert solver.n_timeouts == 1 and solver.n_fallbacks == 1 and res.solver == "clarabel"
-    np.testing.assert_allclose(res.x, [1.0, 2.0, 2.5, 2.5], atol=1e-6)
+def test_a_qp_that_proxqp_leaves_unsolved_within_its_budget_goes_to_clarabel():
+    # The switch is decided by ProxQP's own status: with an iteration budget of one, ProxQP
+    # does not solve the ALM's real inner QP (it says so), and Clarabel answers; the same
+    # answer as ProxQP's with its full budget, and the same decision on every run.
+    from collections import OrderedDict
+
+    from planners.projection.qp import _proxqp_solve
+
+    prob, X, st, step, A, lo, hi, act = _alm_inner_qp(circle_swap(4))
+    H, g = step.penalty_objective(prob.flat(X), act)
+    short = _proxqp_solve(OrderedDict(), None, H, g, A, lo, hi, 1e-9, 1, False)
+    assert short[2] == "inaccurate"  # ProxQP's iteration limit reached: not solved
+    full = QPSolver(guard=True).solve(H, g, A, lo, hi)
+    assert full.status == "solved" and full.solver.startswith("proxqp")
+    runs = []
+    for guard in (True, False, True):
+        solver = QPSolver(guard=guard, max_iter=1)
+        res = solver.solve(H, g, A, lo, hi)
+        assert res.status == "solved" and res.solver == "clarabel" and solver.n_fallbacks == 1
+        assert not solver.timed_out
+        runs.append(res.x)
+    np.testing.assert_allclose(runs[0], full.x, atol=2e-5)
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
+
+
+def test_the_hard_stop_kills_a_proxqp_solve_and_is_reported_as_a_timeout():
+    # A deadline that passes during a ProxQP solve (a millisecond after the call: the worker
+    # cannot even read a QP of 60 000 variables by then) kills the worker; the result
+    # is a timeout, not a switch to Clarabel. The standby worker serves the next solve.
+    H4, g4, C4 = sp.diags(np.full(4, 2.0), format="csc"), -2.0 * np.array([1.0, 2.0, 3.0, 4.0]), sp.csc_matrix(np.eye(4))
+    assert QPSolver(guard=True).solve(H4, g4, C4, np.full(4, -np.inf), np.full(4, 2.5)).ok  # the worker is up
+    n = 60_000
+    rng = np.random.default_rng(0)
+    H = sp.diags(np.full(n, 2.0), format="csc")
+    C = (sp.eye(n, format="csc") + sp.eye(n, k=1, format="csc")).tocsc()  # neighbour differences
+    solver = QPSolver(guard=True)
+    res = solver.solve(H, rng.normal(size=n), C, np.full(n, -1.0), np.full(n, 1.0),
+                       deadline=time.perf_counter() + 1e-3)
+    assert res.status == "timeout" and res.x is None and solver.timed_out and solver.n_fallbacks == 0
+    assert _Worker.proc is None  # killed
     standby = _Worker.spare
     assert standby is not None and standby.poll() is None  # importing beside the killed one
-    again = QPSolver(guard=True).solve(H, g, C, np.full(4, -np.inf), np.full(4, 2.5))
-    assert again.solver.startswith("proxqp")
+    again = QPSolver(guard=True).solve(H4, g4, C4, np.full(4, -np.inf), np.full(4, 2.5))
+    assert again.status == "solved" and again.solver.startswith("proxqp")
     assert _Worker.proc is standby and _Worker.spare is not None  # swapped in, and replaced
     np.testing.assert_allclose(again.x, [1.0, 2.0, 2.5, 2.5], atol=1e-6)
+    # a deadline already past: no solve at all, the same report
+    late = QPSolver(guard=True)
+    assert late.solve(H4, g4, C4, np.full(4, -np.inf), np.full(4, 2.5), deadline=0.0).status == "timeout"
+    assert late.timed_out and late.n_fallbacks == 0
 
 
 def test_ipopt_is_continuous_time_safe_with_inflated_radii():
@@ -378,3 +416,4 @@ def test_a_capped_agent_keeps_the_full_margin_away_from_its_start(method):
     assert check(scn, res.positions, margins=margins).feasible
     gap = np.linalg.norm(res.positions[0] - scn.obstacle_centers[1], axis=-1) - 0.1
     assert gap.min() >= m - 1e-6
+

@@ -103,8 +103,8 @@ def add_arguments(p) -> None:
                         f"{PROJECTION_TIME_LIMIT_S:g}): at the limit it stops with the last "
                         f"projection's plan and says so; straight and orca take none")
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
-                   help="inner QP solver of --method scp: proxqp (the paper's, default) or clarabel "
-                        "(faster here)")
+                   help="inner QP solver of --method scp: clarabel (default) or proxqp (the paper's; "
+                        "its sparse solver can hang on a QP, and the plan then ends at --time-limit)")
     common.out_option(p, "plan file to write (.json)")
     common.progress_option(p)
     add_sampler_arguments(p)

@@ -29,7 +29,9 @@ def add_arguments(p) -> None:
                         "half the workspace's smaller side (default: the tracker's error bound, "
                         "min(amax*dt, 2*vmax)*dt/8 + 0.1 mm: 2.6 mm for the generated robots)")
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
-                   help="inner QP solver of --method alm and scp: proxqp (default) or clarabel")
+                   help="inner QP solver of --method alm and scp: clarabel (default) or proxqp (the "
+                        "paper's; its sparse solver can hang on a QP, and the projection then ends "
+                        "at --time-limit)")
     p.add_argument("--time-limit", type=common.time_limit, default=None, metavar="S",
                    help=f"seconds the whole projection and its repair may take, a hard stop: the "
                         f"best plan found by then is written and marked timed_out "

@@ -17,13 +17,14 @@ from pdmsim.margins import resolve_margins
 from pdmsim.obstacle_kinds import require_obstacle_kinds
 from pdmsim.scenario import Scenario
 
-from .methods import METHODS, OBSTACLE_KINDS, QP_SOLVERS, START_KINDS, Budget, Start, make
+from .methods import DEFAULT_QP_SOLVER, METHODS, OBSTACLE_KINDS, QP_SOLVERS, START_KINDS, Budget, Start, make
 from .problem import Problem, certify  # noqa: F401 - certify is part of this module's API
 
 DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (docs/projection.md)
 DEFAULT_TIME_LIMIT = 60.0  # seconds: the hard stop of one call (a batch: all its samples)
 FALLBACK_STARTS = ("rerouted", "prioritized")  # non-local starts (only a repair makes them)
-__all__ = ["project", "problem_of", "Certificate", "ProjectionResult", "METHODS", "QP_SOLVERS", "START_KINDS",
+__all__ = ["project", "problem_of", "Certificate", "ProjectionResult", "METHODS", "QP_SOLVERS", "DEFAULT_QP_SOLVER",
+           "START_KINDS",
            "DEFAULT_METHOD", "DEFAULT_TIME_LIMIT", "FALLBACK_STARTS"]
 
 
@@ -88,14 +89,18 @@ def validate_plan(scn: Scenario, X, name: str = "plan") -> np.ndarray:
     return X
 
 
-def check_options(method: str, real_time: bool, qp_solver: str) -> None:
+def check_options(method: str, real_time: bool, qp_solver: str | None) -> None:
+    """Refuse an unknown method or QP solver, and options the method does not take (a
+    ``qp_solver`` given for a method other than alm and scp)."""
     if method not in METHODS:
         raise InputError(f"--method: unknown projection method {method!r}; expected one of {', '.join(METHODS)}")
     if real_time and method not in ("newton", "hybrid"):
         raise InputError(f"real_time: only for the methods newton and hybrid, not {method!r}")
+    if qp_solver is None:
+        return
     if qp_solver not in QP_SOLVERS:
         raise InputError(f"--qp-solver: unknown QP solver {qp_solver!r}; expected one of {', '.join(QP_SOLVERS)}")
-    if qp_solver != "proxqp" and method not in ("alm", "scp"):
+    if method not in ("alm", "scp"):
         raise InputError(f"--qp-solver: only for the methods alm and scp, not {method!r}")
 
 
@@ -111,7 +116,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
             warm: ProjectionResult | None = None, init=None, init_kind: str = "input",
             real_time: bool = False, seed: int = 0, time_limit: float = DEFAULT_TIME_LIMIT,
             deadline: float | None = None, max_outer: int | None = None, rho0: float | None = None,
-            qp_solver: str = "proxqp", solver=None, guard: bool = True,
+            qp_solver: str | None = None, solver=None, guard: bool = True,
             tol_improve: float | None = None) -> ProjectionResult:
     """Project X (N, H, 2) or (K, N, H, 2) [m] onto the feasible set of ``scn`` by ``method``.
 
@@ -123,17 +128,18 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     real_time: with a warm start and ``newton``/``hybrid``, first one linearisation at the
     previous solution (``newton.solve_real_time``): cheaper, a little farther from X.
     max_outer: the outer-iteration budget of each sample (None: the method's default); rho0:
-    the Newton ALM's initial penalty. qp_solver (``alm``, ``scp``): "proxqp" (the paper's,
-    guarded, Clarabel where it hangs) or "clarabel". time_limit [s] (or an absolute
-    ``deadline``, a ``time.perf_counter()`` value): the hard stop of the whole call; a
-    certificate cut by it says ``timed_out``. ``seed`` is recorded (the methods are deterministic).
+    the Newton ALM's initial penalty. qp_solver (``alm``, ``scp`` only): "clarabel" (None:
+    the default) or "proxqp" (the paper's, Clarabel where it does not solve a QP within its iteration
+    budget; a hang inside one of its solves ends the projection at the hard stop: ``qp.py``).
+    time_limit [s] (or an absolute ``deadline``, a ``time.perf_counter()`` value): the hard
+    stop of the whole call; a certificate cut by it says ``timed_out``. ``seed`` is recorded (the methods are deterministic).
     """
     check_options(method, real_time, qp_solver)
     boxes, movers = OBSTACLE_KINDS[method]
     require_obstacle_kinds(scn, f"projection method {method}", boxes=boxes, movers=movers)
     X = validate_plan(scn, X)
     prob, margin = problem_of(scn, margin)
-    kw = {"qp_solver": qp_solver, "solver": solver, "guard": guard}
+    kw = {"qp_solver": qp_solver or DEFAULT_QP_SOLVER, "solver": solver, "guard": guard}
     if tol_improve is not None:
         kw["tol_improve"] = tol_improve
     solver_obj = make(method, real_time=real_time, rho0=rho0, **kw)

@@ -181,7 +181,7 @@ class _QPStep:
     the same minimiser; ``t`` (the hinge values) feeds the multiplier update.
     """
 
-    deadline = float("inf")  # perf_counter() value: semismooth passes stop past it
+    deadline = float("inf")  # perf_counter() value, the hard stop: semismooth passes and QP solves stop there
     act = None  # (rows,) bool: the hinge rows active at the last solution
     gram = None
 
@@ -195,7 +195,7 @@ class _QPStep:
     def _solve(self, H, g, A, lo, hi):
         key = (A.shape, H.nnz, hash(A.indices.tobytes()), hash(A.indptr.tobytes()),
                hash(H.indices.tobytes()), hash(H.indptr.tobytes()))
-        res = self.solver.solve(H, g, A, lo, hi, key=key)
+        res = self.solver.solve(H, g, A, lo, hi, key=key, deadline=self.deadline)
         self.stats.qp_solves += 1
         self.stats.qp_iters += res.iters
         self.stats.qp_time += res.time_s
@@ -249,7 +249,7 @@ class _QPStep:
             act = (self.lo - self.J @ yk > 0.0) | (self.lin.multipliers(self.st) > 0.0)
         y = None
         for p in range(SS_PASSES):
-            if p and time.perf_counter() > self.deadline:  # keep the last pass's solution
+            if p and (self.solver.timed_out or time.perf_counter() > self.deadline):  # keep the last pass's solution
                 break
             H, g = self.penalty_objective(yk, act)
             res = self._solve(H, g, A, lo, hi)
@@ -279,6 +279,11 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
     warm start. ``deadline`` is a ``time.perf_counter()`` value.
     """
     stats = Stats()
+    solver.timed_out = False
+
+    def expired() -> bool:  # the hard stop: the deadline passed, or a QP solve met it
+        return solver.timed_out or time.perf_counter() > deadline
+
     tol = convex_tol(prob)
     Y = prob.pin(st.Y)
     phi, obj, pmax = method.merit(prob, Y, X, st)
@@ -288,7 +293,7 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
         stats.converged, stats.reason = best is not None, "no free waypoints"
         return best, Y, stats
     while stats.outer < max_outer:
-        if time.perf_counter() > deadline:
+        if expired():
             stats.reason = "time limit"
             break
         stats.outer += 1
@@ -301,10 +306,10 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
         extra = np.zeros((prob.N, prob.H - 1, N_FACES), bool)  # faces a solution crossed
         extra_a = np.zeros((len(prob.accel_agents), prob.H, N_FACES), bool)
         for _attempt in range(6):
-            if time.perf_counter() > deadline:
+            if expired():
                 break
             for _lazy in range(4):  # add convex rows the last solution broke, then re-solve
-                if _lazy and time.perf_counter() > deadline:
+                if _lazy and expired():
                     break
                 y, t = step.solve(convex_rows(prob, Y, st, extra, extra_a), yk)
                 if y is None:
@@ -327,7 +332,7 @@ def run(prob: Problem, X: np.ndarray, st: State, method, solver: QPSolver, deadl
                 break
             st.mu = max(4.0 * st.mu, 1e-2)
             stats.rejected += 1
-        if not accepted and time.perf_counter() > deadline:
+        if not accepted and expired():
             stats.reason = "time limit"
             break
         if not accepted:

@@ -124,26 +124,27 @@ class NewtonSolver:
 
 
 class _QPMethod:
-    """ALM and SCP: the Gauss-Newton loop of ``iterate.run`` with ProxQP (guarded, Clarabel
-    where it hangs) or Clarabel alone as the inner QP solver."""
+    """ALM and SCP: the Gauss-Newton loop of ``iterate.run`` with Clarabel (the default) or
+    ProxQP (guarded; Clarabel where ProxQP does not report a QP solved within its iteration
+    budget, ``qp.QPSolver``) as the inner QP solver."""
 
     name = ""
     MAX_OUTER = 80
 
-    def __init__(self, qp_solver: str = "proxqp", solver=None, guard: bool = True,
+    def __init__(self, qp_solver: str = "clarabel", solver=None, guard: bool = True,
                  tol_improve: float = TOL_IMPROVE):
         self.qp_solver, self.solver, self.guard, self.tol_improve = qp_solver, solver, guard, tol_improve
 
     def _method(self):
         raise NotImplementedError
 
-    def _qp(self, prob: Problem, **kw):
+    def _qp(self, prob: Problem, proxqp: bool = True):
         from .iterate import qp_eps
         from .qp import QPSolver
 
-        if self.qp_solver == "clarabel":
-            kw["max_timeouts"] = 0  # no ProxQP solve at all: every QP goes to the fallback, Clarabel
-        return self.solver or QPSolver(guard=self.guard, eps=qp_eps(prob), **kw)
+        # with qp_solver "clarabel" no ProxQP solve at all: every QP goes to Clarabel
+        return self.solver or QPSolver(guard=self.guard, eps=qp_eps(prob),
+                                       proxqp=proxqp and self.qp_solver == "proxqp")
 
     def _after(self, prob, X, last, best, stats, budget):  # a method's finishing step
         return best, last
@@ -194,12 +195,12 @@ class ALMSolver(_QPMethod):
         (_, _, _, pa), (_, _, _, po) = prob.penetrations(last)
         if max(float(pa.max(initial=0.0)), float(po.max(initial=0.0))) > POLISH_DEPTH * prob.r.min():
             return None, last
-        # The polish's QPs hold the collision rows and their slacks, on which ProxQP hangs
-        # (the watchdog then ends each solve); Clarabel solves them at once, so the polish
-        # asks Clarabel alone.
+        # The polish's QPs hold the collision rows and their slacks, on which ProxQP's sparse
+        # backend can hang (``qp.py``); Clarabel solves them at once, so the polish asks
+        # Clarabel alone.
         scp = SCP()
         st = State.fresh(prob, last, scp.initial_rho(), 1.0)
-        pbest, plast, s = run(prob, X, st, scp, self._qp(prob, max_timeouts=0), budget.deadline,
+        pbest, plast, s = run(prob, X, st, scp, self._qp(prob, proxqp=False), budget.deadline,
                               max_outer=POLISH_OUTER)
         for k in ("outer", "qp_solves", "qp_iters", "qp_time", "rejected"):
             setattr(stats, k, getattr(stats, k) + getattr(s, k))
@@ -283,9 +284,12 @@ def supports(method: str, scn) -> bool:
     boxes, movers = OBSTACLE_KINDS[method]
     return (boxes or not scn.n_boxes) and (movers or not scn.n_movers)
 QP_SOLVERS = ("proxqp", "clarabel")  # inner QP solvers of ``alm`` and ``scp``
+# Clarabel by default: ProxQP's sparse backend hangs inside single solves of many of these
+# QPs (``qp.py``), and a hang ends the projection at its hard stop, so "proxqp" is an option
+DEFAULT_QP_SOLVER = "clarabel"
 
 
-def make(name: str, *, real_time: bool = False, rho0: float | None = None, qp_solver: str = "proxqp",
+def make(name: str, *, real_time: bool = False, rho0: float | None = None, qp_solver: str = DEFAULT_QP_SOLVER,
          solver=None, guard: bool = True, tol_improve: float = TOL_IMPROVE):
     """The method object of ``name`` (METHODS) with its options."""
     if name == "newton":

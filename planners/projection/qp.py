@@ -1,18 +1,30 @@
-"""Guarded ProxQP: ``min 1/2 z'Hz + g'z  s.t.  l <= C z <= u``, with a watchdog and a fallback.
+"""Guarded ProxQP: ``min 1/2 z'Hz + g'z  s.t.  l <= C z <= u``, with Clarabel as the second solver.
 
-ProxQP 0.8's sparse solver has been seen to hang (ignoring ``max_iter``, not interruptible
-from Python). So by default every solve runs in one persistent worker *process* (a plain
-subprocess speaking pickles over pipes, safe beside torch threads); the caller waits at most
-``time_budget`` seconds, then kills the worker and re-solves in-process with a second solver through qpsolvers
-(Clarabel, which honours a time limit). The worker keeps one ProxQP object per sparsity
-pattern (``key``): a repeated pattern is ``update``-d in place and warm-started from its
-previous result instead of being set up again (``warm``, the default: far fewer ProxQP
-iterations; ``solve(x0, None, None)``, another mode, can hang). Tiny problems use the dense
+Which solver answers is decided by the solvers' own results, never by the clock: ProxQP gets
+an iteration budget (``max_iter`` outer, ``MAX_ITER_IN`` inner iterations); a solve that it
+does not report solved within it (its iteration limit reached, a reported infeasibility, an
+error) is re-solved by Clarabel through qpsolvers, which has its own iteration budget.
+
+Wall time is only the hard stop of the whole projection (``deadline``): ProxQP 0.8's sparse
+backend (sparse Cholesky) can hang inside a single iteration on some QPs, ignoring every
+iteration limit (``max_iter`` 10 and ``max_iter_in`` 10 did not stop it on a QP of 496
+variables and 458 rows that the dense backend solves in 35 iterations), and such a call
+cannot be interrupted from Python. So by default (``guard``) every ProxQP solve runs in one
+persistent worker *process* (a plain subprocess speaking pickles over pipes, safe beside
+torch threads), and the caller waits for it until the deadline only. When the deadline
+passes first the worker is killed and the result is ``timeout``: no solver is switched, the
+projection ends there and its certificate says ``timed_out``. Clarabel gets the time left
+to the deadline as its own time limit, reported the same way.
+
+The worker keeps one ProxQP object per sparsity pattern (``key``): a repeated pattern is
+``update``-d in place and warm-started from its previous result instead of being set up
+again (``warm``, the default: far fewer ProxQP iterations). Tiny problems use the dense
 backend, the rest the sparse one (the dense one is far slower at hundreds of variables).
 """
 from __future__ import annotations
 
 import atexit
+import math
 import os
 import pickle
 import select
@@ -29,15 +41,16 @@ import scipy.sparse as sp
 BIG = 1e20  # ProxQP's "no bound"
 DENSE_MAX_VARS = 120
 CACHE_SIZE = 8
-STARTUP_TIMEOUT = 120.0  # seconds for the worker's imports (not counted in any solve's budget)
-MAX_TIMEOUTS = 3  # after this many hung solves a solver sends everything to its fallback
-HANG_FLOOR = 0.25  # seconds: no solve with a known typical time is judged hung sooner
+MAX_ITER = 4000  # ProxQP's outer iterations per solve (its budget)
+MAX_ITER_IN = 1500  # ProxQP's inner iterations per outer one
+FALLBACK_MAX_ITER = 200  # Clarabel's interior-point iterations per solve (its default)
 
 
 @dataclass
 class QPResult:
     """x (n,), z (m,) row duals, status in {'solved', 'inaccurate', 'infeasible', 'failed',
-    'timeout'}, iterations, wall time [s], solver name."""
+    'timeout'}, iterations, wall time [s], solver name. 'inaccurate': ProxQP's iteration
+    budget ran out; 'timeout': the hard stop (the deadline) came first."""
 
     x: np.ndarray | None
     z: np.ndarray | None
@@ -48,7 +61,8 @@ class QPResult:
 
     @property
     def ok(self) -> bool:
-        return self.status in ("solved", "inaccurate") and self.x is not None and np.all(np.isfinite(self.x))
+        """Solved, with a finite solution (what the projection may use)."""
+        return self.status == "solved" and self.x is not None and bool(np.all(np.isfinite(self.x)))
 
 
 # ------------------------------------------------------------------ ProxQP core
@@ -59,7 +73,7 @@ def _settings(qp, eps: float, max_iter: int, warm: bool) -> None:
 
     s = qp.settings
     s.eps_abs, s.eps_rel = eps, 0.0
-    s.max_iter, s.max_iter_in = max_iter, 1500
+    s.max_iter, s.max_iter_in = max_iter, MAX_ITER_IN
     s.verbose = False
     s.initial_guess = (proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT if warm
                        else proxqp.InitialGuess.NO_INITIAL_GUESS)
@@ -141,7 +155,7 @@ def worker_main() -> None:  # pragma: no cover - runs in the child process
     cache: OrderedDict = OrderedDict()
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr  # nothing but replies may reach the pipe
-    _send(out, "ready")  # imports done: from here on only solves count against a budget
+    _send(out, "ready")  # imports done
     while True:
         try:
             msg = _recv(inp)
@@ -161,13 +175,12 @@ class _Worker:
 
     A plain subprocess (not multiprocessing), so it neither re-imports the caller's main
     module nor inherits torch's threads. A standby worker imports in the background beside
-    it: a fresh worker's imports take about 0.5 s, as long as a hang's budget itself, and
-    ProxQP's hangs come in runs (three in a row on one N = 8 projection), so a kill swaps the
-    standby in at once.
+    it, so that after a hard stop (the worker killed) the next projection finds one ready.
     """
 
     proc = None
     spare = None
+    ready = False  # proc's "ready" has been read
 
     @staticmethod
     def _spawn():
@@ -178,37 +191,47 @@ class _Worker:
         return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root)
 
     @staticmethod
-    def _ready(proc) -> bool:
-        """Wait for ``proc``'s imports (outside any solve's budget: seconds on a loaded machine)."""
-        ready, _, _ = select.select([proc.stdout], [], [], STARTUP_TIMEOUT)
-        try:
-            return bool(ready) and _recv(proc.stdout) == "ready"
-        except (OSError, EOFError, pickle.PickleError):
-            return False
+    def _wait(proc, deadline: float) -> bool:
+        """Whether ``proc`` has something to read before ``deadline`` (inf: wait as long as it takes)."""
+        wait = None if math.isinf(deadline) else max(0.0, deadline - time.perf_counter())
+        return bool(select.select([proc.stdout], [], [], wait)[0])
 
     @classmethod
-    def ensure(cls):
+    def ensure(cls, deadline: float = math.inf):
+        """The worker, ready; None when it could not start (it died: the caller asks the
+        second solver); "timeout" when ``deadline`` passed during its imports (it is kept, and
+        the next call finds it further on)."""
         if cls.proc is None or cls.proc.poll() is not None:
             standby = cls.spare is not None and cls.spare.poll() is None
-            cls.proc, cls.spare = (cls.spare if standby else cls._spawn()), None
-            if not cls._ready(cls.proc):
-                cls.kill()  # no worker: the caller falls back
+            cls.proc, cls.spare, cls.ready = (cls.spare if standby else cls._spawn()), None, False
+        if not cls.ready:
+            if not cls._wait(cls.proc, deadline):
+                return "timeout"
+            try:
+                cls.ready = _recv(cls.proc.stdout) == "ready"
+            except (OSError, EOFError, pickle.PickleError):
+                cls.ready = False
+            if not cls.ready:
+                cls.kill()
                 return None
         if cls.spare is None:
             cls.spare = cls._spawn()
         return cls.proc
 
     @classmethod
-    def call(cls, msg, timeout: float):
-        """The worker's reply, or None after ``timeout`` seconds (the worker is then killed)."""
-        proc = cls.ensure()
-        if proc is None:
-            return None
+    def call(cls, msg, deadline: float):
+        """The worker's reply; "timeout" when ``deadline`` (a ``time.perf_counter()`` value, the
+        hard stop) passes first (the worker is then killed); None when no worker answers (it
+        did not start or it died: the caller asks the second solver)."""
+        proc = cls.ensure(deadline)
+        if proc is None or proc == "timeout":
+            return proc
         try:
             _send(proc.stdin, msg)
-            ready, _, _ = select.select([proc.stdout], [], [], timeout)
-            if ready:
+            if cls._wait(proc, deadline):
                 return _recv(proc.stdout)
+            cls.kill()
+            return "timeout"
         except (OSError, EOFError, pickle.PickleError):
             pass
         cls.kill()
@@ -219,7 +242,7 @@ class _Worker:
         if cls.proc is not None:
             cls.proc.kill()
             cls.proc.wait(5)
-        cls.proc = None
+        cls.proc, cls.ready = None, False
 
     @classmethod
     def stop(cls):
@@ -233,6 +256,7 @@ class _Worker:
                 if proc.poll() is None:
                     proc.kill()
         cls.proc = cls.spare = None
+        cls.ready = False
 
 
 atexit.register(_Worker.stop)
@@ -265,69 +289,95 @@ def solve_qpsolvers(H, g, C, l, u, solver: str = "clarabel", time_limit: float =
     return QPResult(sol.x if ok else None, z, "solved" if ok else "failed", 0, time.perf_counter() - t0, solver)
 
 
+# ------------------------------------------------------------------- fallback
+
+
+def solve_qpsolvers(H, g, C, l, u, solver: str = "clarabel", deadline: float = math.inf,
+                    max_iter: int = FALLBACK_MAX_ITER) -> QPResult:
+    """The same QP through qpsolvers (rows split into one-sided G z <= h), within ``max_iter``
+    iterations; ``deadline`` (a ``time.perf_counter()`` value) is its hard stop, reported as
+    'timeout'."""
+    import qpsolvers
+
+    t0 = time.perf_counter()
+    time_limit = max(0.0, deadline - t0)
+    C = sp.csr_matrix(C)
+    fu, fl = np.isfinite(u) & (u < BIG), np.isfinite(l) & (l > -BIG)
+    G = sp.vstack([C[fu], -C[fl]]).tocsc()
+    h = np.concatenate([u[fu], -l[fl]])
+    opts = {"max_iter": max_iter}
+    if solver != "clarabel":  # another qpsolvers solver (osqp-like settings)
+        opts.update(eps_abs=1e-9, eps_rel=1e-9, polishing=True)
+    if math.isfinite(time_limit):
+        opts["time_limit"] = time_limit
+    try:
+        prob = qpsolvers.Problem(sp.csc_matrix(H), g, G, h)
+        sol = qpsolvers.solve_problem(prob, solver=solver, **opts)
+    except Exception as e:  # noqa: BLE001 - a failed fallback is a failed step, not a crash
+        return QPResult(None, None, "failed", 0, time.perf_counter() - t0, f"{solver}: {e!r}")
+    ok = sol.found and sol.x is not None
+    if not ok and "MaxTime" in str(sol.extras.get("status", "")):
+        return QPResult(None, None, "timeout", 0, time.perf_counter() - t0, solver)
+    z = None
+    if ok and sol.z is not None:
+        z = np.zeros(len(l))
+        z[np.flatnonzero(fu)] += sol.z[: fu.sum()]
+        z[np.flatnonzero(fl)] -= sol.z[fu.sum():]
+    return QPResult(sol.x if ok else None, z, "solved" if ok else "failed", 0, time.perf_counter() - t0, solver)
+
+
 # -------------------------------------------------------------------- facade
 
 
 class QPSolver:
-    """ProxQP with a watchdog (``guard``), one persistent object per pattern, and a fallback.
+    """ProxQP (in the guard process unless ``guard`` is False), one persistent object per
+    pattern, and Clarabel where ProxQP does not report the QP solved within ``max_iter``.
 
-    ``time_budget`` [s] bounds one solve in the worker (less once typical solve times are
-    known, see ``budget``); past it the worker is killed and the problem goes to
-    ``fallback`` (a qpsolvers name, given ``fallback_time`` seconds). ``eps`` is ProxQP's
-    absolute tolerance. After ``max_timeouts`` hung solves every later one goes straight to
-    the fallback.
+    ``eps`` is ProxQP's absolute tolerance. ``proxqp`` False sends every solve to the second
+    solver (``fallback``, a qpsolvers name). ``timed_out`` turns True once a solve met its
+    deadline (the caller's hard stop).
     """
 
-    def __init__(self, guard: bool = True, time_budget: float = 10.0, eps: float = 1e-9,
-                 max_iter: int = 4000, fallback: str = "clarabel", warm: bool = True,
-                 fallback_time: float = 10.0, max_timeouts: int = MAX_TIMEOUTS):
-        self.guard, self.time_budget, self.eps, self.max_iter = guard, time_budget, eps, max_iter
-        self.max_timeouts = max_timeouts
-        self.fallback_time = fallback_time
-        self.fallback, self.warm = fallback, warm
+    def __init__(self, guard: bool = True, eps: float = 1e-9, max_iter: int = MAX_ITER,
+                 fallback: str = "clarabel", warm: bool = True, proxqp: bool = True,
+                 fallback_max_iter: int = FALLBACK_MAX_ITER):
+        self.guard, self.eps, self.max_iter, self.proxqp = guard, eps, max_iter, proxqp
+        self.fallback, self.fallback_max_iter, self.warm = fallback, fallback_max_iter, warm
         self._cache: OrderedDict = OrderedDict()
-        self._times: list = []
-        self._nnz = 0
-        self.n_solves = self.n_timeouts = self.n_fallbacks = 0
+        self.n_solves = self.n_fallbacks = 0
+        self.timed_out = False
 
-    def budget(self) -> float:
-        """Seconds this solve may take: ``time_budget``, or far less once typical times are known.
-
-        A hung ProxQP never returns, so waiting the full budget each time is costly; a solve
-        that takes 30x the median of this solver's recent solves (and over HANG_FLOOR) is treated
-        as hung.
-        """
-        if len(self._times) < 5:
-            return min(self.time_budget, 0.5 + 2e-5 * self._nnz)
-        return min(self.time_budget, max(HANG_FLOOR, 30.0 * float(np.median(self._times[-50:]))))
-
-    def solve(self, H, g, C, l, u, key=None) -> QPResult:
-        """H (n, n) csc, g (n,), C (m, n) csc, l, u (m,); ``key`` names the sparsity pattern."""
+    def solve(self, H, g, C, l, u, key=None, deadline: float = math.inf) -> QPResult:
+        """H (n, n) csc, g (n,), C (m, n) csc, l, u (m,); ``key`` names the sparsity pattern;
+        ``deadline``: a ``time.perf_counter()`` value, the hard stop (with ``guard`` False a
+        ProxQP call cannot be stopped, so it is checked only between solves)."""
         self.n_solves += 1
+        if time.perf_counter() >= deadline:
+            return self._stop(QPResult(None, None, "timeout", 0, 0.0, "proxqp" if self.proxqp else self.fallback))
         H, C = sp.csc_matrix(H), sp.csc_matrix(C)
-        self._nnz = H.nnz + C.nnz
-        if self.n_timeouts >= self.max_timeouts:  # ProxQP keeps hanging on this problem: stop asking
+        g, l, u = np.asarray(g, float), np.asarray(l, float), np.asarray(u, float)
+        if not self.proxqp:
             self.n_fallbacks += 1
-            return solve_qpsolvers(H, g, C, l, u, self.fallback, self.fallback_time)
-        args = (key, H, np.asarray(g, float), C, np.asarray(l, float), np.asarray(u, float),
-                self.eps, self.max_iter, self.warm)
-        if not self.guard:
-            res = QPResult(*_proxqp_solve(self._cache, *args))
+            return self._stop(solve_qpsolvers(H, g, C, l, u, self.fallback, deadline, self.fallback_max_iter))
+        args = (key, H, g, C, l, u, self.eps, self.max_iter, self.warm)
+        t0 = time.perf_counter()
+        reply = _proxqp_solve(self._cache, *args) if not self.guard else _Worker.call(args, deadline)
+        if reply == "timeout":
+            return self._stop(QPResult(None, None, "timeout", 0, time.perf_counter() - t0, "proxqp"))
+        if reply is None:  # no worker answered: Clarabel instead
+            res = QPResult(None, None, "failed", 0, time.perf_counter() - t0, "proxqp: no worker")
         else:
-            t0 = time.perf_counter()
-            reply = _Worker.call(args, self.budget())
-            if reply is not None:
-                res = QPResult(*reply)
-            else:
-                self.n_timeouts += 1
-                res = QPResult(None, None, "timeout", 0, time.perf_counter() - t0, "proxqp")
+            res = QPResult(*reply)
         if res.ok:
-            self._times.append(res.time_s)
             return res
-        # every QP built here is feasible (the current iterate satisfies its rows), so a
-        # reported infeasibility is ProxQP's mistake: ask the second solver
+        # ProxQP did not solve it within its budget (or called a QP infeasible: every QP built
+        # here is feasible, the current iterate satisfies its rows): the second solver
         self.n_fallbacks += 1
-        fb = solve_qpsolvers(H, args[2], C, args[4], args[5], self.fallback, self.fallback_time)
+        fb = solve_qpsolvers(H, g, C, l, u, self.fallback, deadline, self.fallback_max_iter)
         fb.time_s += res.time_s
-        return fb
+        return self._stop(fb)
 
+    def _stop(self, res: QPResult) -> QPResult:
+        if res.status == "timeout":
+            self.timed_out = True
+        return res
