@@ -57,16 +57,9 @@ class ObstacleSet:
         self.mpaths = [np.column_stack([p[:, 0], unit(p[:, 1:])]) for p in scn.mover_paths]
         self.M, self.B, self.Mm = len(self.orad), len(self.bc), len(self.mrad)
         self.n_cols = self.M + self.B + self.Mm
-        # per mover: pieces (seg, frac, times, ``mover_pieces``), its centre at each piece end
-        self.pieces = []
-        e_max = 2
-        for p in self.mpaths:
-            seg, frac, t = mover_pieces(self.H, self.dt, p)
-            c = mover_positions([p], t)[:, 0]
-            is_way = (frac == 0.0) | ((frac == 1.0) & (seg == self.H - 2))
-            per_seg = np.bincount(seg[:-1], minlength=self.H - 1)  # pieces inside each segment
-            e_max = max(e_max, 2 * int(per_seg.max(initial=1)))
-            self.pieces.append((seg, frac, c, None, is_way))
+        # per mover: its pieces (``_MoverPieces``), fixed for the problem
+        self.pieces = [_MoverPieces(self.H, self.dt, p) for p in self.mpaths]
+        e_max = max([2] + [2 * int(mp.count.max(initial=1)) for mp in self.pieces])
         self.E = e_max  # row identities per segment
 
     # --------------------------------------------------------------- active sets
@@ -78,28 +71,24 @@ class ObstacleSet:
         if self.B:
             h, i, k = near_obstacle_pairs(Y, R, self.bc, self.bcirc, margin)
             parts.append((h, i, k + self.M))
+        Rs = np.minimum(R[:, :-1], R[:, 1:])
         for m in range(self.Mm):
-            d = self._mover_segment_distance(Y, m)  # (N, H-1)
-            Rs = np.minimum(R[:, :-1], R[:, 1:])
+            d = self._mover_segment_distance(self._mover_rel(Y, m), m)  # (N, H-1)
             i, h = np.nonzero(d < Rs + self.mrad[m] + margin)
             parts.append((h, i, np.full(len(h), self.M + self.B + m)))
         return tuple(np.concatenate(x).astype(int) for x in zip(*parts))
 
     def _mover_rel(self, Y: np.ndarray, m: int) -> np.ndarray:
         """(N, T, 2) agents' positions relative to mover m at its piece ends."""
-        seg, frac, c, _, _ = self.pieces[m]
-        f = frac[:, None]
-        return (1.0 - f) * Y[:, seg] + f * Y[:, seg + 1] - c
+        mp = self.pieces[m]
+        f = mp.frac[:, None]
+        return (1.0 - f) * Y[:, mp.seg] + f * Y[:, mp.seg + 1] - mp.c
 
-    def _mover_segment_distance(self, Y: np.ndarray, m: int) -> np.ndarray:
-        """(N, H-1) the closest approach of every agent segment to mover m (over its pieces)."""
-        seg = self.pieces[m][0]
-        rel = self._mover_rel(Y, m)
+    def _mover_segment_distance(self, rel: np.ndarray, m: int) -> np.ndarray:
+        """(N, H-1) the closest approach of every agent segment to mover m (over its pieces),
+        from the relative positions rel (N, T, 2) of ``_mover_rel``."""
         dist, _ = closest_approach(rel[:, :-1], rel[:, 1:])  # (N, T-1); piece q lies in seg[q]
-        out = np.full((Y.shape[0], self.H - 1), np.inf)
-        for q in range(dist.shape[1]):
-            out[:, seg[q]] = np.minimum(out[:, seg[q]], dist[:, q])
-        return out
+        return np.minimum.reduceat(dist, self.pieces[m].first, axis=1)  # every segment has a piece
 
     # ------------------------------------------------------------- excesses
 
@@ -135,17 +124,12 @@ class ObstacleSet:
         return np.einsum("kc,kcd->kd", p - self.bc[b], self.brot[b])
 
     def _mover_excess(self, Y, m, h, i, R0, R1) -> np.ndarray:
-        seg, _, _, _, is_way = self.pieces[m]
         rho = self.mrad[m]
         rel = self._mover_rel(Y, m)  # (N, T, 2)
-        dist, _ = closest_approach(rel[:, :-1], rel[:, 1:])
-        way_pos = np.flatnonzero(is_way)  # piece ends at waypoints 0 .. H-1
+        way_pos = self.pieces[m].way_pos  # piece ends at waypoints 0 .. H-1
         a = R0 + rho - np.linalg.norm(rel[i, way_pos[h]], axis=-1)
         b = R1 + rho - np.linalg.norm(rel[i, way_pos[h + 1]], axis=-1)
-        dmin = np.full(len(h), np.inf)
-        for q in range(dist.shape[1]):
-            on = seg[q] == h
-            dmin[on] = np.minimum(dmin[on], dist[i[on], q])
+        dmin = self._mover_segment_distance(rel, m)[i, h]
         return np.maximum.reduce([a, b, np.minimum(R0, R1) + rho - dmin])
 
     # ---------------------------------------------------------------- rows
@@ -200,28 +184,62 @@ class ObstacleSet:
         return np.einsum("kd,kcd->kc", n, self.brot[b])  # back to the world frame
 
     def _mover_rows(self, Y, m, h, i, R0, R1, normals_fn):
-        seg, frac, c, _, _ = self.pieces[m]
+        """Rows of the near segments (h, i) against mover m: for each piece q inside segment
+        h, its normal and a row at both of its ends (e = 2 (q - first piece of h) + end),
+        ordered by piece, then end, then the order of (h, i)."""
+        mp = self.pieces[m]
         rho = self.mrad[m]
         rel = self._mover_rel(Y, m)  # (N, T, 2)
-        first = np.searchsorted(seg, np.arange(self.H - 1), side="left")  # each segment's first piece
-        out = []
-        for q in range(rel.shape[1] - 1):  # piece q: from end q to end q + 1, inside segment seg[q]
-            idx = np.flatnonzero(h == seg[q])
-            if not len(idx):
-                continue
-            ii = i[idx]
-            r0, r1 = R0[idx], R1[idx]
-            f0 = np.full(len(idx), frac[q])
-            # the piece's far end: the next waypoint (f = 1) unless a path time inside the segment
-            f1 = np.full(len(idx), frac[q + 1] if seg[q + 1] == seg[q] and frac[q + 1] > frac[q] else 1.0)
-            ra = np.where(f0 == 0.0, r0, np.minimum(r0, r1)) + rho
-            rb = np.where(f1 == 1.0, r1, np.minimum(r0, r1)) + rho
-            n, _ = normals_fn(rel[ii, q], rel[ii, q + 1], np.minimum(ra, rb))
-            e0 = 2 * (q - first[seg[q]])
-            for f, cc, r, e in ((f0, c[q], ra, e0), (f1, c[q + 1], rb, e0 + 1)):
-                out.append((np.full(len(idx), e), h[idx], ii, np.full(len(idx), self.M + self.B + m),
-                            (1.0 - f)[:, None] * n, f[:, None] * n, n @ cc + r))
-        return tuple(np.concatenate(x) for x in zip(*out))
+        cnt = mp.count[h]  # pieces inside each near segment
+        row = np.repeat(np.arange(len(h)), cnt)  # the near segment of each (segment, piece)
+        q = mp.first[h][row] + (np.arange(len(row)) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+        order = np.lexsort((row, q))  # by piece, then by near segment
+        row, q = row[order], q[order]
+        ii, r0, r1 = i[row], R0[row], R1[row]
+        f0, f1 = mp.f0[q], mp.f1[q]
+        ra = np.where(f0 == 0.0, r0, np.minimum(r0, r1)) + rho
+        rb = np.where(f1 == 1.0, r1, np.minimum(r0, r1)) + rho
+        n, _ = normals_fn(rel[ii, q], rel[ii, q + 1], np.minimum(ra, rb))
+        e0 = 2 * (q - mp.first[mp.seg[q]])
+        # per piece: its end-0 rows, then its end-1 rows
+        k = np.full(len(q), self.M + self.B + m)
+        ends = [(e0, h[row], ii, k, (1.0 - f0)[:, None] * n, f0[:, None] * n, _dot_by_piece(n, mp.c, q) + ra),
+                (e0 + 1, h[row], ii, k, (1.0 - f1)[:, None] * n, f1[:, None] * n, _dot_by_piece(n, mp.c, q + 1) + rb)]
+        grp = np.repeat(np.arange(2), len(q))
+        piece = np.concatenate([q, q])
+        o = np.lexsort((grp, piece))  # stable within (piece, end): the near segments' order
+        return tuple(np.concatenate(x)[o] for x in zip(*ends))
+
+
+class _MoverPieces:
+    """One mover's pieces of relative motion on the plan's time grid (``mover_pieces``):
+    ``seg``, ``frac`` (T,), ``c`` (T, 2) its centre at each piece end (scaled), ``way_pos``
+    (H,) the piece ends at waypoints; for the T-1 pieces, ``f0``, ``f1`` (T-1,) the segment
+    fractions of each piece's two ends; per segment, ``first`` (H-1,) its first piece and
+    ``count`` (H-1,) how many lie inside it."""
+
+    def __init__(self, H: int, dt: float, path: np.ndarray):
+        self.seg, self.frac, t = mover_pieces(H, dt, path)
+        self.c = mover_positions([path], t)[:, 0]
+        seg, frac = self.seg, self.frac
+        is_way = (frac == 0.0) | ((frac == 1.0) & (seg == H - 2))
+        self.way_pos = np.flatnonzero(is_way)
+        self.count = np.bincount(seg[:-1], minlength=H - 1)
+        self.first = np.searchsorted(seg[:-1], np.arange(H - 1), side="left")
+        self.f0 = frac[:-1]
+        # a piece's far end: the next waypoint (f = 1) unless a path time inside the segment
+        same = (seg[1:] == seg[:-1]) & (frac[1:] > frac[:-1])
+        self.f1 = np.where(same, frac[1:], 1.0)
+
+
+def _dot_by_piece(n: np.ndarray, c: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(K,) ``n[k] . c[q[k]]`` for normals n (K, 2), centres c (T, 2), q (K,) sorted: one
+    matrix-vector product per run of equal q (the rounding of ``n @ c[q]``)."""
+    out = np.empty(len(q))
+    cut = np.flatnonzero(np.diff(q)) + 1
+    for a, b in zip(np.concatenate(([0], cut)), np.concatenate((cut, [len(q)]))):
+        out[a:b] = n[a:b] @ c[q[a]]
+    return out
 
 
 def segment_excess(rel0: np.ndarray, rel1: np.ndarray, R0: np.ndarray, R1: np.ndarray) -> np.ndarray:
