@@ -30,7 +30,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .constraints import DENSE_PAIRS, closest_approach
-from .geometry import box_frame, box_signed_distance, segment_rect_min_sd, to_box
+from .geometry import box_frame, box_signed_distance, rect_signed_distance, segment_rect_min_sd, to_box
 from .scenario import TOL, Scenario
 
 SEGMENT_CHUNK = 50_000  # segments per KD-tree query in segments_free (bounds memory and time between deadline checks)
@@ -79,13 +79,17 @@ def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.nda
 
 
 def _clear_of_boxes(p: np.ndarray, q: np.ndarray, radius: float, boxes: np.ndarray) -> np.ndarray:
-    """(K,) bool: segments p -> q (K, 2) keep ``radius`` [m] from every box (B, 5)."""
+    """(K,) bool: segments p -> q (K, 2) keep ``radius`` [m] from every box (B, 5).
+
+    The exact test (``segment_rect_min_sd``) runs only where a cheap bound cannot clear the
+    segment: the signed distance is 1-Lipschitz, so over a segment it is at least its value
+    at the midpoint minus half the length."""
     c, half, rot = box_frame(boxes)
-    bound = np.linalg.norm(half, axis=1)  # circumradius: farther segments cannot come closer
     ok = np.ones(len(p), bool)
+    mid = 0.5 * (p + q)
+    half_len = 0.5 * np.linalg.norm(q - p, axis=1)
     for k in range(len(c)):
-        d, _ = closest_approach(p - c[k], q - c[k])
-        near = np.flatnonzero(d < radius + bound[k])
+        near = np.flatnonzero(rect_signed_distance(to_box(mid, c[k], rot[k]), half[k]) - half_len <= radius)
         if len(near):
             sd = segment_rect_min_sd(to_box(p[near], c[k], rot[k]), to_box(q[near], c[k], rot[k]), half[k])
             ok[near[sd < radius - TOL]] = False

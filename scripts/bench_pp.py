@@ -24,9 +24,10 @@ Every solved plan is re-checked here with ``pdmsim.constraints.check`` (margin-i
 ``--instances``) planned by pp (seed 0, 60 s limit): % feasible with the margins, time per plan,
 and each plan run in MuJoCo (``pdmsim.execute.simulate``: contact events, goals reached). For
 WH1 and RM1 also the same instance with every box replaced by a cylinder of the same area at
-its centre (``boxes_as_cylinders``; an instance whose start or goal that cylinder covers is
-skipped and counted), planned by pp as it plans cylinder maps (the search, then the fit by
-projection) and on moves as it plans boxes (``on_moves=True``): the box time over each.
+its centre, and for CX1 each moving cylinder held still where it starts
+(``boxes_as_cylinders``; an instance whose start or goal such a cylinder covers is skipped
+and counted), planned by pp with its defaults: the box (mover) time over the cylinder time,
+both measured in the same run.
 """
 from __future__ import annotations
 
@@ -118,17 +119,19 @@ def throughput(count: int, workers: int) -> dict:
 
 
 def boxes_as_cylinders(scn: Scenario) -> Scenario | None:
-    """``scn`` with each box replaced by a cylinder of the same area at its centre (radius
-    sqrt(w h / pi)), or None where that is not a valid scenario (a start or goal covered)."""
+    """``scn`` with static cylinders only: each box replaced by a cylinder of the same area at
+    its centre (radius sqrt(w h / pi)) and each moving cylinder by a static one of its radius
+    where it starts; None where that is not a valid scenario (a start or goal covered)."""
     import dataclasses
 
     from pdmsim.errors import InputError
 
     r = np.sqrt(scn.boxes[:, 2] * scn.boxes[:, 3] / np.pi)
     out = dataclasses.replace(
-        scn, obstacle_centers=np.concatenate([scn.obstacle_centers, scn.boxes[:, :2]]),
-        obstacle_radii=np.concatenate([scn.obstacle_radii, r]), boxes=np.zeros((0, 5)),
-        cylinder_ids=None, box_ids=None, mover_ids=None)
+        scn, obstacle_centers=np.concatenate([scn.obstacle_centers, scn.boxes[:, :2],
+                                              scn.mover_centers([0.0])[0].reshape(-1, 2)]),
+        obstacle_radii=np.concatenate([scn.obstacle_radii, r, scn.mover_radii]), boxes=np.zeros((0, 5)),
+        mover_radii=np.zeros(0), mover_paths=(), cylinder_ids=None, box_ids=None, mover_ids=None)
     try:
         return out.validate()
     except InputError:
@@ -152,13 +155,14 @@ def run_worlds(names=("WH1", "RM1", "CX1"), instances: int | None = None, time_l
         sets = [(name, load_suite(name).scenarios[:instances]) for name in names]
     out = []
     for name, scns in sets:
-        times, feas, clean, ratio_pp, ratio_moves, skipped, reasons = [], 0, 0, [], [], 0, {}
+        times, feas, clean, ratio_pp, skipped, reasons, fallback = [], 0, 0, [], 0, {}, 0
         for scn in scns:
             t0 = time.perf_counter()
             res = plan_prioritized(scn, seed=0, time_limit=time_limit)
             times.append(time.perf_counter() - t0)
             ok = res.solved and check(scn, res.trajectories, margins=resolve_margins(scn)).feasible
             feas += ok
+            fallback += "fit_fallback" in res.stats
             line = f"  {scn.name}: {'feasible' if ok else 'FAILED ' + res.stats.get('reason', '')} in {times[-1]:.2f} s"
             if ok:
                 ex = simulate(scn, res.trajectories)
@@ -167,25 +171,22 @@ def run_worlds(names=("WH1", "RM1", "CX1"), instances: int | None = None, time_l
             else:
                 key = res.stats.get("reason", "?").split(" (")[0]
                 reasons[key] = reasons.get(key, 0) + 1
-            if scn.n_boxes:
+            if scn.n_boxes or scn.n_movers:
                 cyl = boxes_as_cylinders(scn)
                 if cyl is None:
                     skipped += 1
                 else:
-                    for on_moves, acc in ((None, ratio_pp), (True, ratio_moves)):
-                        t1 = time.perf_counter()
-                        plan_prioritized(cyl, seed=0, time_limit=time_limit, on_moves=on_moves)
-                        acc.append(times[-1] / (time.perf_counter() - t1))
-                    line += f"; boxes / cylinders time {ratio_pp[-1]:.2f} (pp), {ratio_moves[-1]:.2f} (on moves)"
+                    t1 = time.perf_counter()
+                    plan_prioritized(cyl, seed=0, time_limit=time_limit)
+                    ratio_pp.append(times[-1] / (time.perf_counter() - t1))
+                    line += f"; over equal-area cylinders {ratio_pp[-1]:.2f}"
             print(line, file=sys.stderr, flush=True)
         row = {"suite": name, "instances": len(scns), "feasible_pct": 100.0 * feas / len(scns),
                "mujoco_clean": clean, "median_time_s": float(np.median(times)),
-               "max_time_s": float(np.max(times)), "failures": reasons}
+               "max_time_s": float(np.max(times)), "failures": reasons, "fit_fallback": fallback}
         if ratio_pp:
             row.update(cylinder_instances=len(ratio_pp), skipped_cylinder=skipped,
-                       median_ratio_vs_pp=float(np.median(ratio_pp)), max_ratio_vs_pp=float(np.max(ratio_pp)),
-                       median_ratio_vs_moves=float(np.median(ratio_moves)),
-                       max_ratio_vs_moves=float(np.max(ratio_moves)))
+                       median_ratio=float(np.median(ratio_pp)), max_ratio=float(np.max(ratio_pp)))
         out.append(row)
     return out
 

@@ -5,9 +5,10 @@ the default method and repair policy, the tracker's margins) on boxes and moving
 
 Families warehouse, rooms, crossing, seeds first-seed .. first-seed + instances - 1 (not the
 tests' seeds, not the suites'). Per family: the share feasible by ``check`` with the margins,
-the median and largest time, and for the families with boxes the time over the same instance
-with every box replaced by a cylinder of the same area (``bench_pp.boxes_as_cylinders``;
-an instance whose cylinder covers a start or goal is skipped and counted).
+the median and largest time, and the time over the same instance with every box replaced by
+a cylinder of the same area and every moving cylinder held still where it starts
+(``bench_pp.boxes_as_cylinders``; an instance whose cylinder covers a start or goal is
+skipped and counted), both measured in the same run.
 """
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ def run(families=("warehouse", "rooms", "crossing"), instances: int = 10, first_
             times.append(dt)
             starts[cert.start] = starts.get(cert.start, 0) + 1
             line = f"  {scn.name}: {'feasible' if ok else 'FAILED ' + cert.reason} in {dt:.2f} s ({cert.start})"
-            if scn.n_boxes:
+            if scn.n_boxes or scn.n_movers:
                 cyl = boxes_as_cylinders(scn)
                 if cyl is None:
                     skipped += 1

@@ -105,3 +105,41 @@ def test_pp_among_boxes_without_an_acceleration_limit():
     res = plan_prioritized(scn, seed=0, time_limit=120)
     assert res.solved and check(scn, res.trajectories, margins=resolve_margins(scn, None)).feasible
     assert not check(scn, scn.straight_line()).feasible  # a wall is in the way
+
+
+def test_the_vertex_search_keeps_clear_of_a_mover_on_its_way():
+    import time
+
+    from planners.classical.roadmap import build_roadmap
+    from planners.classical.spacetime import Obstacles, astar, search_layers
+
+    H, dt, clear, rho = 80, 0.1, 0.02, 0.05
+    start, goal = np.array([0.2, 0.5]), np.array([0.8, 0.5])
+    # on the straight way until t = 3 s, then up and away within half a second
+    path = np.array([[0.0, 0.5, 0.5], [3.0, 0.5, 0.5], [3.5, 0.5, 0.95]])
+    rm = build_roadmap(WS, NO_C, NO_R, clear, 0.05, np.array([start, goal]), rng=np.random.default_rng(0),
+                       deadline=time.perf_counter() + 60)
+    s, g = int(rm.special[0]), int(rm.special[1])
+    fields = rm.distance_fields(g)
+    movers = Movers.build(H, dt, np.zeros((0, H, 2)), np.zeros(0), [path], np.array([clear + rho]))
+    none = Obstacles.build(np.zeros((0, H, 2)), np.zeros(0), 0.05)
+
+    def hits(vertices):
+        xy = rm.xy[vertices]
+        return any(movers.blocked(t, xy[t:t + 1], xy[t + 1:t + 2])[0] for t in range(H - 1))
+
+    for run in (astar, search_layers):
+        blind = run(rm, s, g, H, none, *fields, wait_cost=0.1 * rm.spacing, deadline=time.perf_counter() + 60)
+        seen = run(rm, s, g, H, none, *fields, wait_cost=0.1 * rm.spacing, deadline=time.perf_counter() + 60,
+                   movers=movers)
+        assert blind.vertices is not None and hits(blind.vertices)  # the shortest way meets it
+        assert seen.vertices is not None and not hits(seen.vertices), run.__name__
+        assert seen.vertices[-1] == g
+
+
+def test_pp_on_moves_alone_still_plans_a_crossing():
+    # the search on moves is what pp falls back on where the fit fails
+    scn = generate("crossing", seed=11)
+    res = plan_prioritized(scn, seed=0, time_limit=120, on_moves=True)
+    assert res.solved and "amax_fit" not in res.stats
+    assert check(scn, res.trajectories, margins=resolve_margins(scn, None)).feasible

@@ -9,12 +9,9 @@ the wait at the start (at rest before t = 0) and ends in the wait at the goal, h
 t = H-1 (at rest after the end): every plan it returns keeps speed, acceleration, the
 roadmap's clearance of cylinders, boxes and walls, and the separations below.
 
-Things to avoid (``Movers``): discs whose centres move piecewise linearly in time, each with
-the centre distance it must be kept from: the higher-priority agents (straight between their
-waypoints) and the scenario's moving cylinders (split at their path's breakpoints inside a
-step, so a mover that turns between two waypoints is followed exactly). A move over step t is
-refused when, the agent moving straight at constant speed, it comes closer than that
-distance to any of them at any instant of the step (``closest_approach`` per piece).
+Things to avoid (``movers.Movers``): discs whose centres move piecewise linearly in time, each
+with the centre distance it must be kept from: the higher-priority agents and the scenario's
+moving cylinders.
 
 The search is a dynamic programme over the time layers, over the moves reached so far (cost:
 path length [m] plus ``wait_cost`` per waiting step; ties go to the first found). Moves from
@@ -25,96 +22,15 @@ that arrival's; the search ends when no move is left.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from pdmsim.geometry import closest_approach
-
+from .movers import Movers
 from .roadmap import Roadmap
 from .spacetime import SearchResult
 
-
-@dataclass
-class Movers:
-    """Moving discs to avoid, as pieces of linear motion per step.
-
-    For step t (0 .. H-2), ``pieces[t]`` is a tuple (tau0 (P,), tau1 (P,), q0 (P, 2), q1 (P, 2),
-    sep (P,)): over the fraction [tau0, tau1] of the step the disc's centre moves q0 -> q1, and
-    the agent's centre must stay ``sep`` [m] from it. ``final`` (F, 2), ``final_sep`` (F,):
-    the centres at t = H-1 and their distances (for the goal hold).
-    """
-
-    pieces: list
-    final: np.ndarray
-    final_sep: np.ndarray
-
-    @classmethod
-    def build(cls, H: int, dt: float, agents: np.ndarray, agent_sep: np.ndarray,
-              mover_paths=(), mover_sep: np.ndarray | None = None) -> "Movers":
-        """``agents`` (J, H, 2) the fixed agents' waypoints, ``agent_sep`` (J,); ``mover_paths``
-        Mm arrays (K, 3) of [t, x, y] (``pdmsim.geometry.mover_positions``), ``mover_sep``
-        (Mm,)."""
-        from pdmsim.geometry import mover_positions
-
-        agents = np.asarray(agents, float).reshape(-1, H, 2)
-        agent_sep = np.asarray(agent_sep, float).reshape(-1)
-        mover_sep = np.zeros(0) if mover_sep is None else np.asarray(mover_sep, float).reshape(-1)
-        pieces = []
-        for t in range(H - 1):
-            t0, t1 = t * dt, (t + 1) * dt
-            a0, a1, s, q0, q1 = [np.zeros(len(agent_sep))], [np.ones(len(agent_sep))], [agent_sep], \
-                [agents[:, t]], [agents[:, t + 1]]
-            for m, path in enumerate(mover_paths):
-                inner = path[:, 0][(path[:, 0] > t0) & (path[:, 0] < t1)]
-                ts = np.concatenate(([t0], inner, [t1]))
-                pos = mover_positions([path], ts)[:, 0]
-                k = len(ts) - 1
-                a0.append((ts[:-1] - t0) / dt)
-                a1.append((ts[1:] - t0) / dt)
-                q0.append(pos[:-1])
-                q1.append(pos[1:])
-                s.append(np.full(k, mover_sep[m]))
-            pieces.append((np.concatenate(a0), np.concatenate(a1), np.concatenate(q0).reshape(-1, 2),
-                           np.concatenate(q1).reshape(-1, 2), np.concatenate(s)))
-        final = [agents[:, -1]]
-        if len(mover_paths):
-            final.append(mover_positions(mover_paths, [(H - 1) * dt])[0])
-        return cls(pieces, np.concatenate(final).reshape(-1, 2), np.concatenate([agent_sep, mover_sep]))
-
-    def blocked(self, t: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """(K,) bool: the agent moving a -> b (K, 2) over step t comes too close to a disc."""
-        tau0, tau1, q0, q1, sep = self.pieces[t]
-        out = np.zeros(len(a), bool)
-        if not len(sep) or not len(a):
-            return out
-        for k in range(len(sep)):  # few discs; all moves at once per disc piece
-            p0 = a + tau0[k] * (b - a)
-            p1 = a + tau1[k] * (b - a)
-            d, _ = closest_approach(p0 - q0[k], p1 - q1[k])
-            out |= d < sep[k]
-        return out
-
-    def block(self, t: int, tree: cKDTree, step: float, xy: np.ndarray, graph: "MoveGraph",
-              rm: Roadmap, cost: np.ndarray) -> None:
-        """Set to inf (in place) the cost (S,) of every finite move over step t that comes
-        too close to a disc: per disc piece, only the moves out of the vertices of ``tree``
-        (the roadmap's) from which a move of at most ``step`` [m] could reach it."""
-        tau0, tau1, q0, q1, sep = self.pieces[t]
-        if not len(sep):
-            return
-        reach = sep + np.linalg.norm(q1 - q0, axis=1) + step + 1e-9
-        for k, vs in enumerate(tree.query_ball_point(q0, reach)):
-            if not vs:
-                continue
-            mv = graph.moves_out(rm, np.asarray(vs, np.int64))
-            mv = mv[np.isfinite(cost[mv])]
-            if not len(mv):
-                continue
-            a, b = xy[graph.frm[mv]], xy[graph.to[mv]]
-            d, _ = closest_approach(a + tau0[k] * (b - a) - q0[k], a + tau1[k] * (b - a) - q1[k])
-            cost[mv[d < sep[k]]] = np.inf
+__all__ = ["MoveGraph", "Movers", "search_accel"]
 
 
 class MoveGraph:
@@ -190,7 +106,7 @@ def search_accel(rm: Roadmap, graph: MoveGraph, start: int, goal: int, horizon: 
         return SearchResult(None, 0, "goal not reachable on the roadmap within the horizon")
     tree = cKDTree(rm.xy)
     goal_move = E + goal
-    hold = _hold_ok(rm.xy[goal], avoid, H)
+    hold = avoid.hold_ok(rm.xy[goal], H)
     cost = np.full(S, np.inf)
     cost[E + start] = 0.0
     parent = np.full((H, S), -1, np.int32)
@@ -220,7 +136,7 @@ def search_accel(rm: Roadmap, graph: MoveGraph, start: int, goal: int, horizon: 
         new[hops_left > H - 2 - t] = np.inf  # cannot reach the goal in the steps left
         if np.isfinite(best_g):
             new[new + len_left >= best_g] = np.inf
-        avoid.block(t, tree, rm.step, rm.xy, graph, rm, new)
+        _block(avoid, t, tree, rm, graph, new)
         nd = new[dst]
         hit = np.flatnonzero((cs == nd) & np.isfinite(nd))
         d = dst[hit]
@@ -240,15 +156,12 @@ def search_accel(rm: Roadmap, graph: MoveGraph, start: int, goal: int, horizon: 
     return SearchResult(path, expanded, "")
 
 
-def _hold_ok(goal: np.ndarray, avoid: Movers, H: int) -> np.ndarray:
-    """(H,) bool: standing at ``goal`` (2,) from waypoint t to H-1 clears every disc."""
-    step_ok = np.ones(H - 1, bool)
-    for t, (_, _, q0, q1, sep) in enumerate(avoid.pieces):  # a point against each piece
-        if len(sep):
-            d, _ = closest_approach(goal - q0, goal - q1)
-            step_ok[t] = bool(np.all(d >= sep))
-    end_ok = bool(np.all(np.linalg.norm(avoid.final - goal, axis=1) >= avoid.final_sep))
-    ok = np.empty(H, bool)
-    ok[-1] = end_ok
-    ok[:-1] = np.logical_and.accumulate(step_ok[::-1])[::-1] & end_ok
-    return ok
+def _block(avoid: Movers, t: int, tree: cKDTree, rm: Roadmap, graph: MoveGraph, cost: np.ndarray) -> None:
+    """Set to inf (in place) the cost (S,) of every finite move over step t that comes too
+    close to a disc of ``avoid``: per disc piece, only the moves out of the roadmap's vertices
+    (``tree``) from which a move of at most ``rm.step`` could reach it."""
+    for k, vs in avoid.near_pieces(t, tree, rm.step):
+        mv = graph.moves_out(rm, vs)
+        mv = mv[np.isfinite(cost[mv])]
+        if len(mv):
+            cost[mv[avoid.moves_blocked(t, k, rm.xy[graph.frm[mv]], rm.xy[graph.to[mv]])]] = np.inf

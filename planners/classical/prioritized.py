@@ -26,10 +26,11 @@ waypoint, every family); else the call reports failure ("acceleration: ..." or "
 
 Boxes and moving cylinders. The roadmaps keep every box clear (``roadmap.build_roadmap``),
 and moving cylinders are reserved in space-time like higher-priority agents, at the agent's
-radius + margin + the cylinder's radius, between waypoints too (``accel_search.Movers``). The
-projection has no rows for either, so on such a scenario no plan is fitted afterwards: every
-agent is searched on its moves (``accel_search.search_accel``), which keep the acceleration
-limit by construction, and the assembled plan must pass the referee as it is.
+radius + margin + the cylinder's radius, between waypoints too (``movers.Movers``, in both
+searches). Such a plan is fitted as on cylinder maps (the projection has rows for both kinds).
+Where that fit fails, the whole plan is searched again with every agent on its moves
+(``accel_search.search_accel``), which keep the acceleration limit by construction, so the
+assembled plan passes the referee as it is; ``stats["fit_fallback"]`` says why.
 """
 from __future__ import annotations
 
@@ -44,7 +45,8 @@ from pdmsim.constraints import check
 from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 
-from .accel_search import MoveGraph, Movers, search_accel
+from .accel_search import MoveGraph, search_accel
+from .movers import Movers
 from .roadmap import build_roadmap
 from .spacetime import Obstacles, search
 
@@ -72,13 +74,31 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     whole call; ``margin`` [m], a number, (N,) per agent or (N, H) per waypoint, resolved by
     ``pdmsim.margins.resolve_margins`` (None: the tracker's error bound); ``density`` lattice points
     per step length; ``max_restarts`` caps the restarts (None: until the time limit);
-    ``on_moves`` searches on moves without a fit (None: exactly where the scenario has boxes or
-    moving cylinders; True elsewhere too, to compare the two).
+    ``on_moves`` True searches on moves without a fit, False on vertices with the fit only,
+    None on vertices with the fit and, on a scenario with boxes or moving cylinders where the
+    fit fails, on moves after it (module docstring).
     ``stats``: restarts, expanded (search states expanded, all attempts), time_s, roadmap_vertices,
-    margin, and ``reason`` when unsolved.
+    margin, ``reason`` when unsolved, ``fit_fallback`` where the search on moves followed.
     """
     t0 = time.perf_counter()
     deadline = t0 + float(time_limit)
+    args = (scn, seed, t0, deadline, margin, density, max_restarts)
+    if on_moves is not None:
+        return _attempt(*args, moves=bool(on_moves))
+    res = _attempt(*args, moves=False)
+    reason = res.stats.get("reason", "")
+    if res.solved or not (scn.n_boxes or scn.n_movers) or not reason.startswith(("acceleration:", "margins:")):
+        return res
+    again = _attempt(*args, moves=True)
+    again.stats.update(fit_fallback=reason, restarts=again.stats["restarts"] + res.stats["restarts"],
+                       expanded=again.stats["expanded"] + res.stats["expanded"])
+    return again
+
+
+def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, density: float,
+             max_restarts: int | None, *, moves: bool) -> PPResult:
+    """One plan of ``plan_prioritized``: every agent searched on moves (``moves``) or on
+    vertices with the fit afterwards, until ``deadline`` (a ``time.perf_counter()`` value)."""
     m = resolve_margins(scn, margin)
     rng = np.random.default_rng(seed)
     n, H = scn.n_agents, scn.horizon
@@ -90,7 +110,6 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
 
     m_search = m.min(axis=1)  # (N,) the search's margin: each agent's smallest
     clear = scn.radii + m_search
-    moves = bool(scn.n_boxes or scn.n_movers) if on_moves is None else bool(on_moves)  # module docstring
     acc_step = scn.amax * scn.dt ** 2 if moves else np.full(n, np.inf)  # (N,) [m] per step^2
 
     # One roadmap per agent class; every start and goal is a vertex of its class's roadmap.
@@ -124,6 +143,7 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     if time.perf_counter() > deadline:
         return fail("time limit")
 
+    movers_of: dict[float, Movers] = {}  # the moving cylinders for the vertex search, per clearance
     order = rng.permutation(n)
     tried: set[tuple] = set()
     while True:
@@ -139,8 +159,15 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
                                    *fields[i], deadline=deadline)
             else:
                 fixed = Obstacles.build(traj[done], clear[i] + clear[done], float(step[i]))
+                mv = None
+                if scn.n_movers:
+                    key = float(clear[i])
+                    if key not in movers_of:
+                        movers_of[key] = Movers.build(H, scn.dt, np.zeros((0, H, 2)), np.zeros(0), scn.mover_paths,
+                                                      clear[i] + scn.mover_radii)
+                    mv = movers_of[key]
                 res = search(rm, int(start_v[i]), int(goal_v[i]), H, fixed, *fields[i],
-                             wait_cost=0.1 * rm.spacing, deadline=deadline)
+                             wait_cost=0.1 * rm.spacing, deadline=deadline, movers=mv)
             stats["expanded"] += res.expanded
             if res.vertices is None:
                 failed = (int(i), res.reason)
@@ -155,7 +182,7 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
             accel = rep.violations.get("acceleration", 0) > 0
             if rep.continuous_collisions or any(v for k, v in rep.violations.items() if k != "acceleration"):
                 return fail("internal: the assembled plan does not pass check")
-            if moves:  # nothing to fit boxes or movers with (module docstring)
+            if moves:  # the search on moves keeps the limit by itself: nothing to fit
                 return fail("internal: the search on moves broke the acceleration limit" if accel else
                             "margins: the plan keeps only each agent's smallest margin")
             fitted, why = _fit(scn, traj, margin, m, deadline)

@@ -6,7 +6,9 @@ transition moves along one roadmap edge (at most ``vmax * dt`` long) or waits, a
 comes closer to a fixed agent j than ``sep[j]`` at any instant of that step (the relative
 motion over one step is a segment; ``pdmsim.constraints.closest_approach`` gives its closest
 point). The search ends at the goal vertex at a time from which staying there until t = H-1
-is conflict-free, so the goal is held to the end of the horizon.
+is conflict-free, so the goal is held to the end of the horizon. Moving cylinders (``movers``,
+a ``movers.Movers`` of them alone) are refused the same way, each step split at their path's
+breakpoints.
 
 Cost: path length [m] plus ``wait_cost`` per waiting step. States that cannot reach the goal
 in the steps left (a fewest-edges field) are pruned. Two exact searches: A* (``astar``;
@@ -26,6 +28,7 @@ from scipy.spatial import cKDTree
 
 from pdmsim.constraints import closest_approach
 
+from .movers import Movers
 from .roadmap import Roadmap
 
 
@@ -89,7 +92,8 @@ ASTAR_MIN = 256  # expansions A* may always use
 
 
 def search(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
-           h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float) -> SearchResult:
+           h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float,
+           movers: Movers | None = None) -> SearchResult:
     """The cheapest conflict-free path from ``start`` at t=0 to ``goal`` held until t = H-1.
 
     ``h_len``, ``h_hops`` (V,) the roadmap distance fields to ``goal``; ``deadline`` a
@@ -97,13 +101,15 @@ def search(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
     expansions where the way is clear), then, past ``ASTAR_SHARE`` expansions per state of the
     (vertex, t) grid, the layered search, whose cost does not depend on how many states tie
     (one 45-cylinder instance at H = 128: 16 s of A* for the prioritized planner).
+    ``movers``: moving cylinders to clear as well (None: none).
     """
     budget = max(ASTAR_MIN, int(ASTAR_SHARE * rm.n_vertices * horizon))
     res = astar(rm, start, goal, horizon, fixed, h_len, h_hops, wait_cost=wait_cost, deadline=deadline,
-                max_expanded=budget)
+                max_expanded=budget, movers=movers)
     if res.reason != "expansion budget":
         return res
-    layered = search_layers(rm, start, goal, horizon, fixed, h_len, h_hops, wait_cost=wait_cost, deadline=deadline)
+    layered = search_layers(rm, start, goal, horizon, fixed, h_len, h_hops, wait_cost=wait_cost, deadline=deadline,
+                            movers=movers)
     layered.expanded += res.expanded
     return layered
 
@@ -120,7 +126,7 @@ def _refused(rm: Roadmap, start: int, H: int, fixed: Obstacles, h_len: np.ndarra
 
 def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
           h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float,
-          max_expanded: int | None = None) -> SearchResult:
+          max_expanded: int | None = None, movers: Movers | None = None) -> SearchResult:
     """A* in (vertex, t) (arguments as ``search``); gives up with the reason "expansion
     budget" after ``max_expanded`` expansions (None: no limit)."""
     H = horizon
@@ -129,7 +135,8 @@ def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
     refused = _refused(rm, start, H, fixed, h_len, h_hops)
     if refused is not None:
         return refused
-    hold_ok = fixed.goal_hold_ok(xy[goal], H)
+    hold_ok = _hold_ok(fixed, movers, xy[goal], H)
+    near_movers = _NearMovers(movers, xy, rm.step) if movers is not None else None
     g_best = {}
     parent = {}
     counter = 0
@@ -170,6 +177,8 @@ def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
                 clear = segment_clear(xy[v][None, None], xy[cand][:, None], q0[None], q1[None],
                                       fixed.sep[near][None])
                 keep &= clear.all(axis=1)
+        if near_movers is not None and near_movers.near(t, v):
+            keep &= ~movers.blocked_from(t, xy[v], xy[cand], rm.step)
         t1 = t + 1
         gs = g + cost
         fs = gs + h_len[cand]
@@ -211,7 +220,8 @@ class _InEdges:
 
 
 def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
-                  h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float) -> SearchResult:
+                  h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float,
+                  movers: Movers | None = None) -> SearchResult:
     """The same search as ``astar`` (same transitions, cost and goal rule), by dynamic
     programming over the time layers instead of a heap.
 
@@ -227,9 +237,9 @@ def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obsta
     refused = _refused(rm, start, H, fixed, h_len, h_hops)
     if refused is not None:
         return refused
-    hold_ok = fixed.goal_hold_ok(xy[goal], H)
+    hold_ok = _hold_ok(fixed, movers, xy[goal], H)
     E = _InEdges(rm, wait_cost)
-    tree = cKDTree(xy) if J else None
+    tree = cKDTree(xy) if J or movers is not None else None
     cost = np.full(V, np.inf)
     cost[start] = 0.0
     parent = np.full((H, V), -1, np.int32)  # the vertex each state was reached from
@@ -246,6 +256,8 @@ def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obsta
         cand = cost[E.src] + E.cost
         if J:
             _block(cand, E, rm, tree, fixed, t, cost)
+        if movers is not None:
+            _block_movers(cand, E, rm, tree, movers, t, cost)
         new = np.minimum.reduceat(cand, E.seg)
         new[h_hops > H - 2 - t] = np.inf  # cannot reach the goal in the steps left
         hit = np.flatnonzero((cand == new[E.dst]) & np.isfinite(cand))
@@ -281,3 +293,47 @@ def _block(cand: np.ndarray, E: _InEdges, rm: Roadmap, tree, fixed: Obstacles, t
         slots = np.concatenate([E.wait[vs], E.out[p]])
         ok = segment_clear(rm.xy[v_of], rm.xy[u_of], fixed.traj[j, t], fixed.traj[j, t + 1], fixed.sep[j])
         cand[slots[~ok]] = np.inf
+
+
+class _NearMovers:
+    """Per step t (computed when first asked), the roadmap vertices from which a move of at
+    most ``step`` could come within a moving cylinder's distance (``Movers.near_pieces``):
+    moves out of any other vertex need no test."""
+
+    def __init__(self, movers: Movers, xy: np.ndarray, step: float):
+        self.movers, self.tree, self.step, self.V = movers, cKDTree(xy), step, len(xy)
+        self.masks: dict[int, np.ndarray] = {}
+
+    def near(self, t: int, v: int) -> bool:
+        if t not in self.masks:
+            mask = np.zeros(self.V, bool)
+            for _, vs in self.movers.near_pieces(t, self.tree, self.step):
+                mask[vs] = True
+            self.masks[t] = mask
+        return bool(self.masks[t][v])
+
+
+def _out_transitions(E: _InEdges, rm: Roadmap, vs: np.ndarray):
+    """(from (K,), to (K,), slot (K,)): the transitions out of vertices vs, each one's wait,
+    then its out-edges (CSR positions), with their slots in ``E``."""
+    n_out = E.deg[vs]
+    p = np.repeat(rm.indptr[vs] - np.cumsum(n_out) + n_out, n_out) + np.arange(int(n_out.sum()))
+    return (np.concatenate([vs, np.repeat(vs, n_out)]), np.concatenate([vs, rm.indices[p]]),
+            np.concatenate([E.wait[vs], E.out[p]]))
+
+
+def _block_movers(cand: np.ndarray, E: _InEdges, rm: Roadmap, tree, movers: Movers, t: int,
+                  cost: np.ndarray) -> None:
+    """As ``_block`` for the moving cylinders: per piece of step t, the transitions out of
+    reached vertices within its reach (``Movers.near_pieces``)."""
+    for k, vs in movers.near_pieces(t, tree, rm.step):
+        vs = vs[np.isfinite(cost[vs])]
+        if len(vs):
+            v_of, u_of, slots = _out_transitions(E, rm, vs)
+            cand[slots[movers.moves_blocked(t, k, rm.xy[v_of], rm.xy[u_of])]] = np.inf
+
+
+def _hold_ok(fixed: Obstacles, movers: Movers | None, goal: np.ndarray, H: int) -> np.ndarray:
+    """(H,) bool: standing at ``goal`` from waypoint t to H-1 meets no fixed agent nor mover."""
+    ok = fixed.goal_hold_ok(goal, H)
+    return ok if movers is None else ok & movers.hold_ok(goal, H)

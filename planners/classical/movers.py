@@ -1,0 +1,125 @@
+"""Moving discs one space-time search must avoid: higher-priority agents and moving cylinders,
+as pieces of linear motion per step.
+
+Both searches of the prioritized planner use them: the search on moves
+(``accel_search.search_accel``: every disc here, agents included) and the search on roadmap
+vertices (``spacetime.search``: the moving cylinders here, the agents in ``spacetime.Obstacles``).
+A higher-priority agent moves straight between its waypoints; a moving cylinder is split at
+its path's breakpoints inside a step, so one that turns between two waypoints is followed
+exactly. A move a -> b over step t is refused when, the agent moving straight at constant
+speed, it comes closer than the disc's distance to any piece at any instant of the step
+(``closest_approach`` per piece).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pdmsim.geometry import closest_approach, mover_positions
+
+
+@dataclass
+class Movers:
+    """Moving discs to avoid, as pieces of linear motion per step.
+
+    For step t (0 .. H-2), ``pieces[t]`` is a tuple (tau0 (P,), tau1 (P,), q0 (P, 2), q1 (P, 2),
+    sep (P,)): over the fraction [tau0, tau1] of the step the disc's centre moves q0 -> q1, and
+    the agent's centre must stay ``sep`` [m] from it. ``final`` (F, 2), ``final_sep`` (F,):
+    the centres at t = H-1 and their distances (for the goal hold).
+    """
+
+    pieces: list
+    final: np.ndarray
+    final_sep: np.ndarray
+
+    @classmethod
+    def build(cls, H: int, dt: float, agents: np.ndarray, agent_sep: np.ndarray,
+              mover_paths=(), mover_sep: np.ndarray | None = None) -> "Movers":
+        """``agents`` (J, H, 2) the fixed agents' waypoints, ``agent_sep`` (J,); ``mover_paths``
+        Mm arrays (K, 3) of [t, x, y] (``pdmsim.geometry.mover_positions``), ``mover_sep``
+        (Mm,)."""
+        agents = np.asarray(agents, float).reshape(-1, H, 2)
+        agent_sep = np.asarray(agent_sep, float).reshape(-1)
+        mover_sep = np.zeros(0) if mover_sep is None else np.asarray(mover_sep, float).reshape(-1)
+        pieces = []
+        for t in range(H - 1):
+            t0, t1 = t * dt, (t + 1) * dt
+            a0, a1, s, q0, q1 = [np.zeros(len(agent_sep))], [np.ones(len(agent_sep))], [agent_sep], \
+                [agents[:, t]], [agents[:, t + 1]]
+            for m, path in enumerate(mover_paths):
+                inner = path[:, 0][(path[:, 0] > t0) & (path[:, 0] < t1)]
+                ts = np.concatenate(([t0], inner, [t1]))
+                pos = mover_positions([path], ts)[:, 0]
+                k = len(ts) - 1
+                a0.append((ts[:-1] - t0) / dt)
+                a1.append((ts[1:] - t0) / dt)
+                q0.append(pos[:-1])
+                q1.append(pos[1:])
+                s.append(np.full(k, mover_sep[m]))
+            pieces.append((np.concatenate(a0), np.concatenate(a1), np.concatenate(q0).reshape(-1, 2),
+                           np.concatenate(q1).reshape(-1, 2), np.concatenate(s)))
+        final = [agents[:, -1]]
+        if len(mover_paths):
+            final.append(mover_positions(mover_paths, [(H - 1) * dt])[0])
+        return cls(pieces, np.concatenate(final).reshape(-1, 2), np.concatenate([agent_sep, mover_sep]))
+
+    def blocked(self, t: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(K,) bool: the agent moving a -> b (K, 2) over step t comes too close to a disc."""
+        tau0, tau1, q0, q1, sep = self.pieces[t]
+        out = np.zeros(len(a), bool)
+        if not len(sep) or not len(a):
+            return out
+        for k in range(len(sep)):  # few discs; all moves at once per disc piece
+            p0 = a + tau0[k] * (b - a)
+            p1 = a + tau1[k] * (b - a)
+            d, _ = closest_approach(p0 - q0[k], p1 - q1[k])
+            out |= d < sep[k]
+        return out
+
+    def blocked_from(self, t: int, a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
+        """``blocked(t, a, b)`` for moves out of one point a (2,) to b (K, 2), at most
+        ``step`` [m] long: pieces whose disc no such move can reach are skipped (a bounding
+        disc about a of radius step + the piece's length + its distance)."""
+        tau0, tau1, q0, q1, sep = self.pieces[t]
+        out = np.zeros(len(b), bool)
+        if not len(sep) or not len(b):
+            return out
+        reach = sep + np.linalg.norm(q1 - q0, axis=1) + step + 1e-9
+        k = np.flatnonzero(np.linalg.norm(q0 - a, axis=1) < reach)
+        if not len(k):
+            return out
+        ab = (b - a)[None]  # (1, K, 2); the pieces along the first axis
+        p0 = a + tau0[k, None, None] * ab
+        p1 = a + tau1[k, None, None] * ab
+        d, _ = closest_approach(p0 - q0[k, None], p1 - q1[k, None])  # (P, K)
+        return np.any(d < sep[k, None], axis=0)
+
+    def near_pieces(self, t: int, tree: cKDTree, step: float):
+        """Per piece k of step t: (k, the vertices of ``tree`` from which a move of at most
+        ``step`` [m] could come within its disc's distance), pieces with none left out."""
+        tau0, tau1, q0, q1, sep = self.pieces[t]
+        if not len(sep):
+            return []
+        reach = sep + np.linalg.norm(q1 - q0, axis=1) + step + 1e-9
+        return [(k, np.asarray(vs, np.int64)) for k, vs in enumerate(tree.query_ball_point(q0, reach)) if vs]
+
+    def moves_blocked(self, t: int, k: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(K,) bool: moves a -> b (K, 2) over step t that come too close to piece k."""
+        tau0, tau1, q0, q1, sep = self.pieces[t]
+        d, _ = closest_approach(a + tau0[k] * (b - a) - q0[k], a + tau1[k] * (b - a) - q1[k])
+        return d < sep[k]
+
+    def hold_ok(self, goal: np.ndarray, H: int) -> np.ndarray:
+        """(H,) bool: standing at ``goal`` (2,) from waypoint t to H-1 clears every disc."""
+        step_ok = np.ones(H - 1, bool)
+        for t, (_, _, q0, q1, sep) in enumerate(self.pieces):  # a point against each piece
+            if len(sep):
+                d, _ = closest_approach(goal - q0, goal - q1)
+                step_ok[t] = bool(np.all(d >= sep))
+        end_ok = bool(np.all(np.linalg.norm(self.final - goal, axis=1) >= self.final_sep))
+        ok = np.empty(H, bool)
+        ok[-1] = end_ok
+        ok[:-1] = np.logical_and.accumulate(step_ok[::-1])[::-1] & end_ok
+        return ok
