@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from pdmsim.constraints import check
-from pdmsim.errors import InputError
 from pdmsim.execute import simulate
 from pdmsim.generators import generate
 from pdmsim.margins import resolve_margins
 from pdmsim.obstacle_rows import dense_obstacle_penetrations
 from pdmsim.scenario import Scenario
 from planners.projection.api import problem_of, project
+from planners.projection.methods import supports
 from planners.projection.problem import normals
 from planners.registry import handles
 from planners.repair import repair
@@ -143,13 +143,18 @@ def test_the_qp_methods_project_boxes_and_movers(method):
     assert res.feasible and check(scn, res.positions, margins=resolve_margins(scn, None)).feasible
 
 
-def test_ipopt_refuses_boxes_and_movers_the_others_accept_them():
-    wh, cx = generate("warehouse", seed=5), generate("crossing", seed=5)
-    with pytest.raises(InputError, match="ipopt: box obstacles are not supported"):
-        project(wh, wh.straight_line(), method="ipopt")
-    with pytest.raises(InputError, match="ipopt: moving obstacles are not supported"):
-        project(cx, cx.straight_line(), method="ipopt")
-    assert handles("project", wh) and handles("scp", cx)
+@pytest.mark.parametrize("family,seed,agents", [("warehouse", 3, 1), ("crossing", 5, 2)])
+def test_ipopt_projects_boxes_and_movers_to_a_plan_the_referee_accepts(family, seed, agents):
+    scn = generate(family, seed=seed, n_agents=agents)
+    X = scn.straight_line()
+    assert not check(scn, X).feasible  # a shelf or a mover is in the way
+    res = repair(scn, X, method="ipopt", time_limit=300)  # a box-deep input is re-routed first
+    assert res.feasible and res.certificate.method == "ipopt", res.certificate.reason
+    assert check(scn, res.positions).feasible
+    assert check(scn, res.positions, margins=resolve_margins(scn, None)).feasible
+    for method in ("ipopt", "hybrid", "newton", "alm", "scp"):
+        assert supports(method, scn)
+    assert handles("project", scn) and handles("scp", scn)
 
 
 @pytest.mark.parametrize("family,seed", [("warehouse", 7), ("rooms", 7), ("crossing", 7)])

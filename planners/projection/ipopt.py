@@ -15,6 +15,16 @@ half-plane contains the segment, a convex combination of its ends; conversely th
 to the segment's closest point is such an n). So a point satisfying these rows passes the
 referee's continuous check, waypoints included -- no sampling, no sagitta bound needed.
 
+Boxes and moving cylinders (``obstacles.py``'s column space) have the same exact form. A box
+is convex and its support in a direction n is the largest ``n . corner``, so a segment keeps
+R from it iff some |n| <= 1 has ``n . (p - corner) >= R`` at both ends for each of its four
+corners (eight smooth rows, one normal). Against a moving cylinder the relative motion is a
+segment on each piece between the waypoint times and the path's times
+(``pdmsim.obstacle_rows.mover_pieces``); each piece inside segment h -> h+1 gets its own
+normal and a row at both of its ends, an end at fraction f of the step being
+``(1 - f) Y[h] + f Y[h+1] - c(t)`` (R: the waypoint's radius at a waypoint, the step's smaller
+one between, as the referee).
+
 Rows exist only for segment pairs near in the initial iterate (``near_agent_pairs`` /
 ``near_obstacle_pairs`` with a generous margin). A solution can still bring a pair that had
 no rows into contact; those pairs are then added and IPOPT re-solves from its last solution
@@ -90,8 +100,8 @@ def _relative_maps(prob: Problem, aa: np.ndarray, ao: np.ndarray):
     """Affine maps of the relative positions at both segment ends, rows of all pairs stacked.
 
     Returns ([(D0, c0), (D1, c1)], [R0, R1]) where ``D_e y + c_e`` (2K,) is rel at end e
-    (e = 0: waypoint h, 1: h+1) for the K = len(aa) + len(ao) pairs and R_e (K,) their
-    required distance there (inflated radii, scaled, plus ROW_EPS).
+    (e = 0: waypoint h, 1: h+1) for the K = len(aa) + len(ao) pairs (ao: static cylinders)
+    and R_e (K,) their required distance there (inflated radii, scaled, plus ROW_EPS).
     """
     maps = []
     for e in (0, 1):
@@ -106,13 +116,104 @@ def _relative_maps(prob: Problem, aa: np.ndarray, ao: np.ndarray):
     return maps, [np.concatenate([Ra[e], Ro[e]]) + ROW_EPS for e in (0, 1)]
 
 
+class _ObstacleRows:
+    """The exact rows of the agent-box and agent-mover pairs ``ao`` (h, i, k), k in the column
+    space of ``obstacles.py`` (static cylinders, k < M, are left to ``_relative_maps``): row r
+    reads ``n[q[r]] . (D_r y + c_r) >= R[r]`` with one normal q per box pair and per mover
+    piece (module docstring).
+
+    ``q`` (K,), ``D`` (2K, n_y), ``c`` (2K,), ``R`` (K,) (scaled, plus ROW_EPS); ``keys``
+    (n_normals,) tuples ("o", h, i, k, piece) naming each normal; ``at`` (n_normals, 3) its
+    (h, i, k) and ``piece`` (n_normals,) its piece within the segment (0 but for movers).
+    """
+
+    def __init__(self, prob: Problem, ao: np.ndarray):
+        obs = prob.obs
+        h, i, k = ao[:, 0], ao[:, 1], ao[:, 2]
+        R0, R1 = prob.R[i, h], prob.R[i, h + 1]
+        Rs = np.minimum(R0, R1)
+        parts = []  # (normal (K,), i, h, w0, w1, point (K, 2), R)
+        at, piece = [], []
+        n_norm = 0
+
+        def normals_for(sel, pc):
+            nonlocal n_norm
+            idx = np.arange(n_norm, n_norm + len(sel))
+            at.append(ao[sel]), piece.append(pc)
+            n_norm += len(sel)
+            return idx
+
+        box = np.flatnonzero((k >= obs.M) & (k < obs.M + obs.B))
+        if len(box):
+            q = normals_for(box, np.zeros(len(box), int))
+            b = k[box] - obs.M
+            one, zero = np.ones(len(box)), np.zeros(len(box))
+            for corner in _corners(obs)[b].transpose(1, 0, 2):  # (K_box, 2) each of the four
+                parts += [(q, i[box], h[box], one, zero, corner, R0[box]),
+                          (q, i[box], h[box], zero, one, corner, R1[box])]
+        for m in range(obs.Mm):
+            sel = np.flatnonzero(k == obs.M + obs.B + m)
+            if not len(sel):
+                continue
+            mp, rho = obs.pieces[m], obs.mrad[m]
+            cnt = mp.count[h[sel]]
+            row = np.repeat(sel, cnt)  # one normal per (pair, piece inside its segment)
+            local = np.arange(len(row)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+            pq = mp.first[h[row]] + local
+            q = normals_for(row, local)
+            f0, f1 = mp.f0[pq], mp.f1[pq]
+            ra = np.where(f0 == 0.0, R0[row], Rs[row]) + rho
+            rb = np.where(f1 == 1.0, R1[row], Rs[row]) + rho
+            parts += [(q, i[row], h[row], 1.0 - f0, f0, mp.c[pq], ra),
+                      (q, i[row], h[row], 1.0 - f1, f1, mp.c[pq + 1], rb)]
+        self.n_normals = n_norm
+        self.at = np.concatenate(at).reshape(-1, 3) if at else np.zeros((0, 3), int)
+        self.piece = np.concatenate(piece) if piece else np.zeros(0, int)
+        self.keys = [("o",) + tuple(r) + (int(p),) for r, p in zip(self.at.tolist(), self.piece)]
+        if not parts:
+            self.q, self.R, self.c = np.zeros(0, int), np.zeros(0), np.zeros(0)
+            self.D = sp.csr_matrix((0, prob.n_y))
+            return
+        qq, ii, hh, w0, w1, pt, RR = (np.concatenate(x) for x in zip(*parts))
+        S0, b0 = _selector(prob, ii, hh)
+        S1, b1 = _selector(prob, ii, hh + 1)
+        W0, W1 = sp.diags(np.repeat(w0, 2)), sp.diags(np.repeat(w1, 2))
+        self.q, self.R = qq, RR + ROW_EPS
+        self.D = (W0 @ S0 + W1 @ S1).tocsr()
+        self.c = np.repeat(w0, 2) * b0 + np.repeat(w1, 2) * b1 - pt.reshape(-1)
+
+    def initial_normals(self, prob: Problem, Y: np.ndarray) -> np.ndarray:
+        """(n_normals, 2) the linearised rows' normals at Y (``ObstacleSet.rows``: n = a0 + a1)."""
+        out = np.tile([1.0, 0.0], (self.n_normals, 1))
+        if not self.n_normals:
+            return out
+        h, i, k = self.at[:, 0], self.at[:, 1], self.at[:, 2]
+        first = np.unique(np.column_stack([h, i, k]), axis=0)  # each pair once (movers: several pieces)
+        e, rh, ri, rk, a0, a1, _ = prob.obs.rows(Y, prob.R, first[:, 0], first[:, 1], first[:, 2], 0.0, normals)
+        n = {(a, b, c, int(d) // 2): v for a, b, c, d, v in zip(rh.tolist(), ri.tolist(), rk.tolist(), e, a0 + a1)}
+        for r, key in enumerate(zip(h.tolist(), i.tolist(), k.tolist(), self.piece.tolist())):
+            if key in n:
+                out[r] = n[key]
+        return out
+
+
+def _corners(obs) -> np.ndarray:
+    """(B, 4, 2) the scaled boxes' corners (``pdmsim.geometry.box_corners`` in the problem's units)."""
+    unit = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    local = unit[None] * obs.bhalf[:, None]
+    return obs.bc[:, None] + np.einsum("bkl,bml->bkm", local, obs.brot)
+
+
 def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, ao: np.ndarray,
                  n_prev: dict, budget: float):
     """One IPOPT solve with rows for the given pairs, from y0. Returns (y, normals dict, stats)."""
     import casadi as ca
 
     N, H = prob.N, prob.H
-    K = len(aa) + len(ao)
+    cyl = ao[:, 2] < prob.obs.M
+    ao, orows = ao[cyl], _ObstacleRows(prob, ao[~cyl])
+    K0 = len(aa) + len(ao)  # pairs of agents and of static cylinders
+    K = K0 + orows.n_normals
     y = ca.SX.sym("y", prob.n_y)
     nv = ca.SX.sym("n", 2 * K)
     g, lbg, ubg = [], [], []
@@ -135,25 +236,34 @@ def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, a
         g.append(dacc[0::2] ** 2 + dacc[1::2] ** 2)
         ubg.append(np.repeat((prob.accel[ia] * (1 - 1e-9)) ** 2, H))
         lbg.append(np.full(len(ia) * H, -np.inf))
-    keys = [("a",) + tuple(r) for r in aa.tolist()] + [("o",) + tuple(r) for r in ao.tolist()]
+    keys = [("a",) + tuple(r) for r in aa.tolist()] + [("o",) + tuple(r) for r in ao.tolist()] + orows.keys
     n0 = np.zeros((K, 2))
     if K:
-        maps, R = _relative_maps(prob, aa, ao)
-        rel = []
-        for D, c in maps:
-            rel.append(ca.mtimes(_casadi_sparse(D), y) + ca.DM(c))
         nx, ny = nv[0::2], nv[1::2]
-        for r, Re in zip(rel, R):  # n . rel(end) >= R(end) at both ends of each segment
-            g.append(nx * r[0::2] + ny * r[1::2])
-            lbg.append(Re)
-            ubg.append(np.full(K, np.inf))
+        geo = []
+        if K0:
+            maps, R = _relative_maps(prob, aa, ao)
+            nx0, ny0 = nx[:K0], ny[:K0]
+            for D, c in maps:  # n . rel(end) >= R(end) at both ends of each segment
+                r = ca.mtimes(_casadi_sparse(D), y) + ca.DM(c)
+                g.append(nx0 * r[0::2] + ny0 * r[1::2])
+            lbg += R
+            ubg += [np.full(K0, np.inf)] * 2
+            r0 = (maps[0][0] @ y0 + maps[0][1]).reshape(-1, 2)
+            r1 = (maps[1][0] @ y0 + maps[1][1]).reshape(-1, 2)
+            geo.append(normals(r0, r1, np.minimum(*R))[0])
+        if orows.n_normals:  # boxes and movers: n[q] . rel >= R, several rows per normal
+            r = ca.mtimes(_casadi_sparse(orows.D), y) + ca.DM(orows.c)
+            sel = (K0 + orows.q).tolist()
+            g.append(nx[sel] * r[0::2] + ny[sel] * r[1::2])
+            lbg.append(orows.R)
+            ubg.append(np.full(len(orows.R), np.inf))
+            geo.append(orows.initial_normals(prob, prob.unflat(y0)))
         g.append(nx ** 2 + ny ** 2)
         lbg.append(np.full(K, -np.inf))
         ubg.append(np.ones(K))
         # initial normals: kept from the previous round, else from the geometry of y0
-        r0 = (maps[0][0] @ y0 + maps[0][1]).reshape(-1, 2)
-        r1 = (maps[1][0] @ y0 + maps[1][1]).reshape(-1, 2)
-        geo, _ = normals(r0, r1, np.minimum(*R))
+        geo = np.concatenate(geo)
         n0 = np.array([n_prev.get(k, geo[q]) for q, k in enumerate(keys)]).reshape(K, 2)
     f = ca.sumsqr(y - ca.DM(x))
     rr = prob.box_r

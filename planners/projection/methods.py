@@ -273,10 +273,10 @@ def _with(sol: Solution, state=None, timed_out=None, **info) -> Solution:
 
 
 METHODS = ("newton", "alm", "scp", "ipopt", "hybrid")
-# (boxes, moving cylinders) each method has rows for; a hybrid runs its IPOPT stage only on
-# the scenarios IPOPT supports (its formulation has static cylinders only)
+# (boxes, moving cylinders) each method has rows for; a hybrid runs its second stage only on
+# the scenarios that method supports
 OBSTACLE_KINDS = {"newton": (True, True), "alm": (True, True), "scp": (True, True),
-                  "ipopt": (False, False), "hybrid": (True, True)}
+                  "ipopt": (True, True), "hybrid": (True, True)}
 
 
 def supports(method: str, scn) -> bool:
