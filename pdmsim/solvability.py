@@ -81,13 +81,20 @@ def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.nda
 def _clear_of_boxes(p: np.ndarray, q: np.ndarray, radius: float, boxes: np.ndarray) -> np.ndarray:
     """(K,) bool: segments p -> q (K, 2) keep ``radius`` [m] from every box (B, 5).
 
-    The exact test (``segment_rect_min_sd``) runs only where a cheap bound cannot clear the
-    segment: the signed distance is 1-Lipschitz, so over a segment it is at least its value
-    at the midpoint minus half the length."""
+    The exact test (``segment_rect_min_sd``) runs only on the (segment, box) pairs that a
+    cheap bound cannot clear: the signed distance is 1-Lipschitz, so over a segment it is at
+    least its value at the midpoint minus half the length. Few pairs are tested at once,
+    many box by box."""
     c, half, rot = box_frame(boxes)
     ok = np.ones(len(p), bool)
     mid = 0.5 * (p + q)
     half_len = 0.5 * np.linalg.norm(q - p, axis=1)
+    if len(p) * len(c) <= DENSE_PAIRS:
+        i, k = np.nonzero(box_signed_distance(mid, boxes) - half_len[:, None] <= radius)
+        if len(i):
+            sd = segment_rect_min_sd(to_box(p[i], c[k], rot[k]), to_box(q[i], c[k], rot[k]), half[k])
+            ok[i[sd < radius - TOL]] = False
+        return ok
     for k in range(len(c)):
         near = np.flatnonzero(rect_signed_distance(to_box(mid, c[k], rot[k]), half[k]) - half_len <= radius)
         if len(near):
