@@ -36,7 +36,7 @@ import numpy as np
 
 from pdmsim.scenario import Scenario
 from planners.projection.api import (DEFAULT_METHOD, DEFAULT_TIME_LIMIT, Certificate, ProjectionResult,
-                                     problem_of, project, validate_plan)
+                                     positions, problem_of, project, scaled, validate_plan)
 from planners.projection.methods import supports
 from planners.reroute import boxed_agents, clustered_agents, reroute, stuck_agents
 
@@ -70,21 +70,23 @@ NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
 def repair(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | None = None,
            warm: ProjectionResult | None = None, real_time: bool = False, seed: int = 0,
            time_limit: float = DEFAULT_TIME_LIMIT, deadline: float | None = None,
-           policy: RepairPolicy = RepairPolicy(), **options) -> ProjectionResult:
+           policy: RepairPolicy = RepairPolicy(), units: str = "m", **options) -> ProjectionResult:
     """``project(scn, X, ...)`` (same arguments and result), then, for every sample that it
     leaves uncertified, the repair's non-local starts (module docstring) within the same time
-    limit (``time_limit`` seconds or an absolute ``deadline``, a ``time.perf_counter()`` value)."""
+    limit (``time_limit`` seconds or an absolute ``deadline``, a ``time.perf_counter()`` value).
+    ``units`` as ``project``'s: positions in metres or in the unit frame, in and out."""
     X = validate_plan(scn, X)
     if not (policy.reroute or policy.prioritized):
         return project(scn, X, method=method, margin=margin, warm=warm, real_time=real_time, seed=seed,
-                       time_limit=time_limit, deadline=deadline, max_outer=policy.local_outer, **options)
+                       time_limit=time_limit, deadline=deadline, max_outer=policy.local_outer, units=units,
+                       **options)
     deadline = time.perf_counter() + float(time_limit) if deadline is None else float(deadline)
     # A hybrid's second method is its last resort here too: the first runs from every start,
     # the second from the input once they all failed (it is the slower one).
     stage_method = HYBRID_STAGES[0] if method == "hybrid" else method
-    common = dict(method=stage_method, margin=margin, seed=seed, deadline=deadline, **options)
-    res = project(scn, X, warm=warm, real_time=real_time, max_outer=_local_budget(scn, X, warm, policy, margin),
-                  **common)
+    common = dict(method=stage_method, margin=margin, seed=seed, deadline=deadline, units=units, **options)
+    res = project(scn, X, warm=warm, real_time=real_time,
+                  max_outer=_local_budget(scn, X, warm, policy, margin, units), **common)
     if res.feasible:
         return _named(res, method)
     batch = X.ndim == 4
@@ -104,17 +106,17 @@ def repair(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | No
             else:
                 certs[k] = replace(certs[k], attempts=attempts, timed_out=certs[k].timed_out or r.timed_out)
     return _named(ProjectionResult(P if batch else P[0], certs if batch else certs[0],
-                                   all(c.feasible for c in certs), states), method)
+                                   all(c.feasible for c in certs), states, units), method)
 
 
-def _local_budget(scn: Scenario, X: np.ndarray, warm, policy: RepairPolicy, margin) -> int | None:
+def _local_budget(scn: Scenario, X: np.ndarray, warm, policy: RepairPolicy, margin, units: str) -> int | None:
     """The local try's outer budget: ``clustered_outer`` where a cold input has an agent deep
     in a cylinder cluster or in a box (every sample of a batch is checked), else ``local_outer``."""
     if policy.clustered_outer is None or warm is not None or not (policy.reroute and (scn.n_obstacles or scn.n_boxes)):
         return policy.local_outer
     prob, _ = problem_of(scn, margin)
     for Xk in (X if X.ndim == 4 else X[None]):
-        Xs = prob.pin(prob.to_scaled(Xk))
+        Xs = scaled(prob, Xk, units)
         if policy.boxed_outer is not None and len(boxed_agents(prob, Xs, depth=prob.r.min())):
             return min(policy.local_outer or policy.boxed_outer, policy.boxed_outer)
         if len(clustered_agents(prob, Xs, depth=prob.r.min())):
@@ -134,12 +136,13 @@ def _named(res: ProjectionResult, method: str) -> ProjectionResult:
 
 def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, state, policy: RepairPolicy,
                 deadline: float, common: dict):
-    """(positions, Certificate, state) of the repair of one sample X (N, H, 2) [m] whose local
-    projection P with ``cert`` did not certify."""
+    """(positions, Certificate, state) of the repair of one sample X (N, H, 2) whose local
+    projection P with ``cert`` did not certify (positions in ``common["units"]``)."""
     t0 = time.perf_counter() - cert.time_s
     attempts = list(cert.attempts)
     prob, _ = problem_of(scn, common["margin"])
-    Xs = prob.pin(prob.to_scaled(X))
+    units = common["units"]
+    Xs = scaled(prob, X, units)
     best = (P, cert, state)
 
     def done(r: ProjectionResult, **change):
@@ -150,29 +153,30 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         return time.perf_counter() >= deadline
 
     if policy.reroute and (scn.n_obstacles or scn.n_boxes):
-        last = prob.pin(prob.to_scaled(P))
+        last = scaled(prob, P, units)
         agents = np.union1d(stuck_agents(prob, last), clustered_agents(prob, Xs, depth=prob.r.min()))
         for keep_side in (True, False):  # the input's side of every cylinder, then the shortest way
             if not len(agents) or expired():
                 break
             Y0 = reroute(prob, last, agents, Xs, keep_side=keep_side)
-            r = project(scn, X, init=prob.plan(Y0), init_kind="rerouted", **common)
+            r = project(scn, X, init=positions(prob, Y0, units), init_kind="rerouted", **common)
             attempts.extend(r.certificate.attempts)
             if r.feasible:
                 return done(r)
-            last = prob.pin(prob.to_scaled(r.positions))
+            last = scaled(prob, r.positions, units)
             agents = stuck_agents(prob, last)
     if policy.prioritized and not expired():
         from planners.classical.prioritized import plan_prioritized
 
         pp = plan_prioritized(scn, seed=common["seed"], margin=prob.margins, time_limit=deadline - time.perf_counter(),
                               max_restarts=RESTARTS_PER_AGENT * prob.N)
-        Q = prob.plan(prob.pin(prob.to_scaled(pp.trajectories))) if pp.solved else None
+        Yq = prob.pin(prob.to_scaled(pp.trajectories)) if pp.solved else None
+        Q = None if Yq is None else prob.plan(Yq)  # [m]
         if Q is not None and prob.verdict(Q)[0]:  # the planner checks the same definition; trust only the referee
             pull = {**common, "method": "newton"}
             pull.pop("qp_solver", None)
             for rho0 in PULL_RHO0S:
-                r = project(scn, X, init=Q, init_kind="prioritized", rho0=rho0, **pull)
+                r = project(scn, X, init=positions(prob, Yq, units), init_kind="prioritized", rho0=rho0, **pull)
                 attempts.extend(r.certificate.attempts)
                 if r.feasible:
                     return done(r, method=cert.method, reason="feasible (pulled from a prioritized plan)")
@@ -182,9 +186,9 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             attempts.append({"start": "prioritized", "method": "pp", "certified": feas, "outer": 0, "inner": 0,
                              "timed_out": False})
             c = replace(cert, converged=False, feasible=feas, max_violation=viol, start="prioritized",
-                        distance=float(np.linalg.norm(Q - X)), attempts=attempts, timed_out=False,
-                        time_s=time.perf_counter() - t0,
+                        distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
+                        attempts=attempts, timed_out=False, time_s=time.perf_counter() - t0,
                         reason="feasible (a prioritized plan; the pull towards the input stalled)")
-            return Q, c, None
+            return positions(prob, Yq, units), c, None
     P, c, s = best
     return P, replace(c, attempts=attempts, time_s=time.perf_counter() - t0, timed_out=c.timed_out or expired()), s

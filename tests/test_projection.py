@@ -417,3 +417,39 @@ def test_a_capped_agent_keeps_the_full_margin_away_from_its_start(method):
     gap = np.linalg.norm(res.positions[0] - scn.obstacle_centers[1], axis=-1) - 0.1
     assert gap.min() >= m - 1e-6
 
+
+# ------------------------------------------------------------------ one frame
+
+
+def test_the_unit_frame_entry_point_gives_the_metres_entry_points_result():
+    # PDM's loop hands its samples over in the unit frame (the one the methods solve in): the
+    # result, cold and warm-started, and the repair's, is the metres entry point's to 1e-9 m,
+    # with the certificate in metres and the plan's exact endpoints once back in metres.
+    from pdmsim.frame import frame_of
+    from planners.repair import repair
+
+    scn = generate("obstacle-dense", seed=7_000_003, n_agents=4)
+    f = frame_of(scn)
+    X = scn.straight_line() + np.random.default_rng(3).normal(0, 0.05, (scn.n_agents, scn.horizon, 2))
+    U = f.to_unit(X)
+    for fn in (project, repair):
+        a = fn(scn, f.to_metres(U), time_limit=600.0)
+        b = fn(scn, U, time_limit=600.0, units="unit")
+        assert b.units == "unit" and a.units == "m" and b.feasible == a.feasible
+        assert np.abs(b.in_metres(scn) - a.positions).max() <= 1e-9
+        assert np.abs(b.positions - f.to_unit(a.positions)).max() <= 1e-9
+        np.testing.assert_array_equal(b.in_metres(scn)[:, 0], scn.starts)
+        np.testing.assert_array_equal(b.in_metres(scn)[:, -1], scn.goals)
+        assert abs(b.certificate.distance - a.certificate.distance) <= 1e-9
+        assert b.certificate.start == a.certificate.start
+        U2 = U + np.random.default_rng(4).normal(0, 0.005, U.shape)
+        a2 = fn(scn, f.to_metres(U2), warm=a, time_limit=600.0)
+        b2 = fn(scn, U2, warm=b, time_limit=600.0, units="unit")
+        assert b2.certificate.start == a2.certificate.start == "warm"
+        assert np.abs(b2.in_metres(scn) - a2.positions).max() <= 1e-9
+    assert check(scn, b.in_metres(scn), margins=resolve_margins(scn)).feasible
+    # a metres warm start read by a unit call, and the other way round
+    c = project(scn, U2, warm=a, time_limit=600.0, units="unit")
+    assert np.abs(c.in_metres(scn) - a2.positions).max() <= 1e-9
+    with pytest.raises(ValueError):
+        project(scn, U, units="km")

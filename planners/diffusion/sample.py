@@ -201,7 +201,7 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
                                                     "the first projection", "first_start": None})
 
     if proj is not None:
-        P = np.asarray(proj.result.positions, float)
+        P = np.asarray(proj.result.in_metres(scn), float)
         certs = proj.result.certificate
         info.update(projection_calls=proj.calls, projection_time_s=round(proj.time_s, 4),
                     projection_starts=dict(proj.starts))

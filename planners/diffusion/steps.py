@@ -25,7 +25,7 @@ from planners.projection.api import FALLBACK_STARTS
 from planners.repair import RepairPolicy, repair
 
 from .conditioning import Conditioning, resample_time
-from .frame import Frame
+from .frame import Frame, frame_of
 from .guidance import Penalty
 
 
@@ -88,14 +88,16 @@ class Projection:
     """P_Omega on each sample of the batch, from level ``from_level`` on (0: every level, as in
     Algorithm 1; the step after the final denoising, level -1, is always projected).
 
-    The samples are mapped to metres and, where the scenario's horizon differs from the
-    model's, resampled to it (``conditioning.resample_time``) and back. The first call is a
+    The samples go to the projection in the unit frame they are drawn in (``frame``, the one
+    the projection solves in: ``project(..., units="unit")``), resampled to the scenario's
+    horizon where it differs from the model's (``conditioning.resample_time``) and back. The first call is a
     repair (``planners.repair``): the local projection of the sample within ``local_outer``
     outer iterations, then re-routed and prioritized starts where it does not certify. Each
     later call is a projection warm-started from the previous result (with ``real_time`` the
     one-linearisation re-projection of ``newton``/``hybrid``), repaired where it does not
     certify unless ``local`` (then only the final call, level -1, whose result is the plan, is
-    repaired). ``result`` holds the last ProjectionResult, in the scenario's horizon and metres.
+    repaired). ``result`` holds the last ProjectionResult, in the scenario's horizon and the
+    unit frame (``result.in_metres(scn)``: the plan in metres, as the referee judged it).
 
     Provenance per sample: ``origin`` is where its chain of warm starts began (``sample``: the
     model's own sample, ``rerouted`` or ``prioritized``: a repair's start; a warm step
@@ -124,6 +126,11 @@ class Projection:
     first_start: list = field(default_factory=list)  # (B,) origin at the first certified call (None: none yet)
     starts: dict = field(default_factory=dict)  # start kind -> count, over all samples and steps
 
+    def __post_init__(self):
+        own = frame_of(self.scn)
+        if not (np.array_equal(self.frame.center, own.center) and self.frame.scale == own.scale):
+            raise ValueError("Projection: the samples' frame must be the scenario's (pdmsim.frame.frame_of)")
+
     def __call__(self, x: torch.Tensor, level: int, sigma: float) -> torch.Tensor:
         if time.perf_counter() >= self.deadline:
             self.timed_out = True
@@ -132,9 +139,10 @@ class Projection:
             return x
         t0 = time.perf_counter()
         h_model = x.shape[2]
-        X = resample_time(self.frame.to_metres(x.detach().cpu().double().numpy()), self.scn.horizon)
+        # the sample stays in the unit frame: the projection solves in it (``units="unit"``)
+        X = resample_time(x.detach().cpu().double().numpy(), self.scn.horizon)
         warm = self.result
-        common = dict(method=self.method, deadline=self.deadline)
+        common = dict(method=self.method, deadline=self.deadline, units="unit")
         if warm is None:
             policy = RepairPolicy(local_outer=self.local_outer, clustered_outer=self.local_outer)
             res = repair(self.scn, X, policy=policy, **common)
@@ -146,7 +154,7 @@ class Projection:
                 res = repair(self.scn, X, warm=warm, real_time=rt, **common)
         self.result = res
         self._record(res)
-        Y = self.frame.to_unit(resample_time(res.positions, h_model))
+        Y = resample_time(res.positions, h_model)
         self.time_s += time.perf_counter() - t0
         return torch.as_tensor(Y, dtype=x.dtype, device=x.device)
 

@@ -3,6 +3,11 @@
 The projection is local: it starts from the input (or a warm start, or a given ``init``) and
 moves to the nearest feasible plan it can reach; it never changes a route. Re-routed and
 prioritized starts are a repair policy above it (``planners.repair``).
+
+Positions go in and come out in metres (``units="m"``) or in the unit frame of
+``pdmsim.frame`` (``units="unit"``), the frame the methods solve in and the diffusion model
+samples in: a caller that works in that frame (PDM's loop) hands its plans over as they are.
+Certificates give lengths in metres either way, and the referee judges the plan in metres.
 """
 from __future__ import annotations
 
@@ -13,6 +18,7 @@ import numpy as np
 
 from pdmsim.constraints import TOL, speed_excess
 from pdmsim.errors import InputError
+from pdmsim.frame import frame_of
 from pdmsim.margins import resolve_margins
 from pdmsim.obstacle_kinds import require_obstacle_kinds
 from pdmsim.scenario import Scenario
@@ -23,8 +29,9 @@ from .problem import Problem, certify  # noqa: F401 - certify is part of this mo
 DEFAULT_METHOD = "hybrid"  # best success in scripts/bench_projection.py (docs/projection.md)
 DEFAULT_TIME_LIMIT = 60.0  # seconds: the hard stop of one call (a batch: all its samples)
 FALLBACK_STARTS = ("rerouted", "prioritized")  # non-local starts (only a repair makes them)
+UNITS = ("m", "unit")  # positions in metres, or in the unit frame of ``pdmsim.frame``
 __all__ = ["project", "problem_of", "Certificate", "ProjectionResult", "METHODS", "QP_SOLVERS", "DEFAULT_QP_SOLVER",
-           "START_KINDS",
+           "START_KINDS", "UNITS", "scaled", "positions",
            "DEFAULT_METHOD", "DEFAULT_TIME_LIMIT", "FALLBACK_STARTS"]
 
 
@@ -61,13 +68,24 @@ class Certificate:
 
 @dataclass
 class ProjectionResult:
-    """positions: same shape as the input [m]; certificate: one Certificate, or a list for a
-    batch; states: per sample the method's state (warm starts use the positions)."""
+    """positions: same shape as the input, in ``units`` (UNITS); certificate: one
+    Certificate, or a list for a batch; states: per sample the method's state (warm starts
+    use the positions)."""
 
     positions: np.ndarray
     certificate: Certificate | list
     feasible: bool
     states: list = field(default_factory=list, repr=False)
+    units: str = "m"
+
+    def in_metres(self, scn: Scenario) -> np.ndarray:
+        """The positions [m] with the scenario's exact starts and goals: the plan the referee
+        judged (the same numbers ``units="m"`` returns)."""
+        if self.units == "m":
+            return self.positions
+        P = frame_of(scn).to_metres(np.asarray(self.positions, float))
+        P[..., 0, :], P[..., -1, :] = scn.starts, scn.goals
+        return P
 
     @property
     def certificates(self) -> list:
@@ -104,6 +122,16 @@ def check_options(method: str, real_time: bool, qp_solver: str | None) -> None:
         raise InputError(f"--qp-solver: only for the methods alm and scp, not {method!r}")
 
 
+def scaled(prob: Problem, X: np.ndarray, units: str) -> np.ndarray:
+    """X (N, H, 2) in ``units`` as the methods' scaled iterate (the unit frame), pinned."""
+    return prob.pin(X if units == "unit" else prob.to_scaled(X))
+
+
+def positions(prob: Problem, Y: np.ndarray, units: str) -> np.ndarray:
+    """A scaled iterate Y (N, H, 2) as positions in ``units``, with the exact start and goal."""
+    return prob.pin(Y) if units == "unit" else prob.plan(Y)
+
+
 def problem_of(scn: Scenario, margin: float | None) -> tuple[Problem, float]:
     """(the scaled Problem of ``scn`` with the resolved margins, the requested margin [m])."""
     if margin is not None and not (np.isfinite(margin) and margin >= 0):
@@ -117,10 +145,13 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
             real_time: bool = False, seed: int = 0, time_limit: float = DEFAULT_TIME_LIMIT,
             deadline: float | None = None, max_outer: int | None = None, rho0: float | None = None,
             qp_solver: str | None = None, solver=None, guard: bool = True,
-            tol_improve: float | None = None) -> ProjectionResult:
-    """Project X (N, H, 2) or (K, N, H, 2) [m] onto the feasible set of ``scn`` by ``method``.
+            tol_improve: float | None = None, units: str = "m") -> ProjectionResult:
+    """Project X (N, H, 2) or (K, N, H, 2) onto the feasible set of ``scn`` by ``method``.
 
-    Starts: ``init`` (positions [m] of X's shape, named ``init_kind`` in the certificate), else
+    units: "m" (X, ``init`` and the result in metres) or "unit" (all in the unit frame of
+    ``pdmsim.frame``, the methods' own: no conversion on the way in or out); a ``warm``
+    result is read in its own units.
+    Starts: ``init`` (positions of X's shape, named ``init_kind`` in the certificate), else
     ``warm``'s positions (a previous result for the same scenario and batch size: ``warm``),
     else X itself (``input``). A feasible input is its own projection.
     margin: metres added to every agent radius (None: the tracker's error bound for each
@@ -135,6 +166,8 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     stop of the whole call; a certificate cut by it says ``timed_out``. ``seed`` is recorded (the methods are deterministic).
     """
     check_options(method, real_time, qp_solver)
+    if units not in UNITS:
+        raise ValueError(f"units: expected one of {UNITS}, got {units!r}")
     boxes, movers = OBSTACLE_KINDS[method]
     require_obstacle_kinds(scn, f"projection method {method}", boxes=boxes, movers=movers)
     X = validate_plan(scn, X)
@@ -152,40 +185,43 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
         init = validate_plan(scn, init, "init")
         starts, kind = (init if batch else init[None]), init_kind
     elif warm is not None and np.shape(warm.positions) == np.shape(X):
-        starts, kind = (warm.positions if batch else warm.positions[None]), "warm"
+        W = warm.positions if warm.units == units else (
+            warm.in_metres(scn) if units == "m" else prob.to_scaled(warm.positions))
+        starts, kind = (W if batch else W[None]), "warm"
     if kind is not None and kind not in START_KINDS:
         raise ValueError(f"init_kind: expected one of {START_KINDS}, got {kind!r}")
     out, certs, states = np.empty_like(Xs), [], []
     for k, Xk in enumerate(Xs):
         t0 = time.perf_counter()
-        P, sol, start_kind = _solve_one(prob, Xk, solver_obj, starts[k], kind or "input", budget)
-        P[:, 0], P[:, -1] = scn.starts, scn.goals  # exact endpoints, no round-off
+        Y, sol, start_kind = _solve_one(prob, scaled(prob, Xk, units), solver_obj,
+                                        None if starts[k] is None else scaled(prob, starts[k], units),
+                                        kind or "input", budget)
+        P = prob.plan(Y)  # metres, exact endpoints: the plan the referee judges
         feas, viol = prob.verdict(P)
         certs.append(Certificate(
             method=method, converged=bool(sol.converged and feas), feasible=feas, max_violation=viol,
             outer_iterations=sol.outer, inner_iterations=sol.inner, time_s=time.perf_counter() - t0,
             margin=margin, margin_applied=float(prob.margins.min(initial=margin)),
-            distance=float(np.linalg.norm(P - Xk)), reason=sol.reason, start=start_kind,
+            distance=float(np.linalg.norm(P - (Xk if units == "m" else prob.to_metres(Xk)))),
+            reason=sol.reason, start=start_kind,
             timed_out=bool(sol.timed_out),
             attempts=[{"start": start_kind, "method": method, "certified": feas, "outer": sol.outer,
                        "inner": sol.inner, "timed_out": bool(sol.timed_out)}],
             extra={"seed": seed, **sol.info}))
-        out[k] = P
+        out[k] = P if units == "m" else positions(prob, Y, units)
         states.append(sol.state)
     return ProjectionResult(out if batch else out[0], certs if batch else certs[0],
-                            all(c.feasible for c in certs), states)
+                            all(c.feasible for c in certs), states, units)
 
 
-def _solve_one(prob: Problem, X: np.ndarray, solver, start_pos, kind: str, budget: Budget):
-    """(positions [m] (N, H, 2), Solution, start kind) for one sample X [m]."""
+def _solve_one(prob: Problem, Xs: np.ndarray, solver, start: np.ndarray | None, kind: str, budget: Budget):
+    """(Y (N, H, 2) scaled, Solution, start kind) for one sample Xs and its start (scaled, pinned)."""
     from .methods import Solution
 
-    Xs = prob.pin(prob.to_scaled(X))
     # A step over its speed limit is the cheap, exact reason most inputs fail (a noisy or
     # Langevin-perturbed plan): only inputs without one need the full check.
     P0 = prob.plan(Xs)
     if not np.any(speed_excess(prob.scn, P0) > TOL) and prob.verdict(P0)[0]:
-        return prob.to_metres(Xs), Solution(Xs, True, True, 0, 0, "input feasible"), "input"
-    start = Start(Xs, "input") if start_pos is None else Start(prob.pin(prob.to_scaled(start_pos)), kind)
-    sol = solver.solve(prob, Xs, start, budget)
-    return prob.to_metres(sol.Y), sol, kind
+        return Xs, Solution(Xs, True, True, 0, 0, "input feasible"), "input"
+    sol = solver.solve(prob, Xs, Start(Xs, "input") if start is None else Start(start, kind), budget)
+    return sol.Y, sol, kind
