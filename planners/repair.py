@@ -55,11 +55,13 @@ class RepairPolicy:
     (``reroute.clustered_agents``), where it rarely certifies and a re-routed start is at
     hand (None: no special budget). boxed_outer: the same where it runs an agent deep through
     a box (a wall or shelf: the local try from there is spent before re-routing; None: as
-    clustered)."""
+    clustered). local_stall: the local try ends early where its violation stalls (None: no
+    such rule)."""
 
     reroute: bool = True
     prioritized: bool = True
     local_outer: int | None = None
+    local_stall: tuple | None = None  # (k, factor): the local try's stall rule (``project``'s ``stall``)
     clustered_outer: int | None = 20
     boxed_outer: int | None = 0
 
@@ -85,7 +87,7 @@ def repair(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | No
     # the second from the input once they all failed (it is the slower one).
     stage_method = HYBRID_STAGES[0] if method == "hybrid" else method
     common = dict(method=stage_method, margin=margin, seed=seed, deadline=deadline, units=units, **options)
-    res = project(scn, X, warm=warm, real_time=real_time,
+    res = project(scn, X, warm=warm, real_time=real_time, stall=None if warm is not None else policy.local_stall,
                   max_outer=_local_budget(scn, X, warm, policy, margin, units), **common)
     if res.feasible:
         return _named(res, method)

@@ -202,3 +202,22 @@ def test_real_time_iteration_on_a_batch():
     assert ok.all()
     for k in range(3):
         assert check(scn, prob.to_metres(Y[k])).feasible
+
+
+def test_the_stall_rule_ends_a_local_try_that_stops_making_progress():
+    # A noisy straight line through a cylinder cluster (the local try does not certify
+    # within 20 outer iterations): with the stall rule it gives up once its violation has not
+    # halved over 5 iterations, sooner, and says why; a try that certifies is not cut.
+    scn = generate("obstacle-dense", 36, n_agents=4, n_obstacles=20)
+    X = scn.straight_line() + np.random.default_rng(1036).normal(0.0, 0.02, (scn.n_agents, scn.horizon, 2))
+    full = project(scn, X, method="newton", max_outer=20, time_limit=600.0)
+    cut = project(scn, X, method="newton", max_outer=20, stall=(5, 0.5), time_limit=600.0)
+    assert not full.feasible and full.certificate.outer_iterations == 20
+    assert not cut.feasible and cut.certificate.reason.startswith("stalled in its local try")
+    assert cut.certificate.outer_iterations < 20
+    ok = generate("circle-swap", seed=7_000_001, n_agents=8)
+    Y = ok.straight_line() + np.random.default_rng(1).normal(0.0, 0.02, (ok.n_agents, ok.horizon, 2))
+    a = project(ok, Y, method="newton", max_outer=20, time_limit=600.0)
+    b = project(ok, Y, method="newton", max_outer=20, stall=(5, 0.5), time_limit=600.0)
+    assert a.feasible and b.feasible
+    np.testing.assert_array_equal(a.positions, b.positions)

@@ -28,6 +28,12 @@ from .conditioning import Conditioning, resample_time
 from .frame import Frame, frame_of
 from .guidance import Penalty
 
+# The first projection's local try ends once its worst violation has not halved over 5
+# outer iterations (an iteration count, so the same on any machine): a try that stalls in a
+# cylinder cluster hands over to the repair's re-routed starts early instead of spending
+# its whole outer budget (``SamplerOptions.local_outer``)
+LOCAL_STALL = (5, 0.5)
+
 
 @dataclass
 class PinEndpoints:
@@ -144,7 +150,8 @@ class Projection:
         warm = self.result
         common = dict(method=self.method, deadline=self.deadline, units="unit")
         if warm is None:
-            policy = RepairPolicy(local_outer=self.local_outer, clustered_outer=self.local_outer)
+            policy = RepairPolicy(local_outer=self.local_outer, clustered_outer=self.local_outer,
+                                  local_stall=LOCAL_STALL)
             res = repair(self.scn, X, policy=policy, **common)
         else:
             rt = self.real_time and self.method in ("newton", "hybrid")

@@ -145,7 +145,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
             real_time: bool = False, seed: int = 0, time_limit: float = DEFAULT_TIME_LIMIT,
             deadline: float | None = None, max_outer: int | None = None, rho0: float | None = None,
             qp_solver: str | None = None, solver=None, guard: bool = True,
-            tol_improve: float | None = None, units: str = "m") -> ProjectionResult:
+            tol_improve: float | None = None, units: str = "m", stall: tuple | None = None) -> ProjectionResult:
     """Project X (N, H, 2) or (K, N, H, 2) onto the feasible set of ``scn`` by ``method``.
 
     units: "m" (X, ``init`` and the result in metres) or "unit" (all in the unit frame of
@@ -158,7 +158,9 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
     agent's speed, capped near a start or goal that cannot hold it; ``pdmsim.margins``).
     real_time: with a warm start and ``newton``/``hybrid``, first one linearisation at the
     previous solution (``newton.solve_real_time``): cheaper, a little farther from X.
-    max_outer: the outer-iteration budget of each sample (None: the method's default); rho0:
+    max_outer: the outer-iteration budget of each sample (None: the method's default); stall:
+    (k, factor), the Newton ALM gives up a sample whose violation has not fallen by
+    ``factor`` over k outer iterations (None: no such rule; ``newton.solve_newton``); rho0:
     the Newton ALM's initial penalty. qp_solver (``alm``, ``scp`` only): "clarabel" (None:
     the default) or "proxqp" (the paper's, Clarabel where it does not solve a QP within its iteration
     budget; a hang inside one of its solves ends the projection at the hard stop: ``qp.py``).
@@ -177,7 +179,7 @@ def project(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | N
         kw["tol_improve"] = tol_improve
     solver_obj = make(method, real_time=real_time, rho0=rho0, **kw)
     t_start = time.perf_counter()
-    budget = Budget(max_outer, t_start + float(time_limit) if deadline is None else float(deadline))
+    budget = Budget(max_outer, t_start + float(time_limit) if deadline is None else float(deadline), stall)
     batch = X.ndim == 4
     Xs = X if batch else X[None]
     starts, kind = [None] * len(Xs), None

@@ -48,10 +48,12 @@ class Start:
 @dataclass(frozen=True)
 class Budget:
     """max_outer: outer iterations (None: the method's default); deadline: a
-    ``time.perf_counter()`` value, the hard stop."""
+    ``time.perf_counter()`` value, the hard stop; stall: (k, factor) or None, the Newton
+    ALM's early exit for a local try (``newton.solve_newton``)."""
 
     max_outer: int | None = None
     deadline: float = math.inf
+    stall: tuple | None = None
 
     def outer(self, default: int) -> int:
         return default if self.max_outer is None else int(self.max_outer)
@@ -117,7 +119,7 @@ class NewtonSolver:
         Y0 = smoothed(start.Y) if start.kind == "input" else start.Y
         Y, ok, st, state = solve_newton(prob, X[None], Y0[None], budget.deadline, cf,
                                         max_outer=budget.outer(self.MAX_OUTER),
-                                        rho0=RHO0 if self.rho0 is None else self.rho0)
+                                        rho0=RHO0 if self.rho0 is None else self.rho0, stall=budget.stall)
         return Solution(Y[0], bool(ok[0]), bool(st.converged[0]), outer + st.outer, inner + st.newton,
                         st.reason[0], timed_out=st.reason[0] == "time limit", state=state,
                         info={"factor_time_s": st.factor_time})

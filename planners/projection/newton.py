@@ -181,7 +181,7 @@ def _stalled(hist: list) -> bool:
 
 
 def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, certify_fn,
-                 max_outer: int = 100, rho0: float = RHO0):
+                 max_outer: int = 100, rho0: float = RHO0, stall: tuple | None = None):
     """Project B samples at once.
 
     prob: ``problem.Problem``; X, Y0: (B, N, H, 2) scaled and pinned (target and start).
@@ -190,6 +190,9 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     last one passed (by TOL_IMPROVE), or when it stalls after MAX_RESTARTS restarts; done
     samples leave the stacked problem.
     rho0: the initial penalty (a larger one keeps a feasible start's homotopy class).
+    stall: (k, factor) or None: a sample not yet feasible whose worst row violation has not
+    fallen below ``factor`` times its value k outer iterations earlier is given up ("stalled
+    in its local try"; for a local try that a repair follows).
     Returns (Y (B, N, H, 2): per sample the feasible iterate, else the last one; feasible
     (B,) bool; NewtonStats; NewtonState for a warm start).
     """
@@ -204,6 +207,7 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
     best, best_d = [None] * B, np.full(B, np.inf)
     prev_viol, mu = np.full(B, np.inf), np.zeros(B)
     hist = [[] for _ in range(B)]
+    vhist = [[] for _ in range(B)]  # every outer iteration's violation (the ``stall`` rule)
     restarts = np.zeros(B, int)
     for _ in range(max_outer):
         act = np.flatnonzero(~done)
@@ -246,6 +250,11 @@ def solve_newton(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: float, 
                 if v > RHO_PROGRESS * prev_viol[b]:
                     rho[b] = min(rho[b] * RHO_GROW, RHO_MAX)
             prev_viol[b] = v
+            vhist[b].append(v)
+            if stall is not None and best[b] is None and len(vhist[b]) > stall[0] \
+                    and v > stall[1] * vhist[b][-stall[0] - 1]:
+                done[b], stats.reason[b] = True, "stalled in its local try: violation no longer falling"
+                continue
             if rho[b] >= RHO_MAX:
                 hist[b].append(v)
             if _stalled(hist[b]):
