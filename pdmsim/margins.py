@@ -19,9 +19,21 @@ with s_i(k) the distance agent i can have covered k steps after rest under its l
 (:func:`rest_reach`). The cap holds at the endpoint waypoint, where the robot rests and the
 tracker's error is zero, so it costs no safety there; away from it the robot moves, and the
 tracker's error needs the full margin. An agent leaving at half its limits regains it as
-soon as the ramp allows, so a capped agent cannot wait at such an endpoint (it would start
-moving later, with tracking error, at a point with only the cap) but must leave it, and the
-rest of its path keeps the full margin.
+soon as the ramp allows, so under these margins a capped agent cannot wait at such an
+endpoint but must leave it, and the rest of its path keeps the full margin.
+
+Rest-aware margins (:func:`plan_margins`) judge a given plan: a robot at rest at its endpoint
+has no tracking error wherever in time it rests, so the ramp is measured from the plan's own
+rest (:func:`rest_spans`): from the last waypoint of its leading run at the start and to the
+first waypoint of its trailing run at the goal,
+
+    M[i, t] = min(m_i, c_start_i + s_i(max(t - b_i, 0)) / 2, c_goal_i + s_i(max(a_i - t, 0)) / 2)
+
+so a capped agent may wait at its endpoint, and the ramp (the full margin once it moves)
+starts when it leaves or ends when it arrives. With b_i = 0 and a_i = H-1 (a plan that rests
+only at its endpoint waypoints) this is :func:`resolve_margins`; it is never larger, so a plan
+that keeps :func:`resolve_margins` keeps the rest-aware margins too. Planners keep the
+plan-independent margins; the verdict on a finished plan uses :func:`plan_margins`.
 """
 from __future__ import annotations
 
@@ -30,7 +42,7 @@ import dataclasses
 import numpy as np
 
 from .errors import InputError
-from .scenario import Scenario
+from .scenario import TOL, Scenario
 
 
 def tracking_margins(scn: Scenario) -> np.ndarray:
@@ -41,11 +53,11 @@ def tracking_margins(scn: Scenario) -> np.ndarray:
                            (scn.n_agents,)).copy()
 
 
-def resolve_margins(scn: Scenario, margin=None) -> np.ndarray:
+def resolve_margins(scn: Scenario, margin=None, rest: np.ndarray | None = None) -> np.ndarray:
     """(N, H) margins per waypoint [m] (module docstring) from ``None`` (the tracker's bound),
     a number, one per agent (N,), or one per waypoint (N, H), ramped down near the endpoints
-    that cannot keep them (:func:`endpoint_ramp`). Idempotent: resolved margins resolve to
-    themselves."""
+    that cannot keep them (:func:`endpoint_ramp`; ``rest`` (N, 2): a plan's rest spans, see
+    :func:`plan_margins`). Idempotent: resolved margins resolve to themselves."""
     n, H = scn.n_agents, scn.horizon
     if margin is None:
         m = tracking_margins(scn)[:, None]
@@ -55,7 +67,29 @@ def resolve_margins(scn: Scenario, margin=None) -> np.ndarray:
             raise InputError(f"margin: must be a finite number >= 0, one per agent or one per waypoint, "
                              f"got {margin!r}")
         m = m[:, None] if m.shape == (n,) else m
-    return np.minimum(np.broadcast_to(m, (n, H)), endpoint_ramp(scn))
+    return np.minimum(np.broadcast_to(m, (n, H)), endpoint_ramp(scn, rest))
+
+
+def rest_spans(scn: Scenario, P: np.ndarray) -> np.ndarray:
+    """(N, 2) int: for each agent of the plan P (N, H, 2) [m], b_i, the last waypoint of its
+    leading run at its start, and a_i, the first waypoint of its trailing run at its goal
+    (within the referee's tolerance; b_i = 0 and a_i = H-1 where the plan does not rest)."""
+    P = np.asarray(P, float)
+    H = P.shape[1]
+    at_start = np.linalg.norm(P - scn.starts[:, None], axis=-1) <= TOL  # (N, H)
+    at_goal = np.linalg.norm(P - scn.goals[:, None], axis=-1) <= TOL
+    lead = np.cumprod(at_start, axis=1).sum(axis=1)  # waypoints of the leading run
+    tail = np.cumprod(at_goal[:, ::-1], axis=1).sum(axis=1)
+    return np.stack([np.maximum(lead - 1, 0), np.minimum(H - tail, H - 1)], axis=1).astype(int)
+
+
+def plan_margins(scn: Scenario, P: np.ndarray, margin=None) -> np.ndarray:
+    """(N, H) the rest-aware margins [m] of the plan P (N, H, 2) (module docstring): the
+    margins the referee holds a finished plan to, ``check(scn, P, margins=plan_margins(scn,
+    P))``. ``margin`` as for :func:`resolve_margins`. Equal to ``resolve_margins(scn, margin)``
+    for an agent whose endpoints hold the full margin or that rests only at its endpoint
+    waypoints."""
+    return resolve_margins(scn, margin, rest_spans(scn, P))
 
 
 def endpoint_clearances(scn: Scenario) -> np.ndarray:
@@ -89,13 +123,21 @@ def rest_reach(scn: Scenario, k: np.ndarray) -> np.ndarray:
     return cum[:, k]
 
 
-def endpoint_ramp(scn: Scenario) -> np.ndarray:
+def endpoint_ramp(scn: Scenario, rest: np.ndarray | None = None) -> np.ndarray:
     """(N, H) [m] the largest margin each waypoint's endpoints allow:
-    min(c_start + s(t) / 2, c_goal + s(H-1-t) / 2) (module docstring)."""
+    min(c_start + s(t) / 2, c_goal + s(H-1-t) / 2) (module docstring); with ``rest`` (N, 2)
+    (:func:`rest_spans`: b, a per agent) min(c_start + s(max(t - b, 0)) / 2,
+    c_goal + s(max(a - t, 0)) / 2)."""
     c = endpoint_clearances(scn)
     t = np.arange(scn.horizon)
-    s = rest_reach(scn, t)
-    return np.minimum(c[:, :1] + 0.5 * s, c[:, 1:] + 0.5 * s[:, ::-1])
+    s = rest_reach(scn, t)  # (N, H): s_i(k) for k = 0 .. H-1
+    if rest is None:
+        return np.minimum(c[:, :1] + 0.5 * s, c[:, 1:] + 0.5 * s[:, ::-1])
+    rest = np.asarray(rest, int)
+    k_start = np.maximum(t[None] - rest[:, :1], 0)  # (N, H) steps since leaving the start
+    k_goal = np.maximum(rest[:, 1:] - t[None], 0)  # steps until arriving at the goal
+    return np.minimum(c[:, :1] + 0.5 * np.take_along_axis(s, k_start, axis=1),
+                      c[:, 1:] + 0.5 * np.take_along_axis(s, k_goal, axis=1))
 
 
 def endpoint_capped(scn: Scenario, margins: np.ndarray) -> np.ndarray:

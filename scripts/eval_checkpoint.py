@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pdmsim.constraints import check, path_length  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
-from pdmsim.margins import resolve_margins  # noqa: E402
+from pdmsim.margins import plan_margins  # noqa: E402
 from pdmsim.plan_metrics import cylinder_entry  # noqa: E402
 from planners.classical.prioritized import plan_prioritized  # noqa: E402
 from planners.diffusion.checkpoint import load_checkpoint  # noqa: E402
@@ -93,7 +93,7 @@ def main() -> int:
                 out = plan_diffusion("pdm", scn, seed=0, model=model, options=opt)
                 times.append(time.perf_counter() - t0)
                 good = out.trajectories is not None and check(scn, out.trajectories,
-                                                              margins=resolve_margins(scn)).feasible
+                                                              margins=plan_margins(scn, out.trajectories)).feasible
                 ok.append(good)
                 sample.append(good and out.info.get("first_start") == "sample")
                 if good and X is not None:

@@ -4,8 +4,8 @@ import pytest
 from controllers.tracker import tracking_error_bound
 from pdmsim.constraints import check
 from pdmsim.errors import InputError
-from pdmsim.margins import (endpoint_capped, endpoint_clearances, inflated, resolve_margins, rest_reach,
-                            tracking_margins)
+from pdmsim.margins import (endpoint_capped, endpoint_clearances, inflated, plan_margins, resolve_margins,
+                            rest_reach, rest_spans, tracking_margins)
 from pdmsim.scenario import Scenario
 from conftest import scenario_dict
 
@@ -83,6 +83,39 @@ def test_a_capped_agent_must_leave_its_start():
     assert check(scn, wait, margins=endpoint_capped(scn, np.full(1, M))).feasible
 
 
+def test_rest_aware_margins_let_a_capped_agent_wait_at_its_start_and_nowhere_else():
+    scn = cylinder_start(horizon=30)
+    leave = scn.straight_line()
+    wait = leave.copy()
+    wait[0, :6] = scn.starts[0]  # rests at the capped start until waypoint 5, then goes
+    wait[0, 5:] = scn.starts[0] + np.linspace(0.0, 1.0, 25)[:, None] * (scn.goals[0] - scn.starts[0])
+    hover = wait.copy()
+    hover[0, 1:5] += [0.0005, 0.0]  # 0.5 mm off the start, away from the cylinder: moving, not at rest
+    np.testing.assert_array_equal(rest_spans(scn, wait), [[5, 29]])
+    np.testing.assert_array_equal(rest_spans(scn, leave), [[0, 29]])
+    static = resolve_margins(scn, M)
+    m = plan_margins(scn, wait, M)
+    np.testing.assert_allclose(m[0, :6], 0.001)  # the cap while at rest
+    np.testing.assert_allclose(m[0, 6:], M)  # one step at vmax from where it leaves restores it
+    # with amax the ramp starts at the waypoint it leaves: 2 mm covered one step later
+    slow = cylinder_start(amax=0.2, horizon=30)
+    np.testing.assert_allclose(plan_margins(slow, wait, M)[0, 5:8], [0.001, 0.001 + 0.002 / 2, M])
+    np.testing.assert_array_equal(plan_margins(scn, leave, M), static)  # no rest: the same margins
+    assert np.all(m <= static)
+    assert not check(scn, wait, margins=static).feasible
+    assert check(scn, wait, margins=m).feasible
+    rep = check(scn, hover, margins=plan_margins(scn, hover, M))
+    # waypoints 1-4 (1.5 mm clear) and 5, back at the start after moving: the full margin at each
+    assert not rep.feasible and rep.violations["agent_obstacle"] == 5
+    # the same at a goal 1 mm from the cylinder
+    back = Scenario("capped-goal", "test", UNIT, 30, 0.1, scn.goals, scn.starts, scn.radii, scn.vmax,
+                    scn.obstacle_centers, scn.obstacle_radii, amax=scn.amax).validate()
+    arrive = wait[:, ::-1].copy()  # arrives at waypoint 24 and rests there
+    np.testing.assert_array_equal(rest_spans(back, arrive), [[0, 24]])
+    assert not check(back, arrive, margins=resolve_margins(back, M)).feasible
+    assert check(back, arrive, margins=plan_margins(back, arrive, M)).feasible
+
+
 def test_capped_starts_of_two_agents_must_part():
     # Two discs whose starts are 1 mm apart: half the gap each at t = 0, the full margin after.
     scn = Scenario("pair", "test", UNIT, 12, 0.1, np.array([[0.3, 0.5], [0.401, 0.5]]),
@@ -97,6 +130,8 @@ def test_capped_starts_of_two_agents_must_part():
     assert check(scn, part, margins=margins).feasible
     assert not check(scn, wait, margins=margins).feasible
     assert check(scn, wait).feasible
+    # both at rest at their starts: no tracking error, so the rest-aware verdict lets them wait
+    assert check(scn, wait, margins=plan_margins(scn, wait)).feasible
 
 
 def test_a_capped_agent_keeps_the_full_margin_mid_path():
@@ -150,6 +185,16 @@ def test_capped_agents_plans_execute_without_contact():
         assert check(scn, plan, margins=margins).feasible
         ex = simulate(scn, plan)
         assert ex.contacts == 0 and ex.goals_reached == 2 and ex.ok, ex.causes
+    # Both robots rest at their capped starts for 6 steps, then run pp's plan: the rest-aware
+    # verdict passes it (the plan-independent margins do not), and it executes without contact.
+    import dataclasses
+
+    late = dataclasses.replace(scn, horizon=36)
+    plan = np.concatenate([np.repeat(scn.starts[:, None], 6, axis=1), pp.trajectories], axis=1)
+    assert not check(late, plan, margins=resolve_margins(late)).feasible
+    assert check(late, plan, margins=plan_margins(late, plan)).feasible
+    ex = simulate(late, plan)
+    assert ex.contacts == 0 and ex.goals_reached == 2 and ex.ok, ex.causes
 
 
 @pytest.mark.parametrize("kind", ["obstacle", "agent"])
