@@ -86,7 +86,7 @@ def _diffusion(name: str) -> Callable[..., PlanOutcome]:
 
 
 _DIFFUSION = dict(options=("time_limit",) + SAMPLER_OPTIONS, needs_checkpoint=True,
-                  module="planners.diffusion.sample", bench_default=True)
+                  module="planners.diffusion.sample", bench_default=True, boxes=True, movers=True)
 register("pdm", "projected diffusion: the model's samples projected onto the feasible set "
          "(the paper's method)", demo_rank=0, **_DIFFUSION)(_diffusion("pdm"))
 register("dm", "diffusion with only start and goal imposed (the unconstrained baseline)",

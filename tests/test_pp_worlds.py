@@ -86,9 +86,9 @@ def test_registry_refuses_the_kinds_a_planner_does_not_handle():
     wh = generate("warehouse", seed=3)
     cx = generate("crossing", seed=3)
     assert entry("pp").boxes and entry("pp").movers and handles("pp", wh) and handles("pp", cx)
-    for name in ("scp", "project"):  # the projection has box and mover rows
-        assert handles(name, wh) and handles(name, cx)
-    for name in ("orca", "pdm"):
+    for name in ("scp", "project", "pdm", "dm", "gdm"):  # the projection has box and mover rows,
+        assert handles(name, wh) and handles(name, cx)  # the model has their tokens
+    for name in ("orca",):
         assert not handles(name, wh)
         with pytest.raises(InputError, match="box obstacles are not supported"):
             plan(name, wh)

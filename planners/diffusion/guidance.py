@@ -15,6 +15,14 @@ tracker's by default, as the projection keeps):
 - acceleration:    max(0, |x_i,h+1 - 2 x_i,h + x_i,h-1| - amax_i dt^2)^2 (agents with amax;
   at rest before the start and after the goal, as ``pdmsim.constraints`` counts it)
 - workspace:       max(0, the disc's overhang past a wall)^2
+- boxes, moving cylinders ("agent_box", "agent_mover"): the projection's own rows
+  (``planners.projection.obstacles.ObstacleSet.rows``, one implementation of those
+  distances), relinearised at the current plans: each row ``a . x >= lo`` of a segment near
+  a box or a mover adds max(0, lo - a . x)^2. Its gradient holds each row fixed (-2 max(0,
+  lo - a . x) a, the pull the projection's linearisation exerts; not the derivative of the
+  normals' turning). The rows of a segment imply the referee's continuous-time constraint on
+  it (each waypoint, and the closest approach between), so a plan with no box or mover
+  penalty passes the referee on those rows.
 
 Guidance (Motion Planning Diffusion's cost guidance) descends this penalty's gradient during
 sampling; nothing here projects or certifies.
@@ -38,7 +46,8 @@ from .frame import Frame, frame_of
 # default weight, where speed, acceleration and separations are violated at once).
 WEIGHTS = {"acceleration": 0.0625}
 TERMS = ("agent_agent", "agent_obstacle", "agent_agent_between", "agent_obstacle_between", "speed",
-         "acceleration", "workspace")
+         "acceleration", "workspace", "agent_box", "agent_mover")
+NEAR = 0.1  # unit: segments this close to a box or mover get rows (beyond, their hinges are 0)
 
 
 @dataclass(frozen=True)
@@ -52,6 +61,7 @@ class Penalty:
     orad: torch.Tensor  # (M,)
     lo: torch.Tensor  # (2,) workspace corner
     hi: torch.Tensor  # (2,)
+    worlds: "WorldRows | None" = None  # boxes and moving cylinders (None: the scenario has none)
 
     @classmethod
     def of(cls, scn: Scenario, frame: Frame | None = None, margin=None, device="cpu",
@@ -70,7 +80,9 @@ class Penalty:
         clear = scn.radii[:, None] + resolve_margins(scn, margin)  # (N, H_scenario) [m]
         clear = resample_time(clear[..., None], horizon or scn.horizon)[..., 0]
         accel = np.where(scn.has_amax, scn.accel_limits, 1e6 * scn.step_limits)
-        return cls(clear=t(f.length_to_unit(clear * (1 + buffer))),
+        worlds = WorldRows.of(scn, f, f.length_to_unit(clear * (1 + buffer)), horizon or scn.horizon) \
+            if scn.n_boxes or scn.n_movers else None
+        return cls(worlds=worlds,clear=t(f.length_to_unit(clear * (1 + buffer))),
                    step=t(f.length_to_unit(scn.step_limits * (1 - buffer))),
                    accel=t(f.length_to_unit(accel * (1 - buffer))),
                    centers=t(f.to_unit(scn.obstacle_centers).reshape(-1, 2)),
@@ -111,6 +123,8 @@ class Penalty:
         r = self.clear[None, :, :, None]
         over = torch.maximum(self.lo + r - x, x - (self.hi - r))
         out["workspace"] = over.clamp_min(0).square().sum((1, 2, 3))
+        for name, kind in (("agent_box", "box"), ("agent_mover", "mover")):
+            out[name] = _RowPenalty.apply(x, self.worlds, kind) if self.worlds is not None else x.new_zeros(B)
         return out
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
@@ -124,6 +138,59 @@ class Penalty:
             y = x.detach().requires_grad_(True)
             (g,) = torch.autograd.grad(self(y).sum(), y)
         return g
+
+
+class WorldRows:
+    """The projection's box and mover rows of one scenario at the plans' horizon H, unit
+    coordinates: ``penalty(Y, kind)`` -> (value, d value / d Y (N, H, 2)) for one plan Y
+    (N, H, 2), kind "box" or "mover"."""
+
+    def __init__(self, obstacles, clear: np.ndarray):
+        self.obs = obstacles  # planners.projection.obstacles.ObstacleSet
+        self.clear = np.asarray(clear, float)  # (N, H) required distance at each waypoint
+
+    @classmethod
+    def of(cls, scn: Scenario, frame: Frame, clear: np.ndarray, horizon: int) -> "WorldRows":
+        """``clear`` (N, horizon) [unit]; a scenario of another horizon is retimed to it (the
+        same duration, so the movers' times stay)."""
+        from dataclasses import replace
+
+        from planners.projection.obstacles import ObstacleSet
+
+        if horizon != scn.horizon:
+            scn = replace(scn, horizon=horizon, dt=scn.dt * (scn.horizon - 1) / (horizon - 1))
+        return cls(ObstacleSet(scn, frame), clear)
+
+    def penalty(self, Y: np.ndarray, kind: str) -> tuple[float, np.ndarray]:
+        from planners.projection.problem import normals
+
+        o = self.obs
+        grad = np.zeros_like(Y)
+        h, i, k = o.near(Y, self.clear, NEAR)
+        sel = (k >= o.M) & (k < o.M + o.B) if kind == "box" else k >= o.M + o.B
+        if not np.any(sel):
+            return 0.0, grad
+        _, h, i, _, a0, a1, lo = o.rows(Y, self.clear, h[sel], i[sel], k[sel], 0.0, normals)
+        v = np.maximum(lo - np.einsum("kc,kc->k", a0, Y[i, h]) - np.einsum("kc,kc->k", a1, Y[i, h + 1]), 0.0)
+        np.add.at(grad, (i, h), -2.0 * v[:, None] * a0)
+        np.add.at(grad, (i, h + 1), -2.0 * v[:, None] * a1)
+        return float(np.sum(v**2)), grad
+
+
+class _RowPenalty(torch.autograd.Function):
+    """(B,) the squared row hinges of ``WorldRows.penalty`` for plans x (B, N, H, 2)."""
+
+    @staticmethod
+    def forward(ctx, x, worlds: WorldRows, kind: str):
+        Y = x.detach().cpu().double().numpy()
+        vals, grads = zip(*(worlds.penalty(Y[b], kind) for b in range(len(Y))))
+        ctx.save_for_backward(torch.as_tensor(np.stack(grads), dtype=x.dtype, device=x.device))
+        return torch.as_tensor(vals, dtype=x.dtype, device=x.device)
+
+    @staticmethod
+    def backward(ctx, g):
+        (grad,) = ctx.saved_tensors
+        return g[:, None, None, None] * grad, None, None
 
 
 def _closest_approach(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
