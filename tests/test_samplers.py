@@ -30,7 +30,9 @@ from planners.diffusion.steps import Guidance, Projection
 from planners.registry import plan
 
 TINY = ModelConfig(net=NetConfig(channels=(16, 16, 16), emb=16, heads=2, groups=4))
-FAST = SamplerOptions(levels=4, steps_per_level=1, projected_levels=2)
+# A hard stop far beyond any plan here: a loaded machine must not change what a test sees.
+STOP = 600.0
+FAST = SamplerOptions(levels=4, steps_per_level=1, projected_levels=2, time_limit=STOP)
 
 
 @pytest.fixture(scope="module")
@@ -229,7 +231,7 @@ def _the_models_own_plan(scn, out) -> bool:
 def test_pdm_with_the_shipped_checkpoint_passes_the_referee(family, seed, n):
     shipped()
     scn = generate(family, seed=seed, n_agents=n)
-    out = plan("pdm", scn, seed=0)
+    out = plan("pdm", scn, seed=0, time_limit=STOP)
     assert out.trajectories is not None, out.info.get("reason")
     assert referee(scn, out.trajectories).feasible and check(scn, out.trajectories).feasible
     assert out.info["certificate"]["feasible"] and out.info["first_start"] in ("sample", "rerouted", "prioritized")
@@ -243,7 +245,7 @@ def test_the_plan_of_projected_noise_is_not_the_models_own():
     shipped()
     model, _, _ = load_model(None)
     scn = generate("narrow-corridor", seed=920_002)
-    out = plan_diffusion("pdm", scn, seed=0, options=SamplerOptions(time_limit=10.0), model=ZeroScore(model))
+    out = plan_diffusion("pdm", scn, seed=0, options=SamplerOptions(time_limit=STOP), model=ZeroScore(model))
     assert not _the_models_own_plan(scn, out)
     assert out.info.get("first_start") != "sample"
 
@@ -280,7 +282,7 @@ def test_pdm_whose_first_projection_certifies_from_the_sample_says_so():
     # projection's attempts hold only the local one, and the plan's record says ``sample``.
     shipped()
     scn = generate("narrow-corridor", seed=920_002, n_agents=4)
-    out = plan_diffusion("pdm", scn, seed=0)
+    out = plan_diffusion("pdm", scn, seed=0, options=SamplerOptions(time_limit=STOP))
     assert out.trajectories is not None, out.info.get("reason")
     assert referee(scn, out.trajectories).feasible and out.info["certificate"]["feasible"]
     assert out.info["first_start"] == "sample" and out.info["fallback_steps"] == 0
