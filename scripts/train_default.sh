@@ -13,7 +13,15 @@
 #      wh6:  warehouse:6        --count 300 --seed 3201
 #      rm4:  rooms:4            --count 200 --seed 3202
 #      cx6:  crossing:6         --count 120 --seed 3203
-#    `scripts/train_default.sh --data` builds all six (about 2 h on one core).
+#    The second 22 Dec fine-tune (the resumable run in assets/checkpoints/pdm-train-state.pt)
+#    added, built with the code of a1b7316 (boxes and movers with 10af721), each build cut by
+#    wall time on a loaded core (--count here is the number it had attempted):
+#      nc2b: narrow-corridor:2  --count 292 --seed 4001   nc4b: narrow-corridor:4 --count 95 --seed 4002
+#      cs8:  circle-swap:8      --count 22  --seed 4003   cs8b: circle-swap:8     --count 268 --seed 4013
+#      ad16: agent-dense:16     --count 11  --seed 4004   ad16b: agent-dense:16   --count 116 --seed 4014
+#      od8:  obstacle-dense:8   --count 42  --seed 4005
+#    and the first 153, 163 and 54 instances of wh6, rm4 and cx6 (their seeds below).
+#    `scripts/train_default.sh --data` builds all of them (about 5 h on one core).
 #    The set of the run before (18 Dec), in this order: od4 obstacle-dense:4 2200 / 2001,
 #    nc2 narrow-corridor:2 700 / 2002, nc4 narrow-corridor:4 400 / 2003, od8 obstacle-dense:8
 #    300 / 2004, cs8 circle-swap:8 160 / 2005, ad16 agent-dense:16 150 / 2006, cs16
@@ -23,11 +31,16 @@
 #    same DATA files). INIT=CKPT starts from that checkpoint's weights (--init; a checkpoint that
 #    read 3 obstacle-token fields gets zero weights for the others). The 22 Dec run:
 #    INIT=<the 18 Dec file: git show e65ebc6:assets/checkpoints/pdm-default.pt> SEED=2 MINUTES=72.
+#    The second 22 Dec run continued that run's optimizer in three legs (`pdmsim train FILES
+#    --init RUN --init-optimizer --lr 5e-4 --warmup 50|0 --threads 1`; each leg's command line is
+#    in the run file's meta): od4 nc4 wd4 nc2b, 992 steps (seed 5); + nc4b cs8 ad16 od8, 2697
+#    steps (seed 6); + cs8b ad16b wh6 rm4 cx6, 3700 steps (seed 7, the token layout widened to
+#    boxes and movers).
 # 3. Ship: re-write the run's EMA weights without the training state into assets/.
 #
 # Usage: scripts/train_default.sh --data                 (build step 1's files)
 #        [INIT=CKPT] [MINUTES=M] [SEED=S] [RESUME=1] scripts/train_default.sh [FILE...]
-#        (default FILEs: od4 nc4 wd4 wh6 rm4 cx6, those of them in $DATA)
+#        (default FILEs: every file step 1 builds, those of them in $DATA)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${DATA:-data/train}
@@ -47,10 +60,17 @@ if [ "${1:-}" = "--data" ]; then
   build warehouse:6 300 3201 "" wh6
   build rooms:4 200 3202 "" rm4
   build crossing:6 120 3203 "" cx6
+  build narrow-corridor:2 292 4001 "" nc2b
+  build narrow-corridor:4 95 4002 "" nc4b
+  build circle-swap:8 22 4003 "" cs8
+  build circle-swap:8 268 4013 "" cs8b
+  build agent-dense:16 11 4004 "" ad16
+  build agent-dense:16 116 4014 "" ad16b
+  build obstacle-dense:8 42 4005 "" od8
   exit 0
 fi
 if [ $# -gt 0 ]; then FILES=("$@"); else
-  FILES=(); for f in od4 nc4 wd4 wh6 rm4 cx6; do [ -f "$DATA/$f.npz" ] && FILES+=("$DATA/$f.npz"); done
+  FILES=(); for f in od4 nc4 wd4 nc2b nc4b cs8 cs8b ad16 ad16b od8 wh6 rm4 cx6; do [ -f "$DATA/$f.npz" ] && FILES+=("$DATA/$f.npz"); done
 fi
 mkdir -p "$RUN"
 # One thread: on the shared 2-core machine two threads were 10x slower per step under load.
