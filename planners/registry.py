@@ -128,6 +128,22 @@ def _project(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> Plan
     return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
 
 
+def _project_with(method: str) -> Callable[..., PlanOutcome]:
+    """``project`` with the projection method ``method`` in place of the default."""
+
+    def run(scn: Scenario, seed: int, time_limit: float = TIME_LIMIT_S) -> PlanOutcome:
+        from planners.repair import repair
+
+        res = repair(scn, scn.straight_line(), method=method, seed=seed, time_limit=time_limit)
+        return PlanOutcome(res.positions, {"certificate": res.certificate.to_dict()})
+    return run
+
+
+for _m in ("newton", "alm", "ipopt"):  # every projection method on the benchmark's rows; scp is above
+    register(f"project-{_m}", f"as project, with the projection method {_m}", module="planners.projection",
+             boxes=True, movers=True)(_project_with(_m))
+
+
 @register("orca", "ORCA reciprocal collision avoidance (RVO2), a reactive baseline",
           options=(), module="pyrvo", bench_default=True)
 def _orca(scn: Scenario, seed: int) -> PlanOutcome:
