@@ -43,7 +43,8 @@ import numpy as np
 from .errors import InputError
 from . import wide
 from .scenario import Scenario
-from .solvability import free_path, polyline_length, segments_free
+from .clearance import ClearanceGrid
+from .solvability import CELL_FRACTION, FreeSpace, polyline_length, segments_free
 from . import world_families
 
 FAMILIES = ("narrow-corridor", "obstacle-dense", "agent-dense", "circle-swap", *world_families.BUILDERS, "wide")
@@ -157,6 +158,7 @@ def _narrow_corridor(rng, n, m):
     oc, orad = corridor_obstacles(ws, center, angle, length, width)
     u = np.array([math.cos(angle), math.sin(angle)])
     reach = (HORIZON - 1) * VMAX * DT
+    budget = _Budget(ws, oc, orad, r)
     v = np.array([-u[1], u[0]])
     pts: list[np.ndarray] = []  # the goals are the partners' starts: one set of points
 
@@ -176,7 +178,7 @@ def _narrow_corridor(rng, n, m):
                 continue
             b = _sample_point(rng, ws, r, oc, orad, pts + [a], r, accept=near_mouth(+1))
             if (b is not None and segments_free(a, b, r + TRACKING_MARGIN, ws, oc, orad)[0]
-                    and _budget_ok(ws, oc, orad, r, reach, a, b)):
+                    and budget.ok(r, reach, a, b)):
                 pts += [a, b]
                 break
         else:
@@ -220,10 +222,11 @@ def _circle_swap(rng, n, m):
     phi = rng.uniform(0, 2 * math.pi, m)
     oc = mid + rad[:, None] * np.stack([np.cos(phi), np.sin(phi)], axis=1)
     reach = (HORIZON - 1) * vmax * DT
+    budget = _Budget(ws, oc, rho, r)
     for i in range(n):
         if not _clear(np.stack([starts[i], goals[i]]), r, oc, rho, ws).all():
             return None
-        if not _budget_ok(ws, oc, rho, r, reach[i], starts[i], goals[i]):
+        if not budget.ok(r, reach[i], starts[i], goals[i]):
             return None
     return _parts(ws, starts, goals, np.full(n, r), vmax, oc, rho)
 
@@ -240,6 +243,7 @@ def _random_agents(rng, ws, oc, orad, radii, vmax, min_dist):
     """Draw start/goal pairs one agent at a time; None if some agent cannot be placed."""
     starts, goals = [], []
     reach = (HORIZON - 1) * vmax * DT
+    budget = _Budget(ws, oc, orad, float(np.min(radii)))
     for i, r in enumerate(radii):
         for _ in range(PAIR_TRIES):
             s = _sample_point(rng, ws, r, oc, orad, starts, radii[:len(starts)])
@@ -247,7 +251,7 @@ def _random_agents(rng, ws, oc, orad, radii, vmax, min_dist):
                 continue
             g = _sample_point(rng, ws, r, oc, orad, goals, radii[:len(goals)],
                               accept=lambda c: np.linalg.norm(c - s, axis=-1) >= min_dist)
-            if g is not None and _budget_ok(ws, oc, orad, r, reach[i], s, g):
+            if g is not None and budget.ok(r, reach[i], s, g):
                 starts.append(s)
                 goals.append(g)
                 break
@@ -282,16 +286,32 @@ def _clear(c, r, oc, orad, ws):
     return ok
 
 
-def _budget_ok(ws, oc, orad, r, reach, s, g):
-    """The budget ``reach`` [m] covers the straight line and the free path with slack.
+class _Budget:
+    """The budget check of one draw's agents among its static obstacles: does ``reach`` [m]
+    cover the straight line SLACK_STRAIGHT times and the free path SLACK_PATH times?
 
     The path is searched for the disc inflated by the tracking margin, so the instance stays
-    solvable for planners that keep that margin.
+    solvable for planners that keep that margin. Every agent's search shares one clearance grid
+    (``pdmsim.clearance``), built on the first search that needs one, with cells a third of
+    the smallest inflated radius ``r_min + TRACKING_MARGIN`` of the draw.
     """
-    if SLACK_STRAIGHT * np.linalg.norm(g - s) > reach:
-        return False
-    path = free_path(ws, oc, orad, r + TRACKING_MARGIN, s, g, limit=1.15 * reach / SLACK_PATH)
-    return path is not None and SLACK_PATH * polyline_length(path) <= reach
+
+    def __init__(self, ws, oc, orad, r_min: float):
+        self.ws, self.oc, self.orad = ws, np.asarray(oc, float).reshape(-1, 2), np.asarray(orad, float).reshape(-1)
+        self.cell = CELL_FRACTION * (r_min + TRACKING_MARGIN)
+        self._grid = None
+
+    def ok(self, r, reach, s, g) -> bool:
+        if SLACK_STRAIGHT * np.linalg.norm(g - s) > reach:
+            return False
+        rad = r + TRACKING_MARGIN
+        if segments_free(s, g, rad, self.ws, self.oc, self.orad)[0]:
+            path = np.stack([s, g])  # what the search returns at once: no grid needed
+        else:
+            if self._grid is None:
+                self._grid = ClearanceGrid(self.ws, self.oc, self.orad, self.cell)
+            path = FreeSpace.on(self._grid, rad).path(s, g, limit=1.15 * reach / SLACK_PATH)
+        return path is not None and SLACK_PATH * polyline_length(path) <= reach
 
 
 def _ray_exit(ws, p, d):

@@ -8,7 +8,9 @@ left out) and inside the workspace, and whether that path is no longer than the 
 
 Method: an occupancy grid of the configuration space (obstacles inflated by the agent
 radius, the workspace shrunk by it), cell size at most ``r/3`` so that a corridor a few
-radii wide still spans several cells; Dijkstra (scipy.sparse.csgraph) on the 8-connected
+radii wide still spans several cells; the grid is one clearance field
+(``pdmsim.clearance.ClearanceGrid``) that discs of every radius share, each radius's free cells
+and edges being those whose clearance is at least the radius; Dijkstra (scipy.sparse.csgraph) on the 8-connected
 grid without corner cutting; then greedy string pulling with exact segment-versus-disc
 tests, so the length reported is close to the true any-angle shortest length (an 8-connected
 path alone overestimates it by up to 8 %).
@@ -29,6 +31,7 @@ from scipy.ndimage import distance_transform_edt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from .clearance import ClearanceGrid
 from .constraints import DENSE_PAIRS, closest_approach
 from .geometry import box_frame, box_signed_distance, rect_signed_distance, segment_rect_min_sd, to_box
 from .scenario import TOL, Scenario
@@ -116,49 +119,42 @@ def occupancy(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radi
     whether the disc centred there is inside the workspace and clear of every obstacle.
     Cells are at most ``cell`` [m] wide.
     """
-    lo, hi = workspace
-    nx, ny = (int(math.ceil((hi[k] - lo[k]) / cell)) for k in (0, 1))
-    xs = lo[0] + (np.arange(nx) + 0.5) * (hi[0] - lo[0]) / nx
-    ys = lo[1] + (np.arange(ny) + 0.5) * (hi[1] - lo[1]) / ny
-    free = (((xs >= lo[0] + radius) & (xs <= hi[0] - radius))[:, None]
-            & ((ys >= lo[1] + radius) & (ys <= hi[1] - radius))[None, :])
-    # One small block per obstacle (its bounding box), not an (nx, ny, M) array.
-    for (cx, cy), rho in zip(centers, orad):
-        R = radius + rho
-        i0, i1 = np.searchsorted(xs, [cx - R, cx + R])
-        j0, j1 = np.searchsorted(ys, [cy - R, cy + R])
-        if i0 < i1 and j0 < j1:
-            d2 = (xs[i0:i1, None] - cx) ** 2 + (ys[None, j0:j1] - cy) ** 2
-            free[i0:i1, j0:j1] &= d2 >= R * R
-    if boxes is not None and len(boxes):
-        c, half, _ = box_frame(boxes)
-        for k, R in enumerate(radius + np.linalg.norm(half, axis=1)):  # each box's bounding block
-            i0, i1 = np.searchsorted(xs, [c[k, 0] - R, c[k, 0] + R])
-            j0, j1 = np.searchsorted(ys, [c[k, 1] - R, c[k, 1] + R])
-            if i0 < i1 and j0 < j1:
-                pts = np.stack(np.broadcast_arrays(xs[i0:i1, None], ys[None, j0:j1]), axis=-1)
-                free[i0:i1, j0:j1] &= box_signed_distance(pts, boxes[k:k + 1])[..., 0] >= radius
-    return xs, ys, free
+    g = ClearanceGrid(workspace, centers, orad, cell, boxes)
+    return g.xs, g.ys, g.free(radius)
 
 
 class FreeSpace:
-    """The 8-connected grid graph of one disc's configuration space, built once and searched
-    for many start/goal pairs (every agent of one radius, say).
+    """The 8-connected grid graph of one disc's configuration space, searched for many
+    start/goal pairs.
 
-    ``cell`` [m]: grid cell size, default ``radius / 3``; ``boxes`` (B, 5) or None. The grid,
-    its edges and their CSR order are computed on the first search that needs them; each
-    search then only fills in its own edge costs and its start and goal nodes.
+    ``cell`` [m]: grid cell size, default ``radius / 3``; ``boxes`` (B, 5) or None. ``grid``: a
+    ``ClearanceGrid`` of the same workspace and obstacles to search instead of building one (so
+    discs of many radii share one grid; ``cell`` is then the grid's). Each search fills in only
+    its own edge costs and its start and goal nodes.
     """
 
     def __init__(self, workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
-                 cell: float | None = None, boxes: np.ndarray | None = None):
+                 cell: float | None = None, boxes: np.ndarray | None = None,
+                 grid: ClearanceGrid | None = None):
         self.workspace = np.asarray(workspace, float)
         self.centers = np.asarray(centers, float).reshape(-1, 2)
         self.orad = np.asarray(orad, float).reshape(-1)
         self.boxes = np.zeros((0, 5)) if boxes is None else np.asarray(boxes, float).reshape(-1, 5)
         self.radius = float(radius)
-        self.cell = cell or self.radius * CELL_FRACTION
-        self._graph = None
+        self._grid = grid
+        self.cell = grid.cell if grid is not None else (cell or self.radius * CELL_FRACTION)
+
+    @classmethod
+    def on(cls, grid: ClearanceGrid, radius: float) -> "FreeSpace":
+        """The free space of a disc of ``radius`` [m] on ``grid`` (its workspace and obstacles)."""
+        return cls(grid.workspace, grid.centers, grid.orad, radius, boxes=grid.boxes, grid=grid)
+
+    @property
+    def grid(self) -> ClearanceGrid:
+        """The clearance grid searched (built on first use)."""
+        if self._grid is None:
+            self._grid = ClearanceGrid(self.workspace, self.centers, self.orad, self.cell, self.boxes)
+        return self._grid
 
     def path(self, start: np.ndarray, goal: np.ndarray, limit: float | None = None,
              near: np.ndarray | None = None, near_weight: float = 0.5) -> np.ndarray | None:
@@ -177,12 +173,12 @@ class FreeSpace:
             return None
         if segments_free(start, goal, radius, ws, oc, orad, boxes=bx)[0]:
             return np.stack([start, goal])
-        g = self._grid()
+        g = self.grid
         cost = None
         if near is not None:
             d = _distance_to(_densify(np.asarray(near, float).reshape(-1, 2), 0.5 * self.cell), g.xs, g.ys)
-            cost = 1.0 + near_weight * d[g.free] / radius
-        nodes = g.search(start, goal, limit, cost, self)
+            cost = 1.0 + near_weight * d.ravel() / radius
+        nodes = _search(g, start, goal, limit, cost, self)
         if nodes is None:
             return None
         return _string_pull(nodes, radius, ws, oc, orad, bx)
@@ -192,22 +188,17 @@ class FreeSpace:
         ``goals`` (G, 2): one Dijkstra over the free cells, 8-connected, no corner cutting;
         inf where a cell is blocked or cut off. No string pulling: an upper bound on the
         shortest path between the cell centres."""
-        g = self._grid()
-        if g.csr is None:
-            g.csr = csr_matrix((g.len, g.dst, np.concatenate([[0], g.row_end])), shape=(g.n, g.n))
-        s, ends = g.node(start), np.array([g.node(q) for q in np.asarray(goals, float).reshape(-1, 2)])
+        g, r = self.grid, self.radius
+        nx, ny = g.shape
+        dst, length, ok = g.steps(r, (0, nx, 0, ny))
+        csr = csr_matrix((length[ok], dst[ok], np.concatenate([[0], np.cumsum(ok.sum(axis=1))])), shape=(g.n, g.n))
+        s, ends = g.node(start, r), np.array([g.node(q, r) for q in np.asarray(goals, float).reshape(-1, 2)])
         out = np.full(len(ends), np.inf)
         if s < 0:
             return out
-        dist = dijkstra(g.csr, directed=True, indices=s)
+        dist = dijkstra(csr, directed=True, indices=s)
         out[ends >= 0] = dist[ends[ends >= 0]]
         return out
-
-    def _grid(self) -> "_Grid":
-        if self._graph is None:
-            self._graph = _Grid(*occupancy(self.workspace, self.centers, self.orad, self.radius, self.cell,
-                                           self.boxes))
-        return self._graph
 
 
 def free_path(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
@@ -261,104 +252,117 @@ def _densify(path: np.ndarray, step: float) -> np.ndarray:
     return np.concatenate([path[:1], path[which] + seg[which] * frac[:, None]])
 
 
-class _Grid:
-    """Free cells of an occupancy grid and their edges, in the CSR order of a graph whose last
-    two nodes are a search's start and goal (``search``)."""
+def _search(g: ClearanceGrid, start, goal, limit, cost, space: FreeSpace) -> np.ndarray | None:
+    """The shortest grid path from ``start`` to ``goal`` [m] over the cells of ``g`` free for
+    ``space.radius``, through cell centres (K, 2) [m], or None (none, or none within ``limit``).
 
-    def __init__(self, xs: np.ndarray, ys: np.ndarray, free: np.ndarray):
-        self.xs, self.ys, self.free = xs, ys, free
-        nx, ny = free.shape
-        self.ids = np.full((nx, ny), -1, dtype=np.int64)
-        self.n = int(free.sum())
-        self.ids[free] = np.arange(self.n)
-        hx, hy = xs[1] - xs[0] if nx > 1 else 1.0, ys[1] - ys[0] if ny > 1 else 1.0
-        rows, cols, lens = [], [], []
-        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
-            a = _shift(free, 0, 0, dx, dy) & _shift(free, dx, dy, dx, dy)
-            if dx and dy:  # no corner cutting: both orthogonal neighbours must be free too
-                a &= _shift(free, dx, 0, dx, dy) & _shift(free, 0, dy, dx, dy)
-            src = _shift(self.ids, 0, 0, dx, dy)[a]
-            dst = _shift(self.ids, dx, dy, dx, dy)[a]
-            rows += [src, dst]
-            cols += [dst, src]
-            lens += [np.full(2 * len(src), math.hypot(dx * hx, dy * hy))]
-        rows, cols, lens = np.concatenate(rows), np.concatenate(cols), np.concatenate(lens)
-        order = np.lexsort((cols, rows))  # CSR order: by row, then column
-        self.src, self.dst, self.len = rows[order], cols[order], lens[order]
-        self.row_end = np.searchsorted(self.src, np.arange(self.n), side="right")
-        self.fi, self.fj = np.nonzero(free)  # same order as ids
-        self.csr = None  # the free cells' graph alone, built by FreeSpace.grid_lengths
-
-    def node(self, p: np.ndarray) -> int:
-        """The id of the free cell holding point ``p`` [m], or -1 (a blocked cell)."""
-        i, j = (int(np.abs(c - v).argmin()) for c, v in ((self.xs, p[0]), (self.ys, p[1])))
-        return int(self.ids[i, j])
-
-    def search(self, start, goal, limit, cost, space: FreeSpace) -> np.ndarray | None:
-        """Dijkstra from ``start`` to ``goal`` [m] over the free cells; (K, 2) or None.
-
-        cost: (n,) per-cell factor on the length of the steps touching a cell (None: 1).
-        """
-        n = self.n
-        S, G = n, n + 1
-        w = self.len if cost is None else self.len * 0.5 * (cost[self.src] + cost[self.dst])
-        ends = []  # (cells, lengths) of the start's and the goal's connections, by cell
-        for p in (start, goal):
-            cand, dist = _connections(self.xs, self.ys, self.free, self.ids, p, space.radius,
-                                      space.workspace, space.centers, space.orad, space.boxes)
-            if len(cand) == 0:
-                return None
-            k = np.argsort(cand, kind="stable")
-            ends.append((cand[k], dist[k]))
-        # The cells' edges to S and G go at the end of their rows (S and G are the largest
-        # columns); the rows of S and G come last. Same graph, same order, as built from COO.
-        cell = np.concatenate([ends[0][0], ends[1][0]])
-        col = np.concatenate([np.full(len(ends[0][0]), S), np.full(len(ends[1][0]), G)])
-        wt = np.concatenate([ends[0][1], ends[1][1]])
-        o = np.lexsort((col, cell))
-        cell, col, wt = cell[o], col[o], wt[o]
-        at = self.row_end[cell]
-        indices = np.concatenate([np.insert(self.dst, at, col), ends[0][0], ends[1][0]])
-        data = np.concatenate([np.insert(w, at, wt), ends[0][1], ends[1][1]])
-        counts = np.bincount(self.src, minlength=n) + np.bincount(cell, minlength=n)
-        indptr = np.concatenate([[0], np.cumsum(np.concatenate([counts, [len(ends[0][0]), len(ends[1][0])]]))])
-        graph = csr_matrix((data, indices, indptr), shape=(n + 2, n + 2))
-        dist, pred = dijkstra(graph, directed=True, indices=S, return_predecessors=True,
-                              limit=np.inf if limit is None else float(limit))
-        if not np.isfinite(dist[G]):
+    cost: (nx * ny,) per-cell factor >= 1 on the length of the steps touching a cell (None: 1).
+    A* as Dijkstra on reduced costs: a step u -> v costs ``w - h(u) + h(v)`` >= 0 with h the
+    straight distance to the goal (every step costs at least its length), so the search
+    reaches only cells with ``d(start, v) + h(v)`` below its bound, an ellipse about start and
+    goal whose bounding window is all the graph it builds. The bound grows (by a factor of 4
+    over the straight distance, from 1.1 times it plus 8 cells) until a path is found or ``limit`` (None:
+    the whole grid) is reached; within a bound the path found is a shortest one.
+    """
+    r = space.radius
+    ends = []  # (cells, lengths) of the start's and the goal's connections
+    for p in (start, goal):
+        cand, dist = _connections(g, p, r, space.workspace, space.centers, space.orad, space.boxes)
+        if len(cand) == 0:
             return None
-        chain = []
-        node = pred[G]
-        while node != S:
-            chain.append(node)
-            node = pred[node]
-        chain = np.array(chain[::-1], dtype=np.int64)
-        pts = np.stack([self.xs[self.fi[chain]], self.ys[self.fj[chain]]], axis=1)
-        return np.concatenate([start[None], pts, goal[None]])
+        k = np.argsort(cand, kind="stable")
+        ends.append((cand[k], dist[k]))
+    final = np.inf if limit is None else float(limit)
+    straight = float(np.linalg.norm(goal - start))
+    excess = 0.2 * straight + 8 * g.cell
+    while True:
+        bound = min(straight + excess, final)
+        window = _ellipse_window(g, start, goal, bound)
+        if window is None:  # the window is the whole grid: search up to the limit at once
+            bound, window = final, (0, g.shape[0], 0, g.shape[1])
+        path = _window_search(g, window, start, goal, bound, cost, r, ends)
+        if path is not None or bound >= final:
+            return path
+        excess *= 4.0
 
 
-def _shift(arr, ox, oy, dx, dy):
-    """View of ``arr`` at offset (ox, oy) over the cells whose (dx, dy) neighbour exists."""
-    nx, ny = arr.shape
-    y0 = max(0, -dy)
-    return arr[ox:nx - dx + ox, y0 + oy:ny - max(0, dy) + oy]
+def _ellipse_window(g: ClearanceGrid, a: np.ndarray, b: np.ndarray, bound: float):
+    """(i0, i1, j0, j1): the cells of ``g`` within the bounding box of the ellipse of points p with
+    |p - a| + |p - b| <= bound [m], grown by the start/goal connections' reach; None when that
+    is the whole grid."""
+    d = float(np.linalg.norm(b - a))
+    if not np.isfinite(bound):
+        return None
+    ha = 0.5 * bound
+    hb = math.sqrt(max(ha * ha - 0.25 * d * d, 0.0))
+    u = (b - a) / d if d > 0 else np.array([1.0, 0.0])
+    ext = np.sqrt((ha * u) ** 2 + (hb * u[::-1]) ** 2) + (_CONNECT + 2) * g.cell
+    mid = 0.5 * (a + b)
+    i0, i1 = np.searchsorted(g.xs, [mid[0] - ext[0], mid[0] + ext[0]])
+    j0, j1 = np.searchsorted(g.ys, [mid[1] - ext[1], mid[1] + ext[1]])
+    i0, j0 = max(int(i0) - 1, 0), max(int(j0) - 1, 0)
+    i1, j1 = min(int(i1) + 1, g.shape[0]), min(int(j1) + 1, g.shape[1])
+    if (i0, i1, j0, j1) == (0, g.shape[0], 0, g.shape[1]):
+        return None
+    return i0, i1, j0, j1
 
 
-def _connections(xs, ys, free, ids, p, radius, workspace, centers, orad, boxes=None):
+def _window_search(g, window, start, goal, bound, cost, radius, ends):
+    """A* (``_search``) over the cells of ``window`` (i0, i1, j0, j1), paths of cost <= bound [m]."""
+    i0, i1, j0, j1 = window
+    wy = j1 - j0
+    h2 = np.hypot(g.xs[i0:i1, None] - goal[0], g.ys[None, j0:j1] - goal[1])  # (wx, wy) [m] to the goal
+    c2 = None if cost is None else cost.reshape(g.shape)[i0:i1, j0:j1]
+    dst, w, ok = g.steps(radius, window, h=h2, cost=c2)
+    h = h2.ravel()
+    nw = len(dst)
+    S, G = nw, nw + 1
+    local = []
+    for cells, _ in ends:  # global cell ids -> window ids (connections lie inside the window)
+        ci, cj = np.divmod(cells, g.shape[1])
+        local.append((ci - i0) * wy + (cj - j0))
+    # the goal's connections: one more slot per cell, after its 8 neighbours (G is the largest id)
+    to_goal = np.full(nw, -1.0)
+    to_goal[local[1]] = ends[1][1] - h[local[1]]
+    dst = np.concatenate([dst, np.full((nw, 1), G, np.int32)], axis=1)
+    ok = np.concatenate([ok, np.zeros((nw, 1), bool)], axis=1)
+    ok[local[1], 8] = True
+    w = np.concatenate([w, to_goal[:, None]], axis=1)
+    data = np.maximum(w[ok], 1e-12)  # reduced costs are >= 0; round-off and zeros kept positive
+    h_s = float(np.linalg.norm(goal - start))
+    s_cost = np.maximum(ends[0][1] - h_s + h[local[0]], 1e-12)
+    indices = np.concatenate([dst[ok], local[0]])
+    indptr = np.concatenate([[0], np.cumsum(ok.sum(axis=1)), [ok.sum() + len(local[0])] * 2])
+    graph = csr_matrix((np.concatenate([data, s_cost]), indices, indptr), shape=(nw + 2, nw + 2))
+    dist, pred = dijkstra(graph, directed=True, indices=S, return_predecessors=True,
+                          limit=max(bound - h_s, 0.0) + 1e-9 if np.isfinite(bound) else np.inf)
+    if not np.isfinite(dist[G]):
+        return None
+    chain = []
+    node = pred[G]
+    while node != S:
+        chain.append(node)
+        node = pred[node]
+    li, lj = np.divmod(np.array(chain[::-1], dtype=np.int64), wy)
+    pts = np.stack([g.xs[li + i0], g.ys[lj + j0]], axis=1)
+    return np.concatenate([start[None], pts, goal[None]])
+
+
+def _connections(g: ClearanceGrid, p, radius, workspace, centers, orad, boxes=None):
     """Free cells near point p reachable from it in a straight free line: (ids (K,), lengths (K,))."""
-    nx, ny = free.shape
-    ci = int(np.clip(np.searchsorted(xs, p[0]), 0, nx - 1))
-    cj = int(np.clip(np.searchsorted(ys, p[1]), 0, ny - 1))
+    nx, ny = g.shape
+    ci = int(np.clip(np.searchsorted(g.xs, p[0]), 0, nx - 1))
+    cj = int(np.clip(np.searchsorted(g.ys, p[1]), 0, ny - 1))
     i0, i1 = max(ci - _CONNECT - 1, 0), min(ci + _CONNECT + 1, nx)
     j0, j1 = max(cj - _CONNECT - 1, 0), min(cj + _CONNECT + 1, ny)
-    bi, bj = np.nonzero(free[i0:i1, j0:j1])
+    bi, bj = np.nonzero(g.clear[i0:i1, j0:j1] >= radius)
     bi, bj = bi + i0, bj + j0
-    q = np.stack([xs[bi], ys[bj]], axis=1)
+    q = np.stack([g.xs[bi], g.ys[bj]], axis=1)
     if len(q) == 0:
         return np.zeros(0, np.int64), np.zeros(0)
     ok = segments_free(np.broadcast_to(p, q.shape), q, radius, workspace, centers, orad, boxes=boxes)
     d = np.maximum(np.linalg.norm(q - p, axis=1), 1e-12)  # csgraph drops explicit zeros
-    return ids[bi[ok], bj[ok]], d[ok]
+    return (bi[ok] * ny + bj[ok]).astype(np.int64), d[ok]
 
 
 def _string_pull(nodes, radius, workspace, centers, orad, boxes=None):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pdmsim.solvability import CELL_FRACTION
 from planners.projection.problem import Problem
 
 CLEARANCE = 0.25  # extra radius share kept from the cylinders by the re-routed path
@@ -64,13 +65,15 @@ def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray
     Y = Y.copy()
     T = Y if target is None else target
     scn = prob.scn
+    # One grid for every radius searched: cells a third of the smallest disc searched first.
+    cell = CELL_FRACTION * (1 + CLEARANCE) * float(np.min(scn.radii + prob.margins.min(axis=1)))
     for i in agents:
         r = scn.radii[i] + prob.margins[i].min()  # the free space of its capped endpoints
         budget = (prob.H - 1) * scn.step_limits[i]
         near = prob.to_metres(T[i]) if keep_side else None
         path = None
         for grow in (CLEARANCE, 0.1, 0.0):
-            path = prob.free_space(r * (1 + grow)).path(scn.starts[i], scn.goals[i], near=near)
+            path = prob.free_space(r * (1 + grow), cell).path(scn.starts[i], scn.goals[i], near=near)
             if path is not None and np.linalg.norm(np.diff(path, axis=0), axis=1).sum() <= budget:
                 break
             path = None

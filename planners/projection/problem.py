@@ -28,7 +28,8 @@ import numpy as np
 from pdmsim import constraints as C
 from pdmsim.frame import frame_of
 from pdmsim.scenario import Scenario
-from pdmsim.solvability import FreeSpace
+from pdmsim.clearance import ClearanceGrid
+from pdmsim.solvability import CELL_FRACTION, FreeSpace
 
 from .obstacles import ObstacleSet, segment_excess  # noqa: F401 (part of this module's API)
 
@@ -101,7 +102,7 @@ class Problem:
         self.n_obs = self.obs.n_cols
         self.n_y = self.N * max(self.H - 2, 0) * 2
         self.reach = 1.0 * self.step.max() + 2.0 * self.R.max()  # active-set margin
-        self._spaces: dict[float, FreeSpace] = {}
+        self._grid: ClearanceGrid | None = None
         self._verdicts: OrderedDict = OrderedDict()
 
     def plan(self, Y: np.ndarray) -> np.ndarray:
@@ -122,15 +123,17 @@ class Problem:
                 self._verdicts.popitem(last=False)
         return self._verdicts[key]
 
-    def free_space(self, radius: float) -> FreeSpace:
-        """The free-space grid graph of a disc of ``radius`` [m] among the cylinders and boxes,
-        built once per radius (re-routed starts search it for every stuck agent; moving
-        cylinders are left to the projection)."""
-        if radius not in self._spaces:
+    def free_space(self, radius: float, cell: float | None = None) -> FreeSpace:
+        """The free space of a disc of ``radius`` [m] among the cylinders and boxes (re-routed
+        starts search it for every stuck agent; moving cylinders are left to the projection).
+        Every radius shares one clearance grid, built on the first call with cells of ``cell``
+        [m] (default: a third of the smallest agent's radius with its least margin)."""
+        if self._grid is None:
             scn = self.scn
-            self._spaces[radius] = FreeSpace(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, radius,
-                                             boxes=scn.boxes)
-        return self._spaces[radius]
+            if cell is None:
+                cell = CELL_FRACTION * float(np.min(scn.radii + self.margins.min(axis=1)))
+            self._grid = ClearanceGrid(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, cell, boxes=scn.boxes)
+        return FreeSpace.on(self._grid, radius)
 
     # ---------------------------------------------------------------- conversions
 
