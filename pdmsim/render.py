@@ -52,11 +52,13 @@ def agent_rgba(model: mujoco.MjModel, n_agents: int) -> np.ndarray:
 
 
 def _agent_geoms(model: mujoco.MjModel, n_agents: int) -> list[int]:
-    """Geom id of agent i: the geom named ``agent_{i}``, else body ``agent_{i}``'s first geom,
-    else -1."""
+    """Geom id of agent i as drawn: the geom named ``agent_{i}_visual``, else ``agent_{i}``,
+    else body ``agent_{i}``'s first geom, else -1."""
     out = []
     for i in range(n_agents):
-        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"agent_{i}")
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"agent_{i}_visual")
+        if gid < 0:
+            gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"agent_{i}")
         if gid < 0:
             bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"agent_{i}")
             ids = np.flatnonzero(model.geom_bodyid == bid) if bid >= 0 else []

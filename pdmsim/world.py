@@ -2,10 +2,15 @@
 
 What is in it (names are the contract with ``execute.py`` and ``render.py``):
 
-- ``agent_{i}``: a body and its cylinder geom (the disc robot, radius r_i, height
-  ``AGENT_HEIGHT_RADII`` x the largest radius: taller than any two radii together, so the
-  least-penetration direction MuJoCo's EPA picks between two overlapping agents is always
-  horizontal, never cap-to-cap, which would push along z where they cannot move), with
+- ``agent_{i}``: a body with two geoms. What is drawn is the cylinder ``agent_{i}_visual``
+  (the disc robot, radius r_i, height ``AGENT_HEIGHT_RADII`` x the largest radius, and the
+  body's mass). What collides is the sphere ``agent_{i}`` of radius r_i centred at the
+  obstacles' and walls' mid-height (in geom group ``COLLISION_GROUP``, not drawn): every
+  obstacle and wall is a vertical prism from the floor to ``OBSTACLE_HEIGHT_RADII`` x the
+  largest radius, which spans every sphere from its bottom to its top, so the distance MuJoCo measures between two agents, an agent and a cylinder or an
+  agent and a box is the planar distance of the discs, the referee's, and every pair is one of
+  MuJoCo's analytic sphere colliders (sphere-sphere, sphere-cylinder, sphere-box) rather than
+  the general convex one. Contacts name the sphere ``agent_{i}``. The body has
   slide joints ``agent_{i}_x``, ``agent_{i}_y`` and force actuators ``agent_{i}_fx``,
   ``agent_{i}_fy``: force = ctrl + biasprm[1] q + biasprm[2] qdot (built with a zero bias: a
   plain motor; ``pdmsim.execute`` puts the tracker's -kp, -kd there for its run, so MuJoCo
@@ -39,9 +44,9 @@ agent-obstacle and agent-wall pair closer than ``CLEARANCE_MARGIN`` is reported,
 force starts exactly at touching. (``mj_geomDistance`` would be the alternative; the gap costs
 nothing beyond the collision pass the step runs anyway, whereas calling ``mj_geomDistance``
 from Python for every near pair every step would dominate the step time.)
-The convex (GJK/EPA) tolerance is tightened to ``CCD_TOLERANCE``: with MuJoCo's default 1e-6
-the penetration depth between two equal-height cylinders is off by up to 0.4 mm (a touching
-pair reads +0.4 mm); at 1e-10 it is exact to 1e-7 m.
+The convex (GJK/EPA) tolerance is tightened to ``CCD_TOLERANCE`` for any pair that would
+need it (with MuJoCo's default 1e-6 the penetration depth between two equal-height cylinders
+is off by up to 0.4 mm); the agents' spheres use analytic colliders, exact to round-off.
 
 Contacts are stiffer than MuJoCo's default (solref time constant 5 ms instead of 20 ms, the
 stiffest MuJoCo allows at this step is 2 h = 4 ms): an agent pressed by its full motor force
@@ -73,7 +78,7 @@ CCD_TOLERANCE = 1e-10            # see the module docstring
 CCD_ITERATIONS = 200
 MAX_ORTHO_FOVY = 179.0           # MuJoCo's bound on a camera's fovy (degrees, or metres when orthographic)
 LIFT = 0.001                     # m: agents float this far above the floor (no contact anyway)
-AGENT_HEIGHT_RADII = 2.5         # agent height in (largest) agent radii: see below
+AGENT_HEIGHT_RADII = 2.5         # drawn agent height in (largest) agent radii
 OBSTACLE_HEIGHT_RADII = 4.0      # obstacle height in (largest) agent radii
 WALL_THICKNESS_RADII = 4.0       # wall thickness in (largest) agent radii (no tunnelling)
 CONTACT_SOLREF = (2.5 * TIMESTEP, 1.0)  # (time constant [s], damping ratio): module docstring
@@ -81,6 +86,7 @@ REFERENCE_RADIUS = 0.025         # m: an agent of this radius weighs REFERENCE_M
 REFERENCE_MASS = 1.0             # kg
 MARKER_HALF_HEIGHT = 0.0005      # m
 WALL_SIDES = ("left", "right", "bottom", "top")
+COLLISION_GROUP = 3              # geom group of the agents' collision spheres (MuJoCo draws groups 0-2)
 
 # geom kinds in World.geom_kind
 KIND_OTHER, KIND_AGENT, KIND_OBSTACLE, KIND_WALL = -1, 0, 1, 2
@@ -228,7 +234,8 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     for i in range(n):
         _markers(wb, i, scn.starts[i], scn.goals[i], scn.radii[i])
     for i in range(n):  # agents last and in order: qpos, qvel and ctrl are then (N, 2) blocks
-        _agent(root, i, scn.radii[i], AGENT_HEIGHT_RADII * rmax / 2, mass[i], flim[i])
+        _agent(root, i, scn.radii[i], AGENT_HEIGHT_RADII * rmax / 2, mass[i], flim[i],
+               contact_z=OBSTACLE_HEIGHT_RADII * rmax / 2)
 
     world = World(scenario=scn, mjcf_model=root, mass=mass, force_limit=flim)
     world.compile()
@@ -238,13 +245,18 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
 # ---------------------------------------------------------------------------- parts
 
 
-def _agent(root, i: int, r: float, hz: float, m: float, fmax: float) -> None:
+def _agent(root, i: int, r: float, hz: float, m: float, fmax: float, contact_z: float) -> None:
+    """Agent i's body at height LIFT + hz: what is seen, the cylinder ``agent_{i}_visual`` (radius
+    r, half height hz, the mass m); what collides, the sphere ``agent_{i}`` of radius r centred at
+    ``contact_z`` [m], the obstacles' and walls' mid-height (massless, in the hidden geom group)."""
     body = root.worldbody.add("body", name=f"agent_{i}", pos=[0, 0, LIFT + hz])
     body.add("joint", name=f"agent_{i}_x", type="slide", axis=[1, 0, 0], damping=0.0)
     body.add("joint", name=f"agent_{i}_y", type="slide", axis=[0, 1, 0], damping=0.0)
     # joint damping 0: the tracker is the only damping, so its feedforward is exact
-    body.add("geom", name=f"agent_{i}", type="cylinder", size=[r, hz], mass=m,
-             contype=1, conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2,
+    body.add("geom", name=f"agent_{i}_visual", type="cylinder", size=[r, hz], mass=m,
+             rgba=list(agent_color(i)))
+    body.add("geom", name=f"agent_{i}", type="sphere", size=[r], pos=[0, 0, contact_z - LIFT - hz], mass=0.0,
+             group=COLLISION_GROUP, contype=1, conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2,
              rgba=list(agent_color(i)))
     for a in "xy":
         root.actuator.add("general", name=f"agent_{i}_f{a}", joint=f"agent_{i}_{a}", gear=[1],

@@ -206,3 +206,31 @@ def test_the_world_carries_every_number_exactly():
     assert m.geom_size[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "obstacle_0")][0] == 2 / 30
     flim = force_limit(w.mass, scn.vmax, amax=scn.amax)
     assert m.actuator_forcerange[w.actuator[0, 0], 1] == flim[0]
+
+
+def test_agents_collide_as_spheres_at_the_obstacles_mid_height_and_are_drawn_as_cylinders():
+    # The collision geom agent_i is a sphere of the agent's radius at the obstacles' and walls'
+    # mid-height; the drawn cylinder agent_i_visual carries the mass and collides with nothing.
+    scn = make_scenario([[0.2, 0.2], [0.5, 0.2]], r=[0.02, 0.03], obstacles=[[0.5, 0.7]], orad=[0.06])
+    world = build_world(scn)
+    m = world.model
+    obstacle = world.obstacle_geom[0]
+    for i in range(2):
+        g = world.agent_geom[i]
+        vis = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"agent_{i}_visual")
+        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE and m.geom_size[g][0] == scn.radii[i]
+        assert m.geom_type[vis] == mujoco.mjtGeom.mjGEOM_CYLINDER and m.geom_size[vis][0] == scn.radii[i]
+        assert m.geom_contype[vis] == 0 and m.geom_conaffinity[vis] == 0
+        assert m.body_mass[m.geom_bodyid[g]] == pytest.approx(agent_mass(scn.radii)[i], rel=1e-12)
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        assert d.geom_xpos[g][2] == pytest.approx(d.geom_xpos[obstacle][2], abs=1e-12)
+    # the distance MuJoCo reports is the planar one, penetrations included, to round-off
+    u = np.array([np.cos(0.3), np.sin(0.3)])
+    for sep in (0.01, 0.0, -0.004):
+        xy = [[0.2, 0.2], np.array([0.2, 0.2]) + (0.05 + sep) * u]
+        assert [dd for a, b, dd in contacts_at(world, xy) if {a, b} == {"agent_0", "agent_1"}] == \
+            [pytest.approx(sep, abs=1e-12)]
+        xy = [np.array([0.5, 0.7]) + (0.08 + sep) * u, [0.8, 0.2]]
+        assert [dd for a, b, dd in contacts_at(world, xy) if {a, b} == {"agent_0", "obstacle_0"}] == \
+            [pytest.approx(sep, abs=1e-12)]
