@@ -45,10 +45,9 @@ SUITES = {
     "RM1": ("rooms", 901_000, 4, 2, "4 agents move between four rooms through doors in box walls"),
     "CX1": ("crossing", 901_100, 6, 6, "6 agents cross three lanes of 6 moving cylinders"),
 }
-# Fleet-size suites (16 agents and 6.25 cylinders per square metre, amax on every robot):
-# written only when named with --only; not shipped yet, because the generator's solvability
-# check (one grid search per agent radius, pdmsim.solvability) makes a 256-agent instance
-# cost over a minute of CPU, about half an hour for SCALE256.
+# Fleet-size suites (16 agents and 6.25 cylinders per square metre, amax on every robot),
+# shipped in assets/suites/ but built and checked only when named with --only: every agent
+# of a 256-agent draw searches its free path, seconds of CPU per instance.
 SCALE_SUITES = {
     "SCALE128": ("agent-dense", 901_200, 128, 50,
                  "128 agents with amax among 50 cylinders, 2.83 m square (SCALE256's densities)"),
