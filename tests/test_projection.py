@@ -453,3 +453,34 @@ def test_the_unit_frame_entry_point_gives_the_metres_entry_points_result():
     assert np.abs(c.in_metres(scn) - a2.positions).max() <= 1e-9
     with pytest.raises(ValueError):
         project(scn, U, units="km")
+
+
+def test_proxqp_dense_backend_solves_a_real_alm_inner_qp_as_clarabel_does():
+    # The backend is chosen by the QP's size alone (``DENSE_MAX_VARS``): the ALM's first inner
+    # QP on a 20-cylinder map of 4 (hundreds of variables) sent to the dense backend must be
+    # solved by ProxQP itself (no Clarabel re-solve) and land where Clarabel does.
+    prob, X, st, step, A, lo, hi, act = _alm_inner_qp(generate("obstacle-dense", 0, n_agents=4, n_obstacles=20))
+    H, g = step.penalty_objective(prob.flat(X), act)
+    n = len(g)
+    assert n > 120  # larger than the old dense limit
+    solver = QPSolver(guard=True, dense_max_vars=n)
+    ours = solver.solve(H, g, A, lo, hi)
+    assert ours.status == "solved" and ours.solver == "proxqp-dense" and solver.n_fallbacks == 0
+    # Clarabel to tight tolerances (its defaults stop about 1e-5 short of the optimum here)
+    import qpsolvers
+    import scipy.sparse as sp
+
+    C = sp.csr_matrix(A)
+    up, dn = np.isfinite(hi) & (hi < 1e20), np.isfinite(lo) & (lo > -1e20)
+    ref = qpsolvers.solve_qp(sp.csc_matrix(H), g, sp.vstack([C[up], -C[dn]]).tocsc(),
+                             np.concatenate([hi[up], -lo[dn]]), solver="clarabel",
+                             tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    assert ref is not None
+    np.testing.assert_allclose(ours.x, ref, atol=1e-6)
+    assert np.abs(ours.x - prob.flat(X)).max() > 1e-2  # a real move, not the start
+    # one variable over the limit: the sparse backend's object
+    from collections import OrderedDict
+
+    from planners.projection.qp import _proxqp_solve
+
+    assert _proxqp_solve(OrderedDict(), None, H, g, A, lo, hi, 1e-9, 1, False, n - 1)[5] == "proxqp-sparse"

@@ -18,8 +18,11 @@ to the deadline as its own time limit, reported the same way.
 
 The worker keeps one ProxQP object per sparsity pattern (``key``): a repeated pattern is
 ``update``-d in place and warm-started from its previous result instead of being set up
-again (``warm``, the default: far fewer ProxQP iterations). Tiny problems use the dense
-backend, the rest the sparse one (the dense one is far slower at hundreds of variables).
+again (``warm``, the default: far fewer ProxQP iterations). The backend is chosen by the QP's
+size alone: at most ``DENSE_MAX_VARS`` variables the dense one, above it the sparse one
+(``QPSolver(dense_max_vars=...)`` moves the limit for one solver). The limit stays small: at
+the hundreds to thousands of variables of alm's and scp's QPs the dense backend does not
+hang, but each solve takes an order of magnitude longer than Clarabel's (docs/projection.md).
 """
 from __future__ import annotations
 
@@ -39,7 +42,7 @@ import numpy as np
 import scipy.sparse as sp
 
 BIG = 1e20  # ProxQP's "no bound"
-DENSE_MAX_VARS = 120
+DENSE_MAX_VARS = 120  # ProxQP's dense backend up to this many variables, sparse above
 CACHE_SIZE = 8
 MAX_ITER = 4000  # ProxQP's outer iterations per solve (its budget)
 MAX_ITER_IN = 1500  # ProxQP's inner iterations per outer one
@@ -79,14 +82,16 @@ def _settings(qp, eps: float, max_iter: int, warm: bool) -> None:
                        else proxqp.InitialGuess.NO_INITIAL_GUESS)
 
 
-def _proxqp_solve(cache: OrderedDict, key, H, g, C, l, u, eps: float, max_iter: int, warm: bool):
-    """Solve with a cached ProxQP object for ``key`` (None: no reuse). Returns a tuple."""
+def _proxqp_solve(cache: OrderedDict, key, H, g, C, l, u, eps: float, max_iter: int, warm: bool,
+                  dense_max_vars: int | None = None):
+    """Solve with a cached ProxQP object for ``key`` (None: no reuse), the dense backend at
+    most ``dense_max_vars`` variables (None: ``DENSE_MAX_VARS``). Returns a tuple."""
     from proxsuite import proxqp
 
     t0 = time.perf_counter()
     n, m = len(g), len(l)
     l, u = np.clip(l, -BIG, BIG), np.clip(u, -BIG, BIG)
-    dense = n <= DENSE_MAX_VARS
+    dense = n <= (DENSE_MAX_VARS if dense_max_vars is None else dense_max_vars)
     qp = cache.get(key) if key is not None else None
     if qp is not None:
         cache.move_to_end(key)
@@ -265,33 +270,6 @@ atexit.register(_Worker.stop)
 # ------------------------------------------------------------------- fallback
 
 
-def solve_qpsolvers(H, g, C, l, u, solver: str = "clarabel", time_limit: float = 10.0) -> QPResult:
-    """The same QP through qpsolvers (rows split into one-sided G z <= h)."""
-    import qpsolvers
-
-    t0 = time.perf_counter()
-    C = sp.csr_matrix(C)
-    fu, fl = np.isfinite(u) & (u < BIG), np.isfinite(l) & (l > -BIG)
-    G = sp.vstack([C[fu], -C[fl]]).tocsc()
-    h = np.concatenate([u[fu], -l[fl]])
-    opts = {"time_limit": time_limit} if solver == "clarabel" else {"time_limit": time_limit, "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20000, "polishing": True}
-    try:
-        prob = qpsolvers.Problem(sp.csc_matrix(H), g, G, h)
-        sol = qpsolvers.solve_problem(prob, solver=solver, **opts)
-    except Exception as e:  # noqa: BLE001 - a failed fallback is a failed step, not a crash
-        return QPResult(None, None, "failed", 0, time.perf_counter() - t0, f"{solver}: {e!r}")
-    ok = sol.found and sol.x is not None
-    z = None
-    if ok and sol.z is not None:
-        z = np.zeros(len(l))
-        z[np.flatnonzero(fu)] += sol.z[: fu.sum()]
-        z[np.flatnonzero(fl)] -= sol.z[fu.sum():]
-    return QPResult(sol.x if ok else None, z, "solved" if ok else "failed", 0, time.perf_counter() - t0, solver)
-
-
-# ------------------------------------------------------------------- fallback
-
-
 def solve_qpsolvers(H, g, C, l, u, solver: str = "clarabel", deadline: float = math.inf,
                     max_iter: int = FALLBACK_MAX_ITER) -> QPResult:
     """The same QP through qpsolvers (rows split into one-sided G z <= h), within ``max_iter``
@@ -335,12 +313,14 @@ class QPSolver:
 
     ``eps`` is ProxQP's absolute tolerance. ``proxqp`` False sends every solve to the second
     solver (``fallback``, a qpsolvers name). ``timed_out`` turns True once a solve met its
-    deadline (the caller's hard stop).
+    deadline (the caller's hard stop). ``dense_max_vars``: ProxQP's dense backend for QPs of at
+    most this many variables, the sparse one above (None: ``DENSE_MAX_VARS`` at each solve).
     """
 
     def __init__(self, guard: bool = True, eps: float = 1e-9, max_iter: int = MAX_ITER,
                  fallback: str = "clarabel", warm: bool = True, proxqp: bool = True,
-                 fallback_max_iter: int = FALLBACK_MAX_ITER):
+                 fallback_max_iter: int = FALLBACK_MAX_ITER, dense_max_vars: int | None = None):
+        self.dense_max_vars = dense_max_vars  # None: the module's DENSE_MAX_VARS at each solve
         self.guard, self.eps, self.max_iter, self.proxqp = guard, eps, max_iter, proxqp
         self.fallback, self.fallback_max_iter, self.warm = fallback, fallback_max_iter, warm
         self._cache: OrderedDict = OrderedDict()
@@ -359,7 +339,8 @@ class QPSolver:
         if not self.proxqp:
             self.n_fallbacks += 1
             return self._stop(solve_qpsolvers(H, g, C, l, u, self.fallback, deadline, self.fallback_max_iter))
-        args = (key, H, g, C, l, u, self.eps, self.max_iter, self.warm)
+        dmax = DENSE_MAX_VARS if self.dense_max_vars is None else self.dense_max_vars
+        args = (key, H, g, C, l, u, self.eps, self.max_iter, self.warm, dmax)
         t0 = time.perf_counter()
         reply = _proxqp_solve(self._cache, *args) if not self.guard else _Worker.call(args, deadline)
         if reply == "timeout":
