@@ -14,6 +14,9 @@ def add_arguments(p) -> None:
     from planners.registry import ALL_METHODS, bench_methods
 
     from pdmsim.bench.runner import EXECUTORS
+    from pdmsim.bench.suites import SUITES_DIR
+
+    shipped = " ".join(sorted(q.stem for q in SUITES_DIR.glob("*.json")))
 
     default = ",".join(bench_methods())
     p.description = (
@@ -23,9 +26,8 @@ def add_arguments(p) -> None:
         "the same -o resumes, and Ctrl-C or SIGTERM keeps the finished rows and their summary "
         "(exit 130 / 143).")
     p.add_argument("suites", nargs="+", metavar="SUITE",
-                   help="a suite file or a name in assets/suites/ (NC1 NC2 OD1 OD2 AS1 AS2 CS16 "
-                        "SCALE64), a folder of scenario files (one suite named after the folder), "
-                        "or scenario files (together one suite named 'scenarios')")
+                   help=f"a suite file or a name in assets/suites/ ({shipped}), a folder of scenario "
+                        "files (one suite named after the folder), or scenario files (together one suite named 'scenarios')")
     p.add_argument("--methods", default=default,
                    help=f"comma-separated, from: {', '.join(ALL_METHODS)} (default: {default})")
     p.add_argument("--instances", type=common.int_in(1, 100_000, "instances"), default=None,
