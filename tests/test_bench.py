@@ -260,3 +260,20 @@ def test_a_users_own_scenarios_are_suites_too(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "c.json" in err[0] and "format" in err[0]
     assert not (tmp_path / "o2").exists()
+
+
+def test_rows_name_where_a_route_came_from_and_the_summary_counts_the_own_ones(tmp_path):
+    """A projection's row names its certificate's start and the summary gives the share of
+    plans from the method's own start; a planner that says nothing gets None, not 0 %."""
+    from pdmsim.bench.report import own_start
+
+    suite = str(tiny_suite(tmp_path))
+    out = run_bench([suite], ["project", "straight"], tmp_path / "o", workers=1, progress=False)
+    rows = read_rows(tmp_path / "o" / "rows.jsonl")
+    proj = [r for r in rows if r["method"] == "project"]
+    assert proj and all(r["start"] in ("input", "rerouted", "prioritized") for r in proj)
+    assert all(r["start"] is None for r in rows if r["method"] == "straight")
+    by = {s["method"]: s for s in out["summary"]}
+    assert by["straight"]["own_start"] is None and by["project"]["own_start"] is not None
+    planted = [{"start": "sample"}, {"start": "rerouted"}, {"start": "prioritized"}, {"start": None}]
+    assert own_start(planted) == 100.0 / 3 and own_start([{"start": None}]) is None

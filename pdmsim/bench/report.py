@@ -68,6 +68,7 @@ def summarize(rows: list[dict], methods: list[str] | None = None) -> list[dict]:
             "min_clearance_agent_agent": lowest("min_clearance_agent_agent"),
             "min_clearance_agent_obstacle": lowest("min_clearance_agent_obstacle"),
             "goals_reached": 100.0 * sum(r.get("goals_reached") or 0 for r in rs) / agents,
+            "own_start": own_start(rs),
         })
     rank = {m: k for k, m in enumerate(methods or sorted({s["method"] for s in out}))}
     out.sort(key=lambda s: (s["suite"], rank.get(s["method"], len(rank)), s["method"]))
@@ -84,7 +85,7 @@ SUMMARY_COLUMNS = (
     ("contacts_mean", "contacts", "{:.2f}"), ("contact_free", "no-contact %", "{:.0f}"),
     ("min_clearance_agent_agent", "clr aa mm", "{:.2f}", 1000.0),
     ("min_clearance_agent_obstacle", "clr ao mm", "{:.2f}", 1000.0),
-    ("goals_reached", "goals %", "{:.0f}"),
+    ("goals_reached", "goals %", "{:.0f}"), ("own_start", "own start %", "{:.0f}"),
 )
 
 
@@ -92,7 +93,7 @@ SUMMARY_FIELDS = ("suite", "method", "instances", "planned", "errors", "violatio
                   "success_margin", "executed_ok", "path_length", "length_ratio",
                   "length_ratio_success", "time_median_s", "time_p90_s", "contacts_mean",
                   "contact_free", "min_clearance_agent_agent", "min_clearance_agent_obstacle",
-                  "goals_reached")
+                  "goals_reached", "own_start")
 
 
 # What each column of the Markdown table means (printed under it, and in summary.md).
@@ -112,7 +113,17 @@ COLUMN_LEGEND = (
     ("clr aa mm", "smallest agent-agent clearance in MuJoCo over the suite [mm]"),
     ("clr ao mm", "smallest agent-obstacle clearance in MuJoCo over the suite [mm]"),
     ("goals %", "agents on their goal at the end of the simulation"),
+    ("own start %", "plans whose route is the method's own (a diffusion plan's first projection "
+                    "certified from the model's sample, a projection from its input) rather than "
+                    "the repair's re-routed or prioritized start; - for planners that say nothing"),
 )
+
+
+def own_start(rows: list[dict]) -> float | None:
+    """Share [%] of the rows that name a start whose start is the method's own (``sample`` or
+    ``input``); None when no row names one."""
+    named = [r["start"] for r in rows if r.get("start") is not None]
+    return 100.0 * sum(s in ("sample", "input") for s in named) / len(named) if named else None
 
 
 def legend_markdown() -> str:

@@ -50,7 +50,7 @@ EXECUTORS = ("process", "ray")
 # Row fields, in CSV column order (None where a plan or a simulation is missing).
 ROW_FIELDS = (
     "suite", "instance", "index", "method", "seed", "status", "reason", "n_agents", "n_obstacles",
-    "plan_time_s", "eval_time_s", "planned", "success", "success_margin", "violation_rate",
+    "plan_time_s", "eval_time_s", "start", "planned", "success", "success_margin", "violation_rate",
     "violation_rate_margin", "max_violation", "continuous_collisions", "path_length",
     "straight_length", "length_ratio", "contacts", "contact_steps", "contact_pairs",
     "min_clearance_agent_agent", "min_clearance_agent_obstacle", "goals_reached",
@@ -66,6 +66,17 @@ def plan_method(method: str, scn: Scenario, seed: int) -> tuple[np.ndarray | Non
 
     out = plan(method, scn, seed=seed)
     return out.trajectories, dict(out.info)
+
+
+def plan_start(info: dict) -> str | None:
+    """Where a plan's route came from, for the methods that say so: a diffusion plan's
+    ``first_start`` (``sample``: the model's own sample certified locally; ``rerouted`` or
+    ``prioritized``: the repair's), a projection's certificate ``start`` (``input``,
+    ``rerouted``, ``prioritized``); None for planners that build their own routes."""
+    start = info.get("first_start")
+    if start is None and isinstance(info.get("certificate"), dict):
+        start = info["certificate"].get("start")
+    return None if start is None else str(start)
 
 
 def evaluate(scn: Scenario, trajectories: np.ndarray | None) -> dict:
@@ -124,6 +135,7 @@ def run_one(task: tuple) -> dict:
     except Exception as err:  # a planner crash is a result of this row, not of the run
         return {**row, "status": "error", "reason": f"{type(err).__name__}: {err}"}
     row["plan_time_s"] = time.perf_counter() - t0
+    row["start"] = plan_start(info)
     if traj is None:
         row.update(status="failed", reason=str(info.get("reason", "no plan")))
     else:
