@@ -131,8 +131,8 @@ def endpoint_ramp(scn: Scenario, rest: np.ndarray | None = None) -> np.ndarray:
     c = endpoint_clearances(scn)
     t = np.arange(scn.horizon)
     s = rest_reach(scn, t)  # (N, H): s_i(k) for k = 0 .. H-1
-    if rest is None:
-        return np.minimum(c[:, :1] + 0.5 * s, c[:, 1:] + 0.5 * s[:, ::-1])
+    if rest is None:  # at rest at the endpoint waypoints only
+        rest = np.tile([0, scn.horizon - 1], (scn.n_agents, 1))
     rest = np.asarray(rest, int)
     k_start = np.maximum(t[None] - rest[:, :1], 0)  # (N, H) steps since leaving the start
     k_goal = np.maximum(rest[:, 1:] - t[None], 0)  # steps until arriving at the goal
