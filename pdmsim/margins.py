@@ -41,6 +41,7 @@ import dataclasses
 
 import numpy as np
 
+from .constraints import ConstraintReport, check
 from .errors import InputError
 from .scenario import TOL, Scenario
 
@@ -90,6 +91,13 @@ def plan_margins(scn: Scenario, P: np.ndarray, margin=None) -> np.ndarray:
     for an agent whose endpoints hold the full margin or that rests only at its endpoint
     waypoints."""
     return resolve_margins(scn, margin, rest_spans(scn, P))
+
+
+def check_with_margins(scn: Scenario, P: np.ndarray, margin=None) -> ConstraintReport:
+    """The verdict on a finished plan P (N, H, 2) [m] that must also run without contact:
+    ``check`` with every radius grown by the plan's rest-aware margins (:func:`plan_margins`;
+    ``margin`` as for :func:`resolve_margins`)."""
+    return check(scn, P, margins=plan_margins(scn, P, margin))
 
 
 def endpoint_clearances(scn: Scenario) -> np.ndarray:

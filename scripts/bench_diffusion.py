@@ -60,9 +60,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pdmsim.constraints import check  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
-from pdmsim.margins import endpoint_clearances, plan_margins, tracking_margins  # noqa: E402
+from pdmsim.margins import check_with_margins, endpoint_clearances, tracking_margins  # noqa: E402
 from pdmsim.plan_metrics import cylinder_entry, dithering, loops, shortest_free_lengths  # noqa: E402
 from planners.diffusion.denoiser import ZeroScore  # noqa: E402
 from planners.diffusion.sample import SamplerOptions, load_model, plan_diffusion  # noqa: E402
@@ -136,7 +135,7 @@ def run_method(name: str, scn, seed: int, opt: SamplerOptions, model, zero) -> d
            "fallback_steps": fallback_steps, "sample_start": sample_start, "P": P}
     if P is None:
         return {"ok": False, "violation_rate": None, "length": None, "raw_length": None, **row}
-    rep = check(scn, P, margins=plan_margins(scn, P))
+    rep = check_with_margins(scn, P)
     return {"ok": bool(rep.feasible), "violation_rate": rep.violation_rate,
             "length": rep.path_length if rep.feasible else None, "raw_length": rep.path_length, **row}
 

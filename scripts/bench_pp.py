@@ -42,9 +42,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pdmsim.constraints import check, path_length  # noqa: E402
+from pdmsim.constraints import path_length  # noqa: E402
 from pdmsim.scenario import Scenario  # noqa: E402
-from pdmsim.margins import plan_margins  # noqa: E402
+from pdmsim.margins import check_with_margins  # noqa: E402
 from planners.classical.prioritized import plan_prioritized  # noqa: E402
 
 CTRM_RADII = np.array([0.0156, 0.0195, 0.0234])  # m
@@ -91,7 +91,7 @@ def run_suite(name: str, make, seeds, time_limit: float) -> dict:
         res = plan_prioritized(scn, seed=s, time_limit=time_limit)
         times.append(time.perf_counter() - t0)
         if res.solved:
-            assert check(scn, res.trajectories, margins=plan_margins(scn, res.trajectories)).feasible
+            assert check_with_margins(scn, res.trajectories).feasible
             solved += 1
             lower = np.linalg.norm(scn.goals - scn.starts, axis=1).sum()
             ratios.append(path_length(res.trajectories) / lower)
@@ -160,7 +160,7 @@ def run_worlds(names=("WH1", "RM1", "CX1"), instances: int | None = None, time_l
             t0 = time.perf_counter()
             res = plan_prioritized(scn, seed=0, time_limit=time_limit)
             times.append(time.perf_counter() - t0)
-            ok = res.solved and check(scn, res.trajectories, margins=plan_margins(scn, res.trajectories)).feasible
+            ok = res.solved and check_with_margins(scn, res.trajectories).feasible
             feas += ok
             fallback += "fit_fallback" in res.stats
             line = f"  {scn.name}: {'feasible' if ok else 'FAILED ' + res.stats.get('reason', '')} in {times[-1]:.2f} s"

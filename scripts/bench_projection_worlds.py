@@ -20,9 +20,8 @@ import time
 import numpy as np
 
 from bench_pp import boxes_as_cylinders
-from pdmsim.constraints import check
 from pdmsim.generators import generate
-from pdmsim.margins import plan_margins
+from pdmsim.margins import check_with_margins
 from planners.repair import repair
 
 
@@ -30,7 +29,7 @@ def _project(scn, time_limit: float):
     t0 = time.perf_counter()
     res = repair(scn, scn.straight_line(), time_limit=time_limit)
     dt = time.perf_counter() - t0
-    ok = check(scn, res.positions, margins=plan_margins(scn, res.positions)).feasible
+    ok = check_with_margins(scn, res.positions).feasible
     return ok, dt, res.certificate
 
 

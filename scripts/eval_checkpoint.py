@@ -29,9 +29,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pdmsim.constraints import check, path_length  # noqa: E402
+from pdmsim.constraints import path_length  # noqa: E402
 from pdmsim.generators import generate  # noqa: E402
-from pdmsim.margins import plan_margins  # noqa: E402
+from pdmsim.margins import check_with_margins  # noqa: E402
 from pdmsim.plan_metrics import cylinder_entry  # noqa: E402
 from planners.classical.prioritized import plan_prioritized  # noqa: E402
 from planners.diffusion.checkpoint import load_checkpoint  # noqa: E402
@@ -92,8 +92,8 @@ def main() -> int:
                 t0 = time.perf_counter()
                 out = plan_diffusion("pdm", scn, seed=0, model=model, options=opt)
                 times.append(time.perf_counter() - t0)
-                good = out.trajectories is not None and check(scn, out.trajectories,
-                                                              margins=plan_margins(scn, out.trajectories)).feasible
+                good = out.trajectories is not None and check_with_margins(
+                    scn, out.trajectories).feasible
                 ok.append(good)
                 sample.append(good and out.info.get("first_start") == "sample")
                 if good and X is not None:

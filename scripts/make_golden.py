@@ -26,7 +26,7 @@ from pdmsim.dataset import instance_seed  # noqa: E402
 from pdmsim.errors import InputError  # noqa: E402
 from pdmsim.golden import (GOLDEN_DIR, compare, execute_case, load_golden,  # noqa: E402
                            save_golden)
-from pdmsim.margins import plan_margins  # noqa: E402
+from pdmsim.margins import check_with_margins  # noqa: E402
 from planners.registry import bench_methods  # noqa: E402
 
 # (suite, instance index): small instances of every family, so the test stays fast
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
                     continue
             case = {"id": cid, "instance": scn.name, "suite": suite_name, "index": k, "method": method,
                     "feasible": check(scn, traj).feasible,
-                    "feasible_margin": check(scn, traj, margins=plan_margins(scn, traj)).feasible}
+                    "feasible_margin": check_with_margins(scn, traj).feasible}
             case["expected"] = execute_case(scn, traj)
             if cid in old:
                 changes += compare(cid, old[cid]["expected"], case["expected"])

@@ -93,10 +93,10 @@ def evaluate(scn: Scenario, trajectories: np.ndarray | None) -> dict:
         return row
     from pdmsim.constraints import check
     from pdmsim.execute import simulate
-    from pdmsim.margins import plan_margins
+    from pdmsim.margins import check_with_margins
 
     plain = check(scn, trajectories)
-    margin = check(scn, trajectories, margins=plan_margins(scn, trajectories))
+    margin = check_with_margins(scn, trajectories)
     row.update(success=plain.feasible, success_margin=margin.feasible,
                violation_rate=plain.violation_rate, violation_rate_margin=margin.violation_rate,
                max_violation=plain.max_violation, continuous_collisions=plain.continuous_collisions,

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pdmsim.constraints import check
-from pdmsim.margins import plan_margins, resolve_margins
+from pdmsim.margins import check_with_margins, resolve_margins
 from pdmsim.scenario import Scenario
 
 from .accel_search import MoveGraph, search_accel
@@ -175,7 +175,7 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
             traj[i] = rm.xy[res.vertices]
             done.append(int(i))
         if failed is None:
-            if check(scn, traj, margins=plan_margins(scn, traj, m)).feasible:  # rest-aware verdict
+            if check_with_margins(scn, traj, m).feasible:  # rest-aware verdict
                 stats["time_s"] = round(time.perf_counter() - t0, 4)
                 return PPResult(traj, True, stats)
             rep = check(scn, traj, margins=m_search)  # what the search guarantees
@@ -216,7 +216,7 @@ def _fit(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
         return None, "time limit before the plan was fitted to amax"
     res = project(scn, traj, method="hybrid", margin=None if margin is None else float(np.max(m)),
                   time_limit=left)
-    if not res.feasible or not check(scn, res.positions, margins=plan_margins(scn, res.positions, m)).feasible:
+    if not res.feasible or not check_with_margins(scn, res.positions, m).feasible:
         return None, f"the projection of the plan onto the limits failed ({res.certificate.reason})"
     return res.positions, f"projected onto the constraints ({res.certificate.time_s:.2f} s, {res.certificate.reason})"
 

@@ -30,8 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pdmsim.constraints import check, path_length
-from pdmsim.margins import plan_margins, resolve_margins
+from pdmsim.constraints import path_length
+from pdmsim.margins import check_with_margins, resolve_margins
 from pdmsim.scenario import Scenario
 
 # Chosen on 20 instances of each family (docs/dataset.md, scripts/bench_smooth.py).
@@ -93,7 +93,7 @@ def smooth_plan(scn: Scenario, X: np.ndarray, *, passes: int = DEFAULT_PASSES,
         res = project(scn, time_smooth(start, p, weight), margin=margin, time_limit=time_limit)
         Y = np.array(res.positions, dtype=float)
         Y[:, 0], Y[:, -1] = scn.starts, scn.goals
-        if not check(scn, Y, margins=plan_margins(scn, Y, margins)).feasible:
+        if not check_with_margins(scn, Y, margins).feasible:
             return None, float("inf"), "projection infeasible" if not res.feasible else "check failed"
         return Y, float(path_length(Y)), ""
 

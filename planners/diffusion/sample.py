@@ -25,9 +25,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pdmsim.constraints import check
 from pdmsim.errors import InputError
-from pdmsim.margins import plan_margins
+from pdmsim.margins import check_with_margins
 from pdmsim.scenario import Scenario
 from planners.outcome import PlanOutcome
 from planners.projection.api import FALLBACK_STARTS, METHODS as PROJECTION_METHODS
@@ -215,7 +214,7 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     finite = np.isfinite(P).all(axis=(1, 2, 3))
     if not finite.any():  # a diverged sample is no plan (and the referee cannot judge NaN)
         return PlanOutcome(None, {**info, "reason": "every sample has non-finite positions"})
-    reports = [check(scn, P[k], margins=plan_margins(scn, P[k])) if finite[k] else None for k in range(K)]
+    reports = [check_with_margins(scn, P[k]) if finite[k] else None for k in range(K)]
     ok = [k for k in range(K) if finite[k] and reports[k].feasible and (certs[k] is None or certs[k].feasible)]
     info["feasible_samples"] = len(ok)
     if ok:
