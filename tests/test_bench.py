@@ -49,6 +49,7 @@ def test_runner_rows_and_summary_match_check_and_simulate(tmp_path):
         assert r["contacts"] == ex["contacts"]
         assert r["goals_reached"] == ex["goals_reached"]
         assert r["min_clearance_agent_agent"] == pytest.approx(ex["min_clearance"]["agent_agent"])
+        assert r["plan_cpu_time_s"] >= 0.0 and (r["method"] != "pp" or r["plan_cpu_time_s"] > 0.0)
     # the straight lines collide (positive control), pp's plans do not
     assert all(not r["success"] and r["contacts"] > 0 for r in rows if r["method"] == "straight")
     assert all(r["success"] and r["contacts"] == 0 for r in rows if r["method"] == "pp")
@@ -60,6 +61,7 @@ def test_runner_rows_and_summary_match_check_and_simulate(tmp_path):
         assert s["success"] == pytest.approx(50.0 * sum(r["success"] for r in mine))
         assert s["violation_rate"] == pytest.approx(np.mean([r["violation_rate"] for r in mine]))
         assert s["contacts_mean"] == pytest.approx(np.mean([r["contacts"] for r in mine]))
+        assert s["cpu_time_median_s"] == pytest.approx(np.median([r["plan_cpu_time_s"] for r in mine]))
         assert s["length_ratio"] == pytest.approx(np.mean([r["path_length"] / r["straight_length"]
                                                            for r in mine]))
     assert "| tiny | pp |" in (out / "summary.md").read_text()

@@ -22,7 +22,9 @@ def summarize(rows: list[dict], methods: list[str] | None = None) -> list[dict]:
     - ``path_length``: mean total path length [m] over planned instances; ``length_ratio`` mean
       of path length / straight-line lower bound over planned instances, ``length_ratio_success``
       over the successful ones;
-    - ``time_median_s``, ``time_p90_s``: planning time over all instances;
+    - ``time_median_s``, ``time_p90_s``: planning time over all instances; ``cpu_time_median_s``
+      the median of the planner's own CPU time (``plan_cpu_time_s``: other work on a shared machine
+      left out; None for rows that do not have it);
     - ``contacts_mean``, ``contact_free``: MuJoCo contact events per executed plan, % of
       executed plans with none; ``min_clearance_*``: the smallest over the suite [m];
     - ``goals_reached``: % of all agents on their goal at the end of the simulation.
@@ -38,6 +40,7 @@ def summarize(rows: list[dict], methods: list[str] | None = None) -> list[dict]:
         executed = [r for r in planned if r.get("contacts") is not None]
         succ = [r for r in rs if r.get("success")]
         times = [r["plan_time_s"] for r in rs if r.get("plan_time_s") is not None]
+        cpu = [r["plan_cpu_time_s"] for r in rs if r.get("plan_cpu_time_s") is not None]
 
         def mean(xs):
             xs = [x for x in xs if x is not None]
@@ -62,6 +65,7 @@ def summarize(rows: list[dict], methods: list[str] | None = None) -> list[dict]:
             "length_ratio_success": mean(r.get("length_ratio") for r in succ),
             "time_median_s": float(np.median(times)) if times else None,
             "time_p90_s": float(np.percentile(times, 90)) if times else None,
+            "cpu_time_median_s": float(np.median(cpu)) if cpu else None,
             "contacts_mean": mean(r.get("contacts") for r in executed),
             "contact_free": (100.0 * sum(r["contacts"] == 0 for r in executed) / len(executed)
                              if executed else None),
@@ -82,6 +86,7 @@ SUMMARY_COLUMNS = (
     ("executed_ok", "exec ok %", "{:.0f}"), ("path_length", "length m", "{:.3f}"),
     ("length_ratio", "len/LB", "{:.3f}"), ("length_ratio_success", "len/LB ok", "{:.3f}"),
     ("time_median_s", "t med s", "{:.3g}"), ("time_p90_s", "t p90 s", "{:.3g}"),
+    ("cpu_time_median_s", "cpu med s", "{:.3g}"),
     ("contacts_mean", "contacts", "{:.2f}"), ("contact_free", "no-contact %", "{:.0f}"),
     ("min_clearance_agent_agent", "clr aa mm", "{:.2f}", 1000.0),
     ("min_clearance_agent_obstacle", "clr ao mm", "{:.2f}", 1000.0),
@@ -91,7 +96,7 @@ SUMMARY_COLUMNS = (
 
 SUMMARY_FIELDS = ("suite", "method", "instances", "planned", "errors", "violation_rate", "success",
                   "success_margin", "executed_ok", "path_length", "length_ratio",
-                  "length_ratio_success", "time_median_s", "time_p90_s", "contacts_mean",
+                  "length_ratio_success", "time_median_s", "time_p90_s", "cpu_time_median_s", "contacts_mean",
                   "contact_free", "min_clearance_agent_agent", "min_clearance_agent_obstacle",
                   "goals_reached", "own_start")
 
@@ -108,6 +113,7 @@ COLUMN_LEGEND = (
                "when robots stop short of their goals: see goals %)"),
     ("len/LB ok", "the same over the successful instances"),
     ("t med s", "median planning time"), ("t p90 s", "90th percentile of the planning time"),
+    ("cpu med s", "median CPU time of the planner's own process (other work on the machine left out)"),
     ("contacts", "mean MuJoCo contact events per executed plan"),
     ("no-contact %", "executed plans without contact"),
     ("clr aa mm", "smallest agent-agent clearance in MuJoCo over the suite [mm]"),

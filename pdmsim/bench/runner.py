@@ -50,7 +50,7 @@ EXECUTORS = ("process", "ray")
 # Row fields, in CSV column order (None where a plan or a simulation is missing).
 ROW_FIELDS = (
     "suite", "instance", "index", "method", "seed", "status", "reason", "n_agents", "n_obstacles",
-    "plan_time_s", "eval_time_s", "start", "planned", "success", "success_margin", "violation_rate",
+    "plan_time_s", "plan_cpu_time_s", "eval_time_s", "start", "planned", "success", "success_margin", "violation_rate",
     "violation_rate_margin", "max_violation", "continuous_collisions", "path_length",
     "straight_length", "length_ratio", "contacts", "contact_steps", "contact_pairs",
     "min_clearance_agent_agent", "min_clearance_agent_obstacle", "goals_reached",
@@ -127,7 +127,7 @@ def run_one(task: tuple) -> dict:
     scn = Scenario.from_dict(scn_dict, source=f"{suite} instance {k}")
     row = {"suite": suite, "instance": scn.name, "index": k, "method": method, "seed": seed,
            "status": "ok", "reason": "", "n_agents": scn.n_agents, "n_obstacles": scn.n_all_obstacles}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         traj, info = plan_method(method, scn, seed)
     except (InputError, ImportError) as err:  # e.g. no checkpoint; orca without pyrvo
@@ -135,6 +135,7 @@ def run_one(task: tuple) -> dict:
     except Exception as err:  # a planner crash is a result of this row, not of the run
         return {**row, "status": "error", "reason": f"{type(err).__name__}: {err}"}
     row["plan_time_s"] = time.perf_counter() - t0
+    row["plan_cpu_time_s"] = time.process_time() - c0  # this worker's CPU: the load of other work left out
     row["start"] = plan_start(info)
     if traj is None:
         row.update(status="failed", reason=str(info.get("reason", "no plan")))
@@ -197,31 +198,47 @@ def _append_row(fh, row: dict) -> None:
 
 # ------------------------------------------------------------------ the run
 
-def _preload() -> None:
-    """Import the planners and the simulator once, so no plan's time includes an import."""
+def _preload(diffusion: bool = False) -> None:
+    """Import the planners and the simulator once, so no plan's time includes an import; with
+    ``diffusion`` the diffusion sampler too (torch), and its default checkpoint."""
     import importlib
 
-    for mod in ("planners.projection", "planners.classical.prioritized", "planners.classical.orca",
-                "pdmsim.execute", "pdmsim.world"):
+    mods = ("planners.projection", "planners.classical.prioritized", "planners.classical.orca",
+            "pdmsim.execute", "pdmsim.world") + (("planners.diffusion.sample",) if diffusion else ())
+    for mod in mods:
         try:
             importlib.import_module(mod)
         except ImportError:  # reported per row as "unavailable"
             pass
+    if diffusion:
+        try:
+            from planners.diffusion.sample import load_model
+
+            load_model(None)  # cached per process: the first plan does not pay for it
+        except Exception:  # no checkpoint: each diffusion row reports "unavailable" itself
+            pass
 
 
-def _worker_init() -> None:
+def _uses_diffusion(tasks: list[tuple]) -> bool:
+    """Whether any task's method samples the diffusion model."""
+    from planners.registry import DIFFUSION_METHODS
+
+    return any(t[2] in DIFFUSION_METHODS for t in tasks)
+
+
+def _worker_init(diffusion: bool = False) -> None:
     # One thread per worker: the workers are the parallelism, and timings stay comparable.
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ[var] = "1"
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    _preload()
+    _preload(diffusion)
 
 
 def _ray_task(task: tuple) -> dict:
     """``run_one`` in a Ray worker (single-threaded by the runtime env; imports done first)."""
-    _preload()
+    _preload(_uses_diffusion([task]))
     return run_one(task)
 
 
@@ -261,10 +278,11 @@ def _executor(tasks: list[tuple], workers: int, executor: str) -> Iterator[Itera
                 ray.shutdown()
         return
     if workers == 1 or len(tasks) <= 1:
-        _preload()
+        _preload(_uses_diffusion(tasks))
         yield map(run_one, tasks)
         return
-    pool = mp.get_context("fork").Pool(min(workers, len(tasks)), initializer=_worker_init)
+    pool = mp.get_context("fork").Pool(min(workers, len(tasks)), initializer=_worker_init,
+                                       initargs=(_uses_diffusion(tasks),))
     try:
         yield pool.imap_unordered(run_one, tasks, chunksize=1)
     except BaseException:
