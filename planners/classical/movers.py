@@ -12,7 +12,7 @@ speed, it comes closer than the disc's distance to any piece at any instant of t
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -33,6 +33,7 @@ class Movers:
     pieces: list
     final: np.ndarray
     final_sep: np.ndarray
+    _on: dict = field(default_factory=dict, repr=False, compare=False)  # id(roadmap) -> (it, Transitions)
 
     @classmethod
     def build(cls, H: int, dt: float, agents: np.ndarray, agent_sep: np.ndarray,
@@ -78,24 +79,6 @@ class Movers:
             out |= d < sep[k]
         return out
 
-    def blocked_from(self, t: int, a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
-        """``blocked(t, a, b)`` for moves out of one point a (2,) to b (K, 2), at most
-        ``step`` [m] long: pieces whose disc no such move can reach are skipped (a bounding
-        disc about a of radius step + the piece's length + its distance)."""
-        tau0, tau1, q0, q1, sep = self.pieces[t]
-        out = np.zeros(len(b), bool)
-        if not len(sep) or not len(b):
-            return out
-        reach = sep + np.linalg.norm(q1 - q0, axis=1) + step + 1e-9
-        k = np.flatnonzero(np.linalg.norm(q0 - a, axis=1) < reach)
-        if not len(k):
-            return out
-        ab = (b - a)[None]  # (1, K, 2); the pieces along the first axis
-        p0 = a + tau0[k, None, None] * ab
-        p1 = a + tau1[k, None, None] * ab
-        d, _ = closest_approach(p0 - q0[k, None], p1 - q1[k, None])  # (P, K)
-        return np.any(d < sep[k, None], axis=0)
-
     def near_pieces(self, t: int, tree: cKDTree, step: float):
         """Per piece k of step t: (k, the vertices of ``tree`` from which a move of at most
         ``step`` [m] could come within its disc's distance), pieces with none left out."""
@@ -114,12 +97,67 @@ class Movers:
     def hold_ok(self, goal: np.ndarray, H: int) -> np.ndarray:
         """(H,) bool: standing at ``goal`` (2,) from waypoint t to H-1 clears every disc."""
         step_ok = np.ones(H - 1, bool)
-        for t, (_, _, q0, q1, sep) in enumerate(self.pieces):  # a point against each piece
-            if len(sep):
-                d, _ = closest_approach(goal - q0, goal - q1)
-                step_ok[t] = bool(np.all(d >= sep))
+        if any(len(p[4]) for p in self.pieces):  # a point against every piece of every step at once
+            steps = np.repeat(np.arange(len(self.pieces)), [len(p[4]) for p in self.pieces])
+            q0, q1 = (np.concatenate([p[c] for p in self.pieces]).reshape(-1, 2) for c in (2, 3))
+            d, _ = closest_approach(goal - q0, goal - q1)
+            step_ok[steps[d < np.concatenate([p[4] for p in self.pieces])]] = False
         end_ok = bool(np.all(np.linalg.norm(self.final - goal, axis=1) >= self.final_sep))
         ok = np.empty(H, bool)
         ok[-1] = end_ok
         ok[:-1] = np.logical_and.accumulate(step_ok[::-1])[::-1] & end_ok
         return ok
+
+    def on(self, rm) -> "Transitions":
+        """The blocked transitions of roadmap ``rm`` (``roadmap.Roadmap``), one record per
+        roadmap kept for every search on it (the record holds the roadmap, so its id stays its)."""
+        if id(rm) not in self._on:
+            self._on[id(rm)] = (rm, Transitions(self, rm))
+        return self._on[id(rm)][1]
+
+
+class Transitions:
+    """Which transitions of one roadmap come too close to a disc of ``movers`` over step t,
+    worked out per piece of motion when a search first meets it and kept for every later
+    search (the other agents of the plan and its restarts): for a piece, every transition
+    out of the vertices within its reach (``Movers.near_pieces``) at once, by
+    ``Movers.moves_blocked``. ``out_of(t, v)``: the wait at v, then its edges in the roadmap's
+    CSR order (``indptr``, ``indices``), blocked or not."""
+
+    def __init__(self, movers: Movers, rm):
+        self.movers, self.rm = movers, rm
+        self.tree = cKDTree(rm.xy)
+        self.deg = np.diff(rm.indptr)
+        self._near: dict[int, tuple] = {}  # t -> (indptr (V+1,), piece ids, [(k, vertices)])
+        self._blocked: dict[int, tuple] = {}  # t -> (wait (V,), edge (E,), pieces done (P,))
+
+    def _step(self, t: int):
+        if t not in self._near:
+            near = self.movers.near_pieces(t, self.tree, self.rm.step)
+            V = len(self.rm.xy)
+            vs = np.concatenate([v for _, v in near]) if near else np.zeros(0, np.int64)
+            ks = np.repeat(np.arange(len(near)), [len(v) for _, v in near])
+            order = np.argsort(vs, kind="stable")
+            ptr = np.concatenate(([0], np.cumsum(np.bincount(vs, minlength=V))))
+            self._near[t] = (ptr, ks[order], near)
+            self._blocked[t] = (np.zeros(V, bool), np.zeros(len(self.rm.indices), bool),
+                                np.zeros(len(near), bool))
+        return self._near[t], self._blocked[t]
+
+    def out_of(self, t: int, v: int) -> np.ndarray | None:
+        """(1 + deg v,) bool: the wait at v, then each edge out of v, blocked over step t;
+        None where no piece of step t is within reach of v (nothing blocked)."""
+        (ptr, ks, near), (wait, edge, done) = self._step(t)
+        if ptr[v] == ptr[v + 1]:
+            return None
+        rm, mv = self.rm, self.movers
+        for j in ks[ptr[v]:ptr[v + 1]]:
+            if done[j]:
+                continue
+            done[j] = True
+            k, vs = near[j]
+            wait[vs] |= mv.moves_blocked(t, k, rm.xy[vs], rm.xy[vs])
+            n_out = self.deg[vs]
+            p = np.repeat(rm.indptr[vs] - np.cumsum(n_out) + n_out, n_out) + np.arange(int(n_out.sum()))
+            edge[p] |= mv.moves_blocked(t, k, rm.xy[np.repeat(vs, n_out)], rm.xy[rm.indices[p]])
+        return np.concatenate(([wait[v]], edge[rm.indptr[v]:rm.indptr[v + 1]]))

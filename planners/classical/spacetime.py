@@ -136,7 +136,7 @@ def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
     if refused is not None:
         return refused
     hold_ok = _hold_ok(fixed, movers, xy[goal], H)
-    near_movers = _NearMovers(movers, xy, rm.step) if movers is not None else None
+    moving = movers.on(rm) if movers is not None else None
     g_best = {}
     parent = {}
     counter = 0
@@ -177,8 +177,9 @@ def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
                 clear = segment_clear(xy[v][None, None], xy[cand][:, None], q0[None], q1[None],
                                       fixed.sep[near][None])
                 keep &= clear.all(axis=1)
-        if near_movers is not None and near_movers.near(t, v):
-            keep &= ~movers.blocked_from(t, xy[v], xy[cand], rm.step)
+        blocked = None if moving is None else moving.out_of(t, v)
+        if blocked is not None:
+            keep &= ~blocked
         t1 = t + 1
         gs = g + cost
         fs = gs + h_len[cand]
@@ -293,24 +294,6 @@ def _block(cand: np.ndarray, E: _InEdges, rm: Roadmap, tree, fixed: Obstacles, t
         slots = np.concatenate([E.wait[vs], E.out[p]])
         ok = segment_clear(rm.xy[v_of], rm.xy[u_of], fixed.traj[j, t], fixed.traj[j, t + 1], fixed.sep[j])
         cand[slots[~ok]] = np.inf
-
-
-class _NearMovers:
-    """Per step t (computed when first asked), the roadmap vertices from which a move of at
-    most ``step`` could come within a moving cylinder's distance (``Movers.near_pieces``):
-    moves out of any other vertex need no test."""
-
-    def __init__(self, movers: Movers, xy: np.ndarray, step: float):
-        self.movers, self.tree, self.step, self.V = movers, cKDTree(xy), step, len(xy)
-        self.masks: dict[int, np.ndarray] = {}
-
-    def near(self, t: int, v: int) -> bool:
-        if t not in self.masks:
-            mask = np.zeros(self.V, bool)
-            for _, vs in self.movers.near_pieces(t, self.tree, self.step):
-                mask[vs] = True
-            self.masks[t] = mask
-        return bool(self.masks[t][v])
 
 
 def _out_transitions(E: _InEdges, rm: Roadmap, vs: np.ndarray):
