@@ -138,6 +138,35 @@ def boxes_as_cylinders(scn: Scenario) -> Scenario | None:
         return None
 
 
+def boxes_as_cylinder_rows(scn: Scenario) -> Scenario | None:
+    """``scn`` with static cylinders only that block what its boxes block: each box covered by
+    a row of k = ceil(long side / short side) overlapping cylinders along its long axis, each
+    the circumscribed disc of one of the k equal cells (radius hypot(long / 2k, short / 2)),
+    and each moving cylinder held still where it starts; None where that is not a valid
+    scenario (a start or goal covered). A wall stays a wall (a straight line through it needs
+    the same detour), where ``boxes_as_cylinders``' one disc of the same area is much
+    narrower than a shelf and mostly skirted."""
+    import dataclasses
+
+    from pdmsim.errors import InputError
+
+    cs, rs = [np.zeros((0, 2))], [np.zeros(0)]
+    for cx, cy, w, h, a in scn.boxes:
+        long, short, ang = (w, h, a) if w >= h else (h, w, a + np.pi / 2)
+        k = int(np.ceil(long / short))
+        u = np.array([np.cos(ang), np.sin(ang)])
+        cs.append(np.array([cx, cy]) + np.outer(-long / 2 + long / k * (np.arange(k) + 0.5), u))
+        rs.append(np.full(k, np.hypot(long / (2 * k), short / 2)))
+    out = dataclasses.replace(
+        scn, obstacle_centers=np.concatenate([scn.obstacle_centers] + cs + [scn.mover_centers([0.0])[0].reshape(-1, 2)]),
+        obstacle_radii=np.concatenate([scn.obstacle_radii] + rs + [scn.mover_radii]), boxes=np.zeros((0, 5)),
+        mover_radii=np.zeros(0), mover_paths=(), cylinder_ids=None, box_ids=None, mover_ids=None)
+    try:
+        return out.validate()
+    except InputError:
+        return None
+
+
 FRESH_BASE = 700_000  # --fresh: seeds FRESH_BASE + k of each family (the suites use >= 900 000)
 
 
