@@ -27,7 +27,9 @@ WH1 and RM1 also the same instance with every box replaced by a cylinder of the 
 its centre, and for CX1 each moving cylinder held still where it starts
 (``boxes_as_cylinders``; an instance whose start or goal such a cylinder covers is skipped
 and counted), planned by pp with its defaults: the box (mover) time over the cylinder time,
-both measured in the same run.
+both measured in the same run, by this process's CPU time (``median_ratio``; the wall-clock
+ratio beside it, ``median_wall_ratio``: on a shared machine the wall times carry the other
+work's load). One plan runs first, untimed, so no figure includes an import.
 """
 from __future__ import annotations
 
@@ -183,16 +185,19 @@ def run_worlds(names=("WH1", "RM1", "CX1"), instances: int | None = None, time_l
     else:
         sets = [(name, load_suite(name).scenarios[:instances]) for name in names]
     out = []
+    plan_prioritized(sets[0][1][0], seed=0, time_limit=time_limit)  # imports and set-up, untimed
     for name, scns in sets:
-        times, feas, clean, ratio_pp, skipped, reasons, fallback = [], 0, 0, [], 0, {}, 0
+        times, cpus, feas, clean, ratio_pp, ratio_wall, skipped, reasons, fallback = [], [], 0, 0, [], [], 0, {}, 0
         for scn in scns:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = plan_prioritized(scn, seed=0, time_limit=time_limit)
             times.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
             ok = res.solved and check_with_margins(scn, res.trajectories).feasible
             feas += ok
             fallback += "fit_fallback" in res.stats
-            line = f"  {scn.name}: {'feasible' if ok else 'FAILED ' + res.stats.get('reason', '')} in {times[-1]:.2f} s"
+            line = (f"  {scn.name}: {'feasible' if ok else 'FAILED ' + res.stats.get('reason', '')} "
+                    f"in {times[-1]:.2f} s, {cpus[-1]:.2f} s CPU")
             if ok:
                 ex = simulate(scn, res.trajectories)
                 clean += ex.contacts == 0 and ex.goals_reached == scn.n_agents
@@ -205,17 +210,20 @@ def run_worlds(names=("WH1", "RM1", "CX1"), instances: int | None = None, time_l
                 if cyl is None:
                     skipped += 1
                 else:
-                    t1 = time.perf_counter()
+                    t1, c1 = time.perf_counter(), time.process_time()
                     plan_prioritized(cyl, seed=0, time_limit=time_limit)
-                    ratio_pp.append(times[-1] / (time.perf_counter() - t1))
-                    line += f"; over equal-area cylinders {ratio_pp[-1]:.2f}"
+                    ratio_pp.append(cpus[-1] / (time.process_time() - c1))
+                    ratio_wall.append(times[-1] / (time.perf_counter() - t1))
+                    line += f"; over equal-area cylinders {ratio_pp[-1]:.2f} (CPU), {ratio_wall[-1]:.2f} (wall)"
             print(line, file=sys.stderr, flush=True)
         row = {"suite": name, "instances": len(scns), "feasible_pct": 100.0 * feas / len(scns),
                "mujoco_clean": clean, "median_time_s": float(np.median(times)),
-               "max_time_s": float(np.max(times)), "failures": reasons, "fit_fallback": fallback}
+               "max_time_s": float(np.max(times)), "median_cpu_s": float(np.median(cpus)),
+               "max_cpu_s": float(np.max(cpus)), "failures": reasons, "fit_fallback": fallback}
         if ratio_pp:
             row.update(cylinder_instances=len(ratio_pp), skipped_cylinder=skipped,
-                       median_ratio=float(np.median(ratio_pp)), max_ratio=float(np.max(ratio_pp)))
+                       median_ratio=float(np.median(ratio_pp)), max_ratio=float(np.max(ratio_pp)),
+                       median_wall_ratio=float(np.median(ratio_wall)), max_wall_ratio=float(np.max(ratio_wall)))
         out.append(row)
     return out
 
