@@ -233,13 +233,9 @@ class _MoverPieces:
 
 
 def _dot_by_piece(n: np.ndarray, c: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(K,) ``n[k] . c[q[k]]`` for normals n (K, 2), centres c (T, 2), q (K,) sorted: one
-    matrix-vector product per run of equal q (the rounding of ``n @ c[q]``)."""
-    out = np.empty(len(q))
-    cut = np.flatnonzero(np.diff(q)) + 1
-    for a, b in zip(np.concatenate(([0], cut)), np.concatenate((cut, [len(q)]))):
-        out[a:b] = n[a:b] @ c[q[a]]
-    return out
+    """(K,) ``n[k] . c[q[k]]`` for normals n (K, 2), centres c (T, 2), piece indices q (K,)."""
+    cq = c[q]
+    return n[:, 0] * cq[:, 0] + n[:, 1] * cq[:, 1]
 
 
 def segment_excess(rel0: np.ndarray, rel1: np.ndarray, R0: np.ndarray, R1: np.ndarray) -> np.ndarray:
