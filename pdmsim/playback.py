@@ -37,7 +37,8 @@ def execution_fps(frame_times: np.ndarray) -> float:
 def render_execution(world, execution, path: str | Path, *, camera: str = "top",
                      width: int = 320, height: int = 240, fps: float | None = None,
                      trails: bool = True, show_time: bool = True,
-                     show_contacts: bool = True, plan: np.ndarray | None = None) -> Path:
+                     show_contacts: bool = True, plan: np.ndarray | None = None,
+                     detail: str = "auto") -> Path:
     """Render ``execution`` (its ``frames_qpos`` (F, nq), ``frame_times`` (F,) and
     ``frame_xy`` (F, N, 2)) of ``world`` (its compiled ``model``) to a video at ``path``.
 
@@ -47,7 +48,7 @@ def render_execution(world, execution, path: str | Path, *, camera: str = "top",
     """
     frames = execution_frames(world, execution, camera=camera, width=width, height=height,
                               trails=trails, show_time=show_time, show_contacts=show_contacts,
-                              plan=plan)
+                              plan=plan, detail=detail)
     if fps is None:
         fps = execution_fps(execution.frame_times)
     return write_video(frames, path, fps)
@@ -55,7 +56,8 @@ def render_execution(world, execution, path: str | Path, *, camera: str = "top",
 
 def execution_frames(world, execution, *, camera: str = "top", width: int = 320, height: int = 240,
                      trails: bool = True, show_time: bool = True,
-                     show_contacts: bool = True, plan: np.ndarray | None = None) -> Iterator[np.ndarray]:
+                     show_contacts: bool = True, plan: np.ndarray | None = None,
+                     detail: str = "auto") -> Iterator[np.ndarray]:
     """The RGB frames (H, W, 3) uint8 of ``render_execution``.
 
     The recorded frames are resampled (linear in time, at the recorded interval) onto a
@@ -67,7 +69,8 @@ def execution_frames(world, execution, *, camera: str = "top", width: int = 320,
     with ``plan`` (N, H, 2) [m], its planned path as a pale line; ``show_time`` writes the
     plan's clock (and "contact" while one is shown); ``show_contacts`` draws a red ring in a
     dark casing where each contact event of ``execution.pairs`` happens, from its start
-    until ``CONTACT_HOLD_S`` after its end.
+    until ``CONTACT_HOLD_S`` after its end. ``detail``: as in :func:`pdmsim.render.iter_frames`
+    ("auto": only as fine as the frame shows).
     """
     model = _world_model(world)
     if getattr(execution, "frames_qpos", None) is None:
@@ -85,7 +88,7 @@ def execution_frames(world, execution, *, camera: str = "top", width: int = 320,
 
     return iter_frames(model, qpos, camera=camera, width=width, height=height,
                        trails=xy if trails else None, rings=rings, labels=labels, plan=plan,
-                       endpoints=True, numbers=True, fit_arena=True, mocap=mocap)
+                       endpoints=True, numbers=True, fit_arena=True, mocap=mocap, detail=detail)
 
 
 def mover_mocap(model: mujoco.MjModel, scn, times: np.ndarray) -> np.ndarray | None:

@@ -114,10 +114,28 @@ def plan_figure(scn: Scenario, trajectories: np.ndarray, *, title: str | None = 
     if title:
         per_line = max(20, int(fig_w * 72 / (9 * 0.55)))  # characters of 9 pt text per line
         fig.suptitle("\n".join(textwrap.wrap(title, per_line)), fontsize=9)
+    # The layout once, now: saving would otherwise draw every mark twice (a pass that only
+    # lays out, then the real one), and none of the marks takes part in the layout.
+    fig.get_layout_engine().execute(fig)
+    fig.set_layout_engine(None)
     return fig
 
 
 # ---------------------------------------------------------------------------- parts
+
+def _add(ax, patch) -> None:
+    """Add ``patch`` (or a collection) to ``ax`` as ``add_patch`` draws it, without growing
+    the data limits (they are set to the workspace) and outside the layout (:func:`_inside`)."""
+    ax.add_artist(_inside(patch))
+
+
+def _inside(artist):
+    """``artist`` (or each of a list), left out of the constrained layout: everything drawn
+    inside the workspace, so the layout need not measure hundreds of marks and numbers."""
+    for a in artist if isinstance(artist, list) else [artist]:
+        a.set_in_layout(False)
+    return artist
+
 
 def _casing(width: float, color="white"):
     from matplotlib import patheffects
@@ -132,14 +150,14 @@ def _draw_world(ax, scn: Scenario, pt_per_m: float) -> None:
     from .geometry import box_corners
 
     (xmin, ymin), (xmax, ymax) = scn.workspace
-    ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False,
+    _add(ax, Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False,
                            edgecolor="black", linewidth=1.2, zorder=1))
     for k, c, r in zip(scn.cylinder_ids, scn.obstacle_centers, scn.obstacle_radii):
-        ax.add_patch(Circle(c, r, facecolor=OBSTACLE_GREY, edgecolor=OBSTACLE_EDGE,
+        _add(ax, Circle(c, r, facecolor=OBSTACLE_GREY, edgecolor=OBSTACLE_EDGE,
                             linewidth=0.6, zorder=2))
         _obstacle_number(ax, c, k, r, pt_per_m)
     for k, corners, b in zip(scn.box_ids, box_corners(scn.boxes), scn.boxes):
-        ax.add_patch(Polygon(corners, closed=True, facecolor=OBSTACLE_GREY,
+        _add(ax, Polygon(corners, closed=True, facecolor=OBSTACLE_GREY,
                              edgecolor=OBSTACLE_EDGE, linewidth=0.6, zorder=2))
         _obstacle_number(ax, b[:2], k, 0.5 * np.sqrt(b[2] * b[3]), pt_per_m)  # sized by area
     times = snapshot_times(scn)
@@ -147,11 +165,11 @@ def _draw_world(ax, scn: Scenario, pt_per_m: float) -> None:
     for k, r, path, c in zip(scn.mover_ids, scn.mover_radii, scn.mover_paths,
                              np.swapaxes(scn.mover_centers(times), 0, 1)):
         line = np.vstack([c[:1], path[:, 1:], c[-1:]])
-        ax.plot(line[:, 0], line[:, 1], color=OBSTACLE_EDGE, linestyle="--", linewidth=0.9,
-                zorder=2)
+        _inside(ax.plot(line[:, 0], line[:, 1], color=OBSTACLE_EDGE, linestyle="--",
+                        linewidth=0.9, zorder=2))
         for q, (label, xy) in enumerate(_snapshots(times, c)):
             alpha = 0.25 + 0.6 * q / max(len(times) - 1, 1)
-            ax.add_patch(Circle(xy, r, facecolor=(0.45, 0.45, 0.45, alpha),
+            _add(ax, Circle(xy, r, facecolor=(0.45, 0.45, 0.45, alpha),
                                 edgecolor=OBSTACLE_EDGE, linewidth=0.6, zorder=2))
             if any(abs(xy[0] - x) < 1.6 * max(r, rr) and abs(xy[1] - y) < 1.2 * max(r, rr)
                    for x, y, rr in placed):
@@ -184,30 +202,34 @@ def snapshot_times(scn: Scenario, count: int = 5) -> np.ndarray:
 
 def _obstacle_number(ax, xy, k, size_m: float, pt_per_m: float) -> None:
     size = float(np.clip(0.9 * size_m * pt_per_m, 4.0, 8.0))
-    ax.text(xy[0], xy[1], str(int(k)), ha="center", va="center", fontsize=size, color="white",
-            fontweight="bold", zorder=8.5, path_effects=_casing(1.6, "0.2"))
+    _inside(ax.text(xy[0], xy[1], str(int(k)), ha="center", va="center", fontsize=size,
+                    color="white", fontweight="bold", zorder=8.5, path_effects=_casing(1.6, "0.2")))
 
 
 def _draw_agents(ax, scn: Scenario, traj: np.ndarray) -> None:
     """Per agent: path (cased), start (hollow, numbered), goal (filled, crossed)."""
+    from matplotlib.collections import LineCollection
     from matplotlib.patches import Circle
 
     n = scn.n_agents
+    crosses, cross_colors = [], []
     for i in range(n):
         color = agent_color(i)
         r = float(scn.radii[i])
-        ax.plot(traj[i, :, 0], traj[i, :, 1], color=color, alpha=PATH_ALPHA,
-                linewidth=LINE_WIDTH, solid_capstyle="round", solid_joinstyle="round",
-                zorder=4, path_effects=_casing(LINE_WIDTH + 1.6))
-        ax.add_patch(Circle(scn.goals[i], r, facecolor=color[:3] + (GOAL_FILL_ALPHA,),
-                            edgecolor=color, linewidth=EDGE_WIDTH, zorder=5))
-        g = scn.goals[i]
-        d = 0.55 * r
-        for sx in (-1, 1):
-            ax.plot([g[0] - d, g[0] + d], [g[1] - sx * d, g[1] + sx * d], color=color,
-                    linewidth=EDGE_WIDTH, zorder=5, solid_capstyle="butt")
-        ax.add_patch(Circle(scn.starts[i], r, fill=False, edgecolor=color,
-                            linewidth=EDGE_WIDTH + 0.4, zorder=6))
+        _inside(ax.plot(traj[i, :, 0], traj[i, :, 1], color=color, alpha=PATH_ALPHA,
+                        linewidth=LINE_WIDTH, solid_capstyle="round", solid_joinstyle="round",
+                        zorder=4, path_effects=_casing(LINE_WIDTH + 1.6)))
+        _add(ax, Circle(scn.goals[i], r, facecolor=color[:3] + (GOAL_FILL_ALPHA,),
+                        edgecolor=color, linewidth=EDGE_WIDTH, zorder=5))
+        g, d = scn.goals[i], 0.55 * r
+        crosses += [[(g[0] - d, g[1] - d), (g[0] + d, g[1] + d)],
+                    [(g[0] - d, g[1] + d), (g[0] + d, g[1] - d)]]
+        cross_colors += [color, color]
+        _add(ax, Circle(scn.starts[i], r, fill=False, edgecolor=color,
+                        linewidth=EDGE_WIDTH + 0.4, zorder=6))
+    # every goal's cross in one artist: over its own disc (goal discs do not overlap)
+    _add(ax, LineCollection(crosses, colors=cross_colors, linewidths=EDGE_WIDTH, zorder=5,
+                            capstyle="butt"))
     times = snapshot_times(scn)
     if len(times) and traj.shape[1] == scn.horizon:
         k = np.clip(times / scn.dt, 0, scn.horizon - 1)
@@ -219,9 +241,9 @@ def _draw_agents(ax, scn: Scenario, traj: np.ndarray) -> None:
                        edgecolor=agent_color(i), linewidth=1.0, zorder=7)
     label_size = max(4.5, min(8.0, 60.0 / max(n, 1) ** 0.5))
     for i in range(n):  # last: above every disc and path
-        ax.text(scn.starts[i][0], scn.starts[i][1], str(i), ha="center", va="center",
-                fontsize=label_size, color=agent_color(i), fontweight="bold", zorder=9,
-                path_effects=_casing(2.2))
+        _inside(ax.text(scn.starts[i][0], scn.starts[i][1], str(i), ha="center", va="center",
+                        fontsize=label_size, color=agent_color(i), fontweight="bold", zorder=9,
+                        path_effects=_casing(2.2)))
 
 
 def _draw_marks(ax, found) -> None:
@@ -230,7 +252,7 @@ def _draw_marks(ax, found) -> None:
 
     rings = [m for m in found if m.kind in ("agent_agent", "agent_obstacle")][:MAX_MARKS]
     for m in rings:
-        ax.add_patch(Circle(m.xy, 1.45 * m.radius, fill=False, edgecolor=MARK_RED,
+        _add(ax, Circle(m.xy, 1.45 * m.radius, fill=False, edgecolor=MARK_RED,
                             linewidth=1.8, zorder=8, path_effects=_casing(3.4)))
     limits = [m for m in found if m.kind not in ("agent_agent", "agent_obstacle")][:MAX_MARKS]
     if limits:

@@ -3,11 +3,12 @@
 - :func:`iter_frames` / :func:`render_frames`: qpos frames (F, nq) -> RGB images
   (F, height, width, 3) uint8 from a named camera, with optional overlays: agent trails,
   the planned paths, start rings and goal crosses, contact rings, agent and obstacle
-  numbers, and a clock (:mod:`pdmsim.overlay` draws them).
-- :func:`render_execution` / :func:`execution_frames`: an ``Execution`` of a ``World`` ->
-  a real-time video whose clock starts at t = 0, framed so the whole arena and its walls
-  are in view (``pdmsim.video.write_video`` writes the file).
-- :func:`bench_render`: milliseconds per frame, for ``scripts/``.
+  numbers, and a clock (:mod:`pdmsim.frame_marks` lays them out, :mod:`pdmsim.overlay`
+  draws them), each only as finely as the frame can show (:mod:`pdmsim.render_detail`);
+  :func:`frame_detail` says which settings a video gets.
+- :func:`pdmsim.playback.render_execution` / ``execution_frames``: an ``Execution`` of a
+  ``World`` -> a real-time video whose clock starts at t = 0, framed so the whole arena and
+  its walls are in view (``pdmsim.video.write_video`` writes the file).
 
 The GL backend is chosen by :mod:`pdmsim.gl` before mujoco is imported.
 """
@@ -21,20 +22,17 @@ from typing import Iterator
 import mujoco
 import numpy as np
 
-from . import overlay
+from . import frame_marks, overlay
 from .errors import InputError
+from .polyline import knots_upto, stream_knots
+from .render_detail import DETAILS, Detail, choose_detail
 from .video import VIDEO_SUFFIXES, write_video  # noqa: F401  (re-exported)
 
 MAX_TRAIL_SEGMENTS = 64  # per agent and frame: trails stay cheap and far under scene.maxgeom
 TRAIL_Z = 0.005          # m: above the floor markers (~1.5 mm), below agent tops
 PLAN_Z = 0.004           # m: the planned path, just under the trail
-ENDPOINT_Z = 0.003       # m: start rings and goal crosses, above the flat markers
-RING_SEGMENTS = 24       # line segments per contact ring
-RING_RGBA = np.array([1.0, 0.05, 0.05, 1.0], dtype=np.float32)
-RING_CASING_RGBA = np.array([0.05, 0.05, 0.05, 1.0], dtype=np.float32)
 PLAN_WHITE = 0.55        # the planned path: the agent's colour mixed this much with white
 ARENA_BORDER = 1.04      # the fitted top view spans the arena and its walls plus 2 % a side
-MIN_LABEL_PX = 8.0       # a disc smaller than this (radius in pixels) gets no number
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,7 +82,8 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
                 max_trail_segments: int = MAX_TRAIL_SEGMENTS, rings: list | None = None,
                 labels: list | None = None, plan: np.ndarray | None = None,
                 endpoints: bool = False, numbers: bool = False,
-                fit_arena: bool = False, mocap: np.ndarray | None = None) -> Iterator[np.ndarray]:
+                fit_arena: bool = False, mocap: np.ndarray | None = None,
+                detail: str = "auto") -> Iterator[np.ndarray]:
     """Yield one (height, width, 3) uint8 RGB image per row of ``qpos_frames`` (F, nq).
 
     ``rings``: per frame, a (K, 4) array of red rings to draw (x, y, radius, z) [m], e.g.
@@ -93,7 +92,8 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
 
     ``trails`` (F, N, 2) are the agents' xy positions [m] at the frames; frame f draws each
     agent's path over frames 0..f as a polyline ``trail_px`` pixels wide (default height/100,
-    at least 1.5) at height ``trail_z`` [m] (default 5 mm, above the floor and its markers,
+    at least 1.5, and with ``detail`` "auto" at most the smallest agent's radius in pixels,
+    at least 1, so a small disc is not hidden by its own trail) at height ``trail_z`` [m] (default 5 mm, above the floor and its markers,
     below the agents), in ``trail_colors`` (N, 3 or 4) rgba in 0..1 (default: the
     ``agent_{i}`` geoms' colours). Long trails are subsampled to ``max_trail_segments`` per
     agent, so the scene never overflows ``maxgeom``. (GL lines, not capsules: on a software
@@ -103,12 +103,17 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
     pale line of its colour, under the trail, so the distance between plan and motion shows.
     ``endpoints``: a ring in the agent's colour around each ``start_{i}`` marker and a cross
     on each ``goal_{i}``. ``numbers``: each agent's number on it and each ``obstacle_{k}``'s
-    number on its top (left out where a disc is under ``MIN_LABEL_PX`` pixels).
+    number on its top (left out where a disc is under ``frame_marks.MIN_LABEL_PX`` pixels).
     ``fit_arena``: an orthographic camera is widened or narrowed so the floor's walls
     (``wall_*`` geoms; else all static geoms) fill the frame at this aspect ratio.
     ``mocap`` (F, nmocap, 3): mocap body positions per frame (moving obstacles).
+    ``detail``: "auto" draws only as finely as the frame can show (cylinder facets, plan and
+    trail knots, ring segments chosen from the geoms' sizes in pixels:
+    :mod:`pdmsim.render_detail`); "full" keeps the model's quality settings and every knot.
     """
     qpos = _check_qpos(model, qpos_frames)
+    if detail not in DETAILS:
+        raise InputError(f"render: detail must be one of {', '.join(DETAILS)}, got {detail!r}")
     width, height = _check_size(model, width, height)
     cam_id = _camera_id(model, camera)
     colors = agent_rgba(model, qpos.shape[1] // 2)
@@ -116,8 +121,6 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
         trails = _check_trails(trails, len(qpos))
         n = trails.shape[1]
         colors = agent_rgba(model, n) if trail_colors is None else _check_colors(trail_colors, n)
-    if trail_px is None:
-        trail_px = max(1.5, height / 100)
     if trail_z is None:
         trail_z = TRAIL_Z
     if plan is not None:
@@ -128,12 +131,37 @@ def iter_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str |
         if per_frame is not None and len(per_frame) != len(qpos):
             raise InputError(f"render: {what} must have one entry per frame ({len(qpos)}), "
                              f"got {len(per_frame)}")
+    model = _fitted(model, cam_id, width, height, fit_arena)
+    gl.require_gl()
+    return _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_z,
+                   int(max_trail_segments), rings, labels, plan, endpoints, numbers, mocap,
+                   detail)
+
+
+def frame_detail(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str | int = "top",
+                 width: int = 320, height: int = 240, fit_arena: bool = False,
+                 mocap: np.ndarray | None = None, detail: str = "auto") -> Detail:
+    """The :class:`pdmsim.render_detail.Detail` that :func:`iter_frames` draws these frames
+    with (the same arguments; it is chosen from the first frame's pose)."""
+    qpos = _check_qpos(model, qpos_frames)
+    cam_id = _camera_id(model, camera)
+    model = _fitted(model, cam_id, width, height, fit_arena)
+    data = mujoco.MjData(model)
+    return _choose(model, data, qpos[0], None if mocap is None else mocap[0], cam_id, width,
+                   height, detail)
+
+
+def _fitted(model, cam_id: int, width: int, height: int, fit_arena: bool) -> mujoco.MjModel:
+    """``model``, or with ``fit_arena`` a copy whose orthographic camera spans the arena."""
     if fit_arena and cam_id >= 0 and _orthographic(model, cam_id):
         model = copy.copy(model)  # the caller's model keeps its camera
         model.cam_fovy[cam_id] = arena_fovy(model, width, height)
-    gl.require_gl()
-    return _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_z,
-                   int(max_trail_segments), rings, labels, plan, endpoints, numbers, mocap)
+    return model
+
+
+def _choose(model, data, q0, mocap0, cam_id, width, height, detail) -> Detail:
+    _pose(model, data, q0, mocap0)
+    return choose_detail(model, data, cam_id, width, height, detail)
 
 
 def _orthographic(model, cam_id: int) -> bool:
@@ -160,7 +188,17 @@ def arena_fovy(model: mujoco.MjModel, width: int, height: int) -> float:
 
 def _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_z,
             max_segments, rings=None, labels=None, plan=None, endpoints=False, numbers=False,
-            mocap=None) -> Iterator[np.ndarray]:
+            mocap=None, detail="auto") -> Iterator[np.ndarray]:
+    chosen = _choose(model, mujoco.MjData(model), qpos[0], None if mocap is None else mocap[0],
+                     cam_id, width, height, detail)
+    model = chosen.apply(model)  # a copy: the endpoint marks may recolour its start markers
+    n = len(colors)
+    starts, goals = _named_geoms(model, "start_"), _named_geoms(model, "goal_")
+    obstacles, agents = _named_geoms(model, "obstacle_"), _agent_geoms(model, n)
+    if trail_px is None:
+        trail_px = frame_marks.trail_px(model, agents, height, chosen)
+    ends = frame_marks.EndpointMarks(model, starts, goals, colors, max(1.5, height / 160),
+                                     chosen) if endpoints else None
     data = mujoco.MjData(model)
     try:
         renderer = mujoco.Renderer(model, height=height, width=width)
@@ -168,32 +206,32 @@ def _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_
         raise gl.RenderUnavailable(
             f"cannot render: creating a {width}x{height} MuJoCo renderer failed "
             f"({type(err).__name__}: {' '.join(str(err).split())[:160]}); {gl.FIX}") from None
-    n = len(colors)
-    starts, goals = _named_geoms(model, "start_"), _named_geoms(model, "goal_")
-    obstacles, agents = _named_geoms(model, "obstacle_"), _agent_geoms(model, n)
     plan_paths = None if plan is None else np.swapaxes(plan, 0, 1)  # (K, N, 2)
+    plan_knots = trail_knots = None
+    if chosen.line_tol_m > 0:  # simplified once; "full" draws every point
+        if plan_paths is not None:
+            plan_knots = knots_upto(stream_knots(plan_paths, chosen.line_tol_m), len(plan_paths) - 1)
+        if trails is not None:
+            trail_knots = stream_knots(trails, chosen.line_tol_m)
     pale = colors.copy()
     pale[:, :3] = colors[:, :3] * (1 - PLAN_WHITE) + PLAN_WHITE
     with renderer:
         for f, q in enumerate(qpos):
-            data.qpos[:] = q
-            if mocap is not None:
-                data.mocap_pos[:] = mocap[f]
-            # Positions only: geoms, sites, cameras and lights follow qpos; no dynamics needed.
-            mujoco.mj_fwdPosition(model, data)
+            _pose(model, data, q, None if mocap is None else mocap[f])
             renderer.update_scene(data, camera=cam_id)
             scene = renderer.scene
             if rings is not None and len(rings[f]):  # first: they matter most
-                _add_rings(scene, np.asarray(rings[f], dtype=float), max(2.0, height / 120))
-            if endpoints:
-                _add_endpoints(scene, model, starts, goals, colors, max(1.5, height / 160))
+                frame_marks.add_contact_rings(scene, rings[f], max(2.0, height / 120), chosen)
+            if ends is not None:
+                ends.add(scene)
             if plan_paths is not None:
                 overlay.add_polylines(scene, plan_paths, pale[: plan_paths.shape[1]],
-                                      max(1.0, 0.6 * trail_px), PLAN_Z, max_segments)
+                                      max(1.0, 0.6 * trail_px), PLAN_Z, max_segments, plan_knots)
             if trails is not None:
-                _add_trails(scene, trails[: f + 1], colors, trail_px, trail_z, max_segments)
+                _add_trails(scene, trails[: f + 1], colors, trail_px, trail_z, max_segments,
+                            None if trail_knots is None else knots_upto(trail_knots, f))
             image = renderer.render()
-            texts = _numbers(model, data, cam_id, width, height, agents, obstacles) \
+            texts = frame_marks.numbers(model, data, cam_id, width, height, agents, obstacles) \
                 if numbers and cam_id >= 0 else []
             corner = labels[f] if labels is not None else None
             if texts or corner:
@@ -201,45 +239,13 @@ def _frames(model, qpos, cam_id, width, height, trails, colors, trail_px, trail_
             yield image
 
 
-def _add_rings(scene: mujoco.MjvScene, rings: np.ndarray, px: float) -> None:
-    """A red circle inside a dark one (``px`` pixels wide each) per row (x, y, radius, z) of
-    ``rings``, as far as the scene's free geom slots allow."""
-    for x, y, r, z in rings:
-        if overlay.free_slots(scene) < 2 * RING_SEGMENTS:
-            return
-        overlay.add_circle(scene, (x, y), r * 1.12, z, RING_CASING_RGBA, px, RING_SEGMENTS)
-        overlay.add_circle(scene, (x, y), r, z, RING_RGBA, px * 1.5, RING_SEGMENTS)
-
-
-def _add_endpoints(scene, model, starts: list, goals: list, colors: np.ndarray, px: float) -> None:
-    """A ring in the agent's colour on its start marker, a cross on its goal marker."""
-    for i, gid in enumerate(starts[: len(colors)]):
-        overlay.add_circle(scene, model.geom_pos[gid][:2], float(model.geom_size[gid][0]),
-                           ENDPOINT_Z, colors[i], px, 16)
-    for i, gid in enumerate(goals[: len(colors)]):
-        overlay.add_cross(scene, model.geom_pos[gid][:2], 0.55 * float(model.geom_size[gid][0]),
-                          ENDPOINT_Z, colors[i], px)
-
-
-def _numbers(model, data, cam_id, width, height, agents, obstacles) -> list:
-    """(column, row, text, size px, fill) of each agent's and obstacle's number, at the top
-    of its geom (its index among the ``agent_``/``obstacle_`` geoms)."""
-    view = overlay.camera_view(model, data, cam_id)
-    out = []
-    for ids, fill in ((obstacles, (235, 235, 235)), (agents, (255, 255, 255))):
-        for number, g in enumerate(ids):
-            if g < 0:
-                continue
-            box = model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
-            top = np.array(data.geom_xpos[g])
-            top[2] += model.geom_size[g][2 if box else 1]
-            (u, v), = overlay.project(view, top[None], width, height)
-            size = model.geom_size[g]  # a box's label is sized by its area, so thin walls get one
-            half = float(np.sqrt(size[0] * size[1]) if box else size[0])
-            r_px = half * overlay.pixels_per_metre(view, top, height)
-            if r_px >= MIN_LABEL_PX and 0 <= u < width and 0 <= v < height:
-                out.append((u, v, str(number), max(8, min(18, 1.1 * r_px)), fill))
-    return out
+def _pose(model, data, q: np.ndarray, mocap_f) -> None:
+    """Put the scene in ``data`` at qpos ``q`` (and mocap positions ``mocap_f``)."""
+    data.qpos[:] = q
+    if mocap_f is not None:
+        data.mocap_pos[:] = mocap_f
+    # Positions only: geoms, sites, cameras and lights follow qpos; no dynamics needed.
+    mujoco.mj_fwdPosition(model, data)
 
 
 def render_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str | int = "top",
@@ -258,10 +264,11 @@ def render_frames(model: mujoco.MjModel, qpos_frames: np.ndarray, *, camera: str
 
 
 def _add_trails(scene: mujoco.MjvScene, path: np.ndarray, colors: np.ndarray, px: float,
-                z: float, max_segments: int) -> None:
+                z: float, max_segments: int, knots: np.ndarray | None = None) -> None:
     """Append line segments (``px`` pixels wide) along ``path`` (f+1, N, 2) at height ``z``
-    to ``scene``, using at most its free geom slots (:func:`pdmsim.overlay.add_polylines`)."""
-    overlay.add_polylines(scene, path, colors, px, z, max_segments)
+    through ``knots`` (f+1, N) bool (default every point) to ``scene``, using at most its
+    free geom slots (:func:`pdmsim.overlay.add_polylines`)."""
+    overlay.add_polylines(scene, path, colors, px, z, max_segments, knots)
 
 
 def _check_qpos(model, qpos_frames) -> np.ndarray:
