@@ -81,12 +81,23 @@ class Movers:
 
     def near_pieces(self, t: int, tree: cKDTree, step: float):
         """Per piece k of step t: (k, the vertices of ``tree`` from which a move of at most
-        ``step`` [m] could come within its disc's distance), pieces with none left out."""
+        ``step`` [m] could come within its disc's distance), pieces with none left out: those
+        within ``sep + step`` of the segment q0 -> q1 the disc's centre moves along (a move
+        stays within ``step`` of its vertex)."""
         tau0, tau1, q0, q1, sep = self.pieces[t]
         if not len(sep):
             return []
-        reach = sep + np.linalg.norm(q1 - q0, axis=1) + step + 1e-9
-        return [(k, np.asarray(vs, np.int64)) for k, vs in enumerate(tree.query_ball_point(q0, reach)) if vs]
+        half = 0.5 * np.linalg.norm(q1 - q0, axis=1)
+        reach = sep + step + 1e-9
+        out = []
+        for k, vs in enumerate(tree.query_ball_point(0.5 * (q0 + q1), reach + half)):
+            if vs:
+                vs = np.asarray(vs, np.int64)
+                d, _ = closest_approach(tree.data[vs] - q0[k], tree.data[vs] - q1[k])
+                vs = vs[d <= reach[k]]
+                if len(vs):
+                    out.append((k, vs))
+        return out
 
     def moves_blocked(self, t: int, k: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(K,) bool: moves a -> b (K, 2) over step t that come too close to piece k."""
