@@ -77,12 +77,16 @@ def near_obstacle_pairs(P: np.ndarray, radii: np.ndarray, centers: np.ndarray, o
     mid = 0.5 * (P[:, 1:] + P[:, :-1]).reshape(-1, 2)
     half = 0.5 * np.linalg.norm(P[:, 1:] - P[:, :-1], axis=-1).reshape(-1)
     rad = rs.reshape(-1) + orad.max() + margin + half
-    hits = cKDTree(centers).query_ball_point(mid, rad)
-    counts = np.fromiter((len(x) for x in hits), int, len(hits))
-    if counts.sum() == 0:
+    # every (segment, obstacle) pair within the largest reach, as arrays (no Python loop
+    # over segments), then each segment's own reach
+    near = cKDTree(mid).sparse_distance_matrix(cKDTree(centers), float(rad.max()), output_type="ndarray")
+    seg, k = near["i"].astype(int), near["j"].astype(int)
+    inside = near["v"] <= rad[seg]
+    seg, k = seg[inside], k[inside]
+    if len(seg) == 0:
         return (np.zeros(0, int),) * 3
-    seg = np.repeat(np.arange(len(hits)), counts)
-    k = np.fromiter((kk for x in hits for kk in x), int, counts.sum())
+    order = np.lexsort((k, seg))  # by segment, then obstacle
+    seg, k = seg[order], k[order]
     i, h = np.divmod(seg, H - 1)
     dist, _ = closest_approach(P[i, h] - centers[k], P[i, h + 1] - centers[k])
     keep = dist < rs[i, h] + orad[k] + margin

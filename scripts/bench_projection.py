@@ -35,6 +35,7 @@ import dataclasses
 import os
 import time
 
+import pdmsim  # noqa: F401 - before numpy: one BLAS thread, as on the command line (pdmsim.threads)
 import numpy as np
 
 from pdmsim.constraints import check

@@ -24,6 +24,7 @@ import json
 import sys
 import time
 
+import pdmsim  # noqa: F401 - before numpy: one BLAS thread, as on the command line (pdmsim.threads)
 import numpy as np
 
 from bench_pp import boxes_as_cylinder_rows, boxes_as_cylinders

@@ -49,10 +49,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import pdmsim  # noqa: E402,F401 - before numpy: one BLAS thread, as on the command line (pdmsim.threads)
+import numpy as np  # noqa: E402
 from pdmsim.scenario import Scenario  # noqa: E402
 
 STAGES = ("check", "project-newton", "project", "pp", "pdm", "dm", "world", "execute", "render", "plot")
