@@ -222,13 +222,13 @@ def _world_model(world) -> mujoco.MjModel:
 
 def bench_render(n_agents: int = 8, *, n_frames: int = 20, width: int = 320,
                  height: int = 240, camera: str = "top", seed: int = 0,
-                 overlays: bool = False) -> float:
+                 overlays: bool = False, detail: str = "auto") -> float:
     """Milliseconds per rendered frame (trails on) for a world of ``n_agents`` crossing agents.
 
     Builds the scenario's world with :func:`pdmsim.world.build_world` and renders ``n_frames``
     states interpolated from start to goal; the first frame (GL context set-up) is not timed.
     ``overlays``: also what a video adds (the plan, start rings, goal crosses, numbers, the
-    clock, the fitted top view).
+    clock, the fitted top view). ``detail``: as in :func:`pdmsim.render.iter_frames`.
     """
     from .world import build_world
 
@@ -244,7 +244,7 @@ def bench_render(n_agents: int = 8, *, n_frames: int = 20, width: int = 320,
         extra = dict(plan=np.swapaxes(xy, 0, 1), endpoints=True, numbers=True, fit_arena=True,
                      labels=[f"t = {0.1 * k:5.2f} s" for k in range(len(qpos))])
     frames = iter_frames(model, qpos, camera=camera, width=width, height=height, trails=xy,
-                         **extra)
+                         detail=detail, **extra)
     next(frames)
     t0 = time.perf_counter()
     count = sum(1 for _ in frames)
