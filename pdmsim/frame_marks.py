@@ -5,7 +5,7 @@
   drawn opaque in the agent's colour and as wide as the ring would be, so it costs no geom;
 - goals: a cross on each ``goal_{i}`` marker;
 - contact rings: a red ring inside a dark casing, or where that is too small to show its
-  hole a red disc on a dark one, rings less than a pixel apart drawn once;
+  hole a red disc in a dark rim, as wide as the ring, those in the same pixel drawn once;
 - numbers: each agent's and obstacle's index on its top where the disc is large enough.
 
 Lines go in through :func:`pdmsim.overlay.add_segments`, discs through
@@ -69,8 +69,9 @@ class EndpointMarks:
 def add_contact_rings(scene: mujoco.MjvScene, rings: np.ndarray, px: float, chosen) -> None:
     """A red circle inside a dark one (``px`` pixels wide, the red 1.5 x) per row
     (x, y, radius, z) of ``rings``, in order, as far as the free geom slots allow; where
-    a ring is too small to show its hole, a red disc as wide as the ring would be on a dark
-    disc ``px`` / 2 wider, and discs whose centres fall in the same pixel only once."""
+    a ring is too small to show its hole, a dark disc as wide as the red ring would be with a
+    red one ``px`` / 2 narrower on it, and discs whose centres fall in the same pixel only
+    once."""
     rings = np.asarray(rings, dtype=float).reshape(-1, 4)
     n = np.array([chosen.ring_segments(r, 1.5 * px, RING_SEGMENTS) for r in rings[:, 2]], dtype=int)
     small = rings[n == 0]
@@ -79,10 +80,10 @@ def add_contact_rings(scene: mujoco.MjvScene, rings: np.ndarray, px: float, chos
         small = small[np.sort(first)]
         if overlay.free_slots(scene) < 2 * len(small):
             small = small[: overlay.free_slots(scene) // 2]
-        red = small[:, 2] + 0.75 * px / chosen.px_per_m
-        overlay.add_discs(scene, small[:, :2], red + 0.5 * px / chosen.px_per_m, small[:, 3],
-                          RING_CASING_RGBA)
-        overlay.add_discs(scene, small[:, :2], red, small[:, 3] + DISC_LIFT, RING_RGBA)
+        outer = small[:, 2] + 0.75 * px / chosen.px_per_m  # the red ring's outer edge
+        overlay.add_discs(scene, small[:, :2], outer, small[:, 3], RING_CASING_RGBA)
+        overlay.add_discs(scene, small[:, :2], outer - 0.5 * px / chosen.px_per_m,
+                          small[:, 3] + DISC_LIFT, RING_RGBA)
     for (x, y, r, z), k in zip(rings[n > 0], n[n > 0]):
         if overlay.free_slots(scene) < 2 * k:
             return
