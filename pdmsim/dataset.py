@@ -3,7 +3,7 @@
 ``build_dataset(specs, count, out)`` draws ``count`` instances of each spec (``Spec``: a
 family and optionally its agent and obstacle counts, written ``FAMILY[:N[:M]]``) with
 ``pdmsim.generators.generate``, solves each with ``planners.classical.prioritized`` in
-worker processes (all cores by default), smooths each solved plan while it stays feasible
+worker processes (all cores by default, one at least: this process only waits for them), smooths each solved plan while it stays feasible
 (``planners.classical.smooth``; ``smooth=False`` keeps the planner's lattice paths), and
 writes the solved ones to ``out``, one compressed npz (format ``pdmsim.dataset/1``, or
 ``pdmsim.dataset/2`` when an instance has boxes or moving cylinders; below), atomically. It returns a summary dict (attempted, solved, failures by reason, time, rate,
@@ -17,9 +17,9 @@ time limits are what can make a rerun differ: an instance solved just before the
 an idle machine may time out on a loaded one.)
 
 ``out`` only ever receives a complete build with at least one solved instance. Ctrl-C or
-SIGTERM stops the workers; what was solved goes to a new file beside ``out``
-(``partial_path``: ``NAME.partial.npz``, or ``NAME.partial.1.npz`` ... if taken, never
-replacing anything) and the summary says ``interrupted: true`` and names it. A build that
+SIGTERM stops the workers (a second one does not cut the saving); what was solved goes to a
+new file beside ``out`` (``partial_path``: ``NAME.partial.npz``, or ``NAME.partial.1.npz`` ...
+if taken, never replacing anything) and the summary says ``interrupted: true`` and names it. A build that
 solved nothing writes nothing. An existing ``out`` that is not a regular file (a symlink, a
 directory, a device) is refused before any work starts.
 
@@ -73,7 +73,6 @@ obstacle_ids          (K, Amax) int64      each obstacle's index in the scenario
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -87,6 +86,7 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import atomic_path, check_output_path
+from .interrupts import stop_on_signal
 from .dataset_file import FORMAT, FORMAT_WORLDS, Instance, load_dataset, npz_arrays, save_npz  # noqa: F401  (the file's format)
 
 DEFAULT_TIME_LIMIT = 30.0  # seconds per instance (the planner)
@@ -174,30 +174,10 @@ def _solve(task: tuple) -> dict:
 
 
 def _worker_init() -> None:
-    # Workers leave Ctrl-C and SIGTERM to the parent, which terminates them (SIGTERM,
-    # default action) and saves what is done.
+    # Workers leave Ctrl-C to the parent, which terminates them (SIGTERM, default action)
+    # and saves what is done.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM raises KeyboardInterrupt in this (main) thread, so it ends like Ctrl-C."""
-    def handler(signum, frame):
-        from .interrupts import record
-
-        record(signum)  # the command exits 143, not 130
-        raise KeyboardInterrupt
-
-    try:
-        old = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread: leave signals alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
 
 
 # ------------------------------------------------------------------ checks before the work
@@ -230,8 +210,9 @@ def _probe(spec: Spec, seed: int) -> None:
     try:
         generate(spec.family, seed=seed, n_agents=spec.n_agents, n_obstacles=spec.n_obstacles)
     except InputError as err:
-        if str(err).split(":")[0] in ("n_agents", "n_obstacles", "seed"):
-            raise InputError(f"spec {spec}: {err}") from None
+        field = str(err).split(":")[0]
+        if field in ("n_agents", "n_obstacles", "seed"):  # named as the spec writes them
+            raise InputError(f"spec {spec}: {field.removeprefix('n_')}{str(err)[len(field):]}") from None
         return  # any other refusal (no solvable draw for this seed) is one failed instance, not bad input
 
 
@@ -245,9 +226,10 @@ def build_dataset(specs, count: int, out: str | Path, *, seed: int = 0,
 
     ``specs``: a family name, a ``FAMILY[:N[:M]]`` string, a ``Spec``, or a list of them;
     ``n_agents`` / ``n_obstacles`` fill in the counts a spec leaves open. ``count``:
-    instances per spec. ``workers``: processes (None: every core this process may use; 1: in
-    this process). ``time_limit`` [s] per instance for the planner; ``margin`` [m] as
-    ``plan_prioritized`` (None: the tracker's bound), kept by the smoothing too.
+    instances per spec. ``workers``: worker processes (None: every core this process may use;
+    the solving never runs in this process, see ``_build``). ``time_limit`` [s] per instance
+    for the planner; ``margin`` [m] as ``plan_prioritized`` (None: the tracker's bound), kept
+    by the smoothing too.
     ``progress`` shows a tqdm bar (solved count, ETA) on stderr. Bad arguments raise
     ``InputError`` before anything runs or is written.
     """
@@ -267,8 +249,7 @@ def build_dataset(specs, count: int, out: str | Path, *, seed: int = 0,
     for j, spec in enumerate(specs):
         _probe(spec, instance_seed(seed, j * count))
 
-    with _sigterm_as_interrupt():
-        return _build(specs, count, out, seed, workers, float(time_limit), margin, bool(smooth), progress)
+    return _build(specs, count, out, seed, workers, float(time_limit), margin, bool(smooth), progress)
 
 
 def _build(specs, count, out, seed, workers, time_limit, margin, smooth, progress) -> dict:
@@ -280,40 +261,41 @@ def _build(specs, count, out, seed, workers, time_limit, margin, smooth, progres
              for j, spec in enumerate(specs) for k in range(count)]
     workers = min(workers, len(tasks))
     results: dict[int, dict] = {}
-    interrupted = False
     t0 = time.perf_counter()
     bar = tqdm(total=len(tasks), unit="inst", disable=not progress, dynamic_ncols=True)
-    pool = None
-    try:
-        if workers == 1:
-            stream = map(_solve, tasks)
-        else:
-            pool = mp.get_context("fork").Pool(workers, initializer=_worker_init)
-            stream = pool.imap_unordered(_solve, tasks, chunksize=1)
-        for r in stream:
-            results[r["index"]] = r
-            bar.update(1)
-            bar.set_postfix(solved=sum(x["solved"] for x in results.values()), refresh=False)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        bar.close()
-        if pool is not None:
-            if interrupted:
-                pool.terminate()
-            else:
-                pool.close()
-            pool.join()
-    elapsed = time.perf_counter() - t0
-    kept = [results[k] for k in sorted(results) if results[k]["solved"]]
-    passes = DEFAULT_PASSES if smooth else 0
+
+    def take(r: dict) -> None:
+        results[r["index"]] = r
+        bar.update(1)
+        bar.set_postfix(solved=sum(x["solved"] for x in results.values()), refresh=False)
+
+    # The solving runs in worker processes even for one worker: this process only waits for
+    # them, so a Ctrl-C or SIGTERM always reaches it (a solver in this process could swallow
+    # it, as CasADi's IPOPT does), and a signal while the workers start or while the partial
+    # file is written is recorded, not lost and not cutting the write (interrupts.Stop).
     written = None
-    if kept:
-        if interrupted:
+    with stop_on_signal() as stop:
+        pool = mp.get_context("fork").Pool(workers, initializer=_worker_init)
+        finished = False
+        try:
+            stop.drain(pool.imap_unordered(_solve, tasks, chunksize=1), take)
+            finished = not stop.stopped
+        finally:
+            bar.close()
+            if finished:
+                pool.close()
+            else:
+                pool.terminate()
+            pool.join()
+        elapsed = time.perf_counter() - t0
+        interrupted = stop.stopped
+        kept = [results[k] for k in sorted(results) if results[k]["solved"]]
+        passes = DEFAULT_PASSES if smooth else 0
+        if kept and interrupted:
             written = _write_new(partial_path(out), specs, seed, kept, passes)
-        else:
-            write_npz(out, specs, seed, kept, passes)
-            written = out
+    if kept and not interrupted:  # a signal now stops the command before out is committed
+        write_npz(out, specs, seed, kept, passes)
+        written = out
     return _summary(specs, count, out, written, seed, results, kept, interrupted, workers,
                     time_limit, smooth, elapsed)
 

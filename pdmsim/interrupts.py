@@ -8,6 +8,12 @@ and the projection then tries its next start) would carry on; so while the comma
 ``armed`` (``repeat()``) the signal is delivered again every REPEAT_S until it reaches the
 command, and the record stays for the command to check once the solver returns (``received``).
 Commands that save progress on an interrupt are not armed: their saving must not be cut.
+
+A command that keeps its finished work and farms the work out to worker processes (``pdmsim
+dataset``) runs it inside ``stop_on_signal()``: there a signal raises only while the main
+process waits for its workers (``Stop.drain``), where no solver can swallow it, and is only
+recorded anywhere else (starting the workers, saving), so that it is neither lost nor cuts
+the saving.
 """
 from __future__ import annotations
 
@@ -15,7 +21,7 @@ import contextlib
 import os
 import signal
 import threading
-from typing import Iterator
+from typing import Callable, Iterable, Iterator
 
 REPEAT_S = 0.2  # how often a swallowed signal is delivered again
 
@@ -117,3 +123,70 @@ def install() -> Iterator[None]:
             _repeater.join()
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+class Stop:
+    """SIGINT and SIGTERM as ``stop_on_signal`` handles them: ``signum`` is the signal that
+    arrived (SIGTERM wins over SIGINT), None while none did."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._raising = False
+        self._pid = os.getpid()
+
+    @property
+    def stopped(self) -> bool:
+        return self.signum is not None
+
+    def _handle(self, signum, frame) -> None:
+        if os.getpid() != self._pid:  # a forked worker before its initializer ran
+            if signum == signal.SIGTERM:  # die as by default; a Ctrl-C is the parent's to handle
+                signal.signal(signum, signal.SIG_DFL)
+                os.kill(os.getpid(), signum)
+            return
+        record(signum)  # the command's exit status (130, 143)
+        if self.signum is None or signum == signal.SIGTERM:
+            self.signum = signum
+        if self._raising:  # once: a second signal only adds to the record
+            self._raising = False
+            raise KeyboardInterrupt
+
+    def drain(self, items: Iterable, each: Callable) -> None:
+        """Call ``each(item)`` for every item of ``items`` (results that worker processes send)
+        until they end or a signal arrives, then return; ``signum`` says which. Waiting for the
+        next item is the one place where a signal raises, so a signal that arrived before
+        (while the workers started) skips the loop instead of being lost."""
+        try:
+            try:
+                self._raising = True
+                if self.signum is None:
+                    for item in items:
+                        each(item)
+            finally:
+                self._raising = False
+        except KeyboardInterrupt:
+            if self.signum is None:  # raised by code, not by a signal
+                raise
+
+
+@contextlib.contextmanager
+def stop_on_signal() -> Iterator[Stop]:
+    """Inside the block SIGINT and SIGTERM are handled by a :class:`Stop` (not a signal the
+    process ignores, e.g. SIGINT of a job started with &; in a thread other than the main
+    one nothing changes). Once a signal has arrived, the handlers restored at the end only
+    record a further one: the command is ending, and its saving must not be cut."""
+    stop = Stop()
+    previous = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(s) is not signal.SIG_IGN:
+                previous[s] = signal.signal(s, stop._handle)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        yield stop
+    finally:
+        if stop.stopped:
+            disarm()
+        for s, h in previous.items():
+            signal.signal(s, signal.SIG_DFL if h is None else h)

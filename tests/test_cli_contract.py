@@ -198,8 +198,8 @@ SWALLOWING_SOLVER = """
 import planners.projection.api as api
 real = api.project
 def project(*args, **kwargs):
-    print('ready', flush=True)
-    try:
+    try:  # 'ready' inside the try: a signal sent on reading it is always swallowed
+        print('ready', flush=True)
         time.sleep(60)
     except KeyboardInterrupt:
         pass

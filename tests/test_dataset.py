@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -182,10 +181,10 @@ def _refused(capsys, argv, tmp_path, before) -> str:
 
 
 @pytest.mark.parametrize("args,says", [
-    (["obstacle-dense", "--agents", "0"], "n_agents"),
+    (["obstacle-dense", "--agents", "0"], "spec obstacle-dense:0: agents: must be"),
     (["obstacle-dense:99"], "between 1 and 16"),
     (["narrow-corridor:3"], "even"),
-    (["circle-swap", "--obstacles", "11"], "n_obstacles"),
+    (["circle-swap", "--obstacles", "11"], ": obstacles: must be"),
     (["no-such-family"], "spec"),
     (["obstacle-dense:4", "obstacle-dense", "--agents", "4"], "twice"),
     (["obstacle-dense", "--seed", "-1"], "--seed"),
@@ -267,56 +266,131 @@ def test_partial_files_never_replace_a_file(tmp_path, small):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.partial.1.npz", "d.partial.npz"]
 
 
-@pytest.mark.parametrize("sig,workers", [(signal.SIGINT, 1), (signal.SIGTERM, 2)])
-def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(tmp_path, sig, workers):
-    out, data = _existing(tmp_path)
+def _dataset_child(argv: list[str], preamble: str = "") -> subprocess.Popen:
+    """``pdmsim dataset argv`` in a child process, its bar on stderr (a pipe) as well."""
     # A shell that starts the suite in the background leaves SIGINT ignored in its children,
     # and Python keeps an ignored SIGINT: the child restores Ctrl-C's default handler.
-    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-            "from pdmsim.cli import main; "
-            f"sys.exit(main(['dataset', 'obstacle-dense', '--count', '400', '--seed', '3', "
-            f"'--workers', '{workers}', '-o', {str(out)!r}]))")
-    # PDMSIM_PROGRESS=1: the bar, which this test reads, also on a stderr that is a pipe
+    code = ("import signal, sys, time\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
+            + preamble + f"\nfrom pdmsim.cli import main\nsys.exit(main({['dataset', *argv]!r}))\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "PDMSIM_PROGRESS": "1"}
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env=env, cwd=ROOT)
-    buf = bytearray()
 
-    def read_stderr():  # tqdm redraws its line with \r, so read bytes, not lines
-        while chunk := proc.stderr.read1(256):
-            buf.extend(chunk)
 
-    reader = threading.Thread(target=read_stderr, daemon=True)
-    reader.start()
+class _Bar:
+    """Reads a child's stderr as it comes (tqdm redraws its line with \\r, so bytes, not
+    lines) and says when its bar has counted ``n`` instances: the trigger of a signal."""
+
+    def __init__(self, proc: subprocess.Popen, total: int):
+        self.buf, self.total, self.cond = bytearray(), total, threading.Condition()
+        self.proc, self.eof = proc, False
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self):
+        while chunk := self.proc.stderr.read1(256):
+            with self.cond:
+                self.buf.extend(chunk)
+                self.cond.notify_all()
+        with self.cond:  # the child ended: wake the waiter
+            self.eof = True
+            self.cond.notify_all()
+
+    def counted(self) -> int:
+        counts = re.findall(rb"(\d+)/%d" % self.total, bytes(self.buf))
+        return int(counts[-1]) if counts else 0
+
+    def wait_for(self, n: int) -> None:
+        """Until the bar shows ``n`` or the child ends (a guard of 10 min against a hang only:
+        the trigger is the count, whatever the machine's load)."""
+        with self.cond:
+            self.cond.wait_for(lambda: self.counted() >= n or self.eof, timeout=600)
+        assert self.counted() >= n, bytes(self.buf)[-500:]
+
+    def text(self) -> str:
+        self.thread.join(timeout=600)
+        assert not self.thread.is_alive()
+        return bytes(self.buf).decode()
+
+
+def _interrupted(proc: subprocess.Popen, bar: _Bar, sig: int) -> tuple[dict, str]:
+    """Send ``sig`` to the child; (its summary, its stderr) once it has ended with 128 + sig."""
     try:
-        deadline = time.monotonic() + 60
-        done = 0
-        while done < 3 and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.1)
-            counts = re.findall(rb"(\d+)/400", bytes(buf))
-            done = int(counts[-1]) if counts else 0
-        assert done >= 3, bytes(buf)[-500:]
         proc.send_signal(sig)
         stdout = proc.stdout.read()
-        assert proc.wait(timeout=30) == 128 + sig, bytes(buf)[-500:]  # 130 Ctrl-C, 143 SIGTERM
+        assert proc.wait(timeout=600) == 128 + sig, bytes(bar.buf)[-500:]  # 130 Ctrl-C, 143 SIGTERM
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    reader.join(timeout=5)
+    err = bar.text()
+    last = err.strip().splitlines()[-1]
+    assert "interrupted" in last and "d.partial.npz" in last and "not touched" in last, err[-500:]
+    assert "Traceback" not in err, err
+    return json.loads(stdout), err
+
+
+@pytest.mark.parametrize("sig,workers", [(signal.SIGINT, 1), (signal.SIGTERM, 2)])
+def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(tmp_path, sig, workers):
+    out, data = _existing(tmp_path)
+    proc = _dataset_child(["obstacle-dense", "--count", "400", "--seed", "3", "--workers",
+                           str(workers), "-o", str(out)])
+    bar = _Bar(proc, 400)
+    try:
+        bar.wait_for(3)
+    except BaseException:
+        proc.kill()
+        raise
+    summary, _ = _interrupted(proc, bar, sig)
     assert out.read_bytes() == data
-    summary = json.loads(stdout)
     assert summary["interrupted"] is True and summary["partial"] is True
     assert 3 <= summary["attempted"] < 400
     partial = tmp_path / "d.partial.npz"
     assert summary["file"] == str(partial)
-    last = bytes(buf).decode().strip().splitlines()[-1]
-    assert "interrupted" in last and "d.partial.npz" in last and "not touched" in last
-    assert "Traceback" not in bytes(buf).decode()
     data_back = load_dataset(partial)
     assert len(data_back) == summary["solved"] >= 1
     for d in data_back:
         scn = generate("obstacle-dense", seed=instance_seed(3, d.index))
         assert check(scn, d.trajectories).feasible
     # No temporary files are left beside them.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz", "d.partial.npz"]
+
+
+# A planner that swallows the interrupt, as CasADi's IPOPT interface does (it catches the
+# exception the signal raised and returns): on its third call it says 'ready' and waits.
+SWALLOWING_PLANNER = """
+import planners.classical.prioritized as pp
+real = pp.plan_prioritized
+calls = []
+def plan_prioritized(*args, **kwargs):
+    calls.append(1)
+    if len(calls) == 3:
+        try:  # 'ready' inside the try: a signal sent on reading it is always swallowed
+            print('ready', flush=True)
+            time.sleep(120)
+        except KeyboardInterrupt:
+            pass
+    return real(*args, **kwargs)
+pp.plan_prioritized = plan_prioritized
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_a_solve_that_swallows_it_still_stops_the_build(tmp_path, sig):
+    # With one worker the solving once ran in the command's own process, where such a solver
+    # ate the Ctrl-C: the build went on and replaced the user's file.
+    out, data = _existing(tmp_path)
+    proc = _dataset_child(["obstacle-dense:2:4", "--count", "5", "--seed", "1", "--workers", "1",
+                           "-o", str(out)], SWALLOWING_PLANNER)
+    bar = _Bar(proc, 5)
+    try:
+        assert proc.stdout.readline().strip() == b"ready"  # the third instance is being solved
+        bar.wait_for(2)  # and the command has taken the first two
+    except BaseException:
+        proc.kill()
+        raise
+    summary, _ = _interrupted(proc, bar, sig)
+    assert out.read_bytes() == data
+    assert summary["interrupted"] is True and summary["attempted"] == 2
+    assert [d.index for d in load_dataset(tmp_path / "d.partial.npz")] == [0, 1]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz", "d.partial.npz"]
