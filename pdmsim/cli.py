@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import textwrap
 
 from . import interrupts
 from .commands import COMMANDS
@@ -38,9 +39,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     ap = Parser(prog="pdmsim", parents=[common],
                 description="Plan collision-free trajectories for teams of disc robots and prove "
                             "them in MuJoCo.",
-                epilog="Exit status: 0 success; 1 the plan is infeasible, made contact or missed a "
-                       "goal; 2 bad input or usage; 3 an internal error; 130 / 143 stopped by "
-                       "Ctrl-C / SIGTERM. `pdmsim COMMAND --help` describes each command.")
+                epilog=textwrap.fill(
+                    "Exit status: 0 success; 1 the plan is infeasible, made contact or missed a "
+                    "goal; 2 bad input or usage; 3 an internal error; 130 / 143 stopped by "
+                    "Ctrl-C / SIGTERM. `pdmsim COMMAND --help` describes each command and "
+                    "ends with examples.", 79))
     ap.add_argument("--version", action="version", version=f"pdmsim {_version()}")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=Parser, metavar="COMMAND")
     for name, mod in COMMANDS.items():

@@ -74,6 +74,13 @@ _OBSTACLE_LIMITS = {"obstacle-dense": (20, 0, 60), "agent-dense": (None, 0, 100)
 _DRAWS_COUNTS = ("wide",)  # families whose builder draws the counts left unset (None)
 
 
+def count_limits(family: str) -> tuple[tuple, tuple | None]:
+    """(agents, obstacles) of ``family``, each (default, min, max); a default None is the
+    family's own choice (agent-dense: 4 cylinders up to 32 agents, else none; wide: drawn);
+    obstacles None: the family takes no count (narrow-corridor builds its own walls)."""
+    return _AGENT_LIMITS[family], _OBSTACLE_LIMITS.get(family)
+
+
 def generate(family: str, seed: int = 0, n_agents: int | None = None,
              n_obstacles: int | None = None, name: str | None = None) -> Scenario:
     """One seeded instance of ``family``; ``name`` defaults to f"{prefix}-{seed:04d}".

@@ -28,12 +28,12 @@ def add_arguments(p) -> None:
     p.add_argument("suites", nargs="+", metavar="SUITE",
                    help=f"a suite file or a name in assets/suites/ ({shipped}), a folder of scenario "
                         "files (one suite named after the folder), or scenario files (together one suite named 'scenarios')")
-    p.add_argument("--methods", default=default,
+    p.add_argument("--methods", default=default, metavar="M,M,...",
                    help=f"comma-separated, from: {', '.join(ALL_METHODS)} (default: {default})")
     p.add_argument("--instances", type=common.int_in(1, 100_000, "instances"), default=None,
                    metavar="K", help="the first K instances of each suite (default: all)")
-    p.add_argument("--workers", type=common.int_in(1, 1024, "workers"), default=None,
-                   help="processes (default: every core)")
+    p.add_argument("--workers", type=common.int_in(1, 1024, "workers"), default=None, metavar="W",
+                   help="processes, 1 to 1024 (default: every core)")
     p.add_argument("--seed", type=common.seed, default=0,
                    help="base planner seed; instance k is planned with a hash of (seed, k) "
                         "(default: 0)")
@@ -42,7 +42,11 @@ def add_arguments(p) -> None:
                    help="worker processes (default) or a local Ray instance (pip install 'pdmsim[ray]')")
     common.progress_option(p)
     p.add_argument("-o", "--out", required=True, metavar="DIR",
-                   help="output folder: rows.jsonl, rows.csv, summary.*; rerun to resume")
+                   help="output folder: rows.jsonl, rows.csv, summary.*; its parent must exist; "
+                        "rerun to resume")
+    common.examples(p, "pdmsim bench OD1 --methods pp,straight --instances 2 -o bench_out",
+                    "pdmsim generate circle-swap --seed 1 -o cs.json",
+                    "pdmsim bench cs.json --methods pp,project,straight -o my_bench")
 
 
 def run(a) -> int:

@@ -15,6 +15,11 @@ def add_arguments(p) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
     p.add_argument("plan", metavar="PLAN", help="plan file (.json)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
+    common.examples(p, "pdmsim generate obstacle-dense --seed 3 -o scenario.json",
+                    "pdmsim plan scenario.json --method pp -o plan.json",
+                    "pdmsim check scenario.json plan.json          # exit 0: feasible",
+                    "pdmsim plan scenario.json --method straight -o straight.json",
+                    "pdmsim check scenario.json straight.json --json   # exit 1: infeasible")
 
 
 def run(a) -> int:

@@ -22,10 +22,19 @@ MIN_VIDEO_SIZE = 16
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors on one line (exit 2) instead of a usage block."""
+    """argparse that reports usage errors on one line (exit 2) instead of a usage block, and
+    prints its epilog (the examples) as written, one command a line."""
+
+    def format_help(self) -> str:
+        epilog, self.epilog = self.epilog, None
+        try:
+            text = super().format_help()
+        finally:
+            self.epilog = epilog
+        return text + (f"\n{epilog.rstrip()}\n" if epilog else "")
 
     def error(self, message):
-        raise InputError(f"{self.prog}: {message}")
+        raise InputError(f"{self.prog}: error: {message}")
 
 
 # --------------------------------------------------------------- option types
@@ -75,6 +84,25 @@ def size(text: str) -> tuple[int, int]:
 seed = int_in(0, MAX_SEED, "seed")
 count = int_in(0, 100_000, "count")
 time_limit = float_in(0.0, MAX_TIME_LIMIT_S, "time limit", open_lo=True)
+
+
+def renamed(err: InputError, names: dict[str, str]) -> InputError:
+    """The library's message with its argument's name (``n_agents:``) replaced by the option
+    that set it (``--agents:``), so that the user reads the flag they typed."""
+    msg = str(err)
+    for name, flag in names.items():
+        if msg.startswith(f"{name}:"):
+            return InputError(flag + msg[len(name):])
+    return err
+
+
+GENERATOR_OPTIONS = {"n_agents": "--agents", "n_obstacles": "--obstacles", "seed": "--seed"}
+
+
+def examples(p, *lines: str) -> None:
+    """Set the subcommand's epilog: commands that run as written, one a line, each after
+    those before it (the first makes the files the others read)."""
+    p.epilog = "examples:\n" + "\n".join(f"  {line}" for line in lines)
 
 
 def out_option(p, what: str) -> None:

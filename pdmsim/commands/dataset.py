@@ -25,20 +25,20 @@ def add_arguments(p) -> None:
         "at least one solved instance: on Ctrl-C or SIGTERM what was solved goes to OUT's name "
         "with .partial.npz (never replacing a file) and the exit status is 130 (143 on SIGTERM); "
         "a build that solved nothing writes nothing and exits 1.")
-    p.epilog = ("example: pdmsim dataset obstacle-dense:4 narrow-corridor:2 agent-dense:32 "
-                "circle-swap:16 --count 200 -o d.npz")
     p.add_argument("specs", nargs="+", metavar="SPEC",
                    help="FAMILY[:AGENTS[:OBSTACLES]], e.g. obstacle-dense:8:30 or agent-dense:64 "
                         "(counts left out: --agents/--obstacles, else the family's default)")
-    p.add_argument("--count", type=int, required=True,
+    p.add_argument("--count", type=int, required=True, metavar="K",
                    help=f"instances per SPEC (1 to {MAX_COUNT})")
     p.add_argument("--seed", type=int, default=0,
                    help="base seed, 0 to 2**63-1; instance k uses a hash of (seed, k) (default: 0)")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=int, default=None, metavar="W",
                    help=f"processes (1 to {MAX_WORKERS}; default: every core)")
-    p.add_argument("--agents", type=int, default=None, help="agents, for SPECs that give none")
-    p.add_argument("--obstacles", type=int, default=None, help="obstacles, for SPECs that give none")
-    p.add_argument("--time-limit", type=float, default=None,
+    p.add_argument("--agents", type=int, default=None, metavar="N",
+                   help="agents, for SPECs that give none")
+    p.add_argument("--obstacles", type=int, default=None, metavar="M",
+                   help="obstacles, for SPECs that give none")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help=f"planner seconds per instance (above 0, at most {MAX_TIME_LIMIT:g}; "
                         f"default {DEFAULT_TIME_LIMIT:g})")
     p.add_argument("--no-smooth", action="store_true",
@@ -47,7 +47,12 @@ def add_arguments(p) -> None:
                    help="also write the summary to FILE (an existing FILE only with --force)")
     p.add_argument("--force", action="store_true", help="let --summary replace an existing FILE")
     common.progress_option(p)
-    p.add_argument("-o", "--out", required=True, help="the dataset, a .npz file (written atomically)")
+    p.add_argument("-o", "--out", required=True, metavar="FILE",
+                   help="the dataset, a .npz file (required; its folder must exist; written when "
+                        "the build has finished)")
+    common.examples(p, "pdmsim dataset obstacle-dense:4 --count 20 --seed 1 -o od4.npz",
+                    "pdmsim dataset obstacle-dense:4 narrow-corridor:2 agent-dense:32 circle-swap:16 "
+                    "--count 200 -o d.npz")
 
 
 def run(a) -> int:
@@ -67,12 +72,8 @@ def run(a) -> int:
                                 n_agents=a.agents, n_obstacles=a.obstacles,
                                 smooth=not a.no_smooth, progress=active(not a.no_progress), **kw)
     except InputError as err:  # the library names its arguments; the command names its options
-        msg = str(err)
-        for name, flag in (("count:", "--count:"), ("seed:", "--seed:"), ("workers:", "--workers:"),
-                           ("time_limit:", "--time-limit:"), ("output:", "-o:")):
-            if msg.startswith(name):
-                msg = flag + msg[len(name):]
-        raise InputError(msg) from None
+        raise common.renamed(err, {"count": "--count", "seed": "--seed", "workers": "--workers",
+                                   "time_limit": "--time-limit", "output": "-o"}) from None
     print(json.dumps(summary, allow_nan=False))
     if a.summary is not None:
         write_json_atomic(a.summary, summary)

@@ -28,13 +28,16 @@ def add_arguments(p) -> None:
     p.add_argument("--family", default=None, metavar="FAMILY",
                    help=f"family to generate: {', '.join(FAMILIES)} (default: {DEMO_FAMILY})")
     p.add_argument("--method", default=None, choices=ALL_METHODS, metavar="METHOD",
-                   help=f"planner (default: the first of {', '.join(demo_methods())} that is "
-                        "available and finds a feasible plan)")
+                   help=f"planner, one of {', '.join(ALL_METHODS)} (pdmsim plan --help describes "
+                        f"them; default: the first of {', '.join(demo_methods())} that is available "
+                        "and finds a feasible plan)")
     p.add_argument("--seed", type=common.seed, default=0,
                    help="seed for the generator and the planner (default: 0)")
     p.add_argument("--size", type=common.size, default=(480, 360), metavar="WxH",
                    help="video size in pixels (default: 480x360)")
     common.progress_option(p)
+    common.examples(p, "pdmsim demo --out demo_out",
+                    "pdmsim demo --family circle-swap --method pp --seed 2 --out cs_demo")
 
 
 def run(a) -> int:
@@ -42,5 +45,8 @@ def run(a) -> int:
 
     if a.scenario is not None and a.family is not None:
         raise InputError("--family: not with --scenario (the scenario file is used as it is)")
-    return run_demo(out_dir=Path(a.out), scenario_path=a.scenario, method=a.method, seed=a.seed,
-                    family=a.family or DEMO_FAMILY, size=a.size, progress=not a.no_progress)
+    try:
+        return run_demo(out_dir=Path(a.out), scenario_path=a.scenario, method=a.method, seed=a.seed,
+                        family=a.family or DEMO_FAMILY, size=a.size, progress=not a.no_progress)
+    except InputError as err:  # the generator names its arguments; the command names its options
+        raise common.renamed(err, {"family": "--family", "seed": "--seed"}) from None

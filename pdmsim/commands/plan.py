@@ -42,22 +42,24 @@ def add_sampler_arguments(p) -> None:
                                 help=help + " (default: %(sampler_default)s)", **kw)
         action.sampler_default = _SamplerDefault(field)
 
-    g.add_argument("--checkpoint", default=None,
+    g.add_argument("--checkpoint", default=None, metavar="CKPT",
                    help="model checkpoint (default: the shipped assets/checkpoints/pdm-default.pt)")
     from planners.projection.api import METHODS
 
     add("--projection", "projection", "pdm: projection method inside the loop", choices=METHODS)
     add("--samples", "samples", "K joint samples in one batch; the shortest feasible is kept",
         type=common.int_in(1, MAX_SAMPLES, "samples"), metavar="K")
-    add("--levels", "levels", "number of noise levels", type=common.int_in(1, MAX_LEVELS, "levels"))
+    add("--levels", "levels", "number of noise levels", type=common.int_in(1, MAX_LEVELS, "levels"),
+        metavar="L")
     add("--steps-per-level", "steps_per_level", "Langevin steps M per noise level",
         type=common.int_in(1, MAX_LEVELS, "steps per level"), metavar="M")
     add("--step-size", "step_size", "Langevin step alpha_i / sigma_i^2, in (0, 1)",
-        type=common.float_in(0.0, 1.0, "step size", open_lo=True))
+        type=common.float_in(0.0, 1.0, "step size", open_lo=True), metavar="A")
     add("--projected-levels", "projected_levels",
-        "pdm: project the steps of the last this many levels, or 'all' (Algorithm 1)")
+        "pdm: project the steps of the last this many levels, or 'all' (Algorithm 1)",
+        metavar="P|all")
     add("--sigma-max", "sigma_max", f"largest noise level, unit coordinates, at most {MAX_SIGMA:g}",
-        type=common.float_in(0.0, MAX_SIGMA, "sigma max", open_lo=True))
+        type=common.float_in(0.0, MAX_SIGMA, "sigma max", open_lo=True), metavar="SIGMA")
     add("--device", "device", "where the network runs: auto (a CUDA GPU when torch sees one, else the CPU), "
         "cpu or cuda", choices=("auto", "cpu", "cuda"))
 
@@ -108,6 +110,11 @@ def add_arguments(p) -> None:
     common.out_option(p, "plan file to write (.json)")
     common.progress_option(p)
     add_sampler_arguments(p)
+    common.examples(p, "pdmsim generate obstacle-dense --seed 3 -o scenario.json",
+                    "pdmsim plan scenario.json --method pp -o plan.json",
+                    "pdmsim plan scenario.json --method pdm --seed 1 -o pdm.json",
+                    "pdmsim plan scenario.json --method straight -o straight.json   "
+                    "# exit 1: written, infeasible")
 
 
 def run(a) -> int:

@@ -18,6 +18,10 @@ def add_arguments(p) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
     p.add_argument("plan", metavar="PLAN", help="plan file (.json)")
     common.out_option(p, "image to write: .png, .svg or .pdf")
+    common.examples(p, "pdmsim generate obstacle-dense --seed 3 -o scenario.json",
+                    "pdmsim plan scenario.json --method pp -o plan.json",
+                    "pdmsim plot scenario.json plan.json -o plan.png",
+                    "pdmsim plot scenario.json plan.json -o plan.svg")
 
 
 def run(a) -> int:

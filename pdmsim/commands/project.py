@@ -44,6 +44,10 @@ def add_arguments(p) -> None:
                    help="recorded in the certificate (the methods are deterministic; default: 0)")
     common.out_option(p, "plan file to write (.json)")
     common.progress_option(p)
+    common.examples(p, "pdmsim generate obstacle-dense --seed 3 -o scenario.json",
+                    "pdmsim plan scenario.json --method straight -o straight.json",
+                    "pdmsim project scenario.json straight.json -o repaired.json",
+                    "pdmsim project scenario.json straight.json --margin 0.005 -o wide_margin.json")
 
 
 def check_room(scn, margin: float | None, scenario_path: str) -> None:

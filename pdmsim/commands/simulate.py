@@ -25,6 +25,10 @@ def add_arguments(p) -> None:
                    help="video camera (default: top)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of lines")
     common.progress_option(p)
+    common.examples(p, "pdmsim generate obstacle-dense --seed 3 -o scenario.json",
+                    "pdmsim plan scenario.json --method pp -o plan.json",
+                    "pdmsim simulate scenario.json plan.json",
+                    "pdmsim simulate scenario.json plan.json --video run.mp4 --size 640x480 --camera tilted")
 
 
 def run(a) -> int:
@@ -62,5 +66,5 @@ def run(a) -> int:
         for line in ex.causes:
             print(f"FAILED {line}")
         if a.video:
-            print(f"video: {a.video}")
+            print(f"wrote {a.video}: {a.size[0]}x{a.size[1]} video, {a.camera} camera")
     return 0 if ex.ok else 1

@@ -32,16 +32,18 @@ def channels(text: str) -> tuple[int, int, int]:
 def add_arguments(p) -> None:
     steps = common.int_in(1, MAX_STEPS, "steps")
     p.description = (
-        "Train the score network on pdmsim.dataset/1 files and write the checkpoint to -o when "
+        "Train the score network on the files of pdmsim dataset and write the checkpoint to -o when "
         "the run reaches --steps or --minutes. The periodic checkpoints (--save-every) and the "
         "one an interrupted run (Ctrl-C, SIGTERM: exit 130 / 143) saves go to -o only when no "
         "file was there when the run started, else beside it as NAME.partial.pt; --resume "
         "continues from either, and the command says where it is.")
-    p.add_argument("data", nargs="+", help="pdmsim.dataset/1 files (pdmsim dataset)")
-    p.add_argument("-o", "--out", required=True, help="checkpoint to write (its folder must exist)")
-    p.add_argument("--steps", type=steps, default=5000, help="optimizer steps (default: 5000)")
+    p.add_argument("data", nargs="+", metavar="DATA", help="dataset files (.npz, from pdmsim dataset)")
+    p.add_argument("-o", "--out", required=True, metavar="CKPT",
+                   help="checkpoint to write (required; its folder must exist)")
+    p.add_argument("--steps", type=steps, default=5000, metavar="N",
+                   help="optimizer steps (default: 5000)")
     p.add_argument("--minutes", type=common.float_in(0.0, 1e6, "minutes", open_lo=True), default=None,
-                   help="also stop after this wall time (default: no limit)")
+                   metavar="MIN", help="also stop after this many minutes of wall time (default: no limit)")
     p.add_argument("--agents-per-batch", type=common.int_in(1, MAX_AGENTS_PER_BATCH, "agents per batch"),
                    default=128, help="agent trajectories per batch (batch size = this // N; default: 128)")
     p.add_argument("--lr", type=common.float_in(0.0, 1.0, "lr"), default=1e-3,
@@ -65,13 +67,13 @@ def add_arguments(p) -> None:
                    help="seed of the split, the batches, the noise and the weights (default: 0)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
                    help="where to train (default: auto, a CUDA GPU when torch sees one, else the CPU)")
-    p.add_argument("--threads", type=common.int_in(1, 1024, "threads"), default=1,
+    p.add_argument("--threads", type=common.int_in(1, 1024, "threads"), default=1, metavar="T",
                    help="torch CPU threads (default: 1, the fastest setting measured on small "
                         "CPU machines; docs/diffusion-model.md)")
-    p.add_argument("--resume", default=None,
+    p.add_argument("--resume", default=None, metavar="CKPT",
                    help="continue from this checkpoint's training state (with its seed, split, batch, "
                         "lr, warm-up, EMA and device; DATA must be the same files)")
-    p.add_argument("--init", default=None,
+    p.add_argument("--init", default=None, metavar="CKPT",
                    help="start a new run from this checkpoint's weights and model config (fine-tuning: "
                         "a fresh optimizer, warm-up and split; --horizon and --channels are the checkpoint's)")
     p.add_argument("--init-optimizer", action="store_true",
@@ -83,6 +85,11 @@ def add_arguments(p) -> None:
                         "and --steps at or below its step, this only re-writes the checkpoint without "
                         "its training state")
     common.progress_option(p)
+    common.examples(p, "pdmsim dataset obstacle-dense:4 --count 20 --seed 1 -o od4.npz",
+                    "pdmsim train od4.npz -o my.pt --steps 200",
+                    "pdmsim train od4.npz -o my2.pt --steps 400 --resume my.pt",
+                    "pdmsim generate obstacle-dense --seed 3 -o scenario.json",
+                    "pdmsim plan scenario.json --method pdm --checkpoint my2.pt -o plan.json")
 
 
 def progress_path(out: Path) -> Path:
