@@ -299,9 +299,10 @@ def test_an_interrupted_train_leaves_an_existing_output_alone(tmp_path, capsys, 
     # resumed from there, a finished run replaces -o and removes its own resume points
     # (model.partial.1.pt, as model.partial.pt was taken); the one it resumed from stays
     monkeypatch.setattr(train, "train_step", real)
-    assert run(capsys, "train", data, "-o", out, "--resume", partial, "--steps", "5",
-               "--save-every", "2", "--no-progress")[0] == 0
-    assert read_checkpoint(out)["meta"]["steps"] == 5
+    code, _, err = run(capsys, "train", data, "-o", out, "--resume", partial, "--steps", "5",
+                       "--save-every", "2", "--no-progress")
+    assert code == 0 and read_checkpoint(out)["meta"]["steps"] == 5
+    assert err.strip().splitlines()[-1].startswith(f"pdmsim train: wrote {out} ")  # says where
     only(tmp_path, "cs.npz", "model.pt", "model.partial.pt")
 
 
@@ -316,3 +317,68 @@ def test_progress_is_drawn_only_on_a_terminal_or_when_asked(tmp_path, capsys, wr
     assert "project (" in err and "elapsed" in err and "elapsed" not in out
     _, _, err = run(capsys, *argv, "--no-progress")
     assert "elapsed" not in err
+
+
+# The straight line behind a solver that swallows the interrupt (as CasADi's IPOPT does), on
+# its first call: 'ready' inside the try, so a signal sent on reading it is always swallowed.
+SWALLOWING_STRAIGHT = """
+import dataclasses
+import planners.registry as registry
+entry = registry.entry('straight')
+calls = []
+def swallowing(scn, seed, **options):
+    calls.append(1)
+    if len(calls) == 1:
+        try:
+            print('ready', flush=True)
+            time.sleep(60)
+        except KeyboardInterrupt:
+            pass
+    return entry.run(scn, seed, **options)
+registry._TABLE['straight'] = dataclasses.replace(entry, run=swallowing)
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_bench_stops_at_a_signal_its_solver_swallowed_and_keeps_no_row_it_cut(sig, tmp_path):
+    # With one worker the plans run in the command's own process: the row of the cut solve
+    # was kept (a rerun would not redo it) and the run went on to the end.
+    from pdmsim.bench.runner import read_rows
+    from test_bench import tiny_suite
+
+    suite = tiny_suite(tmp_path)
+    code, err = _slow_command(SWALLOWING_STRAIGHT, ["bench", suite, "--methods", "straight",
+                                                    "--workers", "1", "--no-progress", "-o", "out"],
+                              tmp_path, sig)
+    assert code == 128 + sig and "Traceback" not in err, err
+    assert read_rows(tmp_path / "out" / "rows.jsonl") == []
+
+
+# A caller of the ProxQP guard, its guard and standby ready, waiting for Ctrl-C.
+GUARDED_CALLER = """
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
+from planners.projection.qp import _Worker
+_Worker.ensure()
+try:
+    print('ready', flush=True)
+    time.sleep(60)
+except KeyboardInterrupt:
+    print('stopped', flush=True)
+"""
+
+
+def test_a_ctrl_c_at_the_terminal_leaves_the_proxqp_guard_quiet():
+    # The terminal sends Ctrl-C to the whole foreground process group: the guard process
+    # (and its standby) died of it with a KeyboardInterrupt traceback beside the command's line.
+    p = subprocess.Popen([sys.executable, "-c", GUARDED_CALLER], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=ROOT)
+    try:
+        assert p.stdout.readline().strip() == "ready"
+        os.killpg(p.pid, signal.SIGINT)  # the caller's group, as a terminal does
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert out.strip() == "stopped" and "Traceback" not in err, err

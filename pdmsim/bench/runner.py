@@ -37,6 +37,7 @@ from typing import Iterator
 
 import numpy as np
 
+from pdmsim import interrupts
 from pdmsim.errors import InputError
 from pdmsim.fileio import check_output_path, write_json_atomic, write_text_atomic
 from pdmsim.scenario import Scenario
@@ -357,9 +358,14 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     new_rows, interrupted = [], False
     t0 = time.perf_counter()
     bar = progress_bar(len(tasks), "bench", "plan", enabled=progress)
+    signalled = interrupts.received()  # a signal recorded before this run is not this run's
     try:
         with open(rows_path, "a") as fh, _executor(tasks, workers, executor) as stream:
             for row in stream:
+                if interrupts.received() != signalled:
+                    # a solver in this process (one worker) swallowed the signal, as CasADi's
+                    # IPOPT does: this row was cut by it, so it is not kept, and the run stops
+                    raise KeyboardInterrupt
                 bar.update(1)
                 bar.set_postfix_str(f"{row['suite']} {row['method']}", refresh=False)
                 if row["status"] == "unavailable":

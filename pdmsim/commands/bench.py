@@ -15,6 +15,7 @@ def add_arguments(p) -> None:
 
     from pdmsim.bench.runner import EXECUTORS
     from pdmsim.bench.suites import SUITES_DIR
+    from pdmsim.dataset import MAX_WORKERS
 
     shipped = " ".join(sorted(q.stem for q in SUITES_DIR.glob("*.json")))
 
@@ -32,8 +33,8 @@ def add_arguments(p) -> None:
                    help=f"comma-separated, from: {', '.join(ALL_METHODS)} (default: {default})")
     p.add_argument("--instances", type=common.int_in(1, 100_000, "instances"), default=None,
                    metavar="K", help="the first K instances of each suite (default: all)")
-    p.add_argument("--workers", type=common.int_in(1, 1024, "workers"), default=None, metavar="W",
-                   help="processes, 1 to 1024 (default: every core)")
+    p.add_argument("--workers", type=common.int_in(1, MAX_WORKERS, "workers"), default=None, metavar="W",
+                   help=f"processes, 1 to {MAX_WORKERS} (default: every core)")
     p.add_argument("--seed", type=common.seed, default=0,
                    help="base planner seed; instance k is planned with a hash of (seed, k) "
                         "(default: 0)")

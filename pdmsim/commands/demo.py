@@ -20,7 +20,7 @@ def add_arguments(p) -> None:
     p.description = ("Generate (or load) a scenario, plan it, check the plan, simulate it and "
                      "render it into a folder. The folder is built beside and renamed at the end: "
                      "an error leaves nothing.")
-    p.add_argument("--out", default="demo_out", metavar="DIR",
+    p.add_argument("-o", "--out", default="demo_out", metavar="DIR",
                    help="folder for the outputs; its parent must exist; a previous demo folder "
                         "there is replaced (default: demo_out)")
     p.add_argument("--scenario", default=None, metavar="FILE",
@@ -37,7 +37,7 @@ def add_arguments(p) -> None:
                    help="video size in pixels (default: 480x360)")
     common.progress_option(p)
     common.examples(p, "pdmsim demo --out demo_out",
-                    "pdmsim demo --family circle-swap --method pp --seed 2 --out cs_demo")
+                    "pdmsim demo --family circle-swap --method pp --seed 2 -o cs_demo")
 
 
 def run(a) -> int:

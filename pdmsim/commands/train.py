@@ -122,7 +122,11 @@ def run(a) -> int:
     from planners.diffusion.train import run_train
 
     code = run_train(a)
-    if code != 0:
+    if code == 0:
+        print(f"pdmsim train: wrote {a.out} (the summary above on stdout; plan with --checkpoint "
+              f"{a.out}" + ("" if a.weights_only else f", go on with --resume {a.out}") + ")",
+              file=sys.stderr)
+    else:
         where = a.progress_out
         print(f"pdmsim train: interrupted: the checkpoint so far is in {where}"
               + ("" if where == a.out else f"; {a.out} not touched")

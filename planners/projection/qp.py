@@ -193,7 +193,10 @@ class _Worker:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]),
                    OMP_NUM_THREADS="1")
         cmd = [sys.executable, "-c", "from planners.projection.qp import worker_main; worker_main()"]
-        return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root)
+        # its own session: a Ctrl-C at the terminal (sent to the whole foreground process
+        # group) is the caller's to handle; the worker would die of it with a traceback
+        return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, cwd=root,
+                                start_new_session=True)
 
     @staticmethod
     def _wait(proc, deadline: float) -> bool:
