@@ -29,10 +29,12 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, replace
 
+import numpy as np
 import torch
 import torch.nn.functional as Fn
 from torch import nn
 
+from .agent_neighbours import candidates
 from .conditioning import TOKEN_DIM, Conditioning
 from .token_geometry import obstacle_offsets
 
@@ -40,6 +42,7 @@ K_OBS = 4
 K_AGT = 2
 N_INPUT = 11 + 3 * K_OBS + 3 * K_AGT
 _FAR = 1.0  # clearance reported for missing neighbours, and the clamp [unit]
+NEIGHBOUR_AGENTS = 128  # from this many agents on (CPU), the nearest-agent features come from a KD-tree
 
 
 @dataclass(frozen=True)
@@ -153,7 +156,6 @@ def _nearest(diff: torch.Tensor, clear: torch.Tensor, k: int) -> torch.Tensor:
 
 def geometry_features(x: torch.Tensor, cond: Conditioning) -> torch.Tensor:
     """(B, N, H, 3 K_OBS + 3 K_AGT) nearest-obstacle and nearest-agent features of positions x."""
-    b, n, h, _ = x.shape
     inf = torch.tensor(float("inf"), dtype=x.dtype, device=x.device)
     r = cond.radii[:, :, None]  # (B, N, 1)
     # obstacles: (B, N, H, M)
@@ -161,15 +163,39 @@ def geometry_features(x: torch.Tensor, cond: Conditioning) -> torch.Tensor:
     clear_o = gap_o - r[..., None]
     clear_o = torch.where(cond.obstacle_mask[:, None, None, :], clear_o, inf)
     f_obs = _nearest(dir_o, clear_o, K_OBS)
-    # other agents at the same time step: (B, H, N, N)
-    xt = x.transpose(1, 2)
-    d_a = xt[:, :, :, None, :] - xt[:, :, None, :, :]
-    dist_a = d_a.norm(dim=-1).clamp_min(1e-6)
-    clear_a = dist_a - cond.radii[:, None, :, None] - cond.radii[:, None, None, :]
-    valid = cond.agent_mask[:, None, None, :] & ~torch.eye(n, dtype=torch.bool, device=x.device)
-    clear_a = torch.where(valid, clear_a, inf)
-    f_agt = _nearest(d_a / dist_a[..., None], clear_a, K_AGT).transpose(1, 2)
+    f_agt = _agent_features(x, cond)
     return torch.cat([f_obs, f_agt], dim=-1)
+
+
+def _agent_features(x: torch.Tensor, cond: Conditioning) -> torch.Tensor:
+    """(B, N, H, 3 K_AGT): the K_AGT other agents of smallest clearance at each waypoint.
+
+    All pairs at every waypoint (B, H, N, N); on the CPU from NEIGHBOUR_AGENTS agents on, the
+    same features from each agent's nearest candidates (``agent_neighbours.candidates``, which
+    proves they hold the K_AGT of smallest clearance, else all pairs)."""
+    b, n, h, _ = x.shape
+    inf = torch.tensor(float("inf"), dtype=x.dtype, device=x.device)
+    xt = x.transpose(1, 2)  # (B, H, N, 2)
+    cand = None
+    if n >= NEIGHBOUR_AGENTS and x.device.type == "cpu":
+        cand = candidates(xt.detach().double().numpy(), cond.radii.detach().double().numpy(),
+                          cond.agent_mask.numpy(), K_AGT)
+    if cand is not None:
+        kq = cand.shape[-1]
+        idx = torch.from_numpy(np.maximum(cand, 0))  # (B, H, N, kq); -1 entries masked below
+        xj = torch.gather(xt, 2, idx.reshape(b, h, n * kq, 1).expand(b, h, n * kq, 2)).reshape(b, h, n, kq, 2)
+        d_a = xt[:, :, :, None, :] - xj
+        dist_a = d_a.norm(dim=-1).clamp_min(1e-6)
+        r_j = torch.gather(cond.radii, 1, idx.reshape(b, -1)).reshape(b, h, n, kq)
+        clear_a = dist_a - cond.radii[:, None, :, None] - r_j
+        clear_a = torch.where(torch.from_numpy(cand >= 0), clear_a, inf)
+    else:  # other agents at the same time step: (B, H, N, N)
+        d_a = xt[:, :, :, None, :] - xt[:, :, None, :, :]
+        dist_a = d_a.norm(dim=-1).clamp_min(1e-6)
+        clear_a = dist_a - cond.radii[:, None, :, None] - cond.radii[:, None, None, :]
+        valid = cond.agent_mask[:, None, None, :] & ~torch.eye(n, dtype=torch.bool, device=x.device)
+        clear_a = torch.where(valid, clear_a, inf)
+    return _nearest(d_a / dist_a[..., None], clear_a, K_AGT).transpose(1, 2)
 
 
 class ScoreNet(nn.Module):

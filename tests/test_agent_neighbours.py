@@ -1,0 +1,67 @@
+"""The network's nearest-agent features from a KD-tree equal those from all pairs (score_net)."""
+import numpy as np
+import pytest
+import torch
+
+import planners.diffusion.score_net as SN
+from planners.diffusion.agent_neighbours import candidates
+from planners.diffusion.conditioning import Conditioning, collate
+from planners.diffusion.denoiser import Denoiser
+
+from test_score_net import TINY, perturbed_model  # noqa: F401 - the tiny model of the structure tests
+
+
+def _cond(gen, n, m=3):
+    r = lambda *s: torch.rand(*s, generator=gen)  # noqa: E731
+    return Conditioning(starts=r(1, n, 2) * 2 - 1, goals=r(1, n, 2) * 2 - 1, radii=0.01 + 0.04 * r(1, n),
+                        steps=0.05 + 0.1 * r(1, n), agent_mask=torch.ones(1, n, dtype=torch.bool),
+                        obstacles=torch.cat([r(1, m, 2) * 2 - 1, 0.05 + 0.1 * r(1, m, 1)], -1),
+                        obstacle_mask=torch.ones(1, m, dtype=torch.bool))
+
+
+def _both(x, cond, monkeypatch):
+    out = []
+    for limit in (10**9, 1):  # all pairs, then the KD-tree's candidates
+        monkeypatch.setattr(SN, "NEIGHBOUR_AGENTS", limit)
+        out.append(SN.geometry_features(x, cond))
+    return out
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.05, 0.5])
+def test_tree_candidates_give_the_features_of_all_pairs(sigma, monkeypatch):
+    gen = torch.Generator().manual_seed(3)
+    batch = collate([_cond(gen, 30), _cond(gen, 40)])  # the first padded with 10 agents
+    x = batch.straight_line(16) + sigma * torch.randn(2, 40, 16, 2, generator=gen)
+    x[0, 30:] = 7.0  # junk where the padding is
+    cand = candidates(x.transpose(1, 2).double().numpy(), batch.radii.double().numpy(),
+                      batch.agent_mask.numpy(), SN.K_AGT)
+    assert cand is not None  # the tree's branch is the one compared
+    assert not np.isin(np.arange(30, 40), cand[0]).any()  # padded agents are nobody's neighbour
+    dense, tree = _both(x, batch, monkeypatch)
+    assert torch.equal(dense, tree)
+
+
+def test_a_far_agent_of_large_radius_falls_back_to_all_pairs(monkeypatch):
+    gen = torch.Generator().manual_seed(4)
+    cond = _cond(gen, 20)
+    cond.radii[0, 0] = 0.9  # far from everyone by centre distance, yet the nearest by clearance
+    x = cond.straight_line(8) + 0.05 * torch.randn(1, 20, 8, 2, generator=gen)
+    x[0, 0] = torch.tensor([3.0, 3.0])
+    assert candidates(x.transpose(1, 2).double().numpy(), cond.radii.double().numpy(),
+                      cond.agent_mask.numpy(), SN.K_AGT) is None
+    dense, tree = _both(x, cond, monkeypatch)
+    assert torch.equal(dense, tree)
+
+
+def test_the_network_output_does_not_depend_on_the_branch(monkeypatch):
+    gen = torch.Generator().manual_seed(5)
+    model = perturbed_model(2)
+    cond = _cond(gen, 24)
+    x = cond.straight_line(16) + 0.1 * torch.randn(1, 24, 16, 2, generator=gen)
+    out = []
+    for limit in (10**9, 1):
+        monkeypatch.setattr(SN, "NEIGHBOUR_AGENTS", limit)
+        with torch.no_grad():
+            out.append(model(x, torch.tensor([0.2]), cond))
+    assert torch.equal(out[0], out[1])
+    assert isinstance(model, Denoiser)
