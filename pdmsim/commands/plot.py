@@ -12,9 +12,10 @@ HELP = "draw a plan as a picture"
 
 
 def add_arguments(p) -> None:
-    p.description = ("Draw a plan: obstacles, each agent's start (dashed), goal (filled) and path, "
-                     "numbered, with check's verdict in the title. The picture is written either "
-                     "way; the exit status is check's: 0 feasible, 1 infeasible.")
+    p.description = ("Draw a plan: obstacles, each agent's start (a hollow circle with its "
+                     "number), goal (filled) and path, with check's verdict in the title. The "
+                     "picture is written either way; the exit status is check's: 0 feasible, "
+                     "1 infeasible.")
     p.add_argument("scenario", metavar="SCENARIO", help="scenario file (.json)")
     p.add_argument("plan", metavar="PLAN", help="plan file (.json)")
     common.out_option(p, "image to write: .png, .svg or .pdf")
