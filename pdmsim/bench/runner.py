@@ -229,6 +229,8 @@ def _uses_diffusion(tasks: list[tuple]) -> bool:
 
 def _worker_init(diffusion: bool = False) -> None:
     # One thread per worker: the workers are the parallelism, and timings stay comparable.
+    # A forked worker inherits numpy's OpenBLAS as loaded (one thread: pdmsim.threads); the
+    # variables reach the libraries a worker loads itself.
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ[var] = "1"
     if "torch" in sys.modules:
