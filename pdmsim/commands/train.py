@@ -86,8 +86,8 @@ def add_arguments(p) -> None:
                         "its training state")
     common.progress_option(p)
     common.examples(p, "pdmsim dataset obstacle-dense:4 --count 20 --seed 1 -o od4.npz",
-                    "pdmsim train od4.npz -o my.pt --steps 200",
-                    "pdmsim train od4.npz -o my2.pt --steps 400 --resume my.pt",
+                    "pdmsim train od4.npz -o my.pt --steps 50   # a first try: minutes on a CPU",
+                    "pdmsim train od4.npz -o my2.pt --steps 100 --resume my.pt",
                     "pdmsim generate obstacle-dense --seed 3 -o scenario.json",
                     "pdmsim plan scenario.json --method pdm --checkpoint my2.pt -o plan.json")
 
