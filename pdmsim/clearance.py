@@ -11,14 +11,25 @@ free-space searches (``pdmsim.solvability.FreeSpace``) of every agent of a scena
 
 Shapes: the grid has (nx, ny) cells, cell (i, j) centred at (xs[i], ys[j]) [m]; its id is
 ``i * ny + j`` (row-major).
+
+Segments get their clearance exactly (``segment_clearance``): the least clearance of the
+points of a straight segment, so a disc sweeping along it is free when that is at least its
+radius (``pdmsim.solvability.segments_free``); roadmaps whose agents differ in radius test
+each segment once and keep it for every radius it clears.
 """
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from .geometry import box_signed_distance
+from .active_sets import DENSE_PAIRS
+from .geometry import (box_frame, box_signed_distance, closest_approach, rect_signed_distance,
+                       segment_rect_min_sd, to_box)
+
+SEGMENT_CHUNK = 50_000  # segments per KD-tree query in segment_clearance (bounds memory and time between deadline checks)
 
 _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))  # increasing id order
 
@@ -116,3 +127,71 @@ def clearance_field(xs: np.ndarray, ys: np.ndarray, workspace: np.ndarray, cente
         for k in range(len(boxes)):
             np.minimum(clear, box_signed_distance(pts, boxes[k:k + 1])[..., 0], out=clear)
     return clear
+
+
+def segment_clearance(p: np.ndarray, q: np.ndarray, cap: float, workspace: np.ndarray,
+                      centers: np.ndarray, orad: np.ndarray, deadline: float | None = None,
+                      boxes: np.ndarray | None = None) -> np.ndarray:
+    """(K,) [m]: min(cap, the least clearance over the segment p[k] -> q[k]) (p = q: a point).
+
+    p, q (K, 2) [m]; workspace (2, 2); centers (M, 2), orad (M,) cylinders; boxes (B, 5) or
+    None. The clearance of a point is its distance to the nearest wall, cylinder surface or
+    box (signed: negative inside); over a segment its least value is exact: the walls at an
+    end (the workspace is convex), each cylinder at the segment's closest approach to its
+    centre, each box by ``pdmsim.geometry.segment_rect_min_sd``. Only obstacles that could
+    come within ``cap`` are evaluated (a KD-tree over the midpoints, or every pair at once
+    when few; for boxes a bound from the midpoint), so values at or above ``cap`` read
+    ``cap``. ``deadline`` (``time.perf_counter()`` seconds): ``TimeoutError`` once it has
+    passed, checked between chunks of segments.
+    """
+    p = np.atleast_2d(np.asarray(p, float))
+    q = np.atleast_2d(np.asarray(q, float))
+    centers = np.asarray(centers, float).reshape(-1, 2)
+    orad = np.asarray(orad, float).reshape(-1)
+    lo, hi = np.asarray(workspace, float)
+    out = np.minimum(np.minimum(p - lo, hi - p), np.minimum(q - lo, hi - q)).min(axis=1) if len(p) else np.zeros(0)
+    np.minimum(out, cap, out=out)
+    if len(orad) and len(p) * len(orad) <= DENSE_PAIRS:  # every pair at once: no tree, no loop
+        d, _ = closest_approach(p[:, None] - centers[None], q[:, None] - centers[None])
+        np.minimum(out, (d - orad[None]).min(axis=1), out=out)
+    elif len(orad) and len(p):
+        mid = 0.5 * (p + q)
+        reach = cap + 0.5 * float(np.linalg.norm(q - p, axis=1).max()) + 1e-9
+        obstacles = cKDTree(centers)
+        for first in range(0, len(p), SEGMENT_CHUNK):  # chunks of segments, the deadline between them
+            if deadline is not None and time.perf_counter() > deadline:
+                raise TimeoutError("time limit while testing segments against obstacles")
+            chunk = slice(first, first + SEGMENT_CHUNK)
+            near = cKDTree(mid[chunk]).sparse_distance_matrix(
+                obstacles, reach + float(orad.max()), output_type="ndarray")
+            near = near[near["v"] <= reach + orad[near["j"]]]
+            i, k = first + near["i"].astype(np.int64), near["j"].astype(np.int64)
+            d, _ = closest_approach(p[i] - centers[k], q[i] - centers[k])
+            np.minimum.at(out, i, d - orad[k])
+    if boxes is not None and len(boxes) and len(p):
+        np.minimum(out, _box_clearance(p, q, cap, np.asarray(boxes, float).reshape(-1, 5)), out=out)
+    return out
+
+
+def _box_clearance(p: np.ndarray, q: np.ndarray, cap: float, boxes: np.ndarray) -> np.ndarray:
+    """(K,) [m]: min(cap, the least signed distance of the segments p -> q (K, 2) to every box
+    (B, 5)). The exact value (``segment_rect_min_sd``) is computed only for the (segment, box)
+    pairs that a cheap bound cannot put at ``cap`` or more: the signed distance is 1-Lipschitz,
+    so over a segment it is at least its value at the midpoint minus half the length. Few pairs
+    are evaluated at once, many box by box."""
+    c, half, rot = box_frame(boxes)
+    out = np.full(len(p), float(cap))
+    mid = 0.5 * (p + q)
+    half_len = 0.5 * np.linalg.norm(q - p, axis=1)
+    if len(p) * len(c) <= DENSE_PAIRS:
+        i, k = np.nonzero(box_signed_distance(mid, boxes) - half_len[:, None] < cap)
+        if len(i):
+            sd = segment_rect_min_sd(to_box(p[i], c[k], rot[k]), to_box(q[i], c[k], rot[k]), half[k])
+            np.minimum.at(out, i, sd)
+        return out
+    for k in range(len(c)):
+        near = np.flatnonzero(rect_signed_distance(to_box(mid, c[k], rot[k]), half[k]) - half_len < cap)
+        if len(near):
+            sd = segment_rect_min_sd(to_box(p[near], c[k], rot[k]), to_box(q[near], c[k], rot[k]), half[k])
+            out[near] = np.minimum(out[near], sd)
+    return out

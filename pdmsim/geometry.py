@@ -26,6 +26,19 @@ def closest_approach(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return np.linalg.norm(a + t[..., None] * d, axis=-1), t
 
 
+def closest_distance_xy(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+    """The distance of ``closest_approach`` from coordinate arrays: the minimum of
+    ``|a + t (b - a)|`` over t in [0, 1] for a = (ax, ay), b = (bx, by), each (...,) [m], with
+    the same arithmetic (so the same values), on contiguous arrays for large batches."""
+    dx, dy = bx - ax, by - ay
+    dd = dx * dx + dy * dy
+    pos = dd > 0
+    t = np.clip(-(ax * dx + ay * dy) / np.where(pos, dd, 1.0), 0.0, 1.0)
+    t = np.where(pos, t, 0.0)
+    ex, ey = ax + t * dx, ay + t * dy
+    return np.sqrt(ex * ex + ey * ey)
+
+
 def box_frame(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(centres (B, 2), half sizes (B, 2), rotations (B, 2, 2)) of boxes (B, 5); a point p
     has box coordinates ``(p - c) @ rot`` (rot's columns are the box's axes)."""

@@ -23,20 +23,15 @@ If the straight line from start to goal is free it is returned at once (exact an
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.ndimage import distance_transform_edt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from .clearance import ClearanceGrid
-from .constraints import DENSE_PAIRS, closest_approach
-from .geometry import box_frame, box_signed_distance, rect_signed_distance, segment_rect_min_sd, to_box
+from .clearance import ClearanceGrid, segment_clearance
 from .scenario import TOL, Scenario
 
-SEGMENT_CHUNK = 50_000  # segments per KD-tree query in segments_free (bounds memory and time between deadline checks)
 CELL_FRACTION = 1.0 / 3.0  # cell size as a fraction of the agent radius
 _CONNECT = 2  # start/goal connect to free cells within this many cells (a 5x5 block)
 
@@ -47,63 +42,13 @@ def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.nda
     """(K,) bool: the disc of ``radius`` sweeping straight from p[k] to q[k] stays free.
 
     p, q (K, 2) [m] (p = q tests points); workspace (2, 2); centers (M, 2), orad (M,)
-    obstacle discs; boxes (B, 5) solid rotated rectangles, tested exactly (the least signed
-    distance over the segment, ``pdmsim.geometry.segment_rect_min_sd``). The workspace shrunk
-    by the radius is convex, so checking both ends covers the segment. Obstacles are tested
-    only against segments near them (a KD-tree over the midpoints; for a box, segments within
-    its circumradius), so many short segments cost little. ``deadline``
-    (``time.perf_counter()`` seconds): raise ``TimeoutError`` once it has passed (checked
-    between chunks of pairs).
+    obstacle discs; boxes (B, 5) solid rotated rectangles. Free means the segment's exact
+    clearance (``pdmsim.clearance.segment_clearance``: walls, cylinders, boxes) is at least
+    ``radius`` within the referee's tolerance. ``deadline`` (``time.perf_counter()``
+    seconds): raise ``TimeoutError`` once it has passed (checked between chunks of segments).
     """
-    p = np.atleast_2d(np.asarray(p, float))
-    q = np.atleast_2d(np.asarray(q, float))
-    lo, hi = workspace[0] + radius - TOL, workspace[1] - radius + TOL
-    ok = np.all((p >= lo) & (p <= hi) & (q >= lo) & (q <= hi), axis=1)
-    if len(orad) and len(p) * len(orad) <= DENSE_PAIRS:  # every pair at once: no tree, no loop
-        d, _ = closest_approach(p[:, None] - centers[None], q[:, None] - centers[None])
-        ok &= np.all(d >= radius + orad[None] - TOL, axis=1)
-    elif len(orad) and len(p):
-        mid = 0.5 * (p + q)
-        reach = radius + 0.5 * float(np.linalg.norm(q - p, axis=1).max()) + TOL
-        obstacles = cKDTree(centers)
-        for first in range(0, len(p), SEGMENT_CHUNK):  # chunks of segments, the deadline between them
-            if deadline is not None and time.perf_counter() > deadline:
-                raise TimeoutError("time limit while testing segments against obstacles")
-            chunk = slice(first, first + SEGMENT_CHUNK)
-            near = cKDTree(mid[chunk]).sparse_distance_matrix(
-                obstacles, reach + float(orad.max()), output_type="ndarray")
-            near = near[near["v"] <= reach + orad[near["j"]]]
-            i, k = first + near["i"].astype(np.int64), near["j"].astype(np.int64)
-            d, _ = closest_approach(p[i] - centers[k], q[i] - centers[k])
-            ok[i[d < radius + orad[k] - TOL]] = False
-    if boxes is not None and len(boxes) and len(p):
-        ok &= _clear_of_boxes(p, q, radius, boxes)
-    return ok
-
-
-def _clear_of_boxes(p: np.ndarray, q: np.ndarray, radius: float, boxes: np.ndarray) -> np.ndarray:
-    """(K,) bool: segments p -> q (K, 2) keep ``radius`` [m] from every box (B, 5).
-
-    The exact test (``segment_rect_min_sd``) runs only on the (segment, box) pairs that a
-    cheap bound cannot clear: the signed distance is 1-Lipschitz, so over a segment it is at
-    least its value at the midpoint minus half the length. Few pairs are tested at once,
-    many box by box."""
-    c, half, rot = box_frame(boxes)
-    ok = np.ones(len(p), bool)
-    mid = 0.5 * (p + q)
-    half_len = 0.5 * np.linalg.norm(q - p, axis=1)
-    if len(p) * len(c) <= DENSE_PAIRS:
-        i, k = np.nonzero(box_signed_distance(mid, boxes) - half_len[:, None] <= radius)
-        if len(i):
-            sd = segment_rect_min_sd(to_box(p[i], c[k], rot[k]), to_box(q[i], c[k], rot[k]), half[k])
-            ok[i[sd < radius - TOL]] = False
-        return ok
-    for k in range(len(c)):
-        near = np.flatnonzero(rect_signed_distance(to_box(mid, c[k], rot[k]), half[k]) - half_len <= radius)
-        if len(near):
-            sd = segment_rect_min_sd(to_box(p[near], c[k], rot[k]), to_box(q[near], c[k], rot[k]), half[k])
-            ok[near[sd < radius - TOL]] = False
-    return ok
+    clear = segment_clearance(p, q, radius, workspace, centers, orad, deadline, boxes)
+    return clear >= radius - TOL
 
 
 def polyline_length(path: np.ndarray) -> float:

@@ -12,7 +12,10 @@ at every waypoint (discrete and continuous); anything else is reported as a fail
 Margins (M[i, t] per waypoint, ``pdmsim.margins``: the tracker's error bound by default,
 lower near a start or goal that cannot keep it): agent-agent centres keep
 r_i + M[i, t] + r_j + M[j, t] apart, agent-obstacle r_i + M[i, t] + rho_k, and each disc stays
-M[i, t] inside the workspace walls. The roadmaps and the search use one radius per agent,
+M[i, t] inside the workspace walls. The searches keep agents apart by their separation less
+``spacetime.SEPARATION_SLACK`` (a nanometre): capped margins put two goals (or starts) at exactly
+their separation, which rounding can place a hair inside it, and the referee's tolerance is
+1000 times larger. The roadmaps and the search use one radius per agent,
 r_i + min_t M[i, t] (a start or goal the margins cap must be a roadmap vertex).
 
 Fitting by projection. The roadmap's paths turn and stop at full speed in one step, which no
@@ -41,14 +44,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pdmsim.constraints import check
+from pdmsim.constraints import check, closest_approach
 from pdmsim.margins import check_with_margins, resolve_margins
 from pdmsim.scenario import Scenario
 
 from .accel_search import MoveGraph, search_accel
 from .movers import Movers
-from .roadmap import build_roadmap
-from .spacetime import Obstacles, search
+from .reservations import Reservations
+from .roadmap import Roadmap, RoadmapGroup
+from .spacetime import SEPARATION_SLACK, Obstacles, search
+
+# Classes whose steps lie within this factor of the shortest step of their group share its
+# lattice (spacing: that step / density): a lattice at most this much finer than a class's own.
+STEP_SHARE = 1.15
+# Candidate-edge entries of class roadmaps kept between searches; beyond it a class's roadmap is
+# cut from its group again at each use (a few milliseconds) rather than kept.
+VIEW_CACHE_ENTRIES = 4_000_000
 
 
 
@@ -112,68 +123,97 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
     clear = scn.radii + m_search
     acc_step = scn.amax * scn.dt ** 2 if moves else np.full(n, np.inf)  # (N,) [m] per step^2
 
-    # One roadmap per agent class; every start and goal is a vertex of its class's roadmap.
+    # One roadmap per agent class, cut from its group's lattice (``_groups``); every start and
+    # goal is a vertex of its group.
     step = scn.step_limits
     classes: dict[tuple[float, float, float], list[int]] = {}
     for i in range(n):
         classes.setdefault((float(clear[i]), float(step[i]), float(acc_step[i])), []).append(i)
-    roadmap_of, graph_of, start_v, goal_v = {}, {}, np.zeros(n, int), np.zeros(n, int)
-    for (c, s, a), members in classes.items():
+    start_v, goal_v, group_of = np.zeros(n, int), np.zeros(n, int), {}
+    groups: list = []
+    for members in _groups(classes):
         if time.perf_counter() > deadline:
             return fail("time limit (building roadmaps)")
-        special = np.concatenate([scn.starts[members], scn.goals[members]])
+        agents = sorted(i for key in members for i in classes[key])
+        special = np.concatenate([scn.starts[agents], scn.goals[agents]])
+        cs = [key[0] for key in members]
+        ss = [key[1] for key in members]
         try:
-            rm = build_roadmap(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, c, s, special,
-                               density=density, rng=rng, deadline=deadline, boxes=scn.boxes)
+            g = RoadmapGroup.build(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, (min(cs), max(cs)),
+                                   (min(ss), max(ss)), special, density=density, rng=rng, deadline=deadline,
+                                   boxes=scn.boxes)
         except TimeoutError:
             return fail("time limit (building roadmaps)")
-        stats["roadmap_vertices"] += rm.n_vertices
-        graph = MoveGraph(rm, a, 0.1 * rm.spacing) if moves else None
-        for k, i in enumerate(members):
-            roadmap_of[i], graph_of[i] = rm, graph
-            start_v[i] = rm.special[k]
-            goal_v[i] = rm.special[len(members) + k]
+        stats["roadmap_vertices"] += g.n_vertices * len(members)
+        for k, i in enumerate(agents):
+            group_of[i] = len(groups)
+            start_v[i], goal_v[i] = g.special[k], g.special[len(agents) + k]
+        groups.append(g)
+    views = _Views(groups, group_of, clear, step, keep_all=bool(scn.n_movers))
+    graph_of = {}
     fields = {}
     for i in range(n):
         if time.perf_counter() > deadline:
             return fail("time limit (distance fields)")
-        fields[i] = roadmap_of[i].distance_fields(goal_v[i])
+        rm = views.of(i)
+        if moves:
+            key = (float(clear[i]), float(step[i]), float(acc_step[i]))
+            if key not in graph_of:
+                graph_of[key] = MoveGraph(rm, acc_step[i], 0.1 * rm.spacing)
+        fields[i] = rm.distance_fields(goal_v[i])
         if not np.isfinite(fields[i][0][start_v[i]]) or fields[i][1][start_v[i]] > H - 1:
             return fail(f"agent {i}: goal not reachable on the roadmap within the horizon")
     if time.perf_counter() > deadline:
         return fail("time limit")
+    reserved = [Reservations(g, H) for g in groups]
 
     movers_of: dict[float, Movers] = {}  # the moving cylinders for the vertex search, per clearance
+
+    def _search_one(i: int):
+        """Search agent i around the agents of ``done`` (their waypoints in ``traj``)."""
+        rm = views.of(i)
+        if moves:
+            avoid = Movers.build(H, scn.dt, traj[done], clear[i] + clear[done] - SEPARATION_SLACK, scn.mover_paths,
+                                 clear[i] + scn.mover_radii)
+            return search_accel(rm, graph_of[(float(clear[i]), float(step[i]), float(acc_step[i]))],
+                                int(start_v[i]), int(goal_v[i]), H, avoid, *fields[i], deadline=deadline)
+        fixed = Obstacles.build(traj[done], clear[i] + clear[done] - SEPARATION_SLACK, float(step[i]))
+        mv = None
+        if scn.n_movers:
+            key = float(clear[i])
+            if key not in movers_of:
+                movers_of[key] = Movers.build(H, scn.dt, np.zeros((0, H, 2)), np.zeros(0), scn.mover_paths,
+                                              clear[i] + scn.mover_radii)
+            mv = movers_of[key]
+        return search(rm, int(start_v[i]), int(goal_v[i]), H, fixed, *fields[i], wait_cost=0.1 * rm.spacing,
+                      deadline=deadline, movers=mv, reserved=reserved[group_of[i]])
+
     order = rng.permutation(n)
     tried: set[tuple] = set()
+    kept: dict[int, np.ndarray] = {}  # each agent's last path (H, 2), from an earlier attempt
+    stats["reused"] = 0
     while True:
         traj = np.zeros((n, H, 2))
         done: list[int] = []
         failed = None
+        for r in reserved:
+            r.reset()
         for i in order:
-            rm = roadmap_of[i]
-            if moves:
-                avoid = Movers.build(H, scn.dt, traj[done], clear[i] + clear[done], scn.mover_paths,
-                                     clear[i] + scn.mover_radii)
-                res = search_accel(rm, graph_of[i], int(start_v[i]), int(goal_v[i]), H, avoid,
-                                   *fields[i], deadline=deadline)
+            if i in kept and _still_clear(kept[i], traj[done], clear[i] + clear[done] - SEPARATION_SLACK):
+                traj[i] = kept[i]  # its path from the last attempt clears every agent before it
+                stats["reused"] += 1
             else:
-                fixed = Obstacles.build(traj[done], clear[i] + clear[done], float(step[i]))
-                mv = None
-                if scn.n_movers:
-                    key = float(clear[i])
-                    if key not in movers_of:
-                        movers_of[key] = Movers.build(H, scn.dt, np.zeros((0, H, 2)), np.zeros(0), scn.mover_paths,
-                                                      clear[i] + scn.mover_radii)
-                    mv = movers_of[key]
-                res = search(rm, int(start_v[i]), int(goal_v[i]), H, fixed, *fields[i],
-                             wait_cost=0.1 * rm.spacing, deadline=deadline, movers=mv)
-            stats["expanded"] += res.expanded
-            if res.vertices is None:
-                failed = (int(i), res.reason)
-                break
-            traj[i] = rm.xy[res.vertices]
+                res = _search_one(i)
+                stats["expanded"] += res.expanded
+                if res.vertices is None:
+                    failed = (int(i), res.reason)
+                    break
+                traj[i] = groups[group_of[i]].xy[res.vertices]
             done.append(int(i))
+            if not moves:
+                for r in reserved:
+                    r.add(traj[i], clear[i])
+        kept.update((int(j), traj[j].copy()) for j in done)
         if failed is None:
             if check_with_margins(scn, traj, m).feasible:  # rest-aware verdict
                 stats["time_s"] = round(time.perf_counter() - t0, 4)
@@ -202,7 +242,46 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
         if len(tried) >= math.factorial(n):
             return fail(f"agent {i}: {reason} (every one of the {len(tried)} priority orders failed)")
         stats["restarts"] += 1
-        order = _next_order(rng, n, i, tried)
+        order = _next_order(rng, n, i, tried, order)
+
+
+def _groups(classes: dict) -> list[list[tuple]]:
+    """The classes (keys (clearance, step, accel)) grouped by step: sorted by step, a group
+    starts at its shortest and takes every class up to ``STEP_SHARE`` times it. Groups come in
+    the order of their first agent, classes within a group in ``classes``' order."""
+    steps = sorted({key[1] for key in classes})
+    group_of_step, lo = {}, None
+    for s in steps:
+        if lo is None or s > lo * STEP_SHARE:
+            lo = s
+        group_of_step[s] = lo
+    out: dict[float, list] = {}
+    for key in classes:  # insertion order: the order of each class's first agent
+        out.setdefault(group_of_step[key[1]], []).append(key)
+    return list(out.values())
+
+
+class _Views:
+    """Each agent's roadmap, cut from its group (``RoadmapGroup.view``) and kept while the kept
+    ones hold at most ``VIEW_CACHE_ENTRIES`` entries (``keep_all``: always, as the moving
+    cylinders' blocked transitions are kept per roadmap, ``movers.Movers.on``)."""
+
+    def __init__(self, groups: list, group_of: dict, clear: np.ndarray, step: np.ndarray,
+                 keep_all: bool = False):
+        self.groups, self.group_of, self.clear, self.step = groups, group_of, clear, step
+        self.keep_all = keep_all
+        self.kept: dict[tuple, Roadmap] = {}
+        self.entries = 0
+
+    def of(self, i: int) -> Roadmap:
+        key = (self.group_of[i], float(self.clear[i]), float(self.step[i]))
+        rm = self.kept.get(key)
+        if rm is None:
+            rm = self.groups[key[0]].view(key[1], key[2])
+            if self.keep_all or self.entries + len(rm.indices) <= VIEW_CACHE_ENTRIES:
+                self.kept[key] = rm
+                self.entries += len(rm.indices)
+        return rm
 
 
 def _fit(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
@@ -221,8 +300,23 @@ def _fit(scn: Scenario, traj: np.ndarray, margin, m: np.ndarray,
     return res.positions, f"projected onto the constraints ({res.certificate.time_s:.2f} s, {res.certificate.reason})"
 
 
-def _next_order(rng: np.random.Generator, n: int, first: int, tried: set) -> np.ndarray:
-    """A random order not tried yet, preferably with the agent that failed (``first``) in front."""
+def _still_clear(path: np.ndarray, others: np.ndarray, sep: np.ndarray) -> bool:
+    """Whether ``path`` (H, 2) keeps ``sep`` (J,) [m] from each of ``others`` (J, H, 2) at every
+    instant, both moving straight between waypoints: the searches' test, every step at once."""
+    if not len(sep):
+        return True
+    rel = path[None] - others
+    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
+    return bool(np.all(d >= sep[:, None]))
+
+
+def _next_order(rng: np.random.Generator, n: int, first: int, tried: set, last: np.ndarray) -> np.ndarray:
+    """The next priority order: the agent that failed (``first``) moved to the front of the
+    ``last`` order, so the agents that keep their paths keep them (``_attempt``); where that
+    order was tried, a random one not tried yet, preferably with ``first`` in front."""
+    order = np.concatenate(([first], [j for j in last.tolist() if j != first])).astype(int)
+    if tuple(order.tolist()) not in tried:
+        return order
     for attempt in range(64):
         if attempt < 32:
             order = np.concatenate(([first], rng.permutation([j for j in range(n) if j != first])))

@@ -1,12 +1,12 @@
-"""Roadmaps for one class of agent (one clearance, one step length) among cylinders and boxes.
+"""Roadmaps for classes of agents (a clearance, a step length) among cylinders and boxes.
 
 A roadmap is a graph whose vertices lie in the free space of a disc of radius ``clearance``
 (the agent radius plus the tracking margin) and whose edges are straight segments no longer
 than ``step`` (the agent's ``vmax * dt``) that stay in that free space all along: clear of
-every static cylinder and of every box (the exact least signed distance of the segment to the
-solid rotated rectangle, ``pdmsim.solvability.segments_free``). One edge is one time step, so
-any walk on the roadmap respects the speed limit. Moving cylinders are not part of the
-roadmap: the space-time search avoids them.
+every static cylinder and of every box (the exact least clearance of the segment,
+``pdmsim.clearance.segment_clearance``). One edge is one time step, so any walk on the
+roadmap respects the speed limit. Moving cylinders are not part of the roadmap: the
+space-time search avoids them.
 
 Vertices: a triangular lattice of spacing ``step / density`` (isotropic: about 30 headings at
 density 3), plus points on the centre lines of narrow gaps between two cylinders or between a
@@ -14,6 +14,12 @@ cylinder and a wall (a lattice coarser than the gap would miss the passage), plu
 ``special`` points (the agents' starts and goals), which are always kept. Gaps next to boxes
 get no extra points: the lattice alone must cover them (at density 3 its spacing is a third
 of a step, well under the free width of the generators' aisles and doors).
+
+Classes share one lattice (``RoadmapGroup``): its vertices are free for the group's smallest
+clearance, its candidate edges join vertices within its longest step, and each candidate keeps
+its exact clearance, so the roadmap of one class (``RoadmapGroup.view``) is a mask over them:
+the geometry is tested once for every radius. A group of one class gives exactly that class's
+own roadmap (``build_roadmap``).
 
 Units: metres. Shapes are given in each docstring.
 """
@@ -26,10 +32,11 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from pdmsim.solvability import segments_free
+from pdmsim.clearance import segment_clearance
+from pdmsim.scenario import TOL
 
 MAX_VERTICES = 20000  # lattice budget; the spacing is coarsened (down to one step) beyond it
-_EPS = 2e-6  # metres: more than segments_free's tolerance, so free means strictly free
+_EPS = 2e-6  # metres: more than the referee's tolerance, so free means strictly free
 
 
 @dataclass(frozen=True)
@@ -38,7 +45,8 @@ class Roadmap:
 
     ``xy`` (V, 2) vertex positions; the neighbours of ``v`` are
     ``indices[indptr[v]:indptr[v+1]]`` with edge lengths ``lengths[...]`` (no self loops);
-    ``special`` (S,) the vertex index of each requested special point, in order.
+    ``special`` (S,) the vertex index of each requested special point, in order; ``entry``
+    (E,) each CSR entry's index among the entries of the ``RoadmapGroup`` it was cut from.
     """
 
     xy: np.ndarray
@@ -49,6 +57,7 @@ class Roadmap:
     clearance: float
     step: float
     spacing: float
+    entry: np.ndarray
 
     @property
     def n_vertices(self) -> int:
@@ -68,9 +77,9 @@ class Roadmap:
         ``inf`` where ``target`` cannot be reached. The graph is symmetric, so a search from the
         target gives the distances *to* it.
         """
-        m = self.matrix()
-        length = dijkstra(m, directed=False, indices=target)
-        hops = dijkstra(m, directed=False, indices=target, unweighted=True)
+        m = self.matrix()  # symmetric: as a directed graph, with no transpose built
+        length = dijkstra(m, directed=True, indices=target)
+        hops = dijkstra(m, directed=True, indices=target, unweighted=True)
         return length, hops
 
 
@@ -87,15 +96,16 @@ def _lattice(workspace: np.ndarray, spacing: float, offset: np.ndarray) -> np.nd
 
 
 def _gap_points(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, clearance: float,
-                spacing: float, reach: float) -> np.ndarray:
-    """(K, 2) points along the centre lines of gaps narrower than a few lattice spacings.
+                spacing: float, reach: float, clearance_hi: float | None = None) -> np.ndarray:
+    """(K, 2) points along the centre lines of gaps that a disc of radius ``clearance`` passes
+    and that are narrower than a few lattice spacings beyond ``clearance_hi`` (None: the same).
 
     For two obstacles the line crosses the segment joining their centres at the middle of the
     free gap and runs perpendicular to it; for an obstacle and a wall it runs parallel to the
     wall, halfway between the obstacle's surface and the wall. Points are ``spacing / 2`` apart
     and reach ``reach`` metres either side.
     """
-    wide = 2 * clearance + 3 * spacing  # gaps wider than this are covered by the lattice
+    wide = 2 * (clearance if clearance_hi is None else clearance_hi) + 3 * spacing  # wider: the lattice covers them
     ts = np.arange(-reach, reach + 1e-12, spacing / 2.0)
     out = []
     m = len(orad)
@@ -129,45 +139,117 @@ def build_roadmap(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, 
                   step: float, special: np.ndarray, *, density: float = 3.0,
                   rng: np.random.Generator | None = None, deadline: float | None = None,
                   boxes: np.ndarray | None = None) -> Roadmap:
-    """Roadmap for a disc of radius ``clearance`` [m] moving at most ``step`` [m] per edge.
+    """Roadmap for a disc of radius ``clearance`` [m] moving at most ``step`` [m] per edge:
+    the one class of a ``RoadmapGroup`` (arguments as ``RoadmapGroup.build``)."""
+    group = RoadmapGroup.build(workspace, centers, orad, (clearance, clearance), (step, step), special,
+                               density=density, rng=rng, deadline=deadline, boxes=boxes)
+    return group.view(clearance, step)
 
-    ``workspace`` (2, 2), ``centers`` (M, 2), ``orad`` (M,), ``boxes`` (B, 5) or None,
-    ``special`` (S, 2) points that
-    become vertices whether or not a lattice point is near (the caller checks they are free).
-    ``rng`` shifts the lattice by a random offset (a new roadmap per seed); None: no shift.
-    ``deadline`` (``time.perf_counter()`` seconds): ``TimeoutError`` once passed.
+
+@dataclass(frozen=True)
+class RoadmapGroup:
+    """One lattice and its candidate edges for classes of clearance in ``clearances`` (lo, hi)
+    and step in ``steps`` (lo, hi) [m].
+
+    ``xy`` (V, 2): the special points first (``special`` (S,) the vertex of each requested
+    one; ``n_special`` distinct), then the lattice and gap points free for the smallest
+    clearance. Candidate edges in CSR form (``indptr`` (V+1,), ``indices``, ``lengths`` (E,)),
+    every pair within the longest step, both directions; ``clear`` (E,) each one's exact
+    clearance (capped at the largest clearance + a tolerance), ``vclear`` (V,) each vertex's.
     """
-    workspace = np.asarray(workspace, float)
-    centers = np.asarray(centers, float).reshape(-1, 2)
-    orad = np.asarray(orad, float).reshape(-1)
-    special = np.asarray(special, float).reshape(-1, 2)
-    area = float(np.prod(workspace[1] - workspace[0]))
-    spacing = step / density
-    # A triangular lattice of spacing s has 2 / (sqrt(3) s^2) points per unit area.
-    while spacing < step and 2.0 * area / (np.sqrt(3.0) * spacing ** 2) > MAX_VERTICES:
-        spacing = min(step, spacing * 1.25)
-    offset = rng.uniform(0.0, spacing, 2) if rng is not None else np.zeros(2)
-    pts = _lattice(workspace, spacing, offset)
-    gaps = _gap_points(workspace, centers, orad, clearance, spacing, reach=1.5 * step)
-    cand = np.concatenate([pts, gaps])
-    cand = cand[segments_free(cand, cand, clearance + _EPS, workspace, centers, orad, deadline, boxes)]
-    # Special points first so their indices are known; identical special points share a vertex.
-    sp_unique, sp_index = np.unique(special, axis=0, return_inverse=True)
-    xy = np.concatenate([sp_unique, cand])
-    pairs = cKDTree(xy).query_pairs(step * (1 - 1e-9), output_type="ndarray")
-    a, b = pairs[:, 0], pairs[:, 1]
-    keep = segments_free(xy[a], xy[b], clearance + _EPS, workspace, centers, orad, deadline, boxes)
-    # A start or goal may lie exactly at the clearance (a margin capped to its endpoint's
-    # clearance, ``pdmsim.margins``): its edges need only keep the clearance itself (within
-    # segments_free's tolerance, the referee's), else it would have none.
-    sp = ~keep & ((a < len(sp_unique)) | (b < len(sp_unique)))
-    keep[sp] = segments_free(xy[a[sp]], xy[b[sp]], clearance, workspace, centers, orad, deadline, boxes)
-    a, b = a[keep], b[keep]
-    length = np.linalg.norm(xy[a] - xy[b], axis=1)
-    n = len(xy)
-    m = csr_matrix((np.concatenate([length, length]), (np.concatenate([a, b]), np.concatenate([b, a]))),
-                   shape=(n, n))
-    m.sort_indices()
-    return Roadmap(xy=xy, indptr=m.indptr.astype(np.int64), indices=m.indices.astype(np.int64),
-                   lengths=m.data.astype(float), special=np.asarray(sp_index, int).reshape(-1),
-                   clearance=float(clearance), step=float(step), spacing=float(spacing))
+
+    xy: np.ndarray
+    indptr: np.ndarray
+    indices: np.ndarray
+    lengths: np.ndarray
+    clear: np.ndarray
+    vclear: np.ndarray
+    special: np.ndarray
+    n_special: int
+    clearances: tuple[float, float]
+    steps: tuple[float, float]
+    spacing: float
+    rows: np.ndarray  # (E,) each entry's source vertex
+    at_special: np.ndarray  # (E,) bool: the entry touches a special point
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.xy)
+
+    @classmethod
+    def build(cls, workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, clearances, steps,
+              special: np.ndarray, *, density: float = 3.0, rng: np.random.Generator | None = None,
+              deadline: float | None = None, boxes: np.ndarray | None = None) -> "RoadmapGroup":
+        """``workspace`` (2, 2), ``centers`` (M, 2), ``orad`` (M,), ``boxes`` (B, 5) or None;
+        ``clearances``, ``steps`` (lo, hi) [m]; ``special`` (S, 2) points that become vertices
+        whether or not a lattice point is near (the caller checks they are free). The lattice
+        spacing is the shortest step / ``density``. ``rng`` shifts the lattice by a random
+        offset (a new roadmap per seed); None: no shift. ``deadline``
+        (``time.perf_counter()`` seconds): ``TimeoutError`` once passed."""
+        workspace = np.asarray(workspace, float)
+        centers = np.asarray(centers, float).reshape(-1, 2)
+        orad = np.asarray(orad, float).reshape(-1)
+        special = np.asarray(special, float).reshape(-1, 2)
+        c_lo, c_hi = (float(c) for c in clearances)
+        s_lo, s_hi = (float(s) for s in steps)
+        area = float(np.prod(workspace[1] - workspace[0]))
+        spacing = s_lo / density
+        # A triangular lattice of spacing s has 2 / (sqrt(3) s^2) points per unit area.
+        while spacing < s_lo and 2.0 * area / (np.sqrt(3.0) * spacing ** 2) > MAX_VERTICES:
+            spacing = min(s_lo, spacing * 1.25)
+        offset = rng.uniform(0.0, spacing, 2) if rng is not None else np.zeros(2)
+        pts = _lattice(workspace, spacing, offset)
+        gaps = _gap_points(workspace, centers, orad, c_lo, spacing, 1.5 * s_lo, clearance_hi=c_hi)
+        cand = np.concatenate([pts, gaps])
+        cap = c_hi + _EPS
+        cand_clear = segment_clearance(cand, cand, cap, workspace, centers, orad, deadline, boxes)
+        keep = cand_clear >= c_lo + _EPS - TOL
+        # Special points first so their indices are known; identical special points share a vertex.
+        sp_unique, sp_index = np.unique(special, axis=0, return_inverse=True)
+        xy = np.concatenate([sp_unique, cand[keep]])
+        vclear = np.concatenate([segment_clearance(sp_unique, sp_unique, cap, workspace, centers, orad,
+                                                   deadline, boxes), cand_clear[keep]])
+        pairs = cKDTree(xy).query_pairs(s_hi * (1 - 1e-9), output_type="ndarray")
+        a, b = pairs[:, 0], pairs[:, 1]
+        clear = segment_clearance(xy[a], xy[b], cap, workspace, centers, orad, deadline, boxes)
+        # a pair no class can use is dropped here: below the smallest clearance (the special
+        # points' edges need only the clearance itself, ``view``)
+        ok = clear >= c_lo - TOL
+        a, b, clear = a[ok], b[ok], clear[ok]
+        length = np.linalg.norm(xy[a] - xy[b], axis=1)
+        n = len(xy)
+        row, col = np.concatenate([a, b]), np.concatenate([b, a])
+        order = np.lexsort((col, row))
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(row, minlength=n))]).astype(np.int64)
+        row, col = row[order].astype(np.int64), col[order].astype(np.int64)
+        return cls(xy=xy, indptr=indptr, indices=col, rows=row,
+                   at_special=(row < len(sp_unique)) | (col < len(sp_unique)),
+                   lengths=np.concatenate([length, length])[order],
+                   clear=np.concatenate([clear, clear])[order], vclear=vclear,
+                   special=np.asarray(sp_index, int).reshape(-1), n_special=len(sp_unique),
+                   clearances=(c_lo, c_hi), steps=(s_lo, s_hi), spacing=float(spacing))
+
+    def view(self, clearance: float, step: float) -> Roadmap:
+        """The roadmap of one class: clearance [m] in ``clearances``, step [m] in ``steps``.
+
+        Its vertices are the group's (those it cannot stand on have no edges); an edge is a
+        candidate no longer than ``step`` whose clearance is at least ``clearance`` + a
+        tolerance, between vertices that keep it too. A start or goal may lie exactly at the
+        clearance (a margin capped to its endpoint's clearance, ``pdmsim.margins``): an edge
+        that touches a special point needs only the clearance itself (within the referee's
+        tolerance), else it would have none.
+        """
+        V = self.n_vertices
+        row, col = self.rows, self.indices
+        strict = self.clear >= clearance + _EPS - TOL
+        vok = (self.vclear >= clearance + _EPS - TOL) | (np.arange(V) < self.n_special)
+        keep = strict | (self.at_special & (self.clear >= clearance - TOL))
+        if not vok.all():
+            keep &= vok[row] & vok[col]
+        if step < self.steps[1]:
+            keep &= self.lengths <= step * (1 - 1e-9)
+        entry = np.flatnonzero(keep)
+        counts = np.concatenate([[0], np.cumsum(keep)])
+        return Roadmap(xy=self.xy, indptr=counts[self.indptr].astype(np.int64), indices=col[entry],
+                       lengths=self.lengths[entry], special=self.special, clearance=float(clearance),
+                       step=float(step), spacing=self.spacing, entry=entry)

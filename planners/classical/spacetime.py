@@ -10,6 +10,13 @@ is conflict-free, so the goal is held to the end of the horizon. Moving cylinder
 a ``movers.Movers`` of them alone) are refused the same way, each step split at their path's
 breakpoints.
 
+With many fixed agents a search reads their conflicts from the roadmap group's reservation
+table instead (``reservations.Reservations``: the same test, each fixed agent written once for
+every search after it); the layered search always does when given one, A* once the table
+exists or at least ``RESERVE_MIN_AGENTS`` agents are fixed, and few agents wait to be written
+into it. The goal hold and the start are
+tested against the fixed agents directly.
+
 Cost: path length [m] plus ``wait_cost`` per waiting step. States that cannot reach the goal
 in the steps left (a fewest-edges field) are pruned. Two exact searches: A* (``astar``;
 heuristic: the roadmap distance to the goal, a Dijkstra field, admissible and consistent), fast
@@ -29,6 +36,7 @@ from scipy.spatial import cKDTree
 from pdmsim.constraints import closest_approach
 
 from .movers import Movers
+from .reservations import Reservations
 from .roadmap import Roadmap
 
 
@@ -89,11 +97,19 @@ class SearchResult:
 # share A*'s budget costs about what the whole layered search would.
 ASTAR_SHARE = 0.01
 ASTAR_MIN = 256  # expansions A* may always use
+# [m] what the prioritized planner takes off each agent-agent separation (``prioritized``): two
+# goals at exactly their separation (capped margins) can compute a hair inside it; the referee
+# allows 1e-6 m.
+SEPARATION_SLACK = 1e-9
+# A* reads the reservation table when at least this many agents are fixed (or the table exists)
+# and at most this many wait to be written: writing an agent costs about what testing it
+# directly costs over a few thousand expansions.
+RESERVE_MIN_AGENTS = 32
 
 
 def search(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
            h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float,
-           movers: Movers | None = None) -> SearchResult:
+           movers: Movers | None = None, reserved: Reservations | None = None) -> SearchResult:
     """The cheapest conflict-free path from ``start`` at t=0 to ``goal`` held until t = H-1.
 
     ``h_len``, ``h_hops`` (V,) the roadmap distance fields to ``goal``; ``deadline`` a
@@ -101,15 +117,19 @@ def search(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
     expansions where the way is clear), then, past ``ASTAR_SHARE`` expansions per state of the
     (vertex, t) grid, the layered search, whose cost does not depend on how many states tie
     (one 45-cylinder instance at H = 128: 16 s of A* for the prioritized planner).
-    ``movers``: moving cylinders to clear as well (None: none).
+    ``movers``: moving cylinders to clear as well (None: none). ``reserved``: the fixed agents'
+    reservation table of ``rm``'s group, holding exactly the agents of ``fixed`` (None: test
+    them directly); ``rm.clearance`` is the agent's clearance in it.
     """
     budget = max(ASTAR_MIN, int(ASTAR_SHARE * rm.n_vertices * horizon))
+    use = reserved if (reserved is not None and len(reserved.pending) <= RESERVE_MIN_AGENTS
+                       and (reserved.ready or len(fixed.sep) >= RESERVE_MIN_AGENTS)) else None
     res = astar(rm, start, goal, horizon, fixed, h_len, h_hops, wait_cost=wait_cost, deadline=deadline,
-                max_expanded=budget, movers=movers)
+                max_expanded=budget, movers=movers, reserved=use)
     if res.reason != "expansion budget":
         return res
     layered = search_layers(rm, start, goal, horizon, fixed, h_len, h_hops, wait_cost=wait_cost, deadline=deadline,
-                            movers=movers)
+                            movers=movers, reserved=reserved)
     layered.expanded += res.expanded
     return layered
 
@@ -126,36 +146,46 @@ def _refused(rm: Roadmap, start: int, H: int, fixed: Obstacles, h_len: np.ndarra
 
 def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
           h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float,
-          max_expanded: int | None = None, movers: Movers | None = None) -> SearchResult:
-    """A* in (vertex, t) (arguments as ``search``); gives up with the reason "expansion
-    budget" after ``max_expanded`` expansions (None: no limit)."""
+          max_expanded: int | None = None, movers: Movers | None = None,
+          reserved: Reservations | None = None) -> SearchResult:
+    """A* in (vertex, t) (arguments as ``search``, ``reserved`` read whenever given); gives up
+    with the reason "expansion budget" after ``max_expanded`` expansions (None: no limit)."""
     H = horizon
     xy = rm.xy
     J = len(fixed.sep)
     refused = _refused(rm, start, H, fixed, h_len, h_hops)
     if refused is not None:
         return refused
+    try:
+        table = reserved.table(deadline) if reserved is not None and J else None
+    except TimeoutError:
+        return SearchResult(None, 0, "time limit")
+    if table is not None:
+        slot_of = reserved.slots(rm)
+        own = reserved.threshold(rm.clearance - SEPARATION_SLACK)
     hold_ok = _hold_ok(fixed, movers, xy[goal], H)
     moving = movers.on(rm) if movers is not None else None
-    g_best = {}
-    parent = {}
+    # per state v * H + t: the best cost pushed, closed or not, and the state it came from
+    g_best = np.full(rm.n_vertices * H, np.inf)
+    closed = np.zeros(rm.n_vertices * H, bool)
+    parent = np.zeros(rm.n_vertices * H, np.int64)
     counter = 0
     heap = [(float(h_len[start]), 0, counter, start, 0, 0.0)]
-    g_best[(start, 0)] = 0.0
-    closed = set()
+    g_best[start * H] = 0.0
     expanded = 0
     while heap:
         f, negt, _, v, t, g = heapq.heappop(heap)
-        if (v, t) in closed:
+        if closed[v * H + t]:
             continue
-        closed.add((v, t))
+        closed[v * H + t] = True
         if v == goal and hold_ok[t]:
             path = np.empty(H, np.int64)
             path[t:] = goal
-            node = (v, t)
-            while node[1] > 0:
-                path[node[1]] = node[0]
-                node = parent[node]
+            node = v * H + t
+            while t > 0:
+                path[t] = node // H
+                node = int(parent[node])
+                t = node % H
             path[0] = start
             return SearchResult(path, expanded, "")
         if t >= H - 1:
@@ -169,7 +199,10 @@ def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
         cand = np.concatenate(([v], nb))
         cost = np.concatenate(([wait_cost], ln))
         keep = h_hops[cand] <= H - 2 - t
-        if J:
+        if table is not None:
+            row = table[t]
+            keep &= np.concatenate(([row[v]], row[slot_of[rm.indptr[v]:rm.indptr[v + 1]]])) >= own
+        elif J:
             near = np.linalg.norm(fixed.traj[:, t] - xy[v], axis=-1) < fixed.reach[:, t]
             if near.any():
                 q0 = fixed.traj[near, t]
@@ -182,13 +215,15 @@ def astar(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
             keep &= ~blocked
         t1 = t + 1
         gs = g + cost
-        fs = gs + h_len[cand]
-        for u, gu, fu in zip(cand[keep].tolist(), gs[keep].tolist(), fs[keep].tolist()):
-            key = (u, t1)
-            if key in closed or g_best.get(key, np.inf) <= gu:
-                continue
-            g_best[key] = gu
-            parent[key] = (v, t)
+        keys = cand * H + t1
+        # push a successor when it is not closed and this reaches it cheaper than any push before
+        sel = np.flatnonzero(keep & ~closed[keys] & (g_best[keys] > gs))
+        if not len(sel):
+            continue
+        g_best[keys[sel]] = gs[sel]
+        parent[keys[sel]] = v * H + t
+        fs = gs[sel] + h_len[cand[sel]]
+        for u, gu, fu in zip(cand[sel].tolist(), gs[sel].tolist(), fs.tolist()):
             counter += 1
             heapq.heappush(heap, (fu, -t1, counter, u, t1, gu))
     return SearchResult(None, expanded, "no conflict-free path within the horizon")
@@ -222,7 +257,7 @@ class _InEdges:
 
 def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obstacles,
                   h_len: np.ndarray, h_hops: np.ndarray, *, wait_cost: float, deadline: float,
-                  movers: Movers | None = None) -> SearchResult:
+                  movers: Movers | None = None, reserved: Reservations | None = None) -> SearchResult:
     """The same search as ``astar`` (same transitions, cost and goal rule), by dynamic
     programming over the time layers instead of a heap.
 
@@ -231,7 +266,7 @@ def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obsta
     where A*'s grows with how many states tie below the optimum (on a fine time grid among
     many cylinders, hundreds of thousands of Python heap pops). Ties between paths of equal
     cost go to the one that waits first. ``expanded`` counts the layers' vertices with a
-    finite cost.
+    finite cost. ``reserved``: as in ``search`` (read whenever given).
     """
     H, xy, J = horizon, rm.xy, len(fixed.sep)
     V = rm.n_vertices
@@ -240,7 +275,15 @@ def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obsta
         return refused
     hold_ok = _hold_ok(fixed, movers, xy[goal], H)
     E = _InEdges(rm, wait_cost)
-    tree = cKDTree(xy) if J or movers is not None else None
+    try:
+        table = reserved.table(deadline) if reserved is not None and J else None
+    except TimeoutError:
+        return SearchResult(None, 0, "time limit")
+    if table is not None:
+        slot = np.empty(len(E.src), np.int64)  # each transition's slot in the table
+        slot[E.wait], slot[E.out] = np.arange(V), reserved.slots(rm)
+        own = reserved.threshold(rm.clearance - SEPARATION_SLACK)
+    tree = cKDTree(xy) if (J and table is None) or movers is not None else None
     cost = np.full(V, np.inf)
     cost[start] = 0.0
     parent = np.full((H, V), -1, np.int32)  # the vertex each state was reached from
@@ -255,7 +298,9 @@ def search_layers(rm: Roadmap, start: int, goal: int, horizon: int, fixed: Obsta
         if time.perf_counter() > deadline:
             return SearchResult(None, expanded, "time limit")
         cand = cost[E.src] + E.cost
-        if J:
+        if table is not None:
+            cand[table[t][slot] < own] = np.inf
+        elif J:
             _block(cand, E, rm, tree, fixed, t, cost)
         if movers is not None:
             _block_movers(cand, E, rm, tree, movers, t, cost)

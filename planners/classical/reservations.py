@@ -1,0 +1,182 @@
+"""Space-time reservations of the fixed agents on one roadmap group, for every clearance at once.
+
+The prioritized planner searches each agent around the agents planned before it. Testing a
+transition against each of them in every search costs (agents searched) x (agents fixed); here
+each fixed agent is written once into a table over the group's transitions, and every later
+search of any class of the group reads it.
+
+Transitions (slots) of a ``roadmap.RoadmapGroup`` with V vertices and E candidate edges: slot
+v < V is the wait at vertex v, slot V + p the move along candidate edge p (its CSR entry,
+``Roadmap.entry`` for a class's roadmap). ``table[t, slot]`` is the least, over the fixed
+agents j, of the closest approach [m] between a disc making that transition over step t (at
+constant speed, t = 0 .. H-2) and agent j's centre moving straight between its waypoints t and
+t + 1, minus j's clearance ``clear_j``. An agent of clearance c may take the transition iff the
+value is at least c: the test of ``spacetime.segment_clear`` with the separation c + clear_j,
+against every fixed agent at once. Values are float32 rounded down, and a search compares them
+with its clearance rounded down too (``threshold``): a transition that keeps its separation is
+never refused (a start or goal at exactly the separation from another agent's, as capped
+margins make them, stays usable), and one that is let through misses it by less than float32's
+precision (a few nanometres, far inside the referee's tolerance).
+
+Work per fixed agent: only the (transition, step) pairs that could come within the group's
+largest clearance + clear_j are evaluated (a bucket grid over the midpoints of the waits and of
+the undirected edges, with their half lengths; both directions of an edge are evaluated
+together), and a run of identical steps (an agent at rest) is evaluated once and written to
+every step of the run. Agents are queued by ``add`` and written when a search first reads the
+table (``table``), so a search that never reads it costs nothing.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from pdmsim.geometry import closest_distance_xy
+
+from .roadmap import Roadmap, RoadmapGroup
+
+
+class Reservations:
+    """The table of one group (``group``) over a horizon of ``horizon`` waypoints; see the module
+    docstring. ``pending``: the agents added and not yet written."""
+
+    def __init__(self, group: RoadmapGroup, horizon: int):
+        self.group, self.H = group, int(horizon)
+        self.c_hi = float(group.clearances[1])
+        self.pending: list[tuple[np.ndarray, float]] = []
+        self._table: np.ndarray | None = None
+        self._buffer: np.ndarray | None = None  # the table's memory, kept across resets
+        self._geometry = None
+
+    @property
+    def ready(self) -> bool:
+        """Whether the table exists (a search has read it since the last ``reset``)."""
+        return self._table is not None
+
+    def reset(self) -> None:
+        """Forget every agent (a new priority order)."""
+        self.pending.clear()
+        self._table = None
+
+    def add(self, traj: np.ndarray, clear: float) -> None:
+        """Queue a fixed agent: waypoints ``traj`` (H, 2) [m], clearance ``clear`` [m]."""
+        self.pending.append((np.array(traj, float).reshape(self.H, 2), float(clear)))
+
+    def table(self, deadline: float | None = None) -> np.ndarray:
+        """(H-1, V + E) float32, every queued agent written. ``deadline``
+        (``time.perf_counter()`` seconds): ``TimeoutError`` once passed, checked between agents
+        (those written stay written)."""
+        if self._table is None:
+            if self._buffer is None:
+                self._buffer = np.empty((self.H - 1, self.group.n_vertices + len(self.group.indices)), np.float32)
+            self._buffer.fill(np.inf)
+            self._table = self._buffer
+        while self.pending:
+            if deadline is not None and time.perf_counter() > deadline:
+                raise TimeoutError("time limit while writing the reservation table")
+            self._write(*self.pending.pop(0))
+        return self._table
+
+    @staticmethod
+    def threshold(clearance: float) -> np.float32:
+        """``clearance`` [m] rounded down to float32: a transition is free for it where the
+        table holds at least this."""
+        return _down32(np.array([clearance]))[0]
+
+    def slots(self, rm: Roadmap) -> np.ndarray:
+        """(E_rm,) the slot of each CSR entry of ``rm``, a roadmap cut from the group (its waits
+        are slots 0 .. V-1)."""
+        return self.group.n_vertices + rm.entry
+
+    def _slot_geometry(self) -> "_Items":
+        if self._geometry is None:
+            self._geometry = _Items(self.group, self.c_hi)
+        return self._geometry
+
+    def _write(self, traj: np.ndarray, clear: float) -> None:
+        items = self._slot_geometry()
+        H = self.H
+        q0, q1 = traj[:-1], traj[1:]  # (H-1, 2) each step's motion
+        same = np.all(q0[1:] == q0[:-1], axis=1) & np.all(q1[1:] == q1[:-1], axis=1)
+        first = np.flatnonzero(np.concatenate(([True], ~same)))  # the first step of each run
+        count = np.diff(np.concatenate([first, [H - 1]]))  # steps in each run
+        a0, a1 = q0[first], q1[first]
+        limit = self.c_hi + clear  # at or beyond this no clearance of the group is blocked
+        r, k = items.near(0.5 * (a0 + a1), 0.5 * np.linalg.norm(a1 - a0, axis=1), limit)
+        e = items.rev[k] >= 0  # an edge: its reverse too
+        p, q = items.p[k], items.q[k]
+        b0, b1 = a0[r], a1[r]
+        # each transition's closest approach to the run's motion: forward (p -> q), reverse (q -> p)
+        d_f = closest_distance_xy(p[:, 0] - b0[:, 0], p[:, 1] - b0[:, 1], q[:, 0] - b1[:, 0], q[:, 1] - b1[:, 1])
+        p, q, b0, b1 = p[e], q[e], b0[e], b1[e]
+        d_r = closest_distance_xy(q[:, 0] - b0[:, 0], q[:, 1] - b0[:, 1], p[:, 0] - b1[:, 0], p[:, 1] - b1[:, 1])
+        for run, slot, d in ((r, items.fwd[k], d_f), (r[e], items.rev[k[e]], d_r)):
+            val = d - clear
+            ok = val < self.c_hi
+            run, slot, v32 = run[ok], slot[ok], _down32(val[ok])
+            bounds = np.searchsorted(run, np.arange(len(first) + 1))  # pairs come grouped by run
+            for j in np.flatnonzero(np.diff(bounds)):
+                cols, v = slot[bounds[j]:bounds[j + 1]], v32[bounds[j]:bounds[j + 1]]
+                block = self._table[first[j]:first[j] + count[j]]  # every step of the run, row by row
+                block[:, cols] = np.minimum(block[:, cols], v)
+
+
+def _down32(x: np.ndarray) -> np.ndarray:
+    """float64 values ``x`` rounded down to float32."""
+    v = x.astype(np.float32)
+    up = v > x
+    v[up] = np.nextafter(v[up], np.float32(-np.inf))
+    return v
+
+
+def _ramps(n: np.ndarray) -> np.ndarray:
+    """(sum n,) 0 .. n[0]-1, 0 .. n[1]-1, ...: the offsets of each block of lengths n (K,)."""
+    total = int(n.sum())
+    return np.arange(total) - np.repeat(np.cumsum(n) - n, n)
+
+
+class _Items:
+    """The group's waits and undirected candidate edges as segments p -> q (K, 2) with midpoint
+    ``mid``, half length ``half``, slots ``fwd`` (p -> q) and ``rev`` (q -> p; -1 for a wait),
+    bucketed on a square grid of cell ``cell`` [m] (``order`` sorted by cell, ``starts`` where
+    each cell's items begin)."""
+
+    def __init__(self, g: RoadmapGroup, c_hi: float):
+        V = g.n_vertices
+        row, col = g.rows, g.indices
+        up = np.flatnonzero(row < col)
+        rev = np.searchsorted(row * V + col, col[up] * V + row[up])  # entries sorted by (row, col)
+        self.p = np.concatenate([g.xy, g.xy[row[up]]])
+        self.q = np.concatenate([g.xy, g.xy[col[up]]])
+        self.fwd = np.concatenate([np.arange(V), V + up])
+        self.rev = np.concatenate([np.full(V, -1), V + rev])
+        self.mid = 0.5 * (self.p + self.q)
+        self.half = 0.5 * np.concatenate([np.zeros(V), g.lengths[up]])
+        self.hmax = float(self.half.max()) if len(self.half) else 0.0
+        self.cell = max(self.hmax + c_hi, 1e-3)
+        self.lo = self.mid.min(axis=0) if len(self.mid) else np.zeros(2)
+        ij = np.floor((self.mid - self.lo) / self.cell).astype(np.int64)
+        self.shape = tuple(int(v) + 1 for v in (ij.max(axis=0) if len(ij) else (0, 0)))
+        key = ij[:, 0] * self.shape[1] + ij[:, 1]
+        self.order = np.argsort(key, kind="stable")
+        self.starts = np.searchsorted(key[self.order], np.arange(self.shape[0] * self.shape[1] + 1))
+
+    def near(self, mid: np.ndarray, half: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
+        """(run (P,), item (P,)): the pairs of runs (segments of midpoint ``mid`` (R, 2) and half
+        length ``half`` (R,)) and items whose segments' midpoints are within both half lengths
+        + ``limit`` [m]: every pair whose closest approach can be below ``limit``."""
+        reach = half + self.hmax + limit + 1e-9
+        nx, ny = self.shape
+        lo = np.clip(np.floor((mid - reach[:, None] - self.lo) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
+        hi = np.clip(np.floor((mid + reach[:, None] - self.lo) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
+        width = hi[:, 0] - lo[:, 0] + 1  # per run, one range of items for each grid column it covers
+        run = np.repeat(np.arange(len(mid)), width)
+        ix = lo[run, 0] + _ramps(width)
+        a = self.starts[ix * ny + lo[run, 1]]
+        b = self.starts[ix * ny + hi[run, 1] + 1]
+        n = b - a
+        item = self.order[np.repeat(a, n) + _ramps(n)]
+        run = np.repeat(run, n)
+        d = np.hypot(self.mid[item, 0] - mid[run, 0], self.mid[item, 1] - mid[run, 1])
+        ok = d <= half[run] + self.half[item] + limit + 1e-9
+        return run[ok], item[ok]
