@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import scenario_dict
+from conftest import scenario_dict, swallowing_patch
 from pdmsim.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,22 +192,9 @@ def _slow_command(script_body: str, argv: list[str], tmp_path: Path, sig: int):
     return p.returncode, err
 
 
-# A solver that swallows the interrupt, as CasADi's IPOPT interface does: it catches the
-# exception the signal raised and returns its iterate.
-SWALLOWING_SOLVER = """
-import planners.projection.api as api
-real = api.project
-def project(*args, **kwargs):
-    try:  # 'ready' inside the try: a signal sent on reading it is always swallowed
-        print('ready', flush=True)
-        time.sleep(60)
-    except KeyboardInterrupt:
-        pass
-    return real(*args, **kwargs)
-api.project = project
-import planners.projection
-planners.projection.project = project
-"""
+# A solver that swallows the interrupt, as CasADi's IPOPT interface does.
+SWALLOWING_SOLVER = swallowing_patch("planners.projection.api", "project",
+                                     also=("planners.projection",))
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import swallowing_patch
 from pdmsim.cli import main
 from pdmsim.constraints import check, path_length
 from pdmsim.dataset import (Spec, _write_new, build_dataset, instance_seed, load_dataset,
@@ -356,23 +357,10 @@ def test_an_interrupted_build_leaves_the_existing_file_and_saves_a_partial_one(t
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz", "d.partial.npz"]
 
 
-# A planner that swallows the interrupt, as CasADi's IPOPT interface does (it catches the
-# exception the signal raised and returns): on its third call it says 'ready' and waits.
-SWALLOWING_PLANNER = """
-import planners.classical.prioritized as pp
-real = pp.plan_prioritized
-calls = []
-def plan_prioritized(*args, **kwargs):
-    calls.append(1)
-    if len(calls) == 3:
-        try:  # 'ready' inside the try: a signal sent on reading it is always swallowed
-            print('ready', flush=True)
-            time.sleep(120)
-        except KeyboardInterrupt:
-            pass
-    return real(*args, **kwargs)
-pp.plan_prioritized = plan_prioritized
-"""
+# A planner that swallows the interrupt, as CasADi's IPOPT interface does: on its third call
+# it says 'ready' and waits.
+SWALLOWING_PLANNER = swallowing_patch("planners.classical.prioritized", "plan_prioritized",
+                                      on_call=3, sleep_s=120)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
