@@ -328,8 +328,8 @@ registry._TABLE['straight'] = dataclasses.replace(entry, run=swallowing)
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_bench_stops_at_a_signal_its_solver_swallowed_and_keeps_no_row_it_cut(sig, tmp_path):
-    # With one worker the plans run in the command's own process: the row of the cut solve
-    # was kept (a rerun would not redo it) and the run went on to the end.
+    # With one worker the plans run in the command's own process, where the solver eats the
+    # signal: the run must still stop, and the cut solve's row must not be kept (a rerun redoes it).
     from pdmsim.bench.runner import read_rows
     from test_bench import tiny_suite
 

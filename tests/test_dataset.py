@@ -365,8 +365,8 @@ SWALLOWING_PLANNER = swallowing_patch("planners.classical.prioritized", "plan_pr
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_a_solve_that_swallows_it_still_stops_the_build(tmp_path, sig):
-    # With one worker the solving once ran in the command's own process, where such a solver
-    # ate the Ctrl-C: the build went on and replaced the user's file.
+    # Even with one worker a solver that eats the signal must not let the build go on and
+    # replace the user's file: the solving runs in a worker process, the command only waits.
     out, data = _existing(tmp_path)
     proc = _dataset_child(["obstacle-dense:2:4", "--count", "5", "--seed", "1", "--workers", "1",
                            "-o", str(out)], SWALLOWING_PLANNER)

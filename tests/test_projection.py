@@ -19,7 +19,7 @@ from planners.projection.alm import ALM
 from planners.projection.iterate import State, Stats, _QPStep, _stack, convex_rows, linearise
 from pdmsim.margins import endpoint_capped, resolve_margins
 from planners.projection.problem import Problem
-from planners.projection.qp import QPSolver, _Worker, solve_qpsolvers
+from planners.projection.qp import DENSE_MAX_VARS, QPSolver, _Worker, solve_qpsolvers
 
 UNIT = np.array([[0.0, 0.0], [1.0, 1.0]])
 
@@ -462,7 +462,7 @@ def test_proxqp_dense_backend_solves_a_real_alm_inner_qp_as_clarabel_does():
     prob, X, st, step, A, lo, hi, act = _alm_inner_qp(generate("obstacle-dense", 0, n_agents=4, n_obstacles=20))
     H, g = step.penalty_objective(prob.flat(X), act)
     n = len(g)
-    assert n > 120  # larger than the old dense limit
+    assert n > DENSE_MAX_VARS  # beyond the default dense limit: dense only because asked
     solver = QPSolver(guard=True, dense_max_vars=n)
     ours = solver.solve(H, g, A, lo, hi)
     assert ours.status == "solved" and ours.solver == "proxqp-dense" and solver.n_fallbacks == 0

@@ -185,8 +185,8 @@ def test_a_small_scenes_video_looks_as_before(small, gl_ok, tmp_path):
 
 
 def test_a_large_fleet_renders_with_its_trails(fleet, gl_ok):
-    """At 256 robots every agent's trail is drawn (the full-detail plan used to take the
-    slots the trails needed)."""
+    """At 256 robots every agent's trail is drawn: the plan lines share the scene's geom
+    budget with the trails instead of taking the slots the trails need."""
     scn = fleet.scenario
     s = np.linspace(0, 1, 3)[:, None, None]
     xy = scn.starts[None] * (1 - s) + scn.goals[None] * s
