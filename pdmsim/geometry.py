@@ -13,30 +13,32 @@ from __future__ import annotations
 import numpy as np
 
 
-def closest_approach(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum of ``|a + t (b - a)|`` over t in [0, 1].
-
-    ``a``, ``b``: (..., 2) relative positions at the two ends of a segment.
-    Returns (distance (...,), t (...,)).
-    """
-    d = b - a
-    dd = np.einsum("...k,...k->...", d, d)
-    t = np.clip(-np.einsum("...k,...k->...", a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
-    t = np.where(dd > 0, t, 0.0)
-    return np.linalg.norm(a + t[..., None] * d, axis=-1), t
-
-
-def closest_distance_xy(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
-    """The distance of ``closest_approach`` from coordinate arrays: the minimum of
-    ``|a + t (b - a)|`` over t in [0, 1] for a = (ax, ay), b = (bx, by), each (...,) [m], with
-    the same arithmetic (so the same values), on contiguous arrays for large batches."""
+def _closest(ax, ay, bx, by) -> tuple[np.ndarray, np.ndarray]:
+    """(distance, t) of the minimum of ``|a + t (b - a)|`` over t in [0, 1], a = (ax, ay),
+    b = (bx, by) coordinate arrays (...,) [m]: the one arithmetic of both functions below."""
     dx, dy = bx - ax, by - ay
     dd = dx * dx + dy * dy
     pos = dd > 0
     t = np.clip(-(ax * dx + ay * dy) / np.where(pos, dd, 1.0), 0.0, 1.0)
     t = np.where(pos, t, 0.0)
     ex, ey = ax + t * dx, ay + t * dy
-    return np.sqrt(ex * ex + ey * ey)
+    return np.sqrt(ex * ex + ey * ey), t
+
+
+def closest_approach(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum of ``|a + t (b - a)|`` over t in [0, 1].
+
+    ``a``, ``b``: (..., 2) relative positions at the two ends of a segment.
+    Returns (distance (...,), t (...,)).
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return _closest(a[..., 0], a[..., 1], b[..., 0], b[..., 1])
+
+
+def closest_distance_xy(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+    """The distance of ``closest_approach`` from coordinate arrays ax, ay, bx, by (...,) [m],
+    for large batches kept as contiguous coordinate arrays."""
+    return _closest(ax, ay, bx, by)[0]
 
 
 def box_frame(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import closest_approach
+
 MAX_RUN = 64  # points: the longest stretch between two knots
 
 
@@ -40,20 +42,11 @@ def stream_knots(paths: np.ndarray, tol: float, max_run: int = MAX_RUN) -> np.nd
         pts = paths[np.minimum(idx, f - 1), agents]          # (N, width, 2)
         a = paths[anchor, np.arange(n)][:, None, :]          # (N, 1, 2)
         b = paths[f][:, None, :]
-        far = (_distance(pts, a, b) > tol) & inside
+        far = (closest_approach(a - pts, b - pts)[0] > tol) & inside  # point-segment distance
         cut = far.any(axis=1) | (f - anchor >= max_run)
         knots[f - 1, cut] = True
         anchor[cut] = f - 1
     return knots
-
-
-def _distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance [m] of points ``p`` (..., K, 2) to the segments a -> b (..., 1, 2)."""
-    d = b - a
-    dd = np.sum(d * d, axis=-1)
-    t = np.where(dd > 0, np.sum((p - a) * d, axis=-1) / np.where(dd > 0, dd, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * d), axis=-1)
 
 
 def knots_upto(knots: np.ndarray, f: int) -> np.ndarray:
