@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pdmsim.constraints import check, closest_approach
+from pdmsim.constraints import check
 from pdmsim.margins import check_with_margins, resolve_margins
 from pdmsim.scenario import Scenario
 
@@ -52,7 +52,7 @@ from .accel_search import MoveGraph, search_accel
 from .movers import Movers
 from .reservations import Reservations
 from .roadmap import Roadmap, RoadmapGroup
-from .spacetime import SEPARATION_SLACK, Obstacles, search
+from .spacetime import SEPARATION_SLACK, Obstacles, search, segment_clear
 
 # Classes whose steps lie within this factor of the shortest step of their group share its
 # lattice (spacing: that step / density): a lattice at most this much finer than a class's own.
@@ -305,9 +305,8 @@ def _still_clear(path: np.ndarray, others: np.ndarray, sep: np.ndarray) -> bool:
     instant, both moving straight between waypoints: the searches' test, every step at once."""
     if not len(sep):
         return True
-    rel = path[None] - others
-    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
-    return bool(np.all(d >= sep[:, None]))
+    return bool(segment_clear(path[None, :-1], path[None, 1:], others[:, :-1], others[:, 1:],
+                              sep[:, None]).all())
 
 
 def _next_order(rng: np.random.Generator, n: int, first: int, tried: set, last: np.ndarray) -> np.ndarray:
