@@ -173,7 +173,9 @@ def arena_fovy(model: mujoco.MjModel, width: int, height: int) -> float:
     (``wall_*``; else every static geom but the floor) at a ``width`` x ``height`` frame,
     with ``ARENA_BORDER``; assumes the view is centred on the arena."""
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(model.ngeom)]
-    static = [g for g in range(model.ngeom) if model.geom_bodyid[g] == 0 and names[g] != "floor"
+    body = model.geom_bodyid
+    static = [g for g in range(model.ngeom) if model.body_weldid[body[g]] == 0
+              and model.body_mocapid[body[g]] < 0 and names[g] != "floor"
               and model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE]
     walls = [g for g in static if names[g].startswith("wall_")] or static
     if not walls:

@@ -19,11 +19,13 @@ What is in it (names are the contract with ``execute.py`` and ``render.py``):
   The body floats ``LIFT`` above the floor; it has no z or rotational freedom, so gravity does
   nothing and is switched off.
 - ``obstacle_{k}``: obstacle k of the scenario file (the referee's numbering,
-  ``Scenario.obstacle_ids``), ``OBSTACLE_HEIGHT_RADII`` agent radii tall: a static cylinder,
-  a box (its rectangle rotated about z), or a moving cylinder: the geom of the mocap body
+  ``Scenario.obstacle_ids``), ``OBSTACLE_HEIGHT_RADII`` agent radii tall: a static cylinder
+  or a box (its rectangle rotated about z), the one geom of the static body ``obstacle_{k}``
+  at the world origin (the geom carries the position), or a moving cylinder: the geom of the mocap body
   ``mover_{k}``, which ``pdmsim.execute`` moves along its path every step (a mocap body has
   no degrees of freedom, so qpos stays the agents' (N, 2) block).
-- ``wall_{left,right,bottom,top}``: boxes just outside the workspace border: their inner faces
+- ``wall_{left,right,bottom,top}``: boxes just outside the workspace border, each the one
+  geom of a static body of its name: their inner faces
   lie on the border, so a disc touching the border touches the wall.
 - ``floor``: a plane; ``start_{i}``, ``goal_{i}``: flat marker discs in the agent's colour.
 - cameras ``top`` (orthographic, straight down, framing the workspace) and ``tilted``
@@ -34,6 +36,17 @@ too) and walls 0/1, the
 floor and markers 0/0. A pair collides when ``(ct1 & ca2) | (ct2 & ca1)``, so exactly
 agent-agent, agent-obstacle and agent-wall pairs are tested; nothing touches the floor and the
 static geoms never meet each other.
+
+Bodies for the broadphase: MuJoCo's broadphase pairs *bodies* by their bounding boxes, then
+tests the geoms of each pair. Every static obstacle and every wall is therefore the one geom
+of its own static body (``obstacle_{k}``, ``wall_{side}``; no joint, so it is welded to the
+world and qpos stays the agents' block), and the world body keeps only what never collides
+(floor, markers). Were they geoms of the world body, whose box spans the arena, every agent
+would be paired with it at every step and MuJoCo would walk the tree of all its geoms for
+each. As it is, an agent is paired only with the agents, obstacles and walls near it, and
+every colliding body has one or two geoms, so the midphase (a tree search among the geoms of
+a body pair) is switched off: it only prunes geom pairs, and the contacts it finds, their
+order included, are the same.
 
 Clearance is measured by MuJoCo itself. In MuJoCo 4 a geom's ``margin`` inflates it (contact
 force starts at dist < margin) and its ``gap`` is a detection-only buffer: a pair whose
@@ -206,6 +219,7 @@ def build_world(scn: Scenario, fmax: np.ndarray | float | None = None) -> World:
     root.option.gravity = [0.0, 0.0, 0.0]
     root.option.ccd_tolerance = CCD_TOLERANCE
     root.option.ccd_iterations = CCD_ITERATIONS
+    root.option.flag.midphase = "disable"  # every colliding body has one or two geoms: module docstring
     # off-screen buffer large enough for 1080p video; the renderer picks its own size within it
     vis_global = getattr(root.visual, "global")  # 'global' is a Python keyword
     vis_global.offwidth, vis_global.offheight = 1920, 1080
@@ -273,11 +287,13 @@ def _obstacles(wb, scn: Scenario, hz: float) -> None:
     body, moving cylinders as geoms of mocap bodies ``mover_{file index}`` at their start."""
     solid = dict(conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2)
     for k, c, r in zip(scn.cylinder_ids, scn.obstacle_centers, scn.obstacle_radii):
-        wb.add("geom", name=f"obstacle_{k}", type="cylinder", size=[r, hz], pos=[c[0], c[1], hz],
-               rgba=OBSTACLE_RGBA, **solid)
+        wb.add("body", name=f"obstacle_{k}").add(
+            "geom", name=f"obstacle_{k}", type="cylinder", size=[r, hz], pos=[c[0], c[1], hz],
+            rgba=OBSTACLE_RGBA, **solid)
     for k, (cx, cy, w, h, a) in zip(scn.box_ids, scn.boxes):
-        wb.add("geom", name=f"obstacle_{k}", type="box", size=[w / 2, h / 2, hz], pos=[cx, cy, hz],
-               euler=[0.0, 0.0, a], rgba=OBSTACLE_RGBA, **solid)
+        wb.add("body", name=f"obstacle_{k}").add(
+            "geom", name=f"obstacle_{k}", type="box", size=[w / 2, h / 2, hz], pos=[cx, cy, hz],
+            euler=[0.0, 0.0, a], rgba=OBSTACLE_RGBA, **solid)
     for k, r, path in zip(scn.mover_ids, scn.mover_radii, scn.mover_paths):
         body = wb.add("body", name=f"mover_{k}", mocap=True, pos=[path[0, 1], path[0, 2], hz])
         body.add("geom", name=f"obstacle_{k}", type="cylinder", size=[r, hz], rgba=MOVER_RGBA, **solid)
@@ -304,8 +320,9 @@ def _walls(wb, workspace: np.ndarray, t: float, height: float) -> None:
     }
     for side in WALL_SIDES:
         (px, py), (sx, sy) = boxes[side]
-        wb.add("geom", name=f"wall_{side}", type="box", size=[sx, sy, hz], pos=[px, py, hz],
-               conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2, rgba=[0.55, 0.57, 0.62, 1.0])
+        wb.add("body", name=f"wall_{side}").add(
+            "geom", name=f"wall_{side}", type="box", size=[sx, sy, hz], pos=[px, py, hz],
+            conaffinity=1, margin=0.0, gap=CLEARANCE_MARGIN / 2, rgba=[0.55, 0.57, 0.62, 1.0])
 
 
 def _cameras(wb, cx: float, cy: float, w: float, h: float) -> None:

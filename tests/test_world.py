@@ -234,3 +234,48 @@ def test_agents_collide_as_spheres_at_the_obstacles_mid_height_and_are_drawn_as_
         xy = [np.array([0.5, 0.7]) + (0.08 + sep) * u, [0.8, 0.2]]
         assert [dd for a, b, dd in contacts_at(world, xy) if {a, b} == {"agent_0", "obstacle_0"}] == \
             [pytest.approx(sep, abs=1e-12)]
+
+
+def test_every_pair_within_the_gap_is_reported_with_static_geoms_in_bodies_of_their_own():
+    """Obstacles and walls are each the one geom of a static body and the world body holds
+    nothing that collides (so the broadphase pairs each agent only with what is near it); no
+    pair closer than CLEARANCE_MARGIN is lost: at three waypoints of a dense instance's
+    straight line (overlaps included), MuJoCo's pairs and distances are the brute-force ones."""
+    from pdmsim.generators import generate
+
+    scn = generate("agent-dense", seed=2, n_agents=64, n_obstacles=25)
+    w = build_world(scn)
+    m = w.model
+    body = m.geom_bodyid
+    assert not any(m.geom_contype[g] or m.geom_conaffinity[g] for g in np.flatnonzero(body == 0))
+    for g in [*w.obstacle_geom, *w.wall_geom]:
+        assert body[g] != 0 and m.body_geomnum[body[g]] == 1 and m.body_weldid[body[g]] == 0
+    assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    (x0, y0), (x1, y1) = scn.workspace
+    X = scn.straight_line()
+    i, j = np.triu_indices(scn.n_agents, 1)
+    deepest = np.inf
+    for h in (0, scn.horizon // 3, scn.horizon // 2):
+        q = X[:, h]
+        brute = {}
+        dij = np.linalg.norm(q[i] - q[j], axis=1) - scn.radii[i] - scn.radii[j]
+        brute.update({(f"agent_{a}", f"agent_{b}"): dd for a, b, dd in zip(i, j, dij)})
+        dob = np.linalg.norm(q[:, None] - scn.obstacle_centers, axis=-1) - scn.obstacle_radii - scn.radii[:, None]
+        brute.update({(f"agent_{a}", f"obstacle_{k}"): dob[a, k] for a, k in np.ndindex(dob.shape)})
+        walls = np.stack([q[:, 0] - x0, x1 - q[:, 0], q[:, 1] - y0, y1 - q[:, 1]], 1) - scn.radii[:, None]
+        brute.update({(f"agent_{a}", f"wall_{s}"): walls[a, k] for a, k in np.ndindex(walls.shape)
+                      for s in [WALL_SIDES[k]]})
+        seen = {}
+        for a, b, dd in contacts_at(w, q):
+            key = (a, b) if a.startswith("agent") and (not b.startswith("agent") or int(a[6:]) < int(b[6:])) else (b, a)
+            seen[key] = min(dd, seen.get(key, np.inf))
+        near = {k for k, dd in brute.items() if dd < CLEARANCE_MARGIN - 1e-6}
+        assert near <= set(seen), sorted(near - set(seen))[:5]
+        assert all(brute[k] < CLEARANCE_MARGIN + 1e-6 for k in seen)
+        # distances equal, but for a sphere whose centre is inside a cylinder or box (MuJoCo
+        # then measures to the nearer cap or face, not the planar depth)
+        bad = {k: (seen[k], brute[k]) for k in seen if abs(seen[k] - brute[k]) >= 1e-9
+               and (k[1].startswith("agent") or brute[k] > -scn.radii[int(k[0][6:])])}
+        assert not bad, bad
+        deepest = min(deepest, *seen.values())
+    assert deepest < 0  # the straight line overlaps: the test sees penetrations too
