@@ -65,3 +65,25 @@ def test_the_network_output_does_not_depend_on_the_branch(monkeypatch):
             out.append(model(x, torch.tensor([0.2]), cond))
     assert torch.equal(out[0], out[1])
     assert isinstance(model, Denoiser)
+
+
+
+def test_fused_attention_across_agents_is_the_modules_own(monkeypatch):
+    """From FLEET_AGENTS agents on the attention across agents runs as one fused kernel: the
+    same outputs as nn.MultiheadAttention to float rounding, padded agents still ignored."""
+    gen = torch.Generator().manual_seed(6)
+    model = perturbed_model(3)
+    first = _cond(gen, 20)
+    batch = collate([first, _cond(gen, 26)])  # the first padded with 6 agents
+    x = batch.straight_line(16) + 0.1 * torch.randn(2, 26, 16, 2, generator=gen)
+    x[0, 20:] = 4.0  # junk where the padding is
+    sigma = torch.tensor([0.2, 0.05])
+    out = []
+    for limit in (10**9, 1):  # the module's masked attention, then the fused kernel
+        monkeypatch.setattr(SN, "FLEET_AGENTS", limit)
+        with torch.no_grad():
+            out.append(model(x, sigma, batch))
+    alone = model(x[:1, :20], sigma[:1], first)  # fused too: the padded instance on its own
+    assert not torch.equal(out[0], out[1])  # another kernel ran ...
+    torch.testing.assert_close(out[1], out[0], atol=1e-6, rtol=1e-5)  # ... with the same arithmetic
+    torch.testing.assert_close(out[1][0, :20], alone[0].detach(), atol=2e-5, rtol=1e-4)

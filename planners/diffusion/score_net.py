@@ -43,6 +43,7 @@ K_AGT = 2
 N_INPUT = 11 + 3 * K_OBS + 3 * K_AGT
 _FAR = 1.0  # clearance reported for missing neighbours, and the clamp [unit]
 NEIGHBOUR_AGENTS = 128  # from this many agents on (CPU), the nearest-agent features come from a KD-tree
+FLEET_AGENTS = 128  # from this many agents on, the attention across agents runs as one fused kernel
 
 
 @dataclass(frozen=True)
@@ -115,9 +116,26 @@ class AgentAttention(nn.Module):
         z = h.reshape(b, n, c, t).permute(0, 3, 1, 2).reshape(b * t, n, c)
         q = self.norm(z)
         pad = (~agent_mask)[:, None, :].expand(b, t, n).reshape(b * t, n)
-        out, _ = self.attn(q, q, q, key_padding_mask=pad, need_weights=False)
+        if n >= FLEET_AGENTS:
+            out = self._fused(q, pad)
+        else:
+            out, _ = self.attn(q, q, q, key_padding_mask=pad, need_weights=False)
         z = z + out
         return z.reshape(b, t, n, c).permute(0, 2, 3, 1).reshape(b * n, c, t)
+
+    def _fused(self, q: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """``self.attn(q, q, q, key_padding_mask=pad)`` by ``scaled_dot_product_attention``:
+        the same weights and arithmetic up to float rounding (the masked softmax of
+        ``nn.MultiheadAttention``'s fast path costs several times the fused kernel at a fleet's
+        N x N). q (S, N, C), pad (S, N) True where the key is a padded agent -> (S, N, C)."""
+        a = self.attn
+        s, n, c = q.shape
+        hd = c // a.num_heads
+        heads = Fn.linear(q, a.in_proj_weight, a.in_proj_bias).reshape(s, n, 3, a.num_heads, hd)
+        qh, kh, vh = heads.permute(2, 0, 3, 1, 4).unbind(0)  # (S, heads, N, hd) each
+        keep = None if not pad.any() else ~pad[:, None, None, :]  # True: the key takes part
+        o = Fn.scaled_dot_product_attention(qh, kh, vh, attn_mask=keep)
+        return a.out_proj(o.transpose(1, 2).reshape(s, n, c))
 
 
 class ObstacleAttention(nn.Module):
