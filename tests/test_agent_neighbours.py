@@ -87,3 +87,31 @@ def test_fused_attention_across_agents_is_the_modules_own(monkeypatch):
     assert not torch.equal(out[0], out[1])  # another kernel ran ...
     torch.testing.assert_close(out[1], out[0], atol=1e-6, rtol=1e-5)  # ... with the same arithmetic
     torch.testing.assert_close(out[1][0, :20], alone[0].detach(), atol=2e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("sigma", [0.002, 0.02])
+def test_guidance_from_near_pairs_is_the_all_pairs_one(sigma, monkeypatch):
+    """From FLEET_AGENTS agents on the penalty sums only the pairs near enough to violate
+    anything: the same terms and gradient as all pairs, from fewer pairs."""
+    import planners.diffusion.guidance as G
+    from pdmsim.generators import generate
+    from planners.diffusion.frame import frame_of
+
+    scn = generate("agent-dense", seed=910_007, n_agents=48, n_obstacles=12)
+    frame = frame_of(scn)
+    pen = G.Penalty.of(scn, frame, dtype=torch.float64, buffer=0.1)
+    rng = np.random.default_rng(1)
+    P = scn.straight_line() + sigma * rng.standard_normal((scn.n_agents, scn.horizon, 2))
+    x = torch.as_tensor(frame.to_unit(P))[None].repeat(2, 1, 1, 1)
+    x[1, :, 1:-1] += 0.01  # a second sample of the batch, elsewhere
+    out = []
+    for limit in (10**9, 1):
+        monkeypatch.setattr(G, "FLEET_AGENTS", limit)
+        out.append((pen.terms(x), pen.gradient(x)))
+    (dense, g_dense), (near, g_near) = out
+    (i, _), (a, _) = pen._near(x)
+    assert 0 < len(i) < 48 * 47 // 2 and 0 < len(a) < 48 * scn.n_obstacles  # fewer pairs ...
+    for term in dense:  # ... the same sums
+        torch.testing.assert_close(near[term], dense[term], rtol=1e-12, atol=1e-15)
+    assert float(dense["agent_agent"].sum()) > 0 and float(dense["agent_obstacle_between"].sum()) > 0
+    torch.testing.assert_close(g_near, g_dense, rtol=1e-12, atol=1e-15)

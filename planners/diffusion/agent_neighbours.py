@@ -1,4 +1,5 @@
-"""Candidate neighbours for the network's nearest-agent input features, from a KD-tree.
+"""Near agents from a KD-tree: the network's nearest-agent input features, and the pairs that
+guidance's penalty needs at fleet size (``near_pairs``, ``near_obstacles``).
 
 ``score_net.geometry_features`` reports, for every agent i at every waypoint, the K other
 agents of smallest *clearance* ``|x_i - x_j| - r_i - r_j``. All pairs at every waypoint cost
@@ -48,3 +49,30 @@ def candidates(x: np.ndarray, radii: np.ndarray, mask: np.ndarray, k: int) -> np
     if not np.all(kth < bound - SLACK):
         return None
     return np.where(own, -1, agent)
+
+
+def near_pairs(x: np.ndarray, within: float) -> np.ndarray:
+    """(P, 2) int: the agent pairs (i < j, sorted, unique) of plans x (B, N, H, 2) whose centres
+    come closer than ``within`` at some waypoint of some sample (one KD-tree over every
+    waypoint, the waypoints kept apart by a third coordinate, as ``candidates``)."""
+    b, n, h, _ = x.shape
+    xt = np.nan_to_num(np.ascontiguousarray(np.swapaxes(x, 1, 2)))  # (B, H, N, 2)
+    gap = 4.0 * (float(np.ptp(xt.reshape(-1, 2), axis=0).max()) + within + 1.0)
+    slab = np.broadcast_to((np.arange(b * h, dtype=float) * gap).reshape(b, h, 1, 1), (b, h, n, 1))
+    pts = np.concatenate([xt, slab], axis=-1).reshape(-1, 3)
+    ij = cKDTree(pts).query_pairs(within, output_type="ndarray") % n  # same slab: two agents
+    ij = np.sort(ij, axis=1)
+    return np.unique(ij, axis=0) if len(ij) else np.zeros((0, 2), int)
+
+
+def near_obstacles(x: np.ndarray, centers: np.ndarray, within: float) -> np.ndarray:
+    """(P, 2) int: the (agent, obstacle) pairs (sorted, unique) of plans x (B, N, H, 2) where
+    the agent's centre comes closer than ``within`` to the obstacle's centre (M, 2) at some
+    waypoint of some sample."""
+    b, n, h, _ = x.shape
+    if not len(centers):
+        return np.zeros((0, 2), int)
+    near = cKDTree(np.nan_to_num(x).reshape(-1, 2)).sparse_distance_matrix(
+        cKDTree(np.asarray(centers, float)), within, output_type="ndarray")
+    ak = np.stack([(near["i"] // h) % n, near["j"]], axis=1).astype(int)
+    return np.unique(ak, axis=0) if len(ak) else np.zeros((0, 2), int)

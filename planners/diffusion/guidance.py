@@ -24,6 +24,10 @@ tracker's by default, as the projection keeps):
   it (each waypoint, and the closest approach between), so a plan with no box or mover
   penalty passes the referee on those rows.
 
+From ``score_net.FLEET_AGENTS`` agents on, the pair terms sum over the pairs that come near
+enough to violate anything (``Penalty._near``, from a KD-tree) instead of all of them: the
+same terms and gradients up to the order of summation.
+
 Guidance (Motion Planning Diffusion's cost guidance) descends this penalty's gradient during
 sampling; nothing here projects or certifies.
 """
@@ -37,7 +41,9 @@ import torch
 from pdmsim.margins import resolve_margins
 from pdmsim.scenario import Scenario
 
+from .agent_neighbours import near_pairs, near_obstacles
 from .frame import Frame, frame_of
+from .score_net import FLEET_AGENTS
 
 # A second difference (coefficients 1, -2, 1) has 4 times the curvature of a first difference
 # (1, -1) along a trajectory (largest eigenvalues 16 and 4). Weighted by 1/16, the acceleration
@@ -48,6 +54,7 @@ WEIGHTS = {"acceleration": 0.0625}
 TERMS = ("agent_agent", "agent_obstacle", "agent_agent_between", "agent_obstacle_between", "speed",
          "acceleration", "workspace", "agent_box", "agent_mover")
 NEAR = 0.1  # unit: segments this close to a box or mover get rows (beyond, their hinges are 0)
+NEAR_SHARE = 1 / 16  # fleet size: the near-pair search only while a pair's reach is this share of the extent
 
 
 @dataclass(frozen=True)
@@ -94,8 +101,9 @@ class Penalty:
         B, N = x.shape[:2]
         out = {}
         seg = torch.minimum(self.clear[:, :-1], self.clear[:, 1:])  # (N, H-1) within a step
+        near = self._near(x) if N >= FLEET_AGENTS else None  # None: all pairs
         if N > 1:
-            i, j = torch.triu_indices(N, N, 1, device=x.device)
+            i, j = torch.triu_indices(N, N, 1, device=x.device) if near is None else near[0]
             d = (x[:, i] - x[:, j]).square().sum(-1).clamp_min(1e-12).sqrt()  # (B, P, H)
             gap = (self.clear[i] + self.clear[j])[None] - d
             out["agent_agent"] = gap.clamp_min(0).square().sum((1, 2))
@@ -105,7 +113,14 @@ class Penalty:
             out["agent_agent_between"] = gap.clamp_min(0).square().sum((1, 2))
         else:
             out["agent_agent"] = out["agent_agent_between"] = x.new_zeros(B)
-        if len(self.orad):
+        if len(self.orad) and near is not None:  # the near (agent, obstacle) pairs only: (B, P, H)
+            a, k = near[1]
+            rel = x[:, a] - self.centers[k][None, :, None]  # (B, P, H, 2)
+            gap = (self.clear[a] + self.orad[k, None])[None] - rel.square().sum(-1).clamp_min(1e-12).sqrt()
+            out["agent_obstacle"] = gap.clamp_min(0).square().sum((1, 2))
+            gap = (seg[a] + self.orad[k, None])[None] - _closest_approach(rel[:, :, :-1], rel[:, :, 1:])
+            out["agent_obstacle_between"] = gap.clamp_min(0).square().sum((1, 2))
+        elif len(self.orad):
             d = (x[:, :, :, None] - self.centers).square().sum(-1).clamp_min(1e-12).sqrt()  # (B, N, H, M)
             gap = (self.clear[:, :, None] + self.orad)[None] - d
             out["agent_obstacle"] = gap.clamp_min(0).square().sum((1, 2, 3))
@@ -126,6 +141,29 @@ class Penalty:
         for name, kind in (("agent_box", "box"), ("agent_mover", "mover")):
             out[name] = _RowPenalty.apply(x, self.worlds, kind) if self.worlds is not None else x.new_zeros(B)
         return out
+
+    def _near(self, x: torch.Tensor) -> tuple:
+        """((i, j), (agent, obstacle)) index tensors of the pairs of plans x (B, N, H, 2) whose
+        hinges can be nonzero (None where the disc of that reach covers more than NEAR_SHARE
+        of the plans' extent: then nearly every pair is near and all pairs are cheaper); every
+        other pair's hinges are 0 at every waypoint and between.
+        Within a step the relative motion of two agents moves at most s = 2 s_max (s_max the
+        longest step of x), and the distance along a segment is at least the smaller endpoint
+        distance less s / 2, so a pair farther than 2 c_max + s_max apart at every waypoint (an
+        agent and an obstacle: c_max + rho_max + s_max / 2) violates nothing anywhere."""
+        xs = x.detach().cpu().double().numpy()
+        s_max = float(np.sqrt(np.square(np.diff(xs, axis=2)).sum(-1)).max(initial=0.0))
+        c_max = float(self.clear.max())
+        slack = 1.0 + 1e-6  # float32 distances against the tree's float64 ones
+        within = (2 * c_max + s_max) * slack
+        area = float(np.prod(np.ptp(xs.reshape(-1, 2), axis=0) + within))
+        if np.pi * within**2 > NEAR_SHARE * area:  # most pairs are near (a noisy sample): all pairs
+            return None
+        ij = near_pairs(xs, within)
+        rho = float(self.orad.max()) if len(self.orad) else 0.0
+        ak = near_obstacles(xs, self.centers.detach().cpu().double().numpy(), (c_max + rho + s_max / 2) * slack)
+        t = lambda a: torch.as_tensor(a, dtype=torch.long, device=x.device)  # noqa: E731
+        return (t(ij[:, 0]), t(ij[:, 1])), (t(ak[:, 0]), t(ak[:, 1]))
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """The total penalty (B,) of plans x (B, N, H, 2), unit coordinates: the terms summed
