@@ -129,6 +129,9 @@ class Tracker:
         self.blend = np.broadcast_to(np.asarray(blend_time(
             self.dt, blend_s, np.full(n, np.inf) if amax is None else amax), float), (n,)).copy()
         self._ar = np.arange(n)
+        # agents by window: [(tau, agents)], agents None when every agent has this window
+        taus = np.unique(self.blend)
+        self._windows = [(float(t), None if len(taus) == 1 else np.flatnonzero(self.blend == t)) for t in taus]
         self.sim_dt = None if sim_dt is None else float(sim_dt)
         self.feedforward = bool(feedforward)
         col = lambda x: np.broadcast_to(np.asarray(x, dtype=float), (n,)).reshape(n, 1).copy()
@@ -149,12 +152,31 @@ class Tracker:
         return -float(self.blend.max()) / 2
 
     # ------------------------------------------------------------------ the plan's polyline
-    # Internally times are (K, N): each agent's window has its own width.
+    # Internally times T are (K, N), each agent's own, or (K, 1), one time for every agent:
+    # then the polyline's pieces are whole rows of the time-major arrays (one row gather per
+    # time instead of a gather per agent and time); the values are the same either way.
     def _piece(self, T: np.ndarray):
-        """Segment index (K, N) and time into it (K, N, 1) clipped to [0, dt], for times T (K, N)."""
+        """Segment index (K, N) or (K, 1) and time into it (K, N|1, 1) clipped to [0, dt], for times
+        T (K, N) or (K, 1)."""
         idx = np.clip(np.floor(T / self.dt).astype(np.int64), 0, self.horizon - 2)
         u = np.clip(T - idx * self.dt, 0.0, self.dt)
         return idx, u[..., None]
+
+    def _at(self, a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(K, N, 2): rows ``idx`` (K, N) of a time-major array (H or H-1, N, 2), each agent its
+        own; for idx (K, 1), the whole rows."""
+        return a[idx[:, 0]] if idx.shape[1] == 1 else a[idx, self._ar]
+
+    def _per_window(self, t1: np.ndarray, f) -> np.ndarray:
+        """(K, N, 2): ``f(T, tau)`` for T = t1 as a column (K, 1), for each distinct window tau,
+        each agent's entries from its own window's evaluation."""
+        T = t1[:, None]
+        if len(self._windows) == 1:
+            return f(T, self._windows[0][0])
+        out = np.empty((len(t1), self.n_agents, 2))
+        for tau, agents in self._windows:
+            out[:, agents] = f(T, tau)[:, agents]
+        return out
 
     def polyline(self, t) -> np.ndarray:
         """p_lin at times t: (N, 2) for a scalar t, (K, N, 2) for t of shape (K,)."""
@@ -162,40 +184,38 @@ class Tracker:
         return self._shape(self._polyline(self._grid(t1)), t)
 
     def _grid(self, t1: np.ndarray) -> np.ndarray:
-        return np.broadcast_to(t1[:, None], (len(t1), self.n_agents))
+        return t1[:, None]
 
     def _polyline(self, T: np.ndarray) -> np.ndarray:
         idx, u = self._piece(T)
-        return self._w[idx, self._ar] + u * self._vseg[idx, self._ar]
+        return self._at(self._w, idx) + u * self._at(self._vseg, idx)
 
     def _velocity_lin(self, T: np.ndarray) -> np.ndarray:
         idx, _ = self._piece(T)
         inside = ((T >= 0) & (T < self.duration))[..., None]
-        return np.where(inside, self._vseg[idx, self._ar], 0.0)
+        return np.where(inside, self._at(self._vseg, idx), 0.0)
 
     def _antiderivative(self, T: np.ndarray) -> np.ndarray:
-        """(K, N, 2) integral of p_lin from 0 to T (K, N) (T may be < 0 or > duration)."""
+        """(K, N, 2) integral of p_lin from 0 to T (K, N) or (K, 1) (T may be < 0 or > duration)."""
         idx, u = self._piece(T)
-        S = self._cum[idx, self._ar] + u * (self._w[idx, self._ar] + 0.5 * u * self._vseg[idx, self._ar])
+        S = self._at(self._cum, idx) + u * (self._at(self._w, idx) + 0.5 * u * self._at(self._vseg, idx))
         S += self._w[0] * np.minimum(T, 0.0)[..., None]
         S += self._w[-1] * np.maximum(T - self.duration, 0.0)[..., None]
         return S
 
     def _position(self, t1: np.ndarray) -> np.ndarray:
         """(K, N, 2) blended reference position at times t1 (K,)."""
-        tau = self.blend
-        T = t1[:, None]
-        return (self._antiderivative(T + tau / 2) - self._antiderivative(T - tau / 2)) / tau[:, None]
+        return self._per_window(t1, lambda T, tau: (self._antiderivative(T + tau / 2)
+                                                    - self._antiderivative(T - tau / 2)) / tau)
 
     # ------------------------------------------------------------------ the blended reference
     def reference(self, t):
         """(p, v, a) of the blended reference at t: each (N, 2), or (K, N, 2) for t (K,)."""
         t1 = np.atleast_1d(np.asarray(t, dtype=float))
-        tau = self.blend
-        T = t1[:, None]
         p = self._position(t1)
-        v = (self._polyline(T + tau / 2) - self._polyline(T - tau / 2)) / tau[:, None]
-        a = (self._velocity_lin(T + tau / 2) - self._velocity_lin(T - tau / 2)) / tau[:, None]
+        v = self._per_window(t1, lambda T, tau: (self._polyline(T + tau / 2) - self._polyline(T - tau / 2)) / tau)
+        a = self._per_window(t1, lambda T, tau: (self._velocity_lin(T + tau / 2)
+                                                 - self._velocity_lin(T - tau / 2)) / tau)
         return self._shape(p, t), self._shape(v, t), self._shape(a, t)
 
     def schedule(self, t):

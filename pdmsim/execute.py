@@ -159,6 +159,13 @@ class Execution:
         }
 
 
+def _planar_norm(D: np.ndarray) -> np.ndarray:
+    """(...) lengths of the vectors D (..., 2): ``np.linalg.norm(D, axis=-1)`` to the last bit
+    (the same sum of two squares), without its strided reduction."""
+    x, y = D[..., 0], D[..., 1]
+    return np.sqrt(x * x + y * y)
+
+
 def _some(idx: list, k: int = 8) -> str:
     """'0, 3, 5' or '0, 3, ... (12 in all)'."""
     head = ", ".join(str(int(i)) for i in idx[:k])
@@ -219,6 +226,8 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
     q, v, u = d.qpos.reshape(n, 2), d.qvel.reshape(n, 2), d.ctrl.reshape(n, 2)
     applied = d.actuator_force.reshape(n, 2)  # the force of the last step, after forcerange
     e, mag = np.empty((n, 2)), np.empty((n, 2))
+    e_flat = e.reshape(-1)             # a view: e's 2N entries
+    pd_range2 = pd_range * pd_range * (1 - 1e-6)  # below the square: rounding never skips a step
     Fa = np.empty((steps, n, 2))
     Q = np.empty((steps, n, 2))
     rec_step, rec_geom, rec_dist = [], [], []
@@ -228,7 +237,10 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
         for k in range(steps):
             Q[k] = q
             np.subtract(p_ref[k], q, out=e)
-            if np.abs(e, out=mag).max() > pd_range:  # beyond the linear range: the law's correction
+            # beyond the linear range: the law's correction. The sum of all e_i^2 bounds every
+            # e_i^2, so the cheap first test passes every step that may need it, and no other
+            # in free motion
+            if np.dot(e_flat, e_flat) > pd_range2 and np.abs(e, out=mag).max() > pd_range:
                 u[:] = C[k] + correction(e)
             else:
                 u[:] = C[k]
@@ -256,11 +268,11 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
         acc["min_clearance"].update(far_clearance(scn, Q, missing, times=times))
 
     p_lin = tracker.polyline(times)
-    err = np.linalg.norm(Q - p_lin, axis=-1)    # (K, N)
+    err = _planar_norm(Q - p_lin)    # (K, N)
     used = np.abs(Fa).max(axis=(0, 2))
     tol = goal_tolerance(scn.radii)
-    away = np.linalg.norm(Q - scn.goals, axis=-1) > tol          # (K, N)
-    away_final = np.linalg.norm(final - scn.goals, axis=1) > tol
+    away = _planar_norm(Q - scn.goals) > tol          # (K, N)
+    away_final = _planar_norm(final - scn.goals) > tol
     last_away = np.where(away.any(axis=0), steps - 1 - np.argmax(away[::-1], axis=0), -1)
     goal_times = [None if away_final[i] else float(times[last_away[i] + 1] if last_away[i] + 1 < steps
                                                    else steps * h + t0) for i in range(n)]
@@ -271,7 +283,7 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
         pairs=acc["pairs"],
         min_clearance=acc["min_clearance"],
         max_tracking_error=float(err.max()),
-        max_servo_error=float(np.linalg.norm(Q - p_ref, axis=-1).max()),
+        max_servo_error=float(_planar_norm(Q - p_ref).max()),
         goals_reached=int(np.sum(~away_final)),
         sim_time_s=float(steps * h),
         wall_time_s=0.0,

@@ -242,6 +242,26 @@ def test_amax_gives_the_dt_window_and_realistic_limits():
     assert tr.start_time == pytest.approx(-0.05)
 
 
+def test_agents_with_different_windows_each_follow_their_own():
+    """A team mixing windows (amax and none) gives every agent exactly the reference, schedule
+    and polyline it gets tracked alone: the team's evaluation per window keeps them apart."""
+    P = random_full_speed_plans(5, 12, 0.5, 0.1, seed=4)
+    amax = np.array([2.0, np.inf, 2.0, np.inf, np.inf])
+    team = Tracker(P, 0.1, 1.0, amax=amax, sim_dt=H_SIM)
+    t = np.linspace(-0.1, 1.3, 97)
+    grid = team.schedule_grid(-0.05, 400)
+    for i in range(5):
+        alone = Tracker(P[i:i + 1], 0.1, 1.0, amax=amax[i:i + 1], sim_dt=H_SIM)
+        for a, b in zip(team.reference(t), alone.reference(t)):
+            assert np.array_equal(a[:, i], b[:, 0])
+        for a, b in zip(team.schedule(t), alone.schedule(t)):
+            assert np.array_equal(a[:, i], b[:, 0])
+        for a, b in zip(grid, alone.schedule_grid(-0.05, 400)):
+            assert np.array_equal(a[:, i], b[:, 0])
+        assert np.array_equal(team.polyline(t)[:, i], alone.polyline(t)[:, 0])
+    assert not np.allclose(team.reference(t)[0][:, 0], Tracker(P[:1], 0.1, 1.0, sim_dt=H_SIM).reference(t)[0][:, 0])
+
+
 @pytest.mark.parametrize("vmax,amax,seed", [(0.5, 2.0, 0), (0.5, 2.0, 1), (1.0, 4.0, 2), (0.5, 1.0, 3)])
 def test_tracking_error_bound_holds_in_mujoco_at_both_limits(vmax, amax, seed):
     dt = 0.1
