@@ -83,6 +83,31 @@ def test_resume_skips_finished_rows(tmp_path):
         run_bench([str(suite)], ["straight"], out, workers=1, seed=5, progress=False)
 
 
+def test_time_limit_reaches_every_plan_and_a_resume_needs_the_same(tmp_path, monkeypatch):
+    import dataclasses
+
+    import planners.registry as registry
+
+    got = []
+    pp = registry.entry("pp")
+
+    def recording(scn, seed, **options):
+        got.append(options.get("time_limit"))
+        return pp.run(scn, seed, **options)
+
+    monkeypatch.setitem(registry._TABLE, "pp", dataclasses.replace(pp, run=recording))
+    suite, out = tiny_suite(tmp_path), tmp_path / "out"
+    res = run_bench([str(suite)], ["pp", "straight"], out, workers=1, time_limit=7.5, progress=False)
+    assert got == [7.5, 7.5] and res["time_limit_s"] == 7.5
+    assert {r["time_limit_s"] for r in read_rows(out / "rows.jsonl")} == {7.5}
+    with pytest.raises(InputError, match="another --time-limit"):
+        run_bench([str(suite)], ["pp"], out, workers=1, progress=False)
+    again = run_bench([str(suite)], ["pp"], out, workers=1, time_limit=7.5, progress=False)
+    assert again["rows_this_run"] == 0 and got == [7.5, 7.5]
+    with pytest.raises(InputError, match="--time-limit"):
+        run_bench([str(suite)], ["pp"], tmp_path / "o2", workers=1, time_limit=0, progress=False)
+
+
 def test_unavailable_method_is_reported_not_fatal(tmp_path, monkeypatch):
     import dataclasses
 
@@ -103,7 +128,7 @@ def test_row_counts_every_obstacle_kind():
     d = scenario_dict(name="mixed")
     d["obstacles"] = [{"center": [0.5, 0.45], "radius": 0.06},
                       {"shape": "box", "center": [0.5, 0.8], "size": [0.1, 0.05]}]
-    row = run_one(("mixed", 0, "straight", 0, d))
+    row = run_one(("mixed", 0, "straight", 0, None, d))
     assert row["n_obstacles"] == 2
 
 

@@ -50,7 +50,7 @@ EXECUTORS = ("process", "ray")
 
 # Row fields, in CSV column order (None where a plan or a simulation is missing).
 ROW_FIELDS = (
-    "suite", "instance", "index", "method", "seed", "status", "reason", "n_agents", "n_obstacles",
+    "suite", "instance", "index", "method", "seed", "time_limit_s", "status", "reason", "n_agents", "n_obstacles",
     "plan_time_s", "plan_cpu_time_s", "eval_time_s", "start", "planned", "success", "success_margin", "violation_rate",
     "violation_rate_margin", "max_violation", "continuous_collisions", "path_length",
     "straight_length", "length_ratio", "contacts", "contact_steps", "contact_pairs",
@@ -61,11 +61,14 @@ ROW_FIELDS = (
 
 # ------------------------------------------------------------------ one plan
 
-def plan_method(method: str, scn: Scenario, seed: int) -> tuple[np.ndarray | None, dict]:
-    """Trajectories (N, H, 2) or None, and the planner's info. Raises InputError if unavailable."""
+def plan_method(method: str, scn: Scenario, seed: int,
+                time_limit: float | None = None) -> tuple[np.ndarray | None, dict]:
+    """Trajectories (N, H, 2) or None, and the planner's info. ``time_limit`` [s]: the
+    planner's hard stop (None: the method's default; methods without one ignore it).
+    Raises InputError if unavailable."""
     from planners.registry import plan
 
-    out = plan(method, scn, seed=seed)
+    out = plan(method, scn, seed=seed, **({} if time_limit is None else {"time_limit": time_limit}))
     return out.trajectories, dict(out.info)
 
 
@@ -124,13 +127,13 @@ def unavailable_reason(method: str, err: Exception) -> str:
 
 def run_one(task: tuple) -> dict:
     """Plan, check and execute one (suite, instance, method); runs in a worker process."""
-    suite, k, method, seed, scn_dict = task
+    suite, k, method, seed, time_limit, scn_dict = task
     scn = Scenario.from_dict(scn_dict, source=f"{suite} instance {k}")
     row = {"suite": suite, "instance": scn.name, "index": k, "method": method, "seed": seed,
-           "status": "ok", "reason": "", "n_agents": scn.n_agents, "n_obstacles": scn.n_all_obstacles}
+           "time_limit_s": time_limit, "status": "ok", "reason": "", "n_agents": scn.n_agents, "n_obstacles": scn.n_all_obstacles}
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        traj, info = plan_method(method, scn, seed)
+        traj, info = plan_method(method, scn, seed, time_limit)
     except (InputError, ImportError) as err:  # e.g. no checkpoint; orca without pyrvo
         return {**row, "status": "unavailable", "reason": unavailable_reason(method, err)}
     except Exception as err:  # a planner crash is a result of this row, not of the run
@@ -303,13 +306,15 @@ def default_workers() -> int:
 
 def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
               instances: int | None = None, workers: int | None = None, seed: int = 0,
-              plots: bool = False, progress: bool = True, executor: str = "process") -> dict:
+              plots: bool = False, progress: bool = True, executor: str = "process",
+              time_limit: float | None = None) -> dict:
     """Run the benchmark (module docstring); returns the summary dict also written to disk.
 
     ``instances``: the first K instances of each suite (None: all). ``workers``: processes
     (None: every core this process may use; 1: in this process). ``executor``: ``process``
     (multiprocessing) or ``ray`` (a local Ray instance of ``workers`` CPUs; the optional
-    extra ``pdmsim[ray]``).
+    extra ``pdmsim[ray]``). ``time_limit`` [s]: every planner's hard stop (None: each
+    method's default); a rerun resumes only rows planned with the same limit.
     """
     if executor not in EXECUTORS:
         raise InputError(f"--executor: unknown {executor!r}; choose from {', '.join(EXECUTORS)}")
@@ -322,6 +327,10 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
         raise InputError(f"--seed: must be an integer >= 0, got {seed!r}")
     if instances is not None and instances < 1:
         raise InputError(f"--instances: must be at least 1, got {instances}")
+    if time_limit is not None and not (isinstance(time_limit, (int, float, np.number))
+                                       and math.isfinite(time_limit) and time_limit > 0):
+        raise InputError(f"--time-limit: must be a number of seconds > 0, got {time_limit!r}")
+    time_limit = None if time_limit is None else float(time_limit)
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise InputError(f"--workers: must be at least 1, got {workers}")
@@ -341,8 +350,10 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
                 prev = done.get((s.name, scn.name, m))
                 if prev is not None and prev["seed"] != instance_seed(seed, k):
                     raise InputError(f"{rows_path}: holds rows of another --seed; choose another -o")
+                if prev is not None and prev.get("time_limit_s") != time_limit:
+                    raise InputError(f"{rows_path}: holds rows of another --time-limit; choose another -o")
                 if prev is None:
-                    tasks.append((s.name, k, m, instance_seed(seed, k), scn.to_dict()))
+                    tasks.append((s.name, k, m, instance_seed(seed, k), time_limit, scn.to_dict()))
                 else:
                     skipped += 1
     check_output_path(out_dir, folder=True)  # the folder named is made; its parents are not
@@ -387,7 +398,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     summary = summarize(rows, methods)
     result = {
         "format": "pdmsim.bench/1", "suites": [s.name for s in loaded], "methods": list(methods),
-        "seed": seed, "instances": instances, "workers": workers, "executor": executor,
+        "seed": seed, "time_limit_s": time_limit, "instances": instances, "workers": workers, "executor": executor,
         "rows": len(rows),
         "rows_this_run": len(new_rows), "skipped_done": skipped, "wall_time_s": round(elapsed, 2),
         "interrupted": interrupted, "unavailable": unavailable, "summary": summary,

@@ -38,6 +38,10 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=common.seed, default=0,
                    help="base planner seed; instance k is planned with a hash of (seed, k) "
                         "(default: 0)")
+    p.add_argument("--time-limit", type=common.time_limit, default=None, metavar="S",
+                   help="seconds each plan may take, a hard stop, for every method that has a limit "
+                        "(default: each method's own, as in pdmsim plan); a rerun with the same -o "
+                        "needs the same limit")
     p.add_argument("--plots", action="store_true", help="also write plots/SUITE.png")
     p.add_argument("--executor", default="process", choices=EXECUTORS,
                    help="worker processes (default) or a local Ray instance (pip install 'pdmsim[ray]')")
@@ -47,7 +51,8 @@ def add_arguments(p) -> None:
                         "rerun to resume")
     common.examples(p, "pdmsim bench OD1 --methods pp,straight --instances 2 -o bench_out",
                     "pdmsim generate circle-swap --seed 1 -o cs.json",
-                    "pdmsim bench cs.json --methods pp,project,straight -o my_bench")
+                    "pdmsim bench cs.json --methods pp,project,straight -o my_bench",
+                    "pdmsim bench SCALE128 --methods pp --instances 2 --time-limit 120 -o big_bench")
 
 
 def run(a) -> int:
@@ -56,7 +61,7 @@ def run(a) -> int:
 
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     res = run_bench(a.suites, methods, a.out, instances=a.instances, workers=a.workers,
-                    seed=a.seed, plots=a.plots, progress=not a.no_progress, executor=a.executor)
+                    seed=a.seed, time_limit=a.time_limit, plots=a.plots, progress=not a.no_progress, executor=a.executor)
     print(summary_markdown(res["summary"]), end="")
     for m, why in res["unavailable"].items():
         print(f"unavailable: {m}: {why}", file=sys.stderr)
