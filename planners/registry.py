@@ -221,7 +221,8 @@ def plan(name: str, scn: Scenario, seed: int = 0, **options) -> PlanOutcome:
     """Run planner ``name``; ``info`` gains ``seed`` and ``time_s``.
 
     ``options`` (given only where set) must be among the entry's: ``time_limit`` [s] (default
-    ``TIME_LIMIT_S``; for the diffusion samplers it bounds each projection of the loop),
+    ``TIME_LIMIT_S``; for the diffusion samplers ``PROJECTION_TIME_LIMIT_S`` for the whole
+    sampling loop with its projections),
     ``qp_solver`` ("proxqp" or "clarabel") for ``scp``, the samplers' ``SAMPLER_OPTIONS``.
     A method that has no time limit (``straight``, ``orca``) ignores ``time_limit``.
     """
