@@ -4,7 +4,12 @@
 by construction (``Scenario.from_dict(scn.to_dict())`` accepts it) and in which every agent,
 alone, reaches its goal within its speed budget with slack: ``(H-1)*vmax*dt`` is at least
 ``SLACK_STRAIGHT`` times the straight start-goal distance and ``SLACK_PATH`` times the
-shortest free path around the obstacles (``pdmsim.solvability``). Unsolvable draws are
+shortest free path around the obstacles (``pdmsim.solvability``) for its disc inflated by the
+margin the planners keep, its tracker's error bound (``tracking_margin``, as
+``pdmsim.margins.tracking_margins`` gives it for the generated robot; about 2.6 mm at 0.5 m/s,
+1 cm at 2 m/s). A start or goal closer than that margin to an obstacle or wall (it keeps only
+``MARGIN``) is accepted when one first step from rest can leave it at its own clearance, as
+the planners' margins ramp there (``pdmsim.margins``). Unsolvable draws are
 resampled a bounded number of times, then ``InputError`` is raised. Everything is drawn
 from ``np.random.default_rng(seed)``, so a (family, seed, counts) triple is one instance.
 
@@ -17,8 +22,9 @@ crossing, well inside the slack below. Families:
 - ``narrow-corridor``: a wall of cylinders across the workspace whose only opening is a
   corridor of length 0.25-0.45 m, just wide enough for two discs side by side
   (``corridor_width``). Agents come in pairs that swap ends of the corridor: each starts
-  just outside one mouth, near the axis, so its straight line runs through the corridor and
-  opposite-moving agents must pass each other inside it. Corridor
+  just outside one mouth, near the axis, so its straight line runs through the corridor
+  (``CORRIDOR_MARGIN`` clear of its walls) and opposite-moving agents must pass each other
+  inside it. Corridor
   centre, length and orientation vary with the seed. 2 agents (even, up to 8).
 - ``obstacle-dense``: 20 cylinders of radius 0.04-0.08 m placed at random (they may overlap),
   4 agents with start-goal distance >= 0.5 m.
@@ -40,6 +46,8 @@ import numbers
 
 import numpy as np
 
+from controllers.tracker import tracking_error_bound
+
 from .errors import InputError
 from . import wide
 from .scenario import Scenario
@@ -57,7 +65,7 @@ RADIUS = 0.025  # m
 VMAX = 0.5  # m/s
 AMAX_PER_VMAX = 4.0  # 1/s: amax = 4 vmax, full speed from rest in a quarter of a second (2 m/s^2 at 0.5 m/s)
 MARGIN = 0.01  # m: free space kept around every start/goal (discs, obstacles, walls)
-TRACKING_MARGIN = 0.003  # m per agent: what the projection keeps for the tracker
+CORRIDOR_MARGIN = 0.003  # m: what the corridor and its pairs' straight lines leave each disc on each side (>= tracking_margin(VMAX), a test holds it)
 END_DEPTH = 0.35  # m: narrow-corridor starts lie at most this far beyond a mouth ...
 END_SPREAD = 0.12  # m: ... and at most this far off the corridor's axis
 SLACK_STRAIGHT = 1.5  # budget >= this x straight-line distance
@@ -118,9 +126,24 @@ def generate(family: str, seed: int = 0, n_agents: int | None = None,
                      f"{MAX_ATTEMPTS} draws (seed {seed}); use fewer agents or obstacles")
 
 
+def tracking_margin(vmax):
+    """The planners' full margin [m] (shaped like ``vmax``) of a generated robot of top speed
+    ``vmax`` [m/s]: its tracker's error bound (``controllers.tracker.tracking_error_bound``)
+    at ``DT`` with amax = ``AMAX_PER_VMAX`` x vmax."""
+    vmax = np.asarray(vmax, float)
+    return tracking_error_bound(vmax, DT, amax=AMAX_PER_VMAX * vmax)
+
+
+def first_step(vmax):
+    """[m] the farthest a generated robot of top speed ``vmax`` [m/s] gets one step after rest
+    (``pdmsim.margins.rest_reach`` at one step): min(amax dt^2, vmax dt)."""
+    vmax = np.asarray(vmax, float)
+    return np.minimum(AMAX_PER_VMAX * vmax * DT ** 2, vmax * DT)
+
+
 def corridor_width(radius: float = RADIUS) -> float:
-    """Corridor width [m]: two discs side by side plus clearance for the tracking margins."""
-    return 4 * radius + max(0.5 * radius, 4 * TRACKING_MARGIN + 0.003)
+    """Corridor width [m]: two discs side by side plus ``CORRIDOR_MARGIN`` on each side of each."""
+    return 4 * radius + max(0.5 * radius, 4 * CORRIDOR_MARGIN + 0.003)
 
 
 def corridor_obstacles(workspace: np.ndarray, center: np.ndarray, angle: float, length: float,
@@ -164,8 +187,7 @@ def _narrow_corridor(rng, n, m):
     length = rng.uniform(0.25, 0.45)
     oc, orad = corridor_obstacles(ws, center, angle, length, width)
     u = np.array([math.cos(angle), math.sin(angle)])
-    reach = (HORIZON - 1) * VMAX * DT
-    budget = _Budget(ws, oc, orad, r)
+    budget = _Budget(ws, oc, orad, np.array([r]), np.array([VMAX]))
     v = np.array([-u[1], u[0]])
     pts: list[np.ndarray] = []  # the goals are the partners' starts: one set of points
 
@@ -184,8 +206,10 @@ def _narrow_corridor(rng, n, m):
             if a is None:
                 continue
             b = _sample_point(rng, ws, r, oc, orad, pts + [a], r, accept=near_mouth(+1))
-            if (b is not None and segments_free(a, b, r + TRACKING_MARGIN, ws, oc, orad)[0]
-                    and budget.ok(r, reach, a, b)):
+            # the straight line runs through the corridor with the clearance the corridor is
+            # built for (CORRIDOR_MARGIN, at least the planners' margin), then the budget check
+            if (b is not None and segments_free(a, b, r + CORRIDOR_MARGIN, ws, oc, orad)[0]
+                    and budget.ok(r, VMAX, a, b)):
                 pts += [a, b]
                 break
         else:
@@ -228,12 +252,11 @@ def _circle_swap(rng, n, m):
     rad = 0.5 * R * np.sqrt(rng.uniform(0, 1, m))  # uniform over the inner half-disc
     phi = rng.uniform(0, 2 * math.pi, m)
     oc = mid + rad[:, None] * np.stack([np.cos(phi), np.sin(phi)], axis=1)
-    reach = (HORIZON - 1) * vmax * DT
-    budget = _Budget(ws, oc, rho, r)
+    budget = _Budget(ws, oc, rho, np.full(n, r), vmax)
     for i in range(n):
         if not _clear(np.stack([starts[i], goals[i]]), r, oc, rho, ws).all():
             return None
-        if not budget.ok(r, reach[i], starts[i], goals[i]):
+        if not budget.ok(r, vmax[i], starts[i], goals[i]):
             return None
     return _parts(ws, starts, goals, np.full(n, r), vmax, oc, rho)
 
@@ -249,8 +272,7 @@ _BUILDERS = {"narrow-corridor": _narrow_corridor, "obstacle-dense": _obstacle_de
 def _random_agents(rng, ws, oc, orad, radii, vmax, min_dist):
     """Draw start/goal pairs one agent at a time; None if some agent cannot be placed."""
     starts, goals = [], []
-    reach = (HORIZON - 1) * vmax * DT
-    budget = _Budget(ws, oc, orad, float(np.min(radii)))
+    budget = _Budget(ws, oc, orad, radii, vmax)
     for i, r in enumerate(radii):
         for _ in range(PAIR_TRIES):
             s = _sample_point(rng, ws, r, oc, orad, starts, radii[:len(starts)])
@@ -258,7 +280,7 @@ def _random_agents(rng, ws, oc, orad, radii, vmax, min_dist):
                 continue
             g = _sample_point(rng, ws, r, oc, orad, goals, radii[:len(goals)],
                               accept=lambda c: np.linalg.norm(c - s, axis=-1) >= min_dist)
-            if g is not None and budget.ok(r, reach[i], s, g):
+            if g is not None and budget.ok(r, vmax[i], s, g):
                 starts.append(s)
                 goals.append(g)
                 break
@@ -294,30 +316,36 @@ def _clear(c, r, oc, orad, ws):
 
 
 class _Budget:
-    """The budget check of one draw's agents among its static obstacles: does ``reach`` [m]
-    cover the straight line SLACK_STRAIGHT times and the free path SLACK_PATH times?
+    """The budget check of one draw's agents among its static obstacles (workspace ws (2, 2),
+    cylinders oc (M, 2), orad (M,)): does an agent's reach ``(H-1) vmax dt`` [m] cover the
+    straight line SLACK_STRAIGHT times and the free path SLACK_PATH times?
 
-    The path is searched for the disc inflated by the tracking margin, so the instance stays
-    solvable for planners that keep that margin. Every agent's search shares one clearance grid
-    (``pdmsim.clearance``), built on the first search that needs one, with cells a third of
-    the smallest inflated radius ``r_min + TRACKING_MARGIN`` of the draw.
+    The path is searched for the disc inflated by the agent's ``tracking_margin`` (the planners'
+    margin), leaving and entering an endpoint closer than that by one first step from rest at
+    the endpoint's own clearance (``FreeSpace.path(capped=...)``), so the instance stays
+    solvable for planners that keep those margins. Every agent's search shares one clearance
+    grid (``pdmsim.clearance``), built on the first search that needs one, with cells a third of
+    the smallest inflated radius of the draw's agents (radii (N,), vmax (N,)).
     """
 
-    def __init__(self, ws, oc, orad, r_min: float):
+    def __init__(self, ws, oc, orad, radii, vmax):
         self.ws, self.oc, self.orad = ws, np.asarray(oc, float).reshape(-1, 2), np.asarray(orad, float).reshape(-1)
-        self.cell = CELL_FRACTION * (r_min + TRACKING_MARGIN)
+        self.cell = CELL_FRACTION * float(np.min(np.asarray(radii, float) + tracking_margin(vmax)))
         self._grid = None
 
-    def ok(self, r, reach, s, g) -> bool:
+    def ok(self, r: float, vmax: float, s, g) -> bool:
+        """Whether an agent of radius ``r`` [m] and top speed ``vmax`` [m/s] from s to g (2,) [m] passes."""
+        reach = (HORIZON - 1) * vmax * DT
         if SLACK_STRAIGHT * np.linalg.norm(g - s) > reach:
             return False
-        rad = r + TRACKING_MARGIN
+        rad = r + float(tracking_margin(vmax))
         if segments_free(s, g, rad, self.ws, self.oc, self.orad)[0]:
             path = np.stack([s, g])  # what the search returns at once: no grid needed
         else:
             if self._grid is None:
                 self._grid = ClearanceGrid(self.ws, self.oc, self.orad, self.cell)
-            path = FreeSpace.on(self._grid, rad).path(s, g, limit=1.15 * reach / SLACK_PATH)
+            path = FreeSpace.on(self._grid, rad).path(s, g, limit=1.15 * reach / SLACK_PATH,
+                                                      capped=(r, float(first_step(vmax))))
         return path is not None and SLACK_PATH * polyline_length(path) <= reach
 
 

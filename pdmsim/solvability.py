@@ -15,6 +15,14 @@ grid without corner cutting; then greedy string pulling with exact segment-versu
 tests, so the length reported is close to the true any-angle shortest length (an 8-connected
 path alone overestimates it by up to 8 %).
 
+With a margin (``single_agent_path(..., margin=m)``, the generators' budget check) the disc is
+inflated by m, as the planners inflate it (``pdmsim.margins``), except at a start or goal
+closer than that to an obstacle or a wall: there the planners keep only the endpoint's own
+clearance on the first (last) step and the full margin from the next waypoint on, so the
+search leaves such an endpoint by one straight step, no longer than the first step from
+rest, that keeps the endpoint's clearance, to a point free for the inflated disc
+(``FreeSpace.path(..., capped=...)``).
+
 Accuracy: occupancy is sampled at cell centres, so a gap that is within about one cell of
 the agent's diameter may be judged wrongly (either way). Every segment of a returned path
 except, rarely, a grid edge kept when string pulling cannot skip it is checked exactly.
@@ -30,10 +38,13 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .clearance import ClearanceGrid, segment_clearance
+from .margins import rest_reach
 from .scenario import TOL, Scenario
 
 CELL_FRACTION = 1.0 / 3.0  # cell size as a fraction of the agent radius
 _CONNECT = 2  # start/goal connect to free cells within this many cells (a 5x5 block)
+_EXIT_HEADINGS = 32  # directions tried for the step out of a capped endpoint
+_EXIT_RINGS = 10  # distances tried for it, doubling from 1.25 x the clearance to gain
 
 
 def segments_free(p: np.ndarray, q: np.ndarray, radius: float, workspace: np.ndarray,
@@ -102,17 +113,30 @@ class FreeSpace:
         return self._grid
 
     def path(self, start: np.ndarray, goal: np.ndarray, limit: float | None = None,
-             near: np.ndarray | None = None, near_weight: float = 0.5) -> np.ndarray | None:
+             near: np.ndarray | None = None, near_weight: float = 0.5,
+             capped: tuple[float, float] | None = None) -> np.ndarray | None:
         """Shortest free path (K, 2) [m] from ``start`` to ``goal``, or None.
 
         ``limit`` [m]: give up on grid paths longer than this (faster; None = no limit).
         The path starts at ``start`` and ends at ``goal`` exactly. ``near`` (P, 2) [m]: a
         polyline to keep close to; each grid step then costs ``length * (1 + near_weight *
         d / radius)`` with d its distance from the polyline, so the path passes obstacles
-        on the polyline's side.
+        on the polyline's side. ``capped`` (r_min, step) [m]: a start or goal whose clearance
+        is below ``radius`` but at least ``r_min`` is left (reached) by one straight step no
+        longer than ``step`` whose clearance is the endpoint's own, to (from) a point free for
+        ``radius`` (module docstring); None: both endpoints must be free for ``radius``.
         """
-        ws, oc, orad, radius, bx = self.workspace, self.centers, self.orad, self.radius, self.boxes
         start, goal = np.asarray(start, float), np.asarray(goal, float)
+        if capped is not None:
+            a, b = self._exit(start, goal, *capped), self._exit(goal, start, *capped)
+            if a is None or b is None:
+                return None
+            if a is not start or b is not goal:
+                mid = self.path(a, b, limit, near, near_weight)
+                if mid is None:
+                    return None
+                return np.concatenate([start[None]] * (a is not start) + [mid] + [goal[None]] * (b is not goal))
+        ws, oc, orad, radius, bx = self.workspace, self.centers, self.orad, self.radius, self.boxes
         ends_ok = segments_free(np.stack([start, goal]), np.stack([start, goal]), radius, ws, oc, orad, boxes=bx)
         if not ends_ok.all():
             return None
@@ -127,6 +151,32 @@ class FreeSpace:
         if nodes is None:
             return None
         return _string_pull(nodes, radius, ws, oc, orad, bx)
+
+    def _exit(self, p: np.ndarray, toward: np.ndarray, r_min: float, step: float) -> np.ndarray | None:
+        """The point a disc of ``radius`` leaves endpoint ``p`` (2,) [m] for: ``p`` itself when it
+        is free for ``radius``; else, when p's clearance c is at least ``r_min``, the nearest point
+        within ``step`` [m] of p that is free for ``radius`` and reached in a straight line of
+        clearance c (of those nearest, the one closest to ``toward``); else None."""
+        ws, oc, orad, bx = self.workspace, self.centers, self.orad, self.boxes
+        c = float(segment_clearance(p[None], p[None], self.radius, ws, oc, orad, boxes=bx)[0])
+        if c >= self.radius - TOL:
+            return p
+        if c < r_min - TOL:
+            return None
+        gain = self.radius - c  # a point free for radius lies at least this far (clearance is 1-Lipschitz)
+        rings = 1.25 * gain * 2.0 ** np.arange(_EXIT_RINGS)
+        rings = np.append(rings[rings < step], step)
+        rings = rings[rings >= gain]
+        ang = np.arctan2(*(toward - p)[::-1]) + 2 * math.pi * np.arange(_EXIT_HEADINGS) / _EXIT_HEADINGS
+        heading = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        for d in rings:
+            q = p + d * heading
+            ok = segments_free(q, q, self.radius, ws, oc, orad, boxes=bx)
+            ok &= segment_clearance(np.broadcast_to(p, q.shape), q, c, ws, oc, orad, boxes=bx) >= c - TOL
+            if ok.any():
+                k = np.flatnonzero(ok)
+                return q[k[np.argmin(np.linalg.norm(q[k] - toward, axis=1))]]
+        return None
 
     def grid_lengths(self, start: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """(G,) grid path lengths [m] from the cell holding ``start`` (2,) to the cells holding
@@ -149,27 +199,38 @@ class FreeSpace:
 def free_path(workspace: np.ndarray, centers: np.ndarray, orad: np.ndarray, radius: float,
               start: np.ndarray, goal: np.ndarray, limit: float | None = None,
               cell: float | None = None, near: np.ndarray | None = None,
-              near_weight: float = 0.5, boxes: np.ndarray | None = None) -> np.ndarray | None:
+              near_weight: float = 0.5, boxes: np.ndarray | None = None,
+              capped: tuple[float, float] | None = None) -> np.ndarray | None:
     """Shortest free path (K, 2) [m] from ``start`` to ``goal`` for one disc, or None
     (``FreeSpace.path`` on a grid used once)."""
-    return FreeSpace(workspace, centers, orad, radius, cell, boxes).path(start, goal, limit, near, near_weight)
+    return FreeSpace(workspace, centers, orad, radius, cell, boxes).path(start, goal, limit, near, near_weight,
+                                                                         capped)
 
 
-def single_agent_path(scn: Scenario, i: int, limit: float | None = None) -> np.ndarray | None:
+def single_agent_path(scn: Scenario, i: int, limit: float | None = None,
+                      margin: float = 0.0) -> np.ndarray | None:
     """Shortest free path (K, 2) [m] of agent ``i`` alone among the obstacles, or None.
 
     The path ignores the speed budget unless ``limit`` [m] is given (then grid paths longer
-    than ``limit`` are not searched and None is returned).
+    than ``limit`` are not searched and None is returned). ``margin`` [m]: the disc is
+    inflated by it except on the first (last) step out of a start (into a goal) closer than
+    that, which keeps the endpoint's own clearance and is no longer than the agent's first
+    step from rest (module docstring; ``pdmsim.margins``).
     """
-    return free_path(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, float(scn.radii[i]),
-                     scn.starts[i], scn.goals[i], limit=limit, boxes=scn.boxes)
+    r = float(scn.radii[i])
+    capped = None
+    if margin > 0:
+        capped = (r, float(rest_reach(scn, np.array([1]))[i, 0]))
+    return free_path(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, r + float(margin),
+                     scn.starts[i], scn.goals[i], limit=limit, boxes=scn.boxes, capped=capped)
 
 
-def single_agent_solvable(scn: Scenario, i: int) -> bool:
-    """Agent ``i`` alone has a free path no longer than ``(H-1) * vmax_i * dt``."""
+def single_agent_solvable(scn: Scenario, i: int, margin: float = 0.0) -> bool:
+    """Agent ``i`` alone has a free path no longer than ``(H-1) * vmax_i * dt``, for its disc
+    inflated by ``margin`` [m] (``single_agent_path``)."""
     budget = float((scn.horizon - 1) * scn.vmax[i] * scn.dt)
     # The grid path may be ~8 % longer than the pulled one; search a little past the budget.
-    path = single_agent_path(scn, i, limit=1.15 * budget + 4 * scn.radii[i])
+    path = single_agent_path(scn, i, limit=1.15 * budget + 4 * (scn.radii[i] + margin), margin=margin)
     return path is not None and polyline_length(path) <= budget + TOL
 
 

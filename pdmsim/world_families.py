@@ -9,8 +9,8 @@ vmax 0.5 m/s, amax = 4 s^-1 x vmax, every start and goal MARGIN clear of everyth
 - ``warehouse``: rows of shelves (boxes 0.24-0.30 m x 0.04-0.06 m) in two columns with a
   main aisle between and side aisles along the walls; ``n_obstacles`` shelves (default 8,
   2 to 12), the rows spread evenly over the height. Agents start and end in the aisles,
-  at least 0.4 m apart, each with a free path (for the disc plus the tracking margin) that
-  its speed budget covers 1.3 times.
+  at least 0.4 m apart, each with a free path (for the disc plus the planners' margin, the
+  tracker's error bound ``TRACK``) that its speed budget covers 1.3 times.
 - ``rooms``: four rooms, walls 0.03 m thick along the two midlines, one door (0.14 m
   wide, placed at random) in each half-wall; ``n_obstacles`` cylinders of clutter
   (default 2, 0 to 8) inside the rooms. Every agent's goal is in another room than its start.
@@ -29,13 +29,17 @@ import math
 
 import numpy as np
 
+from controllers.tracker import tracking_error_bound
+
 from .geometry import box_signed_distance
 from .solvability import FreeSpace
 
 SETTING = dict(HORIZON=64, DT=0.1, RADIUS=0.025, VMAX=0.5, AMAX_PER_VMAX=4.0, MARGIN=0.01,
-               TRACKING_MARGIN=0.003, SLACK_STRAIGHT=1.5, SLACK_PATH=1.3)
+               SLACK_STRAIGHT=1.5, SLACK_PATH=1.3)
 H, DT, R, VMAX = SETTING["HORIZON"], SETTING["DT"], SETTING["RADIUS"], SETTING["VMAX"]
-MARGIN, TRACK = SETTING["MARGIN"], SETTING["TRACKING_MARGIN"]
+MARGIN = SETTING["MARGIN"]
+# m: the planners' margin of these robots, their tracker's error bound (pdmsim.margins)
+TRACK = float(tracking_error_bound(VMAX, DT, amax=SETTING["AMAX_PER_VMAX"] * VMAX))
 PAIR_TRIES = 60
 MIN_DIST = 0.4          # m between an agent's start and goal (warehouse, rooms)
 WALL = 0.03             # m: room walls' thickness

@@ -11,7 +11,8 @@ from hypothesis import given, settings, strategies as st
 
 from pdmsim.constraints import check
 from pdmsim.errors import InputError
-from pdmsim.generators import FAMILIES, corridor_obstacles, corridor_width, generate
+from pdmsim.generators import FAMILIES, corridor_obstacles, corridor_width, generate, tracking_margin
+from pdmsim.margins import tracking_margins
 from pdmsim.scenario import Scenario, load_scenario
 from pdmsim.solvability import (free_path, polyline_length, segments_free, single_agent_path,
                                 single_agent_solvable)
@@ -30,8 +31,12 @@ def _assert_valid_and_solvable(scn: Scenario, family: str) -> None:
     assert np.all(scn.obstacle_centers + scn.obstacle_radii[:, None] <= hi + 1e-9)
     budget = (scn.horizon - 1) * scn.vmax * scn.dt
     assert np.all(1.5 * np.linalg.norm(scn.goals - scn.starts, axis=1) <= budget + 1e-9)
+    # alone, every agent reaches its goal keeping the planners' margin (the tracker's bound)
+    margins = tracking_margins(scn)
+    np.testing.assert_allclose(tracking_margin(scn.vmax), margins)  # what the generator kept
     for i in range(scn.n_agents):
-        assert single_agent_solvable(scn, i), f"{scn.name}: agent {i} alone cannot reach its goal"
+        assert single_agent_solvable(scn, i, margin=margins[i]), \
+            f"{scn.name}: agent {i} alone cannot reach its goal at radius + {margins[i]:.4f} m"
 
 
 @settings(max_examples=25, deadline=None, derandomize=True)
@@ -127,7 +132,10 @@ def test_narrow_corridor_straight_line_collides():
 def test_corridor_fits_two_discs_side_by_side_but_is_the_only_way():
     r = 0.025
     w = corridor_width(r)
-    assert w >= 4 * r + 4 * 0.003 + 1e-3 and w <= 5 * r
+    # two discs abreast, each keeping the planners' margin from the walls and from each other
+    assert w >= 4 * r + 4 * tracking_margin(0.5) + 1e-3 and w <= 5 * r
+    from pdmsim.generators import CORRIDOR_MARGIN, VMAX
+    assert CORRIDOR_MARGIN >= tracking_margin(VMAX)
     for angle in (0.0, 0.7, math.pi / 2, 2.4):
         center = np.array([0.5, 0.5])
         u = np.array([math.cos(angle), math.sin(angle)])
@@ -208,6 +216,81 @@ def test_straight_line_when_nothing_is_in_the_way():
     np.testing.assert_array_equal(single_agent_path(scn, 0), np.stack([scn.starts[0], scn.goals[0]]))
 
 
+# ------------------------------------------------- the generators' margin: the planners'
+
+
+FAR = np.array([[0.0, 0.0], [4.0, 4.0]])  # a 4 m square, where generated robots are fast
+
+
+def _wall(gap, y=2.0, rho=0.03, side=4.0):
+    """Cylinders (centers (M, 2), radii (M,)) of radius ``rho`` across the square at height y
+    from border to border, at most one radius apart, with one opening of ``gap`` [m] between
+    surfaces centred at x = side / 2."""
+    k = int(math.ceil(side / 2 / rho))
+    left = np.linspace(rho, side / 2 - gap / 2 - rho, k)
+    xs = np.concatenate([left, side - left[::-1]])
+    return np.stack([xs, np.full(len(xs), y)], axis=1), np.full(len(xs), rho)
+
+
+def _budget(oc, orad, r, vmax):
+    from pdmsim.generators import _Budget
+    return _Budget(FAR, oc, orad, np.array([r]), np.array([vmax]))
+
+
+def test_the_solvability_check_keeps_each_robots_tracker_bound():
+    # At 2 m/s (a robot of a 4 m square) the tracker's bound is about 1 cm: a gap that a disc
+    # inflated by 3 mm passes but one inflated by the bound does not is a wall for the planners.
+    r, vmax = 0.025, 2.0
+    m = tracking_margin(vmax)
+    assert m > 0.009
+    s, g = np.array([1.5, 1.6]), np.array([1.9, 2.4])  # the straight line meets the wall, not the gap
+    narrow, wide = 2 * (r + 0.006), 2 * (r + m) + 0.03
+    oc, orad = _wall(narrow)
+    assert free_path(FAR, oc, orad, r + 0.003, s, g) is not None
+    assert not _budget(oc, orad, r, vmax).ok(r, vmax, s, g)
+    oc, orad = _wall(wide)
+    assert _budget(oc, orad, r, vmax).ok(r, vmax, s, g)
+
+
+def test_an_endpoint_closer_than_the_margin_is_left_through_the_ramp():
+    # MARGIN (1 cm) from a cylinder is a legitimate endpoint even where the tracker's bound is
+    # larger (pdmsim.margins ramps the margin there); the check accepts it when the robot can
+    # step away within its first step, and refuses it in a slot it cannot leave that fast.
+    from pdmsim.generators import MARGIN
+
+    r, vmax = 0.025, 2.2
+    m = tracking_margin(vmax)
+    assert m > MARGIN + 0.001
+    oc, orad = np.array([[2.0, 2.0]]), np.array([0.05])
+    s, g = np.array([2.0 + 0.05 + r + MARGIN, 2.0]), np.array([3.0, 2.5])
+    assert not segments_free(s[None], s[None], r + m, FAR, oc, orad)[0]  # the start is capped
+    assert _budget(oc, orad, r, vmax).ok(r, vmax, s, g)
+    assert _budget(oc, orad, r, vmax).ok(r, vmax, g, s)  # and so is a goal
+    # a start in the middle of a 30 cm slot between two rows of cylinders MARGIN from it
+    xs = np.arange(1.85, 2.1501, 0.015)
+    rho, y = 0.03, r + MARGIN + 0.03
+    oc = np.concatenate([np.stack([xs, 2.0 + y + 0 * xs], 1), np.stack([xs, 2.0 - y + 0 * xs], 1)])
+    orad = np.full(len(oc), rho)
+    s = np.array([2.0, 2.0])
+    out = np.array([2.3, 2.0])  # along the slot and out: free at the endpoint's clearance, not at the margin
+    assert segments_free(s[None], out[None], r + MARGIN - 1e-6, FAR, oc, orad)[0]
+    assert not segments_free(s[None], out[None], r + m, FAR, oc, orad)[0]
+    assert not _budget(oc, orad, r, vmax).ok(r, vmax, s, g)
+
+
+def test_single_agent_solvable_with_the_margin_refuses_the_narrow_gap():
+    r, vmax = 0.025, 2.0
+    m = tracking_margin(vmax)
+    oc, orad = _wall(2 * (r + 0.006))
+    scn = Scenario(name="t", family="test", workspace=FAR, horizon=64, dt=0.1,
+                   starts=np.array([[1.5, 1.6]]), goals=np.array([[1.9, 2.4]]), radii=np.array([r]),
+                   vmax=np.array([vmax]), obstacle_centers=oc, obstacle_radii=orad,
+                   amax=np.array([4 * vmax])).validate()
+    np.testing.assert_allclose(tracking_margins(scn), [m])
+    assert single_agent_solvable(scn, 0, margin=0.003)
+    assert not single_agent_solvable(scn, 0, margin=m)
+
+
 # ---------------------------------------------------------------- shipped assets
 
 
@@ -259,6 +342,8 @@ def test_world_families_share_the_generators_setting():
     from pdmsim.world_families import SETTING
 
     assert SETTING == {k: getattr(G, k) for k in SETTING}
+    from pdmsim.world_families import TRACK
+    assert TRACK == G.tracking_margin(G.VMAX)  # their budget check keeps the planners' margin too
 
 
 @pytest.mark.parametrize("family", WORLD_FAMILIES)
