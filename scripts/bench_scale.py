@@ -22,6 +22,11 @@ Stages (``--stages``, comma-separated, in this order):
 - ``execute``: ``simulate`` of the first feasible plan of the stages above (else the straight
   line, marked ``straight``: it collides), recording frames at the video rate; reports sim time
   / wall time and the contact events.
+- ``execute-feasible``: ``simulate`` of a plan that passes ``check`` with the tracker's
+  margins and moves every robot, whatever the planners above managed: the cylinder-free
+  instance ``generate("agent-dense", seed=5, n_agents=N, n_obstacles=0)`` projected from its
+  straight line by ``newton`` (its own hard stop, at least 180 s; the projection's CPU is in
+  the note, not in the stage's).
 - ``render``: the frames of that run at 320x240 as ``simulate --video`` draws them (plan,
   trails, numbers, clock), seconds per frame after the first (GL set-up) frame; with
   ``execute`` in the same child as its simulation (the two share its time and memory).
@@ -30,11 +35,14 @@ Stages (``--stages``, comma-separated, in this order):
 Each stage runs in a child process (forked), so a stage's memory is its own: ``peak`` is the
 child's peak resident set (MiB, the interpreter and libraries included) and ``+MiB`` its growth
 above the child's resident set before the stage; ``stage CPU`` is the child's CPU time for the
-whole stage (set-up included), which a loaded machine inflates less than wall time. ``--limit`` [s] is each planner's time limit;
-a planner still running at 1.5 x limit + 30 s, any other stage at ``--stage-limit`` s, is
-killed and reported as ``killed``. Growth
-exponents: log(t_b / t_a) / log(N_b / N_a) between 64 and 256 agents (or the two largest
-sizes measured). Wall time on a shared machine: compare figures of one run only.
+whole stage (set-up included; for ``execute`` and ``execute-feasible`` the simulation alone,
+as their wall time: the world is built before, ``world`` measures that), which a loaded
+machine inflates less than wall time. ``--limit`` [s] is each
+planner's time limit; a planner still running at 1.5 x limit + 30 s, any other stage at
+``--stage-limit`` s, is killed and reported as ``killed``. Growth exponents:
+log(t_b / t_a) / log(N_b / N_a) between 64 and 256 agents (or the two largest sizes
+measured), of the wall times (``exp``) and of the stage CPU times (``exp CPU``). Wall time on a
+shared machine: compare figures of one run only.
 """
 from __future__ import annotations
 
@@ -55,8 +63,11 @@ import pdmsim  # noqa: E402,F401 - before numpy: one BLAS thread, as on the comm
 import numpy as np  # noqa: E402
 from pdmsim.scenario import Scenario  # noqa: E402
 
-STAGES = ("check", "project-newton", "project", "pp", "pdm", "dm", "world", "execute", "render", "plot")
-PLANNING = ("project-newton", "project", "pp", "pdm", "dm")
+STAGES = ("check", "project-newton", "project", "pp", "pdm", "dm", "world", "execute", "execute-feasible",
+          "render", "plot")
+PLANNING = ("project-newton", "project", "pp", "pdm", "dm", "execute-feasible")  # stopped at 1.5 x limit + 30 s
+FREE_SEED = 5            # execute-feasible: the cylinder-free instance agent-dense --seed 5
+FREE_LIMIT_S = 180.0     # its projection's hard stop (at least the planner limit)
 SUITE_OF = {128: "SCALE128", 256: "SCALE256"}
 CYLINDERS_PER_M2 = 6.25
 RENDER_FRAMES = 10
@@ -142,22 +153,47 @@ def _run(scn, plan):
 
     w = build_world(scn)
     every = max(1, int(round(1.0 / (VIDEO_FPS * TIMESTEP))))
-    return w, simulate(scn, plan, world=w, record_every=every)
-
-
-def st_execute(scn, limit, plan, render=False):
     c0 = time.process_time()
-    w, ex = _run(scn, plan)
-    cpu = time.process_time() - c0  # world and simulation
-    out = {"render": _frames(w, ex, plan)} if render else {}
-    return {**out, "time": ex.wall_time_s, "ratio": ex.sim_time_s / ex.wall_time_s, "cpu": cpu,
+    ex = simulate(scn, plan, world=w, record_every=every)
+    return w, ex, time.process_time() - c0
+
+
+def _execution(ex, cpu: float) -> dict:
+    """The row of a run: its wall time and CPU time (the simulation, the world built before)."""
+    return {"time": ex.wall_time_s, "ratio": ex.sim_time_s / ex.wall_time_s, "cpu": cpu,
             "note": f"{ex.sim_time_s:.2f} s simulated: {ex.sim_time_s / ex.wall_time_s:.2f}x real "
                     f"time (loop {ex.sim_time_s / ex.loop_wall_time_s:.2f}x; "
                     f"{ex.sim_time_s / cpu:.2f}x on CPU), {ex.contacts} contact events"}
 
 
+def st_execute(scn, limit, plan, render=False):
+    w, ex, cpu = _run(scn, plan)
+    out = {"render": _frames(w, ex, plan)} if render else {}
+    return {**out, **_execution(ex, cpu)}
+
+
+def st_execute_feasible(scn, limit, plan):
+    """``simulate`` of a plan that passes ``check`` with the tracker's margins, moving every
+    robot: the cylinder-free instance ``generate("agent-dense", seed=FREE_SEED, n_agents=N,
+    n_obstacles=0)`` (same robots' density) projected from its straight line by ``newton``."""
+    from pdmsim.generators import generate
+    from pdmsim.margins import resolve_margins
+    from planners.projection import project
+    from pdmsim.constraints import check
+
+    free = generate("agent-dense", seed=FREE_SEED, n_agents=scn.n_agents, n_obstacles=0)
+    c0 = time.process_time()
+    res = project(free, free.straight_line(), method="newton", time_limit=max(limit, FREE_LIMIT_S))
+    made = time.process_time() - c0
+    if res.positions is None or not check(free, res.positions, margins=resolve_margins(free)).feasible:
+        return {"time": None, "note": f"no plan: newton found none with margins ({made:.1f} s CPU)"}
+    out = _execution(*_run(free, res.positions)[1:])
+    out["note"] = f"[newton, no cylinders, seed {FREE_SEED}; plan made in {made:.1f} s CPU] " + out["note"]
+    return out
+
+
 def st_render(scn, limit, plan):
-    return _frames(*_run(scn, plan), plan)
+    return _frames(*_run(scn, plan)[:2], plan)
 
 
 def _frames(w, ex, plan):
@@ -187,7 +223,8 @@ def st_plot(scn, limit, plan):
 RUNNERS = {"check": st_check, "project-newton": lambda s, l, p: _project(s, l, "newton"),
            "project": lambda s, l, p: _project(s, l, None), "pp": _planner("pp"),
            "pdm": _planner("pdm"), "dm": _planner("dm"), "world": st_world,
-           "execute": st_execute, "render": st_render, "plot": st_plot}
+           "execute": st_execute, "execute-feasible": st_execute_feasible, "render": st_render,
+           "plot": st_plot}
 
 
 # ---------------------------------------------------------------------------- harness
@@ -224,7 +261,8 @@ def run_stage(stage, scn, limit, plan, other_limit=150.0) -> dict:
     t = time.perf_counter()
     p.start()
     send.close()
-    hard = 1.5 * limit + 30.0 if stage in PLANNING else other_limit
+    own = max(limit, FREE_LIMIT_S) if stage == "execute-feasible" else limit
+    hard = 1.5 * own + 30.0 if stage in PLANNING else other_limit
     out = None
     if recv.poll(hard):
         try:
@@ -295,13 +333,13 @@ def main(argv=None) -> int:
             results[n][stage] = r
             tt = "-" if r.get("time") is None else f"{r['time']:.3f} s (stage CPU {r['cpu']:.1f} s)"
             mem = "" if "peak" not in r else f", peak {r['peak']:.0f} MiB (+{r['grew']:.0f})"
-            print(f"  {stage:15s} {tt}{mem}  {r.get('note', '')}", flush=True)
+            print(f"  {stage:17s} {tt}{mem}  {r.get('note', '')}", flush=True)
     total = time.perf_counter() - t0
 
     a, b = (64, 256) if {64, 256} <= set(sizes) else (sorted(sizes)[-2:] if len(sizes) > 1 else (None, None))
-    print(f"\nseconds (s per frame for render) and peak MiB; growth exponent N={a}->{b}; "
-          f"planner limit {limit:g} s; total {total:.0f} s")
-    head = f"{'stage':15s}" + "".join(f"{f'N={n}':>16s}" for n in sizes) + f"{'exp':>7s}"
+    print(f"\nseconds (s per frame for render) and peak MiB; growth exponent N={a}->{b} of the wall "
+          f"time (exp) and of the stage CPU (exp CPU); planner limit {limit:g} s; total {total:.0f} s")
+    head = f"{'stage':17s}" + "".join(f"{f'N={n}':>16s}" for n in sizes) + f"{'exp':>7s}{'exp CPU':>9s}"
     print(head)
     for stage in stages:
         cells = []
@@ -313,7 +351,10 @@ def main(argv=None) -> int:
                 flag = {True: "", False: "*"}.get(r.get("feasible"), "")
                 cells.append(f"{r['time']:>9.3f}{flag:1s}{r.get('peak', 0):>5.0f}M")
         e = exponent(results[a][stage].get("time"), results[b][stage].get("time"), a, b) if a else None
-        print(f"{stage:15s}" + "".join(cells) + (f"{e:>7.2f}" if e is not None else f"{'-':>7s}"))
+        ok = a and all(results[x][stage].get("time") is not None for x in (a, b))
+        ec = exponent(results[a][stage].get("cpu"), results[b][stage].get("cpu"), a, b) if ok else None
+        print(f"{stage:17s}" + "".join(cells) + (f"{e:>7.2f}" if e is not None else f"{'-':>7s}")
+              + (f"{ec:>9.2f}" if ec is not None else f"{'-':>9s}"))
     print("* = no feasible plan (see the notes above)")
     if args.json:
         from pdmsim.fileio import write_text_atomic
