@@ -14,6 +14,12 @@ step reports every neighbour pair), all moving in parallel lanes at full speed, 
 obstacle beside each column. Collisions play no part (there are none).
 
     python scripts/bench_sim.py [--agents 4 16 64] [--repeats 3]
+    python scripts/bench_sim.py --scenario S.json [--plan P.json | --rest] [--repeats 3]
+
+With ``--scenario`` it times ``simulate`` of one given plan instead (``--plan``; default the
+straight line, ``--rest`` every robot held at its start), the world built once: wall and
+CPU time of the call, simulated seconds per wall and per CPU second, the CPU time of bare
+``mj_step`` at rest for as many steps, the contact events, best of the repeats.
 """
 from __future__ import annotations
 
@@ -90,6 +96,46 @@ def bench_sim(n: int, repeats: int) -> dict:
             "err_mm": 1e3 * best.max_tracking_error, "bare_s": bare, "vs_bare": bare / best.wall_time_s}
 
 
+def bench_plan(scn_path: Path, plan_path: Path | None, rest: bool, repeats: int) -> int:
+    """Print the timing of ``simulate`` of one plan (module docstring)."""
+    from pdmsim.plan import load_plan
+    from pdmsim.scenario import load_scenario
+
+    scn = load_scenario(scn_path)
+    if rest:
+        plan, what = np.repeat(scn.starts[:, None], scn.horizon, axis=1), "rest"
+    elif plan_path is not None:
+        plan, what = load_plan(plan_path).trajectories, str(plan_path)
+    else:
+        plan, what = scn.straight_line(), "straight line"
+    world = build_world(scn)
+    best, best_cpu, bare = None, np.inf, np.inf
+    for _ in range(repeats):
+        c0 = time.process_time()
+        ex = simulate(scn, plan, world=world)
+        cpu = time.process_time() - c0
+        steps = round(ex.sim_time_s / world.model.opt.timestep)
+        m = world.model
+        d = mujoco.MjData(m)
+        d.qpos[:] = world.initial_qpos()
+        c0 = time.process_time()
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        bare = min(bare, time.process_time() - c0)
+        best_cpu = min(best_cpu, cpu)
+        if best is None or ex.wall_time_s < best.wall_time_s:
+            best = ex
+    print(f"{scn.name}: {scn.n_agents} agents, {scn.n_all_obstacles} obstacles, plan {what}; "
+          f"best of {repeats}")
+    print(f"  {best.sim_time_s:.2f} s simulated in {best.wall_time_s:.3f} s wall "
+          f"({best.sim_time_s / best.wall_time_s:.2f}x real time) and {best_cpu:.3f} s CPU "
+          f"({best.sim_time_s / best_cpu:.2f}x real time on CPU); bare mj_step at rest for as "
+          f"many steps {bare:.3f} s CPU ({1e6 * bare / steps:.0f} us a step)")
+    print(f"  {best.contacts} contact events, goals {best.goals_reached}/{scn.n_agents}, "
+          f"min clearance {best.min_clearance}")
+    return 0
+
+
 def bench_render_ms(n: int) -> float | str:
     # ----------------------------------------------------------------- rendering (pdmsim/render.py)
     try:
@@ -107,7 +153,12 @@ def main(argv=None) -> int:
     ap.add_argument("--agents", type=int, nargs="+", default=[4, 16, 64])
     ap.add_argument("--repeats", type=int, default=3, help="best of this many runs")
     ap.add_argument("--no-render", action="store_true")
+    ap.add_argument("--scenario", type=Path, default=None, help="time simulate of one plan in this scenario")
+    ap.add_argument("--plan", type=Path, default=None, help="with --scenario: the plan (default: the straight line)")
+    ap.add_argument("--rest", action="store_true", help="with --scenario: every robot held at its start")
     args = ap.parse_args(argv)
+    if args.scenario is not None:
+        return bench_plan(args.scenario, args.plan, args.rest, args.repeats)
     rows = []
     for n in args.agents:
         r = bench_sim(n, args.repeats)
