@@ -55,8 +55,12 @@ class RepairPolicy:
     (``reroute.clustered_agents``), where it rarely certifies and a re-routed start is at
     hand (None: no special budget). boxed_outer: the same where it runs an agent deep through
     a box (a wall or shelf: the local try from there is spent before re-routing; None: as
-    clustered). local_stall: the local try ends early where its violation stalls (None: no
-    such rule)."""
+    clustered). crowded_share: where more than this share of the agents run deep through
+    cylinder clusters, no local try at all (None: no such rule): the local try certifies
+    only once every one of them has left its cluster, and it costs a projection of the whole
+    plan per outer iteration, while the re-route the repair does next is searched for those
+    agents anyway. local_stall: the local try ends early where its violation stalls (None:
+    no such rule)."""
 
     reroute: bool = True
     prioritized: bool = True
@@ -64,6 +68,7 @@ class RepairPolicy:
     local_stall: tuple | None = None  # (k, factor): the local try's stall rule (``project``'s ``stall``)
     clustered_outer: int | None = 20
     boxed_outer: int | None = 0
+    crowded_share: float | None = 0.5
 
 
 NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
@@ -113,7 +118,8 @@ def repair(scn: Scenario, X, *, method: str = DEFAULT_METHOD, margin: float | No
 
 def _local_budget(scn: Scenario, X: np.ndarray, warm, policy: RepairPolicy, margin, units: str) -> int | None:
     """The local try's outer budget: ``clustered_outer`` where a cold input has an agent deep
-    in a cylinder cluster or in a box (every sample of a batch is checked), else ``local_outer``."""
+    in a cylinder cluster or in a box (every sample of a batch is checked; 0 where more than
+    ``crowded_share`` of its agents are in clusters), else ``local_outer``."""
     if policy.clustered_outer is None or warm is not None or not (policy.reroute and (scn.n_obstacles or scn.n_boxes)):
         return policy.local_outer
     prob, _ = problem_of(scn, margin)
@@ -121,7 +127,10 @@ def _local_budget(scn: Scenario, X: np.ndarray, warm, policy: RepairPolicy, marg
         Xs = scaled(prob, Xk, units)
         if policy.boxed_outer is not None and len(boxed_agents(prob, Xs, depth=prob.r.min())):
             return min(policy.local_outer or policy.boxed_outer, policy.boxed_outer)
-        if len(clustered_agents(prob, Xs, depth=prob.r.min())):
+        n = len(clustered_agents(prob, Xs, depth=prob.r.min()))
+        if policy.crowded_share is not None and n > policy.crowded_share * prob.N:
+            return 0
+        if n:
             return min(policy.local_outer or policy.clustered_outer, policy.clustered_outer)
     return policy.local_outer
 
@@ -160,7 +169,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         for keep_side in (True, False):  # the input's side of every cylinder, then the shortest way
             if not len(agents) or expired():
                 break
-            Y0 = reroute(prob, last, agents, Xs, keep_side=keep_side)
+            Y0 = reroute(prob, last, agents, Xs, keep_side=keep_side, deadline=deadline)
             r = project(scn, X, init=positions(prob, Y0, units), init_kind="rerouted", **common)
             attempts.extend(r.certificate.attempts)
             if r.feasible:

@@ -9,6 +9,8 @@ and the projection restarts from there, still minimising the distance to the *in
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from pdmsim.solvability import CELL_FRACTION
@@ -54,13 +56,16 @@ def boxed_agents(prob: Problem, Y: np.ndarray, depth: float = 0.0) -> np.ndarray
 
 
 def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray | None = None,
-            keep_side: bool = True) -> np.ndarray:
+            keep_side: bool = True, deadline: float | None = None) -> np.ndarray:
     """Copy of Y (scaled) with ``agents`` moved onto free paths where one exists.
 
     Each path keeps close to the agent's path in ``target`` (scaled; default Y): it passes the
     cylinders on that path's side (``FreeSpace.path(near=...)``), at constant speed. With
     ``keep_side=False`` it is the shortest free path instead, whichever side that takes (a
     last resort once the target's side has stalled). The projection then starts from there.
+    ``deadline`` (a ``time.perf_counter()`` value, or None): the hard stop; agents not yet
+    searched when it passes keep their paths in Y (each search is a grid search over the
+    arena, so a fleet's re-route is long enough to overrun a caller's time limit).
     """
     Y = Y.copy()
     T = Y if target is None else target
@@ -68,6 +73,8 @@ def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray
     # One grid for every radius searched: cells a third of the smallest disc searched first.
     cell = CELL_FRACTION * (1 + CLEARANCE) * float(np.min(scn.radii + prob.margins.min(axis=1)))
     for i in agents:
+        if deadline is not None and time.perf_counter() >= deadline:
+            break
         r = scn.radii[i] + prob.margins[i].min()  # the free space of its capped endpoints
         budget = (prob.H - 1) * scn.step_limits[i]
         near = prob.to_metres(T[i]) if keep_side else None
