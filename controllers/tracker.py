@@ -236,16 +236,25 @@ class Tracker:
         """:meth:`schedule` at the step grid t0 + k sim_dt, k = 0 .. steps-1, each (K, N, 2):
         one evaluation of the blended position on the grid extended by a step each way, the
         neighbours' values shared instead of evaluated three times."""
+        return next(self.schedule_blocks(t0, steps, block=max(steps, 1)))[2:]
+
+    def schedule_blocks(self, t0: float, steps: int, block: int = 128):
+        """:meth:`schedule_grid` in blocks of ``block`` steps: yields (k0, k1, p, v, a), the rows
+        k0 .. k1-1 of its arrays (the same values: every time comes from the one grid), so a
+        caller can use each block while it is in cache instead of passing over whole-run arrays."""
         h = self.sim_dt
         if h is None:
             raise ValueError("schedule_grid: needs the tracker's sim_dt")
-        P = self._position(t0 + h * np.arange(-1, steps + 1))
-        p = P[1:-1]
-        v = (p - P[:-2]) / h
-        a = (P[2:] - 2 * p + P[:-2]) / h**2
-        if not self.feedforward:
-            v, a = np.zeros_like(v), np.zeros_like(a)
-        return p, v, a
+        t = t0 + h * np.arange(-1, steps + 1)
+        for k0 in range(0, max(steps, 1), block):
+            k1 = min(k0 + block, steps)
+            P = self._position(t[k0:k1 + 2])
+            p = P[1:-1]
+            v = (p - P[:-2]) / h
+            a = (P[2:] - 2 * p + P[:-2]) / h**2
+            if not self.feedforward:
+                v, a = np.zeros_like(v), np.zeros_like(a)
+            yield k0, k1, p, v, a
 
     def feed(self, t) -> np.ndarray:
         """B(t) = m a_ff + kd v_ref, the state-independent part of :meth:`control`: (N, 2) or

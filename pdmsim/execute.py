@@ -206,10 +206,11 @@ def simulate(scn: Scenario, trajectories: np.ndarray, *, record_every: int | Non
     t0 = tracker.start_time           # the reference is at rest at the start until here
     steps = int(math.ceil((tracker.duration - t0 + settle_s) / h - 1e-9))
     times = t0 + h * np.arange(steps)  # state k (before step k) is at times[k]
-    sched = tracker.schedule_grid(t0, steps)  # p_ref, v_ref, a_ff at ``times``, each (K, N, 2)
-    B = tracker.feed_from(*sched)      # (K, N, 2)
-    p_ref = sched[0]
-    C = B + tracker.kp * p_ref        # (K, N, 2): ctrl of the linear part
+    p_ref = np.empty((steps, n, 2))    # the reference at ``times``
+    C = np.empty((steps, n, 2))        # ctrl of the linear part: B + kp p_ref
+    for k0, k1, p, v, a in tracker.schedule_blocks(t0, steps):
+        p_ref[k0:k1] = p
+        C[k0:k1] = tracker.feed_from(p, v, a) + tracker.kp * p
     pd_range = float(tracker.pd_range.min())
     correction = tracker.correction
     flim = np.minimum(tracker.fmax[:, 0], world.force_limit)  # the tighter of the two clips

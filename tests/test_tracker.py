@@ -260,6 +260,11 @@ def test_agents_with_different_windows_each_follow_their_own():
             assert np.array_equal(a[:, i], b[:, 0])
         assert np.array_equal(team.polyline(t)[:, i], alone.polyline(t)[:, 0])
     assert not np.allclose(team.reference(t)[0][:, 0], Tracker(P[:1], 0.1, 1.0, sim_dt=H_SIM).reference(t)[0][:, 0])
+    # the grid in blocks is the grid
+    blocks = list(team.schedule_blocks(-0.05, 400, block=7))
+    assert [b[0] for b in blocks] == list(range(0, 400, 7)) and blocks[-1][1] == 400
+    for j in range(3):
+        assert np.array_equal(np.concatenate([b[2 + j] for b in blocks]), grid[j])
 
 
 @pytest.mark.parametrize("vmax,amax,seed", [(0.5, 2.0, 0), (0.5, 2.0, 1), (1.0, 4.0, 2), (0.5, 1.0, 3)])
