@@ -298,3 +298,31 @@ def test_device_auto_picks_cuda_only_where_torch_sees_it():
     assert SamplerOptions().device == "auto"
     assert SamplerOptions().validated().device == want
     assert SamplerOptions(device="cpu").validated().device == "cpu"
+
+
+def test_pdm_at_fleet_size_projects_fewer_levels_locally_and_repairs_the_last(tiny_model, monkeypatch):
+    # From FLEET_AGENTS agents on (lowered here to this scenario's 6) the loop projects the
+    # steps of fleet_levels levels, the warm steps locally within local_outer outer
+    # iterations, and only the first and the final projection are repairs.
+    import planners.diffusion.sample as S
+    import planners.diffusion.steps as ST
+
+    scn = generate("circle-swap", seed=910_002, n_agents=6)
+    opt = replace(FAST, steps_per_level=2)
+    calls = []
+    for kind in ("project", "repair"):
+        real = getattr(ST, kind)
+        monkeypatch.setattr(ST, kind, lambda *a, _f=real, _k=kind, **kw: calls.append((_k, kw.get("max_outer")))
+                            or _f(*a, **kw))
+    plain = plan_diffusion("pdm", scn, seed=0, options=opt, model=tiny_model)
+    assert "fleet" not in plain.info and plain.info["projection_calls"] == 2 * 2 + 1
+    assert [k for k, _ in calls] == ["repair"] * 5
+    calls.clear()
+    monkeypatch.setattr(S, "FLEET_AGENTS", 6)
+    out = plan_diffusion("pdm", scn, seed=0, options=opt, model=tiny_model)
+    assert out.info["fleet"]["projected_levels"] == 1 and out.info["fleet"]["asked"] == 2
+    assert out.info["projection_calls"] == 1 * 2 + 1
+    assert calls == [("repair", None), ("project", opt.local_outer), ("repair", None)]
+    assert out.trajectories is not None and referee(scn, out.trajectories).feasible
+    whole = plan_diffusion("pdm", scn, seed=0, options=replace(opt, fleet_levels=None), model=tiny_model)
+    assert whole.info["fleet"]["projected_levels"] == 2 and whole.info["projection_calls"] == 2 * 2 + 1

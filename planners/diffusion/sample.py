@@ -14,6 +14,14 @@ time included) is returned. PDM returns nothing where none passes (the plan fail
 GDM return the shortest passing sample, else the first one, as it is, so their violations
 are measured, not hidden. The model runs at its training horizon; a scenario with another
 horizon is resampled in time (``conditioning.resample_time``), and ``info`` says so.
+
+Fleet size (``score_net.FLEET_AGENTS`` agents and more): one repair of a fleet's plan (its
+local try, re-routing, a prioritized start) costs more than the rest of the loop, and the
+projection of a noisy intermediate sample several times that of a denoised one per Newton
+step. PDM then projects the steps of at most ``fleet_levels`` levels (the last ones, where
+the sample is nearly denoised), the loop's projections before the final one are local (no
+repair; a warm step within ``local_outer`` outer iterations), and the final one is the
+repair; ``info["fleet"]`` says so. Work, not time, sets these budgets.
 """
 from __future__ import annotations
 
@@ -35,6 +43,7 @@ from .checkpoint import resolve_device
 from .conditioning import conditioning_from_scenario, resample_time
 from .guidance import Penalty
 from .langevin import Schedule, annealed_langevin, noise_levels
+from .score_net import FLEET_AGENTS
 from .settle import Settle
 from .steps import Guidance, PinEndpoints, Projection, TimeLimitReached
 
@@ -55,7 +64,9 @@ class SamplerOptions:
     the hard stop of PDM's projections over the whole plan (past it none runs and the plan is
     the last projection's result, marked ``timed_out``). local_outer: the outer-iteration
     budget of PDM's first projection from the model's sample before the repair's non-local
-    starts (``steps.Projection``).
+    starts (``steps.Projection``). fleet_levels: from ``FLEET_AGENTS`` agents on PDM projects
+    the steps of at most this many levels, and the loop's projections before the final one
+    are local, each within ``local_outer`` outer iterations (module docstring, "Fleet size").
     """
 
     checkpoint: str | None = None  # None: planners.diffusion.checkpoint.DEFAULT_CHECKPOINT
@@ -76,6 +87,7 @@ class SamplerOptions:
     local_steps: bool = False  # PDM: the loop's projections use local starts only (steps.Projection)
     pdm_guidance: float = 0.0  # PDM: GDM's guidance weight on the levels before the projected ones (0: none)
     local_outer: int | None = 20  # PDM: outer iterations of the first projection's local try (None: the method's)
+    fleet_levels: int | None = 1  # PDM from FLEET_AGENTS agents on: at most this many projected levels (None: no cap)
 
     def validated(self) -> "SamplerOptions":
         """Self, or an ``InputError`` naming the option."""
@@ -101,6 +113,8 @@ class SamplerOptions:
             raise InputError(f"--threads: expected a positive integer, got {self.threads!r}")
         if not 0 <= self.pdm_guidance <= 0.25:
             raise InputError(f"pdm_guidance: expected a weight in [0, 0.25], got {self.pdm_guidance!r}")
+        if self.fleet_levels is not None and not (isinstance(self.fleet_levels, int) and self.fleet_levels >= 0):
+            raise InputError(f"fleet_levels: expected an integer >= 0, got {self.fleet_levels!r}")
         if self.local_outer is not None and not (isinstance(self.local_outer, int) and self.local_outer >= 1):
             raise InputError(f"local_outer: expected a positive integer, got {self.local_outer!r}")
         if not self.time_limit > 0:
@@ -174,8 +188,15 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
         steps.append(guide)
     if method == "pdm":
         n_proj = sched.n_levels if opt.projected_levels is None else min(opt.projected_levels, sched.n_levels)
+        fleet = scn.n_agents >= FLEET_AGENTS
+        if fleet:
+            asked, n_proj = n_proj, n_proj if opt.fleet_levels is None else min(n_proj, opt.fleet_levels)
+            info["fleet"] = {"projected_levels": n_proj, "asked": asked, "local_steps": True,
+                             "note": f"from {FLEET_AGENTS} agents on the loop projects at most fleet_levels "
+                                     "levels, its warm steps locally within local_outer, the final one a repair"}
         proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
-                          local=opt.local_steps, local_outer=opt.local_outer, deadline=deadline)
+                          local=opt.local_steps or fleet, local_outer=opt.local_outer, deadline=deadline,
+                          step_outer=opt.local_outer if fleet else None)
         if opt.pdm_guidance > 0 and proj.from_level > 0:
             guide = Guidance(penalty(), opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level)
             steps.append(guide)

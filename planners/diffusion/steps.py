@@ -102,7 +102,7 @@ class Projection:
     later call is a projection warm-started from the previous result (with ``real_time`` the
     one-linearisation re-projection of ``newton``/``hybrid``), repaired where it does not
     certify unless ``local`` (then only the final call, level -1, whose result is the plan, is
-    repaired). ``result`` holds the last ProjectionResult, in the scenario's horizon and the
+    repaired; ``step_outer`` bounds such a local step's outer iterations). ``result`` holds the last ProjectionResult, in the scenario's horizon and the
     unit frame (``result.in_metres(scn)``: the plan in metres, as the referee judged it).
 
     Provenance per sample: ``origin`` is where its chain of warm starts began (``sample``: the
@@ -121,6 +121,7 @@ class Projection:
     real_time: bool = True
     local: bool = True
     local_outer: int | None = None  # outer iterations of the first call's local try (None: the method's)
+    step_outer: int | None = None  # outer iterations of a local warm step (None: the method's)
     deadline: float = float("inf")
     result: object = None
     calls: int = 0
@@ -156,7 +157,7 @@ class Projection:
         else:
             rt = self.real_time and self.method in ("newton", "hybrid")
             if self.local and level >= 0:
-                res = project(self.scn, X, warm=warm, real_time=rt, **common)
+                res = project(self.scn, X, warm=warm, real_time=rt, max_outer=self.step_outer, **common)
             else:
                 res = repair(self.scn, X, warm=warm, real_time=rt, **common)
         self.result = res
