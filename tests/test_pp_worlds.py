@@ -12,7 +12,7 @@ from pdmsim.execute import simulate
 from pdmsim.generators import generate
 from pdmsim.margins import resolve_margins
 from pdmsim.solvability import FreeSpace, polyline_length, segments_free
-from planners.classical.accel_search import Movers
+from planners.classical.movers import Movers
 from planners.classical.prioritized import plan_prioritized
 from planners.registry import entry, handles, plan
 

@@ -102,3 +102,28 @@ def test_a_transition_at_exactly_its_separation_stays_free():
         res = Reservations(g, H)
         res.add(np.repeat((g.xy[v] + [gap, 0.0])[None], H, axis=0), cj)
         assert bool(res.table()[0, v] >= Reservations.threshold(c)) == free
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_per_step_clearances_are_written_step_by_step(seed):
+    """An agent's clearance may change from step to step (a margin capped where it rests at
+    its start or goal): each step of the table blocks by that step's clearance, also within a
+    rest, whose steps are otherwise written as one run."""
+    g, _, _ = random_group(seed)
+    rng = np.random.default_rng(200 + seed)
+    H, J = 10, 5
+    res = Reservations(g, H)
+    trajs = [wandering(rng, H) for _ in range(J)]
+    trajs[0][3:] = trajs[0][3]  # a rest from waypoint 3 on, its clearance changing within it
+    clears = [rng.uniform(0.02, 0.04, H - 1) for _ in range(J)]
+    for tr, cj in zip(trajs, clears):
+        res.add(tr, cj)
+    table = res.table()
+    frm = np.concatenate([g.xy, g.xy[g.rows]])
+    to = np.concatenate([g.xy, g.xy[g.indices]])
+    for c in (0.02, 0.035):
+        for t in range(H - 1):
+            direct = np.ones(len(frm), bool)
+            for tr, cj in zip(trajs, clears):
+                direct &= segment_clear(frm, to, tr[t], tr[t + 1], c + cj[t])
+            assert np.array_equal(table[t] >= Reservations.threshold(c), direct), (c, t)

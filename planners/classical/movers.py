@@ -1,9 +1,9 @@
 """Moving discs one space-time search must avoid: higher-priority agents and moving cylinders,
 as pieces of linear motion per step.
 
-Both searches of the prioritized planner use them: the search on moves
-(``accel_search.search_accel``: every disc here, agents included) and the search on roadmap
-vertices (``spacetime.search``: the moving cylinders here, the agents in ``spacetime.Obstacles``).
+Both searches of the prioritized planner use them for the moving cylinders: the search on
+moves (``move_search.search_moves``, the agents in its reservation table) and the search on
+roadmap vertices (``spacetime.search``, the agents in ``spacetime.Obstacles`` or the table).
 A higher-priority agent moves straight between its waypoints; a moving cylinder is split at
 its path's breakpoints inside a step, so one that turns between two waypoints is followed
 exactly. A move a -> b over step t is refused when, the agent moving straight at constant

@@ -32,8 +32,12 @@ and moving cylinders are reserved in space-time like higher-priority agents, at 
 radius + margin + the cylinder's radius, between waypoints too (``movers.Movers``, in both
 searches). Such a plan is fitted as on cylinder maps (the projection has rows for both kinds).
 Where that fit fails, the whole plan is searched again with every agent on its moves
-(``accel_search.search_accel``), which keep the acceleration limit by construction, so the
-assembled plan passes the referee as it is; ``stats["fit_fallback"]`` says why.
+(``move_search.search_moves``, set up by ``move_plan.MovePlanner``), which keep the
+acceleration limit and each agent's margins by construction, so the assembled plan passes the
+referee as it is; ``stats["fit_fallback"]`` says why.
+
+Fleets. From ``MOVES_MIN_AGENTS`` agents, all with amax, every agent is searched on moves from
+the start: the fit of a plan on vertices grows with the fleet faster than the searches do.
 """
 from __future__ import annotations
 
@@ -48,18 +52,26 @@ from pdmsim.constraints import check
 from pdmsim.margins import check_with_margins, resolve_margins
 from pdmsim.scenario import Scenario
 
-from .accel_search import MoveGraph, search_accel
+from .move_plan import MovePlanner, Unplannable
 from .movers import Movers
 from .reservations import Reservations
 from .roadmap import Roadmap, RoadmapGroup
-from .spacetime import SEPARATION_SLACK, Obstacles, search, segment_clear
+from .spacetime import SEPARATION_SLACK, Obstacles, SearchResult, search, segment_clear
 
 # Classes whose steps lie within this factor of the shortest step of their group share its
 # lattice (spacing: that step / density): a lattice at most this much finer than a class's own.
 STEP_SHARE = 1.15
+# The same for the search on moves: every agent is written into each group's reservation table
+# (about 150 MB a group at 256 robots), so fewer groups, each up to this much finer than a class
+# needs (one group for the generators' vmax spread of 0.45-0.55 x side).
+MOVE_STEP_SHARE = 1.3
 # Candidate-edge entries of class roadmaps kept between searches; beyond it a class's roadmap is
 # cut from its group again at each use (a few milliseconds) rather than kept.
 VIEW_CACHE_ENTRIES = 4_000_000
+# From this many agents (every one with amax) pp searches on moves from the start: the fit by
+# projection of a plan on vertices costs more than the whole search on moves at that size
+# (docs/scale.md, "pp at 256 robots").
+MOVES_MIN_AGENTS = 100
 
 
 
@@ -86,14 +98,18 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     ``pdmsim.margins.resolve_margins`` (None: the tracker's error bound); ``density`` lattice points
     per step length; ``max_restarts`` caps the restarts (None: until the time limit);
     ``on_moves`` True searches on moves without a fit, False on vertices with the fit only,
-    None on vertices with the fit and, on a scenario with boxes or moving cylinders where the
+    None on moves from the start where at least ``MOVES_MIN_AGENTS`` agents all carry amax,
+    else on vertices with the fit and, on a scenario with boxes or moving cylinders where the
     fit fails, on moves after it (module docstring).
-    ``stats``: restarts, expanded (search states expanded, all attempts), time_s, roadmap_vertices,
-    margin, ``reason`` when unsolved, ``fit_fallback`` where the search on moves followed.
+    ``stats``: search ("vertices" or "moves"), restarts, expanded (search states expanded or
+    candidate transitions examined, all attempts), time_s, roadmap_vertices, margin,
+    ``reason`` when unsolved, ``fit_fallback`` where the search on moves followed.
     """
     t0 = time.perf_counter()
     deadline = t0 + float(time_limit)
     args = (scn, seed, t0, deadline, margin, density, max_restarts)
+    if on_moves is None and scn.n_agents >= MOVES_MIN_AGENTS and scn.has_amax.all():
+        on_moves = True
     if on_moves is not None:
         return _attempt(*args, moves=bool(on_moves))
     res = _attempt(*args, moves=False)
@@ -113,80 +129,27 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
     m = resolve_margins(scn, margin)
     rng = np.random.default_rng(seed)
     n, H = scn.n_agents, scn.horizon
-    stats = {"restarts": 0, "expanded": 0, "margin": float(m.max()), "roadmap_vertices": 0}
+    stats = {"search": "moves" if moves else "vertices", "restarts": 0, "expanded": 0, "margin": float(m.max()),
+             "roadmap_vertices": 0}
 
     def fail(reason: str) -> PPResult:
         stats.update(reason=reason, time_s=round(time.perf_counter() - t0, 4))
         return PPResult(None, False, stats)
 
-    m_search = m.min(axis=1)  # (N,) the search's margin: each agent's smallest
-    clear = scn.radii + m_search
-    acc_step = scn.amax * scn.dt ** 2 if moves else np.full(n, np.inf)  # (N,) [m] per step^2
-
-    # One roadmap per agent class, cut from its group's lattice (``_groups``); every start and
-    # goal is a vertex of its group.
-    step = scn.step_limits
-    classes: dict[tuple[float, float, float], list[int]] = {}
-    for i in range(n):
-        classes.setdefault((float(clear[i]), float(step[i]), float(acc_step[i])), []).append(i)
-    start_v, goal_v, group_of = np.zeros(n, int), np.zeros(n, int), {}
-    groups: list = []
-    for members in _groups(classes):
-        if time.perf_counter() > deadline:
-            return fail("time limit (building roadmaps)")
-        agents = sorted(i for key in members for i in classes[key])
-        special = np.concatenate([scn.starts[agents], scn.goals[agents]])
-        cs = [key[0] for key in members]
-        ss = [key[1] for key in members]
-        try:
-            g = RoadmapGroup.build(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, (min(cs), max(cs)),
-                                   (min(ss), max(ss)), special, density=density, rng=rng, deadline=deadline,
-                                   boxes=scn.boxes)
-        except TimeoutError:
-            return fail("time limit (building roadmaps)")
-        stats["roadmap_vertices"] += g.n_vertices * len(members)
-        for k, i in enumerate(agents):
-            group_of[i] = len(groups)
-            start_v[i], goal_v[i] = g.special[k], g.special[len(agents) + k]
-        groups.append(g)
-    views = _Views(groups, group_of, clear, step, keep_all=bool(scn.n_movers))
-    graph_of = {}
-    fields = {}
-    for i in range(n):
-        if time.perf_counter() > deadline:
-            return fail("time limit (distance fields)")
-        rm = views.of(i)
+    try:
         if moves:
-            key = (float(clear[i]), float(step[i]), float(acc_step[i]))
-            if key not in graph_of:
-                graph_of[key] = MoveGraph(rm, acc_step[i], 0.1 * rm.spacing)
-        fields[i] = rm.distance_fields(goal_v[i])
-        if not np.isfinite(fields[i][0][start_v[i]]) or fields[i][1][start_v[i]] > H - 1:
-            return fail(f"agent {i}: goal not reachable on the roadmap within the horizon")
+            steps = scn.step_limits
+            keys = {(i, float(steps[i])): 0 for i in range(n)}
+            groups = [[k[0] for k in members] for members in _groups(keys, MOVE_STEP_SHARE)]
+            planner = MovePlanner(scn, m, groups, rng, density, deadline)
+        else:
+            planner = _VertexPlanner(scn, m, rng, density, deadline)
+    except Unplannable as e:
+        return fail(str(e))
+    stats["roadmap_vertices"] = planner.vertices
     if time.perf_counter() > deadline:
         return fail("time limit")
-    reserved = [Reservations(g, H) for g in groups]
-
-    movers_of: dict[float, Movers] = {}  # the moving cylinders for the vertex search, per clearance
-
-    def _search_one(i: int):
-        """Search agent i around the agents of ``done`` (their waypoints in ``traj``)."""
-        rm = views.of(i)
-        if moves:
-            avoid = Movers.build(H, scn.dt, traj[done], clear[i] + clear[done] - SEPARATION_SLACK, scn.mover_paths,
-                                 clear[i] + scn.mover_radii)
-            return search_accel(rm, graph_of[(float(clear[i]), float(step[i]), float(acc_step[i]))],
-                                int(start_v[i]), int(goal_v[i]), H, avoid, *fields[i], deadline=deadline)
-        fixed = Obstacles.build(traj[done], clear[i] + clear[done] - SEPARATION_SLACK, float(step[i]))
-        mv = None
-        if scn.n_movers:
-            key = float(clear[i])
-            if key not in movers_of:
-                movers_of[key] = Movers.build(H, scn.dt, np.zeros((0, H, 2)), np.zeros(0), scn.mover_paths,
-                                              clear[i] + scn.mover_radii)
-            mv = movers_of[key]
-        return search(rm, int(start_v[i]), int(goal_v[i]), H, fixed, *fields[i], wait_cost=0.1 * rm.spacing,
-                      deadline=deadline, movers=mv, reserved=reserved[group_of[i]])
+    m_search = m.min(axis=1)  # (N,) the vertex search's margin: each agent's smallest
 
     order = rng.permutation(n)
     tried: set[tuple] = set()
@@ -196,35 +159,31 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
         traj = np.zeros((n, H, 2))
         done: list[int] = []
         failed = None
-        for r in reserved:
-            r.reset()
+        planner.reset()
         for i in order:
-            if i in kept and _still_clear(kept[i], traj[done], clear[i] + clear[done] - SEPARATION_SLACK):
+            if i in kept and planner.reusable(i, kept[i], traj, done):
                 traj[i] = kept[i]  # its path from the last attempt clears every agent before it
                 stats["reused"] += 1
             else:
-                res = _search_one(i)
+                res, path = planner.search(i, traj, done)
                 stats["expanded"] += res.expanded
-                if res.vertices is None:
+                if path is None:
                     failed = (int(i), res.reason)
                     break
-                traj[i] = groups[group_of[i]].xy[res.vertices]
+                traj[i] = path
             done.append(int(i))
-            if not moves:
-                for r in reserved:
-                    r.add(traj[i], clear[i])
+            planner.commit(i, traj[i])
         kept.update((int(j), traj[j].copy()) for j in done)
         if failed is None:
             if check_with_margins(scn, traj, m).feasible:  # rest-aware verdict
                 stats["time_s"] = round(time.perf_counter() - t0, 4)
                 return PPResult(traj, True, stats)
+            if moves:  # the search on moves keeps every limit and margin by itself: nothing to fit
+                return fail("internal: the plan searched on moves does not pass check with the margins")
             rep = check(scn, traj, margins=m_search)  # what the search guarantees
             accel = rep.violations.get("acceleration", 0) > 0
             if rep.continuous_collisions or any(v for k, v in rep.violations.items() if k != "acceleration"):
                 return fail("internal: the assembled plan does not pass check")
-            if moves:  # the search on moves keeps the limit by itself: nothing to fit
-                return fail("internal: the search on moves broke the acceleration limit" if accel else
-                            "margins: the plan keeps only each agent's smallest margin")
             fitted, why = _fit(scn, traj, margin, m, deadline)
             if fitted is None:
                 return fail(f"{'acceleration' if accel else 'margins'}: {why}")
@@ -245,14 +204,95 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
         order = _next_order(rng, n, i, tried, order)
 
 
-def _groups(classes: dict) -> list[list[tuple]]:
-    """The classes (keys (clearance, step, accel)) grouped by step: sorted by step, a group
-    starts at its shortest and takes every class up to ``STEP_SHARE`` times it. Groups come in
+class _VertexPlanner:
+    """Every agent set up for the search on roadmap vertices (``spacetime.search``): one
+    roadmap per class (clearance: radius + the agent's smallest margin, step), cut from its
+    group's lattice, its distance fields, the groups' reservation tables; the interface of
+    ``move_plan.MovePlanner`` (``search``, ``commit``, ``reusable``, ``reset``)."""
+
+    def __init__(self, scn: Scenario, m: np.ndarray, rng: np.random.Generator, density: float, deadline: float):
+        n, H = scn.n_agents, scn.horizon
+        self.scn, self.H, self.deadline = scn, H, deadline
+        clear = self.clear = scn.radii + m.min(axis=1)
+        step = self.step = scn.step_limits
+        # One roadmap per agent class, cut from its group's lattice (``_groups``); every start and
+        # goal is a vertex of its group.
+        classes: dict[tuple[float, float], list[int]] = {}
+        for i in range(n):
+            classes.setdefault((float(clear[i]), float(step[i])), []).append(i)
+        self.start_v, self.goal_v, self.group_of = np.zeros(n, int), np.zeros(n, int), {}
+        self.groups: list = []
+        self.vertices = 0
+        for members in _groups(classes):
+            if time.perf_counter() > deadline:
+                raise Unplannable("time limit (building roadmaps)")
+            agents = sorted(i for key in members for i in classes[key])
+            special = np.concatenate([scn.starts[agents], scn.goals[agents]])
+            cs = [key[0] for key in members]
+            ss = [key[1] for key in members]
+            try:
+                g = RoadmapGroup.build(scn.workspace, scn.obstacle_centers, scn.obstacle_radii, (min(cs), max(cs)),
+                                       (min(ss), max(ss)), special, density=density, rng=rng, deadline=deadline,
+                                       boxes=scn.boxes)
+            except TimeoutError:
+                raise Unplannable("time limit (building roadmaps)") from None
+            self.vertices += g.n_vertices * len(members)
+            for k, i in enumerate(agents):
+                self.group_of[i] = len(self.groups)
+                self.start_v[i], self.goal_v[i] = g.special[k], g.special[len(agents) + k]
+            self.groups.append(g)
+        self.views = _Views(self.groups, self.group_of, clear, step, keep_all=bool(scn.n_movers))
+        self.fields = {}
+        for i in range(n):
+            if time.perf_counter() > deadline:
+                raise Unplannable("time limit (distance fields)")
+            rm = self.views.of(i)
+            self.fields[i] = rm.distance_fields(self.goal_v[i])
+            if not np.isfinite(self.fields[i][0][self.start_v[i]]) or self.fields[i][1][self.start_v[i]] > H - 1:
+                raise Unplannable(f"agent {i}: goal not reachable on the roadmap within the horizon")
+        if time.perf_counter() > deadline:
+            raise Unplannable("time limit")
+        self.reserved = [Reservations(g, H) for g in self.groups]
+        self.movers_of: dict[float, Movers] = {}  # the moving cylinders, per clearance
+
+    def reset(self) -> None:
+        for r in self.reserved:
+            r.reset()
+
+    def search(self, i: int, traj: np.ndarray, done: list[int]) -> tuple[SearchResult, np.ndarray | None]:
+        """(agent i's search around the agents ``done`` (their waypoints in ``traj``), its path
+        (H, 2) or None)."""
+        scn, clear = self.scn, self.clear
+        rm = self.views.of(i)
+        fixed = Obstacles.build(traj[done], clear[i] + clear[done] - SEPARATION_SLACK, float(self.step[i]))
+        mv = None
+        if scn.n_movers:
+            key = float(clear[i])
+            if key not in self.movers_of:
+                self.movers_of[key] = Movers.build(self.H, scn.dt, np.zeros((0, self.H, 2)), np.zeros(0),
+                                                   scn.mover_paths, clear[i] + scn.mover_radii)
+            mv = self.movers_of[key]
+        res = search(rm, int(self.start_v[i]), int(self.goal_v[i]), self.H, fixed, *self.fields[i],
+                     wait_cost=0.1 * rm.spacing, deadline=self.deadline, movers=mv,
+                     reserved=self.reserved[self.group_of[i]])
+        return res, (None if res.vertices is None else self.groups[self.group_of[i]].xy[res.vertices])
+
+    def commit(self, i: int, path: np.ndarray) -> None:
+        for r in self.reserved:
+            r.add(path, self.clear[i])
+
+    def reusable(self, i: int, path: np.ndarray, traj: np.ndarray, done: list[int]) -> bool:
+        return _still_clear(path, traj[done], self.clear[i] + self.clear[done] - SEPARATION_SLACK)
+
+
+def _groups(classes: dict, share: float = STEP_SHARE) -> list[list[tuple]]:
+    """The classes (keys (clearance, step, ...)) grouped by step: sorted by step, a group
+    starts at its shortest and takes every class up to ``share`` times it. Groups come in
     the order of their first agent, classes within a group in ``classes``' order."""
     steps = sorted({key[1] for key in classes})
     group_of_step, lo = {}, None
     for s in steps:
-        if lo is None or s > lo * STEP_SHARE:
+        if lo is None or s > lo * share:
             lo = s
         group_of_step[s] = lo
     out: dict[float, list] = {}

@@ -10,9 +10,10 @@ v < V is the wait at vertex v, slot V + p the move along candidate edge p (its C
 ``Roadmap.entry`` for a class's roadmap). ``table[t, slot]`` is the least, over the fixed
 agents j, of the closest approach [m] between a disc making that transition over step t (at
 constant speed, t = 0 .. H-2) and agent j's centre moving straight between its waypoints t and
-t + 1, minus j's clearance ``clear_j``. An agent of clearance c may take the transition iff the
-value is at least c: the test of ``spacetime.segment_clear`` with the separation c + clear_j,
-against every fixed agent at once. Values are float32 rounded down, and a search compares them
+t + 1, minus j's clearance ``clear_j`` over that step (one number per agent, or one per
+step). An agent of clearance c may take the transition iff the value is at least c: the test
+of ``spacetime.segment_clear`` with the separation c + clear_j, against every fixed agent at
+once. Values are float32 rounded down, and a search compares them
 with its clearance rounded down too (``threshold``): a transition that keeps its separation is
 never refused (a start or goal at exactly the separation from another agent's, as capped
 margins make them, stays usable), and one that is let through misses it by less than float32's
@@ -22,8 +23,9 @@ Work per fixed agent: only the (transition, step) pairs that could come within t
 largest clearance + clear_j are evaluated (a bucket grid over the midpoints of the waits and of
 the undirected edges, with their half lengths; both directions of an edge are evaluated
 together), and a run of identical steps (an agent at rest) is evaluated once and written to
-every step of the run. Agents are queued by ``add`` and written when a search first reads the
-table (``table``), so a search that never reads it costs nothing.
+every step of the run (a run ends where the agent's clearance changes too). Agents are queued
+by ``add`` and written when a search first reads the table (``table``), so a search that never
+reads it costs nothing.
 """
 from __future__ import annotations
 
@@ -43,7 +45,7 @@ class Reservations:
     def __init__(self, group: RoadmapGroup, horizon: int):
         self.group, self.H = group, int(horizon)
         self.c_hi = float(group.clearances[1])
-        self.pending: list[tuple[np.ndarray, float]] = []
+        self.pending: list[tuple[np.ndarray, np.ndarray]] = []
         self._table: np.ndarray | None = None
         self._buffer: np.ndarray | None = None  # the table's memory, kept across resets
         self._geometry = None
@@ -58,9 +60,11 @@ class Reservations:
         self.pending.clear()
         self._table = None
 
-    def add(self, traj: np.ndarray, clear: float) -> None:
-        """Queue a fixed agent: waypoints ``traj`` (H, 2) [m], clearance ``clear`` [m]."""
-        self.pending.append((np.array(traj, float).reshape(self.H, 2), float(clear)))
+    def add(self, traj: np.ndarray, clear) -> None:
+        """Queue a fixed agent: waypoints ``traj`` (H, 2) [m], clearance ``clear`` [m], a
+        number or (H-1,) one per step."""
+        c = np.broadcast_to(np.asarray(clear, float), (self.H - 1,)).copy()
+        self.pending.append((np.array(traj, float).reshape(self.H, 2), c))
 
     def table(self, deadline: float | None = None) -> np.ndarray:
         """(H-1, V + E) float32, every queued agent written. ``deadline``
@@ -93,15 +97,15 @@ class Reservations:
             self._geometry = _Items(self.group, self.c_hi)
         return self._geometry
 
-    def _write(self, traj: np.ndarray, clear: float) -> None:
+    def _write(self, traj: np.ndarray, clear: np.ndarray) -> None:
         items = self._slot_geometry()
         H = self.H
         q0, q1 = traj[:-1], traj[1:]  # (H-1, 2) each step's motion
-        same = np.all(q0[1:] == q0[:-1], axis=1) & np.all(q1[1:] == q1[:-1], axis=1)
+        same = np.all(q0[1:] == q0[:-1], axis=1) & np.all(q1[1:] == q1[:-1], axis=1) & (clear[1:] == clear[:-1])
         first = np.flatnonzero(np.concatenate(([True], ~same)))  # the first step of each run
         count = np.diff(np.concatenate([first, [H - 1]]))  # steps in each run
-        a0, a1 = q0[first], q1[first]
-        limit = self.c_hi + clear  # at or beyond this no clearance of the group is blocked
+        a0, a1, c = q0[first], q1[first], clear[first]
+        limit = self.c_hi + float(c.max())  # at or beyond this no clearance of the group is blocked
         r, k = items.near(0.5 * (a0 + a1), 0.5 * np.linalg.norm(a1 - a0, axis=1), limit)
         e = items.rev[k] >= 0  # an edge: its reverse too
         p, q = items.p[k], items.q[k]
@@ -110,15 +114,14 @@ class Reservations:
         d_f = closest_distance_xy(p[:, 0] - b0[:, 0], p[:, 1] - b0[:, 1], q[:, 0] - b1[:, 0], q[:, 1] - b1[:, 1])
         p, q, b0, b1 = p[e], q[e], b0[e], b1[e]
         d_r = closest_distance_xy(q[:, 0] - b0[:, 0], q[:, 1] - b0[:, 1], p[:, 0] - b1[:, 0], p[:, 1] - b1[:, 1])
+        flat, width = self._table.reshape(-1), self._table.shape[1]
         for run, slot, d in ((r, items.fwd[k], d_f), (r[e], items.rev[k[e]], d_r)):
-            val = d - clear
+            val = d - c[run]
             ok = val < self.c_hi
             run, slot, v32 = run[ok], slot[ok], _down32(val[ok])
-            bounds = np.searchsorted(run, np.arange(len(first) + 1))  # pairs come grouped by run
-            for j in np.flatnonzero(np.diff(bounds)):
-                cols, v = slot[bounds[j]:bounds[j + 1]], v32[bounds[j]:bounds[j + 1]]
-                block = self._table[first[j]:first[j] + count[j]]  # every step of the run, row by row
-                block[:, cols] = np.minimum(block[:, cols], v)
+            n = count[run]  # every step of its run: the (step, slot) entries are distinct
+            at = (np.repeat(first[run], n) + _ramps(n)) * width + np.repeat(slot, n)
+            flat[at] = np.minimum(flat[at], np.repeat(v32, n))
 
 
 def _down32(x: np.ndarray) -> np.ndarray:

@@ -1,0 +1,321 @@
+"""Space-time search on moves that keeps the acceleration limit, for one agent of a roadmap group.
+
+A state is a move over the last step: slot v < V of a ``roadmap.RoadmapGroup`` is the wait at
+vertex v, slot V + p its candidate edge p (``rows[p] -> indices[p]``), the slots of the
+reservation table (``reservations``). So the agent's velocity is known, and a transition
+(p -> v) -> (v -> u) is allowed only when the second difference keeps the limit,
+``|x_u - 2 x_v + x_p| <= amax dt^2`` (the referee's acceleration row); the search starts in
+the wait at the start (at rest before t = 0) and ends in the wait at the goal, held until
+t = H-1 (at rest after the end). A plan assembled from such paths keeps speed and
+acceleration as it is, with no fit.
+
+Margins (``pdmsim.margins``). An agent keeps its full clearance ``clear`` (radius + the largest
+margin) on every move but those that rest at or leave its start (``clear_start``, the margin
+capped there) and those that arrive at or rest at its goal (``clear_goal``): the referee's
+margins, measured from the plan's own rests, are never larger than these, segment by segment
+(the smaller of the two waypoints') and waypoint by waypoint. Paths never re-enter their
+start, never leave their goal and take at least three steps from start to goal, so the
+margins of a path are known from its moves. Where a segment test does not cover a waypoint
+(the first waypoint after leaving, the last before arriving), it is tested directly against
+the fixed agents (``FixedAgents``).
+
+Obstacles: a move is an edge of the group no longer than the agent's step whose exact clearance
+(``RoadmapGroup.clear``) is at least its clearance. Fixed agents: the group's reservation
+table (per-step clearances); moving cylinders: ``movers.Movers`` of them alone, one per
+clearance.
+
+The search is a dynamic programme over the time layers over the moves with
+f = g + h <= B (cost g: path length [m] plus ``wait_cost`` per waiting step; h a guide to the
+goal), so each pass visits a tube about the best path; where no path is found within B the
+bound grows (``SLACK_GROWTH`` times the slack, at least to the least f cut) and the pass is run
+again, each layer cut to the ``BEAM`` moves of least f (four times more after a pass that needed
+more), up to a budget of candidate transitions. Guides, in turn: the roadmap distance to the
+goal on the agent's own edges (consistent: a path found within B is then the cheapest), where
+larger the distance around the fixed agents where they end (``late``: it steers away from
+where they will stand, so a path that must slip past them before they arrive comes later),
+and, once a search has examined ``GUIDE_WORK`` transitions, the cost to go in time on the
+roadmap around the fixed agents, with no acceleration limit (``cost_to_go``, a lower bound).
+Moves from which the goal cannot be reached in the steps left are cut (fewest steps >=
+distance / step). Ties go to the lowest move.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pdmsim.geometry import closest_approach
+from pdmsim.scenario import TOL
+
+from .move_space import MoveAgent, MoveSpace
+from .movers import Movers
+from .reservations import Reservations
+from .roadmap import _EPS
+from .spacetime import SEPARATION_SLACK, SearchResult
+
+# The first pass's slack over the start's distance to the goal: this share of it plus this
+# many waits; each further pass multiplies it by SLACK_GROWTH (at least to the least f cut).
+SLACK_SHARE = 0.002
+SLACK_WAITS = 1
+SLACK_GROWTH = 2.0
+# The first pass keeps at most this many moves a layer (those of least f); a pass that fails
+# where it cut some multiplies it by 4, and past BEAM_MAX keeps every move.
+BEAM = 2000
+BEAM_MAX = 200_000
+# A search that has examined this many candidate transitions without a path is guided from then
+# on by the cost to go in time (``cost_to_go``).
+GUIDE_WORK = 400_000
+# Candidate transitions one search may examine over all its passes.
+MAX_WORK = 30_000_000
+
+
+@dataclass
+class FixedAgents:
+    """The agents planned before: ``traj`` (J, H, 2) [m] and ``clear_w`` (J, H) [m] each one's
+    radius + margin at every waypoint (``waypoint_clearances``)."""
+
+    traj: np.ndarray
+    clear_w: np.ndarray
+
+    def point_ok(self, p: np.ndarray, t: int, clear: float) -> np.ndarray:
+        """(K,) bool: points p (K, 2) at waypoint t keep ``clear`` + each agent's clearance."""
+        if not len(self.traj):
+            return np.ones(len(p), bool)
+        d = np.linalg.norm(p[:, None] - self.traj[None, :, t], axis=-1)
+        return np.all(d >= clear + self.clear_w[None, :, t] - SEPARATION_SLACK, axis=1)
+
+    def hold_ok(self, goal: np.ndarray, clear: float) -> np.ndarray:
+        """(H,) bool: standing at ``goal`` (2,) with ``clear`` from waypoint t to H-1 keeps every
+        agent's clearance (segments: the smaller of their two waypoints')."""
+        H = self.traj.shape[1] if len(self.traj) else self.clear_w.shape[1]
+        if not len(self.traj):
+            return np.ones(H, bool)
+        rel = goal - self.traj
+        d, _ = closest_approach(rel[:, :-1], rel[:, 1:])  # (J, H-1)
+        seg = np.minimum(self.clear_w[:, :-1], self.clear_w[:, 1:])
+        seg_ok = np.all(d >= clear + seg - SEPARATION_SLACK, axis=0)
+        end_ok = bool(np.all(np.linalg.norm(rel[:, -1], axis=-1) >= clear + self.clear_w[:, -1] - SEPARATION_SLACK))
+        ok = np.empty(H, bool)
+        ok[-1] = end_ok
+        ok[:-1] = np.logical_and.accumulate(seg_ok[::-1])[::-1] & end_ok
+        return ok
+
+
+@dataclass
+class Waiting:
+    """Agents not planned yet, at rest at their starts ``xy`` (U, 2) with clearance ``clear``
+    (U,) [m] until waypoint ``until`` (U,): a search keeps clear of them over those first steps,
+    which they could not leave any sooner than it takes them to cover their separation twice,
+    so that an agent planned later is not run over at its start."""
+
+    xy: np.ndarray
+    clear: np.ndarray
+    until: np.ndarray
+
+    def blocked(self, t: int, p: np.ndarray, q: np.ndarray, clear: np.ndarray) -> np.ndarray:
+        """(K,) bool: moves p -> q (K, 2) over step t with clearances ``clear`` (K,) [m] that come
+        within it + an agent's clearance of one still resting at its start then."""
+        on = np.flatnonzero(self.until >= t + 1)
+        out = np.zeros(len(p), bool)
+        for j in on.tolist():  # few agents near one start
+            d, _ = closest_approach(p - self.xy[j], q - self.xy[j])
+            out |= d < clear + self.clear[j] - SEPARATION_SLACK
+        return out
+
+
+def waypoint_clearances(path: np.ndarray, start: np.ndarray, goal: np.ndarray, clear: float,
+                        clear_start: float, clear_goal: float) -> np.ndarray:
+    """(H,) [m] the clearance a path (H, 2) keeps at each waypoint under the rules above:
+    ``clear_start`` over its leading rest at ``start``, ``clear_goal`` over its trailing rest at
+    ``goal``, ``clear`` elsewhere."""
+    at_s = np.linalg.norm(path - start, axis=1) <= TOL
+    at_g = np.linalg.norm(path - goal, axis=1) <= TOL
+    out = np.full(len(path), float(clear))
+    out[np.cumprod(at_g[::-1])[::-1].astype(bool)] = clear_goal
+    out[np.cumprod(at_s).astype(bool)] = clear_start
+    return out
+
+
+def paths_clear(path: np.ndarray, clear_w: np.ndarray, others: FixedAgents) -> bool:
+    """Whether ``path`` (H, 2) with clearances ``clear_w`` (H,) keeps every agent of ``others``
+    at every waypoint and between waypoints (the smaller clearance of a segment's two ends)."""
+    if not len(others.traj):
+        return True
+    seg = lambda c: np.minimum(c[..., :-1], c[..., 1:])  # noqa: E731
+    rel = path - others.traj  # (J, H, 2)
+    if np.any(np.linalg.norm(rel, axis=-1) < clear_w + others.clear_w - SEPARATION_SLACK):
+        return False
+    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
+    return bool(np.all(d >= seg(clear_w) + seg(others.clear_w) - SEPARATION_SLACK))
+
+
+def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.ndarray, horizon: int, *,
+                 table: np.ndarray | None, late: Callable[[], np.ndarray] | None, fixed: FixedAgents,
+                 movers: tuple[Movers, Movers, Movers] | None, deadline: float, waiting: Waiting | None = None,
+                 max_work: int = MAX_WORK) -> SearchResult:
+    """The cheapest path (H,) of group vertices for agent ``a`` (module docstring). ``h_len``,
+    ``h_hops`` (V,) from ``MoveSpace.fields``; ``table`` the group's reservation table holding
+    exactly ``fixed`` (None: no agent fixed); ``movers`` the moving cylinders kept at
+    ``a.clear``, ``a.clear_start``, ``a.clear_goal`` (three ``Movers``) or None; ``waiting``
+    the agents still to plan whose starts to keep clear early on (None: none); ``late`` gives
+    the agent's edges (E,) bool and (V,) its distance to the goal over those that keep clear of
+    the fixed agents where they end (None: no agent fixed), which guides the search where
+    larger than ``h_len`` (a path that slips past before they arrive is still found, in a
+    later pass); ``deadline`` a ``time.perf_counter()`` value."""
+    H, s, q = horizon, a.start, a.goal
+    xy = space.group.xy
+    if not np.isfinite(h_len[s]) or h_hops[s] > H - 1:
+        return SearchResult(None, 0, "goal not reachable on the roadmap within the horizon")
+    if not fixed.point_ok(xy[s][None], 0, a.clear_start)[0]:
+        return SearchResult(None, 0, "start overlaps a higher-priority agent")
+    hold = fixed.hold_ok(xy[q], a.clear_goal)
+    if movers is not None:
+        hold &= movers[2].hold_ok(xy[q], H)
+    thr = np.array([Reservations.threshold(c - SEPARATION_SLACK) for c in (a.clear, a.clear_start, a.clear_goal)],
+                   np.float32)
+    edges = None
+    if late is not None:
+        edges, far = late()
+        h_len = np.where(np.isfinite(far), np.maximum(h_len, far), h_len)
+    hs = np.broadcast_to(h_len, (H, space.V))  # the guide at each waypoint
+    work, beam, exact = 0, BEAM, table is None
+    slack = SLACK_SHARE * float(hs[0, s]) + SLACK_WAITS * a.wait_cost
+    while True:
+        h0 = float(hs[0, s])
+        if not np.isfinite(h0):
+            return SearchResult(None, work, "no conflict-free path within the horizon")
+        path, cut, beamed, n = _pass(space, a, hs, h_hops, H, h0 + slack, beam, table, thr, fixed, movers,
+                                     waiting, hold, deadline)
+        work += n
+        if path is not None:
+            return SearchResult(path, work, "")
+        if cut == -1.0:
+            return SearchResult(None, work, "time limit")
+        if not np.isfinite(cut) and not beamed and exact:
+            return SearchResult(None, work, "no conflict-free path within the horizon")
+        if work >= max_work:
+            return SearchResult(None, work, "search budget")
+        if not exact and (work >= GUIDE_WORK or not np.isfinite(cut)):
+            # a hard search: guide it by the cost to go in time on the roadmap (no acceleration)
+            hs, exact, beam = cost_to_go(space, a, edges, table, thr, hold, H), True, BEAM
+            slack = SLACK_SHARE * float(hs[0, s]) + SLACK_WAITS * a.wait_cost
+            continue
+        if np.isfinite(cut):
+            slack = max(SLACK_GROWTH * slack, cut - h0)
+        if beamed:
+            beam = beam * 4 if beam * 4 <= BEAM_MAX else None
+
+
+def cost_to_go(space: MoveSpace, a: MoveAgent, edges: np.ndarray, table: np.ndarray, thr: np.ndarray,
+               hold: np.ndarray, H: int) -> np.ndarray:
+    """(H, V) [m] the least cost from each vertex at each waypoint to the goal held to the end,
+    over the agent's ``edges`` (E,) and waits that the reservation ``table`` lets through at
+    each step (at the smallest of the thresholds ``thr`` (3,) where the agent's own start or goal
+    allows it), with no acceleration limit: a lower bound on what the search on moves pays from
+    any of its states there (inf: none)."""
+    g, V = space.group, space.V
+    s, q = a.start, a.goal
+    lo = thr.min()
+    thr_w = np.full(V, thr[0], np.float32)
+    thr_w[[s, q]] = lo
+    thr_e = np.full(len(g.indices), thr[0], np.float32)
+    for v in (s, q):  # the edges out of and into its endpoints
+        own = np.arange(g.indptr[v], g.indptr[v + 1])
+        thr_e[own] = lo
+        thr_e[space.rev[own]] = lo
+    rows = np.flatnonzero(np.diff(g.indptr) > 0)
+    C = np.full((H, V), np.inf)
+    if hold[H - 1]:
+        C[H - 1, q] = 0.0
+    for t in range(H - 2, -1, -1):
+        row = table[t]
+        nxt = C[t + 1]
+        cand = np.where(edges & (row[V:] >= thr_e), g.lengths + nxt[g.indices], np.inf)
+        best = np.full(V, np.inf)
+        best[rows] = np.minimum.reduceat(cand, g.indptr[rows])
+        C[t] = np.minimum(best, np.where(row[:V] >= thr_w, a.wait_cost + nxt, np.inf))
+        if hold[t]:
+            C[t, q] = 0.0
+    return C
+
+
+def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound: float, beam: int | None, table,
+          thr, fixed: FixedAgents, movers, waiting: Waiting | None, hold: np.ndarray, deadline: float):
+    """One pass within ``bound``, at most ``beam`` moves a layer (None: all), guided by ``hs``
+    (H, V): (path or None, the least f cut by the bound (inf: none; -1: the deadline passed),
+    whether the beam cut moves, candidate transitions examined)."""
+    s, q, V = a.start, a.goal, space.V
+    frm, to, length, clear = space.frm, space.to, space.length, space.clear
+    xy = space.group.xy
+    need = np.array([a.clear + _EPS - TOL, a.clear_start - TOL, a.clear_goal - TOL])
+    own = np.array([a.clear, a.clear_start, a.clear_goal])
+    cur, g = np.array([s]), np.zeros(1)
+    layers = [(cur, cur)]  # per waypoint t: the moves reached (sorted) and the move before each
+    best_t, best_g, cut, work, beamed = -1, np.inf, np.inf, 0, False
+    for t in range(H):
+        i = np.searchsorted(cur, q)
+        if i < len(cur) and cur[i] == q and hold[t] and g[i] < best_g:
+            best_t, best_g = t, float(g[i])
+            keep = g + hs[t][to[cur]] < best_g
+            cur, g = cur[keep], g[keep]
+        if t == H - 1 or not len(cur):
+            break
+        if time.perf_counter() > deadline:
+            return None, -1.0, beamed, work
+        e, b = space.successors(cur)
+        k = np.repeat(np.arange(len(cur)), space._cnt[cur])
+        work += len(b)
+        src = cur[k]
+        fb, tb = frm[b], to[b]
+        leave = (fb == s) & (tb != s)
+        arrive = (tb == q) & (fb != q)
+        wait_s, wait_q = b == s, (b == q) & ~leave
+        kind = np.where(leave | wait_s, 1, np.where(arrive | wait_q, 2, 0))  # which clearance
+        ok = (space.excess[e] <= a.accel) & (length[b] <= a.step * (1 - 1e-9)) & (h_hops[tb] <= H - 2 - t)
+        ok &= ~((tb == s) & (fb != s)) & ~((fb == q) & (tb != q))  # no return to the start, none from the goal
+        ok &= ~(arrive & ((frm[src] == s) | (src == s)))  # at least three steps from start to goal
+        ok &= wait_s | wait_q | (clear[b] >= need[kind])
+        cost = g[k] + np.where(b < V, a.wait_cost, length[b])
+        f = cost + hs[t + 1][tb]
+        over = ok & (f > bound)
+        if over.any():
+            cut = min(cut, float(f[over].min()))
+        ok &= (f <= bound) & (f < best_g)
+        if table is not None:
+            sel = np.flatnonzero(ok)
+            ok[sel] = table[t][b[sel]] >= thr[kind[sel]]
+        for m, pts, w in ((leave, tb, t + 1), (arrive, fb, t)):  # the waypoint a segment does not cover
+            sel = np.flatnonzero(ok & m)
+            if len(sel):
+                ok[sel] = fixed.point_ok(xy[pts[sel]], w, a.clear)
+        if waiting is not None and len(waiting.until) and t < waiting.until.max():
+            sel = np.flatnonzero(ok)
+            ok[sel] = ~waiting.blocked(t, xy[fb[sel]], xy[tb[sel]], own[kind[sel]])
+        if movers is not None:
+            for j, mv in enumerate(movers):
+                sel = np.flatnonzero(ok & (kind == j))
+                if len(sel):
+                    ok[sel] = ~mv.blocked(t, xy[fb[sel]], xy[tb[sel]])
+        sel = np.flatnonzero(ok)
+        b, cost, src = b[sel], cost[sel], src[sel]
+        order = np.lexsort((src, cost, b))
+        b, cost, src = b[order], cost[order], src[order]
+        first = np.ones(len(b), bool)
+        first[1:] = b[1:] != b[:-1]
+        cur, g, src = b[first], cost[first], src[first]
+        if beam is not None and len(cur) > beam:  # the moves of least f, still sorted
+            keep = np.sort(np.argpartition(g + hs[t + 1][to[cur]], beam)[:beam])
+            cur, g, src, beamed = cur[keep], g[keep], src[keep], True
+        layers.append((cur, src))
+    if best_t < 0:
+        return None, cut, beamed, work
+    path = np.empty(H, np.int64)
+    path[best_t:] = q
+    move = q
+    for t in range(best_t, 0, -1):
+        moves, parents = layers[t]
+        path[t] = to[move]
+        move = parents[np.searchsorted(moves, move)]
+    path[0] = s
+    return path, cut, beamed, work

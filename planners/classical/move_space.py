@@ -1,0 +1,151 @@
+"""The moves of one roadmap group and the agents that move on them, for the search on moves
+(``move_search``).
+
+A move is the group's wait at vertex v (slot v < V) or its candidate edge p (slot V + p, from
+``rows[p]`` to ``indices[p]``): the slots of the reservation table (``reservations``). A
+transition (p -> v) -> (v -> u) keeps an acceleration limit a when |x_u - 2 x_v + x_p| <= a;
+``MoveSpace.successors`` lists those within the group's largest limit, each move's worked out
+when a search first reaches it and kept for every later search.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from pdmsim.scenario import TOL
+
+from .reservations import _ramps
+from .roadmap import RoadmapGroup, _EPS
+
+
+@dataclass(frozen=True)
+class MoveAgent:
+    """One agent on a group: ``start``, ``goal`` group vertices; ``step`` [m] its longest move
+    (vmax dt), ``accel`` [m] amax dt^2 (inf: none); ``clear`` [m] radius + full margin,
+    ``clear_start`` / ``clear_goal`` radius + the margin capped at its start / goal;
+    ``wait_cost`` [m] per waiting step."""
+
+    start: int
+    goal: int
+    step: float
+    accel: float
+    clear: float
+    clear_start: float
+    clear_goal: float
+    wait_cost: float
+
+
+class MoveSpace:
+    """The moves of one group (``frm``, ``to`` (S,) vertices, ``length`` (S,) [m], ``clear``
+    (S,) [m] exact clearance, S = V + E), the edge of each vertex pair (``slot``) and the
+    vertices near a point (``near``: a bucket grid of cell ``cell`` [m])."""
+
+    def __init__(self, group: RoadmapGroup, cell: float):
+        g = self.group = group
+        V = self.V = g.n_vertices
+        self.frm = np.concatenate([np.arange(V), g.rows])
+        self.to = np.concatenate([np.arange(V), g.indices])
+        self.length = np.concatenate([np.zeros(V), g.lengths])
+        self.clear = np.concatenate([g.vclear, g.clear])
+        self.key = g.rows * V + g.indices  # sorted: the CSR is ordered by (row, column)
+        self.cell = max(float(cell), 1e-3)
+        self.lo = g.xy.min(axis=0)
+        ij = np.floor((g.xy - self.lo) / self.cell).astype(np.int64)
+        self.shape = (int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1)
+        key = ij[:, 0] * self.shape[1] + ij[:, 1]
+        self.order = np.argsort(key, kind="stable")
+        self.starts = np.searchsorted(key[self.order], np.arange(self.shape[0] * self.shape[1] + 1))
+        S = len(self.frm)
+        self._off, self._cnt = np.full(S, -1, np.int64), np.zeros(S, np.int64)
+        self._succ, self.excess, self._used = np.zeros(0, np.int64), np.zeros(0, np.float32), 0
+        # each candidate entry's reverse (the group is symmetric): the edges into a vertex
+        self.rev = np.searchsorted(self.key, g.indices * V + g.rows)
+
+    def successors(self, moves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(at (P,), b (P,) moves): the transitions a -> b out of ``moves`` (K,) within ``cell``
+        of the limit, grouped by a in the order given, and their entries in ``excess`` (float32,
+        rounded up: |x_u - 2 x_v + x_p| [m] for a = p -> v, b = v -> u). Each move's are worked
+        out when first asked for and kept for every later search."""
+        new = moves[self._off[moves] < 0]
+        if len(new):
+            self._add(np.unique(new))
+        n = self._cnt[moves]
+        e = np.repeat(self._off[moves], n) + _ramps(n)
+        return e, self._succ[e]
+
+    def _add(self, moves: np.ndarray) -> None:
+        xy = self.group.xy
+        aim = 2 * xy[self.to[moves]] - xy[self.frm[moves]]
+        k, u = self.near(aim, self.cell)
+        b = self.slot(self.to[moves][k], u)
+        keep = b >= 0
+        k, u, b = k[keep], u[keep], b[keep]
+        d = np.hypot(xy[u, 0] - aim[k, 0], xy[u, 1] - aim[k, 1])
+        d32 = d.astype(np.float32)
+        low = d32 < d
+        d32[low] = np.nextafter(d32[low], np.float32(np.inf))
+        order = np.argsort(k, kind="stable")  # grouped by move (``near`` lists them so already)
+        n0, add = self._used, len(b)
+        if n0 + add > len(self._succ):
+            size = max(2 * len(self._succ), n0 + add)
+            self._succ = np.concatenate([self._succ[:n0], np.empty(size - n0, np.int64)])
+            self.excess = np.concatenate([self.excess[:n0], np.empty(size - n0, np.float32)])
+        self._succ[n0:n0 + add] = b[order]
+        self.excess[n0:n0 + add] = d32[order]
+        cnt = np.bincount(k, minlength=len(moves))
+        self._cnt[moves] = cnt
+        self._off[moves] = n0 + np.cumsum(cnt) - cnt
+        self._used = n0 + add
+
+    def slot(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """(K,) the move v -> u (the wait where u == v), -1 where no candidate edge joins them."""
+        if not len(self.key):
+            return np.where(u == v, v, -1)
+        want = v * self.V + u
+        p = np.minimum(np.searchsorted(self.key, want), len(self.key) - 1)
+        return np.where(u == v, v, np.where(self.key[p] == want, self.V + p, -1))
+
+    def near(self, aim: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """(k (P,), u (P,)): the vertices u within ``radius`` [m] of point aim[k] (K, 2)."""
+        nx, ny = self.shape
+        lo = np.clip(np.floor((aim - radius - self.lo) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
+        hi = np.clip(np.floor((aim + radius - self.lo) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
+        width = hi[:, 0] - lo[:, 0] + 1  # one range of vertices for each grid column covered
+        k = np.repeat(np.arange(len(aim)), width)
+        ix = lo[k, 0] + _ramps(width)
+        a = self.starts[ix * ny + lo[k, 1]]
+        n = self.starts[ix * ny + hi[k, 1] + 1] - a
+        u = self.order[np.repeat(a, n) + _ramps(n)]
+        k = np.repeat(k, n)
+        xy = self.group.xy
+        ok = np.hypot(xy[u, 0] - aim[k, 0], xy[u, 1] - aim[k, 1]) <= radius
+        return k[ok], u[ok]
+
+    def edges_of(self, a: MoveAgent) -> np.ndarray:
+        """(E,) bool: the candidate edges agent ``a`` may take (either direction)."""
+        g = self.group
+        ok = (g.lengths <= a.step * (1 - 1e-9)) & (g.clear >= a.clear + _EPS - TOL)
+        for v, c in ((a.start, a.clear_start), (a.goal, a.clear_goal)):
+            own = np.arange(g.indptr[v], g.indptr[v + 1])  # its row, and the same edges into it
+            use = own[(g.lengths[own] <= a.step * (1 - 1e-9)) & (g.clear[own] >= c - TOL)]
+            ok[use] = True
+            ok[self.rev[use]] = True
+        return ok
+
+    def fields(self, a: MoveAgent, free: np.ndarray | None = None,
+               edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(V,) the agent's roadmap distance [m] to its goal over ``edges_of`` (or ``edges``) and
+        (V,) a lower bound on its steps to it (distance / step, rounded up); inf where
+        unreachable. ``free`` (S,) bool: only over the moves it holds (their waits for the
+        vertices)."""
+        g = self.group
+        ok = self.edges_of(a) if edges is None else edges.copy()
+        if free is not None:
+            ok &= free[self.V:] & free[g.rows] & free[g.indices]
+        indptr = np.concatenate([[0], np.cumsum(ok)])[g.indptr]
+        m = csr_matrix((g.lengths[ok], g.indices[ok], indptr), shape=(self.V, self.V))
+        h = dijkstra(m, directed=True, indices=a.goal)
+        return h, np.ceil(h / a.step - 1e-9)
