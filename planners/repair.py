@@ -148,7 +148,9 @@ def _named(res: ProjectionResult, method: str) -> ProjectionResult:
 def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, state, policy: RepairPolicy,
                 deadline: float, common: dict):
     """(positions, Certificate, state) of the repair of one sample X (N, H, 2) whose local
-    projection P with ``cert`` did not certify (positions in ``common["units"]``)."""
+    projection P with ``cert`` did not certify (positions in ``common["units"]``). Where no
+    start certifies, the result is the projection (local or re-routed) that ended least
+    violated, and its certificate names its start."""
     t0 = time.perf_counter() - cert.time_s
     attempts = list(cert.attempts)
     prob, _ = problem_of(scn, common["margin"])
@@ -174,6 +176,8 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             attempts.extend(r.certificate.attempts)
             if r.feasible:
                 return done(r)
+            if r.certificate.max_violation < best[1].max_violation:  # where nothing certifies: the least violated
+                best = (r.positions, r.certificate, r.states[0])
             last = scaled(prob, r.positions, units)
             agents = stuck_agents(prob, last)
     if policy.prioritized and not expired():

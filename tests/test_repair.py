@@ -4,6 +4,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from pdmsim.constraints import check
 from pdmsim.generators import generate
@@ -55,3 +56,18 @@ def test_the_re_route_stops_at_its_deadline():
     np.testing.assert_array_equal(reroute(prob, Y, agents, deadline=time.perf_counter() - 1.0), prob.pin(Y))
     moved = reroute(prob, Y, agents)
     assert not np.allclose(moved[agents], Y[agents])
+
+
+def test_where_no_start_certifies_the_least_violated_projection_is_returned():
+    # Obstacle-dense seed 36: a maze of clusters whose gaps are narrower than an agent; without
+    # the prioritized start nothing certifies. The result is not the untouched input (the
+    # local try is skipped there) but the re-routed projection that ended least violated.
+    scn = generate("obstacle-dense", 36, n_agents=4, n_obstacles=20)
+    X = _noisy(scn, 1036)
+    prob, _ = problem_of(scn, 0.0)
+    res = repair(scn, X, method="newton", margin=0.0, time_limit=600.0, policy=RepairPolicy(prioritized=False))
+    c = res.certificate
+    assert not res.feasible and not check(scn, res.positions).feasible
+    assert c.attempts[0]["outer"] == 0 and c.start == "rerouted"
+    assert c.max_violation < prob.verdict(X)[1]
+    assert c.max_violation == pytest.approx(prob.verdict(res.positions)[1])
