@@ -61,26 +61,24 @@ def account_contacts(world: World, times: np.ndarray, steps: np.ndarray, geoms: 
     cylinders' (for the contact points).
     """
     kind = world.geom_kind
-    g = np.sort(geoms, axis=1)
-    ka, kb = kind[g[:, 0]], kind[g[:, 1]]
-    # name each pair agent first (agents are built last, so their ids sort second)
-    swap = (ka != KIND_AGENT) & (kb == KIND_AGENT)
-    g[swap] = g[swap][:, ::-1]
-    ka, kb = kind[g[:, 0]], kind[g[:, 1]]
-    valid = ka == KIND_AGENT
-    pair_kind = np.select([kb == KIND_AGENT, kb == KIND_OBSTACLE, kb == KIND_WALL], [0, 1, 2], -1)
+    k0, k1 = kind[geoms[:, 0]], kind[geoms[:, 1]]
+    other = np.where(k0 == KIND_AGENT, k1, k0)  # the kind of the pair's non-agent side (agent: both)
+    valid = (k0 == KIND_AGENT) | (k1 == KIND_AGENT)
+    pair_kind = np.select([other == KIND_AGENT, other == KIND_OBSTACLE, other == KIND_WALL], [0, 1, 2], -1)
     valid &= pair_kind >= 0   # filtering makes every contact one of these; be safe anyway
-    g, steps, dists, pair_kind = g[valid], steps[valid], dists[valid], pair_kind[valid]
 
     clearance = {}
     for code, name in ((0, "agent_agent"), (1, "agent_obstacle")):
-        sel = pair_kind == code
+        sel = valid & (pair_kind == code)
         clearance[name] = float(dists[sel].min()) if sel.any() else None
 
     # Only records within SEPARATION_M matter from here on (the gap reports pairs up to
     # CLEARANCE_MARGIN apart every step): filter before sorting.
-    close = dists <= SEPARATION_M
-    g, steps, dists, pair_kind = g[close], steps[close], dists[close], pair_kind[close]
+    close = valid & (dists <= SEPARATION_M)
+    g, steps, dists, pair_kind = np.sort(geoms[close], axis=1), steps[close], dists[close], pair_kind[close]
+    # name each pair agent first (agents are built last, so their ids sort second)
+    swap = (kind[g[:, 0]] != KIND_AGENT) & (kind[g[:, 1]] == KIND_AGENT)
+    g[swap] = g[swap][:, ::-1]
     # one record per (pair, step): the deepest of MuJoCo's contact points for that pair
     ngeom = len(kind)
     key = g[:, 0] * ngeom + g[:, 1]
@@ -104,20 +102,19 @@ def account_contacts(world: World, times: np.ndarray, steps: np.ndarray, geoms: 
     run_id = np.cumsum(new_run) - 1
     pairs = []
     if len(key):
-        n_runs = int(run_id[-1]) + 1
-        any_touch = np.zeros(n_runs, bool)
-        np.logical_or.at(any_touch, run_id, touching)
+        # the records are sorted by (pair, step), so each run is one contiguous segment
+        run_start = np.flatnonzero(new_run)
+        any_touch = np.logical_or.reduceat(touching, run_start)
         big = np.iinfo(np.int64).max
-        first_touch = np.full(n_runs, big)
-        np.minimum.at(first_touch, run_id[touching], steps[touching])
-        last_touch = np.full(n_runs, -1)
-        np.maximum.at(last_touch, run_id[touching], steps[touching])
+        first_touch = np.minimum.reduceat(np.where(touching, steps, big), run_start)
+        last_touch = np.maximum.reduceat(np.where(touching, steps, -1), run_start)
         # the depth at the first touch, for the contact point
         rec_first = np.flatnonzero(touching & (steps == first_touch[run_id]))
-        depth = np.zeros(n_runs)
+        depth = np.zeros(len(run_start))
         depth[run_id[rec_first]] = -dists[rec_first]
         run_key = key[new_run]
         run_kind = pair_kind[new_run]
+        index = _GeomIndex(world)
         for r in np.flatnonzero(any_touch):
             a, b = divmod(int(run_key[r]), ngeom)
             k = int(first_touch[r])
@@ -126,42 +123,54 @@ def account_contacts(world: World, times: np.ndarray, steps: np.ndarray, geoms: 
                           "start_s": float(times[k]),
                           "end_s": float(times[last_touch[r]]),
                           "pos": _contact_point(world, a, b, Q[k], float(depth[r]),
-                                                None if movers is None else movers[k])})
+                                                None if movers is None else movers[k], index)})
         pairs.sort(key=lambda e: (e["start_s"], e["geoms"]))
     return {"contacts": len(pairs), "contact_steps": contact_steps, "pairs": pairs,
             "min_clearance": clearance}
 
 
+class _GeomIndex:
+    """Geom id -> agent index, wall side, obstacle file index, and obstacle file index -> its
+    kind and index among its kind (the inverses of ``World``'s id arrays)."""
+
+    def __init__(self, world: World):
+        scn = world.scenario
+        self.agent = {int(g): i for i, g in enumerate(world.agent_geom)}
+        self.wall = {int(g): i for i, g in enumerate(world.wall_geom)}
+        self.obstacle = {int(g): k for k, g in enumerate(world.obstacle_geom)}
+        self.kind_of = {}
+        for ids, kind in ((scn.cylinder_ids, "cylinder"), (scn.box_ids, "box"), (scn.mover_ids, "mover")):
+            for j, k in enumerate(ids):
+                self.kind_of.setdefault(int(k), (kind, j))
+
+
 def _contact_point(world: World, a: int, b: int, q: np.ndarray, depth: float,
-                   movers: np.ndarray | None = None) -> list[float]:
+                   movers: np.ndarray | None = None, index: _GeomIndex | None = None) -> list[float]:
     """[x, y] midway through the overlap of agent geom ``a`` with geom ``b``, agents at q (N, 2),
     moving cylinders at ``movers`` (Mm, 2)."""
     scn = world.scenario
-    i = int(np.flatnonzero(world.agent_geom == a)[0])
+    index = _GeomIndex(world) if index is None else index
+    i = index.agent[a]
     p, r = q[i], float(scn.radii[i])
     kind = world.geom_kind[b]
     if kind == KIND_WALL:
-        side = int(np.flatnonzero(world.wall_geom == b)[0])
+        side = index.wall[b]
         u = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])[side]  # WALL_SIDES order
     else:
         if kind == KIND_AGENT:
-            c = q[int(np.flatnonzero(world.agent_geom == b)[0])]
+            c = q[index.agent[b]]
         else:
-            c = _obstacle_point(scn, int(np.flatnonzero(world.obstacle_geom == b)[0]), p, movers)
+            c = _obstacle_point(scn, *index.kind_of[index.obstacle[b]], p, movers)
         d = c - p
         nd = float(np.linalg.norm(d))
         u = d / nd if nd > 0 else np.array([1.0, 0.0])
     return [float(x) for x in p + (r - 0.5 * depth) * u]
 
 
-def _obstacle_point(scn: Scenario, k: int, p: np.ndarray, movers: np.ndarray | None) -> np.ndarray:
-    """The point of obstacle k (file index) the contact direction from p (2,) aims at: a
-    cylinder's centre (a moving one's at this step, ``movers`` (Mm, 2)), a box's nearest point."""
-    for ids, kind in ((scn.cylinder_ids, "cylinder"), (scn.box_ids, "box"), (scn.mover_ids, "mover")):
-        hit = np.flatnonzero(ids == k)
-        if hit.size:
-            j = int(hit[0])
-            break
+def _obstacle_point(scn: Scenario, kind: str, j: int, p: np.ndarray, movers: np.ndarray | None) -> np.ndarray:
+    """The point of obstacle j of its ``kind`` ("cylinder", "box", "mover") the contact
+    direction from p (2,) aims at: a cylinder's centre (a moving one's at this step,
+    ``movers`` (Mm, 2)), a box's nearest point."""
     if kind == "cylinder":
         return scn.obstacle_centers[j]
     if kind == "mover":
