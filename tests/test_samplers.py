@@ -289,6 +289,24 @@ def test_pdm_whose_first_projection_certifies_from_the_sample_says_so():
     assert sum(out.info["projection_starts"].values()) == out.info["projection_calls"]
 
 
+def test_pdm_first_projection_tries_the_sample_even_where_most_agents_are_clustered(tiny_model, monkeypatch):
+    # The repair skips the local try where most agents run deep through cylinder clusters;
+    # PDM's first projection must not: certifying the model's own sample is the method.
+    import planners.diffusion.steps as ST
+    import planners.repair as R
+
+    scn = generate("obstacle-dense", seed=910_004, n_agents=4)
+    monkeypatch.setattr(R, "clustered_agents", lambda *a, **k: np.arange(scn.n_agents))
+    seen = []
+    real = ST.repair
+    monkeypatch.setattr(ST, "repair", lambda *a, **kw: seen.append(kw.get("policy")) or real(*a, **kw))
+    plan_diffusion("pdm", scn, seed=0, options=replace(FAST, steps_per_level=1), model=tiny_model)
+    first = seen[0]
+    assert first.crowded_share is None and first.local_outer == FAST.local_outer
+    assert R._local_budget(scn, scn.straight_line(), None, first, None, "m") == FAST.local_outer
+    assert R._local_budget(scn, scn.straight_line(), None, R.RepairPolicy(), None, "m") == 0
+
+
 def test_device_auto_picks_cuda_only_where_torch_sees_it():
     import torch
 

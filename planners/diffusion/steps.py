@@ -151,8 +151,11 @@ class Projection:
         warm = self.result
         common = dict(method=self.method, deadline=self.deadline, units="unit")
         if warm is None:
+            # the model's sample always gets its own local try, however many of its agents sit
+            # in cylinder clusters: certifying the sample itself is the method (the repair's
+            # crowded rule is for inputs such as the straight line)
             policy = RepairPolicy(local_outer=self.local_outer, clustered_outer=self.local_outer,
-                                  local_stall=LOCAL_STALL)
+                                  local_stall=LOCAL_STALL, crowded_share=None)
             res = repair(self.scn, X, policy=policy, **common)
         else:
             rt = self.real_time and self.method in ("newton", "hybrid")
