@@ -484,3 +484,23 @@ def test_proxqp_dense_backend_solves_a_real_alm_inner_qp_as_clarabel_does():
     from planners.projection.qp import _proxqp_solve
 
     assert _proxqp_solve(OrderedDict(), None, H, g, A, lo, hi, 1e-9, 1, False, n - 1)[5] == "proxqp-sparse"
+
+
+def test_an_ipopt_round_stops_at_a_deadline_that_passed_while_its_solver_was_built():
+    # IPOPT's own wall-time limit counts from the start of its solve; the hard stop counts
+    # from the deadline, so a round whose deadline passed during CasADi's construction of the
+    # solver stops at its first iteration, and one with time left solves.
+    from planners.projection import ipopt as IP
+    from planners.projection.api import problem_of, scaled
+
+    scn = circle_swap(4)
+    prob, _ = problem_of(scn, 0.0)
+    X = scaled(prob, scn.straight_line(), "m")
+    pairs = IP._PairSet(prob)
+    pairs.add(X, IP.CAND_FACTOR * prob.reach)
+    aa, ao = pairs.arrays()
+    x = prob.flat(X)
+    _, _, st = IP._solve_round(prob, x, x.copy(), aa, ao, {}, time.perf_counter())
+    assert st["return_status"] == "User_Requested_Stop" and st["iter_count"] == 0
+    _, _, st = IP._solve_round(prob, x, x.copy(), aa, ao, {}, time.perf_counter() + 600)
+    assert st["success"], st["return_status"]

@@ -204,9 +204,51 @@ def _corners(obs) -> np.ndarray:
     return obs.bc[:, None] + np.einsum("bkl,bml->bkm", local, obs.brot)
 
 
+def _deadline_callback(nx: int, ng: int, deadline: float):
+    """An IPOPT iteration callback that asks IPOPT to stop once ``time.perf_counter()``
+    passes ``deadline`` (IPOPT then returns ``User_Requested_Stop`` with its current iterate).
+    IPOPT's own ``max_wall_time`` counts from the start of its solve only, not from CasADi's
+    construction of the solver (its derivatives and their sparsity), which at fleet size can
+    take a large part of the time left: the callback holds the hard stop from the deadline."""
+    import casadi as ca
+
+    class _Stop(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("deadline", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "stop"
+
+        def get_sparsity_in(self, i):
+            name = ca.nlpsol_out(i)
+            if name == "f":
+                return ca.Sparsity.scalar()
+            if name in ("x", "lam_x"):
+                return ca.Sparsity.dense(nx)
+            if name in ("g", "lam_g"):
+                return ca.Sparsity.dense(ng)
+            return ca.Sparsity(0, 0)
+
+        def eval(self, arg):
+            return [1 if time.perf_counter() >= deadline else 0]
+
+    return _Stop()
+
+
 def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, ao: np.ndarray,
-                 n_prev: dict, budget: float):
-    """One IPOPT solve with rows for the given pairs, from y0. Returns (y, normals dict, stats)."""
+                 n_prev: dict, deadline: float):
+    """One IPOPT solve with rows for the given pairs, from y0, stopped at ``deadline`` (a
+    ``time.perf_counter()`` value). Returns (y, normals dict, stats)."""
     import casadi as ca
 
     N, H = prob.N, prob.H
@@ -269,10 +311,12 @@ def _solve_round(prob: Problem, x: np.ndarray, y0: np.ndarray, aa: np.ndarray, a
     rr = prob.box_r
     lbx = np.concatenate([np.tile(prob.lo, N * (H - 2)) + rr + ROW_EPS, np.full(2 * K, -1.0)])
     ubx = np.concatenate([np.tile(prob.hi, N * (H - 2)) - rr - ROW_EPS, np.full(2 * K, 1.0)])
-    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_wall_time": budget,
+    w, gall = ca.vertcat(y, nv), ca.vertcat(*g)
+    stop = _deadline_callback(w.numel(), gall.numel(), deadline)  # referenced until the solve ends
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+            "ipopt.max_wall_time": max(deadline - time.perf_counter(), 0.1), "iteration_callback": stop,
             "ipopt.max_iter": 3000, "ipopt.tol": 2e-8, "ipopt.constr_viol_tol": 2e-10}
-    w = ca.vertcat(y, nv)
-    solver = ca.nlpsol("proj", "ipopt", {"x": w, "f": f, "g": ca.vertcat(*g)}, opts)
+    solver = ca.nlpsol("proj", "ipopt", {"x": w, "f": f, "g": gall}, opts)
     w0 = np.clip(np.concatenate([y0, n0.reshape(-1)]), lbx, ubx)
     sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
     wsol = np.asarray(sol["x"]).reshape(-1)
@@ -306,11 +350,11 @@ def solve_ipopt(prob: Problem, X: np.ndarray, deadline: float, y0: np.ndarray | 
             timed_out = True
             break
         aa, ao = pairs.arrays()
-        y, n_prev, st = _solve_round(prob, x, y, aa, ao, n_prev, max(budget, 0.1))
+        y, n_prev, st = _solve_round(prob, x, y, aa, ao, n_prev, deadline)
         rounds += 1
         iters += int(st.get("iter_count", 0))
         status, ok = str(st.get("return_status", "")), bool(st.get("success", False))
-        if "CpuTime" in status or "WallTime" in status:
+        if "CpuTime" in status or "WallTime" in status or status == "User_Requested_Stop":
             timed_out = True
             break
         # pairs the solution brought within touching distance but that had no rows yet
