@@ -15,9 +15,9 @@ Stages (``--stages``, comma-separated, in this order):
   ``method="newton"`` and with the default method, cold (the first projection in a fresh
   process); then warm (``warm=`` the cold result) where the cold one took under a quarter of
   the limit. Feasible = ``check`` passes on the result.
-- ``pp``, ``pdm``, ``dm``: the registry's planners (``time_limit`` = the limit; for pdm/dm it
-  bounds each projection of the sampling loop, so their wall time can pass it; the hard stop
-  below ends them).
+- ``pp``, ``pdm``, ``dm``: the registry's planners (``time_limit`` = the limit; for pdm/dm the
+  hard stop of the sampling loop's projections, ``SamplerOptions.time_limit``; the stage's
+  own kill below ends any stage that overruns).
 - ``world``: ``build_world`` (MJCF text and MuJoCo's compile).
 - ``execute``: ``simulate`` of the first feasible plan of the stages above (else the straight
   line, marked ``straight``: it collides), recording frames at the video rate; reports sim time
