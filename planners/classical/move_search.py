@@ -52,7 +52,7 @@ from .move_space import MoveAgent, MoveSpace
 from .movers import Movers
 from .reservations import Reservations
 from .roadmap import _EPS
-from .spacetime import SEPARATION_SLACK, SearchResult
+from .spacetime import SEPARATION_SLACK, SearchResult, hold_from
 
 # The first pass's slack over the start's distance to the goal: this share of it plus this
 # many waits; each further pass multiplies it by SLACK_GROWTH (at least to the least f cut).
@@ -96,10 +96,7 @@ class FixedAgents:
         seg = np.minimum(self.clear_w[:, :-1], self.clear_w[:, 1:])
         seg_ok = np.all(d >= clear + seg - SEPARATION_SLACK, axis=0)
         end_ok = bool(np.all(np.linalg.norm(rel[:, -1], axis=-1) >= clear + self.clear_w[:, -1] - SEPARATION_SLACK))
-        ok = np.empty(H, bool)
-        ok[-1] = end_ok
-        ok[:-1] = np.logical_and.accumulate(seg_ok[::-1])[::-1] & end_ok
-        return ok
+        return hold_from(seg_ok, end_ok)
 
 
 @dataclass

@@ -77,12 +77,17 @@ class Obstacles:
         rel = goal - self.traj  # (J, H, 2)
         d, _ = closest_approach(rel[:, :-1], rel[:, 1:])  # (J, H-1)
         seg_ok = np.all(d >= self.sep[:, None], axis=0)  # (H-1,)
-        vert_ok = np.all(np.linalg.norm(rel[:, -1], axis=-1) >= self.sep)
-        ok = np.empty(H, bool)
-        ok[-1] = vert_ok
-        # Suffix "all": the hold from t is clear when every step from t on is clear.
-        ok[:-1] = np.logical_and.accumulate(seg_ok[::-1])[::-1] & vert_ok
-        return ok
+        vert_ok = bool(np.all(np.linalg.norm(rel[:, -1], axis=-1) >= self.sep))
+        return hold_from(seg_ok, vert_ok)
+
+
+def hold_from(seg_ok: np.ndarray, end_ok: bool) -> np.ndarray:
+    """(H,) bool: a hold from waypoint t to the last is clear, from ``seg_ok`` (H-1,) (step
+    t -> t+1 clear) and ``end_ok`` (the last waypoint clear): every step from t on is clear."""
+    ok = np.empty(len(seg_ok) + 1, bool)
+    ok[-1] = end_ok
+    ok[:-1] = np.logical_and.accumulate(seg_ok[::-1])[::-1] & end_ok
+    return ok
 
 
 @dataclass
