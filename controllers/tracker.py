@@ -154,7 +154,7 @@ class Tracker:
     # ------------------------------------------------------------------ the plan's polyline
     # Internally times T are (K, N), each agent's own, or (K, 1), one time for every agent:
     # then the polyline's pieces are whole rows of the time-major arrays (one row gather per
-    # time instead of a gather per agent and time); the values are the same either way.
+    # time); the (K, N) form gathers per agent and time, with the same values.
     def _piece(self, T: np.ndarray):
         """Segment index (K, N) or (K, 1) and time into it (K, N|1, 1) clipped to [0, dt], for times
         T (K, N) or (K, 1)."""

@@ -293,7 +293,7 @@ def _build(specs, count, out, seed, workers, time_limit, margin, smooth, progres
         passes = DEFAULT_PASSES if smooth else 0
         if kept and interrupted:
             written = _write_new(partial_path(out), specs, seed, kept, passes)
-    if kept and not interrupted:  # a signal now stops the command before out is committed
+    if kept and not interrupted:  # from here a signal stops the command before out is committed
         write_npz(out, specs, seed, kept, passes)
         written = out
     return _summary(specs, count, out, written, seed, results, kept, interrupted, workers,

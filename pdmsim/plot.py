@@ -114,8 +114,8 @@ def plan_figure(scn: Scenario, trajectories: np.ndarray, *, title: str | None = 
     if title:
         per_line = max(20, int(fig_w * 72 / (9 * 0.55)))  # characters of 9 pt text per line
         fig.suptitle("\n".join(textwrap.wrap(title, per_line)), fontsize=9)
-    # The layout once, now: saving would otherwise draw every mark twice (a pass that only
-    # lays out, then the real one), and none of the marks takes part in the layout.
+    # The layout once, here, before saving: saving would otherwise draw every mark twice (a
+    # pass that only lays out, then the real one); none of the marks takes part in the layout.
     fig.get_layout_engine().execute(fig)
     fig.set_layout_engine(None)
     return fig

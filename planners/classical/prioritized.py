@@ -68,9 +68,9 @@ MOVE_STEP_SHARE = 1.3
 # Candidate-edge entries of class roadmaps kept between searches; beyond it a class's roadmap is
 # cut from its group again at each use (a few milliseconds) rather than kept.
 VIEW_CACHE_ENTRIES = 4_000_000
-# From this many agents (every one with amax) pp searches on moves from the start: the fit by
-# projection of a plan on vertices costs more than the whole search on moves at that size
-# (docs/scale.md, "pp at 256 robots").
+# From this many agents (every one with amax) pp searches on moves from the start: a search on
+# moves keeps the acceleration limit itself, where a plan on vertices needs a fit by projection
+# of the whole fleet, whose cost grows faster with the fleet than the search's.
 MOVES_MIN_AGENTS = 100
 
 

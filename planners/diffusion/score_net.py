@@ -43,7 +43,8 @@ K_AGT = 2
 N_INPUT = 11 + 3 * K_OBS + 3 * K_AGT
 _FAR = 1.0  # clearance reported for missing neighbours, and the clamp [unit]
 NEIGHBOUR_AGENTS = 128  # from this many agents on (CPU), the nearest-agent features come from a KD-tree
-FLEET_AGENTS = 128  # from this many agents on, the attention across agents runs as one fused kernel
+FLEET_AGENTS = 128  # from this many agents on, the fleet-size paths: the attention across agents as
+# one fused kernel (here), guidance's near pairs only (``guidance``), PDM's fleet schedule (``sample``)
 
 
 @dataclass(frozen=True)
