@@ -83,3 +83,25 @@ def test_large_fleets_search_on_moves_by_default(monkeypatch):
     monkeypatch.setattr(pp, "MOVES_MIN_AGENTS", 5)
     res = pp.plan_prioritized(scn, seed=0, time_limit=60)
     assert res.solved and res.stats["search"] == "vertices" and "amax_fit" in res.stats
+
+
+def test_each_layer_keeps_every_move_once_at_its_least_cost_from_the_least_move_before():
+    # The layer's reduction (move_search._cheapest) against sorting by (move, cost, move before):
+    # many transitions into few moves, with tied costs, so both tie rules are exercised.
+    from planners.classical.move_search import _cheapest
+
+    rng = np.random.default_rng(5)
+    S = 500
+    best_at, src_at = np.full(S, np.inf), np.full(S, np.iinfo(np.int64).max)
+    for _ in range(20):
+        src = np.repeat(rng.choice(S, 60, replace=False), 8)  # each move before reaches distinct moves
+        b = np.concatenate([rng.choice(S // 5, 8, replace=False) for _ in range(60)])
+        cost = rng.integers(0, 4, len(b)) * 0.25
+        order = np.lexsort((src, cost, b))
+        first = np.ones(len(b), bool)
+        first[1:] = b[order][1:] != b[order][:-1]
+        want = [x[order][first] for x in (b, cost, src)]
+        got = _cheapest(b, cost, src, best_at, src_at)
+        for w, g in zip(want, got):
+            assert np.array_equal(w, g)
+        assert np.all(np.isinf(best_at)) and np.all(src_at == np.iinfo(np.int64).max)  # scratch left clean

@@ -50,7 +50,7 @@ from pdmsim.scenario import TOL
 
 from .move_space import MoveAgent, MoveSpace
 from .movers import Movers
-from .reservations import Reservations
+from .reservations import Reservations, _ramps
 from .roadmap import _EPS
 from .spacetime import SEPARATION_SLACK, SearchResult, hold_from
 
@@ -177,13 +177,14 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
         h_len = np.where(np.isfinite(far), np.maximum(h_len, far), h_len)
     hs = np.broadcast_to(h_len, (H, space.V))  # the guide at each waypoint
     work, beam, exact = 0, BEAM, table is None
+    rules = _SlotRules(space, a)
     slack = SLACK_SHARE * float(hs[0, s]) + SLACK_WAITS * a.wait_cost
     while True:
         h0 = float(hs[0, s])
         if not np.isfinite(h0):
             return SearchResult(None, work, "no conflict-free path within the horizon")
         path, cut, beamed, n = _pass(space, a, hs, h_hops, H, h0 + slack, beam, table, thr, fixed, movers,
-                                     waiting, hold, deadline)
+                                     waiting, hold, deadline, rules)
         work += n
         if path is not None:
             return SearchResult(path, work, "")
@@ -237,16 +238,46 @@ def cost_to_go(space: MoveSpace, a: MoveAgent, edges: np.ndarray, table: np.ndar
     return C
 
 
+class _SlotRules:
+    """What one agent may do on each move (slot) of its group, whatever the time: ``cost`` (S,)
+    [m] the move's cost (its length, or the wait cost), ``kind`` (S,) which clearance it keeps
+    (0 full, 1 start, 2 goal), ``ok`` (S,) bool no longer than the step, clear of the obstacles
+    at that clearance, never back into the start nor out of the goal, ``arrive`` (S,) bool it
+    arrives at the goal (from another vertex), ``leave`` (S,) bool it leaves the start, and
+    ``early`` (S,) bool it is the wait at the start or leaves it (no arrival may follow: paths
+    take at least three steps)."""
+
+    def __init__(self, space: MoveSpace, a: MoveAgent):
+        s, q, V = a.start, a.goal, space.V
+        frm, to = space.frm, space.to
+        b = np.arange(len(frm))
+        self.leave = (frm == s) & (to != s)
+        self.arrive = (to == q) & (frm != q)
+        wait_s, wait_q = b == s, (b == q) & ~self.leave
+        self.kind = np.where(self.leave | wait_s, 1, np.where(self.arrive | wait_q, 2, 0)).astype(np.int8)
+        need = np.array([a.clear + _EPS - TOL, a.clear_start - TOL, a.clear_goal - TOL])
+        ok = space.length <= a.step * (1 - 1e-9)
+        ok &= ~((to == s) & (frm != s)) & ~((frm == q) & (to != q))  # no return to the start, none from the goal
+        ok &= wait_s | wait_q | (space.clear >= need[self.kind])
+        self.ok = ok
+        self.cost = np.where(b < V, a.wait_cost, space.length)
+        self.early = wait_s | self.leave
+
+
 def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound: float, beam: int | None, table,
-          thr, fixed: FixedAgents, movers, waiting: Waiting | None, hold: np.ndarray, deadline: float):
+          thr, fixed: FixedAgents, movers, waiting: Waiting | None, hold: np.ndarray, deadline: float,
+          rules: _SlotRules | None = None):
     """One pass within ``bound``, at most ``beam`` moves a layer (None: all), guided by ``hs``
     (H, V): (path or None, the least f cut by the bound (inf: none; -1: the deadline passed),
-    whether the beam cut moves, candidate transitions examined)."""
+    whether the beam cut moves, candidate transitions examined). ``rules``: the agent's
+    ``_SlotRules`` (None: worked out here)."""
     s, q, V = a.start, a.goal, space.V
-    frm, to, length, clear = space.frm, space.to, space.length, space.clear
+    to = space.to
     xy = space.group.xy
-    need = np.array([a.clear + _EPS - TOL, a.clear_start - TOL, a.clear_goal - TOL])
+    R = _SlotRules(space, a) if rules is None else rules
     own = np.array([a.clear, a.clear_start, a.clear_goal])
+    best_at = np.full(len(to), np.inf)  # scratch over the slots: each move's least cost in a layer
+    src_at = np.full(len(to), np.iinfo(np.int64).max)  # and the least move before it at that cost
     cur, g = np.array([s]), np.zeros(1)
     layers = [(cur, cur)]  # per waypoint t: the moves reached (sorted) and the move before each
     best_t, best_g, cut, work, beamed = -1, np.inf, np.inf, 0, False
@@ -261,46 +292,41 @@ def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound:
         if time.perf_counter() > deadline:
             return None, -1.0, beamed, work
         e, b = space.successors(cur)
-        k = np.repeat(np.arange(len(cur)), space._cnt[cur])
+        n = space._cnt[cur]
         work += len(b)
-        src = cur[k]
-        fb, tb = frm[b], to[b]
-        leave = (fb == s) & (tb != s)
-        arrive = (tb == q) & (fb != q)
-        wait_s, wait_q = b == s, (b == q) & ~leave
-        kind = np.where(leave | wait_s, 1, np.where(arrive | wait_q, 2, 0))  # which clearance
-        ok = (space.excess[e] <= a.accel) & (length[b] <= a.step * (1 - 1e-9)) & (h_hops[tb] <= H - 2 - t)
-        ok &= ~((tb == s) & (fb != s)) & ~((fb == q) & (tb != q))  # no return to the start, none from the goal
-        ok &= ~(arrive & ((frm[src] == s) | (src == s)))  # at least three steps from start to goal
-        ok &= wait_s | wait_q | (clear[b] >= need[kind])
-        cost = g[k] + np.where(b < V, a.wait_cost, length[b])
-        f = cost + hs[t + 1][tb]
+        # the guide one step on, inf where the goal cannot be reached in the steps left
+        ht = np.where(h_hops <= H - 2 - t, hs[t + 1], np.inf)
+        cost = np.repeat(g, n) + R.cost[b]
+        f = cost + ht[to[b]]
+        ok = R.ok[b] & (space.excess[e] <= a.accel)
+        early = np.flatnonzero(R.early[cur])  # moves at or leaving the start: no arrival next
+        if len(early):
+            at = np.repeat(np.cumsum(n)[early] - n[early], n[early]) + _ramps(n[early])
+            ok[at] &= ~R.arrive[b[at]]
         over = ok & (f > bound)
         if over.any():
             cut = min(cut, float(f[over].min()))
         ok &= (f <= bound) & (f < best_g)
+        sel = np.flatnonzero(ok)
+        b, cost, src = b[sel], cost[sel], np.repeat(cur, n)[sel]
+        kind = R.kind[b]
+        ok = np.ones(len(b), bool)
         if table is not None:
-            sel = np.flatnonzero(ok)
-            ok[sel] = table[t][b[sel]] >= thr[kind[sel]]
-        for m, pts, w in ((leave, tb, t + 1), (arrive, fb, t)):  # the waypoint a segment does not cover
-            sel = np.flatnonzero(ok & m)
+            ok = table[t][b] >= thr[kind]
+        for m, pts, w in ((R.leave, to, t + 1), (R.arrive, space.frm, t)):  # the waypoint a segment does not cover
+            sel = np.flatnonzero(ok & m[b])
             if len(sel):
-                ok[sel] = fixed.point_ok(xy[pts[sel]], w, a.clear)
+                ok[sel] = fixed.point_ok(xy[pts[b[sel]]], w, a.clear)
         if waiting is not None and len(waiting.until) and t < waiting.until.max():
             sel = np.flatnonzero(ok)
-            ok[sel] = ~waiting.blocked(t, xy[fb[sel]], xy[tb[sel]], own[kind[sel]])
+            ok[sel] = ~waiting.blocked(t, xy[space.frm[b[sel]]], xy[to[b[sel]]], own[kind[sel]])
         if movers is not None:
             for j, mv in enumerate(movers):
                 sel = np.flatnonzero(ok & (kind == j))
                 if len(sel):
-                    ok[sel] = ~mv.blocked(t, xy[fb[sel]], xy[tb[sel]])
+                    ok[sel] = ~mv.blocked(t, xy[space.frm[b[sel]]], xy[to[b[sel]]])
         sel = np.flatnonzero(ok)
-        b, cost, src = b[sel], cost[sel], src[sel]
-        order = np.lexsort((src, cost, b))
-        b, cost, src = b[order], cost[order], src[order]
-        first = np.ones(len(b), bool)
-        first[1:] = b[1:] != b[:-1]
-        cur, g, src = b[first], cost[first], src[first]
+        cur, g, src = _cheapest(b[sel], cost[sel], src[sel], best_at, src_at)
         if beam is not None and len(cur) > beam:  # the moves of least f, still sorted
             keep = np.sort(np.argpartition(g + hs[t + 1][to[cur]], beam)[:beam])
             cur, g, src, beamed = cur[keep], g[keep], src[keep], True
@@ -316,3 +342,23 @@ def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound:
         move = parents[np.searchsorted(moves, move)]
     path[0] = s
     return path, cut, beamed, work
+
+
+def _cheapest(b: np.ndarray, cost: np.ndarray, src: np.ndarray, best_at: np.ndarray,
+              src_at: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(moves (K,) sorted and distinct, their least cost (K,), the least move before each at that
+    cost (K,)) over the transitions into moves ``b`` (P,) at ``cost`` (P,) from ``src`` (P,).
+    ``best_at`` (S,) inf and ``src_at`` (S,) the int64 maximum are scratch over the slots, left
+    as they came."""
+    np.minimum.at(best_at, b, cost)
+    win = np.flatnonzero(cost == best_at[b])
+    bw, sw = b[win], src[win]
+    np.minimum.at(src_at, bw, sw)
+    first = sw == src_at[bw]  # a move is reached once from each move before it: one per move
+    bw, sw = bw[first], sw[first]
+    order = np.argsort(bw)
+    bw, sw = bw[order], sw[order]
+    gw = best_at[bw]
+    best_at[b] = np.inf
+    src_at[bw] = np.iinfo(np.int64).max
+    return bw, gw, sw
