@@ -17,7 +17,8 @@ Setting (CTRM-like): workspace the unit square [m], H = 64 waypoints, dt = 0.1 s
 radius 0.025 m, vmax 0.5 m/s (a 3.15 m budget), and in every family amax = AMAX_PER_VMAX x
 vmax (full speed from rest in 0.25 s: 2 m/s^2 at 0.5 m/s, a realistic robot of this size;
 ``docs/robot-limits.md``). The rest-to-rest profile adds vmax / amax = 0.25 s to a
-crossing, well inside the slack below. Families:
+crossing, well inside the slacks (``pdmsim.generator_setting``, shared with
+``pdmsim.world_families``). Families:
 
 - ``narrow-corridor``: a wall of cylinders across the workspace whose only opening is a
   corridor of length 0.25-0.45 m, just wide enough for two discs side by side
@@ -46,30 +47,22 @@ import numbers
 
 import numpy as np
 
-from controllers.tracker import tracking_error_bound
-
 from .errors import InputError
 from . import wide
 from .scenario import Scenario
 from .clearance import ClearanceGrid
 from .solvability import CELL_FRACTION, FreeSpace, polyline_length, segments_free
 from . import world_families
+from .generator_setting import (AMAX_PER_VMAX, DT, HORIZON, MARGIN, RADIUS, SLACK_PATH, SLACK_STRAIGHT,
+                                VMAX, tracking_margin)
 
 FAMILIES = ("narrow-corridor", "obstacle-dense", "agent-dense", "circle-swap", *world_families.BUILDERS, "wide")
 PREFIX = {"narrow-corridor": "nc", "obstacle-dense": "od", "agent-dense": "ad", "circle-swap": "cs",
           **world_families.PREFIX, "wide": "wd"}
 
-HORIZON = 64
-DT = 0.1  # s
-RADIUS = 0.025  # m
-VMAX = 0.5  # m/s
-AMAX_PER_VMAX = 4.0  # 1/s: amax = 4 vmax, full speed from rest in a quarter of a second (2 m/s^2 at 0.5 m/s)
-MARGIN = 0.01  # m: free space kept around every start/goal (discs, obstacles, walls)
 CORRIDOR_MARGIN = 0.003  # m: what the corridor and its pairs' straight lines leave each disc on each side (>= tracking_margin(VMAX), a test holds it)
 END_DEPTH = 0.35  # m: narrow-corridor starts lie at most this far beyond a mouth ...
 END_SPREAD = 0.12  # m: ... and at most this far off the corridor's axis
-SLACK_STRAIGHT = 1.5  # budget >= this x straight-line distance
-SLACK_PATH = 1.3  # budget >= this x shortest free path
 MAX_ATTEMPTS = 40  # whole-instance redraws before giving up
 PAIR_TRIES = 60  # start/goal redraws per agent within one attempt
 
@@ -124,14 +117,6 @@ def generate(family: str, seed: int = 0, n_agents: int | None = None,
             return scn.validate(source=f"generate {family} seed {seed}")
     raise InputError(f"{family}: no solvable instance with n_agents={n}, n_obstacles={m} after "
                      f"{MAX_ATTEMPTS} draws (seed {seed}); use fewer agents or obstacles")
-
-
-def tracking_margin(vmax):
-    """The planners' full margin [m] (shaped like ``vmax``) of a generated robot of top speed
-    ``vmax`` [m/s]: its tracker's error bound (``controllers.tracker.tracking_error_bound``)
-    at ``DT`` with amax = ``AMAX_PER_VMAX`` x vmax."""
-    vmax = np.asarray(vmax, float)
-    return tracking_error_bound(vmax, DT, amax=AMAX_PER_VMAX * vmax)
 
 
 def first_step(vmax):

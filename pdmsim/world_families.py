@@ -2,9 +2,9 @@
 
 Registered in ``pdmsim.generators``' family table (``generate("warehouse", seed)``); each
 builder takes (rng, n_agents, n_obstacles) and returns the Scenario's keyword arguments, or
-None for a draw to redo. The setting is the generators' (``SETTING`` below, which a test
-holds equal to ``pdmsim.generators``'): unit square, H = 64, dt = 0.1 s, radius 0.025 m,
-vmax 0.5 m/s, amax = 4 s^-1 x vmax, every start and goal MARGIN clear of everything.
+None for a draw to redo. The setting is the generators' (``pdmsim.generator_setting``): unit
+square, H = 64, dt = 0.1 s, radius 0.025 m, vmax 0.5 m/s, amax = 4 s^-1 x vmax, every start
+and goal MARGIN clear of everything.
 
 - ``warehouse``: rows of shelves (boxes 0.24-0.30 m x 0.04-0.06 m) in two columns with a
   main aisle between and side aisles along the walls; ``n_obstacles`` shelves (default 8,
@@ -29,17 +29,13 @@ import math
 
 import numpy as np
 
-from controllers.tracker import tracking_error_bound
-
+from .generator_setting import AMAX_PER_VMAX, DT, MARGIN, SLACK_PATH, SLACK_STRAIGHT, VMAX, tracking_margin
+from .generator_setting import HORIZON as H, RADIUS as R
 from .geometry import box_signed_distance
 from .solvability import FreeSpace
 
-SETTING = dict(HORIZON=64, DT=0.1, RADIUS=0.025, VMAX=0.5, AMAX_PER_VMAX=4.0, MARGIN=0.01,
-               SLACK_STRAIGHT=1.5, SLACK_PATH=1.3)
-H, DT, R, VMAX = SETTING["HORIZON"], SETTING["DT"], SETTING["RADIUS"], SETTING["VMAX"]
-MARGIN = SETTING["MARGIN"]
 # m: the planners' margin of these robots, their tracker's error bound (pdmsim.margins)
-TRACK = float(tracking_error_bound(VMAX, DT, amax=SETTING["AMAX_PER_VMAX"] * VMAX))
+TRACK = float(tracking_margin(VMAX))
 PAIR_TRIES = 60
 MIN_DIST = 0.4          # m between an agent's start and goal (warehouse, rooms)
 WALL = 0.03             # m: room walls' thickness
@@ -62,7 +58,7 @@ def _parts(starts, goals, oc=(), orad=(), boxes=(), mover_radii=(), mover_paths=
     vmax = np.full(n, VMAX)
     return dict(workspace=_square(), horizon=H, dt=DT, starts=np.asarray(starts, float),
                 goals=np.asarray(goals, float), radii=np.full(n, R), vmax=vmax,
-                amax=SETTING["AMAX_PER_VMAX"] * vmax,
+                amax=AMAX_PER_VMAX * vmax,
                 obstacle_centers=np.asarray(oc, float).reshape(-1, 2),
                 obstacle_radii=np.asarray(orad, float).reshape(-1),
                 boxes=np.asarray(boxes, float).reshape(-1, 5),
@@ -113,14 +109,14 @@ def _agents_among(rng, n, boxes, oc, orad, start_ok=None, pair_ok=None):
             s = c[np.flatnonzero(ok)[0]]
             c = rng.uniform(0.0, 1.0, (64, 2))
             ok = _clear(c, boxes, oc, orad, goals) & (np.linalg.norm(c - s, axis=1) >= MIN_DIST)
-            ok &= SETTING["SLACK_STRAIGHT"] * np.linalg.norm(c - s, axis=1) <= reach
+            ok &= SLACK_STRAIGHT * np.linalg.norm(c - s, axis=1) <= reach
             if pair_ok is not None:
                 ok &= pair_ok(s, c)
             idx = np.flatnonzero(ok)[:8]
             if not idx.size:
                 continue
             length = _path_lengths(space, s, c[idx])
-            good = np.flatnonzero(SETTING["SLACK_PATH"] * length <= reach)
+            good = np.flatnonzero(SLACK_PATH * length <= reach)
             if good.size:
                 starts.append(s)
                 goals.append(c[idx[good[0]]])

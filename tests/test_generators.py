@@ -337,13 +337,14 @@ def test_segments_free_with_many_obstacles_matches_every_pair_and_keeps_its_dead
 WORLD_FAMILIES = ("warehouse", "rooms", "crossing")
 
 
-def test_world_families_share_the_generators_setting():
-    import pdmsim.generators as G
-    from pdmsim.world_families import SETTING
-
-    assert SETTING == {k: getattr(G, k) for k in SETTING}
+@pytest.mark.parametrize("family", WORLD_FAMILIES)
+def test_world_families_keep_the_planners_margin(family):
+    # their budget check searches free paths for the disc grown by TRACK: it must be the
+    # margin the planners keep for the robots these families generate
     from pdmsim.world_families import TRACK
-    assert TRACK == G.tracking_margin(G.VMAX)  # their budget check keeps the planners' margin too
+
+    scn = generate(family, seed=0)
+    np.testing.assert_allclose(tracking_margins(scn), TRACK)
 
 
 @pytest.mark.parametrize("family", WORLD_FAMILIES)
