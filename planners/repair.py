@@ -14,6 +14,14 @@ repair tries, in order, until one certifies:
    ALM with a large initial penalty, so that the first inner problems keep its side of every
    obstacle (PULL_RHO0S, tried in turn); if no pull certifies, the prioritized plan itself.
 
+Where the plan that the re-route would start from is a crowd (``crowd``: its robots overlap
+more than ``RepairPolicy.crowd_partners`` others each on average, over the horizon, as a
+fleet's straight line does), stage 3 goes before stage 2: a re-routed start keeps the crowd
+(the re-route moves robots off the cylinders, not apart), and its projection then stalls
+with the rows of its own linearisation violated, while a prioritized plan has no overlap by
+construction. The re-routed starts follow only where the prioritized planner finds no plan.
+The certificate's ``extra["repair"]`` records the crowd, the limit and the order taken.
+
 Each stage is a projection of the same target X, so every result is still as near to X as
 the stage's start allows; the result's certificate names the start it came from
 (``Certificate.start``) and lists every attempt (``Certificate.attempts``). Stages 2 and 3
@@ -34,15 +42,28 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from pdmsim.margins import plan_margins
 from pdmsim.scenario import Scenario
 from planners.projection.api import (DEFAULT_METHOD, DEFAULT_TIME_LIMIT, Certificate, ProjectionResult,
                                      positions, problem_of, project, scaled, validate_plan)
 from planners.projection.methods import supports
+from planners.projection.problem import Problem, certify
 from planners.reroute import boxed_agents, clustered_agents, reroute, stuck_agents
 
 RESTARTS_PER_AGENT = 2  # new priority orders per agent before the prioritized planner gives up
 # (an instance that the local starts cannot solve may be infeasible: do not spend the whole limit)
 PULL_RHO0S = (3e3, 1e4)  # initial penalties of the pulls of a prioritized plan (scaled units)
+# Mean number of other robots each robot's path overlaps (over the horizon, margins included)
+# above which the plan the re-route starts from is a crowd: the prioritized start goes first
+# (module docstring). Noisy inputs of a few robots stay at or below 3.5 (four robots that
+# all meet: 3), a fleet's straight line among cylinders is at 7 and more (docs/projection.md)
+CROWD_PARTNERS = 5.0
+# In a crowd the pull of the prioritized plan is one try within an outer budget that ends where
+# its violation stalls (the violation not halved over 5 outer iterations): pulled towards a
+# crowded input, a fleet's plan moves back into the crowd and stalls there at the largest
+# penalty, after a hundred costly outer iterations; the prioritized plan itself is the result
+CROWD_PULL_OUTER = 20
+CROWD_PULL_STALL = (5, 0.5)
 
 
 @dataclass(frozen=True)
@@ -60,7 +81,9 @@ class RepairPolicy:
     only once every one of them has left its cluster, and it costs a projection of the whole
     plan per outer iteration, while the re-route the repair does next is searched for those
     agents anyway. local_stall: the local try ends early where its violation stalls (None:
-    no such rule)."""
+    no such rule). crowd_partners: where the robots of the plan the re-route would start
+    from overlap more than this many others each on average (``crowd``), the prioritized
+    start goes before the re-routed ones (None: never)."""
 
     reroute: bool = True
     prioritized: bool = True
@@ -69,6 +92,7 @@ class RepairPolicy:
     clustered_outer: int | None = 20
     boxed_outer: int | None = 0
     crowded_share: float | None = 0.5
+    crowd_partners: float | None = CROWD_PARTNERS
 
 
 NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
@@ -158,52 +182,102 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
     Xs = scaled(prob, X, units)
     best = (P, cert, state)
 
-    def done(r: ProjectionResult, **change):
-        c = replace(r.certificate, attempts=attempts, time_s=time.perf_counter() - t0, **change)
-        return r.positions, c, r.states[0]
-
     def expired() -> bool:
         return time.perf_counter() >= deadline
 
-    if policy.reroute and (scn.n_obstacles or scn.n_boxes):
-        last = scaled(prob, P, units)
-        agents = np.union1d(stuck_agents(prob, last), clustered_agents(prob, Xs, depth=prob.r.min()))
+    last = scaled(prob, P, units)
+    partners = crowd(prob, last)
+    pp_first = policy.prioritized and policy.crowd_partners is not None and partners > policy.crowd_partners
+    record = {"crowd_partners": round(partners, 3), "crowd_limit": policy.crowd_partners,
+              "order": ["prioritized", "rerouted"] if pp_first else ["rerouted", "prioritized"]}
+
+    def done(r: ProjectionResult, **change):
+        c = replace(r.certificate, attempts=attempts, time_s=time.perf_counter() - t0,
+                    extra={**r.certificate.extra, "repair": record}, **change)
+        return r.positions, c, r.states[0]
+
+    def rerouted():
+        """The re-routed starts: a certified result, else None (``best`` keeps the least violated)."""
+        nonlocal best
+        if not (policy.reroute and (scn.n_obstacles or scn.n_boxes)):
+            return None
+        Y = last
+        agents = np.union1d(stuck_agents(prob, Y), clustered_agents(prob, Xs, depth=prob.r.min()))
         for keep_side in (True, False):  # the input's side of every cylinder, then the shortest way
             if not len(agents) or expired():
                 break
-            Y0 = reroute(prob, last, agents, Xs, keep_side=keep_side, deadline=deadline)
+            Y0 = reroute(prob, Y, agents, Xs, keep_side=keep_side, deadline=deadline)
             r = project(scn, X, init=positions(prob, Y0, units), init_kind="rerouted", **common)
             attempts.extend(r.certificate.attempts)
             if r.feasible:
                 return done(r)
             if r.certificate.max_violation < best[1].max_violation:  # where nothing certifies: the least violated
                 best = (r.positions, r.certificate, r.states[0])
-            last = scaled(prob, r.positions, units)
-            agents = stuck_agents(prob, last)
-    if policy.prioritized and not expired():
+            Y = scaled(prob, r.positions, units)
+            agents = stuck_agents(prob, Y)
+        return None
+
+    def prioritized():
+        """A prioritized plan pulled towards X, else the plan itself; None where it has none."""
+        if not policy.prioritized or expired():
+            return None
         from planners.classical.prioritized import plan_prioritized
 
         pp = plan_prioritized(scn, seed=common["seed"], margin=prob.margins, time_limit=deadline - time.perf_counter(),
                               max_restarts=RESTARTS_PER_AGENT * prob.N)
         Yq = prob.pin(prob.to_scaled(pp.trajectories)) if pp.solved else None
         Q = None if Yq is None else prob.plan(Yq)  # [m]
-        if Q is not None and prob.verdict(Q)[0]:  # the planner checks the same definition; trust only the referee
-            pull = {**common, "method": "newton"}
-            pull.pop("qp_solver", None)
-            for rho0 in PULL_RHO0S:
-                r = project(scn, X, init=positions(prob, Yq, units), init_kind="prioritized", rho0=rho0, **pull)
-                attempts.extend(r.certificate.attempts)
-                if r.feasible:
-                    return done(r, method=cert.method, reason="feasible (pulled from a prioritized plan)")
-                if expired():
-                    break
-            feas, viol = prob.verdict(Q)
-            attempts.append({"start": "prioritized", "method": "pp", "certified": feas, "outer": 0, "inner": 0,
-                             "timed_out": False})
-            c = replace(cert, converged=False, feasible=feas, max_violation=viol, start="prioritized",
-                        distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
-                        attempts=attempts, timed_out=False, time_s=time.perf_counter() - t0,
-                        reason="feasible (a prioritized plan; the pull towards the input stalled)")
-            return positions(prob, Yq, units), c, None
+        # trust only the referee, not the planner's own test
+        feas, viol, M = (False, np.inf, None) if Q is None else finished_verdict(scn, Q, common["margin"])
+        if not feas:
+            attempts.append({"start": "prioritized", "method": "pp", "certified": False, "outer": 0, "inner": 0,
+                             "timed_out": expired(), "reason": pp.stats.get("reason", "not certified")})
+            return None
+        pull = {**common, "method": "newton"}
+        pull.pop("qp_solver", None)
+        if pp_first:
+            pull.update(max_outer=CROWD_PULL_OUTER, stall=CROWD_PULL_STALL)
+        cut = False  # the hard stop cut a pull: the plan is the prioritized one, marked timed out
+        for rho0 in PULL_RHO0S[:1] if pp_first else PULL_RHO0S:
+            r = project(scn, X, init=positions(prob, Yq, units), init_kind="prioritized", rho0=rho0, **pull)
+            attempts.extend(r.certificate.attempts)
+            if r.feasible:
+                return done(r, method=cert.method, reason="feasible (pulled from a prioritized plan)")
+            cut = r.timed_out
+            if expired():
+                break
+        attempts.append({"start": "prioritized", "method": "pp", "certified": feas, "outer": 0, "inner": 0,
+                         "timed_out": False})
+        c = replace(cert, converged=False, feasible=feas, max_violation=viol, start="prioritized",
+                    margin_applied=min(cert.margin_applied, float(M.min())),
+                    distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
+                    attempts=attempts, timed_out=cut, time_s=time.perf_counter() - t0,
+                    extra={**cert.extra, "repair": record},
+                    reason="feasible (a prioritized plan; the pull towards the input stalled)")
+        return positions(prob, Yq, units), c, None
+
+    for stage in ((prioritized, rerouted) if pp_first else (rerouted, prioritized)):
+        out = stage()
+        if out is not None:
+            return out
     P, c, s = best
-    return P, replace(c, attempts=attempts, time_s=time.perf_counter() - t0, timed_out=c.timed_out or expired()), s
+    return P, replace(c, attempts=attempts, time_s=time.perf_counter() - t0, timed_out=c.timed_out or expired(),
+                      extra={**c.extra, "repair": record}), s
+
+
+def crowd(prob: Problem, Y: np.ndarray) -> float:
+    """Mean number of other robots each robot's path in Y (scaled) overlaps somewhere over the
+    horizon (margins and continuous time included): 2 x the overlapping pairs / N."""
+    (_, i, j, _), _ = prob.penetrations(Y)
+    return 2.0 * len(np.unique(i * prob.N + j)) / prob.N
+
+
+def finished_verdict(scn: Scenario, Q: np.ndarray, margin=None) -> tuple[bool, float, np.ndarray]:
+    """(feasible, worst violation [m], margins (N, H) [m]) of a finished plan Q (N, H, 2) [m]
+    by the referee with the margins of its own rests (``pdmsim.margins.plan_margins``;
+    ``margin`` as ``repair``'s): a prioritized plan may wait at an endpoint that cannot hold
+    the full margin, which the projection's plan-independent margins do not allow, and such a
+    plan runs without contact all the same. Never more lenient than those margins elsewhere."""
+    M = plan_margins(scn, Q, margin)
+    feas, viol = certify(scn, M, Q)
+    return feas, viol, M

@@ -8,9 +8,19 @@ import pytest
 
 from pdmsim.constraints import check
 from pdmsim.generators import generate
+from pdmsim.margins import check_with_margins
+from pdmsim.scenario import Scenario
 from planners.projection.api import problem_of, scaled
-from planners.repair import RepairPolicy, repair
+from planners.repair import CROWD_PARTNERS, RepairPolicy, crowd, finished_verdict, repair
 from planners.reroute import clustered_agents, reroute
+
+
+def cylinder_start(horizon: int = 30) -> Scenario:
+    """One disc (r 0.05, vmax 0.5, dt 0.1) whose start is 1 mm from a cylinder at (0.5, 0.5),
+    r 0.1, heading right to (0.9, 0.5)."""
+    return Scenario("capped", "test", np.array([[0.0, 0.0], [1.0, 1.0]]), horizon, 0.1, np.array([[0.651, 0.5]]),
+                    np.array([[0.9, 0.5]]), np.array([0.05]), np.array([0.5]), np.array([[0.5, 0.5]]),
+                    np.array([0.1])).validate()
 
 
 def _noisy(scn, seed: int, sigma: float = 0.02) -> np.ndarray:
@@ -71,3 +81,62 @@ def test_where_no_start_certifies_the_least_violated_projection_is_returned():
     assert c.attempts[0]["outer"] == 0 and c.start == "rerouted"
     assert c.max_violation < prob.verdict(X)[1]
     assert c.max_violation == pytest.approx(prob.verdict(res.positions)[1])
+
+
+def test_crowd_counts_the_robots_each_path_overlaps():
+    # A circle swap of 8: every straight line crosses the centre, so every pair overlaps
+    # there (7 others each). Two agents: their lines cross (1 each); with one held at its start
+    # (its goal missed, which the crowd does not look at) they never meet (0).
+    scn = generate("circle-swap", 0, n_agents=8)
+    prob, _ = problem_of(scn, None)
+    X = scn.straight_line()
+    assert crowd(prob, scaled(prob, X, "m")) == pytest.approx(7.0)
+    two = generate("circle-swap", 0, n_agents=2)
+    prob2, _ = problem_of(two, None)
+    held = two.straight_line()
+    held[1, :-1] = two.starts[1]
+    held[1, -1] = two.starts[1]
+    assert crowd(prob2, scaled(prob2, two.straight_line(), "m")) == pytest.approx(1.0)
+    assert crowd(prob2, scaled(prob2, held, "m")) == pytest.approx(0.0)
+
+
+def test_a_crowd_gets_the_prioritized_start_before_the_re_routed_ones():
+    # Obstacle-dense seed 0, 4 agents: the re-route starts from the noisy input, whose robots
+    # overlap 1.5 others each. Under the default limit (5) the re-routed start goes first and
+    # certifies; with the limit below the crowd the prioritized start goes first, no re-route
+    # is tried, and the certificate says so.
+    scn = generate("obstacle-dense", 0, n_agents=4, n_obstacles=20)
+    X = _noisy(scn, 1000)
+    prob, _ = problem_of(scn, None)
+    assert 0 < crowd(prob, scaled(prob, X, "m")) < CROWD_PARTNERS
+    res = repair(scn, X, method="newton", time_limit=600.0)
+    assert res.certificate.start == "rerouted"
+    assert res.certificate.extra["repair"]["order"] == ["rerouted", "prioritized"]
+    first = repair(scn, X, method="newton", time_limit=600.0, policy=RepairPolicy(crowd_partners=1.0))
+    c = first.certificate
+    assert first.feasible and c.start == "prioritized" and check(scn, first.positions).feasible
+    assert c.extra["repair"]["order"] == ["prioritized", "rerouted"] and c.extra["repair"]["crowd_partners"] > 1.0
+    assert [a["start"] for a in c.attempts][0] == "input"
+    assert {a["start"] for a in c.attempts[1:]} == {"prioritized"}
+    # without the prioritized stage the rule has nothing to put first: the re-route runs
+    alone = repair(scn, X, method="newton", time_limit=600.0, policy=RepairPolicy(crowd_partners=1.0, prioritized=False))
+    assert alone.certificate.start == "rerouted" and alone.certificate.extra["repair"]["order"][0] == "rerouted"
+
+
+def test_a_prioritized_plan_that_waits_at_a_capped_endpoint_is_judged_with_its_rests():
+    # One disc whose start is 1 mm from a cylinder (below its 2.6 mm margin): a plan that
+    # waits there passes the referee with the margins of its rest (it runs without contact)
+    # but not with the projection's plan-independent margins, which allow no wait there.
+    scn = cylinder_start()
+    wait = scn.straight_line()
+    wait[0, :6] = scn.starts[0]
+    wait[0, 5:] = scn.starts[0] + np.linspace(0.0, 1.0, 25)[:, None] * (scn.goals[0] - scn.starts[0])
+    prob, _ = problem_of(scn, None)
+    assert not prob.verdict(wait)[0]
+    feas, viol, M = finished_verdict(scn, wait)
+    assert feas and viol <= 1e-6 and np.all(M <= prob.margins) and M.min() < prob.margins.min() + 1e-12
+    assert check_with_margins(scn, wait).feasible
+    # a plan that moves 0.5 mm off the start while the cylinder is that close is still refused
+    hover = wait.copy()
+    hover[0, 1:5] += [0.0005, 0.0]
+    assert not finished_verdict(scn, hover)[0]
