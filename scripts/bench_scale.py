@@ -11,10 +11,12 @@ densities (side = max(1, sqrt(N / 16)) m).
 Stages (``--stages``, comma-separated, in this order):
 
 - ``check``: the referee on the straight line (infeasible: many near pairs and violations).
-- ``project-newton``, ``project``: ``planners.projection.project`` of the straight line with
-  ``method="newton"`` and with the default method, cold (the first projection in a fresh
-  process); then warm (``warm=`` the cold result) where the cold one took under a quarter of
-  the limit. Feasible = ``check`` passes on the result.
+- ``project-newton``, ``project``: what ``pdmsim project`` runs on the straight line,
+  ``planners.repair.repair`` (the local projection, then the repair's other starts where it
+  does not certify) with ``method="newton"`` and with the default method, cold (the first
+  projection in a fresh process); then warm (``warm=`` the cold result) where the cold one
+  took under a quarter of the limit. Feasible = ``check`` passes on the result; the note
+  names the start it came from (``input``, ``rerouted`` or ``prioritized``).
 - ``pp``, ``pdm``, ``dm``: the registry's planners (``time_limit`` = the limit; for pdm/dm the
   hard stop of the sampling loop's projections, ``SamplerOptions.time_limit``; the stage's
   own kill below ends any stage that overruns).
@@ -107,18 +109,18 @@ def st_check(scn, limit, plan):
 
 
 def _project(scn, limit, method):
-    from planners.projection import project
+    from planners.repair import repair
 
     kw = {} if method is None else {"method": method}
     X = scn.straight_line()
     t = time.perf_counter()
-    res = project(scn, X, time_limit=limit, **kw)
+    res = repair(scn, X, time_limit=limit, **kw)
     cold = time.perf_counter() - t
     ok = _feasible(scn, res.positions)
-    note = f"feasible={ok} ({res.certificate.method})"
+    note = f"feasible={ok} ({res.certificate.method}, start {res.certificate.start})"
     if cold < limit / 4:
         t = time.perf_counter()
-        warm = project(scn, X, time_limit=limit, warm=res, **kw)
+        warm = repair(scn, X, time_limit=limit, warm=res, **kw)
         note += f"; warm {time.perf_counter() - t:.2f} s feasible={_feasible(scn, warm.positions)}"
     return {"time": cold, "plan": res.positions if ok else None, "note": note, "feasible": ok}
 
