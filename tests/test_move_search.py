@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import planners.classical.prioritized as pp
-from pdmsim.constraints import check, second_differences
+from pdmsim.constraints import check, closest_approach, second_differences
 from pdmsim.generators import generate
 from pdmsim.margins import check_with_margins, resolve_margins
 from planners.classical.move_space import MoveSpace
@@ -105,3 +105,53 @@ def test_each_layer_keeps_every_move_once_at_its_least_cost_from_the_least_move_
         for w, g in zip(want, got):
             assert np.array_equal(w, g)
         assert np.all(np.isinf(best_at)) and np.all(src_at == np.iinfo(np.int64).max)  # scratch left clean
+
+
+def test_fleet_order_puts_starts_on_others_lines_first_and_goals_on_them_last():
+    from planners.classical.move_plan import fleet_order
+
+    # A (0) crosses B's start (1); D's goal (3) lies on C's line (2); E (4) touches nobody's
+    starts = np.array([[0.0, 0.0], [0.5, 0.01], [0.0, 2.0], [0.5, 3.0], [3.0, 3.0]])
+    goals = np.array([[1.0, 0.0], [0.5, 1.0], [1.0, 2.0], [0.5, 2.01], [3.0, 4.0]])
+    sep = np.full((5, 5), 0.1)
+    for perm in (np.arange(5), np.array([4, 3, 2, 1, 0])):
+        order = fleet_order(starts, goals, sep, perm).tolist()
+        assert order[0] == 1 and order[-1] == 3  # B first, D last
+        ties = [k for k in perm.tolist() if k in (0, 2, 4)]
+        assert order[1:4] == ties  # the rest as the permutation has them
+
+
+def test_cost_to_go_matches_its_recursion_and_stays_below_it_outside_a_region():
+    from planners.classical.move_search import cost_to_go
+    from planners.classical.move_space import MoveAgent
+    from planners.classical.reservations import Reservations
+
+    rng = np.random.default_rng(2)
+    g = RoadmapGroup.build(WS, rng.uniform(0.2, 1.0, (3, 2)), rng.uniform(0.03, 0.06, 3), (0.03, 0.03),
+                           (0.1, 0.1), np.array([[0.1, 0.1], [1.1, 0.9]]), rng=rng)
+    space = MoveSpace(g, 0.04)
+    V, H = g.n_vertices, 12
+    a = MoveAgent(int(g.special[0]), int(g.special[1]), 0.1, 0.04, 0.03, 0.03, 0.03, 0.01)
+    res = Reservations(g, H)
+    res.add(np.linspace([1.1, 0.1], [0.1, 0.9], H), 0.03)  # one agent across the way
+    table = res.table()
+    thr = np.full(3, Reservations.threshold(0.03 - 1e-9), np.float32)
+    hold = np.ones(H, bool)
+    edges = space.edges_of(a)
+    C = cost_to_go(space, a, edges, table, thr, hold, H)
+    ref = np.full((H, V), np.inf)
+    ref[H - 1, a.goal] = 0.0
+    for t in range(H - 2, -1, -1):
+        for v in range(V):
+            best = a.wait_cost + ref[t + 1, v] if table[t, v] >= thr[0] else np.inf
+            for p in range(g.indptr[v], g.indptr[v + 1]):
+                if edges[p] and table[t, V + p] >= thr[0]:
+                    best = min(best, g.lengths[p] + ref[t + 1, g.indices[p]])
+            ref[t, v] = best
+        ref[t, a.goal] = 0.0
+    assert np.allclose(C, ref, rtol=0, atol=1e-12) and np.array_equal(np.isinf(C), np.isinf(ref))
+    h = space.fields(a)[0]
+    region = rng.random(V) < 0.5
+    region[[a.start, a.goal]] = True
+    Cr = cost_to_go(space, a, edges, table, thr, hold, H, region=region, outside=h)
+    assert np.all(Cr <= C + 1e-12) and np.all(Cr[:, ~region] == h[~region])

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pdmsim.geometry import closest_approach
 from pdmsim.margins import endpoint_clearances, rest_reach
 from pdmsim.scenario import Scenario
 
@@ -148,3 +149,20 @@ class MovePlanner:
             self._movers[c] = Movers.build(self.H, self.scn.dt, np.zeros((0, self.H, 2)), np.zeros(0),
                                            self.scn.mover_paths, c + self.scn.mover_radii)
         return self._movers[c]
+
+
+def fleet_order(starts: np.ndarray, goals: np.ndarray, sep: np.ndarray, perm: np.ndarray) -> np.ndarray:
+    """A priority order (N,) of agents with ``starts``, ``goals`` (N, 2) [m] and pairwise
+    separations ``sep`` (N, N) [m], from where each one's start and goal lie on the others'
+    straight lines (start -> goal): an agent whose start lies within its separation of another's
+    line goes earlier (it leaves before the other passes, rather than be run over while it
+    waits there), one whose goal does goes later (it arrives once the other has passed, rather
+    than stand in its way to the end). Sorted by goals crossed less starts crossed, ties in the
+    order of ``perm`` (N,), a permutation."""
+    n = len(starts)
+    a = starts[None] - starts[:, None], goals[None] - starts[:, None]  # (i, j): line j seen from start i
+    on_start, _ = closest_approach(*a)
+    on_goal, _ = closest_approach(starts[None] - goals[:, None], goals[None] - goals[:, None])
+    other = ~np.eye(n, dtype=bool)
+    score = ((on_goal < sep) & other).sum(axis=1) - ((on_start < sep) & other).sum(axis=1)
+    return perm[np.argsort(score[perm], kind="stable")]

@@ -66,6 +66,9 @@ BEAM_MAX = 200_000
 # A search that has examined this many candidate transitions without a path is guided from then
 # on by the cost to go in time (``cost_to_go``).
 GUIDE_WORK = 400_000
+# [m] The cost to go in time is worked out on the vertices through which a path can be at most
+# this much longer than the roadmap distance; the roadmap distance stands for it elsewhere.
+CORRIDOR = 1.0
 # Candidate transitions one search may examine over all its passes.
 MAX_WORK = 30_000_000
 
@@ -171,7 +174,7 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
         hold &= movers[2].hold_ok(xy[q], H)
     thr = np.array([Reservations.threshold(c - SEPARATION_SLACK) for c in (a.clear, a.clear_start, a.clear_goal)],
                    np.float32)
-    edges = None
+    edges, h_road = None, h_len
     if late is not None:
         edges, far = late()
         h_len = np.where(np.isfinite(far), np.maximum(h_len, far), h_len)
@@ -196,7 +199,11 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
             return SearchResult(None, work, "search budget")
         if not exact and (work >= GUIDE_WORK or not np.isfinite(cut)):
             # a hard search: guide it by the cost to go in time on the roadmap (no acceleration)
-            hs, exact, beam = cost_to_go(space, a, edges, table, thr, hold, H), True, BEAM
+            # worked out where a path no more than CORRIDOR longer than the roadmap's can pass
+            d_s = space.fields(a, None, edges, source=s)[0]
+            region = d_s + h_road <= h_road[s] + CORRIDOR
+            hs = cost_to_go(space, a, edges, table, thr, hold, H, region, h_road)
+            exact, beam = True, BEAM
             slack = SLACK_SHARE * float(hs[0, s]) + SLACK_WAITS * a.wait_cost
             continue
         if np.isfinite(cut):
@@ -206,12 +213,15 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
 
 
 def cost_to_go(space: MoveSpace, a: MoveAgent, edges: np.ndarray, table: np.ndarray, thr: np.ndarray,
-               hold: np.ndarray, H: int) -> np.ndarray:
+               hold: np.ndarray, H: int, region: np.ndarray | None = None,
+               outside: np.ndarray | None = None) -> np.ndarray:
     """(H, V) [m] the least cost from each vertex at each waypoint to the goal held to the end,
     over the agent's ``edges`` (E,) and waits that the reservation ``table`` lets through at
     each step (at the smallest of the thresholds ``thr`` (3,) where the agent's own start or goal
     allows it), with no acceleration limit: a lower bound on what the search on moves pays from
-    any of its states there (inf: none)."""
+    any of its states there (inf: none).
+    ``region`` (V,) bool: worked out on these vertices only, ``outside`` (V,) [m] (a lower bound
+    on the cost to go, e.g. the roadmap distance) standing for it elsewhere (None: everywhere)."""
     g, V = space.group, space.V
     s, q = a.start, a.goal
     lo = thr.min()
@@ -222,17 +232,28 @@ def cost_to_go(space: MoveSpace, a: MoveAgent, edges: np.ndarray, table: np.ndar
         own = np.arange(g.indptr[v], g.indptr[v + 1])
         thr_e[own] = lo
         thr_e[space.rev[own]] = lo
-    rows = np.flatnonzero(np.diff(g.indptr) > 0)
+    use = edges
     C = np.full((H, V), np.inf)
+    if region is None:
+        inside = np.arange(V)
+    else:
+        inside = np.flatnonzero(region)
+        use = use & region[g.rows]
+        C[:, ~region] = outside[~region]
+    idx = np.flatnonzero(use)  # the entries worked on, by row
+    rows, first = np.unique(g.rows[idx], return_index=True)
+    slot, length, to, thr_c = V + idx, g.lengths[idx], g.indices[idx], thr_e[idx]
+    thr_in = thr_w[inside]
     if hold[H - 1]:
         C[H - 1, q] = 0.0
+    best = np.full(V, np.inf)
     for t in range(H - 2, -1, -1):
         row = table[t]
         nxt = C[t + 1]
-        cand = np.where(edges & (row[V:] >= thr_e), g.lengths + nxt[g.indices], np.inf)
-        best = np.full(V, np.inf)
-        best[rows] = np.minimum.reduceat(cand, g.indptr[rows])
-        C[t] = np.minimum(best, np.where(row[:V] >= thr_w, a.wait_cost + nxt, np.inf))
+        cand = np.where(row[slot] >= thr_c, length + nxt[to], np.inf)
+        if len(rows):
+            best[rows] = np.minimum.reduceat(cand, first)
+        C[t, inside] = np.minimum(best[inside], np.where(row[inside] >= thr_in, a.wait_cost + nxt[inside], np.inf))
         if hold[t]:
             C[t, q] = 0.0
     return C
@@ -245,23 +266,33 @@ class _SlotRules:
     at that clearance, never back into the start nor out of the goal, ``arrive`` (S,) bool it
     arrives at the goal (from another vertex), ``leave`` (S,) bool it leaves the start, and
     ``early`` (S,) bool it is the wait at the start or leaves it (no arrival may follow: paths
-    take at least three steps)."""
+    take at least three steps). Only the moves that touch its start or goal are worked out
+    one by one; every other move keeps the full clearance."""
 
     def __init__(self, space: MoveSpace, a: MoveAgent):
-        s, q, V = a.start, a.goal, space.V
-        frm, to = space.frm, space.to
-        b = np.arange(len(frm))
-        self.leave = (frm == s) & (to != s)
-        self.arrive = (to == q) & (frm != q)
-        wait_s, wait_q = b == s, (b == q) & ~self.leave
-        self.kind = np.where(self.leave | wait_s, 1, np.where(self.arrive | wait_q, 2, 0)).astype(np.int8)
+        s, q, V, g = a.start, a.goal, space.V, space.group
+        frm, to, S = space.frm, space.to, len(space.frm)
         need = np.array([a.clear + _EPS - TOL, a.clear_start - TOL, a.clear_goal - TOL])
-        ok = space.length <= a.step * (1 - 1e-9)
-        ok &= ~((to == s) & (frm != s)) & ~((frm == q) & (to != q))  # no return to the start, none from the goal
-        ok &= wait_s | wait_q | (space.clear >= need[self.kind])
-        self.ok = ok
-        self.cost = np.where(b < V, a.wait_cost, space.length)
-        self.early = wait_s | self.leave
+        # every move away from the start and the goal: the full clearance
+        ok = (space.length <= a.step * (1 - 1e-9)) & (space.clear >= need[0])
+        kind = np.zeros(S, np.int8)
+        # the moves that touch the start or the goal: waits, edges out and (the group is symmetric) in
+        own = [np.arange(g.indptr[v], g.indptr[v + 1]) for v in (s, q)]
+        T = np.unique(np.concatenate([[s, q]] + [V + o for o in own] + [V + space.rev[o] for o in own]))
+        fT, tT = frm[T], to[T]
+        leave, arrive = (fT == s) & (tT != s), (tT == q) & (fT != q)
+        wait_s, wait_q = T == s, (T == q) & ~leave
+        kT = np.where(leave | wait_s, 1, np.where(arrive | wait_q, 2, 0)).astype(np.int8)
+        okT = space.length[T] <= a.step * (1 - 1e-9)
+        okT &= ~((tT == s) & (fT != s)) & ~((fT == q) & (tT != q))  # no return to the start, none from the goal
+        okT &= wait_s | wait_q | (space.clear[T] >= need[kT])
+        ok[T], kind[T] = okT, kT
+        self.kind, self.ok = kind, ok
+        self.leave, self.arrive, self.early = (np.zeros(S, bool) for _ in range(3))
+        self.leave[T[leave]] = True
+        self.arrive[T[arrive]] = True
+        self.early[T[wait_s | leave]] = True
+        self.cost = space.move_costs(a.wait_cost)
 
 
 def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound: float, beam: int | None, table,

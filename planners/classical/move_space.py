@@ -63,6 +63,7 @@ class MoveSpace:
         self._succ, self.excess, self._used = np.zeros(0, np.int64), np.zeros(0, np.float32), 0
         # each candidate entry's reverse (the group is symmetric): the edges into a vertex
         self.rev = np.searchsorted(self.key, g.indices * V + g.rows)
+        self._costs: dict[float, np.ndarray] = {}
 
     def successors(self, moves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(at (P,), b (P,) moves): the transitions a -> b out of ``moves`` (K,) within ``cell``
@@ -100,6 +101,14 @@ class MoveSpace:
         self._off[moves] = n0 + np.cumsum(cnt) - cnt
         self._used = n0 + add
 
+    def move_costs(self, wait_cost: float) -> np.ndarray:
+        """(S,) [m] each move's cost: its length, ``wait_cost`` for a wait (kept per value)."""
+        if wait_cost not in self._costs:
+            c = self.length.copy()
+            c[:self.V] = wait_cost
+            self._costs[wait_cost] = c
+        return self._costs[wait_cost]
+
     def slot(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(K,) the move v -> u (the wait where u == v), -1 where no candidate edge joins them."""
         if not len(self.key):
@@ -135,17 +144,17 @@ class MoveSpace:
             ok[self.rev[use]] = True
         return ok
 
-    def fields(self, a: MoveAgent, free: np.ndarray | None = None,
-               edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(V,) the agent's roadmap distance [m] to its goal over ``edges_of`` (or ``edges``) and
-        (V,) a lower bound on its steps to it (distance / step, rounded up); inf where
-        unreachable. ``free`` (S,) bool: only over the moves it holds (their waits for the
-        vertices)."""
+    def fields(self, a: MoveAgent, free: np.ndarray | None = None, edges: np.ndarray | None = None,
+               source: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(V,) the agent's roadmap distance [m] to its goal (or from ``source``: the roadmap is
+        symmetric) over ``edges_of`` (or ``edges``) and (V,) a lower bound on its steps to it
+        (distance / step, rounded up); inf where unreachable. ``free`` (S,) bool: only over the
+        moves it holds (their waits for the vertices)."""
         g = self.group
         ok = self.edges_of(a) if edges is None else edges.copy()
         if free is not None:
             ok &= free[self.V:] & free[g.rows] & free[g.indices]
         indptr = np.concatenate([[0], np.cumsum(ok)])[g.indptr]
         m = csr_matrix((g.lengths[ok], g.indices[ok], indptr), shape=(self.V, self.V))
-        h = dijkstra(m, directed=True, indices=a.goal)
+        h = dijkstra(m, directed=True, indices=a.goal if source is None else source)
         return h, np.ceil(h / a.step - 1e-9)

@@ -37,7 +37,9 @@ acceleration limit and each agent's margins by construction, so the assembled pl
 referee as it is; ``stats["fit_fallback"]`` says why.
 
 Fleets. From ``MOVES_MIN_AGENTS`` agents, all with amax, every agent is searched on moves from
-the start: the fit of a plan on vertices grows with the fleet faster than the searches do.
+the start: the fit of a plan on vertices grows with the fleet faster than the searches do. The
+first priority order is then ``move_plan.fleet_order`` of the seeded permutation: agents whose
+start lies on another's straight line first, those whose goal does last.
 """
 from __future__ import annotations
 
@@ -52,7 +54,7 @@ from pdmsim.constraints import check
 from pdmsim.margins import check_with_margins, resolve_margins
 from pdmsim.scenario import Scenario
 
-from .move_plan import MovePlanner, Unplannable
+from .move_plan import MovePlanner, Unplannable, fleet_order
 from .movers import Movers
 from .reservations import Reservations
 from .roadmap import Roadmap, RoadmapGroup
@@ -109,7 +111,7 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     deadline = t0 + float(time_limit)
     args = (scn, seed, t0, deadline, margin, density, max_restarts)
     if on_moves is None and scn.n_agents >= MOVES_MIN_AGENTS and scn.has_amax.all():
-        on_moves = True
+        return _attempt(*args, moves=True, fleet=True)
     if on_moves is not None:
         return _attempt(*args, moves=bool(on_moves))
     res = _attempt(*args, moves=False)
@@ -123,9 +125,10 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
 
 
 def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, density: float,
-             max_restarts: int | None, *, moves: bool) -> PPResult:
+             max_restarts: int | None, *, moves: bool, fleet: bool = False) -> PPResult:
     """One plan of ``plan_prioritized``: every agent searched on moves (``moves``) or on
-    vertices with the fit afterwards, until ``deadline`` (a ``time.perf_counter()`` value)."""
+    vertices with the fit afterwards, until ``deadline`` (a ``time.perf_counter()`` value);
+    ``fleet``: the first order by ``move_plan.fleet_order``, else the seeded permutation."""
     m = resolve_margins(scn, margin)
     rng = np.random.default_rng(seed)
     n, H = scn.n_agents, scn.horizon
@@ -152,6 +155,8 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
     m_search = m.min(axis=1)  # (N,) the vertex search's margin: each agent's smallest
 
     order = rng.permutation(n)
+    if fleet:
+        order = fleet_order(scn.starts, scn.goals, planner.clear[:, None] + planner.clear[None, :], order)
     tried: set[tuple] = set()
     kept: dict[int, np.ndarray] = {}  # each agent's last path (H, 2), from an earlier attempt
     stats["reused"] = 0
