@@ -74,7 +74,9 @@ class MoveSpace:
         if len(new):
             self._add(np.unique(new))
         n = self._cnt[moves]
-        e = np.repeat(self._off[moves], n) + _ramps(n)
+        ends = np.cumsum(n)
+        # entry k of move m's block is its offset + k: position - the block's start + the offset
+        e = np.arange(int(ends[-1]) if len(ends) else 0) + np.repeat(self._off[moves] - (ends - n), n)
         return e, self._succ[e]
 
     def _add(self, moves: np.ndarray) -> None:
