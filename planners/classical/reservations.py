@@ -108,12 +108,12 @@ class Reservations:
         limit = self.c_hi + float(c.max())  # at or beyond this no clearance of the group is blocked
         r, k = items.near(0.5 * (a0 + a1), 0.5 * np.linalg.norm(a1 - a0, axis=1), limit)
         e = items.rev[k] >= 0  # an edge: its reverse too
-        p, q = items.p[k], items.q[k]
-        b0, b1 = a0[r], a1[r]
-        # each transition's closest approach to the run's motion: forward (p -> q), reverse (q -> p)
-        d_f = closest_distance_xy(p[:, 0] - b0[:, 0], p[:, 1] - b0[:, 1], q[:, 0] - b1[:, 0], q[:, 1] - b1[:, 1])
-        p, q, b0, b1 = p[e], q[e], b0[e], b1[e]
-        d_r = closest_distance_xy(q[:, 0] - b0[:, 0], q[:, 1] - b0[:, 1], p[:, 0] - b1[:, 0], p[:, 1] - b1[:, 1])
+        px, py, qx, qy = items.px[k], items.py[k], items.qx[k], items.qy[k]
+        x0, y0, x1, y1 = a0[r, 0], a0[r, 1], a1[r, 0], a1[r, 1]
+        # each transition's closest approach to the run's motion: forward (p -> q), reverse (q -> p),
+        # the reverse worked out for every pair and kept for the edges (cheaper than gathering them)
+        d_f = closest_distance_xy(px - x0, py - y0, qx - x1, qy - y1)
+        d_r = closest_distance_xy(qx - x0, qy - y0, px - x1, py - y1)[e]
         flat, width = self._table.reshape(-1), self._table.shape[1]
         for run, slot, d in ((r, items.fwd[k], d_f), (r[e], items.rev[k[e]], d_r)):
             val = d - c[run]
@@ -139,30 +139,34 @@ def _ramps(n: np.ndarray) -> np.ndarray:
 
 
 class _Items:
-    """The group's waits and undirected candidate edges as segments p -> q (K, 2) with midpoint
-    ``mid``, half length ``half``, slots ``fwd`` (p -> q) and ``rev`` (q -> p; -1 for a wait),
-    bucketed on a square grid of cell ``cell`` [m] (``order`` sorted by cell, ``starts`` where
-    each cell's items begin)."""
+    """The group's waits and undirected candidate edges as segments p -> q (coordinates ``px``,
+    ``py``, ``qx``, ``qy`` (K,)) with midpoint ``mx``, ``my`` (K,), half length ``half``, slots
+    ``fwd`` (p -> q) and ``rev`` (q -> p; -1 for a wait), bucketed on a square grid of cell
+    ``cell`` [m]: the items are stored sorted by cell, ``starts`` where each cell's begin."""
 
     def __init__(self, g: RoadmapGroup, c_hi: float):
         V = g.n_vertices
         row, col = g.rows, g.indices
         up = np.flatnonzero(row < col)
         rev = np.searchsorted(row * V + col, col[up] * V + row[up])  # entries sorted by (row, col)
-        self.p = np.concatenate([g.xy, g.xy[row[up]]])
-        self.q = np.concatenate([g.xy, g.xy[col[up]]])
-        self.fwd = np.concatenate([np.arange(V), V + up])
-        self.rev = np.concatenate([np.full(V, -1), V + rev])
-        self.mid = 0.5 * (self.p + self.q)
-        self.half = 0.5 * np.concatenate([np.zeros(V), g.lengths[up]])
-        self.hmax = float(self.half.max()) if len(self.half) else 0.0
+        p = np.concatenate([g.xy, g.xy[row[up]]])
+        q = np.concatenate([g.xy, g.xy[col[up]]])
+        fwd = np.concatenate([np.arange(V), V + up])
+        rev = np.concatenate([np.full(V, -1), V + rev])
+        mid = 0.5 * (p + q)
+        half = 0.5 * np.concatenate([np.zeros(V), g.lengths[up]])
+        self.hmax = float(half.max()) if len(half) else 0.0
         self.cell = max(self.hmax + c_hi, 1e-3)
-        self.lo = self.mid.min(axis=0) if len(self.mid) else np.zeros(2)
-        ij = np.floor((self.mid - self.lo) / self.cell).astype(np.int64)
+        self.lo = mid.min(axis=0) if len(mid) else np.zeros(2)
+        ij = np.floor((mid - self.lo) / self.cell).astype(np.int64)
         self.shape = tuple(int(v) + 1 for v in (ij.max(axis=0) if len(ij) else (0, 0)))
         key = ij[:, 0] * self.shape[1] + ij[:, 1]
-        self.order = np.argsort(key, kind="stable")
-        self.starts = np.searchsorted(key[self.order], np.arange(self.shape[0] * self.shape[1] + 1))
+        order = np.argsort(key, kind="stable")
+        self.starts = np.searchsorted(key[order], np.arange(self.shape[0] * self.shape[1] + 1))
+        # every array in cell order, each coordinate contiguous (for gathers)
+        self.px, self.py, self.qx, self.qy = (np.ascontiguousarray(a[order, k]) for a in (p, q) for k in (0, 1))
+        self.mx, self.my = np.ascontiguousarray(mid[order, 0]), np.ascontiguousarray(mid[order, 1])
+        self.fwd, self.rev, self.half = fwd[order], rev[order], half[order]
 
     def near(self, mid: np.ndarray, half: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
         """(run (P,), item (P,)): the pairs of runs (segments of midpoint ``mid`` (R, 2) and half
@@ -176,10 +180,10 @@ class _Items:
         run = np.repeat(np.arange(len(mid)), width)
         ix = lo[run, 0] + _ramps(width)
         a = self.starts[ix * ny + lo[run, 1]]
-        b = self.starts[ix * ny + hi[run, 1] + 1]
-        n = b - a
-        item = self.order[np.repeat(a, n) + _ramps(n)]
+        n = self.starts[ix * ny + hi[run, 1] + 1] - a
+        ends = np.cumsum(n)
+        item = np.arange(int(ends[-1]) if len(ends) else 0) + np.repeat(a - (ends - n), n)  # each range's items
         run = np.repeat(run, n)
-        d = np.hypot(self.mid[item, 0] - mid[run, 0], self.mid[item, 1] - mid[run, 1])
+        d = np.hypot(self.mx[item] - mid[run, 0], self.my[item] - mid[run, 1])
         ok = d <= half[run] + self.half[item] + limit + 1e-9
         return run[ok], item[ok]
