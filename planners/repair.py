@@ -14,13 +14,18 @@ repair tries, in order, until one certifies:
    ALM with a large initial penalty, so that the first inner problems keep its side of every
    obstacle (PULL_RHO0S, tried in turn); if no pull certifies, the prioritized plan itself.
 
-Where the plan that the re-route would start from is a crowd (``crowd``: its robots overlap
-more than ``RepairPolicy.crowd_partners`` others each on average, over the horizon, as a
-fleet's straight line does), stage 3 goes before stage 2: a re-routed start keeps the crowd
-(the re-route moves robots off the cylinders, not apart), and its projection then stalls
-with the rows of its own linearisation violated, while a prioritized plan has no overlap by
-construction. The re-routed starts follow only where the prioritized planner finds no plan.
-The certificate's ``extra["repair"]`` records the crowd, the limit and the order taken.
+Where a start about to be projected in stage 2 — the local try's result (or the input,
+where the local try was skipped), then the first re-routed start — is a crowd (``crowd``:
+its robots overlap more than ``RepairPolicy.crowd_partners`` others each on average, over
+the horizon, as a fleet's straight line does), the prioritized plan of stage 3 is made there
+and then, and it is not pulled: the re-route moves robots off the cylinders, not apart, so a
+re-routed start keeps the crowd and its projection often stalls with the rows of its own
+linearisation violated; a prioritized plan pulled towards a crowded input stalls the same
+way; the prioritized plan itself has no overlap by construction. Stage 2 then goes on with
+that plan in hand: a re-routed projection that certifies is the result (it keeps the
+input's routes, nearer X), else the prioritized plan. Only where a re-route runs (cylinders
+or boxes). The certificate's ``extra["repair"]`` records the counts, the limit, where the
+crowd was seen and the order taken.
 
 Each stage is a projection of the same target X, so every result is still as near to X as
 the stage's start allows; the result's certificate names the start it came from
@@ -58,12 +63,6 @@ PULL_RHO0S = (3e3, 1e4)  # initial penalties of the pulls of a prioritized plan 
 # (module docstring). Noisy inputs of a few robots stay at or below 3.5 (four robots that
 # all meet: 3), a fleet's straight line among cylinders is at 7 and more (docs/projection.md)
 CROWD_PARTNERS = 5.0
-# In a crowd the pull of the prioritized plan is one try within an outer budget that ends where
-# its violation stalls (the violation not halved over 5 outer iterations): pulled towards a
-# crowded input, a fleet's plan moves back into the crowd and stalls there at the largest
-# penalty, after a hundred costly outer iterations; the prioritized plan itself is the result
-CROWD_PULL_OUTER = 20
-CROWD_PULL_STALL = (5, 0.5)
 
 
 @dataclass(frozen=True)
@@ -83,7 +82,8 @@ class RepairPolicy:
     agents anyway. local_stall: the local try ends early where its violation stalls (None:
     no such rule). crowd_partners: where the robots of the plan the re-route would start
     from overlap more than this many others each on average (``crowd``), the prioritized
-    start goes before the re-routed ones (None: never)."""
+    plan is made first, not pulled, and the re-routed starts follow with it in hand (None:
+    never)."""
 
     reroute: bool = True
     prioritized: bool = True
@@ -186,10 +186,19 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         return time.perf_counter() >= deadline
 
     last = scaled(prob, P, units)
-    partners = crowd(prob, last)
-    pp_first = policy.prioritized and policy.crowd_partners is not None and partners > policy.crowd_partners
-    record = {"crowd_partners": round(partners, 3), "crowd_limit": policy.crowd_partners,
-              "order": ["prioritized", "rerouted"] if pp_first else ["rerouted", "prioritized"]}
+    record = {"crowd_limit": policy.crowd_partners, "order": ["rerouted", "prioritized"]}
+    crowded = []  # once a start was a crowd: [the prioritized plan made then, or None]
+
+    def crowd_check(Y: np.ndarray, where: str) -> None:
+        """Make the prioritized plan now where Y, the start about to be projected, is a crowd
+        (each of the two starts checked once: the local try's result, the first re-routed)."""
+        if crowded or where in record or not (policy.prioritized and policy.reroute and (scn.n_obstacles or scn.n_boxes)) \
+                or policy.crowd_partners is None:
+            return  # no re-route to put it before
+        record[where] = round(crowd(prob, Y), 3)
+        if record[where] > policy.crowd_partners:
+            record.update(order=["prioritized", "rerouted"], crowd_at=where)
+            crowded.append(prioritized())
 
     def done(r: ProjectionResult, **change):
         c = replace(r.certificate, attempts=attempts, time_s=time.perf_counter() - t0,
@@ -207,6 +216,9 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             if not len(agents) or expired():
                 break
             Y0 = reroute(prob, Y, agents, Xs, keep_side=keep_side, deadline=deadline)
+            crowd_check(Y0, "crowd_rerouted")
+            if expired():
+                break
             r = project(scn, X, init=positions(prob, Y0, units), init_kind="rerouted", **common)
             attempts.extend(r.certificate.attempts)
             if r.feasible:
@@ -218,7 +230,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         return None
 
     def prioritized():
-        """A prioritized plan pulled towards X, else the plan itself; None where it has none."""
+        """A certified prioritized plan (Yq scaled, Q [m], violation, margins (N, H)), else None."""
         if not policy.prioritized or expired():
             return None
         from planners.classical.prioritized import plan_prioritized
@@ -229,37 +241,49 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         Q = None if Yq is None else prob.plan(Yq)  # [m]
         # trust only the referee, not the planner's own test
         feas, viol, M = (False, np.inf, None) if Q is None else finished_verdict(scn, Q, common["margin"])
-        if not feas:
-            attempts.append({"start": "prioritized", "method": "pp", "certified": False, "outer": 0, "inner": 0,
-                             "timed_out": expired(), "reason": pp.stats.get("reason", "not certified")})
-            return None
+        attempts.append({"start": "prioritized", "method": "pp", "certified": feas, "outer": 0, "inner": 0,
+                         "timed_out": not pp.solved and expired(),
+                         **({} if feas else {"reason": pp.stats.get("reason", "not certified")})})
+        return (Yq, Q, viol, M) if feas else None
+
+    def pulled(plan):
+        """The pulls of a prioritized plan towards X: a certified result, else None."""
         pull = {**common, "method": "newton"}
         pull.pop("qp_solver", None)
-        if pp_first:
-            pull.update(max_outer=CROWD_PULL_OUTER, stall=CROWD_PULL_STALL)
-        cut = False  # the hard stop cut a pull: the plan is the prioritized one, marked timed out
-        for rho0 in PULL_RHO0S[:1] if pp_first else PULL_RHO0S:
-            r = project(scn, X, init=positions(prob, Yq, units), init_kind="prioritized", rho0=rho0, **pull)
+        for rho0 in PULL_RHO0S:
+            r = project(scn, X, init=positions(prob, plan[0], units), init_kind="prioritized", rho0=rho0, **pull)
             attempts.extend(r.certificate.attempts)
             if r.feasible:
                 return done(r, method=cert.method, reason="feasible (pulled from a prioritized plan)")
-            cut = r.timed_out
             if expired():
                 break
-        attempts.append({"start": "prioritized", "method": "pp", "certified": feas, "outer": 0, "inner": 0,
-                         "timed_out": False})
-        c = replace(cert, converged=False, feasible=feas, max_violation=viol, start="prioritized",
+        return None
+
+    def as_result(plan, reason: str):
+        """The prioritized plan itself as the repair's result."""
+        Yq, Q, viol, M = plan
+        c = replace(cert, converged=False, feasible=True, max_violation=viol, start="prioritized",
                     margin_applied=min(cert.margin_applied, float(M.min())),
                     distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
-                    attempts=attempts, timed_out=cut, time_s=time.perf_counter() - t0,
-                    extra={**cert.extra, "repair": record},
-                    reason="feasible (a prioritized plan; the pull towards the input stalled)")
+                    attempts=attempts, timed_out=expired(), time_s=time.perf_counter() - t0,
+                    extra={**cert.extra, "repair": record}, reason=reason)
         return positions(prob, Yq, units), c, None
 
-    for stage in ((prioritized, rerouted) if pp_first else (rerouted, prioritized)):
-        out = stage()
-        if out is not None:
-            return out
+    crowd_check(last, "crowd_start")
+    out = rerouted()
+    if out is not None:
+        return out
+    if crowded:  # a crowd: the prioritized plan as it came, not pulled
+        plan = crowded[0]
+        if plan is not None:
+            return as_result(plan, "feasible (a prioritized plan; in a crowd the re-routed starts did not certify)")
+    else:
+        plan = prioritized()
+        if plan is not None:
+            out = pulled(plan)
+            if out is not None:
+                return out
+            return as_result(plan, "feasible (a prioritized plan; the pull towards the input stalled)")
     P, c, s = best
     return P, replace(c, attempts=attempts, time_s=time.perf_counter() - t0, timed_out=c.timed_out or expired(),
                       extra={**c.extra, "repair": record}), s

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pdmsim.constraints import check
+from pdmsim.bench.suites import load_suite
 from pdmsim.generators import generate
 from pdmsim.margins import check_with_margins
 from pdmsim.scenario import Scenario
@@ -103,8 +104,10 @@ def test_crowd_counts_the_robots_each_path_overlaps():
 def test_a_crowd_gets_the_prioritized_start_before_the_re_routed_ones():
     # Obstacle-dense seed 0, 4 agents: the re-route starts from the noisy input, whose robots
     # overlap 1.5 others each. Under the default limit (5) the re-routed start goes first and
-    # certifies; with the limit below the crowd the prioritized start goes first, no re-route
-    # is tried, and the certificate says so.
+    # certifies. With the limit below the crowd the prioritized plan is made first (no pull),
+    # the re-routed start still runs and, certified, is the result (nearer the input);
+    # without re-routing the prioritized plan itself is (outside a crowd it is pulled). The
+    # certificate says which.
     scn = generate("obstacle-dense", 0, n_agents=4, n_obstacles=20)
     X = _noisy(scn, 1000)
     prob, _ = problem_of(scn, None)
@@ -112,15 +115,55 @@ def test_a_crowd_gets_the_prioritized_start_before_the_re_routed_ones():
     res = repair(scn, X, method="newton", time_limit=600.0)
     assert res.certificate.start == "rerouted"
     assert res.certificate.extra["repair"]["order"] == ["rerouted", "prioritized"]
+    assert [a["start"] for a in res.certificate.attempts] == ["input", "rerouted"]
     first = repair(scn, X, method="newton", time_limit=600.0, policy=RepairPolicy(crowd_partners=1.0))
     c = first.certificate
-    assert first.feasible and c.start == "prioritized" and check(scn, first.positions).feasible
-    assert c.extra["repair"]["order"] == ["prioritized", "rerouted"] and c.extra["repair"]["crowd_partners"] > 1.0
-    assert [a["start"] for a in c.attempts][0] == "input"
-    assert {a["start"] for a in c.attempts[1:]} == {"prioritized"}
-    # without the prioritized stage the rule has nothing to put first: the re-route runs
-    alone = repair(scn, X, method="newton", time_limit=600.0, policy=RepairPolicy(crowd_partners=1.0, prioritized=False))
-    assert alone.certificate.start == "rerouted" and alone.certificate.extra["repair"]["order"][0] == "rerouted"
+    assert c.extra["repair"]["order"] == ["prioritized", "rerouted"] and c.extra["repair"]["crowd_at"] == "crowd_start"
+    assert c.extra["repair"]["crowd_start"] > 1.0
+    assert [(a["start"], a["method"]) for a in c.attempts] == [("input", "newton"), ("prioritized", "pp"),
+                                                              ("rerouted", "newton")]
+    assert first.feasible and c.start == "rerouted" and c.distance == pytest.approx(res.certificate.distance)
+    # without a re-route there is nothing to put the prioritized plan before: pulled as always
+    alone = repair(scn, X, method="newton", time_limit=600.0,
+                   policy=RepairPolicy(crowd_partners=1.0, reroute=False, local_outer=0)).certificate
+    assert alone.start == "prioritized" and "crowd_at" not in alone.extra["repair"]
+    assert ("prioritized", "newton") in [(a["start"], a["method"]) for a in alone.attempts]
+
+
+def test_in_a_crowd_whose_re_routed_starts_fail_the_prioritized_plan_comes_as_it_is():
+    # Obstacle-dense seed 36 at margin 0: a maze of clusters where no re-routed start
+    # certifies. Outside a crowd the prioritized plan is pulled towards the input; in one
+    # (the limit at 0) it is made first and, the re-routed starts failing, returned unpulled.
+    scn = generate("obstacle-dense", 36, n_agents=4, n_obstacles=20)
+    X = _noisy(scn, 1036)
+    pulled = repair(scn, X, method="newton", margin=0.0, time_limit=600.0).certificate
+    assert pulled.start == "prioritized" and ("prioritized", "newton") in [(a["start"], a["method"]) for a in pulled.attempts]
+    res = repair(scn, X, method="newton", margin=0.0, time_limit=600.0, policy=RepairPolicy(crowd_partners=0.0))
+    c = res.certificate
+    assert res.feasible and c.start == "prioritized" and check(scn, res.positions).feasible
+    kinds = [(a["start"], a["method"]) for a in c.attempts]
+    assert kinds[:2] == [("input", "newton"), ("prioritized", "pp")] and ("rerouted", "newton") in kinds
+    assert ("prioritized", "newton") not in kinds and c.distance > pulled.distance
+
+
+def test_a_crowd_seen_first_at_the_re_routed_start_gets_the_prioritized_plan_before_its_projection():
+    # OD1-00's straight line: the local try (20 outer iterations) leaves no robot overlapping
+    # another, and the re-routed start has 2 overlapping pairs (1 other robot each on
+    # average). With the limit at 0.5 the crowd is seen at the re-routed start: the
+    # prioritized plan is made then, before that start is projected, and the re-routed
+    # projection, certified, is still the result.
+    scn = load_suite("OD1").scenarios[0]
+    X = scn.straight_line()
+    res = repair(scn, X, method="newton", time_limit=600.0, policy=RepairPolicy(crowd_partners=0.5))
+    c = c0 = res.certificate
+    rec = c.extra["repair"]
+    assert rec["crowd_start"] <= 0.5 < rec["crowd_rerouted"] and rec["crowd_at"] == "crowd_rerouted"
+    assert [(a["start"], a["method"]) for a in c.attempts] == [("input", "newton"), ("prioritized", "pp"),
+                                                              ("rerouted", "newton")]
+    assert res.feasible and c.start == "rerouted"
+    plain = repair(scn, X, method="newton", time_limit=600.0).certificate
+    assert plain.extra["repair"]["order"] == ["rerouted", "prioritized"] and "crowd_at" not in plain.extra["repair"]
+    assert [a["start"] for a in plain.attempts] == ["input", "rerouted"] and plain.distance == pytest.approx(c0.distance)
 
 
 def test_a_prioritized_plan_that_waits_at_a_capped_endpoint_is_judged_with_its_rests():

@@ -321,7 +321,8 @@ def test_device_auto_picks_cuda_only_where_torch_sees_it():
 def test_pdm_at_fleet_size_projects_fewer_levels_locally_and_repairs_the_last(tiny_model, monkeypatch):
     # From FLEET_AGENTS agents on (lowered here to this scenario's 6) the loop projects the
     # steps of fleet_levels levels, the warm steps locally within local_outer outer
-    # iterations, and only the first and the final projection are repairs.
+    # iterations, and only the first projection is a repair: once it certified, the final
+    # projection is a local warm step too (a fleet's repair is not repeated).
     import planners.diffusion.sample as S
     import planners.diffusion.steps as ST
 
@@ -340,7 +341,33 @@ def test_pdm_at_fleet_size_projects_fewer_levels_locally_and_repairs_the_last(ti
     out = plan_diffusion("pdm", scn, seed=0, options=opt, model=tiny_model)
     assert out.info["fleet"]["projected_levels"] == 1 and out.info["fleet"]["asked"] == 2
     assert out.info["projection_calls"] == 1 * 2 + 1
-    assert calls == [("repair", None), ("project", opt.local_outer), ("repair", None)]
+    assert calls == [("repair", None), ("project", opt.local_outer), ("project", opt.local_outer)]
     assert out.trajectories is not None and referee(scn, out.trajectories).feasible
+    assert out.info["fleet"]["kept_steps"] == [0]  # every call certified: nothing kept back
     whole = plan_diffusion("pdm", scn, seed=0, options=replace(opt, fleet_levels=None), model=tiny_model)
     assert whole.info["fleet"]["projected_levels"] == 2 and whole.info["projection_calls"] == 2 * 2 + 1
+
+
+def test_a_fleet_projection_keeps_the_last_certified_plan_where_a_step_does_not_certify():
+    # A fleet's loop (Projection(fleet=True)): the first call certifies the straight line of a
+    # circle swap of 4 (repaired); a later call on a sample (every agent on one spot) that the
+    # exact warm step cannot certify within one outer iteration returns the certified plan
+    # again, its certificate and start with it; the final call (level -1) is then local as
+    # well. Without fleet the uncertified projection is the result.
+    scn = generate("circle-swap", seed=3, n_agents=4)
+    frame = frame_of(scn)
+    line = torch.as_tensor(frame.to_unit(scn.straight_line())[None])
+    bad = line.clone()
+    bad[0, :, 1:-1] = bad[0, :, 1:-1].mean(dim=0, keepdim=True)  # every agent on one spot
+    for fleet in (True, False):
+        proj = Projection(scn, frame, method="newton", real_time=False, local=True, step_outer=1, fleet=fleet)
+        first = proj(line, 0, 0.1)
+        assert proj.result.feasible
+        out = proj(bad, 1, 0.1)
+        if fleet:
+            assert proj.result.feasible and proj.kept_steps.tolist() == [1]
+            assert torch.equal(out, first) and proj.result.certificate[0].start == "input"
+            proj(bad, -1, 0.1)  # local, not a repair: within one outer iteration it keeps the plan again
+            assert proj.result.feasible and proj.kept_steps.tolist() == [2]
+        else:
+            assert not proj.result.feasible and proj.kept_steps is None

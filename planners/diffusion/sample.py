@@ -21,7 +21,10 @@ projection of a noisy intermediate sample several times that of a denoised one p
 step. PDM then projects the steps of at most ``fleet_levels`` levels (the last ones, where
 the sample is nearly denoised), the loop's projections before the final one are local (no
 repair; a warm step within ``local_outer`` outer iterations), and the final one is the
-repair; ``info["fleet"]`` says so. Work, not time, sets these budgets.
+repair unless an earlier projection certified (then it is a local step too); a projection
+that does not certify keeps the sample's last certified plan (``steps.Projection.fleet``),
+so one repair's work is not repeated; ``info["fleet"]`` says so. Work, not time, sets these
+budgets.
 """
 from __future__ import annotations
 
@@ -193,10 +196,12 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
             asked, n_proj = n_proj, n_proj if opt.fleet_levels is None else min(n_proj, opt.fleet_levels)
             info["fleet"] = {"projected_levels": n_proj, "asked": asked, "local_steps": True,
                              "note": f"from {FLEET_AGENTS} agents on the loop projects at most fleet_levels "
-                                     "levels, its warm steps locally within local_outer, the final one a repair"}
+                                     "levels, its warm steps locally within local_outer, the final one a repair "
+                                     "unless an earlier one certified; a step that does not certify keeps the "
+                                     "last certified plan"}
         proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
                           local=opt.local_steps or fleet, local_outer=opt.local_outer, deadline=deadline,
-                          step_outer=opt.local_outer if fleet else None)
+                          step_outer=opt.local_outer if fleet else None, fleet=fleet)
         if opt.pdm_guidance > 0 and proj.from_level > 0:
             guide = Guidance(penalty(), opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level)
             steps.append(guide)
@@ -225,6 +230,8 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
         certs = proj.result.certificate
         info.update(projection_calls=proj.calls, projection_time_s=round(proj.time_s, 4),
                     projection_starts=dict(proj.starts))
+        if "fleet" in info and proj.kept_steps is not None:
+            info["fleet"]["kept_steps"] = proj.kept_steps.tolist()  # calls that kept a certified plan
     else:
         P = resample_time(frame.to_metres(x.detach().cpu().double().numpy()), scn.horizon)
         P[:, :, 0], P[:, :, -1] = scn.starts, scn.goals

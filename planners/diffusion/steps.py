@@ -21,7 +21,7 @@ import torch
 
 from pdmsim.scenario import Scenario
 from planners.projection import project
-from planners.projection.api import FALLBACK_STARTS
+from planners.projection.api import FALLBACK_STARTS, ProjectionResult
 from planners.repair import RepairPolicy, repair
 
 from .conditioning import Conditioning, resample_time
@@ -105,6 +105,12 @@ class Projection:
     repaired; ``step_outer`` bounds such a local step's outer iterations). ``result`` holds the last ProjectionResult, in the scenario's horizon and the
     unit frame (``result.in_metres(scn)``: the plan in metres, as the referee judged it).
 
+    ``fleet`` (a fleet's loop, where one repair costs more than the rest of the loop): a
+    sample whose projection does not certify keeps the last result that did (its positions,
+    certificate and start), so the loop goes on from a certified plan and the final repair
+    is not repeated once a plan certified: the final call is then a local warm step like the
+    others (``kept_steps`` counts the calls whose result was such a kept plan).
+
     Provenance per sample: ``origin`` is where its chain of warm starts began (``sample``: the
     model's own sample, ``rerouted`` or ``prioritized``: a repair's start; a warm step
     inherits it), ``first_start`` the origin at the first call whose result certified,
@@ -122,6 +128,7 @@ class Projection:
     local: bool = True
     local_outer: int | None = None  # outer iterations of the first call's local try (None: the method's)
     step_outer: int | None = None  # outer iterations of a local warm step (None: the method's)
+    fleet: bool = False  # keep the last certified result of each sample (see above)
     deadline: float = float("inf")
     result: object = None
     calls: int = 0
@@ -132,6 +139,8 @@ class Projection:
     origin: list = field(default_factory=list)  # (B,) where each sample's warm-start chain began
     first_start: list = field(default_factory=list)  # (B,) origin at the first certified call (None: none yet)
     starts: dict = field(default_factory=dict)  # start kind -> count, over all samples and steps
+    kept: list = field(default_factory=list)  # (B,) fleet: the last certified (positions, Certificate, state) or None
+    kept_steps: np.ndarray | None = None  # (B,) fleet: calls whose result was the kept certified plan
 
     def __post_init__(self):
         own = frame_of(self.scn)
@@ -159,15 +168,32 @@ class Projection:
             res = repair(self.scn, X, policy=policy, **common)
         else:
             rt = self.real_time and self.method in ("newton", "hybrid")
-            if self.local and level >= 0:
+            certified = self.fleet and len(self.kept) == len(X) and all(k is not None for k in self.kept)
+            if (self.local and level >= 0) or certified:
                 res = project(self.scn, X, warm=warm, real_time=rt, max_outer=self.step_outer, **common)
             else:
                 res = repair(self.scn, X, warm=warm, real_time=rt, **common)
+        if self.fleet:
+            res = self._keep_certified(res)
         self.result = res
         self._record(res)
         Y = resample_time(res.positions, h_model)
         self.time_s += time.perf_counter() - t0
         return torch.as_tensor(Y, dtype=x.dtype, device=x.device)
+
+    def _keep_certified(self, res: ProjectionResult) -> ProjectionResult:
+        """``res`` with each uncertified sample replaced by its last certified result, if any."""
+        B = len(res.certificates)
+        if not self.kept:
+            self.kept, self.kept_steps = [None] * B, np.zeros(B, int)
+        P, certs, states = res.positions.copy(), list(res.certificates), list(res.states)
+        for k, cert in enumerate(certs):
+            if cert.feasible:
+                self.kept[k] = (P[k].copy(), cert, states[k])
+            elif self.kept[k] is not None:
+                P[k], certs[k], states[k] = self.kept[k]
+                self.kept_steps[k] += 1
+        return ProjectionResult(P, certs, all(c.feasible for c in certs), states, res.units)
 
     def _record(self, res) -> None:
         certs = res.certificates
