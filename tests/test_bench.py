@@ -1,5 +1,6 @@
 """The benchmark runner (pdmsim.bench, pdmsim bench), the suites and the ORCA peer."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -252,6 +253,42 @@ def test_ray_executor_gives_the_rows_of_the_process_pool(tmp_path):
     assert strip(read_rows(tmp_path / "a" / "rows.jsonl")) == strip(read_rows(tmp_path / "b" / "rows.jsonl"))
     with pytest.raises(InputError, match="executor"):
         run_bench([suite], ["straight"], tmp_path / "c", executor="dask", progress=False)
+
+
+def test_ray_address_runs_the_rows_on_a_running_cluster(tmp_path):
+    """--ray-address connects to a cluster started by ``ray start --head`` (here one node on
+    this machine) and gives the rows a local run gives; a wrong address is a clear error."""
+    pytest.importorskip("ray")
+    import shutil
+    import socket
+    import subprocess
+    import sys
+
+    from pdmsim.cli import main
+
+    ray_cli = shutil.which("ray") or str(Path(sys.executable).with_name("ray"))
+    with socket.socket() as s:  # a free port for the head node
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    suite = str(tiny_suite(tmp_path))
+    head = [ray_cli, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2",
+            "--include-dashboard=false", "--disable-usage-stats"]
+    subprocess.run(head, check=True, capture_output=True, timeout=120)
+    try:
+        b = run_bench([suite], ["straight"], tmp_path / "b", progress=False, executor="ray",
+                      ray_address=f"127.0.0.1:{port}")
+    finally:
+        subprocess.run([ray_cli, "stop", "--force"], capture_output=True, timeout=120)
+    a = run_bench([suite], ["straight"], tmp_path / "a", workers=1, progress=False)
+    assert b["rows_this_run"] == 2
+    strip = lambda rows: sorted(({k: v for k, v in r.items() if not k.endswith("time_s")}  # noqa: E731
+                                 for r in rows), key=lambda r: r["instance"])
+    assert strip(read_rows(tmp_path / "a" / "rows.jsonl")) == strip(read_rows(tmp_path / "b" / "rows.jsonl"))
+    with pytest.raises(InputError, match="needs --executor ray"):
+        run_bench([suite], ["straight"], tmp_path / "c", ray_address="127.0.0.1:1", progress=False)
+    assert main(["bench", suite, "--methods", "straight", "--executor", "ray", "--ray-address",
+                 f"127.0.0.1:{port}", "--no-progress", "-o", str(tmp_path / "d")]) == 2
+    assert not (tmp_path / "d" / "summary.json").exists()
 
 
 def test_a_users_own_scenarios_are_suites_too(tmp_path, capsys):

@@ -29,6 +29,7 @@ import math
 import multiprocessing as mp
 import os
 import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -248,13 +249,28 @@ def _ray_task(task: tuple) -> dict:
     return run_one(task)
 
 
+def _reachable(address: str, timeout_s: float = 5.0) -> None:
+    """InputError unless a HOST:PORT address accepts a connection (Ray's own connect retries
+    a dead address for minutes). Other forms ('auto', 'ray://...') are left to Ray."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit() or "/" in host:
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise InputError(f"--ray-address: no Ray cluster answers at {address} ({e.strerror or e})") from None
+
+
 @contextlib.contextmanager
-def _executor(tasks: list[tuple], workers: int, executor: str) -> Iterator[Iterator[dict]]:
+def _executor(tasks: list[tuple], workers: int, executor: str,
+              ray_address: str | None = None) -> Iterator[Iterator[dict]]:
     """Yield an iterator of ``run_one(task)`` results in the order they finish.
 
     ``process``: this process (workers = 1) or a fork pool of ``workers`` processes;
     ``ray``: a local Ray instance with ``workers`` CPUs (started here unless one is running,
-    and shut down again). On an exception (Ctrl-C) the outstanding work is cancelled.
+    and shut down again), or, with ``ray_address``, the running Ray cluster there (every
+    CPU it has; this process connects as a client and disconnects at the end). On an
+    exception (Ctrl-C) the outstanding work is cancelled.
     """
     if executor == "ray":
         try:
@@ -265,8 +281,14 @@ def _executor(tasks: list[tuple], workers: int, executor: str) -> Iterator[Itera
         started = not ray.is_initialized()
         if started:
             threads = {v: "1" for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                     runtime_env={"env_vars": threads})
+            if ray_address:
+                _reachable(ray_address)
+            where = (dict(address=ray_address) if ray_address else
+                     dict(num_cpus=workers, include_dashboard=False))
+            try:
+                ray.init(**where, log_to_driver=False, runtime_env={"env_vars": threads})
+            except ConnectionError as e:
+                raise InputError(f"--ray-address: no Ray cluster at {ray_address!r} ({e})") from None
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
         pending = [remote.remote(t) for t in tasks]
 
@@ -307,17 +329,20 @@ def default_workers() -> int:
 def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
               instances: int | None = None, workers: int | None = None, seed: int = 0,
               plots: bool = False, progress: bool = True, executor: str = "process",
-              time_limit: float | None = None) -> dict:
+              time_limit: float | None = None, ray_address: str | None = None) -> dict:
     """Run the benchmark (module docstring); returns the summary dict also written to disk.
 
     ``instances``: the first K instances of each suite (None: all). ``workers``: processes
     (None: every core this process may use; 1: in this process). ``executor``: ``process``
     (multiprocessing) or ``ray`` (a local Ray instance of ``workers`` CPUs; the optional
-    extra ``pdmsim[ray]``). ``time_limit`` [s]: every planner's hard stop (None: each
+    extra ``pdmsim[ray]``); ``ray_address``: with ``ray``, the address of a running Ray cluster
+    whose nodes all have pdmsim installed (its CPUs replace ``workers``). ``time_limit`` [s]: every planner's hard stop (None: each
     method's default); a rerun resumes only rows planned with the same limit.
     """
     if executor not in EXECUTORS:
         raise InputError(f"--executor: unknown {executor!r}; choose from {', '.join(EXECUTORS)}")
+    if ray_address is not None and executor != "ray":
+        raise InputError(f"--ray-address: needs --executor ray, got --executor {executor}")
     from planners.registry import ALL_METHODS as known
 
     bad = [m for m in methods if m not in known]
@@ -373,7 +398,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     bar = progress_bar(len(tasks), "bench", "plan", enabled=progress)
     signalled = interrupts.received()  # a signal recorded before this run is not this run's
     try:
-        with open(rows_path, "a") as fh, _executor(tasks, workers, executor) as stream:
+        with open(rows_path, "a") as fh, _executor(tasks, workers, executor, ray_address) as stream:
             for row in stream:
                 if interrupts.received() != signalled:
                     # a solver in this process (one worker) swallowed the signal, as CasADi's

@@ -44,7 +44,13 @@ def add_arguments(p) -> None:
                         "needs the same limit")
     p.add_argument("--plots", action="store_true", help="also write plots/SUITE.png")
     p.add_argument("--executor", default="process", choices=EXECUTORS,
-                   help="worker processes (default) or a local Ray instance (pip install 'pdmsim[ray]')")
+                   help="worker processes (default) or Ray (pip install 'pdmsim[ray]'): a local "
+                        "instance of --workers CPUs, or the cluster at --ray-address")
+    p.add_argument("--ray-address", default=None, metavar="HOST:PORT",
+                   help="with --executor ray: run on the Ray cluster at this address (started with "
+                        "'ray start --head' on one machine and 'ray start --address=HOST:PORT' on the "
+                        "others, each with pdmsim installed; 'auto': the cluster this machine belongs to); "
+                        "every CPU of the cluster is used")
     common.progress_option(p)
     p.add_argument("-o", "--out", required=True, metavar="DIR",
                    help="output folder: rows.jsonl, rows.csv, summary.*; its parent must exist; "
@@ -61,7 +67,8 @@ def run(a) -> int:
 
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     res = run_bench(a.suites, methods, a.out, instances=a.instances, workers=a.workers,
-                    seed=a.seed, time_limit=a.time_limit, plots=a.plots, progress=not a.no_progress, executor=a.executor)
+                    seed=a.seed, time_limit=a.time_limit, plots=a.plots, progress=not a.no_progress, executor=a.executor,
+                    ray_address=a.ray_address)
     print(summary_markdown(res["summary"]), end="")
     for m, why in res["unavailable"].items():
         print(f"unavailable: {m}: {why}", file=sys.stderr)
