@@ -38,10 +38,14 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from .bounded import Cut, run_bounded
 from .problem import ROW_EPS, Problem, normals
 
 CAND_FACTOR = 2.0  # candidate margin = CAND_FACTOR * prob.reach (scaled): pairs this near get rows
 MAX_ROUNDS = 6  # re-solves after adding pairs the previous solution brought into contact
+# Seconds past the deadline that a round's child may take to return the iterate at which the
+# iteration callback stopped IPOPT, before it is killed and the round's work lost.
+REPLY_GRACE = 1.0
 
 
 def _selector(prob: Problem, i: np.ndarray, h: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -350,7 +354,12 @@ def solve_ipopt(prob: Problem, X: np.ndarray, deadline: float, y0: np.ndarray | 
             timed_out = True
             break
         aa, ao = pairs.arrays()
-        y, n_prev, st = _solve_round(prob, x, y, aa, ao, n_prev, deadline)
+        try:  # in a child process: building the solver is one call that no callback can stop
+            y, n_prev, st = run_bounded(lambda: _solve_round(prob, x, y, aa, ao, n_prev, deadline),
+                                        deadline + REPLY_GRACE)
+        except Cut:
+            timed_out, status = True, "time limit (the solver was still being built)"
+            break
         rounds += 1
         iters += int(st.get("iter_count", 0))
         status, ok = str(st.get("return_status", "")), bool(st.get("success", False))
