@@ -22,7 +22,10 @@ and then, and it is not pulled: the re-route moves robots off the cylinders, not
 re-routed start keeps the crowd and its projection often stalls with the rows of its own
 linearisation violated; a prioritized plan pulled towards a crowded input stalls the same
 way; the prioritized plan itself has no overlap by construction. Stage 2 then goes on with
-that plan in hand: a re-routed projection that certifies is the result (it keeps the
+that plan in hand, one re-routed try within ``RepairPolicy.crowd_reroute_outer`` outer
+iterations (a crowd's re-routed projection that certifies mostly does so within a few dozen;
+one that does not would run to the method's budget and on to the time limit, and the result
+would then depend on the machine's speed): if it certifies it is the result (it keeps the
 input's routes, nearer X), else the prioritized plan. Only where a re-route runs (cylinders
 or boxes). The certificate's ``extra["repair"]`` records the counts, the limit, where the
 crowd was seen and the order taken.
@@ -63,6 +66,9 @@ PULL_RHO0S = (3e3, 1e4)  # initial penalties of the pulls of a prioritized plan 
 # (module docstring). Noisy inputs of a few robots stay at or below 3.5 (four robots that
 # all meet: 3), a fleet's straight line among cylinders is at 7 and more (docs/projection.md)
 CROWD_PARTNERS = 5.0
+# Outer iterations of the one re-routed try that follows a crowd's prioritized plan: the
+# fleet crowds' re-routed projections that certified took 36, 46 and 74 (docs/projection.md)
+CROWD_REROUTE_OUTER = 50
 
 
 @dataclass(frozen=True)
@@ -83,7 +89,8 @@ class RepairPolicy:
     no such rule). crowd_partners: where the robots of the plan the re-route would start
     from overlap more than this many others each on average (``crowd``), the prioritized
     plan is made first, not pulled, and the re-routed starts follow with it in hand (None:
-    never)."""
+    never). crowd_reroute_outer: the outer budget of the one re-routed try that follows it
+    then (None: the method's budget, and both re-routed tries)."""
 
     reroute: bool = True
     prioritized: bool = True
@@ -93,6 +100,7 @@ class RepairPolicy:
     boxed_outer: int | None = 0
     crowded_share: float | None = 0.5
     crowd_partners: float | None = CROWD_PARTNERS
+    crowd_reroute_outer: int | None = CROWD_REROUTE_OUTER
 
 
 NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
@@ -219,12 +227,16 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             crowd_check(Y0, "crowd_rerouted")
             if expired():
                 break
-            r = project(scn, X, init=positions(prob, Y0, units), init_kind="rerouted", **common)
+            budget = policy.crowd_reroute_outer if crowded else None
+            kw = common if budget is None else {**common, "max_outer": budget}
+            r = project(scn, X, init=positions(prob, Y0, units), init_kind="rerouted", **kw)
             attempts.extend(r.certificate.attempts)
             if r.feasible:
                 return done(r)
             if r.certificate.max_violation < best[1].max_violation:  # where nothing certifies: the least violated
                 best = (r.positions, r.certificate, r.states[0])
+            if budget is not None:  # a crowd with its prioritized plan in hand: one try only
+                break
             Y = scaled(prob, r.positions, units)
             agents = stuck_agents(prob, Y)
         return None

@@ -130,10 +130,11 @@ def test_a_crowd_gets_the_prioritized_start_before_the_re_routed_ones():
     assert ("prioritized", "newton") in [(a["start"], a["method"]) for a in alone.attempts]
 
 
-def test_in_a_crowd_whose_re_routed_starts_fail_the_prioritized_plan_comes_as_it_is():
+def test_in_a_crowd_whose_re_routed_try_fails_within_its_budget_the_prioritized_plan_comes_as_it_is():
     # Obstacle-dense seed 36 at margin 0: a maze of clusters where no re-routed start
     # certifies. Outside a crowd the prioritized plan is pulled towards the input; in one
-    # (the limit at 0) it is made first and, the re-routed starts failing, returned unpulled.
+    # (the limit at 0) it is made first and, the re-routed start failing within its budget,
+    # returned unpulled.
     scn = generate("obstacle-dense", 36, n_agents=4, n_obstacles=20)
     X = _noisy(scn, 1036)
     pulled = repair(scn, X, method="newton", margin=0.0, time_limit=600.0).certificate
@@ -144,6 +145,15 @@ def test_in_a_crowd_whose_re_routed_starts_fail_the_prioritized_plan_comes_as_it
     kinds = [(a["start"], a["method"]) for a in c.attempts]
     assert kinds[:2] == [("input", "newton"), ("prioritized", "pp")] and ("rerouted", "newton") in kinds
     assert ("prioritized", "newton") not in kinds and c.distance > pulled.distance
+    # with the prioritized plan in hand, one re-routed try within its outer budget
+    tries = [a for a in c.attempts if a["start"] == "rerouted"]
+    assert len(tries) == 1 and 0 < tries[0]["outer"] <= RepairPolicy().crowd_reroute_outer
+    short = repair(scn, X, method="newton", margin=0.0, time_limit=600.0,
+                   policy=RepairPolicy(crowd_partners=0.0, crowd_reroute_outer=3)).certificate
+    assert [a["outer"] for a in short.attempts if a["start"] == "rerouted"] == [3] and short.start == "prioritized"
+    both = repair(scn, X, method="newton", margin=0.0, time_limit=600.0,
+                  policy=RepairPolicy(crowd_partners=0.0, crowd_reroute_outer=None)).certificate
+    assert [a["outer"] for a in both.attempts if a["start"] == "rerouted"] == [100, 67]  # the method's budgets
 
 
 def test_a_crowd_seen_first_at_the_re_routed_start_gets_the_prioritized_plan_before_its_projection():
