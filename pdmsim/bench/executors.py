@@ -1,6 +1,6 @@
 """Where the benchmark's tasks run: this process, a fork pool, or Ray (local or a cluster).
 
-``executor_stream(tasks, workers, executor, ray_address)`` yields ``runner.run_one(task)``
+``executor_stream(tasks, run, workers, executor, ray_address)`` yields ``run(task)``
 for every task in the order they finish; every worker is single-threaded and has the
 planners (and, for a diffusion method, torch and the checkpoint) imported before its first
 task, so no row's time includes an import.
@@ -13,6 +13,7 @@ import os
 import signal
 import socket
 import sys
+from collections.abc import Callable
 from typing import Iterator
 
 from pdmsim.errors import InputError
@@ -60,12 +61,10 @@ def _worker_init(diffusion: bool = False) -> None:
     _preload(diffusion)
 
 
-def _ray_task(task: tuple) -> dict:
-    """``run_one`` in a Ray worker (single-threaded by the runtime env; imports done first)."""
-    from .runner import run_one
-
+def _ray_task(run: Callable[[tuple], dict], task: tuple) -> dict:
+    """``run(task)`` in a Ray worker (single-threaded by the runtime env; imports done first)."""
     _preload(_uses_diffusion([task]))
-    return run_one(task)
+    return run(task)
 
 
 def _reachable(address: str, timeout_s: float = 5.0) -> None:
@@ -81,9 +80,10 @@ def _reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 @contextlib.contextmanager
-def executor_stream(tasks: list[tuple], workers: int, executor: str,
-              ray_address: str | None = None) -> Iterator[Iterator[dict]]:
-    """Yield an iterator of ``run_one(task)`` results in the order they finish.
+def executor_stream(tasks: list[tuple], run: Callable[[tuple], dict], workers: int, executor: str,
+                    ray_address: str | None = None) -> Iterator[Iterator[dict]]:
+    """Yield an iterator of ``run(task)`` results in the order they finish (``run``: a
+    module-level function, so that a worker process can import it).
 
     ``process``: this process (workers = 1) or a fork pool of ``workers`` processes;
     ``ray``: a local Ray instance with ``workers`` CPUs (started here unless one is running,
@@ -91,8 +91,6 @@ def executor_stream(tasks: list[tuple], workers: int, executor: str,
     CPU it has; this process connects as a client and disconnects at the end). On an
     exception (Ctrl-C) the outstanding work is cancelled.
     """
-    from .runner import run_one
-
     if executor == "ray":
         try:
             import ray
@@ -111,7 +109,7 @@ def executor_stream(tasks: list[tuple], workers: int, executor: str,
             except ConnectionError as e:
                 raise InputError(f"--ray-address: no Ray cluster at {ray_address!r} ({e})") from None
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
-        pending = [remote.remote(t) for t in tasks]
+        pending = [remote.remote(run, t) for t in tasks]
 
         def finished():
             nonlocal pending
@@ -128,12 +126,12 @@ def executor_stream(tasks: list[tuple], workers: int, executor: str,
         return
     if workers == 1 or len(tasks) <= 1:
         _preload(_uses_diffusion(tasks))
-        yield map(run_one, tasks)
+        yield map(run, tasks)
         return
     pool = mp.get_context("fork").Pool(min(workers, len(tasks)), initializer=_worker_init,
                                        initargs=(_uses_diffusion(tasks),))
     try:
-        yield pool.imap_unordered(run_one, tasks, chunksize=1)
+        yield pool.imap_unordered(run, tasks, chunksize=1)
     except BaseException:
         pool.terminate()
         raise

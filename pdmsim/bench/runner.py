@@ -268,7 +268,7 @@ def run_bench(suites: list[str], methods: list[str], out_dir: str | Path, *,
     bar = progress_bar(len(tasks), "bench", "plan", enabled=progress)
     signalled = interrupts.received()  # a signal recorded before this run is not this run's
     try:
-        with open(rows_path, "a") as fh, executor_stream(tasks, workers, executor, ray_address) as stream:
+        with open(rows_path, "a") as fh, executor_stream(tasks, run_one, workers, executor, ray_address) as stream:
             for row in stream:
                 if interrupts.received() != signalled:
                     # a solver in this process (one worker) swallowed the signal, as CasADi's
