@@ -66,8 +66,9 @@ PULL_RHO0S = (3e3, 1e4)  # initial penalties of the pulls of a prioritized plan 
 # (module docstring). Noisy inputs of a few robots stay at or below 3.5 (four robots that
 # all meet: 3), a fleet's straight line among cylinders is at 7 and more (docs/projection.md)
 CROWD_PARTNERS = 5.0
-# Outer iterations of the one re-routed try that follows a crowd's prioritized plan: the
-# fleet crowds' re-routed projections that certified took 36, 46 and 74 (docs/projection.md)
+# Outer iterations of the one re-routed try that follows a crowd's prioritized plan: enough
+# for a crowd's re-routed projection that converges, short of the method's own budget, which
+# one that stalls would spend (docs/projection.md has the counts)
 CROWD_REROUTE_OUTER = 50
 
 
