@@ -1,5 +1,5 @@
-"""What a plan looks like beyond the referee's verdict: the per-agent measures of issue 22's
-targets, one implementation used by the benchmarks and their tests.
+"""What a plan looks like beyond the referee's verdict: the per-agent measures that the
+diffusion planners' targets are set in, one implementation used by the benchmarks and their tests.
 
 Every function takes a scenario and a plan P (N, H, 2) [m] and returns one value per agent,
 so a caller sums or averages over whatever it reports (agents of one plan, of a family).

@@ -1,4 +1,4 @@
-"""Time and peak memory of the referee at fleet size (issue 25's check target).
+"""Time and peak memory of the referee at fleet size (target: at most 2 s and 1 GB at 256 robots).
 
     python scripts/bench_check_scale.py [--agents 16 64 128 256] [--obstacles 100] [--repeats 3]
 

@@ -1,4 +1,4 @@
-"""Benchmark of the diffusion planners (issue 14's sampling targets), printed as one table per case.
+"""Benchmark of the diffusion planners (their sampling-time and success targets), printed as one table per case.
 
     python scripts/bench_diffusion.py                       # every case, 10 instances each
     python scripts/bench_diffusion.py --cases obstacle-dense:4 --instances 20 --methods pdm,dm,pp
@@ -38,7 +38,7 @@ themselves three or more times within 5 cm of an endpoint (dithering), and the c
 with a start or goal closer to a wall, a cylinder or another agent's endpoint than the full
 margin allows (capped: the margins' endpoint ramp forbids them to wait there; a property of the
 instance, the same in every row); and for pdm, the median
-over instances of pdm's time over dm's. Above each table: issue 22's targets for the case
+over instances of pdm's time over dm's. Above each table: the targets for the case
 (time: the bound of the smallest agent count at or above the case's).
 
 ``--reuse OLD.json`` takes the rows of pp, line-proj and zero-score (which do not depend on the
@@ -73,7 +73,7 @@ CASES = ("obstacle-dense:4", "narrow-corridor:4", "circle-swap:8", "circle-swap:
          "agent-dense:32", "agent-dense:64")
 METHODS = ("pdm", "dm", "gdm", "pp", "line-proj", "dm-proj", "zero-score", "pdm-alm")
 MODEL_FREE = ("pp", "line-proj", "zero-score")  # rows that do not depend on the network's weights
-SUCCESS_TARGET = 99  # % feasible with the margins, continuous time included, on every family (issue 22)
+SUCCESS_TARGET = 99  # % feasible with the margins, continuous time included, on every family
 SAMPLE_TARGETS = {"narrow-corridor": 100, "circle-swap": 100}  # % first_start = sample; 90 elsewhere
 TIME_TARGETS = {4: 2.0, 9: 10.0, 64: 30.0}  # agents -> s per PDM plan (the smallest bound at or above N)
 LOOP_TARGET, ENTRY_TARGET = 5, 10  # % of agents looping (every family); % of DM agents entering (obstacle-dense)
@@ -182,7 +182,7 @@ def summarise(case: str, rows: dict) -> list[dict]:
 
 
 def print_table(case: str, summary: list[dict]) -> None:
-    """The case's table (markdown) under a line of issue 22's targets for it."""
+    """The case's table (markdown) under a line of its targets."""
     fam, n = case.split(":")
     bound = min((t for k, t in TIME_TARGETS.items() if k >= int(n)), default=float("nan"))
     print(f"\n{case} (targets: success >= {SUCCESS_TARGET} %; pdm: first start = sample >= "

@@ -1,4 +1,4 @@
-"""Benchmark of the prioritized planner (issue 4 targets) and the dataset builder's throughput.
+"""Benchmark of the prioritized planner (success, path length and time targets) and the dataset builder's throughput.
 
     python scripts/bench_pp.py            # the full run (tens of minutes on 2 loaded cores)
     python scripts/bench_pp.py --quick    # a few minutes

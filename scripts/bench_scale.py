@@ -1,4 +1,4 @@
-"""Time and peak memory of every stage of the stack at fleet size (issue 25), in one run.
+"""Time and peak memory of every stage of the stack at fleet size, in one run.
 
     python scripts/bench_scale.py [--agents 16 64 128 256] [--stages check,project-newton,...]
                                   [--limit S] [--stage-limit S] [--quick] [--json FILE]
