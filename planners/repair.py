@@ -195,19 +195,22 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         return time.perf_counter() >= deadline
 
     last = scaled(prob, P, units)
+    can_reroute = policy.reroute and bool(scn.n_obstacles or scn.n_boxes)
+    # the crowd rule needs a re-route to put the prioritized plan before
+    watch_crowd = can_reroute and policy.prioritized and policy.crowd_partners is not None
     record = {"crowd_limit": policy.crowd_partners, "order": ["rerouted", "prioritized"]}
-    crowded = []  # once a start was a crowd: [the prioritized plan made then, or None]
+    crowd_plan = None  # the prioritized plan made where a start was a crowd ("crowd_at" in record)
 
     def crowd_check(Y: np.ndarray, where: str) -> None:
         """Make the prioritized plan now where Y, the start about to be projected, is a crowd
         (each of the two starts checked once: the local try's result, the first re-routed)."""
-        if crowded or where in record or not (policy.prioritized and policy.reroute and (scn.n_obstacles or scn.n_boxes)) \
-                or policy.crowd_partners is None:
-            return  # no re-route to put it before
+        nonlocal crowd_plan
+        if not watch_crowd or "crowd_at" in record or where in record:
+            return
         record[where] = round(crowd(prob, Y), 3)
         if record[where] > policy.crowd_partners:
             record.update(order=["prioritized", "rerouted"], crowd_at=where)
-            crowded.append(prioritized())
+            crowd_plan = prioritized()
 
     def done(r: ProjectionResult, **change):
         c = replace(r.certificate, attempts=attempts, time_s=time.perf_counter() - t0,
@@ -217,7 +220,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
     def rerouted():
         """The re-routed starts: a certified result, else None (``best`` keeps the least violated)."""
         nonlocal best
-        if not (policy.reroute and (scn.n_obstacles or scn.n_boxes)):
+        if not can_reroute:
             return None
         Y = last
         agents = np.union1d(stuck_agents(prob, Y), clustered_agents(prob, Xs, depth=prob.r.min()))
@@ -228,7 +231,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             crowd_check(Y0, "crowd_rerouted")
             if expired():
                 break
-            budget = policy.crowd_reroute_outer if crowded else None
+            budget = policy.crowd_reroute_outer if "crowd_at" in record else None
             kw = common if budget is None else {**common, "max_outer": budget}
             r = project(scn, X, init=positions(prob, Y0, units), init_kind="rerouted", **kw)
             attempts.extend(r.certificate.attempts)
@@ -286,10 +289,9 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
     out = rerouted()
     if out is not None:
         return out
-    if crowded:  # a crowd: the prioritized plan as it came, not pulled
-        plan = crowded[0]
-        if plan is not None:
-            return as_result(plan, "feasible (a prioritized plan; in a crowd the re-routed starts did not certify)")
+    if "crowd_at" in record:  # a crowd: the prioritized plan as it came, not pulled
+        if crowd_plan is not None:
+            return as_result(crowd_plan, "feasible (a prioritized plan; in a crowd the re-routed starts did not certify)")
     else:
         plan = prioritized()
         if plan is not None:
