@@ -93,11 +93,11 @@ def plan_margins(scn: Scenario, P: np.ndarray, margin=None) -> np.ndarray:
     return resolve_margins(scn, margin, rest_spans(scn, P))
 
 
-def check_with_margins(scn: Scenario, P: np.ndarray, margin=None, max_details: int = 10) -> ConstraintReport:
+def check_with_margins(scn: Scenario, P: np.ndarray, margin=None) -> ConstraintReport:
     """The verdict on a finished plan P (N, H, 2) [m] that must also run without contact:
     ``check`` with every radius grown by the plan's rest-aware margins (:func:`plan_margins`;
-    ``margin`` as for :func:`resolve_margins`; ``max_details`` as for ``check``)."""
-    return check(scn, P, max_details, margins=plan_margins(scn, P, margin))
+    ``margin`` as for :func:`resolve_margins`)."""
+    return check(scn, P, margins=plan_margins(scn, P, margin))
 
 
 def endpoint_clearances(scn: Scenario) -> np.ndarray:

@@ -30,13 +30,13 @@ def add_arguments(p) -> None:
 
 def run(a) -> int:
     from pdmsim.constraints import check
-    from pdmsim.margins import check_with_margins, plan_margins
+    from pdmsim.margins import plan_margins
 
     scn, pl = common.load_pair(a.scenario, a.plan)
     P = pl.trajectories
-    if a.margins:
-        r = check_with_margins(scn, P, max_details=SHOWN_PROBLEMS)
-        M = plan_margins(scn, P)  # (N, H) [m]: the margins check_with_margins applied
+    if a.margins:  # pdmsim.margins.check_with_margins, with the margins kept for the report
+        M = plan_margins(scn, P)  # (N, H) [m]
+        r = check(scn, P, max_details=SHOWN_PROBLEMS, margins=M)
         margins = {"min": float(M.min()), "max": float(M.max())}
     else:
         r, margins = check(scn, P, max_details=SHOWN_PROBLEMS), None
