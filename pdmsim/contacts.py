@@ -130,26 +130,24 @@ def account_contacts(world: World, times: np.ndarray, steps: np.ndarray, geoms: 
 
 
 class _GeomIndex:
-    """Geom id -> agent index, wall side, obstacle file index, and obstacle file index -> its
-    kind and index among its kind (the inverses of ``World``'s id arrays)."""
+    """Geom id -> agent index, wall side, and an obstacle's kind and index among its kind (the
+    inverses of ``World``'s id arrays; an obstacle's geom is ``world.obstacle_geom`` at its
+    file index)."""
 
     def __init__(self, world: World):
         scn = world.scenario
         self.agent = {int(g): i for i, g in enumerate(world.agent_geom)}
         self.wall = {int(g): i for i, g in enumerate(world.wall_geom)}
-        self.obstacle = {int(g): k for k, g in enumerate(world.obstacle_geom)}
-        self.kind_of = {}
-        for ids, kind in ((scn.cylinder_ids, "cylinder"), (scn.box_ids, "box"), (scn.mover_ids, "mover")):
-            for j, k in enumerate(ids):
-                self.kind_of.setdefault(int(k), (kind, j))
+        self.obstacle = {int(world.obstacle_geom[k]): (kind, j)
+                         for ids, kind in ((scn.cylinder_ids, "cylinder"), (scn.box_ids, "box"), (scn.mover_ids, "mover"))
+                         for j, k in enumerate(ids)}
 
 
 def _contact_point(world: World, a: int, b: int, q: np.ndarray, depth: float,
-                   movers: np.ndarray | None = None, index: _GeomIndex | None = None) -> list[float]:
+                   movers: np.ndarray | None, index: _GeomIndex) -> list[float]:
     """[x, y] midway through the overlap of agent geom ``a`` with geom ``b``, agents at q (N, 2),
-    moving cylinders at ``movers`` (Mm, 2)."""
+    moving cylinders at ``movers`` (Mm, 2); ``index`` the world's geom index."""
     scn = world.scenario
-    index = _GeomIndex(world) if index is None else index
     i = index.agent[a]
     p, r = q[i], float(scn.radii[i])
     kind = world.geom_kind[b]
@@ -160,7 +158,7 @@ def _contact_point(world: World, a: int, b: int, q: np.ndarray, depth: float,
         if kind == KIND_AGENT:
             c = q[index.agent[b]]
         else:
-            c = _obstacle_point(scn, *index.kind_of[index.obstacle[b]], p, movers)
+            c = _obstacle_point(scn, *index.obstacle[b], p, movers)
         d = c - p
         nd = float(np.linalg.norm(d))
         u = d / nd if nd > 0 else np.array([1.0, 0.0])

@@ -179,15 +179,13 @@ def st_execute_feasible(scn, limit, plan):
     robot: the cylinder-free instance ``generate("agent-dense", seed=FREE_SEED, n_agents=N,
     n_obstacles=0)`` (same robots' density) projected from its straight line by ``newton``."""
     from pdmsim.generators import generate
-    from pdmsim.margins import resolve_margins
     from planners.projection import project
-    from pdmsim.constraints import check
 
     free = generate("agent-dense", seed=FREE_SEED, n_agents=scn.n_agents, n_obstacles=0)
     c0 = time.process_time()
-    res = project(free, free.straight_line(), method="newton", time_limit=max(limit, FREE_LIMIT_S))
+    res = project(free, free.straight_line(), method="newton", time_limit=stage_limit("execute-feasible", limit))
     made = time.process_time() - c0
-    if res.positions is None or not check(free, res.positions, margins=resolve_margins(free)).feasible:
+    if not res.feasible:  # the referee's verdict with the tracker's margins (the projection's default)
         return {"time": None, "note": f"no plan: newton found none with margins ({made:.1f} s CPU)"}
     out = _execution(*_run(free, res.positions)[1:])
     out["note"] = f"[newton, no cylinders, seed {FREE_SEED}; plan made in {made:.1f} s CPU] " + out["note"]
@@ -254,6 +252,12 @@ def _child(conn, stage, scn, limit, plan):
     conn.close()
 
 
+def stage_limit(stage: str, limit: float) -> float:
+    """A stage's own time limit [s]: ``limit``, but at least FREE_LIMIT_S for the projection
+    that makes ``execute-feasible``'s plan."""
+    return max(limit, FREE_LIMIT_S) if stage == "execute-feasible" else limit
+
+
 def run_stage(stage, scn, limit, plan, other_limit=150.0) -> dict:
     """Run one stage in a forked child; kill a planner at 1.5 x limit + 30 s, any other
     stage at ``other_limit`` [s]."""
@@ -263,8 +267,7 @@ def run_stage(stage, scn, limit, plan, other_limit=150.0) -> dict:
     t = time.perf_counter()
     p.start()
     send.close()
-    own = max(limit, FREE_LIMIT_S) if stage == "execute-feasible" else limit
-    hard = 1.5 * own + 30.0 if stage in PLANNING else other_limit
+    hard = 1.5 * stage_limit(stage, limit) + 30.0 if stage in PLANNING else other_limit
     out = None
     if recv.poll(hard):
         try:

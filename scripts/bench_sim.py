@@ -68,16 +68,17 @@ def lanes_scenario(n: int) -> tuple[Scenario, np.ndarray]:
     return scn, traj
 
 
-def bare_steps(world, steps: int) -> float:
-    """Wall seconds of ``steps`` bare mj_step calls on the world's model, agents at rest."""
+def bare_steps(world, steps: int, clock=time.perf_counter) -> float:
+    """Seconds on ``clock`` (wall by default) of ``steps`` bare mj_step calls on the world's
+    model, agents at rest."""
     m = world.model
     d = mujoco.MjData(m)
     d.qpos[:] = world.initial_qpos()
     step = mujoco.mj_step
-    t0 = time.perf_counter()
+    t0 = clock()
     for _ in range(steps):
         step(m, d)
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
 def bench_sim(n: int, repeats: int) -> dict:
@@ -115,13 +116,7 @@ def bench_plan(scn_path: Path, plan_path: Path | None, rest: bool, repeats: int)
         ex = simulate(scn, plan, world=world)
         cpu = time.process_time() - c0
         steps = round(ex.sim_time_s / world.model.opt.timestep)
-        m = world.model
-        d = mujoco.MjData(m)
-        d.qpos[:] = world.initial_qpos()
-        c0 = time.process_time()
-        for _ in range(steps):
-            mujoco.mj_step(m, d)
-        bare = min(bare, time.process_time() - c0)
+        bare = min(bare, bare_steps(world, steps, clock=time.process_time))
         best_cpu = min(best_cpu, cpu)
         if best is None or ex.wall_time_s < best.wall_time_s:
             best = ex

@@ -297,15 +297,15 @@ class _SlotRules:
 
 def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound: float, beam: int | None, table,
           thr, fixed: FixedAgents, movers, waiting: Waiting | None, hold: np.ndarray, deadline: float,
-          rules: _SlotRules | None = None):
+          rules: _SlotRules):
     """One pass within ``bound``, at most ``beam`` moves a layer (None: all), guided by ``hs``
     (H, V): (path or None, the least f cut by the bound (inf: none; -1: the deadline passed),
     whether the beam cut moves, candidate transitions examined). ``rules``: the agent's
-    ``_SlotRules`` (None: worked out here)."""
+    ``_SlotRules``."""
     s, q, V = a.start, a.goal, space.V
     to = space.to
     xy = space.group.xy
-    R = _SlotRules(space, a) if rules is None else rules
+    R = rules
     own = np.array([a.clear, a.clear_start, a.clear_goal])
     best_at = np.full(len(to), np.inf)  # scratch over the slots: each move's least cost in a layer
     src_at = np.full(len(to), np.iinfo(np.int64).max)  # and the least move before it at that cost
