@@ -50,7 +50,7 @@ def run(a) -> int:
               f"path length {r.path_length:.4f} m")
         if margins is not None:
             print(f"  radii grown by the tracker's margins: {1e3 * margins['min']:.3g} to "
-                  f"{1e3 * margins['max']:.3g} mm (rest-aware)")
+                  f"{1e3 * margins['max']:.3g} mm (rest-aware); the overlaps below are of the grown discs")
         for line in r.details:
             print(f"  {line}")
         if r.more:
