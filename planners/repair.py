@@ -30,6 +30,13 @@ input's routes, nearer X), else the prioritized plan. Only where a re-route runs
 or boxes). The certificate's ``extra["repair"]`` records the counts, the limit, where the
 crowd was seen and the order taken.
 
+Where no start certifies, the result is the least violated plan the repair saw: the local
+try's result, each re-routed projection, a re-routed start whose projection the time limit
+cut before its first outer iteration (judged as it is), and the input itself, so it is never
+more violated than the input; ``extra["repair"]["seen"]`` lists each with its violation. A
+prioritized plan that did not finish (its restart budget spent, or the hard stop) leaves the
+re-routed starts to run within whatever time is left.
+
 Each stage is a projection of the same target X, so every result is still as near to X as
 the stage's start allows; the result's certificate names the start it came from
 (``Certificate.start``) and lists every attempt (``Certificate.attempts``). Stages 2 and 3
@@ -91,7 +98,8 @@ class RepairPolicy:
     from overlap more than this many others each on average (``crowd``), the prioritized
     plan is made first, not pulled, and the re-routed starts follow with it in hand (None:
     never). crowd_reroute_outer: the outer budget of the one re-routed try that follows it
-    then (None: the method's budget, and both re-routed tries)."""
+    then (None: the method's budget, and both re-routed tries). restarts_per_agent: the
+    prioritized planner's new priority orders per agent before it gives up."""
 
     reroute: bool = True
     prioritized: bool = True
@@ -102,6 +110,7 @@ class RepairPolicy:
     crowded_share: float | None = 0.5
     crowd_partners: float | None = CROWD_PARTNERS
     crowd_reroute_outer: int | None = CROWD_REROUTE_OUTER
+    restarts_per_agent: int = RESTARTS_PER_AGENT  # the prioritized planner's restart budget, per agent
 
 
 NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
@@ -182,19 +191,20 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
                 deadline: float, common: dict):
     """(positions, Certificate, state) of the repair of one sample X (N, H, 2) whose local
     projection P with ``cert`` did not certify (positions in ``common["units"]``). Where no
-    start certifies, the result is the projection (local or re-routed) that ended least
-    violated, and its certificate names its start."""
+    start certifies, the result is the least violated plan seen (``least_violated``), and its
+    certificate names its start."""
     t0 = time.perf_counter() - cert.time_s
     attempts = list(cert.attempts)
     prob, _ = problem_of(scn, common["margin"])
     units = common["units"]
     Xs = scaled(prob, X, units)
-    best = (P, cert, state)
+    tried = [(P, cert, state)]  # every projection's (positions, Certificate, state), in order
 
     def expired() -> bool:
         return time.perf_counter() >= deadline
 
     last = scaled(prob, P, units)
+    cut_starts = []  # re-routed starts (scaled) made but cut by the time limit before their projection
     can_reroute = policy.reroute and bool(scn.n_obstacles or scn.n_boxes)
     # the crowd rule needs a re-route to put the prioritized plan before
     watch_crowd = can_reroute and policy.prioritized and policy.crowd_partners is not None
@@ -218,8 +228,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         return r.positions, c, r.states[0]
 
     def rerouted():
-        """The re-routed starts: a certified result, else None (``best`` keeps the least violated)."""
-        nonlocal best
+        """The re-routed starts: a certified result, else None (each projection kept in ``tried``)."""
         if not can_reroute:
             return None
         Y = last
@@ -229,7 +238,8 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
                 break
             Y0 = reroute(prob, Y, agents, Xs, keep_side=keep_side, deadline=deadline)
             crowd_check(Y0, "crowd_rerouted")
-            if expired():
+            if expired():  # a plan seen all the same: judged as it is where nothing certifies
+                cut_starts.append(Y0)
                 break
             budget = policy.crowd_reroute_outer if "crowd_at" in record else None
             kw = common if budget is None else {**common, "max_outer": budget}
@@ -237,8 +247,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             attempts.extend(r.certificate.attempts)
             if r.feasible:
                 return done(r)
-            if r.certificate.max_violation < best[1].max_violation:  # where nothing certifies: the least violated
-                best = (r.positions, r.certificate, r.states[0])
+            tried.append((r.positions, r.certificate, r.states[0]))
             if budget is not None:  # a crowd with its prioritized plan in hand: one try only
                 break
             Y = scaled(prob, r.positions, units)
@@ -252,7 +261,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         from planners.classical.prioritized import plan_prioritized
 
         pp = plan_prioritized(scn, seed=common["seed"], margin=prob.margins, time_limit=deadline - time.perf_counter(),
-                              max_restarts=RESTARTS_PER_AGENT * prob.N)
+                              max_restarts=policy.restarts_per_agent * prob.N)
         Yq = prob.pin(prob.to_scaled(pp.trajectories)) if pp.solved else None
         Q = None if Yq is None else prob.plan(Yq)  # [m]
         # trust only the referee, not the planner's own test
@@ -285,6 +294,24 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
                     extra={**cert.extra, "repair": record}, reason=reason)
         return positions(prob, Yq, units), c, None
 
+    def judged(Y: np.ndarray, kind: str):
+        """A plan Y (scaled) that no projection ran from, judged as it is (positions, Certificate, None)."""
+        Q = prob.plan(Y)  # [m]
+        feas, viol = prob.verdict(Q)
+        c = replace(cert, converged=False, feasible=feas, max_violation=viol, start=kind, outer_iterations=0,
+                    inner_iterations=0, distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
+                    reason=f"the {kind} plan as it is (no projection ran from it)")
+        return positions(prob, Y, units), c, None
+
+    def least_violated():
+        """Where no start certified: the least violated plan seen (module docstring), the input
+        included, so never more violated than it; ``record["seen"]`` lists them in order."""
+        seen = tried + [judged(Y, "rerouted") for Y in cut_starts] + [judged(Xs, "input")]
+        record["seen"] = [[c.start, c.max_violation] for _, c, _ in seen]
+        P, c, s = min(seen, key=lambda plan: plan[1].max_violation)  # the first of equals: a projection
+        return P, replace(c, attempts=attempts, time_s=time.perf_counter() - t0, timed_out=c.timed_out or expired(),
+                          extra={**c.extra, "repair": record}), s
+
     crowd_check(last, "crowd_start")
     out = rerouted()
     if out is not None:
@@ -299,9 +326,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             if out is not None:
                 return out
             return as_result(plan, "feasible (a prioritized plan; the pull towards the input stalled)")
-    P, c, s = best
-    return P, replace(c, attempts=attempts, time_s=time.perf_counter() - t0, timed_out=c.timed_out or expired(),
-                      extra={**c.extra, "repair": record}), s
+    return least_violated()
 
 
 def crowd(prob: Problem, Y: np.ndarray) -> float:

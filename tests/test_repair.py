@@ -12,6 +12,7 @@ from pdmsim.generators import generate
 from pdmsim.margins import check_with_margins
 from pdmsim.scenario import Scenario
 from planners.projection.api import problem_of, scaled
+from planners.registry import plan
 from planners.repair import CROWD_PARTNERS, RepairPolicy, crowd, finished_verdict, repair
 from planners.reroute import clustered_agents, reroute
 
@@ -193,3 +194,45 @@ def test_a_prioritized_plan_that_waits_at_a_capped_endpoint_is_judged_with_its_r
     hover = wait.copy()
     hover[0, 1:5] += [0.0005, 0.0]
     assert not finished_verdict(scn, hover)[0]
+
+
+def test_in_a_crowd_whose_prioritized_plan_fails_the_re_routed_try_still_runs_and_the_least_violated_plan_comes():
+    # Narrow corridor of 8, seed 2: the prioritized planner's first priority order fails, so
+    # with no restart allowed (a count budget) it gives no plan. In a crowd (the limit at 0)
+    # the re-routed try still runs after it, and the result, certified by nothing, is the
+    # least violated plan the repair saw, never more violated than the input.
+    scn = generate("narrow-corridor", 2, n_agents=8)
+    X = scn.straight_line()
+    prob, _ = problem_of(scn, None)
+    policy = RepairPolicy(crowd_partners=0.0, local_outer=1, clustered_outer=None, crowd_reroute_outer=3,
+                          restarts_per_agent=0)
+    res = repair(scn, X, method="newton", time_limit=600.0, policy=policy)
+    c = res.certificate
+    assert not res.feasible and not c.feasible and not c.timed_out
+    kinds = [(a["start"], a["method"], a["certified"]) for a in c.attempts]
+    assert kinds == [("input", "newton", False), ("prioritized", "pp", False), ("rerouted", "newton", False)]
+    assert "after 0 restarts" in c.attempts[1]["reason"]
+    seen = c.extra["repair"]["seen"]
+    assert [kind for kind, _ in seen] == ["input", "rerouted", "input"]  # local try, re-routed try, the input
+    assert c.max_violation == min(v for _, v in seen) < prob.verdict(X)[1]
+    assert c.start == seen[[v for _, v in seen].index(c.max_violation)][0]
+    assert c.max_violation == pytest.approx(prob.verdict(res.positions)[1])
+
+
+def test_a_repair_never_returns_a_plan_more_violated_than_its_input():
+    # A pp plan with one waypoint moved 1 cm: slightly infeasible. With no time at all (the
+    # deadline already passed) the local try is its smoothed start, which cuts pp's corners
+    # into the cylinders' margins and is more violated than the input: the input comes back.
+    scn = generate("obstacle-dense", 3, n_agents=4, n_obstacles=20)
+    prob, _ = problem_of(scn, None)
+    X = plan("pp", scn, seed=0).trajectories.copy()
+    X[2, 20, 1] += 0.01
+    feasible, v_in = prob.verdict(X)
+    assert not feasible and 0 < v_in < 0.005
+    res = repair(scn, X, deadline=time.perf_counter() - 1.0)
+    c = res.certificate
+    assert not res.feasible and c.timed_out and c.start == "input"
+    seen = c.extra["repair"]["seen"]
+    assert seen[0][1] > v_in and seen[-1] == ["input", c.max_violation]  # the local try, then the input
+    assert c.max_violation == pytest.approx(v_in)
+    np.testing.assert_allclose(res.positions, X, atol=1e-12)
