@@ -15,8 +15,15 @@ Stages (``--stages``, comma-separated, in this order):
   ``planners.repair.repair`` (the local projection, then the repair's other starts where it
   does not certify) with ``method="newton"`` and with the default method, cold (the first
   projection in a fresh process); then warm (``warm=`` the cold result) where the cold one
-  took under a quarter of the limit. Feasible = ``check`` passes on the result; the note
-  names the start it came from (``input``, ``rerouted`` or ``prioritized``).
+  took under a quarter of the limit. Feasible = the projection's verdict (``check`` with the
+  tracker's margins); the note names the start it came from (``input``, ``rerouted`` or
+  ``prioritized``).
+- ``project-free-newton``, ``project-free``: the same on the straight line of the
+  cylinder-free instance ``generate("agent-dense", seed=5, n_agents=N, n_obstacles=0)``,
+  where the projection converges from its input at every size (the projection's own growth);
+  ``project-free-warm``: the warm projection there, the cold result perturbed by seeded noise
+  of 5 mm and projected from it (``bench_scale_projection.py`` has the details). The
+  projection stages' CPU column is the projection's alone.
 - ``pp``, ``pdm``, ``dm``: the registry's planners (``time_limit`` = the limit; for pdm/dm the
   hard stop of the sampling loop's projections, ``SamplerOptions.time_limit``; the stage's
   own kill below ends any stage that overruns).
@@ -26,9 +33,8 @@ Stages (``--stages``, comma-separated, in this order):
   / wall time and the contact events.
 - ``execute-feasible``: ``simulate`` of a plan that passes ``check`` with the tracker's
   margins and moves every robot, whatever the planners above managed: the cylinder-free
-  instance ``generate("agent-dense", seed=5, n_agents=N, n_obstacles=0)`` projected from its
-  straight line by ``newton`` (its own hard stop, at least 180 s; the projection's CPU is in
-  the note, not in the stage's).
+  instance above projected from its straight line by ``newton`` (its own hard stop, at least
+  180 s; the projection's CPU is in the note, not in the stage's).
 - ``render``: the frames of that run at 320x240 as ``simulate --video`` draws them (plan,
   trails, numbers, clock), seconds per frame after the first (GL set-up) frame; with
   ``execute`` in the same child as its simulation (the two share its time and memory).
@@ -62,14 +68,15 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import pdmsim  # noqa: E402,F401 - before numpy: one BLAS thread, as on the command line (pdmsim.threads)
-import numpy as np  # noqa: E402
+import numpy as np  # noqa: E402,F401
+from bench_scale_projection import FREE_LIMIT_S, FREE_SEED, free_plan  # noqa: E402
+from bench_scale_projection import RUNNERS as PROJECTION_RUNNERS  # noqa: E402
 from pdmsim.scenario import Scenario  # noqa: E402
 
-STAGES = ("check", "project-newton", "project", "pp", "pdm", "dm", "world", "execute", "execute-feasible",
-          "render", "plot")
-PLANNING = ("project-newton", "project", "pp", "pdm", "dm", "execute-feasible")  # stopped at 1.5 x limit + 30 s
-FREE_SEED = 5            # execute-feasible: the cylinder-free instance agent-dense --seed 5
-FREE_LIMIT_S = 180.0     # its projection's hard stop (at least the planner limit)
+STAGES = ("check", "project-newton", "project", "project-free-newton", "project-free", "project-free-warm",
+          "pp", "pdm", "dm", "world", "execute", "execute-feasible", "render", "plot")
+PLANNING = ("project-newton", "project", "project-free-newton", "project-free", "project-free-warm", "pp", "pdm",
+            "dm", "execute-feasible")  # stopped at 1.5 x their limit + 30 s
 SUITE_OF = {128: "SCALE128", 256: "SCALE256"}
 CYLINDERS_PER_M2 = 6.25
 RENDER_FRAMES = 10
@@ -106,23 +113,6 @@ def st_check(scn, limit, plan):
     t = time.perf_counter()
     rep = check(scn, X)
     return {"time": time.perf_counter() - t, "note": f"straight line feasible={rep.feasible}"}
-
-
-def _project(scn, limit, method):
-    from planners.repair import repair
-
-    kw = {} if method is None else {"method": method}
-    X = scn.straight_line()
-    t = time.perf_counter()
-    res = repair(scn, X, time_limit=limit, **kw)
-    cold = time.perf_counter() - t
-    ok = _feasible(scn, res.positions)
-    note = f"feasible={ok} ({res.certificate.method}, start {res.certificate.start})"
-    if cold < limit / 4:
-        t = time.perf_counter()
-        warm = repair(scn, X, time_limit=limit, warm=res, **kw)
-        note += f"; warm {time.perf_counter() - t:.2f} s feasible={_feasible(scn, warm.positions)}"
-    return {"time": cold, "plan": res.positions if ok else None, "note": note, "feasible": ok}
 
 
 def _planner(name):
@@ -178,13 +168,7 @@ def st_execute_feasible(scn, limit, plan):
     """``simulate`` of a plan that passes ``check`` with the tracker's margins, moving every
     robot: the cylinder-free instance ``generate("agent-dense", seed=FREE_SEED, n_agents=N,
     n_obstacles=0)`` (same robots' density) projected from its straight line by ``newton``."""
-    from pdmsim.generators import generate
-    from planners.projection import project
-
-    free = generate("agent-dense", seed=FREE_SEED, n_agents=scn.n_agents, n_obstacles=0)
-    c0 = time.process_time()
-    res = project(free, free.straight_line(), method="newton", time_limit=stage_limit("execute-feasible", limit))
-    made = time.process_time() - c0
+    free, res, made = free_plan(scn.n_agents, stage_limit("execute-feasible", limit))
     if not res.feasible:  # the referee's verdict with the tracker's margins (the projection's default)
         return {"time": None, "note": f"no plan: newton found none with margins ({made:.1f} s CPU)"}
     out = _execution(*_run(free, res.positions)[1:])
@@ -220,8 +204,7 @@ def st_plot(scn, limit, plan):
         return {"time": time.perf_counter() - t, "note": "PNG"}
 
 
-RUNNERS = {"check": st_check, "project-newton": lambda s, l, p: _project(s, l, "newton"),
-           "project": lambda s, l, p: _project(s, l, None), "pp": _planner("pp"),
+RUNNERS = {"check": st_check, **PROJECTION_RUNNERS, "pp": _planner("pp"),
            "pdm": _planner("pdm"), "dm": _planner("dm"), "world": st_world,
            "execute": st_execute, "execute-feasible": st_execute_feasible, "render": st_render,
            "plot": st_plot}
@@ -254,8 +237,11 @@ def _child(conn, stage, scn, limit, plan):
 
 def stage_limit(stage: str, limit: float) -> float:
     """A stage's own time limit [s]: ``limit``, but at least FREE_LIMIT_S for the projection
-    that makes ``execute-feasible``'s plan."""
-    return max(limit, FREE_LIMIT_S) if stage == "execute-feasible" else limit
+    that makes ``execute-feasible``'s plan, and two limits for ``project-free-warm`` (a cold
+    projection, then the warm one, each within ``limit``)."""
+    if stage == "execute-feasible":
+        return max(limit, FREE_LIMIT_S)
+    return 2 * limit if stage == "project-free-warm" else limit
 
 
 def run_stage(stage, scn, limit, plan, other_limit=150.0) -> dict:
@@ -338,13 +324,13 @@ def main(argv=None) -> int:
             results[n][stage] = r
             tt = "-" if r.get("time") is None else f"{r['time']:.3f} s (stage CPU {r['cpu']:.1f} s)"
             mem = "" if "peak" not in r else f", peak {r['peak']:.0f} MiB (+{r['grew']:.0f})"
-            print(f"  {stage:17s} {tt}{mem}  {r.get('note', '')}", flush=True)
+            print(f"  {stage:20s} {tt}{mem}  {r.get('note', '')}", flush=True)
     total = time.perf_counter() - t0
 
     a, b = (64, 256) if {64, 256} <= set(sizes) else (sorted(sizes)[-2:] if len(sizes) > 1 else (None, None))
     print(f"\nseconds (s per frame for render) and peak MiB; growth exponent N={a}->{b} of the wall "
           f"time (exp) and of the stage CPU (exp CPU); planner limit {limit:g} s; total {total:.0f} s")
-    head = f"{'stage':17s}" + "".join(f"{f'N={n}':>16s}" for n in sizes) + f"{'exp':>7s}{'exp CPU':>9s}"
+    head = f"{'stage':20s}" + "".join(f"{f'N={n}':>16s}" for n in sizes) + f"{'exp':>7s}{'exp CPU':>9s}"
     print(head)
     for stage in stages:
         cells = []
@@ -358,7 +344,7 @@ def main(argv=None) -> int:
         e = exponent(results[a][stage].get("time"), results[b][stage].get("time"), a, b) if a else None
         ok = a and all(results[x][stage].get("time") is not None for x in (a, b))
         ec = exponent(results[a][stage].get("cpu"), results[b][stage].get("cpu"), a, b) if ok else None
-        print(f"{stage:17s}" + "".join(cells) + (f"{e:>7.2f}" if e is not None else f"{'-':>7s}")
+        print(f"{stage:20s}" + "".join(cells) + (f"{e:>7.2f}" if e is not None else f"{'-':>7s}")
               + (f"{ec:>9.2f}" if ec is not None else f"{'-':>9s}"))
     print("* = no feasible plan (see the notes above)")
     if args.json:
