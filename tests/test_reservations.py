@@ -127,3 +127,53 @@ def test_per_step_clearances_are_written_step_by_step(seed):
             for tr, cj in zip(trajs, clears):
                 direct &= segment_clear(frm, to, tr[t], tr[t + 1], c + cj[t])
             assert np.array_equal(table[t] >= Reservations.threshold(c), direct), (c, t)
+
+
+def _written(g: RoadmapGroup, H: int, agents: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    res = Reservations(g, H)
+    for tr, cj in agents:
+        res.add(tr, cj)
+    return res.table().copy()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_table_after_a_drop_equals_the_table_of_the_rest(seed):
+    """Agents dropped from a written table (some written, some still queued, some added after
+    a drop) leave, bit for bit, the table written from the others alone; agents cross and rest
+    among each other, so a dropped agent's entries hold others' values too."""
+    g, _, _ = random_group(seed)
+    rng = np.random.default_rng(300 + seed)
+    H, J = 12, 14
+    trajs = [wandering(rng, H) for _ in range(J)]
+    trajs[1][4:] = trajs[1][4]
+    clears = [rng.uniform(0.02, 0.04, H - 1) for _ in range(J)]
+    res = Reservations(g, H)
+    for k in range(10):
+        res.add(trajs[k], clears[k], key=k)
+    res.table()
+    res.add(trajs[10], clears[10], key=10)  # queued, not written yet
+    gone = {int(k) for k in rng.choice(11, 4, replace=False)} | {10}
+    res.drop(sorted(gone))
+    kept = [k for k in range(11) if k not in gone]
+    table = res.table()
+    assert table.tobytes() == _written(g, H, [(trajs[k], clears[k]) for k in kept]).tobytes()
+    # more agents after the drop, then a second drop (one of them among it)
+    for k in (11, 12, 13):
+        res.add(trajs[k], clears[k], key=k)
+    res.table()
+    res.drop([kept[0], 12])
+    rest = [k for k in kept[1:] + [11, 13]]
+    assert res.table().tobytes() == _written(g, H, [(trajs[k], clears[k]) for k in rest]).tobytes()
+    # every agent dropped: the empty table
+    res.drop(rest)
+    assert np.all(np.isinf(res.table()))
+
+
+def test_a_drop_names_agents_in_the_table():
+    g, _, _ = random_group(0)
+    res = Reservations(g, 6)
+    res.add(np.zeros((6, 2)) + 0.5, 0.03, key=0)
+    with pytest.raises(ValueError):
+        res.add(np.zeros((6, 2)) + 0.5, 0.03, key=0)
+    with pytest.raises(KeyError):
+        res.drop([1])

@@ -26,6 +26,14 @@ together), and a run of identical steps (an agent at rest) is evaluated once and
 every step of the run (a run ends where the agent's clearance changes too). Agents are queued
 by ``add`` and written when a search first reads the table (``table``), so a search that never
 reads it costs nothing.
+
+Dropping agents (``drop``). The least over the agents cannot be undone entry by entry, so a drop
+sets every entry a dropped agent reaches to inf and writes again, at those steps only, each
+remaining agent whose reach can share an entry with it there (the reach of a step: the
+transitions whose midpoints lie within the two motions' half lengths, the longest transition's
+half length and the group's largest clearance + the agent's of it). Writing an agent twice
+leaves the table as it was (the least of equal values), so the table after a drop equals, bit
+for bit, the table written from the remaining agents alone.
 """
 from __future__ import annotations
 
@@ -45,7 +53,9 @@ class Reservations:
     def __init__(self, group: RoadmapGroup, horizon: int):
         self.group, self.H = group, int(horizon)
         self.c_hi = float(group.clearances[1])
-        self.pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self.pending: dict = {}  # key -> (waypoints (H, 2), clearances (H-1,)): added, not written
+        self.written: dict = {}  # the same for the agents written into the table
+        self._auto = 0  # the next key of an agent added without one
         self._table: np.ndarray | None = None
         self._buffer: np.ndarray | None = None  # the table's memory, kept across resets
         self._geometry = None
@@ -58,13 +68,54 @@ class Reservations:
     def reset(self) -> None:
         """Forget every agent (a new priority order)."""
         self.pending.clear()
+        self.written.clear()
         self._table = None
 
-    def add(self, traj: np.ndarray, clear) -> None:
+    def add(self, traj: np.ndarray, clear, key=None) -> None:
         """Queue a fixed agent: waypoints ``traj`` (H, 2) [m], clearance ``clear`` [m], a
-        number or (H-1,) one per step."""
+        number or (H-1,) one per step; ``key`` (hashable, e.g. the agent's index) names it for
+        ``drop`` (None: a key of its own, never dropped by name)."""
+        if key is None:
+            key, self._auto = ("auto", self._auto), self._auto + 1
+        if key in self.pending or key in self.written:
+            raise ValueError(f"agent {key!r} is already in the reservation table")
         c = np.broadcast_to(np.asarray(clear, float), (self.H - 1,)).copy()
-        self.pending.append((np.array(traj, float).reshape(self.H, 2), c))
+        self.pending[key] = (np.array(traj, float).reshape(self.H, 2), c)
+
+    def drop(self, keys) -> int:
+        """Take the agents ``keys`` out of the table (module docstring): afterwards it equals
+        the table written from the others alone. Returns how many remaining agents were
+        written again (at some of their steps)."""
+        gone = []
+        for k in keys:
+            if k in self.pending:
+                del self.pending[k]
+            elif k in self.written:
+                gone.append(self.written.pop(k))
+            else:
+                raise KeyError(f"agent {k!r} is not in the reservation table")
+        if not gone or self._table is None:
+            return 0
+        items = self._slot_geometry()
+        for traj, c in gone:
+            self._write(traj, c, erase=True)
+        rest = list(self.written.values())
+        if not rest:
+            return 0
+        mid_d, half_d, c_d = _motions([g[0] for g in gone], [g[1] for g in gone])  # (K, H-1, ...)
+        mid_r, half_r, c_r = _motions([r[0] for r in rest], [r[1] for r in rest])  # (J, H-1, ...)
+        reach_d = half_d + c_d.max(axis=1, keepdims=True)
+        reach_r = half_r + c_r.max(axis=1, keepdims=True) + 2 * (items.hmax + self.c_hi) + 1e-6
+        steps = np.zeros(half_r.shape, bool)  # (J, H-1) the steps at which each one may share an entry
+        for k in range(len(gone)):
+            d = np.hypot(mid_r[..., 0] - mid_d[k, :, 0], mid_r[..., 1] - mid_d[k, :, 1])
+            steps |= d <= reach_r + reach_d[k]
+        again = 0
+        for (traj, c), at in zip(rest, steps):
+            if at.any():
+                self._write(traj, c, steps=at)
+                again += 1
+        return again
 
     def table(self, deadline: float | None = None) -> np.ndarray:
         """(H-1, V + E) float32, every queued agent written. ``deadline``
@@ -78,7 +129,9 @@ class Reservations:
         while self.pending:
             if deadline is not None and time.perf_counter() > deadline:
                 raise TimeoutError("time limit while writing the reservation table")
-            self._write(*self.pending.pop(0))
+            key = next(iter(self.pending))
+            self._write(*self.pending[key])
+            self.written[key] = self.pending.pop(key)
         return self._table
 
     @staticmethod
@@ -97,13 +150,23 @@ class Reservations:
             self._geometry = _Items(self.group, self.c_hi)
         return self._geometry
 
-    def _write(self, traj: np.ndarray, clear: np.ndarray) -> None:
+    def _write(self, traj: np.ndarray, clear: np.ndarray, steps: np.ndarray | None = None,
+               erase: bool = False) -> None:
+        """Write one agent (waypoints ``traj`` (H, 2), clearances ``clear`` (H-1,)) into the
+        table: at the steps ``steps`` (H-1,) bool only (None: every step); ``erase``: set
+        each entry it reaches to inf instead."""
         items = self._slot_geometry()
         H = self.H
         q0, q1 = traj[:-1], traj[1:]  # (H-1, 2) each step's motion
         same = np.all(q0[1:] == q0[:-1], axis=1) & np.all(q1[1:] == q1[:-1], axis=1) & (clear[1:] == clear[:-1])
         first = np.flatnonzero(np.concatenate(([True], ~same)))  # the first step of each run
         count = np.diff(np.concatenate([first, [H - 1]]))  # steps in each run
+        if steps is not None:  # the runs with a step to write
+            inside = np.concatenate(([0], np.cumsum(steps)))
+            use = inside[first + count] > inside[first]
+            first, count = first[use], count[use]
+            if not len(first):
+                return
         a0, a1, c = q0[first], q1[first], clear[first]
         limit = self.c_hi + float(c.max())  # at or beyond this no clearance of the group is blocked
         r, k = items.near(0.5 * (a0 + a1), 0.5 * np.linalg.norm(a1 - a0, axis=1), limit)
@@ -120,8 +183,22 @@ class Reservations:
             ok = val < self.c_hi
             run, slot, v32 = run[ok], slot[ok], _down32(val[ok])
             n = count[run]  # every step of its run: the (step, slot) entries are distinct
-            at = (np.repeat(first[run], n) + _ramps(n)) * width + np.repeat(slot, n)
-            flat[at] = np.minimum(flat[at], np.repeat(v32, n))
+            step = np.repeat(first[run], n) + _ramps(n)
+            at, v32 = step * width + np.repeat(slot, n), np.repeat(v32, n)
+            if steps is not None:
+                keep = steps[step]
+                at, v32 = at[keep], v32[keep]
+            if erase:
+                flat[at] = np.inf
+            else:
+                flat[at] = np.minimum(flat[at], v32)
+
+
+def _motions(trajs: list[np.ndarray], clears: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(midpoints (K, H-1, 2), half lengths (K, H-1), clearances (K, H-1)) of the steps of the
+    agents ``trajs`` (each (H, 2)) with clearances ``clears`` (each (H-1,))."""
+    t = np.stack(trajs)
+    return 0.5 * (t[:, :-1] + t[:, 1:]), 0.5 * np.linalg.norm(t[:, 1:] - t[:, :-1], axis=-1), np.stack(clears)
 
 
 def _down32(x: np.ndarray) -> np.ndarray:
