@@ -159,10 +159,10 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
     exactly ``fixed`` (None: no agent fixed); ``movers`` the moving cylinders kept at
     ``a.clear``, ``a.clear_start``, ``a.clear_goal`` (three ``Movers``) or None; ``waiting``
     the agents still to plan whose starts to keep clear early on (None: none); ``late`` gives
-    the agent's edges (E,) bool and (V,) its distance to the goal over those that keep clear of
-    the fixed agents where they end (None: no agent fixed), which guides the search where
-    larger than ``h_len`` (a path that slips past before they arrive is still found, in a
-    later pass); ``deadline`` a ``time.perf_counter()`` value."""
+    the agent's edges (E,) bool (``MoveSpace.edges_of``) and (V,) its distance to the goal
+    over those that keep clear of the fixed agents where they end (None: no agent fixed),
+    which guides the search where larger than ``h_len`` (a path that slips past before they
+    arrive is still found, in a later pass); ``deadline`` a ``time.perf_counter()`` value."""
     H, s, q = horizon, a.start, a.goal
     xy = space.group.xy
     if not np.isfinite(h_len[s]) or h_hops[s] > H - 1:
@@ -200,7 +200,7 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
         if not exact and (work >= GUIDE_WORK or not np.isfinite(cut)):
             # a hard search: guide it by the cost to go in time on the roadmap (no acceleration)
             # worked out where a path no more than CORRIDOR longer than the roadmap's can pass
-            d_s = space.fields(a, None, edges, source=s)[0]
+            d_s = space.from_start(a)  # over ``edges``, the agent's own (``edges_of``)
             region = d_s + h_road <= h_road[s] + CORRIDOR
             hs = cost_to_go(space, a, edges, table, thr, hold, H, region, h_road)
             exact, beam = True, BEAM

@@ -64,6 +64,8 @@ class MoveSpace:
         # each candidate entry's reverse (the group is symmetric): the edges into a vertex
         self.rev = np.searchsorted(self.key, g.indices * V + g.rows)
         self._costs: dict[float, np.ndarray] = {}
+        self._csr: csr_matrix | None = None
+        self._from_start: dict[MoveAgent, np.ndarray] = {}
 
     def successors(self, moves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(at (P,), b (P,) moves): the transitions a -> b out of ``moves`` (K,) within ``cell``
@@ -153,10 +155,27 @@ class MoveSpace:
         (distance / step, rounded up); inf where unreachable. ``free`` (S,) bool: only over the
         moves it holds (their waits for the vertices)."""
         g = self.group
-        ok = self.edges_of(a) if edges is None else edges.copy()
+        ok = self.edges_of(a) if edges is None else edges
         if free is not None:
-            ok &= free[self.V:] & free[g.rows] & free[g.indices]
-        indptr = np.concatenate([[0], np.cumsum(ok)])[g.indptr]
-        m = csr_matrix((g.lengths[ok], g.indices[ok], indptr), shape=(self.V, self.V))
-        h = dijkstra(m, directed=True, indices=a.goal if source is None else source)
+            ok = ok & free[self.V:] & free[g.rows] & free[g.indices]
+        graph = self._graph()
+        graph.data = np.where(ok, g.lengths, np.inf)  # an edge of infinite length is never taken
+        h = dijkstra(graph, directed=True, indices=a.goal if source is None else source)
         return h, np.ceil(h / a.step - 1e-9)
+
+    def from_start(self, a: MoveAgent) -> np.ndarray:
+        """(V,) [m] the agent's roadmap distance from its start over ``edges_of``, read-only;
+        worked out once per agent (a restart searches the same agent again)."""
+        if a not in self._from_start:
+            h = self.fields(a, source=a.start)[0]
+            h.flags.writeable = False
+            self._from_start[a] = h
+        return self._from_start[a]
+
+    def _graph(self) -> csr_matrix:
+        """The group's candidate edges as one (V, V) sparse matrix, built once; ``fields`` sets
+        its lengths for each call."""
+        if self._csr is None:
+            g = self.group
+            self._csr = csr_matrix((g.lengths.copy(), g.indices, g.indptr), shape=(self.V, self.V))
+        return self._csr
