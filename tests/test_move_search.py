@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import planners.classical.move_repair as move_repair
 import planners.classical.prioritized as pp
 from pdmsim.constraints import check, closest_approach, second_differences
 from pdmsim.generators import generate
@@ -155,3 +156,19 @@ def test_cost_to_go_matches_its_recursion_and_stays_below_it_outside_a_region():
     region[[a.start, a.goal]] = True
     Cr = cost_to_go(space, a, edges, table, thr, hold, H, region=region, outside=h)
     assert np.all(Cr <= C + 1e-12) and np.all(Cr[:, ~region] == h[~region])
+
+
+def test_an_agent_with_no_path_is_repaired_in_place_and_the_plan_passes_the_referee(monkeypatch):
+    """Narrow corridors on moves: in the first order an agent finds no path; the agents its
+    path alone crosses are dropped and planned again after it (no restart), and the plan
+    passes the referee with the margins. Without repairs the same order restarts."""
+    scn = generate("narrow-corridor", 29, n_agents=8)
+    monkeypatch.setattr(move_repair, "BLOCKER_SHARE", 1.0)  # its blockers: 3 of the 7 agents planned
+    res = moves_plan(scn)
+    assert res.stats["repairs"] >= 1 and res.stats["replanned"] >= 1 and res.stats["restarts"] == 0
+    assert check_with_margins(scn, res.trajectories).feasible
+    acc = np.linalg.norm(second_differences(res.trajectories), axis=-1)
+    assert np.all(acc <= scn.accel_limits[:, None] + 1e-9)
+    monkeypatch.setattr(move_repair, "REPAIRS_PER_AGENT", 0)
+    res = moves_plan(scn)
+    assert res.stats["repairs"] == 0 and res.stats["restarts"] >= 1

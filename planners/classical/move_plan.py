@@ -136,7 +136,33 @@ class MovePlanner:
         self.clear_w[i] = cw
         seg = np.minimum(cw[:-1], cw[1:])
         for t in self.tables:
-            t.add(path, seg)
+            t.add(path, seg, key=int(i))
+
+    def drop(self, agents: list[int]) -> int:
+        """Forget the planned ``agents`` (every group's table as if they had never been fixed);
+        returns how many agents' entries were written again (``Reservations.drop``)."""
+        return sum(t.drop([int(j) for j in agents]) for t in self.tables)
+
+    def blockers(self, i: int, traj: np.ndarray, done: list[int]) -> tuple[SearchResult, np.ndarray | None, list[int]]:
+        """(agent i's search around no planned agent, its path (H, 2) or None, the agents of
+        ``done`` whose paths in ``traj`` that path crosses, in ``done``'s order). The search keeps
+        clear of every other agent's start early on (``_waiting`` as if no agent were planned),
+        so the path is one that ``search`` could return around the agents it does not cross,
+        whichever of the crossed ones are planned again after it."""
+        a, space = self.agents[i], self.spaces[self.group_of[i]]
+        movers = None
+        if self.scn.n_movers:
+            movers = tuple(self._movers_at(c) for c in (a.clear, a.clear_start, a.clear_goal))
+        nobody = FixedAgents(np.zeros((0, self.H, 2)), np.zeros((0, self.H)))
+        res = search_moves(space, a, *self.fields[i], self.H, table=None, late=None, fixed=nobody, movers=movers,
+                           deadline=self.deadline, waiting=self._waiting(i, []))
+        if res.vertices is None:
+            return res, None, []
+        path = space.group.xy[res.vertices]
+        cw = waypoint_clearances(path, self.scn.starts[i], self.scn.goals[i], self.clear[i], self.clear_start[i],
+                                 self.clear_goal[i])
+        hit = crossing(path, cw, self.fixed(traj, done))
+        return res, path, [j for j, h in zip(done, hit) if h]
 
     def reusable(self, i: int, path: np.ndarray, traj: np.ndarray, done: list[int]) -> bool:
         """Whether agent i's earlier ``path`` (H, 2) still keeps clear of the agents ``done``."""
@@ -149,6 +175,19 @@ class MovePlanner:
             self._movers[c] = Movers.build(self.H, self.scn.dt, np.zeros((0, self.H, 2)), np.zeros(0),
                                            self.scn.mover_paths, c + self.scn.mover_radii)
         return self._movers[c]
+
+
+def crossing(path: np.ndarray, clear_w: np.ndarray, others: FixedAgents) -> np.ndarray:
+    """(J,) bool: whether ``path`` (H, 2) with clearances ``clear_w`` (H,) comes within the
+    separation of each agent of ``others`` at a waypoint or between waypoints (the test of
+    ``move_search.paths_clear``, agent by agent)."""
+    if not len(others.traj):
+        return np.zeros(0, bool)
+    rel = path - others.traj  # (J, H, 2)
+    near = np.any(np.linalg.norm(rel, axis=-1) < clear_w + others.clear_w - SEPARATION_SLACK, axis=1)
+    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
+    seg = lambda c: np.minimum(c[..., :-1], c[..., 1:])  # noqa: E731
+    return near | np.any(d < seg(clear_w) + seg(others.clear_w) - SEPARATION_SLACK, axis=1)
 
 
 def fleet_order(starts: np.ndarray, goals: np.ndarray, sep: np.ndarray, perm: np.ndarray) -> np.ndarray:

@@ -4,7 +4,10 @@ Agents are planned one at a time in a priority order; each one by a space-time s
 roadmap of its own class (radius + margin, step ``vmax * dt``) that avoids every
 higher-priority agent in continuous time (``spacetime.search``: A*, or a search over the time
 layers where A* would take long). When an agent finds no path the attempt restarts in a new
-random order, with the agent that failed moved to the front, until the time limit. The
+random order, with the agent that failed moved to the front, until the time limit. On moves
+a repair comes first (``move_repair``): the agent's path searched around no agent, the planned
+agents it crosses dropped from the reservation tables (``Reservations.drop``) and planned
+again after it, within a budget counted in agents; past that budget, the restart. The
 result lives on the scenario's own grid (H waypoints, ``dt``) and is returned as solved only
 after ``pdmsim.constraints.check`` finds it feasible with every radius inflated by its margin
 at every waypoint (discrete and continuous); anything else is reported as a failure.
@@ -46,6 +49,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,6 +59,7 @@ from pdmsim.margins import check_with_margins, resolve_margins
 from pdmsim.scenario import Scenario
 
 from .move_plan import MovePlanner, Unplannable, fleet_order
+from .move_repair import RepairBudget, repair
 from .movers import Movers
 from .reservations import Reservations
 from .roadmap import Roadmap, RoadmapGroup
@@ -128,7 +133,10 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
              max_restarts: int | None, *, moves: bool, fleet: bool = False) -> PPResult:
     """One plan of ``plan_prioritized``: every agent searched on moves (``moves``) or on
     vertices with the fit afterwards, until ``deadline`` (a ``time.perf_counter()`` value);
-    ``fleet``: the first order by ``move_plan.fleet_order``, else the seeded permutation."""
+    ``fleet``: the first order by ``move_plan.fleet_order``, else the seeded permutation.
+    On moves ``stats`` also counts the local repairs (``move_repair``): ``repairs``, ``replanned``
+    (agents dropped and planned again), ``unrepaired`` (failures that restarted instead) and
+    ``unrepaired_why`` (the last one's reason)."""
     m = resolve_margins(scn, margin)
     rng = np.random.default_rng(seed)
     n, H = scn.n_agents, scn.horizon
@@ -160,25 +168,35 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
     tried: set[tuple] = set()
     kept: dict[int, np.ndarray] = {}  # each agent's last path (H, 2), from an earlier attempt
     stats["reused"] = 0
+    if moves:
+        stats.update(repairs=0, replanned=0, unrepaired=0)
     while True:
         traj = np.zeros((n, H, 2))
         done: list[int] = []
         failed = None
         planner.reset()
-        for i in order:
+        queue = deque(int(j) for j in order)  # the agents still to plan, in priority order
+        budget = RepairBudget(n) if moves else None
+        planned: set[int] = set()  # the agents with a path in traj this attempt
+        while queue:
+            i = queue.popleft()
             if i in kept and planner.reusable(i, kept[i], traj, done):
                 traj[i] = kept[i]  # its path from the last attempt clears every agent before it
                 stats["reused"] += 1
             else:
                 res, path = planner.search(i, traj, done)
                 stats["expanded"] += res.expanded
+                if path is None and budget is not None and res.reason != "time limit":
+                    path, again = repair(planner, i, traj, done, budget, stats)
+                    queue.extendleft(reversed(again))
                 if path is None:
-                    failed = (int(i), res.reason)
+                    failed = (i, res.reason)
                     break
                 traj[i] = path
-            done.append(int(i))
+            done.append(i)
+            planned.add(i)
             planner.commit(i, traj[i])
-        kept.update((int(j), traj[j].copy()) for j in done)
+        kept.update((j, traj[j].copy()) for j in planned)
         if failed is None:
             if check_with_margins(scn, traj, m).feasible:  # rest-aware verdict
                 stats["time_s"] = round(time.perf_counter() - t0, 4)
@@ -202,11 +220,11 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
             return fail(f"time limit (agent {i} unplanned after {stats['restarts']} restarts)")
         if max_restarts is not None and stats["restarts"] >= max_restarts:
             return fail(f"agent {i}: {reason} (after {stats['restarts']} restarts)")
-        tried.add(tuple(order.tolist()))
+        tried.add(tuple(order.tolist()))  # the order the attempt began with
         if len(tried) >= math.factorial(n):
             return fail(f"agent {i}: {reason} (every one of the {len(tried)} priority orders failed)")
         stats["restarts"] += 1
-        order = _next_order(rng, n, i, tried, order)
+        order = _next_order(rng, n, i, tried, np.array(done + [i] + list(queue), int))
 
 
 class _VertexPlanner:

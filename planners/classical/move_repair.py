@@ -1,0 +1,93 @@
+"""Local repair of a prioritized plan on moves: where an agent finds no path around the agents
+planned before it, re-plan only the agents in its way instead of the whole priority order.
+
+The agent's path is searched around no agent (``MovePlanner.blockers``: it still keeps clear of
+every other agent's start early on and of the moving cylinders), the planned agents whose paths
+it crosses (its blockers) are dropped from the reservation tables (``Reservations.drop``, exact)
+and go back to the front of the agents still to plan, in their old order: agent i now comes
+before them. That path is one the search around the remaining agents could return (it crosses
+none of them), so agent i takes it as it is. A repair is counted in agents (``RepairBudget``);
+where it cannot be made (no path alone, a path that crosses nobody, too many blockers, a
+blocker that an earlier repair put before this agent, the budget spent) the planner restarts
+the order instead (``prioritized._attempt``). This is the idea of repairing the colliding
+neighbourhood of an initial solution (MAPF-LNS2, Li et al. 2022), here applied agent by agent
+inside prioritized planning.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .move_plan import MovePlanner
+
+# Local repairs of the search on moves (``repair``): an agent that finds no path is planned
+# around no agent and the agents its path crosses are planned again after it, each agent
+# repaired at most this many times an attempt, ...
+REPAIRS_PER_AGENT = 2
+# ... and at most this share of the fleet planned again an attempt; past either the attempt
+# restarts with that agent in front.
+REPLAN_SHARE = 0.5
+# A repair drops at most this share of the agents planned so far (more, and a restart with the
+# agent in front, which re-plans at most those, loses less of the order).
+BLOCKER_SHARE = 0.25
+
+
+@dataclass
+class RepairBudget:
+    """What the local repairs of one attempt (``repair``) may still spend, in agents: each
+    agent is repaired at most ``REPAIRS_PER_AGENT`` times, and at most ``REPLAN_SHARE`` x the
+    fleet's agents are planned again over the attempt. ``before``: agent -> the agents a
+    repair put it before (a later repair does not undo that: it restarts instead)."""
+
+    n: int
+    replanned: int = 0
+    tries: dict = field(default_factory=dict)
+    before: dict = field(default_factory=dict)
+
+    def allows(self, i: int, blockers: int) -> bool:
+        return (self.tries.get(i, 0) < REPAIRS_PER_AGENT
+                and self.replanned + blockers <= REPLAN_SHARE * self.n)
+
+    def spend(self, i: int, blockers: int) -> None:
+        self.tries[i] = self.tries.get(i, 0) + 1
+        self.replanned += blockers
+
+
+def repair(planner: MovePlanner, i: int, traj: np.ndarray, done: list[int], budget: RepairBudget,
+           stats: dict) -> tuple[np.ndarray | None, list[int]]:
+    """Agent i found no path around the agents ``done``: its path searched around no agent, and
+    the agents it crosses (its blockers) dropped from ``done`` and the tables, to be planned
+    again after it (priority: agent i before them). Returns (agent i's path (H, 2), the
+    blockers in their old order), or (None, []) where the path alone is not found, crosses
+    no agent, or the budget does not allow it (``stats["unrepaired"]`` counts these: the
+    attempt then restarts, ``stats["unrepaired_why"]`` says why the last one was not made)."""
+
+    def give_up(why: str) -> tuple[None, list[int]]:
+        stats["unrepaired"] += 1
+        stats["unrepaired_why"] = f"agent {i}: {why}"
+        return None, []
+
+    if not budget.allows(i, 0):
+        return give_up(f"repaired {REPAIRS_PER_AGENT} times")
+    res, path, blockers = planner.blockers(i, traj, done)
+    stats["expanded"] += res.expanded
+    if path is None:
+        return give_up(f"no path around no agent ({res.reason})")
+    if not blockers:
+        return give_up("its path around no agent crosses none")
+    if len(blockers) > BLOCKER_SHARE * len(done):
+        return give_up(f"{len(blockers)} blockers of {len(done)} agents planned")
+    if not budget.allows(i, len(blockers)):
+        return give_up(f"{len(blockers)} blockers, past the attempt's budget")
+    ahead = [j for j in blockers if i in budget.before.get(j, ())]
+    if ahead:
+        return give_up(f"its path crosses agent {ahead[0]}, which a repair put before it")
+    budget.spend(i, len(blockers))
+    budget.before.setdefault(i, set()).update(blockers)
+    planner.drop(blockers)
+    gone = set(blockers)
+    done[:] = [j for j in done if j not in gone]
+    stats["repairs"] += 1
+    stats["replanned"] += len(blockers)
+    return path, blockers
