@@ -39,10 +39,14 @@ Where that fit fails, the whole plan is searched again with every agent on its m
 acceleration limit and each agent's margins by construction, so the assembled plan passes the
 referee as it is; ``stats["fit_fallback"]`` says why.
 
-Fleets. From ``MOVES_MIN_AGENTS`` agents, all with amax, every agent is searched on moves from
-the start: the fit of a plan on vertices grows with the fleet faster than the searches do. The
-first priority order is then ``move_plan.fleet_order`` of the seeded permutation: agents whose
-start lies on another's straight line first, those whose goal does last.
+Crowds. From ``MOVES_MIN_AGENTS`` agents, all with amax, every agent is searched on moves from
+the start, with no fit: the fit of a plan on vertices costs more with every agent than the
+searches do (a projection of all N x H waypoints with a row per near pair), and where its Newton
+stage does not certify, its IPOPT stage may stall until the time limit. Below it the two cost
+about the same and the vertices with the fit are kept (the shorter plans on a few agents among
+many cylinders). The first priority order on moves from the start is ``move_plan.fleet_order``
+of the seeded permutation: agents whose start lies on another's straight line first, those
+whose goal does last.
 """
 from __future__ import annotations
 
@@ -77,8 +81,9 @@ MOVE_STEP_SHARE = 1.3
 VIEW_CACHE_ENTRIES = 4_000_000
 # From this many agents (every one with amax) pp searches on moves from the start: a search on
 # moves keeps the acceleration limit itself, where a plan on vertices needs a fit by projection
-# of the whole fleet, whose cost grows faster with the fleet than the search's.
-MOVES_MIN_AGENTS = 100
+# of the whole plan, whose cost grows faster with the agents than the search's and which may
+# stall (docs/prioritized.md, "Vertices or moves: the crossover").
+MOVES_MIN_AGENTS = 24
 
 
 
@@ -105,7 +110,8 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     ``pdmsim.margins.resolve_margins`` (None: the tracker's error bound); ``density`` lattice points
     per step length; ``max_restarts`` caps the restarts (None: until the time limit);
     ``on_moves`` True searches on moves without a fit, False on vertices with the fit only,
-    None on moves from the start where at least ``MOVES_MIN_AGENTS`` agents all carry amax,
+    None on moves from the start where at least ``MOVES_MIN_AGENTS`` agents all carry amax
+    (a crowd, whose fit would cost more than its searches: module docstring),
     else on vertices with the fit and, on a scenario with boxes or moving cylinders where the
     fit fails, on moves after it (module docstring).
     ``stats``: search ("vertices" or "moves"), restarts, expanded (search states expanded or
