@@ -27,8 +27,8 @@ def test_successors_are_exactly_the_moves_within_the_limit():
     V = g.n_vertices
     moves = rng.choice(len(space.frm), 300, replace=False)
     moves = np.concatenate([moves, np.arange(5)])  # some waits too
-    e, b = space.successors(moves)
-    got = np.split(np.c_[b, space.excess[e]], np.cumsum([space._cnt[m] for m in moves])[:-1])
+    e, b, n = space.successors(moves)
+    got = np.split(np.c_[b, space.excess[e]], np.cumsum(n)[:-1])
     for m, rows in zip(moves, got):
         p, v = space.frm[m], space.to[m]
         # every move out of v: its wait and its candidate edges
@@ -39,7 +39,7 @@ def test_successors_are_exactly_the_moves_within_the_limit():
         exact = np.linalg.norm(g.xy[space.to[rows[:, 0].astype(int)]] - 2 * g.xy[v] + g.xy[p], axis=1)
         assert np.all(rows[:, 1] >= exact - 1e-12) and np.all(rows[:, 1] <= exact * (1 + 1e-6) + 1e-12)
     # asked again, the kept lists are the same
-    e2, b2 = space.successors(moves)
+    e2, b2, _ = space.successors(moves)
     assert np.array_equal(b, b2) and np.array_equal(e, e2)
 
 
@@ -88,24 +88,26 @@ def test_large_fleets_search_on_moves_by_default(monkeypatch):
 
 def test_each_layer_keeps_every_move_once_at_its_least_cost_from_the_least_move_before():
     # The layer's reduction (move_search._cheapest) against sorting by (move, cost, move before):
-    # many transitions into few moves, with tied costs, so both tie rules are exercised.
+    # many transitions into few moves, with tied costs, so both tie rules are exercised; the
+    # moves before come in order, as a layer lists them.
     from planners.classical.move_search import _cheapest
 
     rng = np.random.default_rng(5)
     S = 500
-    best_at, src_at = np.full(S, np.inf), np.full(S, np.iinfo(np.int64).max)
+    best_at, pos_at = np.full(S, np.inf), np.full(S, np.iinfo(np.int64).max)
     for _ in range(20):
-        src = np.repeat(rng.choice(S, 60, replace=False), 8)  # each move before reaches distinct moves
+        src = np.repeat(np.sort(rng.choice(S, 60, replace=False)), 8)  # each reaches distinct moves
         b = np.concatenate([rng.choice(S // 5, 8, replace=False) for _ in range(60)])
         cost = rng.integers(0, 4, len(b)) * 0.25
         order = np.lexsort((src, cost, b))
         first = np.ones(len(b), bool)
         first[1:] = b[order][1:] != b[order][:-1]
         want = [x[order][first] for x in (b, cost, src)]
-        got = _cheapest(b, cost, src, best_at, src_at)
+        got = _cheapest(b, cost, src, best_at, pos_at)
         for w, g in zip(want, got):
             assert np.array_equal(w, g)
-        assert np.all(np.isinf(best_at)) and np.all(src_at == np.iinfo(np.int64).max)  # scratch left clean
+        assert np.all(np.isinf(best_at)) and np.all(pos_at == np.iinfo(np.int64).max)  # scratch left clean
+    assert all(len(x) == 0 for x in _cheapest(np.zeros(0, int), np.zeros(0), np.zeros(0, int), best_at, pos_at))
 
 
 def test_fleet_order_puts_starts_on_others_lines_first_and_goals_on_them_last():

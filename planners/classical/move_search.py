@@ -179,6 +179,7 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
         edges, far = late()
         h_len = np.where(np.isfinite(far), np.maximum(h_len, far), h_len)
     hs = np.broadcast_to(h_len, (H, space.V))  # the guide at each waypoint
+    ahead = _ahead(hs, h_hops, H)
     work, beam, exact = 0, BEAM, table is None
     rules = _SlotRules(space, a)
     slack = SLACK_SHARE * float(hs[0, s]) + SLACK_WAITS * a.wait_cost
@@ -186,7 +187,7 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
         h0 = float(hs[0, s])
         if not np.isfinite(h0):
             return SearchResult(None, work, "no conflict-free path within the horizon")
-        path, cut, beamed, n = _pass(space, a, hs, h_hops, H, h0 + slack, beam, table, thr, fixed, movers,
+        path, cut, beamed, n = _pass(space, a, hs, ahead, H, h0 + slack, beam, table, thr, fixed, movers,
                                      waiting, hold, deadline, rules)
         work += n
         if path is not None:
@@ -203,6 +204,7 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
             d_s = space.from_start(a)  # over ``edges``, the agent's own (``edges_of``)
             region = d_s + h_road <= h_road[s] + CORRIDOR
             hs = cost_to_go(space, a, edges, table, thr, hold, H, region, h_road)
+            ahead = _ahead(hs, h_hops, H)
             exact, beam = True, BEAM
             slack = SLACK_SHARE * float(hs[0, s]) + SLACK_WAITS * a.wait_cost
             continue
@@ -261,13 +263,13 @@ def cost_to_go(space: MoveSpace, a: MoveAgent, edges: np.ndarray, table: np.ndar
 
 class _SlotRules:
     """What one agent may do on each move (slot) of its group, whatever the time: ``cost`` (S,)
-    [m] the move's cost (its length, or the wait cost), ``kind`` (S,) which clearance it keeps
-    (0 full, 1 start, 2 goal), ``ok`` (S,) bool no longer than the step, clear of the obstacles
-    at that clearance, never back into the start nor out of the goal, ``arrive`` (S,) bool it
-    arrives at the goal (from another vertex), ``leave`` (S,) bool it leaves the start, and
-    ``early`` (S,) bool it is the wait at the start or leaves it (no arrival may follow: paths
-    take at least three steps). Only the moves that touch its start or goal are worked out
-    one by one; every other move keeps the full clearance."""
+    [m] the move's cost (its length, or the wait cost) where it may take it (no longer than the
+    step, clear of the obstacles at its clearance, never back into the start nor out of the
+    goal), inf elsewhere, ``kind`` (S,) which clearance it keeps (0 full, 1 start, 2 goal),
+    ``arrive`` (S,) bool it arrives at the goal (from another vertex), ``leave`` (S,) bool it
+    leaves the start, and ``early`` (S,) bool it is the wait at the start or leaves it (no
+    arrival may follow: paths take at least three steps). Only the moves that touch its start
+    or goal are worked out one by one; every other move keeps the full clearance."""
 
     def __init__(self, space: MoveSpace, a: MoveAgent):
         s, q, V, g = a.start, a.goal, space.V, space.group
@@ -287,28 +289,34 @@ class _SlotRules:
         okT &= ~((tT == s) & (fT != s)) & ~((fT == q) & (tT != q))  # no return to the start, none from the goal
         okT &= wait_s | wait_q | (space.clear[T] >= need[kT])
         ok[T], kind[T] = okT, kT
-        self.kind, self.ok = kind, ok
+        self.kind = kind
         self.leave, self.arrive, self.early = (np.zeros(S, bool) for _ in range(3))
         self.leave[T[leave]] = True
         self.arrive[T[arrive]] = True
         self.early[T[wait_s | leave]] = True
-        self.cost = space.move_costs(a.wait_cost)
+        self.cost = np.where(ok, space.move_costs(a.wait_cost), np.inf)
 
 
-def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound: float, beam: int | None, table,
-          thr, fixed: FixedAgents, movers, waiting: Waiting | None, hold: np.ndarray, deadline: float,
-          rules: _SlotRules):
+def _ahead(hs: np.ndarray, h_hops: np.ndarray, H: int) -> np.ndarray:
+    """(H-1, V) [m] row t: the guide ``hs`` (H, V) at waypoint t + 1, inf where the goal cannot
+    be reached in the steps left then (``h_hops`` (V,) > H - 2 - t)."""
+    left = np.arange(H - 2, -1, -1)[:, None]
+    return np.where(h_hops[None] <= left, hs[1:], np.inf)
+
+
+def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, ahead: np.ndarray, H: int, bound: float,
+          beam: int | None, table, thr, fixed: FixedAgents, movers, waiting: Waiting | None, hold: np.ndarray,
+          deadline: float, rules: _SlotRules):
     """One pass within ``bound``, at most ``beam`` moves a layer (None: all), guided by ``hs``
-    (H, V): (path or None, the least f cut by the bound (inf: none; -1: the deadline passed),
-    whether the beam cut moves, candidate transitions examined). ``rules``: the agent's
-    ``_SlotRules``."""
+    (H, V) (``ahead``: ``_ahead`` of it): (path or None, the least f cut by the bound (inf:
+    none; -1: the deadline passed), whether the beam cut moves, candidate transitions examined).
+    ``rules``: the agent's ``_SlotRules``."""
     s, q, V = a.start, a.goal, space.V
     to = space.to
     xy = space.group.xy
     R = rules
     own = np.array([a.clear, a.clear_start, a.clear_goal])
-    best_at = np.full(len(to), np.inf)  # scratch over the slots: each move's least cost in a layer
-    src_at = np.full(len(to), np.iinfo(np.int64).max)  # and the least move before it at that cost
+    scratch = space.scratch()
     cur, g = np.array([s]), np.zeros(1)
     layers = [(cur, cur)]  # per waypoint t: the moves reached (sorted) and the move before each
     best_t, best_g, cut, work, beamed = -1, np.inf, np.inf, 0, False
@@ -322,32 +330,31 @@ def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound:
             break
         if time.perf_counter() > deadline:
             return None, -1.0, beamed, work
-        e, b = space.successors(cur)
-        n = space._cnt[cur]
+        e, b, n = space.successors(cur)
         work += len(b)
-        # the guide one step on, inf where the goal cannot be reached in the steps left
-        ht = np.where(h_hops <= H - 2 - t, hs[t + 1], np.inf)
-        cost = np.repeat(g, n) + R.cost[b]
-        f = cost + ht[to[b]]
-        ok = R.ok[b] & (space.excess[e] <= a.accel)
+        if not len(b):
+            break
+        cost = np.repeat(g, n) + R.cost[b]  # inf where the agent may not take the move
+        f = cost + ahead[t][to[b]]  # the guide one step on: inf where the goal is out of reach
+        ok = space.excess[e] <= a.accel
         early = np.flatnonzero(R.early[cur])  # moves at or leaving the start: no arrival next
         if len(early):
             at = np.repeat(np.cumsum(n)[early] - n[early], n[early]) + _ramps(n[early])
             ok[at] &= ~R.arrive[b[at]]
-        over = ok & (f > bound)
-        if over.any():
-            cut = min(cut, float(f[over].min()))
-        ok &= (f <= bound) & (f < best_g)
+        cut = min(cut, float(np.where(ok & (f > bound), f, np.inf).min()))
+        ok &= f <= min(bound, np.nextafter(best_g, -np.inf))  # f <= bound and f < best_g
         sel = np.flatnonzero(ok)
         b, cost, src = b[sel], cost[sel], np.repeat(cur, n)[sel]
         kind = R.kind[b]
         ok = np.ones(len(b), bool)
         if table is not None:
             ok = table[t][b] >= thr[kind]
-        for m, pts, w in ((R.leave, to, t + 1), (R.arrive, space.frm, t)):  # the waypoint a segment does not cover
-            sel = np.flatnonzero(ok & m[b])
-            if len(sel):
-                ok[sel] = fixed.point_ok(xy[pts[b[sel]]], w, a.clear)
+        ends = np.flatnonzero(kind)  # moves at the start or the goal
+        if len(ends):
+            for m, pts, w in ((R.leave, to, t + 1), (R.arrive, space.frm, t)):  # the waypoint a segment does not cover
+                sel = ends[ok[ends] & m[b[ends]]]
+                if len(sel):
+                    ok[sel] = fixed.point_ok(xy[pts[b[sel]]], w, a.clear)
         if waiting is not None and len(waiting.until) and t < waiting.until.max():
             sel = np.flatnonzero(ok)
             ok[sel] = ~waiting.blocked(t, xy[space.frm[b[sel]]], xy[to[b[sel]]], own[kind[sel]])
@@ -357,7 +364,7 @@ def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound:
                 if len(sel):
                     ok[sel] = ~mv.blocked(t, xy[space.frm[b[sel]]], xy[to[b[sel]]])
         sel = np.flatnonzero(ok)
-        cur, g, src = _cheapest(b[sel], cost[sel], src[sel], best_at, src_at)
+        cur, g, src = _cheapest(b[sel], cost[sel], src[sel], *scratch)
         if beam is not None and len(cur) > beam:  # the moves of least f, still sorted
             keep = np.sort(np.argpartition(g + hs[t + 1][to[cur]], beam)[:beam])
             cur, g, src, beamed = cur[keep], g[keep], src[keep], True
@@ -376,20 +383,21 @@ def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, h_hops, H: int, bound:
 
 
 def _cheapest(b: np.ndarray, cost: np.ndarray, src: np.ndarray, best_at: np.ndarray,
-              src_at: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              pos_at: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(moves (K,) sorted and distinct, their least cost (K,), the least move before each at that
-    cost (K,)) over the transitions into moves ``b`` (P,) at ``cost`` (P,) from ``src`` (P,).
-    ``best_at`` (S,) inf and ``src_at`` (S,) the int64 maximum are scratch over the slots, left
-    as they came."""
+    cost (K,)) over the transitions into moves ``b`` (P,) at ``cost`` (P,) from ``src`` (P,),
+    nondecreasing (a layer's moves in order: the first transition at the least cost is from the
+    least move). ``best_at`` (S,) inf and ``pos_at`` (S,) the int64 maximum are scratch over
+    the slots (``MoveSpace.scratch``), left as they came."""
+    P = len(b)
     np.minimum.at(best_at, b, cost)
-    win = np.flatnonzero(cost == best_at[b])
-    bw, sw = b[win], src[win]
-    np.minimum.at(src_at, bw, sw)
-    first = sw == src_at[bw]  # a move is reached once from each move before it: one per move
-    bw, sw = bw[first], sw[first]
-    order = np.argsort(bw)
-    bw, sw = bw[order], sw[order]
-    gw = best_at[bw]
+    win = np.flatnonzero(cost == best_at[b])  # the transitions at their move's least cost
+    bw = b[win]
+    np.minimum.at(pos_at, bw, win)
+    first = np.flatnonzero(pos_at[bw] == win)  # the first of them into each move
+    key = np.sort(bw[first] * P + win[first])  # by move (each once), with its position
+    moves = key // P
+    at = key - moves * P
     best_at[b] = np.inf
-    src_at[bw] = np.iinfo(np.int64).max
-    return bw, gw, sw
+    pos_at[moves] = np.iinfo(np.int64).max
+    return moves, cost[at], src[at]

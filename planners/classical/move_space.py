@@ -66,20 +66,24 @@ class MoveSpace:
         self._costs: dict[float, np.ndarray] = {}
         self._csr: csr_matrix | None = None
         self._from_start: dict[MoveAgent, np.ndarray] = {}
+        self._scratch: tuple[np.ndarray, np.ndarray] | None = None
 
-    def successors(self, moves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(at (P,), b (P,) moves): the transitions a -> b out of ``moves`` (K,) within ``cell``
-        of the limit, grouped by a in the order given, and their entries in ``excess`` (float32,
-        rounded up: |x_u - 2 x_v + x_p| [m] for a = p -> v, b = v -> u). Each move's are worked
-        out when first asked for and kept for every later search."""
-        new = moves[self._off[moves] < 0]
-        if len(new):
-            self._add(np.unique(new))
+    def successors(self, moves: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(at (P,), b (P,) moves, n (K,)): the transitions a -> b out of ``moves`` (K,) within
+        ``cell`` of the limit, grouped by a in the order given (n[k] of them out of moves[k]),
+        and their entries in ``excess`` (float32, rounded up: |x_u - 2 x_v + x_p| [m] for
+        a = p -> v, b = v -> u). Each move's are worked out when first asked for and kept for
+        every later search."""
+        off = self._off[moves]
+        new = off < 0
+        if new.any():
+            self._add(np.unique(moves[new]))
+            off = self._off[moves]
         n = self._cnt[moves]
         ends = np.cumsum(n)
-        # entry k of move m's block is its offset + k: position - the block's start + the offset
-        e = np.arange(int(ends[-1]) if len(ends) else 0) + np.repeat(self._off[moves] - (ends - n), n)
-        return e, self._succ[e]
+        # entry j of move m's block is its offset + j: position - the block's start + the offset
+        e = np.arange(int(ends[-1]) if len(ends) else 0) + np.repeat(off - (ends - n), n)
+        return e, self._succ[e], n
 
     def _add(self, moves: np.ndarray) -> None:
         xy = self.group.xy
@@ -104,6 +108,14 @@ class MoveSpace:
         self._cnt[moves] = cnt
         self._off[moves] = n0 + np.cumsum(cnt) - cnt
         self._used = n0 + add
+
+    def scratch(self) -> tuple[np.ndarray, np.ndarray]:
+        """Two (S,) arrays over the moves, float inf and int64 maximum, made once: scratch for a
+        search, which leaves them as it found them."""
+        if self._scratch is None:
+            S = len(self.frm)
+            self._scratch = (np.full(S, np.inf), np.full(S, np.iinfo(np.int64).max))
+        return self._scratch
 
     def move_costs(self, wait_cost: float) -> np.ndarray:
         """(S,) [m] each move's cost: its length, ``wait_cost`` for a wait (kept per value)."""
