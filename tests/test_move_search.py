@@ -174,3 +174,45 @@ def test_an_agent_with_no_path_is_repaired_in_place_and_the_plan_passes_the_refe
     monkeypatch.setattr(move_repair, "REPAIRS_PER_AGENT", 0)
     res = moves_plan(scn)
     assert res.stats["repairs"] == 0 and res.stats["restarts"] >= 1
+
+
+def test_distance_fields_take_only_the_kept_edges_and_the_start_field_is_kept_per_agent():
+    import heapq
+
+    from planners.classical.move_space import MoveAgent
+
+    rng = np.random.default_rng(4)
+    g = RoadmapGroup.build(WS, rng.uniform(0.2, 1.0, (3, 2)), rng.uniform(0.03, 0.06, 3), (0.03, 0.03),
+                           (0.1, 0.1), np.array([[0.1, 0.1], [1.1, 0.9]]), rng=rng)
+    space = MoveSpace(g, 0.04)
+    V = g.n_vertices
+    a = MoveAgent(int(g.special[0]), int(g.special[1]), 0.1, 0.04, 0.03, 0.03, 0.03, 0.01)
+
+    def reference(edges, source):  # Dijkstra over the kept edges only
+        d = np.full(V, np.inf)
+        d[source], heap = 0.0, [(0.0, source)]
+        while heap:
+            dv, v = heapq.heappop(heap)
+            if dv > d[v]:
+                continue
+            for p in range(g.indptr[v], g.indptr[v + 1]):
+                u = g.indices[p]
+                if edges[p] and dv + g.lengths[p] < d[u]:
+                    d[u] = dv + g.lengths[p]
+                    heapq.heappush(heap, (d[u], u))
+        return d
+
+    edges = space.edges_of(a)
+    free = rng.random(len(space.frm)) < 0.9  # some waits and moves held
+    free[[a.start, a.goal]] = True
+    kept = edges & free[V:] & free[g.rows] & free[g.indices]
+    assert 0 < kept.sum() < edges.sum()
+    assert not np.array_equal(reference(kept, a.goal), reference(edges, a.goal))  # the held moves matter
+    for got, want in ((space.fields(a)[0], reference(edges, a.goal)),
+                      (space.fields(a, free)[0], reference(kept, a.goal)),
+                      (space.fields(a, None, kept, source=a.start)[0], reference(kept, a.start)),
+                      (space.fields(a)[0], reference(edges, a.goal))):  # the matrix is set anew each call
+        assert np.allclose(got, want, rtol=0, atol=1e-12) and np.array_equal(np.isinf(got), np.isinf(want))
+    d_s = space.from_start(a)
+    assert np.allclose(d_s, reference(edges, a.start), rtol=0, atol=1e-12) and not d_s.flags.writeable
+    assert space.from_start(a) is d_s

@@ -85,8 +85,9 @@ class FixedAgents:
         """(K,) bool: points p (K, 2) at waypoint t keep ``clear`` + each agent's clearance."""
         if not len(self.traj):
             return np.ones(len(p), bool)
-        d = np.linalg.norm(p[:, None] - self.traj[None, :, t], axis=-1)
-        return np.all(d >= clear + self.clear_w[None, :, t] - SEPARATION_SLACK, axis=1)
+        q = self.traj[:, t]
+        dx, dy = p[:, 0, None] - q[:, 0], p[:, 1, None] - q[:, 1]  # (K, J)
+        return np.all(np.sqrt(dx * dx + dy * dy) >= clear + self.clear_w[:, t] - SEPARATION_SLACK, axis=1)
 
     def hold_ok(self, goal: np.ndarray, clear: float) -> np.ndarray:
         """(H,) bool: standing at ``goal`` (2,) with ``clear`` from waypoint t to H-1 keeps every
@@ -252,7 +253,9 @@ def cost_to_go(space: MoveSpace, a: MoveAgent, edges: np.ndarray, table: np.ndar
     for t in range(H - 2, -1, -1):
         row = table[t]
         nxt = C[t + 1]
-        cand = np.where(row[slot] >= thr_c, length + nxt[to], np.inf)
+        cand = nxt[to]
+        cand += length
+        cand[np.flatnonzero(row[slot] < thr_c)] = np.inf  # the moves the table blocks (few)
         if len(rows):
             best[rows] = np.minimum.reduceat(cand, first)
         C[t, inside] = np.minimum(best[inside], np.where(row[inside] >= thr_in, a.wait_cost + nxt[inside], np.inf))
@@ -346,10 +349,12 @@ def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, ahead: np.ndarray, H: 
         sel = np.flatnonzero(ok)
         b, cost, src = b[sel], cost[sel], np.repeat(cur, n)[sel]
         kind = R.kind[b]
+        ends = np.flatnonzero(kind)  # moves at the start or the goal
         ok = np.ones(len(b), bool)
         if table is not None:
-            ok = table[t][b] >= thr[kind]
-        ends = np.flatnonzero(kind)  # moves at the start or the goal
+            held = table[t][b]
+            ok = held >= thr[0]
+            ok[ends] = held[ends] >= thr[kind[ends]]
         if len(ends):
             for m, pts, w in ((R.leave, to, t + 1), (R.arrive, space.frm, t)):  # the waypoint a segment does not cover
                 sel = ends[ok[ends] & m[b[ends]]]

@@ -4,8 +4,9 @@
 A move is the group's wait at vertex v (slot v < V) or its candidate edge p (slot V + p, from
 ``rows[p]`` to ``indices[p]``): the slots of the reservation table (``reservations``). A
 transition (p -> v) -> (v -> u) keeps an acceleration limit a when |x_u - 2 x_v + x_p| <= a;
-``MoveSpace.successors`` lists those within the group's largest limit, each move's worked out
-when a search first reaches it and kept for every later search.
+``MoveSpace.successors`` lists those within the group's largest limit (among the wait at v and
+v's candidate edges), each move's worked out when a search first reaches it and kept for every
+later search.
 """
 from __future__ import annotations
 
@@ -17,7 +18,6 @@ from scipy.sparse.csgraph import dijkstra
 
 from pdmsim.scenario import TOL
 
-from .reservations import _ramps
 from .roadmap import RoadmapGroup, _EPS
 
 
@@ -40,8 +40,8 @@ class MoveAgent:
 
 class MoveSpace:
     """The moves of one group (``frm``, ``to`` (S,) vertices, ``length`` (S,) [m], ``clear``
-    (S,) [m] exact clearance, S = V + E), the edge of each vertex pair (``slot``) and the
-    vertices near a point (``near``: a bucket grid of cell ``cell`` [m])."""
+    (S,) [m] exact clearance, S = V + E) and the transitions between them within ``cell`` [m]
+    of the limit (``successors``)."""
 
     def __init__(self, group: RoadmapGroup, cell: float):
         g = self.group = group
@@ -50,19 +50,14 @@ class MoveSpace:
         self.to = np.concatenate([np.arange(V), g.indices])
         self.length = np.concatenate([np.zeros(V), g.lengths])
         self.clear = np.concatenate([g.vclear, g.clear])
-        self.key = g.rows * V + g.indices  # sorted: the CSR is ordered by (row, column)
         self.cell = max(float(cell), 1e-3)
-        self.lo = g.xy.min(axis=0)
-        ij = np.floor((g.xy - self.lo) / self.cell).astype(np.int64)
-        self.shape = (int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1)
-        key = ij[:, 0] * self.shape[1] + ij[:, 1]
-        self.order = np.argsort(key, kind="stable")
-        self.starts = np.searchsorted(key[self.order], np.arange(self.shape[0] * self.shape[1] + 1))
+        self._col = np.append(g.indices, 0)
+        self._x, self._y = np.ascontiguousarray(g.xy[:, 0]), np.ascontiguousarray(g.xy[:, 1])
         S = len(self.frm)
         self._off, self._cnt = np.full(S, -1, np.int64), np.zeros(S, np.int64)
         self._succ, self.excess, self._used = np.zeros(0, np.int64), np.zeros(0, np.float32), 0
         # each candidate entry's reverse (the group is symmetric): the edges into a vertex
-        self.rev = np.searchsorted(self.key, g.indices * V + g.rows)
+        self.rev = np.searchsorted(g.rows * V + g.indices, g.indices * V + g.rows)  # the CSR is sorted
         self._costs: dict[float, np.ndarray] = {}
         self._csr: csr_matrix | None = None
         self._from_start: dict[MoveAgent, np.ndarray] = {}
@@ -86,25 +81,35 @@ class MoveSpace:
         return e, self._succ[e], n
 
     def _add(self, moves: np.ndarray) -> None:
-        xy = self.group.xy
-        aim = 2 * xy[self.to[moves]] - xy[self.frm[moves]]
-        k, u = self.near(aim, self.cell)
-        b = self.slot(self.to[moves][k], u)
-        keep = b >= 0
-        k, u, b = k[keep], u[keep], b[keep]
-        d = np.hypot(xy[u, 0] - aim[k, 0], xy[u, 1] - aim[k, 1])
+        # the successors of p -> v are among v's moves: its wait, then its row of candidate edges
+        g = self.group
+        v, p = self.to[moves], self.frm[moves]
+        x, y = self._x, self._y
+        first = g.indptr[v]
+        n = g.indptr[v + 1] - first + 1
+        ends = np.cumsum(n)
+        start = ends - n  # each move's wait
+        ent = np.arange(ends[-1]) + np.repeat(first - 1 - start, n)  # the candidate entries
+        u = self._col[ent]  # (a wait's entry is the one before its row, or -1: the appended 0)
+        u[start] = v
+        b = self.V + ent
+        b[start] = v
+        # |x_u - (2 x_v - x_p)|
+        d = np.hypot(x[u] - np.repeat(2 * x[v] - x[p], n), y[u] - np.repeat(2 * y[v] - y[p], n))
+        keep = d <= self.cell
+        cnt = np.add.reduceat(keep, start, dtype=np.int64)
+        keep = np.flatnonzero(keep)
+        b, d = b[keep], d[keep]
         d32 = d.astype(np.float32)
         low = d32 < d
         d32[low] = np.nextafter(d32[low], np.float32(np.inf))
-        order = np.argsort(k, kind="stable")  # grouped by move (``near`` lists them so already)
         n0, add = self._used, len(b)
         if n0 + add > len(self._succ):
             size = max(2 * len(self._succ), n0 + add)
             self._succ = np.concatenate([self._succ[:n0], np.empty(size - n0, np.int64)])
             self.excess = np.concatenate([self.excess[:n0], np.empty(size - n0, np.float32)])
-        self._succ[n0:n0 + add] = b[order]
-        self.excess[n0:n0 + add] = d32[order]
-        cnt = np.bincount(k, minlength=len(moves))
+        self._succ[n0:n0 + add] = b
+        self.excess[n0:n0 + add] = d32
         self._cnt[moves] = cnt
         self._off[moves] = n0 + np.cumsum(cnt) - cnt
         self._used = n0 + add
@@ -124,30 +129,6 @@ class MoveSpace:
             c[:self.V] = wait_cost
             self._costs[wait_cost] = c
         return self._costs[wait_cost]
-
-    def slot(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """(K,) the move v -> u (the wait where u == v), -1 where no candidate edge joins them."""
-        if not len(self.key):
-            return np.where(u == v, v, -1)
-        want = v * self.V + u
-        p = np.minimum(np.searchsorted(self.key, want), len(self.key) - 1)
-        return np.where(u == v, v, np.where(self.key[p] == want, self.V + p, -1))
-
-    def near(self, aim: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """(k (P,), u (P,)): the vertices u within ``radius`` [m] of point aim[k] (K, 2)."""
-        nx, ny = self.shape
-        lo = np.clip(np.floor((aim - radius - self.lo) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
-        hi = np.clip(np.floor((aim + radius - self.lo) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
-        width = hi[:, 0] - lo[:, 0] + 1  # one range of vertices for each grid column covered
-        k = np.repeat(np.arange(len(aim)), width)
-        ix = lo[k, 0] + _ramps(width)
-        a = self.starts[ix * ny + lo[k, 1]]
-        n = self.starts[ix * ny + hi[k, 1] + 1] - a
-        u = self.order[np.repeat(a, n) + _ramps(n)]
-        k = np.repeat(k, n)
-        xy = self.group.xy
-        ok = np.hypot(xy[u, 0] - aim[k, 0], xy[u, 1] - aim[k, 1]) <= radius
-        return k[ok], u[ok]
 
     def edges_of(self, a: MoveAgent) -> np.ndarray:
         """(E,) bool: the candidate edges agent ``a`` may take (either direction)."""
