@@ -2,6 +2,7 @@
 
     python scripts/bench_scale.py [--agents 16 64 128 256] [--stages check,project-newton,...]
                                   [--limit S] [--stage-limit S] [--quick] [--json FILE]
+                                  [--seeds 5 6 7]
 
 Instances: for N = 128 and 256 instance 0 of the suites SCALE128 / SCALE256 (agent-dense,
 16 agents and 6.25 cylinders per square metre, amax on every robot); for other N
@@ -23,7 +24,12 @@ Stages (``--stages``, comma-separated, in this order):
   where the projection converges from its input at every size (the projection's own growth);
   ``project-free-warm``: the warm projection there, the cold result perturbed by seeded noise
   of 5 mm and projected from it (``bench_scale_projection.py`` has the details). The
-  projection stages' CPU column is the projection's alone.
+  projection stages' CPU column is the projection's alone. ``--seeds S S ...`` runs these
+  three stages on the instances of those generator seeds (each in its own child) and reports
+  per size the medians of wall time, CPU, outer iterations and CPU per outer iteration (one
+  instance's iteration count is noise-prone), each instance's figures in the note; the
+  summary then has a table of the median outer iterations and CPU per outer iteration with
+  their exponents.
 - ``pp``, ``pdm``, ``dm``: the registry's planners (``time_limit`` = the limit; for pdm/dm the
   hard stop of the sampling loop's projections, ``SamplerOptions.time_limit``; the stage's
   own kill below ends any stage that overruns).
@@ -71,6 +77,7 @@ import pdmsim  # noqa: E402,F401 - before numpy: one BLAS thread, as on the comm
 import numpy as np  # noqa: E402,F401
 from bench_scale_projection import FREE_LIMIT_S, FREE_SEED, free_plan  # noqa: E402
 from bench_scale_projection import RUNNERS as PROJECTION_RUNNERS  # noqa: E402
+from bench_scale_projection import SEEDED, median_row  # noqa: E402
 from pdmsim.scenario import Scenario  # noqa: E402
 
 STAGES = ("check", "project-newton", "project", "project-free-newton", "project-free", "project-free-warm",
@@ -218,14 +225,14 @@ def _rss_mib() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def _child(conn, stage, scn, limit, plan):
+def _child(conn, stage, scn, limit, plan, seed=None):
     try:
         before = _rss_mib()
         cpu = time.process_time()
         if stage == "execute+render":  # one simulation for both
             out = st_execute(scn, limit, plan, render=True)
         else:
-            out = RUNNERS[stage](scn, limit, plan)
+            out = RUNNERS[stage](scn, limit, plan, **({} if seed is None else {"seed": seed}))
         out.setdefault("cpu", time.process_time() - cpu)
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         out.update(peak=peak, grew=max(peak - before, 0.0))
@@ -244,12 +251,13 @@ def stage_limit(stage: str, limit: float) -> float:
     return 2 * limit if stage == "project-free-warm" else limit
 
 
-def run_stage(stage, scn, limit, plan, other_limit=150.0) -> dict:
+def run_stage(stage, scn, limit, plan, other_limit=150.0, seed=None) -> dict:
     """Run one stage in a forked child; kill a planner at 1.5 x limit + 30 s, any other
-    stage at ``other_limit`` [s]."""
+    stage at ``other_limit`` [s]. ``seed``: the instance's generator seed, for the stages
+    in ``SEEDED``."""
     ctx = mp.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
-    p = ctx.Process(target=_child, args=(send, stage, scn, limit, plan), daemon=True)
+    p = ctx.Process(target=_child, args=(send, stage, scn, limit, plan, seed), daemon=True)
     t = time.perf_counter()
     p.start()
     send.close()
@@ -285,6 +293,9 @@ def main(argv=None) -> int:
                     help="hard stop of the other stages [s] (default 150; --quick 60)")
     ap.add_argument("--quick", action="store_true", help="sizes 16 64, no pdm/dm, limit 5 s (about 3 minutes)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None,
+                    help=f"generator seeds of the instances of {', '.join(SEEDED)}: medians over them "
+                         "(default: the one instance, seed 5)")
     args = ap.parse_args(argv)
     sizes = args.agents or ([16, 64] if args.quick else [16, 64, 128, 256])
     limit = args.limit or (5.0 if args.quick else 10.0)
@@ -314,6 +325,8 @@ def main(argv=None) -> int:
                 r = run_stage("execute+render", scn, limit, use, other)
                 sub = r.pop("render", None) or {"time": None, "note": r.get("note", "")}
                 pending["render"] = {**sub, **{k: r[k] for k in ("peak", "grew") if k in r}}
+            elif stage in SEEDED and args.seeds:
+                r = median_row([run_stage(stage, scn, limit, None, other, seed=s) for s in args.seeds], args.seeds)
             else:
                 r = run_stage(stage, scn, limit, use if stage in ("execute", "render", "plot") else None, other)
             if stage in ("execute", "render", "plot"):
@@ -347,10 +360,25 @@ def main(argv=None) -> int:
         print(f"{stage:20s}" + "".join(cells) + (f"{e:>7.2f}" if e is not None else f"{'-':>7s}")
               + (f"{ec:>9.2f}" if ec is not None else f"{'-':>9s}"))
     print("* = no feasible plan (see the notes above)")
+    counted = [s for s in stages if all("outer" in results[n][s] for n in sizes)]
+    if counted:
+        print(f"\nouter iterations and CPU per outer iteration [s]" + (" (medians)" if args.seeds else "")
+              + f"; exponent N={a}->{b}")
+        print(f"{'stage':20s}" + "".join(f"{f'N={n}':>16s}" for n in sizes) + f"{'exp it':>8s}{'exp CPU/it':>11s}")
+        for stage in counted:
+            rs = [results[n][stage] for n in sizes]
+            per = [r.get("cpu_per_outer", r["cpu"] / r["outer"] if r.get("outer") else None) for r in rs]
+            ra, rb = (results[a][stage], results[b][stage]) if a else ({}, {})
+            ei = exponent(ra.get("outer"), rb.get("outer"), a, b) if a else None
+            pa, pb = (per[sizes.index(a)], per[sizes.index(b)]) if a else (None, None)
+            ep = exponent(pa, pb, a, b) if a else None
+            print(f"{stage:20s}" + "".join(f"{r['outer']:>7g} it {p:>6.3f}s" if p else f"{'-':>16s}"
+                                          for r, p in zip(rs, per))
+                  + (f"{ei:>8.2f}" if ei is not None else f"{'-':>8s}") + (f"{ep:>11.2f}" if ep is not None else f"{'-':>11s}"))
     if args.json:
         from pdmsim.fileio import write_text_atomic
 
-        write_text_atomic(args.json, json.dumps({"limit_s": limit, "total_s": total,
+        write_text_atomic(args.json, json.dumps({"limit_s": limit, "total_s": total, "seeds": args.seeds,
                                                   "results": {str(n): r for n, r in results.items()}},
                                                  indent=1, default=float))
     return 0

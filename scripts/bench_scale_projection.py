@@ -30,11 +30,12 @@ WARM_SIGMA_M = 0.005     # project-free-warm: the perturbation's standard deviat
 WARM_SEED = 0            # project-free-warm: the perturbation's seed
 
 
-def free_instance(n: int):
-    """The cylinder-free agent-dense instance of ``n`` robots (module docstring)."""
+def free_instance(n: int, seed: int = FREE_SEED):
+    """The cylinder-free agent-dense instance of ``n`` robots, generator seed ``seed``
+    (module docstring)."""
     from pdmsim.generators import generate
 
-    return generate("agent-dense", seed=FREE_SEED, n_agents=n, n_obstacles=0)
+    return generate("agent-dense", seed=seed, n_agents=n, n_obstacles=0)
 
 
 def perturbed(P: np.ndarray, sigma: float = WARM_SIGMA_M, seed: int = WARM_SEED) -> np.ndarray:
@@ -64,6 +65,7 @@ def cpu_time() -> float:
 def _row(res, el: float, cpu: float, what: str) -> dict:
     c = res.certificate
     return {"time": el, "cpu": cpu, "feasible": bool(res.feasible), "plan": res.positions if res.feasible else None,
+            "outer": int(c.outer_iterations),
             "note": f"[{what}] feasible={res.feasible} ({c.method}, start {c.start}, {c.outer_iterations} outer, "
                     f"|Y - X| {c.distance:.3f} m, max violation {c.max_violation:.2g} m"
                     + (", timed out" if c.timed_out else "") + ")"}
@@ -81,24 +83,26 @@ def st_project(scn, limit, plan, method=None):
     return out
 
 
-def st_project_free(scn, limit, plan, method=None):
-    """``pdmsim project`` on the straight line of the cylinder-free instance, cold."""
-    free = free_instance(scn.n_agents)
+def st_project_free(scn, limit, plan, method=None, seed=FREE_SEED):
+    """``pdmsim project`` on the straight line of the cylinder-free instance (generator seed
+    ``seed``), cold."""
+    free = free_instance(scn.n_agents, seed)
     res, el, cpu = _timed_repair(free, free.straight_line(), limit, method)
-    out = _row(res, el, cpu, f"no cylinders, seed {FREE_SEED}, straight line")
+    out = _row(res, el, cpu, f"no cylinders, seed {seed}, straight line")
     out.pop("plan")  # another scenario's plan: not for the stages that follow
     return out
 
 
-def st_project_free_warm(scn, limit, plan):
-    """The warm projection of the cylinder-free instance's cold result, perturbed."""
-    free = free_instance(scn.n_agents)
+def st_project_free_warm(scn, limit, plan, seed=FREE_SEED):
+    """The warm projection of the cylinder-free instance's (generator seed ``seed``) cold
+    result, perturbed."""
+    free = free_instance(scn.n_agents, seed)
     cold, el, cpu = _timed_repair(free, free.straight_line(), limit, None)
     if not cold.feasible:
         return {"time": None, "note": f"no cold plan to start from ({el:.1f} s, {cpu:.1f} s CPU)"}
     target = perturbed(cold.positions)
     res, wel, wcpu = _timed_repair(free, target, limit, None, warm=cold)
-    out = _row(res, wel, wcpu, f"no cylinders, seed {FREE_SEED}, cold result + N(0, {WARM_SIGMA_M * 1e3:g} mm)")
+    out = _row(res, wel, wcpu, f"no cylinders, seed {seed}, cold result + N(0, {WARM_SIGMA_M * 1e3:g} mm)")
     out.pop("plan")
     out["note"] += f"; the cold projection {el:.2f} s / {cpu:.2f} s CPU, warm / cold CPU {wcpu / max(cpu, 1e-9):.2f}"
     return out
@@ -118,6 +122,33 @@ def free_plan(n: int, time_limit: float):
 
 RUNNERS = {"project-newton": lambda s, l, p: st_project(s, l, p, "newton"),
            "project": st_project,
-           "project-free-newton": lambda s, l, p: st_project_free(s, l, p, "newton"),
+           "project-free-newton": lambda s, l, p, seed=FREE_SEED: st_project_free(s, l, p, "newton", seed),
            "project-free": st_project_free,
            "project-free-warm": st_project_free_warm}
+SEEDED = ("project-free-newton", "project-free", "project-free-warm")  # take ``seed=`` (bench_scale --seeds)
+
+
+def median_row(rows: list[dict], seeds: list[int]) -> dict:
+    """One row from the rows of one stage over several instances (``seeds``, in order):
+    the medians of wall time, CPU, outer iterations, CPU per outer iteration and peak
+    memory over the rows that have a time; ``feasible`` only when every instance's is;
+    ``runs`` keeps each instance's (seed, time, cpu, outer, feasible)."""
+    timed = [r for r in rows if r.get("time") is not None]
+    runs = [{"seed": s, **{k: r.get(k) for k in ("time", "cpu", "outer", "feasible")}} for s, r in zip(seeds, rows)]
+    note = "; ".join(f"seed {s}: " + ("-" if r.get("time") is None else
+                                      f"{r['time']:.2f} s / {r['cpu']:.2f} s CPU, {r.get('outer')} outer"
+                                      + ("" if r.get("feasible", True) else " infeasible"))
+                     for s, r in zip(seeds, rows))
+    if len(timed) < len(rows):
+        note += "; " + "; ".join(f"seed {s}: {r.get('note', '')}" for s, r in zip(seeds, rows) if r.get("time") is None)
+    if not timed:
+        return {"time": None, "runs": runs, "note": note}
+    med = lambda key: float(np.median([r[key] for r in timed]))  # noqa: E731
+    out = {"time": med("time"), "cpu": med("cpu"), "feasible": all(bool(r.get("feasible")) for r in rows),
+           "runs": runs, "note": f"median of {len(timed)} of {len(rows)}: " + note}
+    if all("peak" in r for r in timed):
+        out.update(peak=med("peak"), grew=med("grew"))
+    if all(r.get("outer") for r in timed):
+        out["outer"] = med("outer")
+        out["cpu_per_outer"] = float(np.median([r["cpu"] / r["outer"] for r in timed]))
+    return out

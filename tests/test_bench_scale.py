@@ -41,3 +41,22 @@ def test_every_projection_stage_is_a_stage_of_the_script_with_a_hard_stop():
     for stage in _load("bench_scale_projection").RUNNERS:
         assert stage in bs.STAGES and stage in bs.RUNNERS and stage in bs.PLANNING
     assert bs.stage_limit("project-free-warm", 60.0) == 120.0 and bs.stage_limit("project-free", 60.0) == 60.0
+
+
+def test_several_instances_are_reported_by_their_medians():
+    """--seeds: one row per stage from the instances' rows, the medians of time, CPU, outer
+    iterations and CPU per iteration; infeasible when one instance is; a failed instance is
+    named and left out of the medians."""
+    bsp = _load("bench_scale_projection")
+    rows = [{"time": 1.0, "cpu": 0.5, "outer": 10, "feasible": True, "peak": 70.0, "grew": 1.0},
+            {"time": 3.0, "cpu": 2.0, "outer": 20, "feasible": False, "peak": 90.0, "grew": 3.0},
+            {"time": 2.0, "cpu": 0.9, "outer": 30, "feasible": True, "peak": 80.0, "grew": 2.0}]
+    r = bsp.median_row(rows, [5, 6, 7])
+    assert (r["time"], r["cpu"], r["outer"], r["peak"]) == (2.0, 0.9, 20.0, 80.0)
+    assert r["cpu_per_outer"] == 0.05 and r["feasible"] is False
+    assert [x["seed"] for x in r["runs"]] == [5, 6, 7] and "seed 6" in r["note"]
+    r = bsp.median_row(rows[:2] + [{"time": None, "note": "killed after 120 s"}], [5, 6, 7])
+    assert r["time"] == 2.0 and r["feasible"] is False and "killed after 120 s" in r["note"]
+    assert bsp.median_row([{"time": None, "note": "x"}], [5])["time"] is None
+    bs = _load("bench_scale")
+    assert set(bsp.SEEDED) <= set(bs.STAGES)
