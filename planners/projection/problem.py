@@ -31,6 +31,7 @@ from pdmsim.scenario import Scenario
 from pdmsim.clearance import ClearanceGrid
 from pdmsim.solvability import CELL_FRACTION, FreeSpace
 
+from .near_pairs import NearPairs
 from .obstacles import ObstacleSet, segment_excess  # noqa: F401 (part of this module's API)
 
 N_FACES = 16  # inscribed polygon of the speed disc; its faces lie at cos(pi/16) = 0.981 of vmax*dt
@@ -102,6 +103,7 @@ class Problem:
         self.n_obs = self.obs.n_cols
         self.n_y = self.N * max(self.H - 2, 0) * 2
         self.reach = 1.0 * self.step.max() + 2.0 * self.R.max()  # active-set margin
+        self._near_pairs = NearPairs(self.R)  # the agent pairs' active sets, kept across iterates
         self._grid: ClearanceGrid | None = None
         self._verdicts: OrderedDict = OrderedDict()
 
@@ -320,9 +322,10 @@ class Problem:
     def near(self, Y: np.ndarray, margin: float):
         """Active sets (h, i, j) agent pairs and (h, i, k) agent-obstacle over segments h->h+1,
         k in the obstacle column space of ``obstacles.py`` (cylinders first)."""
-        aa = C.near_agent_pairs(Y, self.R, margin)
+        aa = self._near_pairs(Y, margin)  # = C.near_agent_pairs(Y, self.R, margin)
         ao = self.obs.near(Y, self.R, margin)
         return aa, ao
+
 
     def pair_radii(self, h, i, j):
         """((K,), (K,)) the required distances of agent pairs (i, j) at waypoints h and h+1 (scaled)."""
