@@ -159,11 +159,12 @@ class Reservations:
         H = self.H
         q0, q1 = traj[:-1], traj[1:]  # (H-1, 2) each step's motion
         same = np.all(q0[1:] == q0[:-1], axis=1) & np.all(q1[1:] == q1[:-1], axis=1) & (clear[1:] == clear[:-1])
+        if steps is not None:  # runs within the steps to write; every other step a run of its own
+            same &= steps[1:] & steps[:-1]
         first = np.flatnonzero(np.concatenate(([True], ~same)))  # the first step of each run
         count = np.diff(np.concatenate([first, [H - 1]]))  # steps in each run
-        if steps is not None:  # the runs with a step to write
-            inside = np.concatenate(([0], np.cumsum(steps)))
-            use = inside[first + count] > inside[first]
+        if steps is not None:  # the runs to write
+            use = steps[first]
             first, count = first[use], count[use]
             if not len(first):
                 return
@@ -183,15 +184,11 @@ class Reservations:
             ok = val < self.c_hi
             run, slot, v32 = run[ok], slot[ok], _down32(val[ok])
             n = count[run]  # every step of its run: the (step, slot) entries are distinct
-            step = np.repeat(first[run], n) + _ramps(n)
-            at, v32 = step * width + np.repeat(slot, n), np.repeat(v32, n)
-            if steps is not None:
-                keep = steps[step]
-                at, v32 = at[keep], v32[keep]
+            at = (np.repeat(first[run], n) + _ramps(n)) * width + np.repeat(slot, n)
             if erase:
                 flat[at] = np.inf
             else:
-                flat[at] = np.minimum(flat[at], v32)
+                flat[at] = np.minimum(flat[at], np.repeat(v32, n))
 
 
 def _motions(trajs: list[np.ndarray], clears: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
