@@ -24,20 +24,21 @@ def near_agent_pairs(P: np.ndarray, radii: np.ndarray, margin: float) -> tuple[n
 
     P (N, H, 2); radii (N,) or (N, H) per waypoint. Returns (h, i, j), each (K,), i < j: over
     segment h -> h+1 the closest approach of agents i and j is below r_i + r_j + margin, each
-    radius the larger of its values at waypoints h and h+1 (``_reach_radii``). Cost follows
+    radius the larger of its values at waypoints h and h+1 (``reach_radii``). Cost follows
     the number of near pairs (one KD-tree over segment midpoints), not N^2.
     """
     P = np.asarray(P, dtype=float)
     n, H, _ = P.shape
     if n < 2 or H < 2:
         return (np.zeros(0, int),) * 3
-    rs = _reach_radii(radii, H)  # (N, H-1)
+    rs = reach_radii(radii, H)  # (N, H-1)
     if n * (n - 1) // 2 * (H - 1) <= DENSE_PAIRS:  # few pairs: all at once beats a tree
         ii, jj = pair_indices(n)
-        dist, _ = closest_approach(P[ii, :-1] - P[jj, :-1], P[ii, 1:] - P[jj, 1:])  # (pairs, H-1)
-        p, h = np.nonzero(dist < rs[ii] + rs[jj] + margin)
-        order = np.lexsort((p, h))  # by h, then (i, j) in triu order: as the tree branch sorts
-        return h[order], ii[p[order]], jj[p[order]]
+        # every (segment, pair), by h, then (i, j) in triu order: as the tree branch sorts
+        h = np.repeat(np.arange(H - 1), len(ii))
+        i, j = np.tile(ii, H - 1), np.tile(jj, H - 1)
+        keep = pairs_within(P, rs, h, i, j, margin)
+        return h[keep], i[keep], j[keep]
     mid = 0.5 * (P[:, 1:] + P[:, :-1])  # (N, H-1, 2)
     half = 0.5 * np.linalg.norm(P[:, 1:] - P[:, :-1], axis=-1)
     reach = 2 * rs.max() + margin + 2 * half.max()
@@ -50,10 +51,7 @@ def near_agent_pairs(P: np.ndarray, radii: np.ndarray, margin: float) -> tuple[n
     h, a = np.divmod(cand[:, 0], n)
     b = cand[:, 1] % n
     i, j = np.minimum(a, b), np.maximum(a, b)
-    rel0 = P[i, h] - P[j, h]
-    rel1 = P[i, h + 1] - P[j, h + 1]
-    dist, _ = closest_approach(rel0, rel1)
-    keep = dist < rs[i, h] + rs[j, h] + margin
+    keep = pairs_within(P, rs, h, i, j, margin)
     order = np.lexsort((j[keep], i[keep], h[keep]))
     return h[keep][order], i[keep][order], j[keep][order]
 
@@ -69,7 +67,7 @@ def near_obstacle_pairs(P: np.ndarray, radii: np.ndarray, centers: np.ndarray, o
     n, H, _ = P.shape
     if len(orad) == 0 or H < 2:
         return (np.zeros(0, int),) * 3
-    rs = _reach_radii(radii, H)  # (N, H-1)
+    rs = reach_radii(radii, H)  # (N, H-1)
     if n * (H - 1) * len(orad) <= DENSE_PAIRS:
         dist, _ = closest_approach(P[:, :-1, None] - centers, P[:, 1:, None] - centers)  # (N, H-1, M)
         i, h, k = np.nonzero(dist < rs[:, :, None] + orad + margin)
@@ -93,7 +91,17 @@ def near_obstacle_pairs(P: np.ndarray, radii: np.ndarray, centers: np.ndarray, o
     return h[keep], i[keep], k[keep]
 
 
-def _reach_radii(radii: np.ndarray, H: int) -> np.ndarray:
+def pairs_within(P: np.ndarray, rs: np.ndarray, h: np.ndarray, i: np.ndarray, j: np.ndarray,
+                 margin: float) -> np.ndarray:
+    """(K,) bool: which candidate segments h -> h+1 of agent pairs (i, j), each (K,), of plans
+    P (N, H, 2) bring the two agents within ``margin`` of touching: closest approach below
+    rs[i, h] + rs[j, h] + margin, rs (N, H-1) the segments' ``reach_radii``. The one exact
+    test behind ``near_agent_pairs`` (and every kept set that must equal it)."""
+    dist, _ = closest_approach(P[i, h] - P[j, h], P[i, h + 1] - P[j, h + 1])
+    return dist < rs[i, h] + rs[j, h] + margin
+
+
+def reach_radii(radii: np.ndarray, H: int) -> np.ndarray:
     """(N, H-1): each segment's radius for the active-set queries, from radii (N,) or (N, H):
     the larger of its two waypoints' (a superset of both the waypoint and the between-waypoint
     tests, which use each waypoint's own and the smaller radius)."""
