@@ -81,9 +81,7 @@ def test_large_fleets_search_on_moves_by_default(monkeypatch):
     res = pp.plan_prioritized(scn, seed=0, time_limit=60)
     assert res.solved and res.stats["search"] == "moves" and "amax_fit" not in res.stats
     assert check_with_margins(scn, res.trajectories).feasible
-    monkeypatch.setattr(pp, "MOVES_MIN_AGENTS", 5)
-    res = pp.plan_prioritized(scn, seed=0, time_limit=60)
-    assert res.solved and res.stats["search"] == "vertices" and "amax_fit" in res.stats
+    # fewer agents than MOVES_MIN_AGENTS stay on vertices: test_pp_dispatch
 
 
 def test_each_layer_keeps_every_move_once_at_its_least_cost_from_the_least_move_before():
@@ -125,7 +123,7 @@ def test_fleet_order_puts_starts_on_others_lines_first_and_goals_on_them_last():
 
 
 def test_cost_to_go_matches_its_recursion_and_stays_below_it_outside_a_region():
-    from planners.classical.move_search import cost_to_go
+    from planners.classical.cost_to_go import cost_to_go
     from planners.classical.move_space import MoveAgent
     from planners.classical.reservations import Reservations
 
@@ -161,11 +159,17 @@ def test_cost_to_go_matches_its_recursion_and_stays_below_it_outside_a_region():
 
 
 def test_an_agent_with_no_path_is_repaired_in_place_and_the_plan_passes_the_referee(monkeypatch):
-    """Narrow corridors on moves: in the first order an agent finds no path; the agents its
-    path alone crosses are dropped and planned again after it (no restart), and the plan
-    passes the referee with the margins. Without repairs the same order restarts."""
+    """Narrow corridors on moves: in the first order an agent finds no path, and its path alone
+    crosses 3 of the 7 agents planned, more than BLOCKER_SHARE of them: the repair is refused
+    (its reason in the stats) and the order restarts. With the share lifted those 3 are dropped
+    and planned again after it (no restart), and the plan passes the referee with the margins.
+    Without repairs the same order restarts."""
     scn = generate("narrow-corridor", 29, n_agents=8)
-    monkeypatch.setattr(move_repair, "BLOCKER_SHARE", 1.0)  # its blockers: 3 of the 7 agents planned
+    res = moves_plan(scn)
+    assert res.stats["repairs"] == 0 and res.stats["unrepaired"] == 1 and res.stats["restarts"] == 1
+    assert res.stats["unrepaired_why"] == "agent 0: 3 blockers of 7 agents planned"
+    assert check_with_margins(scn, res.trajectories).feasible
+    monkeypatch.setattr(move_repair, "BLOCKER_SHARE", 1.0)
     res = moves_plan(scn)
     assert res.stats["repairs"] >= 1 and res.stats["replanned"] >= 1 and res.stats["restarts"] == 0
     assert check_with_margins(scn, res.trajectories).feasible
@@ -216,3 +220,26 @@ def test_distance_fields_take_only_the_kept_edges_and_the_start_field_is_kept_pe
     d_s = space.from_start(a)
     assert np.allclose(d_s, reference(edges, a.start), rtol=0, atol=1e-12) and not d_s.flags.writeable
     assert space.from_start(a) is d_s
+
+
+def test_a_path_around_no_agent_that_crosses_none_is_taken_with_nothing_dropped(monkeypatch):
+    """Where an agent's search around the planned agents stops (here: its first search told it
+    ran out of its budget) and its path around no agent crosses none of them, the agent takes
+    that path: no restart, no agent dropped, and the plan passes the referee with the margins."""
+    from planners.classical.move_plan import MovePlanner
+    from planners.classical.spacetime import SearchResult
+
+    scn = generate("obstacle-dense", 0, n_agents=4, n_obstacles=20)
+    real, cut = MovePlanner.search, []
+
+    def search(self, i, traj, done):
+        if len(done) == 1 and not cut:  # the second agent's first search
+            cut.append(i)
+            return SearchResult(None, 0, "search budget"), None
+        return real(self, i, traj, done)
+
+    monkeypatch.setattr(MovePlanner, "search", search)
+    res = moves_plan(scn)
+    assert cut and res.stats["restarts"] == 0 and res.stats["reused"] == 0
+    assert res.stats["repairs"] == res.stats["replanned"] == res.stats["unrepaired"] == 0
+    assert check_with_margins(scn, res.trajectories).feasible

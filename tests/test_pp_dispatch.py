@@ -35,3 +35,14 @@ def test_a_crowd_without_amax_stays_on_vertices():
     assert res.solved, res.stats
     assert res.stats["search"] == "vertices" and "amax_fit" not in res.stats
     assert check_with_margins(scn, res.trajectories).feasible
+
+
+def test_a_crowd_reaches_a_local_repair_at_the_shipped_constants_and_the_plan_passes():
+    # 40 agents among 15 cylinders: in the first order one agent finds no path around those
+    # planned before it; the few agents its path crosses are planned again after it, no restart
+    scn = generate("agent-dense", 5, n_agents=40, n_obstacles=15)
+    res = pp.plan_prioritized(scn, seed=0, time_limit=60)
+    assert res.solved, res.stats
+    assert res.stats["search"] == "moves" and res.stats["restarts"] == 0
+    assert res.stats["repairs"] >= 1 and res.stats["replanned"] >= 1
+    assert check_with_margins(scn, res.trajectories).feasible

@@ -8,7 +8,7 @@ import pytest
 from pdmsim.geometry import closest_approach, closest_distance_xy
 from pdmsim.solvability import segments_free
 from planners.classical.reservations import Reservations
-from planners.classical.roadmap import RoadmapGroup, _EPS
+from planners.classical.roadmap import EPS, RoadmapGroup
 from planners.classical.spacetime import segment_clear
 
 WS = np.array([[0.0, 0.0], [1.5, 1.2]])
@@ -57,7 +57,7 @@ def test_a_class_roadmap_holds_exactly_the_free_pairs_within_its_step(seed):
         out = np.flatnonzero(~kept)
         pp, qq = g.xy[g.rows[out]], g.xy[g.indices[out]]
         long = np.linalg.norm(qq - pp, axis=1) > s * (1 - 1e-9)
-        blocked = ~segments_free(pp, qq, c + _EPS, WS, oc, orad)
+        blocked = ~segments_free(pp, qq, c + EPS, WS, oc, orad)
         special = (g.rows[out] < g.n_special) | (g.indices[out] < g.n_special)
         assert np.all(long | blocked | special)
         # and every kept edge reads the same in the group and in the class roadmap
@@ -162,12 +162,29 @@ def test_a_table_after_a_drop_equals_the_table_of_the_rest(seed):
         res.add(trajs[k], clears[k], key=k)
     res.table()
     res.drop([kept[0], 12])
-    rest = [k for k in kept[1:] + [11, 13]]
+    rest = kept[1:] + [11, 13]
     assert res.table().tobytes() == _written(g, H, [(trajs[k], clears[k]) for k in rest]).tobytes()
     # every agent dropped: the empty table
     res.drop(rest)
     assert np.all(np.isinf(res.table()))
 
+
+def test_a_drop_past_its_deadline_stops_and_the_next_read_writes_the_rest_afresh():
+    """A drop whose deadline has passed raises ``TimeoutError`` before writing anything again;
+    the table it leaves is rebuilt on the next read, bit for bit the table of the others."""
+    g, _, _ = random_group(1)
+    rng = np.random.default_rng(41)
+    H = 10
+    agents = [(wandering(rng, H), rng.uniform(0.02, 0.04, H - 1)) for _ in range(6)]
+    res = Reservations(g, H)
+    for k, (tr, cj) in enumerate(agents):
+        res.add(tr, cj, key=k)
+    res.table()
+    with pytest.raises(TimeoutError):
+        res.drop([2, 4], deadline=0.0)
+    assert not res.ready
+    rest = [agents[k] for k in (0, 1, 3, 5)]
+    assert res.table().tobytes() == _written(g, H, rest).tobytes()
 
 def test_a_drop_names_agents_in_the_table():
     g, _, _ = random_group(0)

@@ -16,7 +16,7 @@ from pdmsim.geometry import closest_approach
 from pdmsim.margins import endpoint_clearances, rest_reach
 from pdmsim.scenario import Scenario
 
-from .move_search import FixedAgents, Waiting, paths_clear, search_moves, waypoint_clearances
+from .move_search import FixedAgents, Waiting, crossing, paths_clear, search_moves, waypoint_clearances
 from .move_space import MoveAgent, MoveSpace
 from .movers import Movers
 from .reservations import Reservations
@@ -103,9 +103,7 @@ class MovePlanner:
             table = self.tables[gi].table(self.deadline) if done else None
         except TimeoutError:
             return SearchResult(None, 0, "time limit"), None
-        movers = None
-        if self.scn.n_movers:
-            movers = tuple(self._movers_at(c) for c in (a.clear, a.clear_start, a.clear_goal))
+        movers = self._movers_of(a)
         late = None
         if table is not None:
             def late():
@@ -131,63 +129,59 @@ class MovePlanner:
 
     def commit(self, i: int, path: np.ndarray) -> None:
         """Fix agent i on ``path`` (H, 2): its clearances, and every group's table."""
-        cw = waypoint_clearances(path, self.scn.starts[i], self.scn.goals[i], self.clear[i],
-                                 self.clear_start[i], self.clear_goal[i])
+        cw = self._clearances(i, path)
         self.clear_w[i] = cw
         seg = np.minimum(cw[:-1], cw[1:])
         for t in self.tables:
             t.add(path, seg, key=int(i))
 
-    def drop(self, agents: list[int]) -> int:
-        """Forget the planned ``agents`` (every group's table as if they had never been fixed);
-        returns how many agents' entries were written again (``Reservations.drop``)."""
-        return sum(t.drop([int(j) for j in agents]) for t in self.tables)
+    def drop(self, agents: list[int]) -> None:
+        """Forget the planned ``agents`` (every group's table as if they had never been fixed,
+        ``Reservations.drop``). ``TimeoutError`` once the deadline has passed, checked between
+        agents (a table it stops in is written afresh when next read)."""
+        for t in self.tables:
+            t.drop([int(j) for j in agents], self.deadline)
 
     def blockers(self, i: int, traj: np.ndarray, done: list[int]) -> tuple[SearchResult, np.ndarray | None, list[int]]:
         """(agent i's search around no planned agent, its path (H, 2) or None, the agents of
-        ``done`` whose paths in ``traj`` that path crosses, in ``done``'s order). The search keeps
-        clear of every other agent's start early on (``_waiting`` as if no agent were planned),
-        so the path is one that ``search`` could return around the agents it does not cross,
+        ``done`` whose paths in ``traj`` (N, H, 2) that path crosses, in ``done``'s order). The
+        search keeps clear of every other agent's start early on (``_waiting`` as if no agent
+        were planned), so the path is one that ``search`` could return around the agents it does not cross,
         whichever of the crossed ones are planned again after it."""
         a, space = self.agents[i], self.spaces[self.group_of[i]]
-        movers = None
-        if self.scn.n_movers:
-            movers = tuple(self._movers_at(c) for c in (a.clear, a.clear_start, a.clear_goal))
+        movers = self._movers_of(a)
         nobody = FixedAgents(np.zeros((0, self.H, 2)), np.zeros((0, self.H)))
         res = search_moves(space, a, *self.fields[i], self.H, table=None, late=None, fixed=nobody, movers=movers,
                            deadline=self.deadline, waiting=self._waiting(i, []))
         if res.vertices is None:
             return res, None, []
         path = space.group.xy[res.vertices]
-        cw = waypoint_clearances(path, self.scn.starts[i], self.scn.goals[i], self.clear[i], self.clear_start[i],
-                                 self.clear_goal[i])
-        hit = crossing(path, cw, self.fixed(traj, done))
+        hit = crossing(path, self._clearances(i, path), self.fixed(traj, done))
         return res, path, [j for j, h in zip(done, hit) if h]
 
     def reusable(self, i: int, path: np.ndarray, traj: np.ndarray, done: list[int]) -> bool:
-        """Whether agent i's earlier ``path`` (H, 2) still keeps clear of the agents ``done``."""
-        cw = waypoint_clearances(path, self.scn.starts[i], self.scn.goals[i], self.clear[i],
-                                 self.clear_start[i], self.clear_goal[i])
-        return paths_clear(path, cw, self.fixed(traj, done))
+        """Whether agent i's earlier ``path`` (H, 2) still keeps clear of the agents ``done``
+        (their waypoints in ``traj`` (N, H, 2))."""
+        return paths_clear(path, self._clearances(i, path), self.fixed(traj, done))
+
+    def _clearances(self, i: int, path: np.ndarray) -> np.ndarray:
+        """(H,) [m] agent i's clearance at each waypoint of ``path`` (H, 2)
+        (``move_search.waypoint_clearances``)."""
+        return waypoint_clearances(path, self.scn.starts[i], self.scn.goals[i], self.clear[i],
+                                   self.clear_start[i], self.clear_goal[i])
+
+    def _movers_of(self, a: MoveAgent) -> tuple[Movers, Movers, Movers] | None:
+        """The moving cylinders kept at agent ``a``'s three clearances (full, start, goal), or
+        None where the scenario has none."""
+        if not self.scn.n_movers:
+            return None
+        return tuple(self._movers_at(c) for c in (a.clear, a.clear_start, a.clear_goal))
 
     def _movers_at(self, c: float) -> Movers:
         if c not in self._movers:
             self._movers[c] = Movers.build(self.H, self.scn.dt, np.zeros((0, self.H, 2)), np.zeros(0),
                                            self.scn.mover_paths, c + self.scn.mover_radii)
         return self._movers[c]
-
-
-def crossing(path: np.ndarray, clear_w: np.ndarray, others: FixedAgents) -> np.ndarray:
-    """(J,) bool: whether ``path`` (H, 2) with clearances ``clear_w`` (H,) comes within the
-    separation of each agent of ``others`` at a waypoint or between waypoints (the test of
-    ``move_search.paths_clear``, agent by agent)."""
-    if not len(others.traj):
-        return np.zeros(0, bool)
-    rel = path - others.traj  # (J, H, 2)
-    near = np.any(np.linalg.norm(rel, axis=-1) < clear_w + others.clear_w - SEPARATION_SLACK, axis=1)
-    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
-    seg = lambda c: np.minimum(c[..., :-1], c[..., 1:])  # noqa: E731
-    return near | np.any(d < seg(clear_w) + seg(others.clear_w) - SEPARATION_SLACK, axis=1)
 
 
 def fleet_order(starts: np.ndarray, goals: np.ndarray, sep: np.ndarray, perm: np.ndarray) -> np.ndarray:

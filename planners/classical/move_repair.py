@@ -6,10 +6,12 @@ every other agent's start early on and of the moving cylinders), the planned age
 it crosses (its blockers) are dropped from the reservation tables (``Reservations.drop``, exact)
 and go back to the front of the agents still to plan, in their old order: agent i now comes
 before them. That path is one the search around the remaining agents could return (it crosses
-none of them), so agent i takes it as it is. A repair is counted in agents (``RepairBudget``);
-where it cannot be made (no path alone, a path that crosses nobody, too many blockers, a
-blocker that an earlier repair put before this agent, the budget spent) the planner restarts
-the order instead (``prioritized._attempt``). This is the idea of repairing the colliding
+none of them), so agent i takes it as it is; where it crosses none of the planned agents at all
+(the search around them stopped at its budget), agent i takes it with nothing dropped. A repair
+is counted in agents (``RepairBudget``); where it cannot be made (too many blockers, a blocker
+that an earlier repair put before this agent, the budget spent) the planner restarts the order
+instead (``prioritized._attempt``); where agent i has no path even around no agent, the
+planner stops unless a restart could change that. This is the idea of repairing the colliding
 neighbourhood of an initial solution (MAPF-LNS2, Li et al. 2022), here applied agent by agent
 inside prioritized planning.
 """
@@ -37,13 +39,15 @@ BLOCKER_SHARE = 0.25
 class RepairBudget:
     """What the local repairs of one attempt (``repair``) may still spend, in agents: each
     agent is repaired at most ``REPAIRS_PER_AGENT`` times, and at most ``REPLAN_SHARE`` x the
-    fleet's agents are planned again over the attempt. ``before``: agent -> the agents a
-    repair put it before (a later repair does not undo that: it restarts instead)."""
+    fleet's agents are planned again over the attempt. ``n``: the fleet's agents;
+    ``replanned``: the agents planned again so far; ``tries``: agent -> its repairs so far;
+    ``before``: agent -> the agents a repair put it before (a later repair does not undo that:
+    it restarts instead)."""
 
     n: int
     replanned: int = 0
-    tries: dict = field(default_factory=dict)
-    before: dict = field(default_factory=dict)
+    tries: dict[int, int] = field(default_factory=dict)
+    before: dict[int, set[int]] = field(default_factory=dict)
 
     def allows(self, i: int, blockers: int) -> bool:
         return (self.tries.get(i, 0) < REPAIRS_PER_AGENT
@@ -55,27 +59,33 @@ class RepairBudget:
 
 
 def repair(planner: MovePlanner, i: int, traj: np.ndarray, done: list[int], budget: RepairBudget,
-           stats: dict) -> tuple[np.ndarray | None, list[int]]:
-    """Agent i found no path around the agents ``done``: its path searched around no agent, and
-    the agents it crosses (its blockers) dropped from ``done`` and the tables, to be planned
-    again after it (priority: agent i before them). Returns (agent i's path (H, 2), the
-    blockers in their old order), or (None, []) where the path alone is not found, crosses
-    no agent, or the budget does not allow it (``stats["unrepaired"]`` counts these: the
-    attempt then restarts, ``stats["unrepaired_why"]`` says why the last one was not made)."""
+           stats: dict) -> tuple[np.ndarray | None, list[int], str | None]:
+    """Agent i found no path around the agents ``done`` (their waypoints in ``traj`` (N, H, 2)):
+    its path searched around no agent, and the agents it crosses (its blockers) dropped from
+    ``done`` and the tables, to be planned again after it (priority: agent i before them).
+    Returns (agent i's path (H, 2), the blockers in their old order, None); a path that crosses
+    none of ``done`` comes with no blockers, nothing dropped and the budget untouched. Where the
+    repair is not made: (None, [], None) where the budget does not allow it or the deadline
+    passes, and (None, [], the search's reason) where agent i has no path even around no agent
+    (``stats["unrepaired"]`` counts both: the attempt then restarts or stops,
+    ``stats["unrepaired_why"]`` says why the last one was not made)."""
 
-    def give_up(why: str) -> tuple[None, list[int]]:
+    def give_up(why: str) -> tuple[None, list[int], None]:
         stats["unrepaired"] += 1
         stats["unrepaired_why"] = f"agent {i}: {why}"
-        return None, []
+        return None, [], None
 
     if not budget.allows(i, 0):
         return give_up(f"repaired {REPAIRS_PER_AGENT} times")
     res, path, blockers = planner.blockers(i, traj, done)
     stats["expanded"] += res.expanded
     if path is None:
-        return give_up(f"no path around no agent ({res.reason})")
+        if res.reason == "time limit":
+            return give_up("time limit (its search around no agent)")
+        give_up(f"no path even with no other agent planned ({res.reason})")
+        return None, [], res.reason
     if not blockers:
-        return give_up("its path around no agent crosses none")
+        return path, [], None
     if len(blockers) > BLOCKER_SHARE * len(done):
         return give_up(f"{len(blockers)} blockers of {len(done)} agents planned")
     if not budget.allows(i, len(blockers)):
@@ -83,11 +93,14 @@ def repair(planner: MovePlanner, i: int, traj: np.ndarray, done: list[int], budg
     ahead = [j for j in blockers if i in budget.before.get(j, ())]
     if ahead:
         return give_up(f"its path crosses agent {ahead[0]}, which a repair put before it")
+    try:
+        planner.drop(blockers)
+    except TimeoutError:
+        return give_up("time limit (dropping its blockers)")
     budget.spend(i, len(blockers))
     budget.before.setdefault(i, set()).update(blockers)
-    planner.drop(blockers)
     gone = set(blockers)
     done[:] = [j for j in done if j not in gone]
     stats["repairs"] += 1
     stats["replanned"] += len(blockers)
-    return path, blockers
+    return path, blockers, None

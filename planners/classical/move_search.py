@@ -48,10 +48,11 @@ import numpy as np
 from pdmsim.geometry import closest_approach
 from pdmsim.scenario import TOL
 
+from .cost_to_go import cost_to_go
 from .move_space import MoveAgent, MoveSpace
 from .movers import Movers
-from .reservations import Reservations, _ramps
-from .roadmap import _EPS
+from .reservations import Reservations, ramps
+from .roadmap import EPS
 from .spacetime import SEPARATION_SLACK, SearchResult, hold_from
 
 # The first pass's slack over the start's distance to the goal: this share of it plus this
@@ -138,17 +139,23 @@ def waypoint_clearances(path: np.ndarray, start: np.ndarray, goal: np.ndarray, c
     return out
 
 
+def crossing(path: np.ndarray, clear_w: np.ndarray, others: FixedAgents) -> np.ndarray:
+    """(J,) bool: whether ``path`` (H, 2) with clearances ``clear_w`` (H,) [m] comes within the
+    separation of each agent of ``others`` at a waypoint or between waypoints (a segment keeps
+    the smaller clearance of its two ends)."""
+    if not len(others.traj):
+        return np.zeros(0, bool)
+    rel = path - others.traj  # (J, H, 2)
+    near = np.any(np.linalg.norm(rel, axis=-1) < clear_w + others.clear_w - SEPARATION_SLACK, axis=1)
+    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
+    seg = lambda c: np.minimum(c[..., :-1], c[..., 1:])  # noqa: E731
+    return near | np.any(d < seg(clear_w) + seg(others.clear_w) - SEPARATION_SLACK, axis=1)
+
+
 def paths_clear(path: np.ndarray, clear_w: np.ndarray, others: FixedAgents) -> bool:
     """Whether ``path`` (H, 2) with clearances ``clear_w`` (H,) keeps every agent of ``others``
-    at every waypoint and between waypoints (the smaller clearance of a segment's two ends)."""
-    if not len(others.traj):
-        return True
-    seg = lambda c: np.minimum(c[..., :-1], c[..., 1:])  # noqa: E731
-    rel = path - others.traj  # (J, H, 2)
-    if np.any(np.linalg.norm(rel, axis=-1) < clear_w + others.clear_w - SEPARATION_SLACK):
-        return False
-    d, _ = closest_approach(rel[:, :-1], rel[:, 1:])
-    return bool(np.all(d >= seg(clear_w) + seg(others.clear_w) - SEPARATION_SLACK))
+    at every waypoint and between waypoints (``crossing`` none of them)."""
+    return not crossing(path, clear_w, others).any()
 
 
 def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.ndarray, horizon: int, *,
@@ -215,55 +222,6 @@ def search_moves(space: MoveSpace, a: MoveAgent, h_len: np.ndarray, h_hops: np.n
             beam = beam * 4 if beam * 4 <= BEAM_MAX else None
 
 
-def cost_to_go(space: MoveSpace, a: MoveAgent, edges: np.ndarray, table: np.ndarray, thr: np.ndarray,
-               hold: np.ndarray, H: int, region: np.ndarray | None = None,
-               outside: np.ndarray | None = None) -> np.ndarray:
-    """(H, V) [m] the least cost from each vertex at each waypoint to the goal held to the end,
-    over the agent's ``edges`` (E,) and waits that the reservation ``table`` lets through at
-    each step (at the smallest of the thresholds ``thr`` (3,) where the agent's own start or goal
-    allows it), with no acceleration limit: a lower bound on what the search on moves pays from
-    any of its states there (inf: none).
-    ``region`` (V,) bool: worked out on these vertices only, ``outside`` (V,) [m] (a lower bound
-    on the cost to go, e.g. the roadmap distance) standing for it elsewhere (None: everywhere)."""
-    g, V = space.group, space.V
-    s, q = a.start, a.goal
-    lo = thr.min()
-    thr_w = np.full(V, thr[0], np.float32)
-    thr_w[[s, q]] = lo
-    thr_e = np.full(len(g.indices), thr[0], np.float32)
-    for v in (s, q):  # the edges out of and into its endpoints
-        own = np.arange(g.indptr[v], g.indptr[v + 1])
-        thr_e[own] = lo
-        thr_e[space.rev[own]] = lo
-    use = edges
-    C = np.full((H, V), np.inf)
-    if region is None:
-        inside = np.arange(V)
-    else:
-        inside = np.flatnonzero(region)
-        use = use & region[g.rows]
-        C[:, ~region] = outside[~region]
-    idx = np.flatnonzero(use)  # the entries worked on, by row
-    rows, first = np.unique(g.rows[idx], return_index=True)
-    slot, length, to, thr_c = V + idx, g.lengths[idx], g.indices[idx], thr_e[idx]
-    thr_in = thr_w[inside]
-    if hold[H - 1]:
-        C[H - 1, q] = 0.0
-    best = np.full(V, np.inf)
-    for t in range(H - 2, -1, -1):
-        row = table[t]
-        nxt = C[t + 1]
-        cand = nxt[to]
-        cand += length
-        cand[np.flatnonzero(row[slot] < thr_c)] = np.inf  # the moves the table blocks (few)
-        if len(rows):
-            best[rows] = np.minimum.reduceat(cand, first)
-        C[t, inside] = np.minimum(best[inside], np.where(row[inside] >= thr_in, a.wait_cost + nxt[inside], np.inf))
-        if hold[t]:
-            C[t, q] = 0.0
-    return C
-
-
 class _SlotRules:
     """What one agent may do on each move (slot) of its group, whatever the time: ``cost`` (S,)
     [m] the move's cost (its length, or the wait cost) where it may take it (no longer than the
@@ -277,7 +235,7 @@ class _SlotRules:
     def __init__(self, space: MoveSpace, a: MoveAgent):
         s, q, V, g = a.start, a.goal, space.V, space.group
         frm, to, S = space.frm, space.to, len(space.frm)
-        need = np.array([a.clear + _EPS - TOL, a.clear_start - TOL, a.clear_goal - TOL])
+        need = np.array([a.clear + EPS - TOL, a.clear_start - TOL, a.clear_goal - TOL])
         # every move away from the start and the goal: the full clearance
         ok = (space.length <= a.step * (1 - 1e-9)) & (space.clear >= need[0])
         kind = np.zeros(S, np.int8)
@@ -342,7 +300,7 @@ def _pass(space: MoveSpace, a: MoveAgent, hs: np.ndarray, ahead: np.ndarray, H: 
         ok = space.excess[e] <= a.accel
         early = np.flatnonzero(R.early[cur])  # moves at or leaving the start: no arrival next
         if len(early):
-            at = np.repeat(np.cumsum(n)[early] - n[early], n[early]) + _ramps(n[early])
+            at = np.repeat(np.cumsum(n)[early] - n[early], n[early]) + ramps(n[early])
             ok[at] &= ~R.arrive[b[at]]
         cut = min(cut, float(np.where(ok & (f > bound), f, np.inf).min()))
         ok &= f <= min(bound, np.nextafter(best_g, -np.inf))  # f <= bound and f < best_g

@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from pdmsim.scenario import TOL
 
-from .roadmap import RoadmapGroup, _EPS
+from .roadmap import EPS, RoadmapGroup
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,7 @@ class MoveSpace:
     def edges_of(self, a: MoveAgent) -> np.ndarray:
         """(E,) bool: the candidate edges agent ``a`` may take (either direction)."""
         g = self.group
-        ok = (g.lengths <= a.step * (1 - 1e-9)) & (g.clear >= a.clear + _EPS - TOL)
+        ok = (g.lengths <= a.step * (1 - 1e-9)) & (g.clear >= a.clear + EPS - TOL)
         for v, c in ((a.start, a.clear_start), (a.goal, a.clear_goal)):
             own = np.arange(g.indptr[v], g.indptr[v + 1])  # its row, and the same edges into it
             use = own[(g.lengths[own] <= a.step * (1 - 1e-9)) & (g.clear[own] >= c - TOL)]

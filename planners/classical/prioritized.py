@@ -50,7 +50,6 @@ whose goal does last.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections import deque
@@ -86,7 +85,6 @@ VIEW_CACHE_ENTRIES = 4_000_000
 MOVES_MIN_AGENTS = 24
 
 
-
 @dataclass
 class PPResult:
     """``trajectories`` (N, H, 2) when solved, else None; ``stats`` JSON-ready numbers and strings."""
@@ -115,8 +113,11 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     else on vertices with the fit and, on a scenario with boxes or moving cylinders where the
     fit fails, on moves after it (module docstring).
     ``stats``: search ("vertices" or "moves"), restarts, expanded (search states expanded or
-    candidate transitions examined, all attempts), time_s, roadmap_vertices, margin,
-    ``reason`` when unsolved, ``fit_fallback`` where the search on moves followed.
+    candidate transitions examined, all attempts), time_s, roadmap_vertices, margin, reused
+    (agents that kept their path from an earlier attempt), ``reason`` when unsolved,
+    ``fit_fallback`` where the search on moves followed, ``amax_fit`` or ``margin_fit`` where
+    the plan was fitted; on moves also repairs, replanned, unrepaired and ``unrepaired_why``
+    (``_attempt``).
     """
     t0 = time.perf_counter()
     deadline = t0 + float(time_limit)
@@ -183,7 +184,9 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
         planner.reset()
         queue = deque(int(j) for j in order)  # the agents still to plan, in priority order
         budget = RepairBudget(n) if moves else None
-        planned: set[int] = set()  # the agents with a path in traj this attempt
+        # the agents given a path in traj this attempt (a blocker a repair dropped keeps its
+        # path there, its latest, until it is planned again)
+        planned: set[int] = set()
         while queue:
             i = queue.popleft()
             if i in kept and planner.reusable(i, kept[i], traj, done):
@@ -193,7 +196,13 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
                 res, path = planner.search(i, traj, done)
                 stats["expanded"] += res.expanded
                 if path is None and budget is not None and res.reason != "time limit":
-                    path, again = repair(planner, i, traj, done, budget, stats)
+                    path, again, alone = repair(planner, i, traj, done, budget, stats)
+                    if alone is not None and i not in kept:
+                        # A restart would put agent i first and run this same search: the same
+                        # roadmap, moving cylinders and waiting agents (every other one, at its
+                        # start). Only a path kept from an earlier attempt (reused in front, as
+                        # no agent is planned before it) could change that.
+                        return fail(f"agent {i}: no path even with no other agent planned ({alone})")
                     queue.extendleft(reversed(again))
                 if path is None:
                     failed = (i, res.reason)

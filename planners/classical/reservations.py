@@ -48,7 +48,8 @@ from .roadmap import Roadmap, RoadmapGroup
 
 class Reservations:
     """The table of one group (``group``) over a horizon of ``horizon`` waypoints; see the module
-    docstring. ``pending``: the agents added and not yet written."""
+    docstring. ``pending``: the agents added and not yet written, ``written``: those written
+    into the table (each key -> its waypoints (H, 2) [m] and clearances (H-1,) [m])."""
 
     def __init__(self, group: RoadmapGroup, horizon: int):
         self.group, self.H = group, int(horizon)
@@ -82,10 +83,11 @@ class Reservations:
         c = np.broadcast_to(np.asarray(clear, float), (self.H - 1,)).copy()
         self.pending[key] = (np.array(traj, float).reshape(self.H, 2), c)
 
-    def drop(self, keys) -> int:
+    def drop(self, keys, deadline: float | None = None) -> None:
         """Take the agents ``keys`` out of the table (module docstring): afterwards it equals
-        the table written from the others alone. Returns how many remaining agents were
-        written again (at some of their steps)."""
+        the table written from the others alone. ``deadline`` (``time.perf_counter()``
+        seconds): ``TimeoutError`` once passed, checked between agents; the table is then
+        forgotten and every remaining agent queued again (the next ``table`` writes it afresh)."""
         gone = []
         for k in keys:
             if k in self.pending:
@@ -95,27 +97,43 @@ class Reservations:
             else:
                 raise KeyError(f"agent {k!r} is not in the reservation table")
         if not gone or self._table is None:
-            return 0
+            return
+        try:
+            self._rewrite(gone, deadline)
+        except TimeoutError:
+            self.pending = {**self.written, **self.pending}
+            self.written.clear()
+            self._table = None
+            raise
+
+    def _rewrite(self, gone: list[tuple[np.ndarray, np.ndarray]], deadline: float | None) -> None:
+        """Erase the agents ``gone`` (waypoints (H, 2), clearances (H-1,)) from the table and write
+        again the remaining ones where they may share an entry with them (``drop``)."""
+
+        def check() -> None:
+            if deadline is not None and time.perf_counter() > deadline:
+                raise TimeoutError("time limit while dropping agents from the reservation table")
+
         items = self._slot_geometry()
         for traj, c in gone:
+            check()
             self._write(traj, c, erase=True)
         rest = list(self.written.values())
         if not rest:
-            return 0
+            return
         mid_d, half_d, c_d = _motions([g[0] for g in gone], [g[1] for g in gone])  # (K, H-1, ...)
         mid_r, half_r, c_r = _motions([r[0] for r in rest], [r[1] for r in rest])  # (J, H-1, ...)
         reach_d = half_d + c_d.max(axis=1, keepdims=True)
         reach_r = half_r + c_r.max(axis=1, keepdims=True) + 2 * (items.hmax + self.c_hi) + 1e-6
         steps = np.zeros(half_r.shape, bool)  # (J, H-1) the steps at which each one may share an entry
         for k in range(len(gone)):
+            check()
             d = np.hypot(mid_r[..., 0] - mid_d[k, :, 0], mid_r[..., 1] - mid_d[k, :, 1])
             steps |= d <= reach_r + reach_d[k]
-        again = 0
         for (traj, c), at in zip(rest, steps):
             if at.any():
+                check()
                 self._write(traj, c, steps=at)
-                again += 1
-        return again
 
     def table(self, deadline: float | None = None) -> np.ndarray:
         """(H-1, V + E) float32, every queued agent written. ``deadline``
@@ -184,7 +202,7 @@ class Reservations:
             ok = val < self.c_hi
             run, slot, v32 = run[ok], slot[ok], _down32(val[ok])
             n = count[run]  # every step of its run: the (step, slot) entries are distinct
-            at = (np.repeat(first[run], n) + _ramps(n)) * width + np.repeat(slot, n)
+            at = (np.repeat(first[run], n) + ramps(n)) * width + np.repeat(slot, n)
             if erase:
                 flat[at] = np.inf
             else:
@@ -206,7 +224,7 @@ def _down32(x: np.ndarray) -> np.ndarray:
     return v
 
 
-def _ramps(n: np.ndarray) -> np.ndarray:
+def ramps(n: np.ndarray) -> np.ndarray:
     """(sum n,) 0 .. n[0]-1, 0 .. n[1]-1, ...: the offsets of each block of lengths n (K,)."""
     total = int(n.sum())
     return np.arange(total) - np.repeat(np.cumsum(n) - n, n)
@@ -252,7 +270,7 @@ class _Items:
         hi = np.clip(np.floor((mid + reach[:, None] - self.lo) / self.cell).astype(np.int64), 0, [nx - 1, ny - 1])
         width = hi[:, 0] - lo[:, 0] + 1  # per run, one range of items for each grid column it covers
         run = np.repeat(np.arange(len(mid)), width)
-        ix = lo[run, 0] + _ramps(width)
+        ix = lo[run, 0] + ramps(width)
         a = self.starts[ix * ny + lo[run, 1]]
         n = self.starts[ix * ny + hi[run, 1] + 1] - a
         ends = np.cumsum(n)

@@ -36,7 +36,7 @@ from pdmsim.clearance import segment_clearance
 from pdmsim.scenario import TOL
 
 MAX_VERTICES = 20000  # lattice budget; the spacing is coarsened (down to one step) beyond it
-_EPS = 2e-6  # metres: more than the referee's tolerance, so free means strictly free
+EPS = 2e-6  # metres: more than the referee's tolerance, so free means strictly free
 
 
 @dataclass(frozen=True)
@@ -201,9 +201,9 @@ class RoadmapGroup:
         pts = _lattice(workspace, spacing, offset)
         gaps = _gap_points(workspace, centers, orad, c_lo, spacing, 1.5 * s_lo, clearance_hi=c_hi)
         cand = np.concatenate([pts, gaps])
-        cap = c_hi + _EPS
+        cap = c_hi + EPS
         cand_clear = segment_clearance(cand, cand, cap, workspace, centers, orad, deadline, boxes)
-        keep = cand_clear >= c_lo + _EPS - TOL
+        keep = cand_clear >= c_lo + EPS - TOL
         # Special points first so their indices are known; identical special points share a vertex.
         sp_unique, sp_index = np.unique(special, axis=0, return_inverse=True)
         xy = np.concatenate([sp_unique, cand[keep]])
@@ -241,8 +241,8 @@ class RoadmapGroup:
         """
         V = self.n_vertices
         row, col = self.rows, self.indices
-        strict = self.clear >= clearance + _EPS - TOL
-        vok = (self.vclear >= clearance + _EPS - TOL) | (np.arange(V) < self.n_special)
+        strict = self.clear >= clearance + EPS - TOL
+        vok = (self.vclear >= clearance + EPS - TOL) | (np.arange(V) < self.n_special)
         keep = strict | (self.at_special & (self.clear >= clearance - TOL))
         if not vok.all():
             keep &= vok[row] & vok[col]
