@@ -243,3 +243,33 @@ def test_a_path_around_no_agent_that_crosses_none_is_taken_with_nothing_dropped(
     assert cut and res.stats["restarts"] == 0 and res.stats["reused"] == 0
     assert res.stats["repairs"] == res.stats["replanned"] == res.stats["unrepaired"] == 0
     assert check_with_margins(scn, res.trajectories).feasible
+
+
+def test_an_agent_with_no_path_even_around_no_agent_ends_the_plan_at_once(monkeypatch):
+    """Where an agent finds no path around the planned agents nor around none (here: both its
+    searches told they ran out of their budget) and has no path kept from an earlier attempt,
+    the plan fails at once with that reason: a restart would put it first and run the same
+    search."""
+    from planners.classical.move_plan import MovePlanner
+    from planners.classical.spacetime import SearchResult
+
+    scn = generate("obstacle-dense", 0, n_agents=4, n_obstacles=20)
+    search, blockers, stuck = MovePlanner.search, MovePlanner.blockers, []
+
+    def no_search(self, i, traj, done):
+        if len(done) == 1 and not stuck:  # the second agent in the first order
+            stuck.append(i)
+        if i in stuck:
+            return SearchResult(None, 0, "search budget"), None
+        return search(self, i, traj, done)
+
+    def no_path_alone(self, i, traj, done):
+        if i in stuck:
+            return SearchResult(None, 0, "search budget"), None, []
+        return blockers(self, i, traj, done)
+
+    monkeypatch.setattr(MovePlanner, "search", no_search)
+    monkeypatch.setattr(MovePlanner, "blockers", no_path_alone)
+    res = pp.plan_prioritized(scn, seed=0, time_limit=60, on_moves=True)
+    assert not res.solved and res.stats["restarts"] == 0 and res.stats["unrepaired"] == 1
+    assert res.stats["reason"] == f"agent {stuck[0]}: no path even with no other agent planned (search budget)"
