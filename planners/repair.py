@@ -21,21 +21,24 @@ the horizon, as a fleet's straight line does), the prioritized plan of stage 3 i
 and then, and it is not pulled: the re-route moves robots off the cylinders, not apart, so a
 re-routed start keeps the crowd and its projection often stalls with the rows of its own
 linearisation violated; a prioritized plan pulled towards a crowded input stalls the same
-way; the prioritized plan itself has no overlap by construction. Stage 2 then goes on with
-that plan in hand, one re-routed try within ``RepairPolicy.crowd_reroute_outer`` outer
-iterations (a crowd's re-routed projection that certifies mostly does so within a few dozen;
-one that does not would run to the method's budget and on to the time limit, and the result
+way; the prioritized plan itself has no overlap by construction. Stage 2 then goes on, with
+that plan in hand where it certified, and in a crowd it is always one re-routed try within
+``RepairPolicy.crowd_reroute_outer`` outer iterations, whether or not the prioritized plan
+came (a crowd's re-routed projection that certifies mostly does so within a few dozen; one
+that does not would run to the method's budget and on to the time limit, and the result
 would then depend on the machine's speed): if it certifies it is the result (it keeps the
-input's routes, nearer X), else the prioritized plan. Only where a re-route runs (cylinders
-or boxes). The certificate's ``extra["repair"]`` records the counts, the limit, where the
-crowd was seen and the order taken.
+input's routes, nearer X), else the prioritized plan where there is one. Only where a
+re-route runs (cylinders or boxes). The certificate's ``extra["repair"]`` records the counts,
+the limit, where the crowd was seen and the order taken.
 
 Where no start certifies, the result is the least violated plan the repair saw: the local
-try's result, each re-routed projection, a re-routed start whose projection the time limit
-cut before its first outer iteration (judged as it is), and the input itself, so it is never
-more violated than the input; ``extra["repair"]["seen"]`` lists each with its violation. A
-prioritized plan that did not finish (its restart budget spent, or the hard stop) leaves the
-re-routed starts to run within whatever time is left.
+try's result, each re-routed projection, a re-routed start made but not projected before the
+limit (judged as it is), and the input as given, so it is never more violated than the input;
+``extra["repair"]["seen"]`` lists each as ``[start, projected, violation]`` (``projected``
+false for a plan judged as it is), and a result judged as it is says so in its ``reason``.
+In a crowd, a prioritized plan that did not finish (its restart budget spent, or the hard
+stop) leaves only the one short re-routed try above; elsewhere it comes after the re-routed
+starts anyway.
 
 Each stage is a projection of the same target X, so every result is still as near to X as
 the stage's start allows; the result's certificate names the start it came from
@@ -96,10 +99,11 @@ class RepairPolicy:
     agents anyway. local_stall: the local try ends early where its violation stalls (None:
     no such rule). crowd_partners: where the robots of the plan the re-route would start
     from overlap more than this many others each on average (``crowd``), the prioritized
-    plan is made first, not pulled, and the re-routed starts follow with it in hand (None:
-    never). crowd_reroute_outer: the outer budget of the one re-routed try that follows it
-    then (None: the method's budget, and both re-routed tries). restarts_per_agent: the
-    prioritized planner's new priority orders per agent before it gives up."""
+    plan is made first, not pulled, and the re-routed starts follow (None: never).
+    crowd_reroute_outer: the outer budget of the one re-routed try that follows it then,
+    whether or not the prioritized plan certified (None: the method's budget, and both
+    re-routed tries). restarts_per_agent: the prioritized planner's new priority orders per
+    agent before it gives up (0 or more)."""
 
     reroute: bool = True
     prioritized: bool = True
@@ -110,7 +114,11 @@ class RepairPolicy:
     crowded_share: float | None = 0.5
     crowd_partners: float | None = CROWD_PARTNERS
     crowd_reroute_outer: int | None = CROWD_REROUTE_OUTER
-    restarts_per_agent: int = RESTARTS_PER_AGENT  # the prioritized planner's restart budget, per agent
+    restarts_per_agent: int = RESTARTS_PER_AGENT
+
+    def __post_init__(self):
+        if self.restarts_per_agent < 0:
+            raise ValueError(f"RepairPolicy.restarts_per_agent must be 0 or more, got {self.restarts_per_agent}")
 
 
 NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
@@ -248,7 +256,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             if r.feasible:
                 return done(r)
             tried.append((r.positions, r.certificate, r.states[0]))
-            if budget is not None:  # a crowd with its prioritized plan in hand: one try only
+            if budget is not None:  # a crowd (its prioritized plan tried first, made or not): one try only
                 break
             Y = scaled(prob, r.positions, units)
             agents = stuck_agents(prob, Y)
@@ -287,28 +295,34 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
     def as_result(plan, reason: str):
         """The prioritized plan itself as the repair's result."""
         Yq, Q, viol, M = plan
+        # no projection made it: no iterations, and none of the local try's solver details
         c = replace(cert, converged=False, feasible=True, max_violation=viol, start="prioritized",
-                    margin_applied=min(cert.margin_applied, float(M.min())),
+                    outer_iterations=0, inner_iterations=0, margin_applied=min(cert.margin_applied, float(M.min())),
                     distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
                     attempts=attempts, timed_out=expired(), time_s=time.perf_counter() - t0,
-                    extra={**cert.extra, "repair": record}, reason=reason)
+                    extra={"seed": common["seed"], "repair": record}, reason=reason)
         return positions(prob, Yq, units), c, None
 
-    def judged(Y: np.ndarray, kind: str):
-        """A plan Y (scaled) that no projection ran from, judged as it is (positions, Certificate, None)."""
+    def judged(Y: np.ndarray, kind: str, what: str):
+        """A plan Y (scaled) that no projection ran from, judged as it is (positions, Certificate,
+        None); ``what`` names it in the reason. Of the local try's certificate only what holds
+        for any plan of this problem is kept (the seed, the margins), no solver details."""
         Q = prob.plan(Y)  # [m]
         feas, viol = prob.verdict(Q)
         c = replace(cert, converged=False, feasible=feas, max_violation=viol, start=kind, outer_iterations=0,
                     inner_iterations=0, distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
-                    reason=f"the {kind} plan as it is (no projection ran from it)")
+                    reason=f"{what} (no projection ran from it)", extra={"seed": common["seed"]})
         return positions(prob, Y, units), c, None
 
     def least_violated():
         """Where no start certified: the least violated plan seen (module docstring), the input
         included, so never more violated than it; ``record["seen"]`` lists them in order."""
-        seen = tried + [judged(Y, "rerouted") for Y in cut_starts] + [judged(Xs, "input")]
-        record["seen"] = [[c.start, c.max_violation] for _, c, _ in seen]
-        P, c, s = min(seen, key=lambda plan: plan[1].max_violation)  # the first of equals: a projection
+        projected = [True] * len(tried) + [False] * (len(cut_starts) + 1)
+        seen = (tried + [judged(Y, "rerouted", "a re-routed start as made") for Y in cut_starts]
+                + [judged(Xs, "input", "the input as given")])
+        record["seen"] = [[c.start, p, c.max_violation] for (_, c, _), p in zip(seen, projected)]
+        # the first of equals: a projection; a NaN violation never wins
+        P, c, s = min(seen, key=lambda plan: np.inf if np.isnan(plan[1].max_violation) else plan[1].max_violation)
         return P, replace(c, attempts=attempts, time_s=time.perf_counter() - t0, timed_out=c.timed_out or expired(),
                           extra={**c.extra, "repair": record}), s
 

@@ -74,8 +74,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import pdmsim  # noqa: E402,F401 - before numpy: one BLAS thread, as on the command line (pdmsim.threads)
-import numpy as np  # noqa: E402,F401
-from bench_scale_projection import FREE_LIMIT_S, FREE_SEED, free_plan  # noqa: E402
+from bench_scale_projection import FREE_SEED, free_plan  # noqa: E402
 from bench_scale_projection import RUNNERS as PROJECTION_RUNNERS  # noqa: E402
 from bench_scale_projection import SEEDED, median_row  # noqa: E402
 from pdmsim.scenario import Scenario  # noqa: E402
@@ -87,6 +86,7 @@ PLANNING = ("project-newton", "project", "project-free-newton", "project-free", 
 SUITE_OF = {128: "SCALE128", 256: "SCALE256"}
 CYLINDERS_PER_M2 = 6.25
 RENDER_FRAMES = 10
+FREE_LIMIT_S = 180.0  # execute-feasible: its projection's hard stop (at least the planner limit)
 
 
 def instance(n: int) -> Scenario:
@@ -362,7 +362,8 @@ def main(argv=None) -> int:
     print("* = no feasible plan (see the notes above)")
     counted = [s for s in stages if all("outer" in results[n][s] for n in sizes)]
     if counted:
-        print(f"\nouter iterations and CPU per outer iteration [s]" + (" (medians)" if args.seeds else "")
+        print("\nouter iterations (every try of the repair) and CPU per outer iteration [s]"
+              + (" (medians)" if args.seeds else "")
               + f"; exponent N={a}->{b}")
         print(f"{'stage':20s}" + "".join(f"{f'N={n}':>16s}" for n in sizes) + f"{'exp it':>8s}{'exp CPU/it':>11s}")
         for stage in counted:

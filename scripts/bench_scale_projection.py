@@ -11,7 +11,8 @@ Every stage returns the dict ``bench_scale`` expects: "time" [s] (the measured p
   cylinder-free instance ``generate("agent-dense", seed=FREE_SEED, n_agents=N,
   n_obstacles=0)`` (the robots' density of the stage's instance, no cylinders), where the
   projection converges from the input at every size: the projection's own cost as the fleet
-  grows, the exponent the fleet-size target names.
+  grows, without the repair's other starts: the growth exponent 64 -> 256 robots that the
+  target "no worse than N^1.5 for the projection" (docs/scale.md) is judged by.
 - ``project-free-warm``: the warm projection: that instance's cold projection (default
   method, not timed) perturbed by seeded noise (WARM_SIGMA_M on every robot's interior
   waypoints, WARM_SEED), then ``repair(..., warm=cold)``, the projection of the perturbed
@@ -25,7 +26,6 @@ import time
 import numpy as np
 
 FREE_SEED = 5            # the cylinder-free instance agent-dense --seed 5
-FREE_LIMIT_S = 180.0     # execute-feasible: its projection's hard stop (at least the planner limit)
 WARM_SIGMA_M = 0.005     # project-free-warm: the perturbation's standard deviation [m] per coordinate
 WARM_SEED = 0            # project-free-warm: the perturbation's seed
 
@@ -63,21 +63,24 @@ def cpu_time() -> float:
 
 
 def _row(res, el: float, cpu: float, what: str) -> dict:
+    """A stage's row; "outer" is the outer iterations of every projection the repair ran
+    (``Certificate.attempts``), the work the CPU time was spent on, not only the returned plan's."""
     c = res.certificate
+    outer = int(sum(a.get("outer", 0) for a in c.attempts))
     return {"time": el, "cpu": cpu, "feasible": bool(res.feasible), "plan": res.positions if res.feasible else None,
-            "outer": int(c.outer_iterations),
-            "note": f"[{what}] feasible={res.feasible} ({c.method}, start {c.start}, {c.outer_iterations} outer, "
+            "outer": outer,
+            "note": f"[{what}] feasible={res.feasible} ({c.method}, start {c.start}, {outer} outer in all tries, "
                     f"|Y - X| {c.distance:.3f} m, max violation {c.max_violation:.2g} m"
                     + (", timed out" if c.timed_out else "") + ")"}
 
 
 def st_project(scn, limit, plan, method=None):
     """``pdmsim project`` on the straight line of the stage's instance, cold; then warm (the
-    same target, ``warm=`` the cold result) where the cold one took under a quarter of the limit."""
+    same target, ``warm=`` the cold result) where the cold one certified."""
     X = scn.straight_line()
     res, el, cpu = _timed_repair(scn, X, limit, method)
     out = _row(res, el, cpu, "straight line")
-    if el < limit / 4:
+    if res.feasible:
         warm, wel, _ = _timed_repair(scn, X, limit, method, warm=res)
         out["note"] += f"; warm {wel:.2f} s feasible={warm.feasible}"
     return out

@@ -143,6 +143,8 @@ def test_in_a_crowd_whose_re_routed_try_fails_within_its_budget_the_prioritized_
     res = repair(scn, X, method="newton", margin=0.0, time_limit=600.0, policy=RepairPolicy(crowd_partners=0.0))
     c = res.certificate
     assert res.feasible and c.start == "prioritized" and check(scn, res.positions).feasible
+    # no projection made the plan returned: no iterations, no solver details of another try
+    assert (c.outer_iterations, c.inner_iterations) == (0, 0) and set(c.extra) == {"seed", "repair"}
     kinds = [(a["start"], a["method"]) for a in c.attempts]
     assert kinds[:2] == [("input", "newton"), ("prioritized", "pp")] and ("rerouted", "newton") in kinds
     assert ("prioritized", "newton") not in kinds and c.distance > pulled.distance
@@ -213,9 +215,11 @@ def test_in_a_crowd_whose_prioritized_plan_fails_the_re_routed_try_still_runs_an
     assert kinds == [("input", "newton", False), ("prioritized", "pp", False), ("rerouted", "newton", False)]
     assert "after 0 restarts" in c.attempts[1]["reason"]
     seen = c.extra["repair"]["seen"]
-    assert [kind for kind, _ in seen] == ["input", "rerouted", "input"]  # local try, re-routed try, the input
-    assert c.max_violation == min(v for _, v in seen) < prob.verdict(X)[1]
-    assert c.start == seen[[v for _, v in seen].index(c.max_violation)][0]
+    # local try, re-routed try, the input as given
+    assert [(kind, projected) for kind, projected, _ in seen] == [("input", True), ("rerouted", True),
+                                                                  ("input", False)]
+    assert c.max_violation == min(v for _, _, v in seen) < prob.verdict(X)[1]
+    assert c.start == seen[[v for _, _, v in seen].index(c.max_violation)][0]
     assert c.max_violation == pytest.approx(prob.verdict(res.positions)[1])
 
 
@@ -233,6 +237,15 @@ def test_a_repair_never_returns_a_plan_more_violated_than_its_input():
     c = res.certificate
     assert not res.feasible and c.timed_out and c.start == "input"
     seen = c.extra["repair"]["seen"]
-    assert seen[0][1] > v_in and seen[-1] == ["input", c.max_violation]  # the local try, then the input
+    # the local try (projected), then the input as given
+    assert seen[0][:2] == ["input", True] and seen[0][2] > v_in and seen[-1] == ["input", False, c.max_violation]
     assert c.max_violation == pytest.approx(v_in)
+    # the certificate says it is the input as given, with none of the local try's solver details
+    assert "the input as given" in c.reason and c.outer_iterations == 0 and c.inner_iterations == 0
+    assert set(c.extra) == {"seed", "repair"}
     np.testing.assert_allclose(res.positions, X, atol=1e-12)
+
+
+def test_a_negative_restart_budget_is_rejected():
+    with pytest.raises(ValueError, match="restarts_per_agent"):
+        RepairPolicy(restarts_per_agent=-1)

@@ -326,7 +326,6 @@ class Problem:
         ao = self.obs.near(Y, self.R, margin)
         return aa, ao
 
-
     def pair_radii(self, h, i, j):
         """((K,), (K,)) the required distances of agent pairs (i, j) at waypoints h and h+1 (scaled)."""
         return self.R[i, h] + self.R[j, h], self.R[i, h + 1] + self.R[j, h + 1]
