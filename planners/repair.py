@@ -33,7 +33,8 @@ the limit, where the crowd was seen and the order taken.
 
 Where no start certifies, the result is the least violated plan the repair saw: the local
 try's result, each re-routed projection, a re-routed start made but not projected before the
-limit (judged as it is), and the input as given, so it is never more violated than the input;
+limit (judged as it is), and the input as given, so it is never more violated than the input
+(``RepairPolicy.judge_unprojected`` off: the projections only);
 ``extra["repair"]["seen"]`` lists each as ``[start, projected, violation]`` (``projected``
 false for a plan judged as it is), and a result judged as it is says so in its ``reason``.
 In a crowd, a prioritized plan that did not finish (its restart budget spent, or the hard
@@ -103,7 +104,10 @@ class RepairPolicy:
     crowd_reroute_outer: the outer budget of the one re-routed try that follows it then,
     whether or not the prioritized plan certified (None: the method's budget, and both
     re-routed tries). restarts_per_agent: the prioritized planner's new priority orders per
-    agent before it gives up (0 or more)."""
+    agent before it gives up (0 or more). judge_unprojected: where nothing certifies, the plans
+    no projection ran from (the input as given, a re-routed start the limit cut) compete with
+    the projections for the least violated (False: only the projections, for a caller that
+    goes on from the result and its solver state, such as PDM's sampling loop)."""
 
     reroute: bool = True
     prioritized: bool = True
@@ -115,6 +119,7 @@ class RepairPolicy:
     crowd_partners: float | None = CROWD_PARTNERS
     crowd_reroute_outer: int | None = CROWD_REROUTE_OUTER
     restarts_per_agent: int = RESTARTS_PER_AGENT
+    judge_unprojected: bool = True
 
     def __post_init__(self):
         if self.restarts_per_agent < 0:
@@ -316,10 +321,12 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
 
     def least_violated():
         """Where no start certified: the least violated plan seen (module docstring), the input
-        included, so never more violated than it; ``record["seen"]`` lists them in order."""
-        projected = [True] * len(tried) + [False] * (len(cut_starts) + 1)
-        seen = (tried + [judged(Y, "rerouted", "a re-routed start as made") for Y in cut_starts]
-                + [judged(Xs, "input", "the input as given")])
+        included (unless ``policy.judge_unprojected`` is off), so never more violated than it;
+        ``record["seen"]`` lists them in order."""
+        unprojected = ([judged(Y, "rerouted", "a re-routed start as made") for Y in cut_starts]
+                       + [judged(Xs, "input", "the input as given")]) if policy.judge_unprojected else []
+        projected = [True] * len(tried) + [False] * len(unprojected)
+        seen = tried + unprojected
         record["seen"] = [[c.start, p, c.max_violation] for (_, c, _), p in zip(seen, projected)]
         # the first of equals: a projection; a NaN violation never wins
         P, c, s = min(seen, key=lambda plan: np.inf if np.isnan(plan[1].max_violation) else plan[1].max_violation)

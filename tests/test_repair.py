@@ -249,3 +249,18 @@ def test_a_repair_never_returns_a_plan_more_violated_than_its_input():
 def test_a_negative_restart_budget_is_rejected():
     with pytest.raises(ValueError, match="restarts_per_agent"):
         RepairPolicy(restarts_per_agent=-1)
+
+
+def test_without_unprojected_plans_the_least_violated_projection_comes_even_above_the_input():
+    # As the test above, with judge_unprojected off (PDM's sampling loop): the local try's
+    # result comes back though the input is less violated, and only projections were compared.
+    scn = generate("obstacle-dense", 3, n_agents=4, n_obstacles=20)
+    prob, _ = problem_of(scn, None)
+    X = plan("pp", scn, seed=0).trajectories.copy()
+    X[2, 20, 1] += 0.01
+    v_in = prob.verdict(X)[1]
+    res = repair(scn, X, deadline=time.perf_counter() - 1.0, policy=RepairPolicy(judge_unprojected=False))
+    c = res.certificate
+    assert not res.feasible and c.start == "input" and c.max_violation > v_in
+    assert all(projected for _, projected, _ in c.extra["repair"]["seen"])
+    assert not np.allclose(res.positions, X, atol=1e-6)  # the local try's plan, not the input

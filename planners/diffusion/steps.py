@@ -33,6 +33,10 @@ from .guidance import Penalty
 # cylinder cluster hands over to the repair's re-routed starts early instead of spending
 # its whole outer budget (``SamplerOptions.local_outer``)
 LOCAL_STALL = (5, 0.5)
+# Where a repair certifies nothing, the loop goes on from the least violated projection (the
+# next step's iterate and warm start, with its solver state), never from a plan no projection
+# ran from (the sample as given): that would leave the step unprojected and drop the state
+LOOP_REPAIR = RepairPolicy(judge_unprojected=False)
 
 
 @dataclass
@@ -164,7 +168,7 @@ class Projection:
             # in cylinder clusters: certifying the sample itself is the method (the repair's
             # crowded rule is for inputs such as the straight line)
             policy = RepairPolicy(local_outer=self.local_outer, clustered_outer=self.local_outer,
-                                  local_stall=LOCAL_STALL, crowded_share=None)
+                                  local_stall=LOCAL_STALL, crowded_share=None, judge_unprojected=False)
             res = repair(self.scn, X, policy=policy, **common)
         else:
             rt = self.real_time and self.method in ("newton", "hybrid")
@@ -172,7 +176,7 @@ class Projection:
             if (self.local and level >= 0) or certified:
                 res = project(self.scn, X, warm=warm, real_time=rt, max_outer=self.step_outer, **common)
             else:
-                res = repair(self.scn, X, warm=warm, real_time=rt, **common)
+                res = repair(self.scn, X, warm=warm, real_time=rt, policy=LOOP_REPAIR, **common)
         if self.fleet:
             res = self._keep_certified(res)
         self.result = res
