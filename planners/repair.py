@@ -217,6 +217,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         return time.perf_counter() >= deadline
 
     last = scaled(prob, P, units)
+    X_m = X if units == "m" else prob.to_metres(X)  # [m] the target, for plans no projection made
     cut_starts = []  # re-routed starts (scaled) made but cut by the time limit before their projection
     can_reroute = policy.reroute and bool(scn.n_obstacles or scn.n_boxes)
     # the crowd rule needs a re-route to put the prioritized plan before
@@ -303,7 +304,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         # no projection made it: no iterations, and none of the local try's solver details
         c = replace(cert, converged=False, feasible=True, max_violation=viol, start="prioritized",
                     outer_iterations=0, inner_iterations=0, margin_applied=min(cert.margin_applied, float(M.min())),
-                    distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
+                    distance=float(np.linalg.norm(Q - X_m)),
                     attempts=attempts, timed_out=expired(), time_s=time.perf_counter() - t0,
                     extra={"seed": common["seed"], "repair": record}, reason=reason)
         return positions(prob, Yq, units), c, None
@@ -315,7 +316,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         Q = prob.plan(Y)  # [m]
         feas, viol = prob.verdict(Q)
         c = replace(cert, converged=False, feasible=feas, max_violation=viol, start=kind, outer_iterations=0,
-                    inner_iterations=0, distance=float(np.linalg.norm(Q - (X if units == "m" else prob.to_metres(X)))),
+                    inner_iterations=0, distance=float(np.linalg.norm(Q - X_m)),
                     reason=f"{what} (no projection ran from it)", extra={"seed": common["seed"]})
         return positions(prob, Y, units), c, None
 

@@ -134,7 +134,7 @@ def test_cost_to_go_matches_its_recursion_and_stays_below_it_outside_a_region():
     V, H = g.n_vertices, 12
     a = MoveAgent(int(g.special[0]), int(g.special[1]), 0.1, 0.04, 0.03, 0.03, 0.03, 0.01)
     res = Reservations(g, H)
-    res.add(np.linspace([1.1, 0.1], [0.1, 0.9], H), 0.03)  # one agent across the way
+    res.add(np.linspace([1.1, 0.1], [0.1, 0.9], H), 0.03, 0)  # one agent across the way
     table = res.table()
     thr = np.full(3, Reservations.threshold(0.03 - 1e-9), np.float32)
     hold = np.ones(H, bool)

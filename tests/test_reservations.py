@@ -74,8 +74,8 @@ def test_the_reservation_table_blocks_what_the_direct_test_blocks(seed):
     res = Reservations(g, H)
     trajs = [wandering(rng, H) for _ in range(J)]
     clears = rng.uniform(0.02, 0.04, J)
-    for tr, cj in zip(trajs, clears):
-        res.add(tr, cj)
+    for j, (tr, cj) in enumerate(zip(trajs, clears)):
+        res.add(tr, cj, j)
     table = res.table()
     row = g.rows
     frm = np.concatenate([g.xy, g.xy[row]])
@@ -100,7 +100,7 @@ def test_a_transition_at_exactly_its_separation_stays_free():
     H, c, cj = 6, 0.0286435569, 0.0328085569
     for gap, free in ((c + cj, True), (c + cj - 1e-6, False)):
         res = Reservations(g, H)
-        res.add(np.repeat((g.xy[v] + [gap, 0.0])[None], H, axis=0), cj)
+        res.add(np.repeat((g.xy[v] + [gap, 0.0])[None], H, axis=0), cj, 0)
         assert bool(res.table()[0, v] >= Reservations.threshold(c)) == free
 
 
@@ -116,8 +116,8 @@ def test_per_step_clearances_are_written_step_by_step(seed):
     trajs = [wandering(rng, H) for _ in range(J)]
     trajs[0][3:] = trajs[0][3]  # a rest from waypoint 3 on, its clearance changing within it
     clears = [rng.uniform(0.02, 0.04, H - 1) for _ in range(J)]
-    for tr, cj in zip(trajs, clears):
-        res.add(tr, cj)
+    for j, (tr, cj) in enumerate(zip(trajs, clears)):
+        res.add(tr, cj, j)
     table = res.table()
     frm = np.concatenate([g.xy, g.xy[g.rows]])
     to = np.concatenate([g.xy, g.xy[g.indices]])
@@ -131,8 +131,8 @@ def test_per_step_clearances_are_written_step_by_step(seed):
 
 def _written(g: RoadmapGroup, H: int, agents: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
     res = Reservations(g, H)
-    for tr, cj in agents:
-        res.add(tr, cj)
+    for j, (tr, cj) in enumerate(agents):
+        res.add(tr, cj, j)
     return res.table().copy()
 
 

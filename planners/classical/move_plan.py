@@ -133,7 +133,7 @@ class MovePlanner:
         self.clear_w[i] = cw
         seg = np.minimum(cw[:-1], cw[1:])
         for t in self.tables:
-            t.add(path, seg, key=int(i))
+            t.add(path, seg, int(i))
 
     def drop(self, agents: list[int]) -> None:
         """Forget the planned ``agents`` (every group's table as if they had never been fixed,

@@ -317,7 +317,7 @@ class _VertexPlanner:
 
     def commit(self, i: int, path: np.ndarray) -> None:
         for r in self.reserved:
-            r.add(path, self.clear[i])
+            r.add(path, self.clear[i], int(i))
 
     def reusable(self, i: int, path: np.ndarray, traj: np.ndarray, done: list[int]) -> bool:
         return _still_clear(path, traj[done], self.clear[i] + self.clear[done] - SEPARATION_SLACK)

@@ -56,7 +56,6 @@ class Reservations:
         self.c_hi = float(group.clearances[1])
         self.pending: dict = {}  # key -> (waypoints (H, 2), clearances (H-1,)): added, not written
         self.written: dict = {}  # the same for the agents written into the table
-        self._auto = 0  # the next key of an agent added without one
         self._table: np.ndarray | None = None
         self._buffer: np.ndarray | None = None  # the table's memory, kept across resets
         self._geometry = None
@@ -72,12 +71,10 @@ class Reservations:
         self.written.clear()
         self._table = None
 
-    def add(self, traj: np.ndarray, clear, key=None) -> None:
+    def add(self, traj: np.ndarray, clear, key) -> None:
         """Queue a fixed agent: waypoints ``traj`` (H, 2) [m], clearance ``clear`` [m], a
-        number or (H-1,) one per step; ``key`` (hashable, e.g. the agent's index) names it for
-        ``drop`` (None: a key of its own, never dropped by name)."""
-        if key is None:
-            key, self._auto = ("auto", self._auto), self._auto + 1
+        number or (H-1,) one per step; ``key`` (hashable: the agent's index) names it for
+        ``drop``."""
         if key in self.pending or key in self.written:
             raise ValueError(f"agent {key!r} is already in the reservation table")
         c = np.broadcast_to(np.asarray(clear, float), (self.H - 1,)).copy()
