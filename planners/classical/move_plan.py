@@ -1,12 +1,13 @@
 """The prioritized planner's agents on moves (``move_search``): their roadmap groups, move
 spaces, distance fields, reservation tables and per-waypoint clearances.
 
-Agents are grouped by step as on vertices (``prioritized.STEP_SHARE``); a group's lattice is
-free for the smallest capped clearance of its agents and its table holds clearances up to the
-largest full one. Each agent's clearances (``move_search.MoveAgent``): radius + the largest
-margin it must keep anywhere (``clear``), radius + the margin at its start and at its goal
-(never more than ``clear``; the resolved margins, ``pdmsim.margins``, are never larger at any
-waypoint of a path that rests there, and the referee's rest-aware ones never larger than those).
+Agents are grouped by step as on vertices (``roadmap.step_groups``, within ``MOVE_STEP_SHARE``);
+a group's lattice is free for the smallest capped clearance of its agents and its table holds
+clearances up to the largest full one. Each agent's clearances (``move_search.MoveAgent``):
+radius + the largest margin it must keep anywhere (``clear``), radius + the margin at its start
+and at its goal (never more than ``clear``; the resolved margins, ``pdmsim.margins``, are never
+larger at any waypoint of a path that rests there, and the referee's rest-aware ones never
+larger than those).
 """
 from __future__ import annotations
 
@@ -20,8 +21,14 @@ from .move_search import FixedAgents, Waiting, crossing, paths_clear, search_mov
 from .move_space import MoveAgent, MoveSpace
 from .movers import Movers
 from .reservations import Reservations
-from .roadmap import RoadmapGroup
+from .roadmap import RoadmapGroup, step_groups
 from .spacetime import SEPARATION_SLACK, SearchResult
+
+# Agents whose steps lie within this factor of the shortest step of their group share its
+# lattice. Every agent is written into each group's reservation table (about 150 MB a group at
+# 256 robots), so fewer groups than on vertices (``vertex_plan.STEP_SHARE``), each up to this
+# much finer than an agent needs (one group for the generators' vmax spread of 0.45-0.55 x side).
+MOVE_STEP_SHARE = 1.3
 
 
 class Unplannable(Exception):
@@ -31,12 +38,12 @@ class Unplannable(Exception):
 
 class MovePlanner:
     """Every agent of ``scn`` set up for the search on moves, with margins ``m`` (N, H) [m]
-    (``pdmsim.margins.resolve_margins``); ``groups`` the agents' groups in order, each a list
-    of agent indices; ``rng`` shifts the lattices; ``deadline`` a ``time.perf_counter()``
-    value (``Unplannable`` once passed, or where an agent cannot reach its goal at all)."""
+    (``pdmsim.margins.resolve_margins``), grouped by step (``MOVE_STEP_SHARE``); ``rng`` shifts
+    the lattices; ``deadline`` a ``time.perf_counter()`` value (``Unplannable`` once passed, or
+    where an agent cannot reach its goal at all)."""
 
-    def __init__(self, scn: Scenario, m: np.ndarray, groups: list[list[int]], rng: np.random.Generator,
-                 density: float, deadline: float, wait_share: float = 0.1):
+    def __init__(self, scn: Scenario, m: np.ndarray, rng: np.random.Generator, density: float, deadline: float,
+                 wait_share: float = 0.1):
         import time
 
         self.scn, self.H, self.deadline = scn, scn.horizon, deadline
@@ -48,6 +55,8 @@ class MovePlanner:
         self.clear_start = r + np.minimum(full, ends[:, 0])
         self.clear_goal = r + np.minimum(full, ends[:, 1])
         step, accel = scn.step_limits, scn.accel_limits
+        groups = [[key[0] for key in members]
+                  for members in step_groups({(i, float(step[i])): 0 for i in range(n)}, MOVE_STEP_SHARE)]
         self.spaces: list[MoveSpace] = []
         self.group_of = np.zeros(n, int)
         self.agents: list[MoveAgent | None] = [None] * n

@@ -253,3 +253,19 @@ class RoadmapGroup:
         return Roadmap(xy=self.xy, indptr=counts[self.indptr].astype(np.int64), indices=col[entry],
                        lengths=self.lengths[entry], special=self.special, clearance=float(clearance),
                        step=float(step), spacing=self.spacing, entry=entry)
+
+
+def step_groups(classes: dict, share: float) -> list[list[tuple]]:
+    """The classes (keys (clearance, step, ...)) grouped by step: sorted by step, a group
+    starts at its shortest and takes every class up to ``share`` times it. Groups come in
+    the order of their first agent, classes within a group in ``classes``' order."""
+    steps = sorted({key[1] for key in classes})
+    group_of_step, lo = {}, None
+    for s in steps:
+        if lo is None or s > lo * share:
+            lo = s
+        group_of_step[s] = lo
+    out: dict[float, list] = {}
+    for key in classes:  # insertion order: the order of each class's first agent
+        out.setdefault(group_of_step[key[1]], []).append(key)
+    return list(out.values())
