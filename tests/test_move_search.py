@@ -246,15 +246,16 @@ def test_a_path_around_no_agent_that_crosses_none_is_taken_with_nothing_dropped(
 
 
 def test_an_agent_with_no_path_even_around_no_agent_ends_the_plan_at_once(monkeypatch):
-    """Where an agent finds no path around the planned agents nor around none (here: both its
-    searches told they ran out of their budget) and has no path kept from an earlier attempt,
-    the plan fails at once with that reason: a restart would put it first and run the same
-    search."""
+    """Where an agent finds no path around the planned agents nor around none, even with no
+    agent waiting at its start (here: each of its searches told it ran out of its budget), and
+    has no path kept from an earlier attempt, the plan fails at once with that reason: no order
+    can give it a path. Where only the search with the others waiting fails, the plan goes on
+    (tests/test_pp_waiting.py)."""
     from planners.classical.move_plan import MovePlanner
     from planners.classical.spacetime import SearchResult
 
     scn = generate("obstacle-dense", 0, n_agents=4, n_obstacles=20)
-    search, blockers, stuck = MovePlanner.search, MovePlanner.blockers, []
+    search, alone, stuck, asked = MovePlanner.search, MovePlanner.alone, [], []
 
     def no_search(self, i, traj, done):
         if len(done) == 1 and not stuck:  # the second agent in the first order
@@ -263,13 +264,16 @@ def test_an_agent_with_no_path_even_around_no_agent_ends_the_plan_at_once(monkey
             return SearchResult(None, 0, "search budget"), None
         return search(self, i, traj, done)
 
-    def no_path_alone(self, i, traj, done):
+    def no_path_alone(self, i, waiting):
         if i in stuck:
-            return SearchResult(None, 0, "search budget"), None, []
-        return blockers(self, i, traj, done)
+            asked.append(waiting)
+            return SearchResult(None, 0, "search budget"), None
+        return alone(self, i, waiting)
 
     monkeypatch.setattr(MovePlanner, "search", no_search)
-    monkeypatch.setattr(MovePlanner, "blockers", no_path_alone)
+    monkeypatch.setattr(MovePlanner, "alone", no_path_alone)
     res = pp.plan_prioritized(scn, seed=0, time_limit=60, on_moves=True)
+    assert asked == [True, False]  # with the others waiting at their starts, then with nobody
     assert not res.solved and res.stats["restarts"] == 0 and res.stats["unrepaired"] == 1
-    assert res.stats["reason"] == f"agent {stuck[0]}: no path even with no other agent planned (search budget)"
+    assert res.stats["reason"] == (f"agent {stuck[0]}: no path even with no other agent planned or waiting "
+                                   "(search budget)")

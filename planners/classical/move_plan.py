@@ -120,12 +120,12 @@ class MovePlanner:
                 return edges, space.fields(a, table[-1] >= Reservations.threshold(a.clear - SEPARATION_SLACK),
                                            edges)[0]
         res = search_moves(space, a, *self.fields[i], self.H, table=table, late=late, fixed=self.fixed(traj, done),
-                           movers=movers, deadline=self.deadline, waiting=self._waiting(i, done))
+                           movers=movers, deadline=self.deadline, waiting=self._waiting(i, done)[1])
         return res, (None if res.vertices is None else space.group.xy[res.vertices])
 
-    def _waiting(self, i: int, done: list[int]) -> Waiting:
-        """The agents still to plan near agent i's start, each resting at its start until it
-        could have covered twice its separation from i (``move_search.Waiting``)."""
+    def _waiting(self, i: int, done: list[int]) -> tuple[np.ndarray, Waiting]:
+        """(their indices (U,), the agents still to plan near agent i's start, each resting at its
+        start until it could have covered twice its separation from i (``move_search.Waiting``))."""
         rest = np.ones(self.scn.n_agents, bool)
         rest[done] = False
         rest[i] = False
@@ -134,7 +134,7 @@ class MovePlanner:
         until = np.minimum((self.reach[j] < 2 * sep[:, None]).sum(axis=1), self.H - 1)  # first k: s_j(k) >= 2 sep
         near = np.linalg.norm(self.scn.starts[j] - self.scn.starts[i], axis=1) <= self.reach[i][until] + sep
         j, until = j[near], until[near]
-        return Waiting(self.scn.starts[j], self.clear_start[j], until)
+        return j, Waiting(self.scn.starts[j], self.clear_start[j], until)
 
     def commit(self, i: int, path: np.ndarray) -> None:
         """Fix agent i on ``path`` (H, 2): its clearances, and every group's table."""
@@ -157,16 +157,29 @@ class MovePlanner:
         search keeps clear of every other agent's start early on (``_waiting`` as if no agent
         were planned), so the path is one that ``search`` could return around the agents it does not cross,
         whichever of the crossed ones are planned again after it."""
-        a, space = self.agents[i], self.spaces[self.group_of[i]]
-        movers = self._movers_of(a)
-        nobody = FixedAgents(np.zeros((0, self.H, 2)), np.zeros((0, self.H)))
-        res = search_moves(space, a, *self.fields[i], self.H, table=None, late=None, fixed=nobody, movers=movers,
-                           deadline=self.deadline, waiting=self._waiting(i, []))
-        if res.vertices is None:
+        res, path = self.alone(i, waiting=True)
+        if path is None:
             return res, None, []
-        path = space.group.xy[res.vertices]
         hit = crossing(path, self._clearances(i, path), self.fixed(traj, done))
         return res, path, [j for j, h in zip(done, hit) if h]
+
+    def alone(self, i: int, waiting: bool) -> tuple[SearchResult, np.ndarray | None]:
+        """(agent i's search around no planned agent, its path (H, 2) or None): clear of the map
+        and the moving cylinders, and (``waiting``) of every other agent's start early on
+        (``_waiting`` as if no agent were planned); without ``waiting`` no other agent matters,
+        so where it finds no path no priority order gives agent i one."""
+        a, space = self.agents[i], self.spaces[self.group_of[i]]
+        nobody = FixedAgents(np.zeros((0, self.H, 2)), np.zeros((0, self.H)))
+        res = search_moves(space, a, *self.fields[i], self.H, table=None, late=None, fixed=nobody,
+                           movers=self._movers_of(a), deadline=self.deadline,
+                           waiting=self._waiting(i, [])[1] if waiting else None)
+        return res, (None if res.vertices is None else space.group.xy[res.vertices])
+
+    def waiting_in_way(self, i: int, path: np.ndarray, done: list[int]) -> list[int]:
+        """The agents not in ``done`` whose rest at their start early on (``_waiting``) agent i's
+        ``path`` (H, 2) crosses, in index order: planned before agent i, they could leave first."""
+        j, waiting = self._waiting(i, done)
+        return j[waiting.crossed(path, self._clearances(i, path))].tolist()
 
     def reusable(self, i: int, path: np.ndarray, traj: np.ndarray, done: list[int]) -> bool:
         """Whether agent i's earlier ``path`` (H, 2) still keeps clear of the agents ``done``

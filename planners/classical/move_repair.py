@@ -10,10 +10,17 @@ none of them), so agent i takes it as it is; where it crosses none of the planne
 (the search around them stopped at its budget), agent i takes it with nothing dropped. A repair
 is counted in agents (``RepairBudget``); where it cannot be made (too many blockers, a blocker
 that an earlier repair put before this agent, the budget spent) the planner restarts the order
-instead (``prioritized._attempt``); where agent i has no path even around no agent, the
-planner stops unless a restart could change that. This is the idea of repairing the colliding
-neighbourhood of an initial solution (MAPF-LNS2, Li et al. 2022), here applied agent by agent
-inside prioritized planning.
+instead (``prioritized._attempt``).
+
+Where agent i has no path even around no agent, the agents still to plan, resting at their
+starts early on, may be what is in its way: planned before it, they could leave first. So its
+path is searched once more with no other agent at all (``MovePlanner.alone``). Where that finds
+none either, no priority order gives agent i a path and the planner stops (unless agent i kept
+a path from an earlier attempt); where it finds one, the agents waiting at their starts that
+the path crosses are planned first and agent i after them (``Outcome.ahead``, a repair of agent
+i in the budget; refused, and the order restarted, where one of them was put after agent i by
+an earlier repair). This is the idea of repairing the colliding neighbourhood of an initial
+solution (MAPF-LNS2, Li et al. 2022), here applied agent by agent inside prioritized planning.
 """
 from __future__ import annotations
 
@@ -58,22 +65,38 @@ class RepairBudget:
         self.replanned += blockers
 
 
+@dataclass
+class Outcome:
+    """What a repair of agent i (``repair``) leaves to the planner: ``path`` agent i's path (H, 2)
+    or None; ``again`` the dropped agents to plan next, in their old order, after agent i;
+    ``ahead`` the agents waiting at their starts to plan before agent i (then agent i), where it
+    is put back behind them; ``stop`` the search's reason where no priority order gives agent i
+    a path. All empty (``path`` None): no repair, the attempt restarts."""
+
+    path: np.ndarray | None = None
+    again: list[int] = field(default_factory=list)
+    ahead: list[int] = field(default_factory=list)
+    stop: str | None = None
+
+
 def repair(planner: MovePlanner, i: int, traj: np.ndarray, done: list[int], budget: RepairBudget,
-           stats: dict) -> tuple[np.ndarray | None, list[int], str | None]:
+           stats: dict) -> Outcome:
     """Agent i found no path around the agents ``done`` (their waypoints in ``traj`` (N, H, 2)):
     its path searched around no agent, and the agents it crosses (its blockers) dropped from
-    ``done`` and the tables, to be planned again after it (priority: agent i before them).
-    Returns (agent i's path (H, 2), the blockers in their old order, None); a path that crosses
-    none of ``done`` comes with no blockers, nothing dropped and the budget untouched. Where the
-    repair is not made: (None, [], None) where the budget does not allow it or the deadline
-    passes, and (None, [], the search's reason) where agent i has no path even around no agent
-    (``stats["unrepaired"]`` counts both: the attempt then restarts or stops,
-    ``stats["unrepaired_why"]`` says why the last one was not made)."""
+    ``done`` and the tables, to be planned again after it (priority: agent i before them):
+    ``Outcome(path, blockers)``; a path that crosses none of ``done`` comes with no blockers,
+    nothing dropped and the budget untouched. Where agent i has no path around no agent but
+    one with no other agent waiting either: ``Outcome(ahead=...)``, the agents waiting in its
+    way to plan first (module docstring); with none at all: ``Outcome(stop=reason)``. Where
+    the repair is not made (the budget does not allow it, the deadline passes): ``Outcome()``.
+    ``stats``: ``repairs`` and ``replanned`` count the drops, ``deferred`` the agents put back
+    behind those waiting in their way, ``unrepaired`` the failures that restarted or stopped
+    (``unrepaired_why`` says why the last one was not made)."""
 
-    def give_up(why: str) -> tuple[None, list[int], None]:
+    def give_up(why: str) -> Outcome:
         stats["unrepaired"] += 1
         stats["unrepaired_why"] = f"agent {i}: {why}"
-        return None, [], None
+        return Outcome()
 
     if not budget.allows(i, 0):
         return give_up(f"repaired {REPAIRS_PER_AGENT} times")
@@ -82,10 +105,9 @@ def repair(planner: MovePlanner, i: int, traj: np.ndarray, done: list[int], budg
     if path is None:
         if res.reason == "time limit":
             return give_up("time limit (its search around no agent)")
-        give_up(f"no path even with no other agent planned ({res.reason})")
-        return None, [], res.reason
+        return _behind_the_waiting(planner, i, done, budget, stats, give_up)
     if not blockers:
-        return path, [], None
+        return Outcome(path)
     if len(blockers) > BLOCKER_SHARE * len(done):
         return give_up(f"{len(blockers)} blockers of {len(done)} agents planned")
     if not budget.allows(i, len(blockers)):
@@ -103,4 +125,28 @@ def repair(planner: MovePlanner, i: int, traj: np.ndarray, done: list[int], budg
     done[:] = [j for j in done if j not in gone]
     stats["repairs"] += 1
     stats["replanned"] += len(blockers)
-    return path, blockers, None
+    return Outcome(path, blockers)
+
+
+def _behind_the_waiting(planner: MovePlanner, i: int, done: list[int], budget: RepairBudget, stats: dict,
+                        give_up) -> Outcome:
+    """Agent i has no path around no agent with the others waiting at their starts: its search
+    with no other agent at all decides (module docstring)."""
+    res, path = planner.alone(i, waiting=False)
+    stats["expanded"] += res.expanded
+    if path is None:
+        if res.reason == "time limit":
+            return give_up("time limit (its search around no agent)")
+        give_up(f"no path even with no other agent planned or waiting ({res.reason})")
+        return Outcome(stop=res.reason)
+    ahead = planner.waiting_in_way(i, path, done)
+    if not ahead:
+        return give_up("no path around the starts of the agents planned before it")
+    after = [j for j in ahead if j in budget.before.get(i, ())]
+    if after:
+        return give_up(f"agent {after[0]} waits in its way, which a repair put after it")
+    budget.spend(i, 0)
+    for j in ahead:
+        budget.before.setdefault(j, set()).add(i)
+    stats["deferred"] += 1
+    return Outcome(ahead=ahead)

@@ -125,6 +125,19 @@ class Waiting:
             out |= d < clear + self.clear[j] - SEPARATION_SLACK
         return out
 
+    def crossed(self, path: np.ndarray, clear_w: np.ndarray) -> np.ndarray:
+        """(U,) bool: whether ``path`` (H, 2) with clearances ``clear_w`` (H,) [m] (a step keeps
+        the smaller of its two waypoints') comes within the separation of each agent over the
+        steps it rests at its start, the test of ``blocked``."""
+        p, q = path[:-1], path[1:]
+        seg = np.minimum(clear_w[:-1], clear_w[1:])
+        out = np.zeros(len(self.until), bool)
+        for j in range(len(self.until)):
+            k = int(self.until[j])  # steps 0 .. k-1
+            d, _ = closest_approach(p[:k] - self.xy[j], q[:k] - self.xy[j])
+            out[j] = bool(np.any(d < seg[:k] + self.clear[j] - SEPARATION_SLACK))
+        return out
+
 
 def waypoint_clearances(path: np.ndarray, start: np.ndarray, goal: np.ndarray, clear: float,
                         clear_start: float, clear_goal: float) -> np.ndarray:

@@ -103,8 +103,8 @@ def plan_prioritized(scn: Scenario, *, seed: int = 0, time_limit: float = 30.0,
     candidate transitions examined, all attempts), time_s, roadmap_vertices, margin, reused
     (agents that kept their path from an earlier attempt), ``reason`` when unsolved,
     ``fit_fallback`` where the search on moves followed, ``amax_fit`` or ``margin_fit`` where
-    the plan was fitted; on moves also repairs, replanned, unrepaired and ``unrepaired_why``
-    (``_attempt``).
+    the plan was fitted; on moves also repairs, replanned, deferred, unrepaired and
+    ``unrepaired_why`` (``move_repair.repair``).
     """
     t0 = time.perf_counter()
     deadline = t0 + float(time_limit)
@@ -129,7 +129,8 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
     vertices with the fit afterwards, until ``deadline`` (a ``time.perf_counter()`` value);
     ``fleet``: the first order by ``move_plan.fleet_order``, else the seeded permutation.
     On moves ``stats`` also counts the local repairs (``move_repair``): ``repairs``, ``replanned``
-    (agents dropped and planned again), ``unrepaired`` (failures that restarted instead) and
+    (agents dropped and planned again), ``deferred`` (agents put back behind the agents waiting at
+    their starts in their way), ``unrepaired`` (failures that restarted or stopped instead) and
     ``unrepaired_why`` (the last one's reason)."""
     m = resolve_margins(scn, margin)
     rng = np.random.default_rng(seed)
@@ -156,7 +157,7 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
     kept: dict[int, np.ndarray] = {}  # each agent's last path (H, 2), from an earlier attempt
     stats["reused"] = 0
     if moves:
-        stats.update(repairs=0, replanned=0, unrepaired=0)
+        stats.update(repairs=0, replanned=0, deferred=0, unrepaired=0)
     while True:
         traj = np.zeros((n, H, 2))
         done: list[int] = []
@@ -176,14 +177,18 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
                 res, path = planner.search(i, traj, done)
                 stats["expanded"] += res.expanded
                 if path is None and budget is not None and res.reason != "time limit":
-                    path, again, alone = repair(planner, i, traj, done, budget, stats)
-                    if alone is not None and i not in kept:
-                        # A restart would put agent i first and run this same search: the same
-                        # roadmap, moving cylinders and waiting agents (every other one, at its
-                        # start). Only a path kept from an earlier attempt (reused in front, as
-                        # no agent is planned before it) could change that.
-                        return fail(f"agent {i}: no path even with no other agent planned ({alone})")
-                    queue.extendleft(reversed(again))
+                    fix = repair(planner, i, traj, done, budget, stats)
+                    if fix.stop is not None and i not in kept:
+                        # Agent i has no path with no other agent planned or waiting: no order
+                        # can give it one. Only a path kept from an earlier attempt (reused in
+                        # front, as no agent is planned before it) could change that.
+                        return fail(f"agent {i}: no path even with no other agent planned or waiting ({fix.stop})")
+                    if fix.ahead:  # the agents waiting at their starts in its way go first, then agent i
+                        first = set(fix.ahead)
+                        queue = deque([j for j in queue if j in first] + [i] + [j for j in queue if j not in first])
+                        continue
+                    path = fix.path
+                    queue.extendleft(reversed(fix.again))
                 if path is None:
                     failed = (i, res.reason)
                     break
@@ -205,10 +210,14 @@ def _attempt(scn: Scenario, seed: int, t0: float, deadline: float, margin, densi
             stats["time_s"] = round(time.perf_counter() - t0, 4)
             return PPResult(fitted, True, stats)
         i, reason = failed
-        if not done:  # nobody in the way: another order cannot help
-            return fail(f"agent {i}: {reason}")
         if reason == "time limit" or time.perf_counter() > deadline:
             return fail(f"time limit (agent {i} unplanned after {stats['restarts']} restarts)")
+        if not done and not moves:
+            # On vertices an agent searched before all others has nobody in its way (the agents
+            # still to plan are not in its search): another order cannot help. On moves they
+            # rest at their starts early on, so another order can; the repair stops the plan
+            # where even without them there is no path.
+            return fail(f"agent {i}: {reason}")
         if max_restarts is not None and stats["restarts"] >= max_restarts:
             return fail(f"agent {i}: {reason} (after {stats['restarts']} restarts)")
         tried.add(tuple(order.tolist()))  # the order the attempt began with
