@@ -10,6 +10,13 @@ they saved and exit with the same status.
 
 Outputs go only to the paths given. They are written to temporary files and renamed when
 the command has finished, its summary included (:func:`pdmsim.fileio.deferred_commits`).
+
+Time limits (``--time-limit`` of ``plan`` and ``project``) count from the command's start:
+``args.started``, a ``time.perf_counter()`` value, is the process's start when the command
+line is the process's own (``main()`` with no ``argv``), else the call of ``main``. Those
+commands (``EXITS_AT_ONCE``) then end the process as soon as their output is written and
+flushed, without the interpreter's teardown of the modules they loaded (for torch that is
+slow, and no output of theirs depends on it).
 """
 from __future__ import annotations
 
@@ -17,6 +24,7 @@ import argparse
 import os
 import sys
 import textwrap
+import time
 
 from . import interrupts
 from .commands import COMMANDS
@@ -89,9 +97,42 @@ def _run(args) -> int:
     return code
 
 
+def process_start() -> float:
+    """The ``time.perf_counter()`` value at which this process started (Linux's
+    /proc/self/stat, to its clock tick), or now where that cannot be read."""
+    now = time.perf_counter()
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()  # after the name: field 3 onwards
+        age = time.clock_gettime(time.CLOCK_BOOTTIME) - int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22
+    except (OSError, ValueError, IndexError, AttributeError):
+        return now
+    return now - age if age >= 0 else now
+
+
+def _exit_at_once(code: int) -> None:
+    """End the process now with ``code``: stdout and stderr flushed, no interpreter teardown."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def main(argv=None) -> int:
-    """Run one command; returns its exit status (see the module docstring)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+    """Run one command; returns its exit status (see the module docstring). With no ``argv``
+    (the process's own command line) time limits count from the process's start, and a
+    command that ``EXITS_AT_ONCE`` ends the process instead of returning."""
+    started = process_start() if argv is None else time.perf_counter()
+    state = {}
+    code = _main(list(sys.argv[1:] if argv is None else argv), started, state)
+    if argv is None and getattr(COMMANDS.get(state.get("command")), "EXITS_AT_ONCE", False):
+        _exit_at_once(code)
+    return code
+
+
+def _main(argv: list, started: float, state: dict) -> int:
     debug = bool(os.environ.get(DEBUG_ENV)) or "--debug" in argv
     command = "pdmsim"
     with interrupts.install():
@@ -99,6 +140,8 @@ def main(argv=None) -> int:
             word = next((t for t in argv if not t.startswith("-")), None)
             args = build_parser(word if word in COMMANDS else None).parse_args(argv)
             command = f"pdmsim {args.command}"
+            state["command"] = args.command
+            args.started = started
             return _run(args)
         except InputError as err:
             interrupts.disarm()

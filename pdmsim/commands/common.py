@@ -164,6 +164,31 @@ def output(path, *inputs) -> None:
             raise InputError(f"{path}: is also an input; write the output to another file")
 
 
+def started(a) -> float:
+    """The ``time.perf_counter()`` value at which the command started (``pdmsim.cli`` sets
+    ``a.started``; now where a caller did not)."""
+    import time
+
+    return getattr(a, "started", None) or time.perf_counter()
+
+
+def after_plan_seconds(scn) -> float:
+    """Seconds that the command's own work after its planner returns costs on a plan of
+    ``scn``'s shape, kept from the planner's time limit: the referee's check (counted as one
+    check with the margins, ``planners.stop.check_seconds``) and the plan file's text,
+    measured here by making that text for the straight line (and dropping it)."""
+    import json
+    import time
+
+    from planners.stop import check_seconds
+
+    from pdmsim.plan import Plan
+
+    t0 = time.perf_counter()
+    json.dumps(Plan(scn.name, "straight", scn.dt, scn.straight_line(), {}).to_dict(), indent=1)
+    return check_seconds(scn) + time.perf_counter() - t0
+
+
 def require_finite(positions, who: str) -> None:
     """A planner's output must be finite: anything else is a bug (exit 3), not bad input."""
     import numpy as np

@@ -9,6 +9,7 @@ from . import common
 
 NAME = "plan"
 HELP = "plan trajectories for a scenario"
+EXITS_AT_ONCE = True  # pdmsim.cli: no interpreter teardown after the plan is written
 MAX_SAMPLES = 1024  # joint samples in one batch
 MAX_LEVELS = 10_000  # noise levels, and Langevin steps per level
 MAX_SIGMA = 100.0  # the largest noise level, unit coordinates (the workspace spans [-1, 1])
@@ -100,10 +101,15 @@ def add_arguments(p) -> None:
                         "unless --checkpoint names another)")
     p.add_argument("--seed", type=common.seed, default=0, help="random seed (default: 0)")
     p.add_argument("--time-limit", type=common.time_limit, default=None, metavar="S",
-                   help=f"seconds the planner may take, a hard stop (default: {TIME_LIMIT_S:g}); for "
-                        f"pdm the whole sampling loop with its projections (default: "
-                        f"{PROJECTION_TIME_LIMIT_S:g}): at the limit it stops with the last "
-                        f"projection's plan and says so; straight and orca take none")
+                   help=f"seconds the whole command may take, a hard stop counted from its start "
+                        f"(reading the scenario and loading the planner and its model included; "
+                        f"default: {TIME_LIMIT_S:g}, for pdm, dm and gdm {PROJECTION_TIME_LIMIT_S:g}). "
+                        f"The planner stops early enough for the check and the writing of the plan "
+                        f"to end within it; only the step running at the stop (one Newton step, one "
+                        f"robot's search, one network call) runs past it. Cut by it, pdm writes its "
+                        f"last projection's plan, scp and project* the best found by then, dm, gdm "
+                        f"and pp nothing, and it says so (timed_out; docs/formats.md, \"Time "
+                        f"limits\"); straight and orca take none")
     p.add_argument("--qp-solver", choices=QP_SOLVERS, default=None,
                    help="inner QP solver of --method scp: clarabel (default) or proxqp (the paper's; "
                         "its sparse solver can hang on a QP, and the plan then ends at --time-limit)")
@@ -128,12 +134,16 @@ def run(a) -> int:
     common.output(a.out, a.scenario)
     if a.qp_solver is not None and a.method != "scp":
         raise InputError(f"--qp-solver: only for --method scp, not {a.method}")
+    from planners.registry import entry
+
     options = {k: v for k, v in (("time_limit", a.time_limit), ("qp_solver", a.qp_solver))
                if v is not None}
     options.update(sampler_options(a))
     scn = load_scenario(a.scenario)
+    timed = "time_limit" in entry(a.method).options
     with spinner(f"plan ({a.method})", enabled=not a.no_progress):
-        out = plan(a.method, scn, seed=a.seed, **options)
+        out = plan(a.method, scn, seed=a.seed, started=common.started(a),
+                   keep_s=common.after_plan_seconds(scn) if timed else 0.0, **options)
     if out.trajectories is None:
         why = out.info.get("reason")
         print(f"pdmsim plan: {a.method} found no feasible plan for {a.scenario}"
@@ -146,5 +156,8 @@ def run(a) -> int:
     print(f"wrote {a.out}: {a.method}, path length {report.path_length:.4f} m, "
           f"{'feasible' if report.feasible else 'INFEASIBLE'}")
     if out.info.get("timed_out"):
-        print("stopped at the time limit: the plan written is the last projection's")
+        from planners.registry import DIFFUSION_METHODS
+
+        print("stopped at the time limit: the plan written is "
+              + ("the last projection's" if a.method in DIFFUSION_METHODS else "the best found by then"))
     return 0 if report.feasible else 1

@@ -9,6 +9,7 @@ from . import common
 
 NAME = "project"
 HELP = "repair a plan: the nearest feasible one"
+EXITS_AT_ONCE = True  # pdmsim.cli: no interpreter teardown after the plan is written
 MAX_MARGIN_M = 1e3  # the parser's bound; the workspace sets the real one (check_room)
 
 
@@ -33,9 +34,12 @@ def add_arguments(p) -> None:
                         "paper's; its sparse solver can hang on a QP, and the projection then ends "
                         "at --time-limit)")
     p.add_argument("--time-limit", type=common.time_limit, default=None, metavar="S",
-                   help=f"seconds the whole projection and its repair may take, a hard stop: the "
-                        f"best plan found by then is written and marked timed_out "
-                        f"(default: {DEFAULT_TIME_LIMIT:g})")
+                   help=f"seconds the whole command may take, a hard stop counted from its start "
+                        f"(reading the files included; default: {DEFAULT_TIME_LIMIT:g}). The "
+                        f"projection and its repair stop early enough for the check and the writing "
+                        f"of the plan to end within it (only the step running at the stop, such as "
+                        f"one Newton step, runs past it); the best plan found by then is written "
+                        f"and marked timed_out")
     p.add_argument("--no-repair", action="store_true",
                    help="the projection alone, from the input: no re-routed or prioritized start "
                         "where it does not certify (the default repairs; the certificate's start "
@@ -82,10 +86,16 @@ def run(a) -> int:
     check_room(scn, a.margin, a.scenario)
     boxes, movers = OBSTACLE_KINDS[a.method or DEFAULT_METHOD]  # the kinds the method has rows for
     require_obstacle_kinds(scn, f"project --method {a.method or DEFAULT_METHOD}", boxes=boxes, movers=movers)
-    kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver),
-                                ("time_limit", a.time_limit)) if v is not None}
+    from planners.registry import REPAIR_AFTER_CHECKS
+    from planners.stop import before, deadline_of
+
+    kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver)) if v is not None}
+    limit = DEFAULT_TIME_LIMIT if a.time_limit is None else a.time_limit
+    # the repair's stop: the command's, less the repair's own judging and the command's check and writing
+    deadline = before(deadline_of(limit, common.started(a)) - common.after_plan_seconds(scn), scn,
+                      REPAIR_AFTER_CHECKS)
     with spinner(f"project ({a.method or DEFAULT_METHOD})", enabled=not a.no_progress):
-        res = repair(scn, pl.trajectories, margin=a.margin, seed=a.seed,
+        res = repair(scn, pl.trajectories, margin=a.margin, seed=a.seed, deadline=deadline,
                      policy=NO_REPAIR if a.no_repair else RepairPolicy(), **kwargs)
     cert = res.certificate.to_dict()
     common.require_finite(res.positions, f"projection {cert['method']}")
@@ -101,7 +111,7 @@ def run(a) -> int:
           f"{'feasible' if res.feasible else 'NOT feasible'}, max violation {cert['max_violation']:.3g} m"
           + (f" ({cert['reason']})" if cert.get("reason") and not res.feasible else ""))
     if res.timed_out:
-        print(f"stopped at the time limit ({kwargs.get('time_limit', DEFAULT_TIME_LIMIT):g} s): "
+        print(f"stopped at the time limit ({limit:g} s): "
               f"the plan written is the best found by then")
     if cert["start"] != "input":
         print(f"from a {cert['start']} start (the projection from the input did not certify; "

@@ -41,6 +41,7 @@ from pdmsim.margins import check_with_margins
 from pdmsim.scenario import Scenario
 from planners.outcome import PlanOutcome
 from planners.projection.api import FALLBACK_STARTS, METHODS as PROJECTION_METHODS
+from planners.stop import before
 
 from .checkpoint import resolve_device
 from .conditioning import conditioning_from_scenario, resample_time
@@ -64,8 +65,10 @@ class SamplerOptions:
     step_size: alpha_i / sigma_i^2 (``langevin``). guidance_weight, guidance_steps: GDM's
     descent on the penalty after each Langevin step (guidance_final_steps after the final
     denoising), guidance_buffer its over-ask (``guidance.Penalty.of``). time_limit: seconds,
-    the hard stop of PDM's projections over the whole plan (past it none runs and the plan is
-    the last projection's result, marked ``timed_out``). local_outer: the outer-iteration
+    the hard stop of the whole call, the model's loading included (``plan_diffusion``: the
+    loop stops at its first descent step or projection past it, or before a network call that
+    would end past it if it took as long as the last one; PDM's plan is then the last
+    projection's result, DM's and GDM's none; ``timed_out``). local_outer: the outer-iteration
     budget of PDM's first projection from the model's sample before the repair's non-local
     starts (``steps.Projection``). fleet_levels: from ``FLEET_AGENTS`` agents on PDM projects
     the steps of at most this many levels, and the loop's projections before the final one
@@ -143,31 +146,51 @@ def load_model(checkpoint: str | None, device: str = "cpu"):
 
 
 def plan_diffusion(method: str, scn: Scenario, seed: int = 0, options: SamplerOptions = SamplerOptions(),
-                   model=None):
+                   model=None, deadline: float | None = None):
     """Plan ``scn`` with ``method`` (pdm, dm or gdm); returns ``planners.outcome.PlanOutcome``.
 
     ``model``: a Denoiser to use instead of loading ``options.checkpoint`` (tests, benchmarks).
+    ``deadline``: the hard stop, a ``time.perf_counter()`` value (None: ``options.time_limit``
+    seconds from now). The loop stops early enough to leave, before it, the referee's checks
+    of the samples that follow it (``after_loop_checks``, ``planners.stop``).
     """
     if method not in METHODS:
         raise InputError(f"--method: {method!r} is not a diffusion method ({', '.join(METHODS)})")
     opt = options.validated()
-    before = torch.get_num_threads()
+    if deadline is None:
+        deadline = time.perf_counter() + opt.time_limit
+    threads = torch.get_num_threads()
     if opt.threads is not None:
         # torch's intra-op threads compete with the projection and other work for the cores;
         # one thread is the fast setting for these small networks (docs/diffusion-sampling.md).
         torch.set_num_threads(opt.threads)
     try:
-        return _plan(method, scn, seed, opt, model)
+        return _plan(method, scn, seed, opt, model, deadline)
     finally:
-        torch.set_num_threads(before)
+        torch.set_num_threads(threads)
 
 
-def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
-    deadline = time.perf_counter() + opt.time_limit
+def after_loop_checks(samples: int) -> int:
+    """Referee checks that may run after the loop's stop: the repair's judging of its result
+    once its stages stop (one), then one ``check_with_margins`` per sample."""
+    return samples + 1
+
+
+def _cut(info: dict, why: str) -> PlanOutcome:
+    """No plan: the stop came ``why``."""
+    return PlanOutcome(None, {**info, "timed_out": True, "reason": f"time limit reached {why}"})
+
+
+def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model, deadline: float):
     info = {"sampler": {k: v for k, v in asdict(opt).items() if k != "checkpoint"}}
+    if time.perf_counter() >= deadline:
+        return _cut(info, "before sampling began")
     if model is None:
         model, meta, path = load_model(opt.checkpoint, opt.device)
         info["checkpoint"] = path
+    stop = before(deadline, scn, after_loop_checks(opt.samples))  # the loop's own stop
+    if time.perf_counter() >= stop:
+        return _cut(info, "before sampling began")
     model = model.to(opt.device)
     K, H = opt.samples, model.horizon
     cond, frame = conditioning_from_scenario(scn, batch=K, device=opt.device)
@@ -187,7 +210,7 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
     guide = proj = None
     if method == "gdm":
         guide = Guidance(penalty(), opt.guidance_weight, opt.guidance_steps,
-                         final_steps=opt.guidance_final_steps)
+                         final_steps=opt.guidance_final_steps, deadline=stop)
         steps.append(guide)
     if method == "pdm":
         n_proj = sched.n_levels if opt.projected_levels is None else min(opt.projected_levels, sched.n_levels)
@@ -200,30 +223,41 @@ def _plan(method: str, scn: Scenario, seed: int, opt: SamplerOptions, model):
                                      "unless an earlier one certified; a step that does not certify keeps the "
                                      "last certified plan"}
         proj = Projection(scn, frame, method=opt.projection, from_level=sched.n_levels - n_proj,
-                          local=opt.local_steps or fleet, local_outer=opt.local_outer, deadline=deadline,
+                          local=opt.local_steps or fleet, local_outer=opt.local_outer, deadline=stop,
                           step_outer=opt.local_outer if fleet else None, fleet=fleet)
         if opt.pdm_guidance > 0 and proj.from_level > 0:
-            guide = Guidance(penalty(), opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level)
+            guide = Guidance(penalty(), opt.pdm_guidance, opt.guidance_steps, until_level=proj.from_level,
+                             deadline=stop)
             steps.append(guide)
         steps.append(proj)
 
-    net = {"calls": 0, "time_s": 0.0}
+    net = {"calls": 0, "time_s": 0.0, "last_s": 0.0}
 
     def denoise(y, sigma):
         t0 = time.perf_counter()
+        # the hard stop, checked before each network call as before each projection: a call
+        # that would end past it, if it took as long as the last one, is not begun
+        if t0 + net["last_s"] >= stop:
+            raise TimeLimitReached
         out = model(y, torch.tensor(sigma, dtype=y.dtype, device=y.device), cond)
+        net["last_s"] = time.perf_counter() - t0
         net["calls"] += 1
-        net["time_s"] += time.perf_counter() - t0
+        net["time_s"] += net["last_s"]
         return out
 
     try:
         x, _ = annealed_langevin(denoise, x, sched, gen, steps)
-    except TimeLimitReached:  # PDM past its time limit: the plan is the last projection's result
+    except TimeLimitReached:  # past the stop: PDM's plan is the last projection's result, DM's none
         info["timed_out"] = True
+        if proj is not None:
+            proj.timed_out = True
     info.update(network_calls=net["calls"], network_time_s=round(net["time_s"], 4))
     if proj is not None and proj.result is None:
-        return PlanOutcome(None, {**info, "reason": f"time limit ({opt.time_limit:g} s) reached before "
-                                                    "the first projection", "first_start": None})
+        return PlanOutcome(None, {**info, "timed_out": True, "reason": f"time limit ({opt.time_limit:g} s) "
+                                  "reached before the first projection", "first_start": None})
+    if proj is None and info.get("timed_out"):
+        return _cut(info, f"in the sampling loop, after {net['calls']} of {sched.n_levels * sched.steps_per_level + 1} "
+                          "network calls (no finished sample)")
 
     if proj is not None:
         P = np.asarray(proj.result.in_metres(scn), float)

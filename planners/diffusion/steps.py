@@ -39,6 +39,11 @@ LOCAL_STALL = (5, 0.5)
 LOOP_REPAIR = RepairPolicy(judge_unprojected=False)
 
 
+class TimeLimitReached(Exception):
+    """Raised by a step (``Projection``, ``Guidance``) or the sampler's network call at the
+    first one past its deadline: the loop stops there."""
+
+
 @dataclass
 class PinEndpoints:
     """x[:, :, 0] = start, x[:, :, -1] = goal (unit coordinates, from ``cond``)."""
@@ -62,7 +67,9 @@ class Guidance:
     diverged on circle swaps of 16. Below it, the guidance trades the penalty against the
     model's pull. ``from_sigma``: guide only at noise levels at or below it (None: every level).
     ``until_level``: guide only the levels before it and not after the final denoising (PDM's
-    unprojected levels; None: every level and the final step).
+    unprojected levels; None: every level and the final step). ``deadline`` (a
+    ``time.perf_counter()`` value): the hard stop, checked before each descent step (past it
+    ``TimeLimitReached``).
     """
 
     penalty: Penalty
@@ -71,6 +78,7 @@ class Guidance:
     final_steps: int | None = None  # after the final denoising (level -1); None: n_steps
     from_sigma: float | None = None
     until_level: int | None = None
+    deadline: float = float("inf")
     time_s: float = 0.0
 
     def __call__(self, x: torch.Tensor, level: int, sigma: float) -> torch.Tensor:
@@ -81,16 +89,15 @@ class Guidance:
         t0 = time.perf_counter()
         n = self.final_steps if level < 0 and self.final_steps is not None else self.n_steps
         for _ in range(n):
+            if time.perf_counter() >= self.deadline:
+                self.time_s += time.perf_counter() - t0
+                raise TimeLimitReached
             g = self.penalty.gradient(x)
             g[:, :, 0] = 0
             g[:, :, -1] = 0
             x = x - self.weight * g
         self.time_s += time.perf_counter() - t0
         return x
-
-
-class TimeLimitReached(Exception):
-    """Raised by ``Projection`` at the first step past its deadline: the loop stops there."""
 
 
 @dataclass
