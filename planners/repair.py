@@ -27,13 +27,19 @@ that plan in hand where it certified, and in a crowd it is always one re-routed 
 came (a crowd's re-routed projection that certifies mostly does so within a few dozen; one
 that does not would run to the method's budget and on to the time limit, and the result
 would then depend on the machine's speed): if it certifies it is the result (it keeps the
-input's routes, nearer X), else the prioritized plan where there is one. Only where a
-re-route runs (cylinders or boxes). The certificate's ``extra["repair"]`` records the counts,
-the limit, where the crowd was seen and the order taken.
+input's routes, nearer X), else the prioritized plan where there is one. That try is made
+only where its estimated work is within ``RepairPolicy.crowd_reroute_work`` (``crowd_work``:
+its outer budget x the overlapping segment pairs of the start where the crowd was seen; a
+Newton step's cost grows with them): a larger fleet's try, which costs several times the
+prioritized plan and rarely certifies, is not made, nor is the re-route search before it
+where the crowd was seen before that search. Only where a re-route runs (cylinders or
+boxes). The certificate's ``extra["repair"]`` records the counts, the limits, the work
+estimate, where the crowd was seen, whether the try was skipped and the order taken.
 
 Where no start certifies, the result is the least violated plan the repair saw: the local
 try's result, each re-routed projection, a re-routed start made but not projected before the
-limit (judged as it is), and the input as given, so it is never more violated than the input
+limit or a crowd's work limit (judged as it is), and the input as given, so it is never
+more violated than the input
 (``RepairPolicy.judge_unprojected`` off: the projections only);
 ``extra["repair"]["seen"]`` lists each as ``[start, projected, violation]`` (``projected``
 false for a plan judged as it is), and a result judged as it is says so in its ``reason``.
@@ -81,6 +87,14 @@ CROWD_PARTNERS = 5.0
 # for a crowd's re-routed projection that converges, short of the method's own budget, which
 # one that stalls would spend (docs/projection.md has the counts)
 CROWD_REROUTE_OUTER = 50
+# The most work that try may be estimated to need, in outer iterations x overlapping segment
+# pairs (``crowd_work``): a Newton step's cost grows in proportion to the agent pairs'
+# overlapping segments of its start, and a step costs about the same at every fleet size for
+# the same count, so the estimate follows the try's real cost. Above it the try (and the
+# re-route search before it) is not made: it would run several times longer than the
+# prioritized plan before it. The limit admits the crowds of 64 and 128 robots, not those of
+# 256 (docs/projection.md has the counts and the costs)
+CROWD_REROUTE_WORK = 150_000
 
 
 @dataclass(frozen=True)
@@ -103,7 +117,10 @@ class RepairPolicy:
     plan is made first, not pulled, and the re-routed starts follow (None: never).
     crowd_reroute_outer: the outer budget of the one re-routed try that follows it then,
     whether or not the prioritized plan certified (None: the method's budget, and both
-    re-routed tries). restarts_per_agent: the prioritized planner's new priority orders per
+    re-routed tries). crowd_reroute_work: that try is made only where its estimated work,
+    ``crowd_reroute_outer`` x the overlapping segment pairs of the start where the crowd was
+    seen (``crowd_work``), is at most this; else neither the re-route search nor the try is
+    made (None, or ``crowd_reroute_outer`` None: no such rule). restarts_per_agent: the prioritized planner's new priority orders per
     agent before it gives up (0 or more). judge_unprojected: where nothing certifies, the plans
     no projection ran from (the input as given, a re-routed start the limit cut) compete with
     the projections for the least violated (False: only the projections, for a caller that
@@ -118,12 +135,15 @@ class RepairPolicy:
     crowded_share: float | None = 0.5
     crowd_partners: float | None = CROWD_PARTNERS
     crowd_reroute_outer: int | None = CROWD_REROUTE_OUTER
+    crowd_reroute_work: int | None = CROWD_REROUTE_WORK
     restarts_per_agent: int = RESTARTS_PER_AGENT
     judge_unprojected: bool = True
 
     def __post_init__(self):
         if self.restarts_per_agent < 0:
             raise ValueError(f"RepairPolicy.restarts_per_agent must be 0 or more, got {self.restarts_per_agent}")
+        if self.crowd_reroute_work is not None and self.crowd_reroute_work < 0:
+            raise ValueError(f"RepairPolicy.crowd_reroute_work must be 0 or more, got {self.crowd_reroute_work}")
 
 
 NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
@@ -218,7 +238,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
 
     last = scaled(prob, P, units)
     X_m = X if units == "m" else prob.to_metres(X)  # [m] the target, for plans no projection made
-    cut_starts = []  # re-routed starts (scaled) made but cut by the time limit before their projection
+    cut_starts = []  # re-routed starts (scaled) made but not projected (the time limit, a crowd's work budget)
     can_reroute = policy.reroute and bool(scn.n_obstacles or scn.n_boxes)
     # the crowd rule needs a re-route to put the prioritized plan before
     watch_crowd = can_reroute and policy.prioritized and policy.crowd_partners is not None
@@ -227,14 +247,24 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
 
     def crowd_check(Y: np.ndarray, where: str) -> None:
         """Make the prioritized plan now where Y, the start about to be projected, is a crowd
-        (each of the two starts checked once: the local try's result, the first re-routed)."""
+        (each of the two starts checked once: the local try's result, the first re-routed),
+        and estimate the work of the re-routed try that follows (``crowd_work``)."""
         nonlocal crowd_plan
         if not watch_crowd or "crowd_at" in record or where in record:
             return
-        record[where] = round(crowd(prob, Y), 3)
+        partners, segments = overlaps(prob, Y)
+        record[where] = round(partners, 3)
         if record[where] > policy.crowd_partners:
             record.update(order=["prioritized", "rerouted"], crowd_at=where)
+            if policy.crowd_reroute_work is not None and policy.crowd_reroute_outer is not None:
+                work = crowd_work(policy.crowd_reroute_outer, segments)
+                record.update(crowd_work=work, crowd_work_limit=policy.crowd_reroute_work)
+                if work > policy.crowd_reroute_work:
+                    record.update(order=["prioritized"], crowd_try="skipped: its estimated work is over the limit")
             crowd_plan = prioritized()
+
+    def try_skipped() -> bool:
+        return "crowd_try" in record
 
     def done(r: ProjectionResult, **change):
         c = replace(r.certificate, attempts=attempts, time_s=time.perf_counter() - t0,
@@ -248,11 +278,11 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         Y = last
         agents = np.union1d(stuck_agents(prob, Y), clustered_agents(prob, Xs, depth=prob.r.min()))
         for keep_side in (True, False):  # the input's side of every cylinder, then the shortest way
-            if not len(agents) or expired():
+            if not len(agents) or expired() or try_skipped():
                 break
             Y0 = reroute(prob, Y, agents, Xs, keep_side=keep_side, deadline=deadline)
             crowd_check(Y0, "crowd_rerouted")
-            if expired():  # a plan seen all the same: judged as it is where nothing certifies
+            if expired() or try_skipped():  # a plan seen all the same: judged as it is where nothing certifies
                 cut_starts.append(Y0)
                 break
             budget = policy.crowd_reroute_outer if "crowd_at" in record else None
@@ -340,7 +370,9 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         return out
     if "crowd_at" in record:  # a crowd: the prioritized plan as it came, not pulled
         if crowd_plan is not None:
-            return as_result(crowd_plan, "feasible (a prioritized plan; in a crowd the re-routed starts did not certify)")
+            why = ("its re-routed try was over its work limit" if try_skipped()
+                   else "the re-routed starts did not certify")
+            return as_result(crowd_plan, f"feasible (a prioritized plan; in a crowd {why})")
     else:
         plan = prioritized()
         if plan is not None:
@@ -354,8 +386,24 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
 def crowd(prob: Problem, Y: np.ndarray) -> float:
     """Mean number of other robots each robot's path in Y (scaled) overlaps somewhere over the
     horizon (margins and continuous time included): 2 x the overlapping pairs / N."""
+    return overlaps(prob, Y)[0]
+
+
+def overlaps(prob: Problem, Y: np.ndarray) -> tuple[float, int]:
+    """(``crowd(prob, Y)``, the number of overlapping segment pairs of Y (scaled): agent pairs
+    whose discs overlap between two waypoints, each interval counted, margins and continuous
+    time included)."""
     (_, i, j, _), _ = prob.penetrations(Y)
-    return 2.0 * len(np.unique(i * prob.N + j)) / prob.N
+    return 2.0 * len(np.unique(i * prob.N + j)) / prob.N, int(len(i))
+
+
+def crowd_work(outer: int, segments: int) -> int:
+    """The estimated work of a projection of ``outer`` outer iterations from a crowded start
+    with ``segments`` overlapping segment pairs (``overlaps``), in outer iterations x segment
+    pairs: each outer iteration takes a similar number of Newton steps in a crowd, and a
+    step's cost (the sparse factorisation over the active rows) grows in proportion to the
+    collision rows that the overlapping segments make."""
+    return int(outer) * int(segments)
 
 
 def finished_verdict(scn: Scenario, Q: np.ndarray, margin=None) -> tuple[bool, float, np.ndarray]:
