@@ -28,13 +28,15 @@ came (a crowd's re-routed projection that certifies mostly does so within a few 
 that does not would run to the method's budget and on to the time limit, and the result
 would then depend on the machine's speed): if it certifies it is the result (it keeps the
 input's routes, nearer X), else the prioritized plan where there is one. That try is made
-only where its estimated work is within ``RepairPolicy.crowd_reroute_work`` (``crowd_work``:
-its outer budget x the overlapping segment pairs of the start where the crowd was seen; a
-Newton step's cost grows with them): a larger fleet's try, which costs several times the
-prioritized plan and rarely certifies, is not made, nor is the re-route search before it
-where the crowd was seen before that search. Only where a re-route runs (cylinders or
-boxes). The certificate's ``extra["repair"]`` records the counts, the limits, the work
-estimate, where the crowd was seen, whether the try was skipped and the order taken.
+only within a work limit on each of its two parts, estimated from counts known before the
+part runs: the re-route search (``reroute.search_work``: agents x grid cells;
+``RepairPolicy.crowd_search_work``, where the crowd was seen before the search) and the
+projection (``crowd_work``: its outer budget x the overlapping segment pairs of the re-routed
+start, with which a Newton step's cost grows; ``RepairPolicy.crowd_reroute_work``). A larger
+fleet's try, which would cost more than the prioritized plan before it and rarely
+certifies, stops at the first part over its limit. Only where a re-route runs (cylinders
+or boxes). The certificate's ``extra["repair"]`` records the counts, the limits, the work
+estimates, where the crowd was seen, whether the try was skipped and the order taken.
 
 Where no start certifies, the result is the least violated plan the repair saw: the local
 try's result, each re-routed projection, a re-routed start made but not projected before the
@@ -73,7 +75,7 @@ from planners.projection.api import (DEFAULT_METHOD, DEFAULT_TIME_LIMIT, Certifi
                                      positions, problem_of, project, scaled, validate_plan)
 from planners.projection.methods import supports
 from planners.projection.problem import Problem, certify
-from planners.reroute import boxed_agents, clustered_agents, reroute, stuck_agents
+from planners.reroute import boxed_agents, clustered_agents, reroute, search_work, stuck_agents
 
 RESTARTS_PER_AGENT = 2  # new priority orders per agent before the prioritized planner gives up
 # (an instance that the local starts cannot solve may be infeasible: do not spend the whole limit)
@@ -87,14 +89,17 @@ CROWD_PARTNERS = 5.0
 # for a crowd's re-routed projection that converges, short of the method's own budget, which
 # one that stalls would spend (docs/projection.md has the counts)
 CROWD_REROUTE_OUTER = 50
-# The most work that try may be estimated to need, in outer iterations x overlapping segment
-# pairs (``crowd_work``): a Newton step's cost grows in proportion to the agent pairs'
-# overlapping segments of its start, and a step costs about the same at every fleet size for
-# the same count, so the estimate follows the try's real cost. Above it the try (and the
-# re-route search before it) is not made: it would run several times longer than the
-# prioritized plan before it. The limit admits the crowds of 64 and 128 robots, not those of
-# 256 (docs/projection.md has the counts and the costs)
-CROWD_REROUTE_WORK = 150_000
+# The most work that try may be estimated to need, in two parts, each a count known before
+# the part runs (the try is made only where both are within their limits): the re-route
+# search in agents searched x grid cells (``reroute.search_work``: each agent's search builds
+# and searches a window of that grid, up to the whole arena), and the projection in outer
+# iterations x overlapping segment pairs of the re-routed start (``crowd_work``: a crowd's
+# outer iteration takes a similar number of Newton steps at every fleet size, and a step's
+# cost grows about in proportion to those pairs). Above them the try would cost more than the
+# prioritized plan before it. The limits admit the crowds of 64 and 128 robots among
+# cylinders, not those of 256 (docs/projection.md has the counts and the costs)
+CROWD_SEARCH_WORK = 15_000_000
+CROWD_REROUTE_WORK = 200_000
 
 
 @dataclass(frozen=True)
@@ -117,13 +122,16 @@ class RepairPolicy:
     plan is made first, not pulled, and the re-routed starts follow (None: never).
     crowd_reroute_outer: the outer budget of the one re-routed try that follows it then,
     whether or not the prioritized plan certified (None: the method's budget, and both
-    re-routed tries). crowd_reroute_work: that try is made only where its estimated work,
-    ``crowd_reroute_outer`` x the overlapping segment pairs of the start where the crowd was
-    seen (``crowd_work``), is at most this; else neither the re-route search nor the try is
-    made (None, or ``crowd_reroute_outer`` None: no such rule). restarts_per_agent: the prioritized planner's new priority orders per
-    agent before it gives up (0 or more). judge_unprojected: where nothing certifies, the plans
-    no projection ran from (the input as given, a re-routed start the limit cut) compete with
-    the projections for the least violated (False: only the projections, for a caller that
+    re-routed tries). crowd_search_work, crowd_reroute_work: that try is made only where the
+    estimated work of its re-route search (``reroute.search_work``; where the crowd was seen
+    before the search) and of its projection (``crowd_reroute_outer`` x the overlapping
+    segment pairs of the re-routed start, ``crowd_work``) are at most these; else it stops
+    there, and a re-routed start made but not projected is judged as it is (None, or
+    ``crowd_reroute_outer`` None: no such rule).
+    restarts_per_agent: the prioritized planner's new priority orders per agent before it
+    gives up (0 or more). judge_unprojected: where nothing certifies, the plans no projection
+    ran from (the input as given, a re-routed start left unprojected by the time limit or a
+    crowd's work limit) compete with the projections for the least violated (False: only the projections, for a caller that
     goes on from the result and its solver state, such as PDM's sampling loop)."""
 
     reroute: bool = True
@@ -135,6 +143,7 @@ class RepairPolicy:
     crowded_share: float | None = 0.5
     crowd_partners: float | None = CROWD_PARTNERS
     crowd_reroute_outer: int | None = CROWD_REROUTE_OUTER
+    crowd_search_work: int | None = CROWD_SEARCH_WORK
     crowd_reroute_work: int | None = CROWD_REROUTE_WORK
     restarts_per_agent: int = RESTARTS_PER_AGENT
     judge_unprojected: bool = True
@@ -142,8 +151,9 @@ class RepairPolicy:
     def __post_init__(self):
         if self.restarts_per_agent < 0:
             raise ValueError(f"RepairPolicy.restarts_per_agent must be 0 or more, got {self.restarts_per_agent}")
-        if self.crowd_reroute_work is not None and self.crowd_reroute_work < 0:
-            raise ValueError(f"RepairPolicy.crowd_reroute_work must be 0 or more, got {self.crowd_reroute_work}")
+        for name in ("crowd_search_work", "crowd_reroute_work"):
+            if getattr(self, name) is not None and getattr(self, name) < 0:
+                raise ValueError(f"RepairPolicy.{name} must be 0 or more, got {getattr(self, name)}")
 
 
 NO_REPAIR = RepairPolicy(reroute=False, prioritized=False)
@@ -252,16 +262,21 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         nonlocal crowd_plan
         if not watch_crowd or "crowd_at" in record or where in record:
             return
-        partners, segments = overlaps(prob, Y)
-        record[where] = round(partners, 3)
+        record[where] = round(crowd(prob, Y), 3)
         if record[where] > policy.crowd_partners:
             record.update(order=["prioritized", "rerouted"], crowd_at=where)
-            if policy.crowd_reroute_work is not None and policy.crowd_reroute_outer is not None:
-                work = crowd_work(policy.crowd_reroute_outer, segments)
-                record.update(crowd_work=work, crowd_work_limit=policy.crowd_reroute_work)
-                if work > policy.crowd_reroute_work:
-                    record.update(order=["prioritized"], crowd_try="skipped: its estimated work is over the limit")
             crowd_plan = prioritized()
+
+    def within(key: str, work: int, limit: int | None, what: str) -> bool:
+        """In a crowd, record a part of the re-routed try's estimated work (``key``) and its
+        limit; False (the try skipped) where it is over the limit."""
+        if limit is None or "crowd_at" not in record or policy.crowd_reroute_outer is None:
+            return True
+        record.update({key: int(work), key + "_limit": int(limit)})
+        if work <= limit:
+            return True
+        record.update(order=["prioritized"], crowd_try=f"skipped: {what} over its work limit")
+        return False
 
     def try_skipped() -> bool:
         return "crowd_try" in record
@@ -278,12 +293,17 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         Y = last
         agents = np.union1d(stuck_agents(prob, Y), clustered_agents(prob, Xs, depth=prob.r.min()))
         for keep_side in (True, False):  # the input's side of every cylinder, then the shortest way
-            if not len(agents) or expired() or try_skipped():
+            if not len(agents) or expired():
+                break
+            if not within("crowd_search_work", search_work(prob, agents), policy.crowd_search_work,
+                          "the re-route search is"):
                 break
             Y0 = reroute(prob, Y, agents, Xs, keep_side=keep_side, deadline=deadline)
             crowd_check(Y0, "crowd_rerouted")
-            if expired() or try_skipped():  # a plan seen all the same: judged as it is where nothing certifies
-                cut_starts.append(Y0)
+            if expired() or (policy.crowd_reroute_outer is not None and not within(
+                    "crowd_work", crowd_work(policy.crowd_reroute_outer, overlaps(prob, Y0)[1]),
+                    policy.crowd_reroute_work, "its projection is")):
+                cut_starts.append(Y0)  # a plan seen all the same: judged as it is where nothing certifies
                 break
             budget = policy.crowd_reroute_outer if "crowd_at" in record else None
             kw = common if budget is None else {**common, "max_outer": budget}
@@ -370,7 +390,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         return out
     if "crowd_at" in record:  # a crowd: the prioritized plan as it came, not pulled
         if crowd_plan is not None:
-            why = ("its re-routed try was over its work limit" if try_skipped()
+            why = ("its re-routed try was over a work limit" if try_skipped()
                    else "the re-routed starts did not certify")
             return as_result(crowd_plan, f"feasible (a prioritized plan; in a crowd {why})")
     else:

@@ -70,8 +70,7 @@ def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray
     Y = Y.copy()
     T = Y if target is None else target
     scn = prob.scn
-    # One grid for every radius searched: cells a third of the smallest disc searched first.
-    cell = CELL_FRACTION * (1 + CLEARANCE) * float(np.min(scn.radii + prob.margins.min(axis=1)))
+    cell = _cell(prob)
     for i in agents:
         if deadline is not None and time.perf_counter() >= deadline:
             break
@@ -87,6 +86,21 @@ def reroute(prob: Problem, Y: np.ndarray, agents: np.ndarray, target: np.ndarray
         if path is not None:
             Y[i] = prob.to_scaled(resample(path, prob.H))
     return prob.pin(Y)
+
+
+def search_work(prob: Problem, agents: np.ndarray) -> int:
+    """The estimated work of ``reroute(prob, _, agents)``: the agents searched x the cells of
+    the grid their searches share (each search builds and searches a window of that grid
+    around its start and goal, up to the whole of it). Builds the grid where it is not built
+    yet (the search needs it anyway)."""
+    return len(agents) * prob.free_space(0.0, _cell(prob)).grid.n
+
+
+def _cell(prob: Problem) -> float:
+    """[m] The cell of the grid every radius searched shares: a third of the smallest disc
+    searched (with its clearance), for the grid built on the first search."""
+    scn = prob.scn
+    return CELL_FRACTION * (1 + CLEARANCE) * float(np.min(scn.radii + prob.margins.min(axis=1)))
 
 
 def resample(path: np.ndarray, H: int) -> np.ndarray:

@@ -13,7 +13,9 @@ the re-route search (``reroute.reroute``) of the agents the repair would move, a
 projection from that start within ``--outer`` outer iterations (the repair's
 ``CROWD_REROUTE_OUTER``) under a hard stop of ``--limit`` seconds. Prints one row: the times
 and CPU times of the search and the projection, its outer and inner iterations, whether it
-certified, and the work estimate the repair compares with ``CROWD_REROUTE_WORK``.
+certified, and the work estimates the repair compares with ``CROWD_SEARCH_WORK`` (the
+search's; the repair estimates it only where it saw the crowd before the search) and
+``CROWD_REROUTE_WORK`` (the projection's).
 """
 from __future__ import annotations
 
@@ -31,9 +33,9 @@ import pdmsim  # noqa: E402,F401 - pins OpenBLAS to one thread before numpy is l
 import numpy as np  # noqa: E402
 
 from planners.projection.api import positions, problem_of, project, scaled  # noqa: E402
-from planners.repair import (CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, RepairPolicy, _local_budget,  # noqa: E402
-                             crowd_work, overlaps)
-from planners.reroute import clustered_agents, reroute, stuck_agents  # noqa: E402
+from planners.repair import (CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, CROWD_SEARCH_WORK, RepairPolicy,  # noqa: E402
+                             _local_budget, crowd_work, overlaps)
+from planners.reroute import clustered_agents, reroute, search_work, stuck_agents  # noqa: E402
 
 
 def cpu() -> float:
@@ -71,6 +73,7 @@ def main(argv=None) -> int:
                     deadline=deadline)
     last, Xs = scaled(prob, local.positions, "m"), scaled(prob, X, "m")
     agents = np.union1d(stuck_agents(prob, last), clustered_agents(prob, Xs, depth=prob.r.min()))
+    search_estimate = search_work(prob, agents)  # builds the grid, outside the timed search
     t, c = time.perf_counter(), cpu()
     Y0 = reroute(prob, last, agents, Xs, keep_side=True, deadline=deadline)
     search_s, search_cpu = time.perf_counter() - t, cpu() - c
@@ -79,13 +82,13 @@ def main(argv=None) -> int:
     r = project(scn, X, init=positions(prob, Y0, "m"), init_kind="rerouted", method="newton", max_outer=args.outer,
                 deadline=deadline)
     cert = r.certificate
-    # the repair estimates the try's work on the start where it saw the crowd (None: no crowd)
     limit = RepairPolicy().crowd_partners
-    at, seen = ("crowd_start", s0) if p0 > limit else ("crowd_rerouted", s1) if p1 > limit else (None, None)
+    at = "crowd_start" if p0 > limit else "crowd_rerouted" if p1 > limit else None
     row = {"instance": scn.name, "agents": scn.n_agents, "local_outer": local.certificate.outer_iterations,
            "crowd_start": round(p0, 2), "segments_start": s0, "crowd_rerouted": round(p1, 2), "segments_rerouted": s1,
            "crowd_at": at,
-           "work_estimate": None if seen is None else crowd_work(args.outer, seen), "work_limit": CROWD_REROUTE_WORK,
+           "search_work": search_estimate, "search_work_limit": CROWD_SEARCH_WORK,
+           "work": crowd_work(args.outer, s1), "work_limit": CROWD_REROUTE_WORK,
            "rerouted_agents": len(agents), "search_s": round(search_s, 1), "search_cpu_s": round(search_cpu, 1),
            "outer": cert.outer_iterations, "inner": cert.inner_iterations,
            "try_s": round(time.perf_counter() - t, 1), "try_cpu_s": round(cpu() - c, 1),

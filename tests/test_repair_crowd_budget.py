@@ -8,8 +8,9 @@ from pdmsim.bench.suites import load_suite
 from pdmsim.constraints import check
 from pdmsim.generators import generate
 from planners.projection.api import problem_of, scaled
-from planners.repair import (CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, RepairPolicy, crowd, crowd_work, overlaps,
-                             repair)
+from planners.repair import (CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, CROWD_SEARCH_WORK, RepairPolicy, crowd,
+                             crowd_work, overlaps, repair)
+from planners.reroute import clustered_agents, search_work
 
 
 def _noisy(scn, seed: int, sigma: float = 0.02) -> np.ndarray:
@@ -37,46 +38,53 @@ def test_overlaps_count_the_crowd_and_its_overlapping_segment_pairs():
     assert overlaps(prob2, scaled(prob2, held, "m")) == (0.0, 0)
 
 
-def test_a_crowds_re_routed_try_is_made_only_within_its_work_limit():
+def test_a_crowds_re_routed_try_is_made_only_within_its_work_limits():
     # Obstacle-dense seed 0, 4 agents, the crowd limit at 1 (its robots overlap 1.5 others each):
     # the prioritized plan first, then the one re-routed try, which certifies and is the
-    # result. Its estimated work is the try's outer budget x the overlapping segment pairs
-    # of the start where the crowd was seen; with the limit at that estimate the try is made,
-    # one below it neither the re-route search nor the try is, and the prioritized plan is
-    # the result as it came.
+    # result. The try's two parts are estimated before each runs: the re-route search (agents
+    # x grid cells) and the projection (its outer budget x the overlapping segment pairs of
+    # the re-routed start). With each limit at its estimate the try is made; one below it, the
+    # try stops there and the prioritized plan is the result as it came.
     scn = generate("obstacle-dense", 0, n_agents=4, n_obstacles=20)
     X = _noisy(scn, 1000)
-    made = repair(scn, X, method="newton", time_limit=600.0, policy=RepairPolicy(crowd_partners=1.0))
+    prob, _ = problem_of(scn, None)
+
+    def run(**kw):
+        return repair(scn, X, method="newton", time_limit=600.0, policy=RepairPolicy(crowd_partners=1.0, **kw))
+
+    made = run()
     rec = made.certificate.extra["repair"]
-    work = rec["crowd_work"]
-    assert rec["crowd_at"] == "crowd_start" and rec["crowd_work_limit"] == CROWD_REROUTE_WORK
-    assert 0 < work <= CROWD_REROUTE_WORK and work % CROWD_REROUTE_OUTER == 0 and "crowd_try" not in rec
+    search, work = rec["crowd_search_work"], rec["crowd_work"]
+    assert rec["crowd_at"] == "crowd_start" and "crowd_try" not in rec
+    assert (rec["crowd_search_work_limit"], rec["crowd_work_limit"]) == (CROWD_SEARCH_WORK, CROWD_REROUTE_WORK)
+    cells = search_work(prob, np.arange(1))  # the grid's cells: the search's work per agent
+    assert 0 < search <= scn.n_agents * cells and search % cells == 0
+    assert 0 < work <= CROWD_REROUTE_WORK and work % CROWD_REROUTE_OUTER == 0
     assert made.feasible and made.certificate.start == "rerouted"
-    at = repair(scn, X, method="newton", time_limit=600.0,
-                policy=RepairPolicy(crowd_partners=1.0, crowd_reroute_work=work)).certificate
+    at = run(crowd_search_work=search, crowd_reroute_work=work).certificate
     assert _kinds(at) == [("input", "newton"), ("prioritized", "pp"), ("rerouted", "newton")]
     assert at.start == "rerouted" and at.distance == pytest.approx(made.certificate.distance)
-    res = repair(scn, X, method="newton", time_limit=600.0,
-                 policy=RepairPolicy(crowd_partners=1.0, crowd_reroute_work=work - 1))
-    c = res.certificate
-    assert _kinds(c) == [("input", "newton"), ("prioritized", "pp")]
-    assert res.feasible and c.start == "prioritized" and check(scn, res.positions).feasible
-    assert c.extra["repair"]["crowd_try"].startswith("skipped") and c.extra["repair"]["order"] == ["prioritized"]
-    assert "work limit" in c.reason and (c.outer_iterations, c.inner_iterations) == (0, 0)
-    # the estimate scales with the try's outer budget; without a budget there is no rule
-    short = repair(scn, X, method="newton", time_limit=600.0,
-                   policy=RepairPolicy(crowd_partners=1.0, crowd_reroute_outer=10, crowd_reroute_work=work - 1))
-    assert short.certificate.extra["repair"]["crowd_work"] * CROWD_REROUTE_OUTER == work * 10
-    assert short.certificate.start == "rerouted"
-    free = repair(scn, X, method="newton", time_limit=600.0,
-                  policy=RepairPolicy(crowd_partners=1.0, crowd_reroute_work=None)).certificate
-    assert "crowd_work" not in free.extra["repair"] and free.start == "rerouted"
+    for kw, part in (({"crowd_reroute_work": work - 1}, "its projection"),
+                     ({"crowd_search_work": search - 1}, "the re-route search")):
+        res = run(**kw)
+        c = res.certificate
+        assert _kinds(c) == [("input", "newton"), ("prioritized", "pp")]
+        assert res.feasible and c.start == "prioritized" and check(scn, res.positions).feasible
+        assert c.extra["repair"]["crowd_try"].startswith(f"skipped: {part}") and c.extra["repair"]["order"] == ["prioritized"]
+        assert "work limit" in c.reason and (c.outer_iterations, c.inner_iterations) == (0, 0)
+        # a search not made leaves no re-routed start to estimate
+        assert ("crowd_work" in c.extra["repair"]) == (part == "its projection")
+    # the projection's estimate scales with the try's outer budget; without limits there is no rule
+    short = run(crowd_reroute_outer=10, crowd_reroute_work=work - 1).certificate
+    assert short.extra["repair"]["crowd_work"] * CROWD_REROUTE_OUTER == work * 10 and short.start == "rerouted"
+    free = run(crowd_search_work=None, crowd_reroute_work=None).certificate
+    assert not {"crowd_work", "crowd_search_work"} & set(free.extra["repair"]) and free.start == "rerouted"
 
 
 def test_a_crowd_seen_at_the_re_routed_start_over_the_work_limit_leaves_that_start_unprojected():
     # OD1-00's straight line with the crowd limit at 0.5: the crowd is seen at the re-routed
-    # start, after the re-route search. With no work allowed that start is not projected;
-    # the prioritized plan is the result.
+    # start, after the re-route search. With no work allowed for its projection that start
+    # is not projected; the prioritized plan is the result.
     scn = load_suite("OD1").scenarios[0]
     X = scn.straight_line()
     res = repair(scn, X, method="newton", time_limit=600.0,
@@ -84,6 +92,7 @@ def test_a_crowd_seen_at_the_re_routed_start_over_the_work_limit_leaves_that_sta
     c = res.certificate
     rec = c.extra["repair"]
     assert rec["crowd_at"] == "crowd_rerouted" and rec["crowd_work"] > 0 and rec["crowd_try"].startswith("skipped")
+    assert "crowd_search_work" not in rec  # the search came before the crowd was seen
     assert _kinds(c) == [("input", "newton"), ("prioritized", "pp")]
     assert res.feasible and c.start == "prioritized"
 
@@ -91,15 +100,20 @@ def test_a_crowd_seen_at_the_re_routed_start_over_the_work_limit_leaves_that_sta
 def test_a_negative_work_limit_is_rejected():
     with pytest.raises(ValueError, match="crowd_reroute_work"):
         RepairPolicy(crowd_reroute_work=-1)
+    with pytest.raises(ValueError, match="crowd_search_work"):
+        RepairPolicy(crowd_search_work=-1)
 
 
-def test_the_shipped_work_limit_admits_a_128_robot_crowd_and_not_a_256_robot_one():
+def test_the_shipped_search_limit_admits_a_128_robot_crowd_and_not_a_256_robot_one():
     # The straight lines of SCALE128-00 and SCALE256-00 (the local try is skipped on both: most
-    # robots run through cylinder clusters): the 128-robot crowd's try is made, the 256-robot
-    # one's is not (docs/projection.md has the try's measured costs at both sizes).
+    # robots run through cylinder clusters, which the re-route would search): the 128-robot
+    # crowd's search is made, the 256-robot one's is not (docs/projection.md has the try's
+    # measured costs at both sizes, its projection's estimates among them).
     for suite, admitted in (("SCALE128", True), ("SCALE256", False)):
         scn = load_suite(suite).scenarios[0]
         prob, _ = problem_of(scn, None)
-        partners, segments = overlaps(prob, scaled(prob, scn.straight_line(), "m"))
-        assert partners > RepairPolicy().crowd_partners
-        assert (crowd_work(CROWD_REROUTE_OUTER, segments) <= CROWD_REROUTE_WORK) == admitted
+        Y = scaled(prob, scn.straight_line(), "m")
+        assert crowd(prob, Y) > RepairPolicy().crowd_partners
+        agents = clustered_agents(prob, Y, depth=prob.r.min())
+        assert len(agents) > scn.n_agents / 2
+        assert (search_work(prob, agents) <= CROWD_SEARCH_WORK) == admitted
