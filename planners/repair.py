@@ -257,8 +257,7 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
 
     def crowd_check(Y: np.ndarray, where: str) -> None:
         """Make the prioritized plan now where Y, the start about to be projected, is a crowd
-        (each of the two starts checked once: the local try's result, the first re-routed),
-        and estimate the work of the re-routed try that follows (``crowd_work``)."""
+        (each of the two starts checked once: the local try's result, the first re-routed)."""
         nonlocal crowd_plan
         if not watch_crowd or "crowd_at" in record or where in record:
             return
@@ -267,12 +266,13 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
             record.update(order=["prioritized", "rerouted"], crowd_at=where)
             crowd_plan = prioritized()
 
-    def within(key: str, work: int, limit: int | None, what: str) -> bool:
-        """In a crowd, record a part of the re-routed try's estimated work (``key``) and its
-        limit; False (the try skipped) where it is over the limit."""
+    def within(key: str, work, limit: int | None, what: str) -> bool:
+        """In a crowd, record a part of the re-routed try's estimated work (``key``; ``work()``
+        counts it) and its limit; False (the try skipped) where it is over the limit."""
         if limit is None or "crowd_at" not in record or policy.crowd_reroute_outer is None:
             return True
-        record.update({key: int(work), key + "_limit": int(limit)})
+        work = int(work())
+        record.update({key: work, key + "_limit": int(limit)})
         if work <= limit:
             return True
         record.update(order=["prioritized"], crowd_try=f"skipped: {what} over its work limit")
@@ -295,14 +295,14 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
         for keep_side in (True, False):  # the input's side of every cylinder, then the shortest way
             if not len(agents) or expired():
                 break
-            if not within("crowd_search_work", search_work(prob, agents), policy.crowd_search_work,
+            if not within("crowd_search_work", lambda: search_work(prob, agents), policy.crowd_search_work,
                           "the re-route search is"):
                 break
             Y0 = reroute(prob, Y, agents, Xs, keep_side=keep_side, deadline=deadline)
             crowd_check(Y0, "crowd_rerouted")
-            if expired() or (policy.crowd_reroute_outer is not None and not within(
-                    "crowd_work", crowd_work(policy.crowd_reroute_outer, overlaps(prob, Y0)[1]),
-                    policy.crowd_reroute_work, "its projection is")):
+            if expired() or not within("crowd_work", lambda: crowd_work(policy.crowd_reroute_outer,
+                                                                         overlaps(prob, Y0)[1]),
+                                       policy.crowd_reroute_work, "its projection is"):
                 cut_starts.append(Y0)  # a plan seen all the same: judged as it is where nothing certifies
                 break
             budget = policy.crowd_reroute_outer if "crowd_at" in record else None
