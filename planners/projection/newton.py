@@ -12,8 +12,8 @@ a strictly convex, piecewise quadratic function (as in QPALM). Its minimiser is 
 semismooth Newton: on the current active set the Hessian ``I + J_a^T diag(rho) J_a`` is sparse
 and positive definite (a sparse LDL^T factorisation by QDLDL on the active rows' pattern),
 and the step length is the *exact* minimiser of phi along the direction (a sort of the
-rows' breakpoints), so no line-search parameter is tuned and a few steps reach the exact
-minimiser. Then ``lam <- max(0, lam + rho g)``, the rows are re-linearised at the new iterate (normals, polygon orientation, active
+rows' breakpoints), so no line-search parameter is tuned and a step on the right active set
+lands on the exact minimiser. Then ``lam <- max(0, lam + rho g)``, the rows are re-linearised at the new iterate (normals, polygon orientation, active
 segments; multipliers follow each row's identity), and the penalty of a sample grows while
 its violation does not fall fast enough (see ``solve_newton`` for the safeguards).
 
@@ -42,7 +42,13 @@ DELTA_M = 2e-5  # metres: every row aims this far inside its bound
 RHO0 = 10.0  # penalty (dimensionless: phi's terms are all squared lengths, so any unit frame gives the same)
 RHO_MAX = 1e4
 RHO_GROW = 10.0
-MAX_NEWTON = 25  # per inner problem; exact line search usually needs far fewer
+# Newton steps per inner problem of ``solve_newton``. Each step changes the active set by the
+# rows its exact line search crosses, and at a large penalty in a crowd that is a few dozen
+# of the hundreds that change between linearisations, so an inner problem there needs more
+# steps than a small one; cut short, its multiplier update comes from a point far from the
+# inner minimiser and the outer iterations are spent (docs/projection.md, the schedule).
+MAX_NEWTON = 50
+RT_MAX_NEWTON = 25  # per inner problem of the real-time iteration (a fixed, moderate penalty)
 STALL_WINDOW = 12  # outer iterations at RHO_MAX without halving the violation: a stall
 TOL_IMPROVE = 1e-2  # once feasible, go on while |Y - X|^2 falls by more than this share
 LAM_PROGRESS = 0.9  # multipliers move only where the violation fell at least this much
@@ -119,9 +125,9 @@ class _Factor:
 
 def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.ndarray, y: np.ndarray,
            deadline: float, stats: NewtonStats, near, tol: float = 2e-8,
-           fac: _Factor | None = None) -> np.ndarray:
+           fac: _Factor | None = None, max_steps: int = MAX_NEWTON) -> np.ndarray:
     """The minimiser of phi (module docstring, with ``1/2 sum w (y - x)^2`` as the objective)
-    from y, by semismooth Newton with exact steps.
+    from y, by semismooth Newton with exact steps, at most ``max_steps`` of them.
 
     The Hessian's sparsity pattern holds the active rows and those within ``near`` (scaled; a
     number or one per row)
@@ -134,7 +140,7 @@ def _inner(rows: _Rows, lam: np.ndarray, rho: np.ndarray, x: np.ndarray, w: np.n
     fac = fac or _Factor(len(c))
     g = J @ y + c
     r = w * (y - x)
-    for _ in range(MAX_NEWTON):
+    for _ in range(max_steps):
         z = lam + rho * g
         grad = r + JT @ np.maximum(z, 0.0)
         if np.abs(grad).max(initial=0.0) <= tol or time.perf_counter() >= deadline:
@@ -317,7 +323,7 @@ def solve_real_time(prob: Problem, X: np.ndarray, Y0: np.ndarray, deadline: floa
             fac = _Factor(len(rows.c))
             near = _near(prob, rows)
         stats.outer += 1
-        y = _inner(rows, lam, rho, x, w, y, deadline, stats, near, fac=fac)
+        y = _inner(rows, lam, rho, x, w, y, deadline, stats, near, fac=fac, max_steps=RT_MAX_NEWTON)
         g = rows.J @ y + rows.c
         lam = np.maximum(0.0, lam + rho * g)
         viol = np.zeros(B)
