@@ -12,6 +12,7 @@ from pdmsim.generators import generate
 from pdmsim.margins import check_with_margins
 from pdmsim.scenario import Scenario
 from planners.projection.api import problem_of, scaled
+from planners.projection.methods import NewtonSolver
 from planners.registry import plan
 from planners.repair import CROWD_PARTNERS, RepairPolicy, crowd, finished_verdict, repair
 from planners.reroute import clustered_agents, reroute
@@ -156,7 +157,9 @@ def test_in_a_crowd_whose_re_routed_try_fails_within_its_budget_the_prioritized_
     assert [a["outer"] for a in short.attempts if a["start"] == "rerouted"] == [3] and short.start == "prioritized"
     both = repair(scn, X, method="newton", margin=0.0, time_limit=600.0,
                   policy=RepairPolicy(crowd_partners=0.0, crowd_reroute_outer=None)).certificate
-    assert [a["outer"] for a in both.attempts if a["start"] == "rerouted"] == [100, 67]  # the method's budgets
+    # no crowd budget: each re-routed try runs past it, to the method's own end (stall or budget)
+    outers = [a["outer"] for a in both.attempts if a["start"] == "rerouted"]
+    assert len(outers) == 2 and all(RepairPolicy().crowd_reroute_outer < n <= NewtonSolver.MAX_OUTER for n in outers)
 
 
 def test_a_crowd_seen_first_at_the_re_routed_start_gets_the_prioritized_plan_before_its_projection():
