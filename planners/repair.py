@@ -16,27 +16,18 @@ repair tries, in order, until one certifies:
 
 Where a start about to be projected in stage 2 — the local try's result (or the input,
 where the local try was skipped), then the first re-routed start — is a crowd (``crowd``:
-its robots overlap more than ``RepairPolicy.crowd_partners`` others each on average, over
-the horizon, as a fleet's straight line does), the prioritized plan of stage 3 is made there
-and then, and it is not pulled: the re-route moves robots off the cylinders, not apart, so a
-re-routed start keeps the crowd and its projection often stalls with the rows of its own
-linearisation violated; a prioritized plan pulled towards a crowded input stalls the same
-way; the prioritized plan itself has no overlap by construction. Stage 2 then goes on, with
-that plan in hand where it certified, and in a crowd it is always one re-routed try within
-``RepairPolicy.crowd_reroute_outer`` outer iterations, whether or not the prioritized plan
-came (a crowd's re-routed projection that certifies mostly does so within a few dozen; one
-that does not would run to the method's budget and on to the time limit, and the result
-would then depend on the machine's speed): if it certifies it is the result (it keeps the
-input's routes, nearer X), else the prioritized plan where there is one. That try is made
-only within a work limit on each of its two parts, estimated from counts known before the
-part runs: the re-route search (``reroute.search_work``: agents x grid cells;
-``RepairPolicy.crowd_search_work``, where the crowd was seen before the search) and the
-projection (``crowd_work``: its outer budget x the overlapping segment pairs of the re-routed
-start, with which a Newton step's cost grows; ``RepairPolicy.crowd_reroute_work``). A larger
-fleet's try, which would cost more than the prioritized plan before it and rarely
-certifies, stops at the first part over its limit. Only where a re-route runs (cylinders
-or boxes). The certificate's ``extra["repair"]`` records the counts, the limits, the work
-estimates, where the crowd was seen, whether the try was skipped and the order taken.
+its robots overlap more than ``RepairPolicy.crowd_partners`` others each on average), the
+prioritized plan of stage 3 is made there and then, and it is not pulled. Stage 2 then goes
+on, with that plan in hand where it certified, and in a crowd it is always one re-routed try
+within ``RepairPolicy.crowd_reroute_outer`` outer iterations, whether or not the prioritized
+plan came: if it certifies it is the result (it keeps the input's routes, nearer X), else the
+prioritized plan where there is one. That try is made only where the estimated work of its
+re-route search (``RepairPolicy.crowd_search_work``, where the crowd was seen before the
+search) and of its projection (``RepairPolicy.crowd_reroute_work``) are within their limits;
+else it stops at the first part over its limit. ``planners.crowd`` has the measure, the work
+estimates and why. Only where a re-route runs (cylinders or boxes). The certificate's
+``extra["repair"]`` records the counts, the limits, the work estimates, where the crowd was
+seen, whether the try was skipped and the order taken.
 
 Where no start certifies, the result is the least violated plan the repair saw: the local
 try's result, each re-routed projection, a re-routed start made but not projected before the
@@ -71,35 +62,17 @@ import numpy as np
 
 from pdmsim.margins import plan_margins
 from pdmsim.scenario import Scenario
+from planners.crowd import (CROWD_PARTNERS, CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, CROWD_SEARCH_WORK, crowd,
+                            crowd_work, overlaps)
 from planners.projection.api import (DEFAULT_METHOD, DEFAULT_TIME_LIMIT, Certificate, ProjectionResult,
                                      positions, problem_of, project, scaled, validate_plan)
 from planners.projection.methods import supports
-from planners.projection.problem import Problem, certify
+from planners.projection.problem import certify
 from planners.reroute import boxed_agents, clustered_agents, reroute, search_work, stuck_agents
 
 RESTARTS_PER_AGENT = 2  # new priority orders per agent before the prioritized planner gives up
 # (an instance that the local starts cannot solve may be infeasible: do not spend the whole limit)
 PULL_RHO0S = (3e3, 1e4)  # initial penalties of the pulls of a prioritized plan (scaled units)
-# Mean number of other robots each robot's path overlaps (over the horizon, margins included)
-# above which the plan the re-route starts from is a crowd: the prioritized start goes first
-# (module docstring). Noisy inputs of a few robots stay at or below 3.5 (four robots that
-# all meet: 3), a fleet's straight line among cylinders is at 7 and more (docs/projection.md)
-CROWD_PARTNERS = 5.0
-# Outer iterations of the one re-routed try that follows a crowd's prioritized plan: enough
-# for a crowd's re-routed projection that converges, short of the method's own budget, which
-# one that stalls would spend (docs/projection.md has the counts)
-CROWD_REROUTE_OUTER = 50
-# The most work that try may be estimated to need, in two parts, each a count known before
-# the part runs (the try is made only where both are within their limits): the re-route
-# search in agents searched x grid cells (``reroute.search_work``: each agent's search builds
-# and searches a window of that grid, up to the whole arena), and the projection in outer
-# iterations x overlapping segment pairs of the re-routed start (``crowd_work``: a crowd's
-# outer iteration takes a similar number of Newton steps at every fleet size, and a step's
-# cost grows about in proportion to those pairs). Above them the try would cost more than the
-# prioritized plan before it. The limits admit the crowds of 64 and 128 robots among
-# cylinders, not those of 256 (docs/projection.md has the counts and the costs)
-CROWD_SEARCH_WORK = 15_000_000
-CROWD_REROUTE_WORK = 200_000
 
 
 @dataclass(frozen=True)
@@ -401,29 +374,6 @@ def _repair_one(scn: Scenario, X: np.ndarray, P: np.ndarray, cert: Certificate, 
                 return out
             return as_result(plan, "feasible (a prioritized plan; the pull towards the input stalled)")
     return least_violated()
-
-
-def crowd(prob: Problem, Y: np.ndarray) -> float:
-    """Mean number of other robots each robot's path in Y (scaled) overlaps somewhere over the
-    horizon (margins and continuous time included): 2 x the overlapping pairs / N."""
-    return overlaps(prob, Y)[0]
-
-
-def overlaps(prob: Problem, Y: np.ndarray) -> tuple[float, int]:
-    """(``crowd(prob, Y)``, the number of overlapping segment pairs of Y (scaled): agent pairs
-    whose discs overlap between two waypoints, each interval counted, margins and continuous
-    time included)."""
-    (_, i, j, _), _ = prob.penetrations(Y)
-    return 2.0 * len(np.unique(i * prob.N + j)) / prob.N, int(len(i))
-
-
-def crowd_work(outer: int, segments: int) -> int:
-    """The estimated work of a projection of ``outer`` outer iterations from a crowded start
-    with ``segments`` overlapping segment pairs (``overlaps``), in outer iterations x segment
-    pairs: each outer iteration takes a similar number of Newton steps in a crowd, and a
-    step's cost (the sparse factorisation over the active rows) grows in proportion to the
-    collision rows that the overlapping segments make."""
-    return int(outer) * int(segments)
 
 
 def finished_verdict(scn: Scenario, Q: np.ndarray, margin=None) -> tuple[bool, float, np.ndarray]:

@@ -8,14 +8,13 @@ The steps are those of ``planners.repair.repair`` on the instance's straight lin
 crowd's one re-routed try (``newton``, what ``hybrid`` runs there), without the prioritized
 plan the repair makes before it and with no work limit: the local try within the repair's
 budget, the crowd counts and overlapping segment pairs of its result and of the re-routed start
-(``repair.overlaps``),
-the re-route search (``reroute.reroute``) of the agents the repair would move, and the
-projection from that start within ``--outer`` outer iterations (the repair's
-``CROWD_REROUTE_OUTER``) under a hard stop of ``--limit`` seconds. Prints one row: the times
-and CPU times of the search and the projection, its outer and inner iterations, whether it
-certified, and the work estimates the repair compares with ``CROWD_SEARCH_WORK`` (the
-search's; the repair estimates it only where it saw the crowd before the search) and
-``CROWD_REROUTE_WORK`` (the projection's).
+(``planners.crowd.overlaps``), the re-route search (``reroute.reroute``) of the agents the
+repair would move, and the projection from that start within ``--outer`` outer iterations
+(the repair's ``planners.crowd.CROWD_REROUTE_OUTER``) under a hard stop of ``--limit``
+seconds. Prints one row: the times and CPU times of the search and the projection, its outer
+and inner iterations, whether it certified, and the work estimates the repair compares with
+``CROWD_SEARCH_WORK`` (the search's; the repair estimates it only where it saw the crowd
+before the search) and ``CROWD_REROUTE_WORK`` (the projection's).
 """
 from __future__ import annotations
 
@@ -33,8 +32,9 @@ import pdmsim  # noqa: E402,F401 - pins OpenBLAS to one thread before numpy is l
 import numpy as np  # noqa: E402
 
 from planners.projection.api import positions, problem_of, project, scaled  # noqa: E402
-from planners.repair import (CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, CROWD_SEARCH_WORK, RepairPolicy,  # noqa: E402
-                             _local_budget, crowd_work, overlaps)
+from planners.crowd import (CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, CROWD_SEARCH_WORK, crowd_work,  # noqa: E402
+                            overlaps)
+from planners.repair import RepairPolicy, _local_budget  # noqa: E402
 from planners.reroute import clustered_agents, reroute, search_work, stuck_agents  # noqa: E402
 
 

@@ -14,7 +14,8 @@ from pdmsim.scenario import Scenario
 from planners.projection.api import problem_of, scaled
 from planners.projection.methods import NewtonSolver
 from planners.registry import plan
-from planners.repair import CROWD_PARTNERS, RepairPolicy, crowd, finished_verdict, repair
+from planners.crowd import CROWD_PARTNERS, crowd
+from planners.repair import RepairPolicy, finished_verdict, repair
 from planners.reroute import clustered_agents, reroute
 
 

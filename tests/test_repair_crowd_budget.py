@@ -8,8 +8,8 @@ from pdmsim.bench.suites import load_suite
 from pdmsim.constraints import check
 from pdmsim.generators import generate
 from planners.projection.api import problem_of, scaled
-from planners.repair import (CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, CROWD_SEARCH_WORK, RepairPolicy, crowd,
-                             crowd_work, overlaps, repair)
+from planners.crowd import CROWD_REROUTE_OUTER, CROWD_REROUTE_WORK, CROWD_SEARCH_WORK, crowd, crowd_work, overlaps
+from planners.repair import RepairPolicy, repair
 from planners.reroute import clustered_agents, search_work
 
 
