@@ -138,7 +138,6 @@ def _projected(res) -> PlanOutcome:
     return PlanOutcome(res.positions, info)
 
 
-
 @register("scp", "the straight line projected by sequential convex programming",
           options=("time_limit", "qp_solver"), module="planners.projection", demo_rank=2,
           boxes=True, movers=True)

@@ -104,8 +104,9 @@ class RepairPolicy:
     restarts_per_agent: the prioritized planner's new priority orders per agent before it
     gives up (0 or more). judge_unprojected: where nothing certifies, the plans no projection
     ran from (the input as given, a re-routed start left unprojected by the time limit or a
-    crowd's work limit) compete with the projections for the least violated (False: only the projections, for a caller that
-    goes on from the result and its solver state, such as PDM's sampling loop)."""
+    crowd's work limit) compete with the projections for the least violated (False: only the
+    projections, for a caller that goes on from the result and its solver state, such as PDM's
+    sampling loop)."""
 
     reroute: bool = True
     prioritized: bool = True
