@@ -185,7 +185,9 @@ def _rot(a):
     return np.array([[c, -s], [s, c]])
 
 
-times = st.lists(st.floats(0.0, 1.2), min_size=1, max_size=5, unique=True)
+# a mover's path times [s] at least 0.01 s apart: times closer than that would make its speed,
+# and with it the sampling tolerance below, unbounded (the check would then assert nothing)
+times = st.lists(st.integers(0, 120), min_size=1, max_size=5, unique=True).map(lambda ks: [k / 100 for k in ks])
 
 
 @settings(**SETTINGS)
