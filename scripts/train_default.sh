@@ -21,7 +21,8 @@
 #      ad16: agent-dense:16     --count 11  --seed 4004   ad16b: agent-dense:16   --count 116 --seed 4014
 #      od8:  obstacle-dense:8   --count 42  --seed 4005
 #    and the first 153, 163 and 54 instances of wh6, rm4 and cx6 (their seeds below).
-#    `scripts/train_default.sh --data` builds all of them (about 5 h on one core).
+#    `scripts/train_default.sh --data` builds all of them (about 5 h on one core shared with other
+#    jobs; wh6 rm4 cx6 nc2b nc4b cs8 cs8b ad16 ad16b od8 took 19 min on an otherwise idle core).
 #    The set of the run before (18 Dec), in this order: od4 obstacle-dense:4 2200 / 2001,
 #    nc2 narrow-corridor:2 700 / 2002, nc4 narrow-corridor:4 400 / 2003, od8 obstacle-dense:8
 #    300 / 2004, cs8 circle-swap:8 160 / 2005, ad16 agent-dense:16 150 / 2006, cs16
