@@ -22,13 +22,10 @@ from pdmsim.errors import InputError
 from pdmsim.obstacle_kinds import require_obstacle_kinds
 from pdmsim.scenario import Scenario
 from planners.outcome import PlanOutcome
-from planners.stop import before, deadline_of
+from planners.stop import before, deadline_of, repair_stop
 
 TIME_LIMIT_S = 60.0  # per plan: a planner that needs longer reports failure
 PROJECTION_TIME_LIMIT_S = 30.0  # pdm, dm, gdm: the hard stop of the whole sampling call
-# The repair judges its result (the input as given where nothing certified) once after its
-# stages stop: one referee check, kept before the stop it is handed
-REPAIR_AFTER_CHECKS = 1
 
 # Options of the diffusion samplers: the fields of planners.diffusion.sample.SamplerOptions
 # that the command exposes (docs/diffusion-sampling.md measures their defaults).
@@ -147,7 +144,7 @@ def _scp(scn: Scenario, seed: int, deadline: float, time_limit: float = TIME_LIM
 
     # re-routed starts where the projection stalls in a cylinder cluster, no prioritized plan
     res = repair(scn, scn.straight_line(), method="scp", seed=seed, qp_solver=qp_solver,
-                 deadline=before(deadline, scn, REPAIR_AFTER_CHECKS), policy=RepairPolicy(prioritized=False))
+                 deadline=repair_stop(deadline, scn), policy=RepairPolicy(prioritized=False))
     return _projected(res)
 
 
@@ -158,7 +155,7 @@ def _project(scn: Scenario, seed: int, deadline: float, time_limit: float = TIME
     from planners.repair import repair
 
     # as ``pdmsim project``
-    res = repair(scn, scn.straight_line(), seed=seed, deadline=before(deadline, scn, REPAIR_AFTER_CHECKS))
+    res = repair(scn, scn.straight_line(), seed=seed, deadline=repair_stop(deadline, scn))
     return _projected(res)
 
 
@@ -169,7 +166,7 @@ def _project_with(method: str) -> Callable[..., PlanOutcome]:
         from planners.repair import repair
 
         res = repair(scn, scn.straight_line(), method=method, seed=seed,
-                     deadline=before(deadline, scn, REPAIR_AFTER_CHECKS))
+                     deadline=repair_stop(deadline, scn))
         return _projected(res)
     return run
 

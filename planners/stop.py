@@ -46,3 +46,14 @@ def before(deadline: float, scn, checks: float) -> float:
     if checks <= 0 or deadline == float("inf"):
         return deadline
     return deadline - checks * check_seconds(scn)
+
+
+# The repair judges its result (the input as given where nothing certified) once after its
+# stages stop: one referee check, kept before the stop it is handed
+REPAIR_AFTER_CHECKS = 1
+
+
+def repair_stop(deadline: float, scn) -> float:
+    """The stop to hand ``planners.repair.repair`` where its caller must be done by
+    ``deadline``: earlier by the repair's own judging of its result (``REPAIR_AFTER_CHECKS``)."""
+    return before(deadline, scn, REPAIR_AFTER_CHECKS)

@@ -86,14 +86,12 @@ def run(a) -> int:
     check_room(scn, a.margin, a.scenario)
     boxes, movers = OBSTACLE_KINDS[a.method or DEFAULT_METHOD]  # the kinds the method has rows for
     require_obstacle_kinds(scn, f"project --method {a.method or DEFAULT_METHOD}", boxes=boxes, movers=movers)
-    from planners.registry import REPAIR_AFTER_CHECKS
-    from planners.stop import before, deadline_of
+    from planners.stop import deadline_of, repair_stop
 
     kwargs = {k: v for k, v in (("method", a.method), ("qp_solver", a.qp_solver)) if v is not None}
     limit = DEFAULT_TIME_LIMIT if a.time_limit is None else a.time_limit
     # the repair's stop: the command's, less the repair's own judging and the command's check and writing
-    deadline = before(deadline_of(limit, common.started(a)) - common.after_plan_seconds(scn), scn,
-                      REPAIR_AFTER_CHECKS)
+    deadline = repair_stop(deadline_of(limit, common.started(a)) - common.after_plan_seconds(scn), scn)
     with spinner(f"project ({a.method or DEFAULT_METHOD})", enabled=not a.no_progress):
         res = repair(scn, pl.trajectories, margin=a.margin, seed=a.seed, deadline=deadline,
                      policy=NO_REPAIR if a.no_repair else RepairPolicy(), **kwargs)
